@@ -1,0 +1,32 @@
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test bench lint clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: venv
+	$(BIN)/gridswarm run scenarios/ring5_pin3.toml
+
+test: venv
+	$(BIN)/python -m pytest tests selector agents bus plant swarm
+
+bench: venv
+	$(BIN)/python bench/selector.py
+	$(BIN)/python bench/plant.py
+	$(BIN)/python bench/bus.py
+	$(BIN)/python bench/record.py
+
+lint: venv
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,1 @@
+"""The wire: key expressions, message types, Zenoh session config and link impairments."""

@@ -1,0 +1,1 @@
+"""The electrical microgrid: averaged inverter dq model, test systems, events, plant server."""

@@ -1,0 +1,1 @@
+"""Pinning-set selection for cooperative secondary control (Talebi et al., Sections III-IV)."""

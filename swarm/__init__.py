@@ -1,0 +1,1 @@
+"""Running an experiment: scenarios, launcher, recorder, replay, report and the command line."""

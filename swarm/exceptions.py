@@ -1,0 +1,15 @@
+"""Errors of the swarm package; each subclasses a built-in so callers may catch broadly."""
+
+__all__ = ["GridswarmError", "RecordingError", "ScenarioError"]
+
+
+class GridswarmError(Exception):
+    """Base of every user-facing error: the CLI prints its message on one line, exit code 2."""
+
+
+class ScenarioError(GridswarmError, ValueError):
+    """A scenario file is missing, malformed, or names impossible values."""
+
+
+class RecordingError(GridswarmError, ValueError):
+    """A recording (MCAP or .rrd) is missing, not ours, or damaged beyond repair."""

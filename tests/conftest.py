@@ -1,0 +1,1 @@
+"""Shared fixtures. Fixtures that start anything yield it and always tear it down."""
