@@ -26,6 +26,7 @@ __all__ = [
     "ControlState",
     "Measurement",
     "Setpoint",
+    "fresh",
     "initial_state",
     "share",
     "step",
@@ -216,3 +217,21 @@ def step(
         omega_n=state.omega_n + gains.ts * (u_w + u_p),
     )
     return new, Setpoint(omega_n=new.omega_n, v_n=spec.nq * meas.q + new.v_int)
+
+
+def fresh(
+    held: Mapping[int, tuple[int, Consensus]], tick: int, max_age: int
+) -> dict[int, Consensus]:
+    """The neighbour values still usable at ``tick``: those at most ``max_age`` ticks old.
+
+    ``held`` maps a neighbour to the tick its newest value was sampled at and the value. An agent
+    marks a value stale past a configurable age, so a silent neighbour (crashed, cut off) drops
+    out of the consensus sums instead of pinning them to an old value.
+
+    Examples
+    --------
+    >>> c = Consensus(0.0, 0.0, 0.0)
+    >>> sorted(fresh({2: (9, c), 3: (4, c)}, tick=10, max_age=5))
+    [2]
+    """
+    return {j: value for j, (sampled, value) in held.items() if tick - sampled <= max_age}

@@ -1,0 +1,32 @@
+"""Where runs land: ``recordings/<run-id>/`` with ``run.mcap``, ``run.rrd``, ``report.json``."""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+__all__ = ["RECORDINGS", "new_run_id", "run_dir"]
+
+RECORDINGS = Path("recordings")
+"""Default folder of runs, relative to the working directory."""
+
+
+def new_run_id(stem: str, seed: int, now: float | None = None) -> str:
+    """A run id that sorts by start time and is safe as a Zenoh key chunk and a folder name.
+
+    Examples
+    --------
+    >>> new_run_id("ring5 pin3", 7, now=0.0)
+    'ring5_pin3-19700101-000000-s7'
+    """
+    clean = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_.") or "run"
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
+    return f"{clean[:40]}-{stamp}-s{seed}"
+
+
+def run_dir(run_id: str, out: str | Path | None = None) -> Path:
+    """The folder of a run: ``out`` if given, else ``recordings/<run-id>``; created if missing."""
+    path = Path(out) if out is not None else RECORDINGS / run_id
+    path.mkdir(parents=True, exist_ok=True)
+    return path

@@ -1,0 +1,324 @@
+"""Scenario files: typed, validated before anything starts, resolved into one experiment.
+
+A scenario is a TOML file with the sections ``[run]``, ``[control]``, ``[plant]``, ``[[load]]``,
+``[[event]]`` and ``[[link]]``. :func:`load_scenario` decodes it into typed structs (unknown keys
+and wrong types are errors) and :func:`resolve` checks what needs the system at hand (pins and
+buses that exist, events inside the run) and builds everything a run needs: the electrical
+system, the communication graph, the pinning set and the control gains. Every problem raises
+:class:`~swarm.exceptions.ScenarioError` naming the file, the key and what is wrong.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+import networkx as nx
+
+from agents.control import AgentSpec, ControlGains
+from bus.impair import LinkSpec
+from plant.params import LoadSpec, PlantConfig
+from swarm.exceptions import ScenarioError
+
+__all__ = [
+    "ControlSection",
+    "EventSpec",
+    "Experiment",
+    "RunSection",
+    "Scenario",
+    "SelectSpec",
+    "load_scenario",
+    "resolve",
+]
+
+_Pos = Annotated[float, msgspec.Meta(gt=0)]
+_NonNeg = Annotated[float, msgspec.Meta(ge=0)]
+_RunId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+
+# communication graph of each built-in system (the paper's, as reconstructed in DESIGN.md)
+_SYSTEM_GRAPHS = {"ring5": "ring5", "bidram4": "bidram4"}
+
+
+class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """``[run]``: what to simulate and for how long (seconds are simulated time)."""
+
+    system: str = "ring5"
+    duration: _Pos = 1.5
+    warmup: _NonNeg = 1.0
+    initial: Literal["rest", "steady"] = "rest"
+    ts: _Pos = 1e-3
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 0
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    name: _RunId | None = None
+
+
+class SelectSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """``select = {method = ..., m = ... | rate = ...}``: let the selector choose the pins."""
+
+    method: Literal["paper", "greedy", "leftvec", "degree", "exact", "best"] = "best"
+    m: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    rate: _Pos | None = None
+
+
+class ControlSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """``[control]``: the secondary control (gains default to the paper's)."""
+
+    secondary: bool = True
+    pins: list[int] | None = None
+    select: SelectSpec | None = None
+    graph: str | None = None
+    g: _NonNeg = 0.2
+    c_v: _Pos = 400.0
+    c_w: _Pos = 400.0
+    c_p: _NonNeg = 400.0
+    v_ref: _Pos = 380.0
+    omega_ref: _Pos = 2.0 * math.pi * 50.0
+    stale_after: _Pos = 0.05
+
+
+class EventSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """``[[event]]``: a load step, a DG trip or a link event at simulated time ``t``."""
+
+    t: _NonNeg
+    kind: Literal["load_on", "load_off", "dg_trip", "link_cut", "link_restore"]
+    bus: int | None = None
+    dg: int | None = None
+    p: float | None = None
+    q: float | None = None
+    r: float | None = None
+    l: float | None = None  # noqa: E741 - the scenario key is the inductance symbol
+    src: int | None = msgspec.field(default=None, name="from")
+    dst: int | None = msgspec.field(default=None, name="to")
+
+
+class Scenario(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """A whole scenario file."""
+
+    run: RunSection = msgspec.field(default_factory=RunSection)
+    control: ControlSection = msgspec.field(default_factory=ControlSection)
+    plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
+    load: list[LoadSpec] | None = None
+    event: list[EventSpec] = msgspec.field(default_factory=list)
+    link: list[LinkSpec] = msgspec.field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A scenario resolved against its system: everything a run or a simulation needs.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The decoded file.
+    path : Path or None
+        Where it came from.
+    text : str
+        The file's text, as recorded with the run.
+    system : plant.systems.System
+        The electrical system with every override applied.
+    graph : networkx.DiGraph
+        The communication graph, nodes 1..N, edge (j, i) when DG j sends to DG i.
+    pins : tuple of int
+        The pinned DGs (empty with secondary control off).
+    gains : ControlGains
+        Gains, references and control period.
+    """
+
+    scenario: Scenario
+    path: Path | None
+    text: str
+    system: object
+    graph: nx.DiGraph
+    pins: tuple[int, ...]
+    gains: ControlGains
+
+    @property
+    def n_dg(self) -> int:
+        """Number of DGs."""
+        return self.graph.number_of_nodes()
+
+    @property
+    def n_ticks(self) -> int:
+        """Control periods after islanding: ``round(duration / ts)``."""
+        return round(self.scenario.run.duration / self.gains.ts)
+
+    def agent_spec(self, dg: int) -> AgentSpec:
+        """The control law's view of DG ``dg`` (from 1)."""
+        params = self.system.dgs[dg - 1]
+        return AgentSpec(
+            dg=dg,
+            in_neighbours=tuple(sorted(self.graph.predecessors(dg))),
+            pinned=dg in self.pins,
+            mp=params.mp,
+            nq=params.nq,
+        )
+
+
+def load_scenario(path: str | Path) -> Experiment:
+    """Read, validate and resolve a scenario file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML scenario file.
+
+    Returns
+    -------
+    Experiment
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, the key and the problem.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a text file") from None
+    return resolve(parse_scenario(text, source=str(path)), text=text, path=path)
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Decode scenario text into typed structs (no system-dependent checks).
+
+    Examples
+    --------
+    >>> parse_scenario('[run]\\nduration = 0.5').run.duration
+    0.5
+    >>> parse_scenario('[run]\\nts = -1')
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.ScenarioError: <scenario>: run.ts: Expected `float` > 0.0
+    """
+    try:
+        return msgspec.toml.decode(text.encode(), type=Scenario)
+    except msgspec.ValidationError as exc:
+        raise ScenarioError(f"{source}: {_where(str(exc))}") from None
+    except msgspec.DecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+
+
+def resolve(scenario: Scenario, text: str = "", path: Path | None = None) -> Experiment:
+    """Check a decoded scenario against its system and build the :class:`Experiment`."""
+    from plant.exceptions import ModelError
+    from plant.systems import build_system
+
+    source = str(path) if path else "<scenario>"
+    try:
+        system = build_system(scenario.run.system, scenario.plant, scenario.load)
+    except ModelError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    graph = _graph(scenario, system, path, source)
+    n = len(system.dgs)
+    n_bus = system.n_bus
+    _check_events(scenario, n, n_bus, graph, source)
+    pins = _pins(scenario, graph, source)
+    c = scenario.control
+    gains = ControlGains(
+        c_v=c.c_v, c_w=c.c_w, c_p=c.c_p, g=c.g, v_ref=c.v_ref, omega_ref=c.omega_ref,
+        ts=scenario.run.ts,
+    )
+    return Experiment(scenario, path, text, system, graph, pins, gains)
+
+
+def _where(message: str) -> str:
+    """Turn msgspec's "problem - at `$.a.b[0]`" into "a.b[0]: problem"."""
+    problem, sep, where = message.rpartition(" - at `")
+    if not sep:
+        return message
+    return f"{where.rstrip('`').removeprefix('$.')}: {problem}"
+
+
+def _graph(scenario: Scenario, system, path: Path | None, source: str) -> nx.DiGraph:
+    from selector import graphs
+    from selector.exceptions import SelectorError
+
+    name = scenario.control.graph or _SYSTEM_GRAPHS.get(scenario.run.system)
+    if name is None:
+        raise ScenarioError(
+            f"{source}: control.graph: system {scenario.run.system!r} has no built-in "
+            "communication graph; give a graph name or an edge-list file"
+        )
+    try:
+        if name in graphs.BUILTIN:
+            graph = graphs.builtin(name)
+        else:
+            file = Path(name)
+            if not file.is_absolute() and path is not None:
+                file = path.parent / file
+            graph = graphs.read_edgelist(file)
+    except (SelectorError, OSError) as exc:
+        raise ScenarioError(f"{source}: control.graph: {exc}") from None
+    n = len(system.dgs)
+    if graph.number_of_nodes() != n:
+        raise ScenarioError(
+            f"{source}: control.graph: {graph.number_of_nodes()} DGs in the graph but "
+            f"{n} in system {scenario.run.system!r}"
+        )
+    return graph
+
+
+def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]:
+    from selector import select
+    from selector.exceptions import SelectorError
+
+    c = scenario.control
+    n = graph.number_of_nodes()
+    if c.pins is not None and c.select is not None:
+        raise ScenarioError(f"{source}: control: give either pins or select, not both")
+    if not c.secondary:
+        return tuple(sorted(set(c.pins or ())))
+    if c.pins is not None:
+        if not c.pins:
+            raise ScenarioError(f"{source}: control.pins: at least one DG must be pinned")
+        for k, dg in enumerate(c.pins):
+            if not 1 <= dg <= n:
+                raise ScenarioError(
+                    f"{source}: control.pins[{k}]: DG {dg} does not exist (DGs are 1..{n})"
+                )
+        return tuple(sorted(set(c.pins)))
+    if c.select is None:
+        raise ScenarioError(f"{source}: control: secondary control needs pins or select")
+    if (c.select.m is None) == (c.select.rate is None):
+        raise ScenarioError(f"{source}: control.select: give exactly one of m and rate")
+    try:
+        chosen = select(
+            graph, m=c.select.m, rate=c.select.rate, g=c.g, c=c.c_v, method=c.select.method
+        )
+    except SelectorError as exc:
+        raise ScenarioError(f"{source}: control.select: {exc}") from None
+    return tuple(chosen.pins)
+
+
+def _check_events(scenario, n: int, n_bus: int, graph: nx.DiGraph, source: str) -> None:
+    duration = scenario.run.duration
+    for k, ev in enumerate(scenario.event):
+        key = f"{source}: event[{k}]"
+        if ev.t > duration:
+            raise ScenarioError(f"{key}.t: {ev.t} s is after the end of the run ({duration} s)")
+        if ev.kind in ("load_on", "load_off"):
+            if ev.bus is None or not 1 <= ev.bus <= n_bus:
+                raise ScenarioError(f"{key}.bus: {ev.kind} needs a bus in 1..{n_bus}")
+            if ev.kind == "load_on" and not _one_load_form(ev):
+                raise ScenarioError(f"{key}: load_on needs either p and q, or r and l")
+        elif ev.kind == "dg_trip":
+            if ev.dg is None or not 1 <= ev.dg <= n:
+                raise ScenarioError(f"{key}.dg: dg_trip needs a DG in 1..{n}")
+        elif ev.src is None or ev.dst is None or not graph.has_edge(ev.src, ev.dst):
+            raise ScenarioError(f"{key}: {ev.kind} needs from/to naming a link of the graph")
+
+
+def _one_load_form(ev: EventSpec) -> bool:
+    pq = ev.p is not None and ev.q is not None
+    rl = ev.r is not None and ev.l is not None
+    return pq != rl
