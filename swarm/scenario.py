@@ -43,13 +43,18 @@ _SYSTEM_GRAPHS = {"ring5": "ring5", "bidram4": "bidram4"}
 
 
 class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """``[run]``: what to simulate and for how long (seconds are simulated time)."""
+    """``[run]``: what to simulate and for how long (seconds are simulated time).
+
+    The control period ``ts`` defaults to 0.5 ms: at 1 ms the paper's gains (c = 400) with the
+    dq plant diverge, since the inverter's voltage loop adds about one period of lag to the
+    consensus iteration, which then needs ``c ts lambda_max(L + gZ) < 1`` rather than ``< 2``.
+    """
 
     system: str = "ring5"
     duration: _Pos = 1.5
     warmup: _NonNeg = 1.0
     initial: Literal["rest", "steady"] = "rest"
-    ts: _Pos = 1e-3
+    ts: _Pos = 5e-4
     seed: Annotated[int, msgspec.Meta(ge=0)] = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     name: _RunId | None = None
@@ -269,9 +274,6 @@ def _graph(scenario: Scenario, system, path: Path | None, source: str) -> nx.DiG
 
 
 def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]:
-    from selector import select
-    from selector.exceptions import SelectorError
-
     c = scenario.control
     n = graph.number_of_nodes()
     if c.pins is not None and c.select is not None:
@@ -291,6 +293,9 @@ def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]
         raise ScenarioError(f"{source}: control: secondary control needs pins or select")
     if (c.select.m is None) == (c.select.rate is None):
         raise ScenarioError(f"{source}: control.select: give exactly one of m and rate")
+    from selector import select
+    from selector.exceptions import SelectorError
+
     try:
         chosen = select(
             graph, m=c.select.m, rate=c.select.rate, g=c.g, c=c.c_v, method=c.select.method

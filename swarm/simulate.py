@@ -164,7 +164,12 @@ def _apply(sim, ev, cut: set[tuple[int, int]]) -> str:
     return f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else "")
 
 
-def main(scenario: str | Path, out: str | Path | None = None, as_json: bool = False) -> dict:
+def main(
+    scenario: str | Path,
+    out: str | Path | None = None,
+    as_json: bool = False,
+    viewer: str | None = None,
+) -> dict:
     """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
 
     Returns the report.
@@ -180,7 +185,7 @@ def main(scenario: str | Path, out: str | Path | None = None, as_json: bool = Fa
     from swarm.plots import plot_runs
 
     plot_runs([(run_id, result.traj)], folder)
-    _write_rrd(exp, result, folder, run_id)
+    _write_rrd(exp, result, folder, run_id, viewer)
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
@@ -199,12 +204,36 @@ def _with_progress(exp: Experiment) -> SimResult:
     return result
 
 
-def _write_rrd(exp: Experiment, result: SimResult, folder: Path, run_id: str) -> None:
-    try:
-        from swarm import rrd
-    except ModuleNotFoundError:  # pragma: no cover - the Rerun module is optional at import
-        return
-    rrd.write_simulation(exp, result, folder / "run.rrd", run_id)
+def _write_rrd(
+    exp: Experiment, result: SimResult, folder: Path, run_id: str, viewer: str | None
+) -> None:
+    from swarm import rrd
+
+    traj = result.traj
+    data = rrd.RrdInput.from_arrays(
+        run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
+        v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
+        events=[rrd.RrdEvent(t=t, text=text) for t, text in traj.events],
+        cuts=_cut_history(exp), v_ref=traj.v_ref, omega_ref=traj.omega_ref,
+    )
+    rrd.write_rrd(data, folder / "run.rrd", force=True, viewer=viewer)
+
+
+def _cut_history(exp: Experiment) -> list:
+    """The set of cut links after every link event, for the graph view."""
+    from swarm import rrd
+
+    cut: set[tuple[int, int]] = set()
+    history = []
+    for ev in sorted(exp.scenario.event, key=lambda e: e.t):
+        if ev.kind == "link_cut":
+            cut.add((ev.src, ev.dst))
+        elif ev.kind == "link_restore":
+            cut.discard((ev.src, ev.dst))
+        else:
+            continue
+        history.append(rrd.LinkCut(t=ev.t, cut=frozenset(cut)))
+    return history
 
 
 def _summary(report: dict, folder: Path) -> None:
@@ -241,4 +270,8 @@ def register(subparsers) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default recordings/<run-id>)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json), 0)[1])
+    p.add_argument(
+        "--viewer", nargs="?", const="spawn", metavar="ADDR",
+        help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
+    )
+    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer), 0)[1])

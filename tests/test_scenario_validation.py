@@ -1,0 +1,104 @@
+"""Scenario files are validated before anything starts.
+
+::
+
+    scenario.toml --decode--> typed structs --resolve--> Experiment (system, graph, pins, gains)
+         |                        |                          |
+      not TOML              unknown key, wrong type,    pin / bus / DG that does not exist,
+                            negative duration, ts <= 0   event after the end
+
+Every bad file is one ScenarioError line naming the file and the key; through the CLI it is one
+stderr line and exit code 2, with no traceback.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from swarm.cli import main as cli
+from swarm.exceptions import ScenarioError
+from swarm.scenario import load_scenario
+
+GOOD = """
+[run]
+system = "ring5"
+duration = 0.5
+[control]
+pins = [3]
+"""
+
+BAD = {
+    "unknown key": ("[run]\nsystem = 'ring5'\nspeed = 3\n[control]\npins=[3]", "run"),
+    "wrong type": ("[run]\nduration = 'long'\n[control]\npins=[3]", "run.duration"),
+    "negative duration": ("[run]\nduration = -1.0\n[control]\npins=[3]", "run.duration"),
+    "zero ts": ("[run]\nts = 0.0\n[control]\npins=[3]", "run.ts"),
+    "pin not a DG": ("[control]\npins = [9]", "control.pins[0]"),
+    "no pins": ("[control]\npins = []", "control.pins"),
+    "unknown system": ("[run]\nsystem = 'moon'\n[control]\npins=[1]", "moon"),
+    "load on missing bus": ("[control]\npins=[1]\n[[load]]\nbus = 8\nr = 3.0\nl = 0.01", "load"),
+    "event after end": (
+        "[run]\nduration = 0.5\n[control]\npins=[1]\n"
+        "[[event]]\nt = 0.9\nkind = 'load_on'\nbus = 3\np = 1e3\nq = 1e2",
+        "event[0].t",
+    ),
+    "event on missing bus": (
+        "[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'load_on'\nbus = 6\np = 1e3\nq = 0.0",
+        "event[0].bus",
+    ),
+    "trip of missing DG": ("[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'dg_trip'\ndg = 0",
+                           "event[0].dg"),
+    "cut of a link not in the graph": (
+        "[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'link_cut'\nfrom = 5\nto = 1",
+        "event[0]",
+    ),
+    "pins and select": ("[control]\npins=[1]\nselect = {method = 'paper', m = 1}", "control"),
+    "not toml": ("[run\nsystem=", "TOML"),
+}
+
+
+def _write(tmp_path, text: str):
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    return path
+
+
+def test_good_scenario_resolves(tmp_path):
+    exp = load_scenario(_write(tmp_path, GOOD))
+    assert exp.pins == (3,)
+    assert exp.n_dg == 5
+    assert exp.n_ticks == round(0.5 / exp.gains.ts)
+    assert exp.agent_spec(5).in_neighbours == (1, 4)
+    assert exp.agent_spec(3).pinned and not exp.agent_spec(2).pinned
+
+
+def test_select_resolves_through_the_selector(tmp_path):
+    exp = load_scenario(_write(tmp_path, "[control]\nselect = {method = 'paper', rate = 20.0}"))
+    assert exp.pins in {(1, 3), (2, 4)}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scenario_names_file_and_key(tmp_path, case):
+    text, key = BAD[case]
+    path = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    message = str(info.value)
+    assert str(path) in message
+    assert key in message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize("case", ["wrong type", "pin not a DG", "not toml"])
+def test_cli_prints_one_line_and_exits_2(tmp_path, capsys, case):
+    path = _write(tmp_path, BAD[case][0])
+    assert cli(["simulate", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "Traceback" not in err
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+def test_missing_file_is_one_line(tmp_path, capsys):
+    assert cli(["simulate", str(tmp_path / "nope.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "no such scenario file" in err and err.count("\n") == 1
