@@ -71,14 +71,19 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
 
 def _marks(ax, panel: str, runs: list[tuple[str, Trajectory]]) -> None:
     traj = runs[0][1]
-    if panel == "voltage":
-        for limit in RELAY_V_PU:
-            ax.axhline(limit * traj.v_ref, ls="--", color="red", lw=0.8)
-        ax.axhline(traj.v_ref, ls=":", color="k", lw=0.8)
-    elif panel == "frequency":
-        for limit in RELAY_OMEGA:
+    if panel in ("voltage", "frequency"):
+        ref = traj.v_ref if panel == "voltage" else traj.omega_ref
+        limits = tuple(x * traj.v_ref for x in RELAY_V_PU) if panel == "voltage" else RELAY_OMEGA
+        ax.axhline(ref, ls=":", color="k", lw=0.8)
+        lo, hi = ax.get_ylim()
+        shown = [x for x in limits if lo <= x <= hi]
+        for limit in shown:
             ax.axhline(limit, ls="--", color="red", lw=0.8)
-        ax.axhline(traj.omega_ref, ls=":", color="k", lw=0.8)
+        if len(shown) < len(limits):  # keep the curves readable; say where the limits are
+            ax.text(
+                0.01, 0.02, f"relay limits {limits[0]:.1f}-{limits[1]:.1f} (outside the view)",
+                transform=ax.transAxes, fontsize=7, color="red",
+            )
     ax.axvline(0.0, color="grey", lw=0.8)
     for t, _text in traj.events:
         ax.axvline(t, color="purple", ls="-.", lw=0.8)
