@@ -11,9 +11,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory  # noqa: E402
+from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory
 
 __all__ = ["PANELS", "plot_runs"]
 

@@ -1,0 +1,303 @@
+"""Zenoh key expressions of a run: one prefix per run, so runs never cross.
+
+Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
+
+    gs/<run>/plant/dg<i>/state        State      plant  -> agent i, recorder
+    gs/<run>/plant/clock              Clock      plant  -> everyone (tick / end)
+    gs/<run>/agent/dg<i>/consensus    Consensus  agent i -> its out-neighbours
+    gs/<run>/agent/dg<i>/setpoint     Setpoint   agent i -> plant
+    gs/<run>/event                    Event      anyone -> recorder
+    gs/<run>/control/config           queryable served by the launcher (parameters of the run)
+    gs/<run>/control/start|stop       Control    launcher -> everyone
+    gs/<run>/control/link             LinkCommand  live fault commands
+    gs/<run>/stats/<role>/<id>        Stats      final counters of each process
+    gs/<run>/alive/<role>/<id>        liveliness token of each process
+
+Roles are short words (``agent``, ``plant``, ``recorder``, ``launcher``, ...); an agent's id is
+``dg<i>`` (see :func:`agent_id`). Every part is checked against a safe charset, so no part can
+contain a key-expression wildcard or separator.
+
+Examples
+--------
+>>> state("r1", 3)
+'gs/r1/plant/dg3/state'
+>>> parse("gs/r1/agent/dg2/consensus")
+Key(run='r1', kind='consensus', dg=2)
+>>> parse(alive("r1", "agent", agent_id(4)))
+Key(run='r1', kind='alive', dg=4)
+>>> member(stats("r1", "plant", "main"))
+('plant', 'main')
+"""
+
+from __future__ import annotations
+
+import re
+from typing import NamedTuple
+
+from bus.exceptions import BusError
+
+__all__ = [
+    "CONTROL_NAMES",
+    "KINDS",
+    "PREFIX",
+    "Key",
+    "agent_id",
+    "alive",
+    "alive_all",
+    "all",
+    "check_part",
+    "check_run",
+    "clock",
+    "config",
+    "consensus",
+    "consensus_all",
+    "control",
+    "control_all",
+    "event",
+    "link",
+    "member",
+    "parse",
+    "setpoint",
+    "setpoint_all",
+    "start",
+    "state",
+    "state_all",
+    "stats",
+    "stats_all",
+    "stop",
+]
+
+PREFIX = "gs"
+"""First chunk of every key of ours."""
+
+CONTROL_NAMES = ("config", "start", "stop", "link")
+"""Names under ``gs/<run>/control/``."""
+
+KINDS = (
+    "state",
+    "clock",
+    "consensus",
+    "setpoint",
+    "event",
+    "control/config",
+    "control/start",
+    "control/stop",
+    "control/link",
+    "stats",
+    "alive",
+)
+"""Every ``kind`` that :func:`parse` returns."""
+
+
+class Key(NamedTuple):
+    """A parsed key: the run, its kind (one of :data:`KINDS`) and the DG it is about, if any."""
+
+    run: str
+    kind: str
+    dg: int | None
+
+
+def check_run(run: str) -> str:
+    """Return ``run`` if it is a valid run id, else raise :class:`~bus.exceptions.BusError`.
+
+    A run id is 1-64 characters of ``A-Z a-z 0-9 _ . -``, starting with a letter or digit.
+
+    >>> check_run("ring5-2024.01")
+    'ring5-2024.01'
+    >>> check_run("a/b")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    bus.exceptions.BusError: run id 'a/b': use 1-64 characters of A-Z a-z 0-9 _ . - ...
+    """
+    return check_part(run, "run id")
+
+
+def check_part(value: str, what: str = "key part") -> str:
+    """Return ``value`` if it is safe as one key chunk (same rule as :func:`check_run`)."""
+    if not isinstance(value, str) or not _SAFE.fullmatch(value):
+        raise BusError(
+            f"{what} {value!r}: use 1-64 characters of A-Z a-z 0-9 _ . - (first a letter or digit)"
+        )
+    return value
+
+
+def agent_id(dg: int) -> str:
+    """The id of DG ``dg``'s agent in liveliness and stats keys: ``dg<i>``.
+
+    >>> agent_id(3)
+    'dg3'
+    """
+    return f"dg{_check_dg(dg)}"
+
+
+def state(run: str, dg: int) -> str:
+    """Key of DG ``dg``'s measured state, published by the plant every tick."""
+    return f"{_run(run)}/plant/dg{_check_dg(dg)}/state"
+
+
+def state_all(run: str) -> str:
+    """Key expression matching every DG's state."""
+    return f"{_run(run)}/plant/*/state"
+
+
+def clock(run: str) -> str:
+    """Key of the plant's clock messages (one per tick in lockstep, and the end of the run)."""
+    return f"{_run(run)}/plant/clock"
+
+
+def consensus(run: str, dg: int) -> str:
+    """Key of agent ``dg``'s consensus message (what its out-neighbours read)."""
+    return f"{_run(run)}/agent/dg{_check_dg(dg)}/consensus"
+
+
+def consensus_all(run: str) -> str:
+    """Key expression matching every agent's consensus message."""
+    return f"{_run(run)}/agent/*/consensus"
+
+
+def setpoint(run: str, dg: int) -> str:
+    """Key of agent ``dg``'s setpoint for the plant (omega_n, V_n)."""
+    return f"{_run(run)}/agent/dg{_check_dg(dg)}/setpoint"
+
+
+def setpoint_all(run: str) -> str:
+    """Key expression matching every agent's setpoint."""
+    return f"{_run(run)}/agent/*/setpoint"
+
+
+def event(run: str) -> str:
+    """Key of events (drops, delays, cuts, trips, missed deadlines, ...)."""
+    return f"{_run(run)}/event"
+
+
+def control(run: str, name: str) -> str:
+    """Key ``gs/<run>/control/<name>``, ``name`` one of :data:`CONTROL_NAMES`."""
+    if name not in CONTROL_NAMES:
+        raise BusError(f"control name {name!r}: expected one of {', '.join(CONTROL_NAMES)}")
+    return f"{_run(run)}/control/{name}"
+
+
+def config(run: str) -> str:
+    """Key of the launcher's queryable that serves the run's parameters."""
+    return control(run, "config")
+
+
+def start(run: str) -> str:
+    """Key of the start command."""
+    return control(run, "start")
+
+
+def stop(run: str) -> str:
+    """Key of the stop command."""
+    return control(run, "stop")
+
+
+def link(run: str) -> str:
+    """Key of live link commands (cut / restore / loss / delay)."""
+    return control(run, "link")
+
+
+def control_all(run: str) -> str:
+    """Key expression matching every control key."""
+    return f"{_run(run)}/control/**"
+
+
+def stats(run: str, role: str, id: str) -> str:
+    """Key of the final counters that process ``role``/``id`` publishes at its end."""
+    return f"{_run(run)}/stats/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def stats_all(run: str) -> str:
+    """Key expression matching every process's final counters."""
+    return f"{_run(run)}/stats/**"
+
+
+def alive(run: str, role: str, id: str) -> str:
+    """Liveliness token key of process ``role``/``id`` (agents: ``id = agent_id(dg)``)."""
+    return f"{_run(run)}/alive/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def alive_all(run: str, role: str | None = None) -> str:
+    """Key expression matching the liveliness tokens of a run (of one role if given)."""
+    if role is None:
+        return f"{_run(run)}/alive/**"
+    return f"{_run(run)}/alive/{check_part(role, 'role')}/*"
+
+
+def all(run: str) -> str:
+    """Key expression matching everything of a run: ``gs/<run>/**`` (the recorder's)."""
+    return f"{_run(run)}/**"
+
+
+def parse(key: str) -> Key:
+    """Parse one of our keys into ``Key(run, kind, dg)``; raise BusError if it is not ours.
+
+    ``dg`` is the DG number for state, consensus and setpoint keys, and for the ``alive`` and
+    ``stats`` keys of an agent (``.../agent/dg<i>``); otherwise None.
+
+    >>> parse("gs/r/plant/clock")
+    Key(run='r', kind='clock', dg=None)
+    >>> parse("gs/r/control/link")
+    Key(run='r', kind='control/link', dg=None)
+    >>> parse("gs/r/elsewhere")
+    Traceback (most recent call last):
+    ...
+    bus.exceptions.BusError: key 'gs/r/elsewhere': not a gridswarm key
+    """
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or not _SAFE.fullmatch(parts[1]):
+        raise BusError(f"key {key!r}: not a gridswarm key")
+    run, rest = parts[1], parts[2:]
+    found = _parse_rest(rest)
+    if found is None:
+        raise BusError(f"key {key!r}: not a gridswarm key")
+    return Key(run, *found)
+
+
+def member(key: str) -> tuple[str, str]:
+    """The ``(role, id)`` of a ``stats`` or ``alive`` key.
+
+    >>> member("gs/r/alive/agent/dg2")
+    ('agent', 'dg2')
+    """
+    kind = parse(key).kind
+    if kind not in ("stats", "alive"):
+        raise BusError(f"key {key!r}: a {kind} key has no role/id")
+    parts = key.split("/")
+    return parts[3], parts[4]
+
+
+_SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
+_DG = re.compile(r"dg([1-9][0-9]{0,5})")
+_SIMPLE = {("plant", "clock"): "clock", ("event",): "event"}
+_PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
+
+
+def _run(run: str) -> str:
+    return f"{PREFIX}/{check_run(run)}"
+
+
+def _check_dg(dg: int) -> int:
+    if isinstance(dg, bool) or not isinstance(dg, int) or not 1 <= dg <= 999_999:
+        raise BusError(f"DG number {dg!r}: expected an integer from 1")
+    return dg
+
+
+def _dg_of(part: str) -> int | None:
+    m = _DG.fullmatch(part)
+    return int(m.group(1)) if m else None
+
+
+def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
+    if tuple(rest) in _SIMPLE:
+        return _SIMPLE[tuple(rest)], None
+    if len(rest) == 2 and rest[0] == "control" and rest[1] in CONTROL_NAMES:
+        return f"control/{rest[1]}", None
+    if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
+        dg = _dg_of(rest[1])
+        return (rest[2], dg) if dg is not None else None
+    if len(rest) == 3 and rest[0] in ("stats", "alive"):
+        if not (_SAFE.fullmatch(rest[1]) and _SAFE.fullmatch(rest[2])):
+            return None
+        return rest[0], _dg_of(rest[2]) if rest[1] == "agent" else None
+    return None

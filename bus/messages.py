@@ -1,0 +1,529 @@
+"""Message types on the wire: one msgspec Struct per type, JSON encoded, with its JSON Schema.
+
+Every message carries ``run`` (the run id), ``tick`` (the plant's tick index k, from 0), ``t``
+(simulated seconds, t = k * Ts in lockstep) and ``sender`` (``"<role>/<id>"``, see
+:func:`sender`), plus a ``type`` tag with the type's name. Floats round-trip exactly (the JSON
+encoder writes the shortest repr that reads back to the same double), so a lockstep run over the
+bus computes the same numbers as a run in one process.
+
+Sending is ``encode(msg)``; receiving goes through one :class:`Decoder` per process, which checks
+what JSON Schema cannot (the run, finite floats, existing DGs, a plausible tick, the key agreeing
+with the payload), counts and logs rejects, and returns None instead of raising.
+
+Examples
+--------
+>>> m = State(run="r1", tick=3, t=0.003, sender=sender("plant", "main"), dg=2,
+...           v_od=380.5, v_oq=0.0, omega=314.159, p=1e3, q=-2.5, i_od=1.0, i_oq=0.1)
+>>> data = encode(m)
+>>> data[:41]
+b'{"type":"State","run":"r1","tick":3,"t":0'
+>>> dec = Decoder("r1", n_dg=5)
+>>> dec.decode(data, State) == m
+True
+>>> dec.decode(data.replace(b'"dg":2', b'"dg":9'), State) is None
+True
+>>> dec.rejected
+{'plant/main': 1}
+>>> schema(State)["title"], schema_name(State)
+('State', 'gridswarm.State')
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from typing import Annotated, Any, Literal, TypeVar
+
+import msgspec
+
+from bus import keys
+from bus.exceptions import BusError
+
+__all__ = [
+    "TYPES",
+    "Clock",
+    "Consensus",
+    "Control",
+    "Decoder",
+    "Event",
+    "LinkCommand",
+    "Message",
+    "Setpoint",
+    "State",
+    "Stats",
+    "encode",
+    "schema",
+    "schema_json",
+    "schema_name",
+    "sender",
+    "type_for_key",
+]
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound="Message")
+
+DG = Annotated[int, msgspec.Meta(ge=1, description="DG number, 1-based")]
+Tick = Annotated[int, msgspec.Meta(ge=0, description="tick index k of the plant clock")]
+Seconds = Annotated[float, msgspec.Meta(ge=0.0, description="simulated time [s]")]
+
+
+class Message(
+    msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True, tag_field="type"
+):
+    """Fields every message carries.
+
+    Attributes
+    ----------
+    run : str
+        Run id (see :func:`bus.keys.check_run`).
+    tick : int
+        Tick index k >= 0 of the plant clock at which the message was made.
+    t : float
+        Simulated time in seconds.
+    sender : str
+        ``"<role>/<id>"`` of the process that sent it, e.g. ``"agent/dg3"``.
+    """
+
+    run: str
+    tick: Tick
+    t: Seconds
+    sender: str
+
+
+class State(Message, tag=True, kw_only=True):
+    """Measured state of DG ``dg`` at ``t``, published by the plant (key :func:`bus.keys.state`).
+
+    Output voltage and current in the DG's own dq frame, angular frequency, filtered active and
+    reactive power (paper Section II, eqs. 1-2).
+
+    Attributes
+    ----------
+    dg : int
+        DG number, 1-based.
+    v_od, v_oq : float
+        Output voltage, d and q components [V].
+    omega : float
+        Angular frequency [rad/s].
+    p, q : float
+        Active [W] and reactive [var] power, after the low-pass filter.
+    i_od, i_oq : float
+        Output current, d and q components [A].
+    tripped : bool
+        True when the DG's relay has tripped (it no longer takes part). Default False.
+    """
+
+    dg: DG
+    v_od: float
+    v_oq: float
+    omega: float
+    p: float
+    q: float
+    i_od: float
+    i_oq: float
+    tripped: bool = False
+
+
+class Consensus(Message, tag=True, kw_only=True):
+    """What agent ``dg`` shares with its out-neighbours each tick (key :func:`bus.keys.consensus`).
+
+    Attributes
+    ----------
+    dg : int
+        DG number of the sender.
+    e_v : float
+        Voltage consensus variable (paper eq. 5) [V].
+    e_w : float
+        Frequency consensus variable (paper eq. 4) [rad/s].
+    mp_p : float
+        Droop-scaled active power m_P * P, for power sharing [rad/s].
+    """
+
+    dg: DG
+    e_v: float
+    e_w: float
+    mp_p: float
+
+
+class Setpoint(Message, tag=True, kw_only=True):
+    """Agent ``dg``'s secondary set points for its primary droop control (paper eqs. 3, 6-7).
+
+    Attributes
+    ----------
+    dg : int
+        DG number.
+    omega_n : float
+        Frequency set point omega_n [rad/s].
+    v_n : float
+        Voltage set point V_n [V].
+    """
+
+    dg: DG
+    omega_n: float
+    v_n: float
+
+
+class Clock(Message, tag=True, kw_only=True):
+    """The plant's clock (key :func:`bus.keys.clock`).
+
+    Attributes
+    ----------
+    phase : {"start", "tick", "end"}
+        ``"start"`` once before tick 0, ``"tick"`` each lockstep tick, ``"end"`` after the last.
+    """
+
+    phase: Literal["start", "tick", "end"] = "tick"
+
+
+class Event(Message, tag=True, kw_only=True):
+    """Something that happened (key :func:`bus.keys.event`); recorded and shown on timelines.
+
+    Attributes
+    ----------
+    kind : str
+        Short word, by convention one of ``drop``, ``delay``, ``cut``, ``restore``, ``loss``,
+        ``late``, ``missed_deadline``, ``trip``, ``load``, ``reject``, ``lost``, ``start``,
+        ``end``.
+    dg : int or None
+        The DG concerned, if any.
+    link : str or None
+        The link concerned, as :func:`bus.impair.link_name` writes it: ``"2->3"``, ``"plant->3"``.
+    value : float or None
+        A number that goes with it (delay in ticks or s, a loss probability, a load ...).
+    text : str
+        Free text for people.
+    """
+
+    kind: str
+    dg: DG | None = None
+    link: str | None = None
+    value: float | None = None
+    text: str = ""
+
+
+class LinkCommand(Message, tag=True, kw_only=True):
+    """A live fault command on link ``src -> dst`` (key :func:`bus.keys.link`).
+
+    Attributes
+    ----------
+    action : {"cut", "restore", "loss", "delay"}
+        ``cut`` drops everything until ``restore``; ``restore`` undoes cut, loss and delay
+        commands (back to the scenario's model); ``loss`` sets a Bernoulli loss probability
+        ``value``; ``delay`` sets a fixed delay ``value`` (ticks in lockstep, s in realtime).
+    src, dst : int or "*"
+        DG numbers; 0 is the plant (the measurement path plant -> DG dst); ``"*"`` is every one.
+    value : float or None
+        Needed by ``loss`` and ``delay``.
+    """
+
+    action: Literal["cut", "restore", "loss", "delay"]
+    src: int | Literal["*"]
+    dst: int | Literal["*"]
+    value: float | None = None
+
+
+class Control(Message, tag=True, kw_only=True):
+    """Start or stop the run (keys :func:`bus.keys.start`, :func:`bus.keys.stop`).
+
+    Attributes
+    ----------
+    action : {"start", "stop"}
+        What to do.
+    text : str
+        Why (e.g. ``"SIGINT"``), for people.
+    """
+
+    action: Literal["start", "stop"]
+    text: str = ""
+
+
+class Stats(Message, tag=True, kw_only=True):
+    """Final counters a process publishes at its end (key :func:`bus.keys.stats`).
+
+    Counter keys are message kinds (``"state"``, ``"consensus"``, ``"setpoint"`` ...) or links
+    (``"2->3"``, ``"plant->3"``, see :func:`bus.impair.link_name`), whichever the counter is
+    about; the report adds them up.
+
+    Attributes
+    ----------
+    role, id : str
+        As in the process's liveliness key.
+    sent : dict[str, int]
+        Messages published, per kind.
+    received : dict[str, int]
+        Messages taken in (accepted by the decoder), per kind or link.
+    rejected : dict[str, int]
+        Messages the decoder rejected, per sender.
+    dropped : dict[str, int]
+        Messages dropped by an impairment (loss, burst, cut), per link.
+    delayed : dict[str, int]
+        Messages held back by an impairment delay, per link.
+    late : dict[str, int]
+        Messages that arrived after they were needed, per link or kind.
+    missed : int
+        Wall-clock deadlines missed (a setpoint held, a tick not met).
+    """
+
+    role: str
+    id: str
+    sent: dict[str, int] = {}
+    received: dict[str, int] = {}
+    rejected: dict[str, int] = {}
+    dropped: dict[str, int] = {}
+    delayed: dict[str, int] = {}
+    late: dict[str, int] = {}
+    missed: int = 0
+
+
+TYPES: dict[str, type[Message]] = {
+    t.__name__: t for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats)
+}
+"""Every message type by name (the ``type`` tag on the wire)."""
+
+
+def sender(role: str, id: str) -> str:
+    """The ``sender`` field of a process: ``"<role>/<id>"`` (checked like key parts).
+
+    >>> sender("agent", "dg3")
+    'agent/dg3'
+    """
+    return f"{keys.check_part(role, 'role')}/{keys.check_part(id, 'id')}"
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message as JSON bytes.
+
+    A non-finite float is written as ``null`` (JSON has no NaN), which every decoder rejects.
+    """
+    return _ENCODER.encode(msg)
+
+
+def type_for_key(key: str) -> type[Message] | None:
+    """The message type published on ``key``, or None (liveliness, config, not our key).
+
+    >>> type_for_key("gs/r/agent/dg1/setpoint").__name__
+    'Setpoint'
+    >>> type_for_key("gs/r/control/config") is None
+    True
+    """
+    try:
+        kind = keys.parse(key).kind
+    except BusError:
+        return None
+    return _KIND_TYPES.get(kind)
+
+
+def schema_name(tp: type[Message]) -> str:
+    """Name of a type's schema, e.g. ``"gridswarm.State"`` (for MCAP schema records)."""
+    _check_type(tp)
+    return f"gridswarm.{tp.__name__}"
+
+
+def schema(tp: type[Message]) -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) of a message type, self-contained (no ``$ref``).
+
+    >>> sorted(schema(Setpoint)["required"])
+    ['dg', 'omega_n', 'run', 'sender', 't', 'tick', 'type', 'v_n']
+    """
+    _check_type(tp)
+    generated = msgspec.json.schema(tp)
+    body = dict(generated["$defs"][tp.__name__])
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": schema_name(tp),
+        **body,
+    }
+
+
+def schema_json(tp: type[Message]) -> bytes:
+    """:func:`schema` as JSON bytes, ready for an MCAP schema record (encoding ``jsonschema``)."""
+    return msgspec.json.encode(schema(tp))
+
+
+class Decoder:
+    """Decode and validate incoming messages for one process; never raises on bad input.
+
+    Parameters
+    ----------
+    run : str
+        The run this process belongs to; messages of another run are rejected.
+    n_dg : int or None
+        Number of DGs; when given, a ``dg`` outside 1..n_dg (or a link end outside 0..n_dg) is
+        rejected.
+    window : int
+        Largest accepted ``|tick - now|`` when :attr:`now` is set (default 10000 ticks).
+
+    Attributes
+    ----------
+    now : int or None
+        The receiver's current tick; set it as the run goes on to reject ticks from the far
+        future or past. None (default) checks only ``tick >= 0``.
+    received : int
+        Messages accepted.
+    rejected : dict[str, int]
+        Rejected messages per sender (the claimed ``sender``, else the key, else ``"?"``).
+    reasons : collections.Counter
+        Rejected messages per reason (``"malformed JSON"``, ``"wrong type"``, ``"wrong run"``, ...).
+
+    Examples
+    --------
+    >>> dec = Decoder("r1", n_dg=3)
+    >>> dec.now = 100
+    >>> ok = encode(Setpoint(run="r1", tick=100, t=0.1, sender="agent/dg1", dg=1,
+    ...                      omega_n=314.0, v_n=380.0))
+    >>> dec.decode(ok, Setpoint, key="gs/r1/agent/dg1/setpoint").dg
+    1
+    >>> dec.decode(ok, Setpoint, key="gs/r1/agent/dg2/setpoint") is None  # key disagrees
+    True
+    >>> dec.decode(ok, Consensus) is None, dec.decode(b"{", State) is None
+    (True, True)
+    >>> dict(dec.reasons)
+    {'key mismatch': 1, 'wrong type': 1, 'malformed JSON': 1}
+    """
+
+    def __init__(self, run: str, *, n_dg: int | None = None, window: int = 10_000) -> None:
+        self.run = keys.check_run(run)
+        self.n_dg = n_dg
+        self.window = window
+        self.now: int | None = None
+        self.received = 0
+        self.rejected: dict[str, int] = {}
+        self.reasons: Counter[str] = Counter()
+        self._decoders: dict[type[Message], msgspec.json.Decoder[Any]] = {}
+
+    def decode(
+        self, data: bytes | bytearray | memoryview, tp: type[M], *, key: str | None = None
+    ) -> M | None:
+        """Decode ``data`` as a ``tp``; return it, or None if it is bad (counted and logged).
+
+        Parameters
+        ----------
+        data : bytes-like
+            The payload (e.g. ``sample.payload.to_bytes()``).
+        tp : type
+            The expected message type.
+        key : str, optional
+            The key it arrived on; when given, its run and DG must agree with the payload.
+        """
+        try:
+            msg = self._decoder(tp).decode(data)
+        except msgspec.DecodeError as exc:
+            return self._reject(data, key, _classify(exc), str(exc))
+        problem = self._check(msg, key)
+        if problem is not None:
+            return self._reject(data, key, problem, "", msg.sender)
+        self.received += 1
+        return msg
+
+    def decode_key(self, data: bytes | bytearray | memoryview, key: str) -> Message | None:
+        """Decode a payload as the type :func:`type_for_key` gives for ``key`` (None if none)."""
+        tp = type_for_key(str(key))
+        if tp is None:
+            return self._reject(data, key, "unknown key", str(key))
+        return self.decode(data, tp, key=str(key))
+
+    # -- checks ------------------------------------------------------------------------------
+    def _decoder(self, tp: type[Message]) -> msgspec.json.Decoder[Any]:
+        dec = self._decoders.get(tp)
+        if dec is None:
+            _check_type(tp)
+            dec = self._decoders[tp] = msgspec.json.Decoder(tp)
+        return dec
+
+    def _check(self, msg: Message, key: str | None) -> str | None:
+        if msg.run != self.run:
+            return "wrong run"
+        for name in msg.__struct_fields__:
+            value = getattr(msg, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                return f"non-finite {name}"
+        if msg.tick < 0 or msg.t < 0.0:
+            return "negative tick or time"
+        if self.now is not None and abs(msg.tick - self.now) > self.window:
+            return "tick out of window"
+        problem = self._check_dgs(msg)
+        if problem is None and key is not None:
+            problem = _check_key(msg, str(key))
+        return problem
+
+    def _check_dgs(self, msg: Message) -> str | None:
+        if self.n_dg is None:
+            return None
+        dg = getattr(msg, "dg", None)
+        if dg is not None and not 1 <= dg <= self.n_dg:
+            return "no such DG"
+        if isinstance(msg, LinkCommand):
+            for end in (msg.src, msg.dst):
+                if end != "*" and not 0 <= end <= self.n_dg:
+                    return "no such DG"
+        return None
+
+    def _reject(
+        self, data: Any, key: str | None, reason: str, detail: str, who: str | None = None
+    ) -> None:
+        who = who or _claimed_sender(data) or (str(key) if key is not None else "?")
+        first = who not in self.rejected
+        self.rejected[who] = self.rejected.get(who, 0) + 1
+        self.reasons[reason] += 1
+        if first:
+            log.warning(
+                "rejected a message from %s%s: %s%s (further rejects from it are only counted)",
+                who,
+                f" on {key}" if key else "",
+                reason,
+                f" ({detail})" if detail else "",
+            )
+        return None
+
+
+_ENCODER = msgspec.json.Encoder()
+_KIND_TYPES: dict[str, type[Message]] = {
+    "state": State,
+    "consensus": Consensus,
+    "setpoint": Setpoint,
+    "clock": Clock,
+    "event": Event,
+    "control/link": LinkCommand,
+    "control/start": Control,
+    "control/stop": Control,
+    "stats": Stats,
+}
+
+
+def _check_type(tp: Any) -> None:
+    if not (isinstance(tp, type) and issubclass(tp, Message) and tp is not Message):
+        raise BusError(f"message type {tp!r}: not one of {', '.join(TYPES)}")
+
+
+def _classify(exc: msgspec.DecodeError) -> str:
+    if not isinstance(exc, msgspec.ValidationError):
+        return "malformed JSON"
+    if "`$.type`" in str(exc):
+        return "wrong type"
+    return "invalid field"
+
+
+def _claimed_sender(data: Any) -> str | None:
+    try:
+        obj = msgspec.json.decode(data)
+    except (msgspec.DecodeError, TypeError):
+        return None
+    who = obj.get("sender") if isinstance(obj, dict) else None
+    if isinstance(who, str) and 0 < len(who) <= 129:
+        return who
+    return None
+
+
+def _check_key(msg: Message, key: str) -> str | None:
+    try:
+        parsed = keys.parse(key)
+    except BusError:
+        return "key mismatch"
+    if parsed.run != msg.run or type_for_key(key) is not type(msg):
+        return "key mismatch"
+    if parsed.dg is not None and getattr(msg, "dg", parsed.dg) != parsed.dg:
+        return "key mismatch"
+    if isinstance(msg, Stats) and keys.member(key) != (msg.role, msg.id):
+        return "key mismatch"
+    return None

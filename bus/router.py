@@ -1,0 +1,173 @@
+"""The embedded Zenoh router as a process: ``python -m bus.router [--listen ENDPOINT ...]``.
+
+No router binary ships in any package here, so the hub of a run is a Python Zenoh session in
+``mode: "router"``. It listens on ``--listen`` (default ``tcp/127.0.0.1:0``: a free loopback
+port picked by the OS, so there is no race for the port), then prints exactly one line on
+stdout::
+
+    READY tcp/127.0.0.1:40213
+
+(all locators, space separated, ports resolved) and flushes it; a launcher reads that line to
+learn where to connect. It runs until SIGTERM or SIGINT, then closes its session and exits 0.
+A listen endpoint that cannot be bound ends it with one line on stderr and exit code 2.
+
+From Python (tests, the launcher), :class:`RouterProcess` starts and stops the child::
+
+    with RouterProcess() as router:
+        with open_session(router.locator) as session:
+            ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Sequence
+
+from bus.session import LOOPBACK_ANY, open_session, router_locators
+
+__all__ = ["READY", "RouterProcess", "main", "serve"]
+
+log = logging.getLogger(__name__)
+
+READY = "READY"
+"""First word of the line the router prints once it listens."""
+
+
+def serve(listen: Sequence[str], stop: threading.Event, out=None) -> None:
+    """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``."""
+    out = sys.stdout if out is None else out
+    with open_session(mode="router", listen=list(listen)) as session:
+        locators = router_locators(session)
+        print(READY, *locators, file=out, flush=True)
+        log.info("router %s listening on %s", session.zid(), " ".join(locators))
+        stop.wait()
+    log.info("router closed")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    parser = argparse.ArgumentParser(
+        prog="python -m bus.router", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on, repeatable (default {LOOPBACK_ANY})",
+    )
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        serve(args.listen or [LOOPBACK_ANY], stop)
+    except (OSError, ValueError) as exc:
+        print(f"router: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    return 0
+
+
+class RouterProcess:
+    """Start ``python -m bus.router`` as a child process; stop it on exit (for tests, launchers).
+
+    Parameters
+    ----------
+    listen : sequence of str, optional
+        Listen endpoints (default :data:`bus.session.LOOPBACK_ANY`).
+    timeout : float
+        Seconds to wait for the READY line.
+
+    Attributes
+    ----------
+    locators : list of str
+        Where the router listens (set once it is ready).
+    locator : str
+        The first of them.
+    proc : subprocess.Popen
+        The child.
+    """
+
+    def __init__(self, listen: Sequence[str] | None = None, timeout: float = 20.0) -> None:
+        self.listen = list(listen or [LOOPBACK_ANY])
+        self.timeout = timeout
+        self.locators: list[str] = []
+        self.proc: subprocess.Popen[str] | None = None
+
+    @property
+    def locator(self) -> str:
+        """The first locator."""
+        return self.locators[0]
+
+    def start(self) -> RouterProcess:
+        """Start the child and wait for its READY line; raise OSError if it does not come."""
+        cmd = [sys.executable, "-m", "bus.router"]
+        for ep in self.listen:
+            cmd += ["--listen", ep]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = _readline(self.proc, self.timeout)
+        if not line.startswith(READY + " "):
+            err = self._stop_and_collect()
+            why = (line + err).strip() or "no READY line"
+            raise ChildProcessError(f"router did not start: {why}")
+        self.locators = line.split()[1:]
+        return self
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGTERM the child and wait for it (kill if it does not end); return its exit code."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+        return self.proc.returncode
+
+    def __enter__(self) -> RouterProcess:
+        try:
+            return self.start()
+        except BaseException:
+            self.stop()
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _stop_and_collect(self) -> str:
+        assert self.proc is not None
+        if self.proc.poll() is None:
+            self.proc.kill()
+        try:
+            _, err = self.proc.communicate(timeout=10)
+        except (subprocess.TimeoutExpired, ValueError, OSError):
+            err = ""
+        self.stop()
+        return err or ""
+
+
+def _readline(proc: subprocess.Popen[str], timeout: float) -> str:
+    """Read one stdout line of ``proc`` within ``timeout`` s ('' on timeout or end)."""
+    box: list[str] = []
+    reader = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout)
+    if not box:
+        with contextlib.suppress(OSError):
+            proc.kill()
+        reader.join()
+    return box[0] if box else ""
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,375 @@
+"""Zenoh session configuration, in one place, and the few helpers every process needs.
+
+Topology: one embedded router (``python -m bus.router``, see :mod:`bus.router`) is the rendezvous;
+every process joins it with multicast scouting off. A process is either a ``client`` (all its
+data goes through the router) or a ``peer`` that also listens on its own loopback port, learns
+the other peers through the router (gossip) and then exchanges data with them directly, the
+router staying the rendezvous and the fallback. :data:`DEFAULT_MODE` is the faster of the two on
+the benchmark (``bench/bus.py``).
+
+Settings common to every session:
+
+- ``scouting/multicast/enabled = false`` and ``scouting/delay = 0``: only configured endpoints,
+  and ``open`` does not wait half a second for scouting replies that cannot come;
+- ``connect/timeout_ms`` (default :data:`CONNECT_TIMEOUT_MS`) with retries, so a process may
+  start before the router: it keeps trying until then, and fails with a clear error after;
+- ``transport/link/tx/lease`` = :data:`LEASE_MS` (keep-alive every quarter of it), so a hung or
+  killed process is noticed (its liveliness token goes away) within about two seconds;
+- ``timestamping/enabled = true``, so every sample carries a Zenoh timestamp (the recorder's
+  ``publish_time``) also when it flows peer to peer.
+
+Close everything you declare: use ``with`` for sessions, publishers, subscribers and tokens
+(a callback subscriber that is never undeclared keeps the interpreter from exiting).
+
+Examples
+--------
+>>> import json
+>>> json.loads(client_config(["tcp/127.0.0.1:7447"]).get_json("mode"))
+'client'
+>>> json.loads(peer_config(["tcp/127.0.0.1:7447"]).get_json("listen/endpoints"))
+['tcp/127.0.0.1:0']
+>>> 1024 <= free_port() <= 65535
+True
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Literal
+
+import msgspec
+import zenoh
+
+from bus.exceptions import BusError, BusTimeout
+
+__all__ = [
+    "CONNECT_TIMEOUT_MS",
+    "DEFAULT_MODE",
+    "JSON",
+    "LEASE_MS",
+    "LOOPBACK_ANY",
+    "AliveWatcher",
+    "Mode",
+    "client_config",
+    "declare_alive",
+    "free_port",
+    "open_session",
+    "peer_config",
+    "publisher",
+    "router_config",
+    "router_locators",
+    "session_config",
+    "wait_alive",
+]
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["client", "peer"]
+"""How a process joins the router."""
+
+DEFAULT_MODE: Mode = "peer"
+"""Mode chosen by the benchmark: a peer mesh beat routing through the hub (see bench/bus.py)."""
+
+LEASE_MS = 2000
+"""Transport lease [ms]: a silent process is dropped, and its tokens vanish, after this long."""
+
+CONNECT_TIMEOUT_MS = 15_000
+"""How long a process keeps trying to reach the router at start [ms]."""
+
+LOOPBACK_ANY = "tcp/127.0.0.1:0"
+"""Listen endpoint on a free loopback port chosen by the operating system."""
+
+JSON = "application/json"
+"""Encoding of every message of ours."""
+
+
+def router_config(listen: str | Sequence[str] = LOOPBACK_ANY) -> zenoh.Config:
+    """Config of the embedded router listening on ``listen`` (port 0: the OS picks one).
+
+    The admin space is enabled (read only) so that :func:`router_locators` can report the port.
+    """
+    cfg = _base("router", connect=(), listen=_endpoints(listen, "listen"))
+    cfg.insert_json5("adminspace/enabled", "true")
+    return cfg
+
+
+def client_config(
+    connect: str | Sequence[str], *, timeout_ms: int = CONNECT_TIMEOUT_MS
+) -> zenoh.Config:
+    """Config of a client joining the router(s) at ``connect``; all data goes via the router."""
+    return _base("client", connect=_endpoints(connect, "connect"), listen=(), timeout_ms=timeout_ms)
+
+
+def peer_config(
+    connect: str | Sequence[str],
+    listen: str | Sequence[str] = LOOPBACK_ANY,
+    *,
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
+) -> zenoh.Config:
+    """Config of a peer joining the router(s) at ``connect`` and listening on ``listen``.
+
+    Peers find each other through the router (gossip) and then connect directly. On several
+    machines, ``listen`` must be an address the other peers can reach (e.g. ``tcp/0.0.0.0:0``).
+    """
+    return _base(
+        "peer",
+        connect=_endpoints(connect, "connect"),
+        listen=_endpoints(listen, "listen"),
+        timeout_ms=timeout_ms,
+    )
+
+
+def session_config(
+    connect: str | Sequence[str],
+    *,
+    mode: Mode = DEFAULT_MODE,
+    listen: str | Sequence[str] | None = None,
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
+) -> zenoh.Config:
+    """:func:`client_config` or :func:`peer_config` by ``mode``."""
+    if mode == "client":
+        if listen:
+            raise BusError("listen: a client does not listen; use mode 'peer'")
+        return client_config(connect, timeout_ms=timeout_ms)
+    if mode == "peer":
+        return peer_config(
+            connect, LOOPBACK_ANY if listen is None else listen, timeout_ms=timeout_ms
+        )
+    raise BusError(f"mode {mode!r}: expected 'client' or 'peer'")
+
+
+@contextlib.contextmanager
+def open_session(
+    connect: str | Sequence[str] | None = None,
+    *,
+    mode: Mode | Literal["router"] = DEFAULT_MODE,
+    listen: str | Sequence[str] | None = None,
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
+    config: zenoh.Config | None = None,
+) -> Iterator[zenoh.Session]:
+    """Open a Zenoh session joining the router at ``connect``, and close it on exit.
+
+    Parameters
+    ----------
+    connect : str or sequence of str
+        Router endpoint(s), e.g. ``"tcp/127.0.0.1:7447"`` (not needed for ``mode="router"``).
+    mode : {"peer", "client", "router"}
+        How to join (default :data:`DEFAULT_MODE`); ``"router"`` opens a router on ``listen``.
+    listen : str or sequence of str, optional
+        Own endpoint(s) for peers and routers (default :data:`LOOPBACK_ANY`).
+    timeout_ms : int
+        How long to keep trying to reach the router before failing.
+    config : zenoh.Config, optional
+        Use this config as is instead (the other arguments are ignored).
+
+    Raises
+    ------
+    OSError
+        If the session cannot be opened (e.g. no router answered in time); the message names the
+        endpoint.
+
+    Examples
+    --------
+    >>> with open_session(mode="router") as router:
+    ...     [loc] = router_locators(router)
+    ...     with open_session(loc, mode="client") as s:
+    ...         s.info.routers_zid() == [router.zid()]
+    True
+    """
+    if config is None:
+        if mode == "router":
+            config = router_config(LOOPBACK_ANY if listen is None else listen)
+        else:
+            if connect is None:
+                raise BusError("connect: a router endpoint is needed, e.g. tcp/127.0.0.1:7447")
+            config = session_config(connect, mode=mode, listen=listen, timeout_ms=timeout_ms)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        where = connect if connect is not None else listen
+        raise ConnectionError(f"cannot open a zenoh {mode} session ({where}): {exc}") from None
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def router_locators(session: zenoh.Session, timeout: float = 5.0) -> list[str]:
+    """The locators a router session listens on (with the ports the OS picked).
+
+    Needs the admin space, which :func:`router_config` enables.
+    """
+    for reply in session.get(f"@/{session.zid()}/router", timeout=timeout):
+        if reply.ok is not None:
+            info = msgspec.json.decode(reply.ok.payload.to_bytes())
+            return [str(loc) for loc in info.get("locators", [])]
+    raise BusTimeout(f"router {session.zid()} did not report its locators in {timeout} s")
+
+
+def publisher(session: zenoh.Session, key: str, *, block: bool = True) -> zenoh.Publisher:
+    """Declare a JSON publisher on ``key``; congestion control BLOCK unless ``block=False``.
+
+    BLOCK makes a publisher wait rather than drop when a receiver (the recorder) lags, so every
+    message sent is recorded; use it for everything the recorder must keep. Use the result in a
+    ``with`` block.
+    """
+    cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+    return session.declare_publisher(key, encoding=JSON, congestion_control=cc)
+
+
+def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    """Declare this process's liveliness token on ``key`` (e.g. :func:`bus.keys.alive`).
+
+    Use the token in a ``with`` block; it vanishes when undeclared, when the session closes, or
+    a lease after the process dies.
+    """
+    return session.liveliness().declare_token(key)
+
+
+class AliveWatcher:
+    """Track the liveliness tokens present under a key expression.
+
+    Declares a liveliness subscriber (with history, so tokens that exist already are reported)
+    and keeps the set of present keys; :meth:`wait` blocks until expected keys are present, and
+    :attr:`lost` lists those that went away. Use in a ``with`` block.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The session to watch on.
+    key_expr : str
+        e.g. :func:`bus.keys.alive_all`.
+    on_change : callable, optional
+        Called as ``on_change(key, present)`` on a zenoh thread for every appearance (True) or
+        disappearance (False); keep it short.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        on_change: Callable[[str, bool], None] | None = None,
+    ) -> None:
+        self.key_expr = key_expr
+        self.present: set[str] = set()
+        self.lost: set[str] = set()
+        self._on_change = on_change
+        self._cond = threading.Condition()
+        self._closed = False
+        self._sub = session.liveliness().declare_subscriber(key_expr, self._sample, history=True)
+
+    def __enter__(self) -> AliveWatcher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._sub.undeclare()
+
+    def wait(self, expected: Iterable[str], timeout: float) -> None:
+        """Block until every key in ``expected`` is present; raise BusTimeout naming the missing.
+
+        Parameters
+        ----------
+        expected : iterable of str
+            Full token keys, e.g. ``[keys.alive(run, "agent", keys.agent_id(i)) for i in ...]``.
+        timeout : float
+            Seconds.
+        """
+        want = set(expected)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not want <= self.present:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = ", ".join(sorted(want - self.present))
+                    raise BusTimeout(f"not alive after {timeout:g} s: {missing}")
+                self._cond.wait(left)
+
+    def wait_gone(self, keys: Iterable[str], timeout: float) -> None:
+        """Block until none of ``keys`` is present; raise BusTimeout naming those still there."""
+        want = set(keys)
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while want & self.present:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    still = ", ".join(sorted(want & self.present))
+                    raise BusTimeout(f"still alive after {timeout:g} s: {still}")
+                self._cond.wait(left)
+
+    def _sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        here = sample.kind == zenoh.SampleKind.PUT
+        with self._cond:
+            if here:
+                self.present.add(key)
+                self.lost.discard(key)
+            elif key in self.present:
+                self.present.discard(key)
+                self.lost.add(key)
+            self._cond.notify_all()
+        if self._on_change is not None:
+            self._on_change(key, here)
+
+
+def wait_alive(
+    session: zenoh.Session, key_expr: str, expected: Iterable[str], timeout: float
+) -> None:
+    """Wait until every liveliness key in ``expected`` (matching ``key_expr``) is present.
+
+    Raises :class:`~bus.exceptions.BusTimeout` (a TimeoutError) naming the missing ones.
+    """
+    with AliveWatcher(session, key_expr) as watcher:
+        watcher.wait(expected, timeout)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now (the OS's pick; racy, so prefer port 0 listens)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def _endpoints(value: str | Sequence[str], field: str) -> list[str]:
+    items = [value] if isinstance(value, str) else list(value)
+    for item in items:
+        if not isinstance(item, str) or "/" not in item:
+            raise BusError(f"{field} endpoint {item!r}: expected e.g. tcp/127.0.0.1:7447")
+    return items
+
+
+def _base(
+    mode: str,
+    *,
+    connect: Sequence[str],
+    listen: Sequence[str],
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
+) -> zenoh.Config:
+    cfg = zenoh.Config()
+    settings = {
+        "mode": mode,
+        "connect/endpoints": list(connect),
+        "listen/endpoints": list(listen),
+        "scouting/multicast/enabled": False,
+        "scouting/delay": 0,
+        "timestamping/enabled": True,
+        "transport/link/tx/lease": LEASE_MS,
+        "transport/link/tx/keep_alive": 4,
+    }
+    if connect:
+        settings["connect/timeout_ms"] = int(timeout_ms)
+        settings["connect/exit_on_failure"] = True
+    for key, value in settings.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
