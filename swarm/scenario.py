@@ -30,6 +30,7 @@ __all__ = [
     "RunSection",
     "Scenario",
     "SelectSpec",
+    "links",
     "load_scenario",
     "resolve",
 ]
@@ -228,12 +229,33 @@ def resolve(scenario: Scenario, text: str = "", path: Path | None = None) -> Exp
     n_bus = system.n_bus
     _check_events(scenario, n, n_bus, graph, source)
     pins = _pins(scenario, graph, source)
+    links(scenario, graph, source)
     c = scenario.control
     gains = ControlGains(
         c_v=c.c_v, c_w=c.c_w, c_p=c.c_p, g=c.g, v_ref=c.v_ref, omega_ref=c.omega_ref,
         ts=scenario.run.ts,
     )
     return Experiment(scenario, path, text, system, graph, pins, gains)
+
+
+def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>"):
+    """The per-link impairment models of a scenario's ``[[link]]`` entries (checked).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the entry (``link[k]``) and the field.
+    """
+    from bus.exceptions import BusError
+    from bus.impair import build_links
+
+    try:
+        return build_links(
+            scenario.link, graph.edges, n_dg=graph.number_of_nodes(), seed=scenario.run.seed,
+            ts=scenario.run.ts,
+        )
+    except BusError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
 
 
 def _where(message: str) -> str:

@@ -53,6 +53,9 @@ BAD = {
     ),
     "pins and select": ("[control]\npins=[1]\nselect = {method = 'paper', m = 1}", "control"),
     "not toml": ("[run\nsystem=", "TOML"),
+    "loss above one": ("[control]\npins=[1]\n[[link]]\nfrom = 2\nto = 3\nloss = 1.5", "link[0]"),
+    "link not in graph": ("[control]\npins=[1]\n[[link]]\nfrom = 5\nto = 1\nloss = 0.1",
+                          "link[0]"),
 }
 
 
