@@ -1,0 +1,449 @@
+"""The plant simulator: the averaged inverter dq model (or its phasor variant) behind one API.
+
+:class:`Simulator` advances a :class:`~plant.systems.System` in time with per-DG droop set points
+held between calls, applies load steps and DG trips, and reports a :class:`Measurement` of every
+DG. The dq model is Pogaku's averaged inverter (13 states per DG: delta, P, Q, phi_d, phi_q,
+gamma_d, gamma_q, i_ld, i_lq, v_od, v_oq, i_od, i_oq; DG1's delta is identically zero and is not
+a state), with RL lines and loads in DG1's rotating frame and bus voltages defined through a
+virtual resistor ``r_n`` per bus. It is integrated with an adaptive L-stable Rosenbrock-W scheme
+(:mod:`plant._rosenbrock`), one analytic Jacobian per control period.
+
+Runs are deterministic: the same system, calls and arguments give bit-identical measurements.
+
+References
+----------
+Talebi et al., arXiv 1608.08465, Section II, eqs. (ndg) and (PQ); Pogaku, Prodanovic, Green,
+IEEE TPEL 22(2), 2007, Section III.
+
+Examples
+--------
+>>> from plant.systems import bidram4
+>>> sim = Simulator(bidram4())
+>>> sim.initialise(initial="steady", warmup=0.0)
+>>> m = sim.measure()
+>>> sim.t, bool(abs(m.omega[0] - m.omega[3]) < 1e-9)
+(0.0, True)
+>>> sim.apply_event("load_on", bus=3, p=12000.0, q=1000.0)
+>>> sim.advance(0.01)
+>>> round(sim.t, 12)
+0.01
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant import _dq
+from plant._dq import NS, DQModel
+from plant._rosenbrock import Ros2
+from plant.exceptions import IntegrationError, ModelError
+from plant.params import LoadParams, LoadSpec, load_from_spec
+from plant.systems import System
+
+__all__ = ["EVENT_KINDS", "Measurement", "Simulator"]
+
+log = logging.getLogger(__name__)
+
+EVENT_KINDS = ("load_on", "load_off", "dg_trip")
+"""Event kinds :meth:`Simulator.apply_event` understands."""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the plant reports at one instant, one array entry per DG (DG1 first).
+
+    A tripped DG reports zeros (``tripped`` tells it apart).
+
+    Attributes
+    ----------
+    t : float
+        Simulated time (s); 0 is islanding.
+    v_od, v_oq : ndarray
+        Output (capacitor) voltage in the DG's own frame (V).
+    omega : ndarray
+        DG frequency omega_n - mP P (rad/s), eq. (ndg).
+    p, q : ndarray
+        Filtered active and reactive power (W, var), eq. (PQ).
+    i_od, i_oq : ndarray
+        Output current in the DG's own frame (A).
+    tripped : ndarray of bool
+        DGs disconnected by a ``dg_trip`` event.
+    v_bus : ndarray
+        Bus voltage magnitudes, bus 1 first (V).
+    """
+
+    t: float
+    v_od: np.ndarray
+    v_oq: np.ndarray
+    omega: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+    i_od: np.ndarray
+    i_oq: np.ndarray
+    tripped: np.ndarray
+    v_bus: np.ndarray
+
+
+class Simulator:
+    """Advance a microgrid with droop set points held between calls.
+
+    Parameters
+    ----------
+    system : System
+        The microgrid (see :func:`plant.systems.build_system`).
+    model : {"dq", "phasor"}, optional
+        The averaged dq model (default: ``system.model``) or the quasi-static phasor variant
+        (:mod:`plant.phasor`).
+    rtol : float
+        Relative tolerance of the dq integrator (absolute tolerances are ``rtol`` times each
+        state's nominal size).
+    chunk : float
+        Longest piece the dq integrator takes at once (s); the Jacobian is evaluated at the
+        start of a piece.
+    jac_every : int
+        Reuse one Jacobian of the dq model for up to this many pieces (refreshed earlier after a
+        rejected step or an event). 1 = a fresh Jacobian every control period.
+    integrator : {"ros2", "radau"}
+        ``"radau"`` integrates each :meth:`advance` with ``scipy.integrate.solve_ivp``
+        (Radau, ``rtol = atol = ref_tol``, analytic Jacobian): the reference for validation.
+    ref_tol : float
+        Tolerance of the Radau reference.
+    """
+
+    def __init__(
+        self, system: System, model: str | None = None, *, rtol: float = 1e-4,
+        chunk: float = 1e-3, jac_every: int = 20, integrator: str = "ros2",
+        ref_tol: float = 1e-9,
+    ):
+        model = system.model if model is None else model
+        self.system = system
+        self.model = model
+        if model == "dq":
+            if integrator not in ("ros2", "radau"):
+                raise ModelError(f"integrator: unknown {integrator!r}; valid: ros2, radau")
+            self._engine: _Engine = _DQEngine(
+                system, rtol=rtol, chunk=chunk, jac_every=jac_every, integrator=integrator,
+                ref_tol=ref_tol,
+            )
+        elif model == "phasor":
+            from plant.phasor import PhasorEngine
+
+            self._engine = PhasorEngine(system, h_max=chunk)
+        else:
+            raise ModelError(f"plant.model: unknown model {model!r}; valid: dq, phasor")
+        self.n_dg = system.n_dg
+        self.t = 0.0
+        self._reset_topology()
+        self.set_setpoints(*self.nominal_setpoints())
+        self._engine.reset_rest()
+
+    # ------------------------------------------------------------------ public API
+
+    @property
+    def tripped(self) -> np.ndarray:
+        """Boolean array, True for DGs disconnected by ``dg_trip``."""
+        return ~self._active.copy()
+
+    def nominal_setpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-DG nominal droop set points ``(omega_n, V_n)`` from the system parameters."""
+        return (np.array([d.omega_n for d in self.system.dgs], dtype=float),
+                np.array([d.v_n for d in self.system.dgs], dtype=float))
+
+    def initialise(self, initial: str = "rest", warmup: float = 1.0) -> None:
+        """Start from rest (all states zero) or the droop steady state, then warm up.
+
+        Loads return to the system's, trips are cleared, set points return to nominal, and
+        primary droop control runs alone for ``warmup`` seconds. Afterwards ``t == 0.0``.
+        """
+        if initial not in ("rest", "steady"):
+            raise ModelError(f"run.initial: must be 'rest' or 'steady', got {initial!r}")
+        if not math.isfinite(warmup) or warmup < 0.0:
+            raise ModelError(f"run.warmup: must be finite and >= 0, got {warmup}")
+        self._reset_topology()
+        self.set_setpoints(*self.nominal_setpoints())
+        if initial == "rest":
+            self._engine.reset_rest()
+        else:
+            self._engine.reset_steady()
+        if warmup > 0.0:
+            self._engine.advance(warmup)
+        self.t = 0.0
+
+    def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
+        """Set per-DG droop set points (rad/s, V); a tripped DG keeps its last ones."""
+        w = np.array(omega_n, dtype=float).reshape(-1)
+        v = np.array(v_n, dtype=float).reshape(-1)
+        if w.shape != (self.n_dg,) or v.shape != (self.n_dg,):
+            raise ModelError(f"set points: need {self.n_dg} values each, got {w.size}, {v.size}")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(v))):
+            raise ModelError("set points: must be finite")
+        if hasattr(self, "_omega_n"):
+            w = np.where(self._active, w, self._omega_n)
+            v = np.where(self._active, v, self._v_n)
+        self._omega_n, self._v_n = w, v
+        self._engine.set_setpoints(w, v)
+
+    def setpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The set points in force ``(omega_n, V_n)`` (copies)."""
+        return self._omega_n.copy(), self._v_n.copy()
+
+    def advance(self, dt: float) -> None:
+        """Integrate from ``t`` to ``t + dt`` with the set points held."""
+        if not math.isfinite(dt) or dt < 0.0:
+            raise ModelError(f"advance: dt must be finite and >= 0, got {dt}")
+        self._engine.advance(dt)
+        self.t += dt
+
+    def run(self, duration: float, dt: float) -> list[Measurement]:
+        """Advance ``duration`` seconds with the set points held, measuring every ``dt``.
+
+        Returns the measurements at ``t + dt, t + 2 dt, ...`` (``round(duration / dt)`` of
+        them). With ``integrator="radau"`` this is one continuous ``solve_ivp`` call sampled at
+        those instants (no restarts), otherwise :meth:`advance` ``dt`` at a time.
+        """
+        n = round(duration / dt)
+        if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+            raise ModelError(f"run: duration {duration} is not a whole number of dt = {dt}")
+        if self.model == "dq" and self._engine.integrator == "radau":
+            states = self._engine.radau_sampled(dt, n)
+            out = []
+            for _k, yf in enumerate(states, start=1):
+                self._engine.yf = yf
+                self.t = self.t + dt
+                out.append(self.measure())
+            return out
+        out = []
+        for _ in range(n):
+            self.advance(dt)
+            out.append(self.measure())
+        return out
+
+    def measure(self) -> Measurement:
+        """The per-DG measurement at ``t`` (tripped DGs report zeros)."""
+        m = self._engine.measure()
+        act = self._active
+        out = {k: np.where(act, m[k], 0.0) for k in ("v_od", "v_oq", "p", "q", "i_od", "i_oq")}
+        out["omega"] = np.where(act, self._omega_n - self._mp * m["p"], 0.0)
+        return Measurement(t=self.t, tripped=~act, v_bus=m["v_bus"], **out)
+
+    def apply_event(self, kind: str, **fields) -> None:
+        """Apply an event now.
+
+        ``"load_on"``: ``bus`` and either ``p`` + ``q`` (W, var at nominal voltage) or ``r`` +
+        ``l`` (ohm, H). ``"load_off"``: ``bus``; removes the load most recently switched on at
+        that bus (or, if none was, the system's last load there). ``"dg_trip"``: ``dg``
+        (1-based); the DG disconnects, its states freeze, the rest keep running. A field ``t``
+        and fields that are None are ignored.
+        """
+        fields = {k: v for k, v in fields.items() if v is not None and k != "t"}
+        if kind == "load_on":
+            self._load_on(fields)
+        elif kind == "load_off":
+            self._load_off(fields)
+        elif kind == "dg_trip":
+            self._dg_trip(fields)
+        else:
+            raise ModelError(f"event.kind: unknown event {kind!r}; valid: {', '.join(EVENT_KINDS)}")
+        log.debug("t=%.6f: %s %s", self.t, kind, fields)
+
+    def loads(self) -> tuple[LoadParams, ...]:
+        """The loads connected now."""
+        return tuple(ld for ld, _ in self._loads)
+
+    # ------------------------------------------------------------------ private
+
+    def _reset_topology(self) -> None:
+        self._active = np.ones(self.n_dg, dtype=bool)
+        self._mp = np.array([d.mp for d in self.system.dgs], dtype=float)
+        self._loads: list[tuple[LoadParams, bool]] = [(ld, False) for ld in self.system.loads]
+        self._engine.rebuild(self.loads(), self._active, keep=None)
+
+    def _bus(self, fields: dict, kind: str) -> int:
+        bus = fields.get("bus")
+        if not isinstance(bus, int | np.integer) or not 1 <= bus <= self.system.n_bus:
+            raise ModelError(
+                f"event.bus: {kind} needs a bus in 1..{self.system.n_bus}, got {bus!r}"
+            )
+        return int(bus)
+
+    def _load_on(self, fields: dict) -> None:
+        bus = self._bus(fields, "load_on")
+        extra = set(fields) - {"bus", "p", "q", "r", "l"}
+        if extra:
+            raise ModelError(f"event: load_on takes bus, p, q or r, l; not {sorted(extra)}")
+        spec = LoadSpec(bus=bus, **{k: float(fields[k]) for k in ("p", "q", "r", "l")
+                                    if k in fields})
+        load = load_from_spec(spec, v_n=self.system.dgs[0].v_n, key="event")
+        old = list(range(len(self._loads)))
+        self._loads.append((load, True))
+        self._engine.rebuild(self.loads(), self._active, keep=[*old, None])
+
+    def _load_off(self, fields: dict) -> None:
+        bus = self._bus(fields, "load_off")
+        extra = set(fields) - {"bus"}
+        if extra:
+            raise ModelError(f"event: load_off takes only bus, not {sorted(extra)}")
+        at_bus = [k for k, (ld, _) in enumerate(self._loads) if ld.bus == bus]
+        switched = [k for k in at_bus if self._loads[k][1]]
+        if not at_bus:
+            raise ModelError(f"event: load_off at bus {bus}: no load is connected there")
+        gone = (switched or at_bus)[-1]
+        keep = [k for k in range(len(self._loads)) if k != gone]
+        del self._loads[gone]
+        self._engine.rebuild(self.loads(), self._active, keep=keep)
+
+    def _dg_trip(self, fields: dict) -> None:
+        dg = fields.get("dg")
+        extra = set(fields) - {"dg"}
+        if extra:
+            raise ModelError(f"event: dg_trip takes only dg, not {sorted(extra)}")
+        if not isinstance(dg, int | np.integer) or not 1 <= dg <= self.n_dg:
+            raise ModelError(f"event.dg: dg_trip needs a DG in 1..{self.n_dg}, got {dg!r}")
+        if not self._active[dg - 1]:
+            raise ModelError(f"event.dg: DG {dg} is already tripped")
+        self._active[dg - 1] = False
+        self._engine.rebuild(self.loads(), self._active, keep=list(range(len(self._loads))))
+        self._engine.set_setpoints(self._omega_n, self._v_n)
+
+
+class _Engine:
+    """What a model behind :class:`Simulator` provides."""
+
+    def rebuild(self, loads, active, keep) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reset_rest(self) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def reset_steady(self) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def set_setpoints(self, omega_n, v_n) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def advance(self, dt: float) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def measure(self) -> dict:  # pragma: no cover
+        raise NotImplementedError
+
+
+class _DQEngine(_Engine):
+    """The dq model, its state and its integrator."""
+
+    def __init__(self, system: System, rtol: float, chunk: float, jac_every: int = 1,
+                 integrator: str = "ros2", ref_tol: float = 1e-9):
+        self.system = system
+        self.rtol, self.chunk, self.jac_every = rtol, chunk, jac_every
+        self.integrator, self.ref_tol = integrator, ref_tol
+        self.model: DQModel | None = None
+        self.yf = np.zeros(0)
+        self._sp = None
+        self.level = 0
+
+    def rebuild(self, loads, active, keep) -> None:
+        old_model, old_y = self.model, self.yf
+        model = DQModel(self.system, loads, active)
+        yf = np.zeros(model.n_full)
+        if old_model is not None and keep is not None:
+            nd0 = NS * model.n + 2 * model.nl
+            yf[:nd0] = old_y[:nd0]
+            old_rl = _rl_positions(self._loads)
+            new_rl = _rl_positions(loads)
+            for new_k, old_k in enumerate(keep):
+                if old_k is None or new_rl[new_k] is None or old_rl[old_k] is None:
+                    continue
+                i, j = new_rl[new_k], old_rl[old_k]
+                yf[model.o_load + i] = old_y[old_model.o_load + j]
+                yf[model.o_load + model.nd + i] = old_y[old_model.o_load + old_model.nd + j]
+            x = yf[: NS * model.n].reshape(NS, model.n)
+            x[_dq.IOD] *= model.active  # an open breaker carries no current
+            x[_dq.IOQ] *= model.active
+        self.model, self.yf, self._loads = model, yf, tuple(loads)
+        if self._sp is not None:
+            model.set_setpoints(*self._sp)
+        self._make_integrator()
+
+    def _make_integrator(self) -> None:
+        m = self.model
+        self.ros = Ros2(
+            lambda y: m.rhs_full(np.concatenate(([0.0], y)))[1:],
+            lambda y: m.jac_full(np.concatenate(([0.0], y)))[1:, 1:],
+            rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
+            jac_every=self.jac_every,
+        )
+        self.ros.level = self.level
+
+    def reset_rest(self) -> None:
+        self.yf = np.zeros(self.model.n_full)
+        self.level = 0
+        self._make_integrator()
+
+    def reset_steady(self) -> None:
+        from plant.phasor import dq_steady_state
+
+        self.yf = dq_steady_state(self.model, self.system, self._loads, *self._sp)
+        self.level = 0
+        self._make_integrator()
+
+    def set_setpoints(self, omega_n, v_n) -> None:
+        self._sp = (np.array(omega_n, dtype=float), np.array(v_n, dtype=float))
+        self.model.set_setpoints(*self._sp)
+
+    def advance(self, dt: float) -> None:
+        y = self._radau(dt) if self.integrator == "radau" else self.ros.advance(self.yf[1:], dt)
+        if not np.all(np.isfinite(y)):
+            raise IntegrationError("dq model: non-finite state")
+        self.yf = np.concatenate(([0.0], y))
+        self.level = self.ros.level
+
+    def _radau(self, dt: float) -> np.ndarray:
+        from scipy.integrate import solve_ivp
+
+        if dt <= 0.0:
+            return self.yf[1:]
+        res = solve_ivp(
+            lambda _t, y: self.ros.fun(y), (0.0, dt), self.yf[1:], method="Radau",
+            rtol=self.ref_tol, atol=self.ref_tol, jac=lambda _t, y: self.ros.jac(y),
+        )
+        if not res.success:
+            raise IntegrationError(f"Radau reference failed: {res.message}")
+        return res.y[:, -1]
+
+    def radau_sampled(self, dt: float, n: int) -> list[np.ndarray]:
+        """Full states at ``dt, 2 dt, ... n dt`` from one Radau call (the reference)."""
+        from scipy.integrate import solve_ivp
+
+        t_eval = dt * np.arange(1, n + 1)
+        res = solve_ivp(
+            lambda _t, y: self.ros.fun(y), (0.0, t_eval[-1]), self.yf[1:], method="Radau",
+            rtol=self.ref_tol, atol=self.ref_tol, jac=lambda _t, y: self.ros.jac(y),
+            t_eval=t_eval,
+        )
+        if not res.success:
+            raise IntegrationError(f"Radau reference failed: {res.message}")
+        return [np.concatenate(([0.0], res.y[:, k])) for k in range(n)]
+
+    def measure(self) -> dict:
+        m, yf = self.model, self.yf
+        x = yf[: NS * m.n].reshape(NS, m.n)
+        vd, vq = m.bus_voltages(yf)
+        iod, ioq = m.local_current(yf)
+        return {"v_od": x[_dq.VOD].copy(), "v_oq": x[_dq.VOQ].copy(), "p": x[_dq.P].copy(),
+                "q": x[_dq.Q].copy(), "i_od": iod, "i_oq": ioq, "v_bus": np.hypot(vd, vq)}
+
+
+def _rl_positions(loads) -> list[int | None]:
+    """Index of each load among the loads that carry states (``l > 0``), else None."""
+    out, k = [], 0
+    for ld in loads:
+        if ld.l > 0.0:
+            out.append(k)
+            k += 1
+        else:
+            out.append(None)
+    return out

@@ -1,0 +1,319 @@
+"""Quasi-static phasor variant of the plant, and the droop steady state of both models.
+
+Per DG the droop and the power filters stay dynamic (states delta, P, Q; DG1's delta is the
+reference and not a state), the inner voltage loop is taken as ideal (``v_o = V_n - nQ Q`` on
+the d axis, ``v_oq = 0``, eq. (ndg)), and the network, including the coupling inductors, the
+RL lines and loads and the virtual bus resistors, is algebraic: Kron-reduced to the DG
+terminals at the common frequency omega_1: the reduction and its derivative in omega are
+computed at omega_y and used to first order, ``Y(omega_1) = Y(omega_y) + (omega_1 - omega_y)
+dY/domega``, refreshed whenever omega_1 has moved by more than ``omega_tol`` (0.05 rad/s), so the
+steady state matches the dq model's to about 1e-8.
+Integrated with classical RK4 at steps of at most ``h_max``. Select it with
+``Simulator(system, model="phasor")`` (``[plant] model = "phasor"`` in a scenario).
+
+:func:`phasor_steady_state` solves the droop equilibrium by Newton's method;
+:func:`dq_steady_state` lifts it to the 13 dq states per DG and polishes it with Newton on the
+dq model itself, which is how ``initialise(initial="steady")`` starts.
+
+References
+----------
+Talebi et al., arXiv 1608.08465, eqs. (ndg), (PQ); Pogaku et al., IEEE TPEL 22(2), 2007.
+
+Examples
+--------
+>>> from plant.systems import bidram4
+>>> from plant.model import Simulator
+>>> sim = Simulator(bidram4(), model="phasor")
+>>> sim.initialise(initial="steady", warmup=0.0)
+>>> m = sim.measure()
+>>> bool(np.ptp(m.omega) < 1e-9)
+True
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from plant import _dq
+from plant.exceptions import IntegrationError, ModelError
+from plant.params import LoadParams
+from plant.systems import System
+
+__all__ = ["PhasorEngine", "dq_steady_state", "network", "phasor_steady_state"]
+
+log = logging.getLogger(__name__)
+
+
+def network(
+    system: System, loads: tuple[LoadParams, ...], active: np.ndarray, omega: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Kron-reduced admittance at the DG terminals and the bus-voltage map, at ``omega``.
+
+    Returns
+    -------
+    y_red : ndarray, complex, (N, N)
+        ``I_dg = y_red @ V_dg`` (common frame; rows and columns of tripped DGs are zero).
+    m_bus : ndarray, complex, (n_bus, N)
+        ``V_bus = m_bus @ V_dg``.
+    """
+    nb, n = system.n_bus, system.n_dg
+    ybb = np.zeros((nb, nb), dtype=complex)
+    ybb[np.arange(nb), np.arange(nb)] = 1.0 / system.r_n
+    for ln in system.lines:
+        y = 1.0 / (ln.r + 1j * omega * ln.l)
+        a, b = ln.from_bus - 1, ln.to_bus - 1
+        ybb[a, a] += y
+        ybb[b, b] += y
+        ybb[a, b] -= y
+        ybb[b, a] -= y
+    for ld in loads:
+        ybb[ld.bus - 1, ld.bus - 1] += 1.0 / (ld.r + 1j * omega * ld.l)
+    act = np.asarray(active, dtype=bool)
+    yc = np.array([1.0 / (d.rc + 1j * omega * d.lc) for d in system.dgs]) * act
+    bus = np.array(system.dg_bus) - 1
+    ybt = np.zeros((nb, n), dtype=complex)
+    ybt[bus, np.arange(n)] = -yc
+    np.add.at(ybb, (bus, bus), yc)
+    m_bus = -np.linalg.solve(ybb, ybt)
+    y_red = np.diag(yc) + ybt.T @ m_bus
+    return y_red, m_bus
+
+
+class PhasorEngine:
+    """The phasor model behind :class:`plant.model.Simulator` (same engine interface as dq).
+
+    Parameters
+    ----------
+    system : System
+    h_max : float
+        Longest RK4 step (s).
+    omega_tol : float
+        Refresh the network reduction when omega_1 moved by more than this (rad/s).
+    """
+
+    def __init__(self, system: System, h_max: float = 1e-3, omega_tol: float = 0.05):
+        self.system = system
+        self.h_max, self.omega_tol = h_max, omega_tol
+        g = {k: np.array([getattr(d, k) for d in system.dgs], dtype=float)
+             for k in ("mp", "nq", "omega_c", "omega_n")}
+        self.g = g
+        n = system.n_dg
+        self.x = np.zeros((3, n))
+        self.loads: tuple[LoadParams, ...] = system.loads
+        self.active = np.ones(n, dtype=bool)
+        self.omega_n = g["omega_n"].copy()
+        self.v_n = np.array([d.v_n for d in system.dgs], dtype=float)
+        self._omega_y = np.nan
+
+    # -------------------------------------------------------------- engine interface
+
+    def rebuild(self, loads, active, keep) -> None:
+        self.loads = tuple(loads)
+        self.active = np.asarray(active, dtype=bool).copy()
+        self._refresh(force=True)
+
+    def reset_rest(self) -> None:
+        self.x = np.zeros_like(self.x)
+        self._refresh(force=True)
+
+    def reset_steady(self) -> None:
+        self.x = phasor_steady_state(
+            self.system, self.loads, self.active, self.omega_n, self.v_n
+        )
+        self._refresh(force=True)
+
+    def set_setpoints(self, omega_n, v_n) -> None:
+        self.omega_n = np.array(omega_n, dtype=float)
+        self.v_n = np.array(v_n, dtype=float)
+
+    def advance(self, dt: float) -> None:
+        if dt <= 0.0:
+            return
+        n_steps = max(1, int(np.ceil(dt / self.h_max - 1e-9)))
+        h = dt / n_steps
+        x = self.x
+        for _ in range(n_steps):
+            self._refresh()
+            k1 = self.rhs(x)
+            k2 = self.rhs(x + 0.5 * h * k1)
+            k3 = self.rhs(x + 0.5 * h * k2)
+            k4 = self.rhs(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            self.x = x
+        if not np.all(np.isfinite(x)):
+            raise IntegrationError("phasor model: non-finite state")
+
+    def measure(self) -> dict:
+        v, i = self._terminal(self.x)
+        rot = np.exp(-1j * self.x[0])
+        io = i * rot
+        u = v * rot
+        return {"v_od": u.real, "v_oq": u.imag, "p": self.x[1].copy(), "q": self.x[2].copy(),
+                "i_od": io.real, "i_oq": io.imag, "v_bus": np.abs(self._m_bus(self.x) @ v)}
+
+    def _m_bus(self, x: np.ndarray) -> np.ndarray:
+        dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
+        return self.m_bus + dw * self.dm_bus
+
+    # -------------------------------------------------------------- model
+
+    def rhs(self, x: np.ndarray) -> np.ndarray:
+        """Time derivative of ``x = [delta, P, Q]`` (shape (3, N))."""
+        g = self.g
+        v, i = self._terminal(x)
+        s = v * np.conj(i)
+        omega = self.omega_n - g["mp"] * x[1]
+        act = self.active
+        out = np.empty_like(x)
+        out[0] = (omega - omega[0]) * act
+        out[1] = g["omega_c"] * (s.real - x[1]) * act
+        out[2] = g["omega_c"] * (s.imag - x[2]) * act
+        return out
+
+    def _terminal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = (self.v_n - self.g["nq"] * x[2]) * self.active
+        v = u * np.exp(1j * x[0])
+        dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
+        return v, self.y_red @ v + dw * (self.dy_red @ v)
+
+    def _refresh(self, force: bool = False) -> None:
+        """Re-reduce the network at omega_1 (with its first derivative in omega)."""
+        w1 = float(self.omega_n[0] - self.g["mp"][0] * self.x[1, 0])
+        if force or not abs(w1 - self._omega_y) <= self.omega_tol:
+            dw = 1e-3
+            self.y_red, self.m_bus = network(self.system, self.loads, self.active, w1)
+            y2, m2 = network(self.system, self.loads, self.active, w1 + dw)
+            self.dy_red, self.dm_bus = (y2 - self.y_red) / dw, (m2 - self.m_bus) / dw
+            self._omega_y = w1
+
+
+def phasor_steady_state(
+    system: System,
+    loads: tuple[LoadParams, ...],
+    active: np.ndarray,
+    omega_n: np.ndarray,
+    v_n: np.ndarray,
+    tol: float = 1e-10,
+) -> np.ndarray:
+    """Droop equilibrium ``[delta, P, Q]`` (shape (3, N)) by Newton's method.
+
+    All DGs turn at one frequency, ``omega_n_i - mP_i P_i = omega_1``, with ``P``, ``Q`` the
+    powers the network draws at the terminal voltages ``V_n_i - nQ_i Q_i``.
+    """
+    eng = PhasorEngine(system)
+    eng.loads, eng.active = tuple(loads), np.asarray(active, dtype=bool).copy()
+    eng.set_setpoints(omega_n, v_n)
+    n = system.n_dg
+    x = np.zeros((3, n))
+    x[2] = 0.0
+    scale = np.concatenate((np.full(n, 1.0), np.full(2 * n, 1e4)))
+    for _outer in range(20):
+        eng.x = x
+        eng._refresh(force=True)
+        w_y = eng._omega_y
+        x = _newton(eng, x, scale, tol)
+        w1 = float(eng.omega_n[0] - eng.g["mp"][0] * x[1, 0])
+        if abs(w1 - w_y) < 1e-12:
+            return x
+    raise ModelError("initial = 'steady': the droop steady state did not converge")
+
+
+def dq_steady_state(model, system: System, loads, omega_n, v_n) -> np.ndarray:
+    """The droop steady state of the dq model (full state vector), see the module docstring."""
+    x = phasor_steady_state(system, loads, model.active.astype(bool), omega_n, v_n)
+    n = model.n
+    g = model.g
+    act = model.active
+    delta, p, q = x
+    omega = float(omega_n[0] - g["mp"][0] * p[0])
+    y_red, m_bus = network(system, loads, model.active.astype(bool), omega)
+    u = (v_n - g["nq"] * q) * act
+    v = u * np.exp(1j * delta)
+    i = y_red @ v
+    io = i * np.exp(-1j * delta)
+    vo = u.astype(complex)
+    il = io + 1j * omega * g["cf"] * vo
+    w0 = g["omega_n"]
+    phid = (il.real - g["f"] * io.real + w0 * g["cf"] * vo.imag) / g["kiv"]
+    phiq = (il.imag - g["f"] * io.imag - w0 * g["cf"] * vo.real) / g["kiv"]
+    vi = vo + g["rf"] * il + 1j * omega * g["lf"] * il
+    gad = (vi.real + w0 * g["lf"] * il.imag) / g["kic"]
+    gaq = (vi.imag - w0 * g["lf"] * il.real) / g["kic"]
+    yf = np.zeros(model.n_full)
+    xs = yf[: _dq.NS * n].reshape(_dq.NS, n)
+    rows = {_dq.D: delta - delta[0], _dq.P: p, _dq.Q: q, _dq.PHD: phid, _dq.PHQ: phiq,
+            _dq.GAD: gad, _dq.GAQ: gaq, _dq.ILD: il.real, _dq.ILQ: il.imag,
+            _dq.VOD: vo.real, _dq.VOQ: vo.imag, _dq.IOD: i.real, _dq.IOQ: i.imag}
+    for k, val in rows.items():
+        xs[k] = val * act
+    vb = m_bus @ v * np.exp(-1j * delta[0])
+    for off, k, frm, to, r, l_ in _branches(model):
+        cur = (vb[frm] - (vb[to] if to is not None else 0.0)) / (r + 1j * omega * l_)
+        yf[off] = cur.real
+        yf[off + k] = cur.imag
+    return _dq_newton(model, yf)
+
+
+# ------------------------------------------------------------------ private
+
+
+def _branches(model):
+    ol, od = model.o_line, model.o_load
+    for j in range(model.nl):
+        yield (ol + j, model.nl, model.l_from[j], model.l_to[j], model.l_r[j], model.l_l[j])
+    for j in range(model.nd):
+        yield (od + j, model.nd, model.d_bus[j], None, model.d_r[j], model.d_l[j])
+
+
+def _newton(eng: PhasorEngine, x: np.ndarray, scale: np.ndarray, tol: float) -> np.ndarray:
+    n = x.shape[1]
+
+    def resid(z):
+        xx = np.concatenate(([0.0], z)).reshape(3, n)
+        return eng.rhs(xx).reshape(-1)[1:] / scale[1:] / np.concatenate(
+            (np.ones(n - 1), np.repeat(eng.g["omega_c"], 2)))
+
+    z = x.reshape(-1)[1:].copy()
+    act_mask = np.concatenate((eng.active[1:], eng.active, eng.active))
+    for _ in range(50):
+        r = resid(z)
+        if np.max(np.abs(r)) < tol:
+            break
+        jac = np.empty((len(z), len(z)))
+        for k in range(len(z)):
+            h = 1e-6 * max(1.0, abs(z[k]))
+            d = np.zeros_like(z)
+            d[k] = h
+            jac[:, k] = (resid(z + d) - resid(z - d)) / (2 * h)
+        jac[~act_mask, :] = 0.0
+        jac[~act_mask, ~act_mask] = 1.0
+        step = np.linalg.solve(jac, -r)
+        lam = 1.0
+        r0 = np.max(np.abs(r))
+        while lam > 1e-4 and not np.max(np.abs(resid(z + lam * step))) < r0:
+            lam *= 0.5
+        z = z + lam * step
+    else:
+        raise ModelError("initial = 'steady': the droop steady state did not converge")
+    return np.concatenate(([0.0], z)).reshape(3, n)
+
+
+def _dq_newton(model, yf: np.ndarray) -> np.ndarray:
+    y = yf[1:].copy()
+    scale = model.scales()[1:]
+    for _ in range(20):
+        full = np.concatenate(([0.0], y))
+        f = model.rhs_full(full)[1:]
+        jac = model.jac_full(full)[1:, 1:]
+        frozen = np.all(jac == 0.0, axis=1)
+        jac[frozen, frozen] = 1.0
+        dy = np.linalg.solve(jac, -f)
+        y = y + dy
+        if np.max(np.abs(dy) / scale) < 1e-10:
+            break
+    else:
+        log.warning("dq steady state: Newton did not reach 1e-10 (last step %.3g)",
+                    float(np.max(np.abs(dy) / scale)))
+    return np.concatenate(([0.0], y))

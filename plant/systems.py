@@ -1,0 +1,267 @@
+"""Built-in test systems and the scenario overrides applied to them.
+
+A :class:`System` is a frozen tree: per-DG :class:`~plant.params.DGParams` with the bus each DG
+feeds, RL lines, RL loads and the virtual bus resistor ``r_n``. Build one with
+:func:`build_system` (a built-in name plus the scenario's ``[plant]`` overrides and
+``[[load]]`` list), or :func:`chain` / :func:`ring` for N-DG benchmark systems.
+
+``bidram4``
+    4 DGs on the chain bus1-bus2-bus3-bus4 (Bidram et al.; Section V, Case 3 of the paper).
+    DG1, DG2 Type I, DG3, DG4 Type II. Lines 1-2 and 3-4: 0.23 ohm + 0.318 mH; 2-3: 0.35 ohm +
+    1.847 mH. Loads: 12 kW + j12 kvar at bus 1 and 15.3 kW + j7.6 kvar at bus 3, at 380 V.
+
+``ring5``
+    5 DGs on the ring bus1-bus2-bus3-bus4-bus5-bus1 (Section V, Cases 1 and 2). The paper gives
+    no figure data for this system; the assumptions made here are:
+
+    1. DG i feeds bus i through its own coupling inductor, one DG per bus.
+    2. DG3 and DG4 are Type II, DG1, DG2, DG5 Type I (as the paper states); every other inverter
+       parameter (filters, inner loops, F, omega_c, V_n = 380 V d-axis, omega_n = 2 pi 50) is
+       Pogaku's, the same as in ``bidram4``.
+    3. Lines 1-2, 3-4, 5-1: 0.23 ohm + 0.318 mH; lines 2-3, 4-5: 0.35 ohm + 1.847 mH (the
+       ``bidram4`` line data, alternated around the ring).
+    4. The paper's two loads (its Table): 12 kW + j12 kvar at bus 1 and 15.3 kW + j7.6 kvar at
+       bus 3 (power factor 0.9), each a series RL branch with Z = V_n^2 / conj(S) at 380 V and
+       50 Hz, i.e. constant impedance, not constant power.
+    5. The Case 2 load step (12 kW + j1 kvar at bus 3) is a scenario event, not part of the
+       system.
+    6. Bus voltages are defined through a virtual resistor r_N = 1e4 ohm from each bus to
+       neutral (Pogaku's device; it draws about 14 W per bus at 380 V).
+
+References
+----------
+Talebi et al., arXiv 1608.08465, Section V; Bidram et al., IEEE TPWRS 28(3), 2013;
+Pogaku et al., IEEE TPEL 22(2), 2007.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from plant.exceptions import ModelError
+from plant.params import (
+    TYPE_I,
+    TYPE_II,
+    DGParams,
+    LineParams,
+    LoadParams,
+    LoadSpec,
+    PlantConfig,
+    load_from_spec,
+)
+
+__all__ = ["SYSTEMS", "System", "bidram4", "build_system", "chain", "ring", "ring5"]
+
+
+@dataclass(frozen=True)
+class System:
+    """A microgrid: DGs (each at a bus), RL lines, RL loads, virtual bus resistor.
+
+    Attributes
+    ----------
+    name : str
+        Name of the system.
+    n_bus : int
+        Number of buses, numbered 1..n_bus.
+    dgs : tuple of DGParams
+        Parameters of DG1..DGn.
+    dg_bus : tuple of int
+        Bus (1-based) each DG feeds.
+    lines : tuple of LineParams
+    loads : tuple of LoadParams
+    r_n : float
+        Virtual resistor from every bus to neutral (ohm).
+    model : str
+        The scenario's default model, ``"dq"`` or ``"phasor"``.
+
+    Examples
+    --------
+    >>> s = bidram4()
+    >>> s.n_bus, len(s.dgs), [(ln.from_bus, ln.to_bus) for ln in s.lines]
+    (4, 4, [(1, 2), (2, 3), (3, 4)])
+    """
+
+    name: str
+    n_bus: int
+    dgs: tuple[DGParams, ...]
+    dg_bus: tuple[int, ...]
+    lines: tuple[LineParams, ...]
+    loads: tuple[LoadParams, ...]
+    r_n: float = 1e4
+    model: str = "dq"
+
+    @property
+    def n_dg(self) -> int:
+        """Number of DGs."""
+        return len(self.dgs)
+
+
+def bidram4() -> System:
+    """The 4-bus chain of Bidram et al. (see the module docstring)."""
+    return chain(4, name="bidram4")
+
+
+def ring5() -> System:
+    """The paper's 5-bus ring (see the module docstring for every assumption).
+
+    Examples
+    --------
+    >>> [(ln.from_bus, ln.to_bus, ln.r) for ln in ring5().lines][-1]
+    (5, 1, 0.23)
+    """
+    system = ring(5, name="ring5")
+    return dataclasses.replace(system, loads=system.loads[:2])  # buses 1 and 3 only
+
+
+SYSTEMS = {"bidram4": bidram4, "ring5": ring5}
+"""Built-in systems by name."""
+
+
+def chain(n: int, *, name: str | None = None) -> System:
+    """An n-DG chain bus1-...-busn, one DG per bus, extending ``bidram4``'s pattern.
+
+    DG types repeat I, I, II, II; lines alternate short (0.23 ohm + 0.318 mH) and long
+    (0.35 ohm + 1.847 mH); the paper's two loads repeat every four buses (at buses 1, 3, 5, ...
+    alternately 12 kW + j12 kvar and 15.3 kW + j7.6 kvar), so ``chain(4)`` is ``bidram4``.
+
+    Examples
+    --------
+    >>> s = chain(100)
+    >>> s.n_dg, len(s.lines), len(s.loads)
+    (100, 99, 50)
+    """
+    if n < 1:
+        raise ModelError(f"chain: n must be >= 1, got {n}")
+    lines = tuple(_line(b, b + 1, b % 2 == 1) for b in range(1, n))
+    return _repeating(name or f"chain{n}", n, lines)
+
+
+def ring(n: int, *, name: str | None = None) -> System:
+    """An n-DG ring: :func:`chain` plus a short line from bus n back to bus 1 (n >= 3)."""
+    if n < 3:
+        raise ModelError(f"ring: n must be >= 3, got {n}")
+    lines = (*tuple(_line(b, b + 1, b % 2 == 1) for b in range(1, n)), _line(n, 1, True))
+    return _repeating(name or f"ring{n}", n, lines)
+
+
+def build_system(
+    name: str, config: PlantConfig | None = None, loads: list[LoadSpec] | None = None
+) -> System:
+    """Build a built-in system with the scenario's overrides applied.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`SYSTEMS`.
+    config : PlantConfig, optional
+        The ``[plant]`` table: model, r_n, ``[[plant.dg]]`` and ``[[plant.line]]`` overrides.
+    loads : list of LoadSpec, optional
+        When given (and not empty), these replace the system's loads.
+
+    Raises
+    ------
+    ModelError
+        Unknown system, a DG or line that does not exist, an impossible value; the message
+        names the key (``plant.dg[2].index: ...``).
+
+    Examples
+    --------
+    >>> from plant.params import DGOverride
+    >>> build_system("ring5", PlantConfig(dg=[DGOverride(index=2, mp=2e-4)])).dgs[1].mp
+    0.0002
+    >>> build_system("ring9")
+    Traceback (most recent call last):
+    ...
+    plant.exceptions.ModelError: run.system: unknown system 'ring9'; valid: bidram4, ring5
+    """
+    if name not in SYSTEMS:
+        raise ModelError(f"run.system: unknown system {name!r}; valid: {', '.join(SYSTEMS)}")
+    system = SYSTEMS[name]()
+    config = config if config is not None else PlantConfig()
+    if not math.isfinite(config.r_n) or config.r_n <= 0.0:
+        raise ModelError(f"plant.r_n: must be finite and > 0, got {config.r_n}")
+    dgs = list(system.dgs)
+    for k, ov in enumerate(config.dg, start=1):
+        key = f"plant.dg[{k}]"
+        if not 1 <= ov.index <= len(dgs):
+            raise ModelError(
+                f"{key}.index: DG {ov.index} does not exist in {name} ({len(dgs)} DGs)"
+            )
+        changes = ov.changes()
+        for field_, value in changes.items():
+            _check_dg_value(f"{key}.{field_}", field_, value)
+        dgs[ov.index - 1] = dataclasses.replace(dgs[ov.index - 1], **changes)
+    lines = list(system.lines)
+    for k, ov in enumerate(config.line, start=1):
+        lines = _override_line(lines, ov, f"plant.line[{k}]", name)
+    new_loads = system.loads
+    if loads:
+        new_loads = tuple(
+            _load(spec, f"load[{k}]", system.n_bus, name, dgs[0].v_n)
+            for k, spec in enumerate(loads, start=1)
+        )
+    return dataclasses.replace(
+        system, dgs=tuple(dgs), lines=tuple(lines), loads=new_loads, r_n=float(config.r_n),
+        model=config.model,
+    )
+
+
+# --------------------------------------------------------------------------- private
+
+_LOAD_1 = (12000.0, 12000.0)
+_LOAD_2 = (15300.0, 7600.0)
+_POSITIVE = {"lf", "cf", "lc", "omega_c", "v_n", "omega_n"}
+
+
+def _line(a: int, b: int, short: bool) -> LineParams:
+    return LineParams(a, b, 0.23, 0.318e-3) if short else LineParams(a, b, 0.35, 1.847e-3)
+
+
+def _repeating(name: str, n: int, lines: tuple[LineParams, ...]) -> System:
+    dgs = tuple(TYPE_II if (i % 4) in (2, 3) else TYPE_I for i in range(n))
+    loads = []
+    for k, bus in enumerate(range(1, n + 1, 2)):
+        p, q = _LOAD_1 if k % 2 == 0 else _LOAD_2
+        loads.append(load_from_spec(LoadSpec(bus=bus, p=p, q=q), v_n=TYPE_I.v_n))
+    return System(
+        name=name, n_bus=n, dgs=dgs, dg_bus=tuple(range(1, n + 1)), lines=lines,
+        loads=tuple(loads),
+    )
+
+
+def _check_dg_value(key: str, field_: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise ModelError(f"{key}: must be finite, got {value}")
+    if field_ in _POSITIVE and value <= 0.0:
+        raise ModelError(f"{key}: must be > 0, got {value}")
+    if value < 0.0:
+        raise ModelError(f"{key}: must be >= 0, got {value}")
+
+
+def _override_line(
+    lines: list[LineParams], ov, key: str, name: str
+) -> list[LineParams]:
+    want = {ov.from_bus, ov.to_bus}
+    hits = [k for k, ln in enumerate(lines) if {ln.from_bus, ln.to_bus} == want]
+    if not hits:
+        raise ModelError(
+            f"{key}: no line between bus {ov.from_bus} and bus {ov.to_bus} in {name}"
+        )
+    for field_, value in (("r", ov.r), ("l", ov.l)):
+        if value is not None and (not math.isfinite(value) or value < 0.0):
+            raise ModelError(f"{key}.{field_}: must be finite and >= 0, got {value}")
+    if ov.l is not None and ov.l == 0.0:
+        raise ModelError(f"{key}.l: must be > 0 (a line is an RL branch)")
+    out = list(lines)
+    for k in hits:
+        changes = {f: v for f, v in (("r", ov.r), ("l", ov.l)) if v is not None}
+        out[k] = dataclasses.replace(out[k], **changes)
+    return out
+
+
+def _load(spec: LoadSpec, key: str, n_bus: int, name: str, v_n: float) -> LoadParams:
+    if not 1 <= spec.bus <= n_bus:
+        raise ModelError(f"{key}.bus: bus {spec.bus} does not exist in {name} ({n_bus} buses)")
+    return load_from_spec(spec, v_n=v_n, key=key)
