@@ -1,17 +1,17 @@
-"""Plant integrator benchmark: the Rosenbrock-W scheme against scipy's Radau, and the phasor model.
+"""Plant benchmark: the Rosenbrock integrator against scipy's Radau, simulate, and the phasor model.
 
-Runs, in one process:
+All in one process, so every ratio compares runs made on the same machine at the same moment:
 
-1. ``ring5``, 1.5 s after islanding from the droop steady state, with the paper's secondary
-   control (eqs. 3-7; DG3 pinned, g = 0.2, c = 400, Ts = 1 ms, neighbour values one period old)
-   and the Case 2 load step (12 kW + j1 kvar at bus 3 on at 0.6 s, off at 1.2 s). The set points
-   of the Rosenbrock run are recorded and replayed into Radau (rtol = atol = 1e-9) restarted
-   every control period, as a co-simulation must.
-2. The same 1.5 s with primary control only (set points held), Radau as one continuous call
-   per event interval: the strongest Radau baseline.
-3. The phasor model on a 100-DG chain: real-time factor.
+1. The paper's Case 2 on ``ring5`` (DG3 pinned, load step at 0.6 s, off at 1.2 s) through
+   ``gridswarm simulate``'s loop, once with the Rosenbrock integrator and once with
+   ``solve_ivp(method="Radau", rtol=atol=1e-9)`` restarted every control period, as a
+   co-simulation must. Reports both wall times, the speed-up and the worst relative error of
+   v_od, P and Q.
+2. ``gridswarm simulate`` of the paper's 1.5 s Case 1 (``scenarios/ring5_pin3.toml``): real-time
+   factor (simulated seconds per wall second, target >= 5).
+3. The phasor model on a 100-DG chain from rest: real-time factor (target >= 1).
 
-Usage: ``.venv/bin/python bench/plant.py [--quick]`` (``--quick`` runs 0.3 s of case 1).
+Usage: ``.venv/bin/python bench/plant.py [--quick]`` (``--quick``: 0.2 s of case 1).
 """
 
 from __future__ import annotations
@@ -22,84 +22,29 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS on tiny matr
 
 import sys
 import time
+from pathlib import Path
 
 # this file is named like the package: keep its folder off the import path
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
+import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 
 from plant.model import Simulator  # noqa: E402
-from plant.systems import chain, ring5  # noqa: E402
+from plant.systems import chain  # noqa: E402
+from swarm.scenario import load_scenario, resolve  # noqa: E402
+from swarm.simulate import simulate  # noqa: E402
 
-TS = 1e-3
-# 5-bus communication graph (DESIGN.md): in-neighbours of each DG
-IN_NB = {0: [1], 1: [0, 2], 2: [1, 3], 3: [2], 4: [0, 3]}
-PINS = {2}
-
-
-def secondary_run(sim: Simulator, duration: float, replay=None):
-    """Closed loop (or replay of recorded set points); returns outputs and set points."""
-    sim.initialise("steady", warmup=0.0)
-    n = sim.n_dg
-    mp = np.array([d.mp for d in sim.system.dgs])
-    nq = np.array([d.nq for d in sim.system.dgs])
-    w_n, v_n = sim.nominal_setpoints()
-    m = sim.measure()
-    int_v = v_n - nq * m.q  # continuous V_n at the hand-over
-    int_w = w_n.copy()
-    prev = None
-    outs, sps = [], []
-    n_ticks = round(duration / TS)
-    for k in range(n_ticks):
-        t = k * TS
-        if abs(t - 0.6) < TS / 2:
-            sim.apply_event("load_on", bus=3, p=12000.0, q=1000.0)
-        if abs(t - 1.2) < TS / 2:
-            sim.apply_event("load_off", bus=3)
-        m = sim.measure()
-        if replay is None:
-            ev, ew, sh = m.v_od - 380.0, m.omega - 2 * np.pi * 50, mp * m.p
-            old = prev if prev is not None else (ev, ew, sh)
-            uv, uw, up = np.zeros(n), np.zeros(n), np.zeros(n)
-            for i in range(n):
-                for j in IN_NB[i]:
-                    uv[i] += ev[i] - old[0][j]
-                    uw[i] += ew[i] - old[1][j]
-                    up[i] += sh[i] - old[2][j]
-                if i in PINS:
-                    uv[i] += 0.2 * ev[i]
-                    uw[i] += 0.2 * ew[i]
-            int_v = int_v - TS * 400.0 * uv
-            int_w = int_w - TS * 400.0 * (uw + up)
-            prev = (ev, ew, sh)
-            sp = (int_w.copy(), nq * m.q + int_v)
-        else:
-            sp = replay[k]
-        sim.set_setpoints(*sp)
-        sps.append(sp)
-        outs.append([m.v_od, m.omega, m.p, m.q])
-        sim.advance(TS)
-    m = sim.measure()
-    outs.append([m.v_od, m.omega, m.p, m.q])
-    return np.array(outs), sps
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
-def primary_run(sim: Simulator):
-    sim.initialise("steady", warmup=0.0)
-    out = sim.run(0.6, TS)
-    sim.apply_event("load_on", bus=3, p=12000.0, q=1000.0)
-    out += sim.run(0.6, TS)
-    sim.apply_event("load_off", bus=3)
-    out += sim.run(0.3, TS)
-    return np.array([[m.v_od, m.omega, m.p, m.q] for m in out])
-
-
-def rel_err(a: np.ndarray, b: np.ndarray) -> float:
-    """Worst relative error over v_od, P, Q (each against its own largest magnitude)."""
-    return max(
-        float(np.max(np.abs(a[:, k] - b[:, k])) / np.max(np.abs(b[:, k]))) for k in (0, 2, 3)
-    )
+def rel_err(a, b) -> float:
+    """Worst relative error over v_od, P, Q, each against its own largest magnitude."""
+    worst = 0.0
+    for x, y in ((a.v_od, b.v_od), (a.p, b.p), (a.q, b.q)):
+        worst = max(worst, float(np.max(np.abs(x - y)) / np.max(np.abs(y))))
+    return worst
 
 
 def timed(fn):
@@ -110,27 +55,27 @@ def timed(fn):
 
 def main() -> int:
     quick = "--quick" in sys.argv
-    dur = 0.3 if quick else 1.5
-    rows = []
-    (ros, sps), t_ros = timed(lambda: secondary_run(Simulator(ring5()), dur))
-    (rad, _), t_rad = timed(lambda: secondary_run(Simulator(ring5(), integrator="radau"), dur, sps))
-    rows.append((f"ring5 {dur} s, secondary, Radau per 1 ms", t_rad, t_ros, rel_err(ros, rad)))
-    if not quick:
-        p_ros, t1 = timed(lambda: primary_run(Simulator(ring5())))
-        p_rad, t2 = timed(lambda: primary_run(Simulator(ring5(), integrator="radau")))
-        rows.append(("ring5 1.5 s, primary, Radau continuous", t2, t1, rel_err(p_ros, p_rad)))
-    print(f"{'case':44s} {'Radau s':>9s} {'ROS2 s':>8s} {'speed-up':>9s} {'max rel err':>12s}")
-    for name, a, b, e in rows:
-        print(f"{name:44s} {a:9.2f} {b:8.3f} {a / b:8.1f}x {e:12.1e}")
+    case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
+    if quick:
+        run = msgspec.structs.replace(case2.scenario.run, duration=0.2)
+        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run,
+                                                event=[]))
+    ros, t_ros = timed(lambda: simulate(case2))
+    rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
+    dur = case2.scenario.run.duration
+    print(f"{'case':46s} {'Radau s':>9s} {'ROS2 s':>8s} {'speed-up':>9s} {'max rel err':>12s}")
+    print(f"{f'ring5 Case 2, {dur} s, Radau restarted per period':46s} {t_rad:9.2f} "
+          f"{t_ros:8.3f} {t_rad / t_ros:8.1f}x {rel_err(ros.traj, rad.traj):12.1e}")
+    case1 = load_scenario(SCENARIOS / "ring5_pin3.toml")
+    res, wall = timed(lambda: simulate(case1))
+    print(f"{'simulate ring5_pin3 (1.5 s, Ts 0.5 ms)':46s} wall {wall:.2f} s "
+          f"(after warm-up {res.wall_s:.2f} s): real-time factor {1.5 / wall:.1f}x")
     sim = Simulator(chain(100), model="phasor")
     sim.initialise("rest", warmup=0.0)
-    _, t_ph = timed(lambda: sim.advance(1.0 if not quick else 0.2))
-    sim_s = 1.0 if not quick else 0.2
-    print(f"{'phasor chain(100), from rest':44s} wall {t_ph:.3f} s for {sim_s} s: "
+    sim_s = 0.2 if quick else 1.0
+    _, t_ph = timed(lambda: sim.advance(sim_s))
+    print(f"{'phasor chain(100), from rest':46s} wall {t_ph:.3f} s for {sim_s} s: "
           f"real-time factor {sim_s / t_ph:.1f}x")
-    w = ros[-1, 0]
-    print(f"closed loop (c=400, Ts=1 ms, DG3 pinned) at {dur} s: v_od {np.round(w, 2)}; "
-          f"omega {np.round(ros[-1, 1], 4)}")
     return 0
 
 

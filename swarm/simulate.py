@@ -67,7 +67,9 @@ def event_ticks(exp: Experiment) -> dict[int, list]:
 
 
 def simulate(
-    exp: Experiment, progress: Callable[[int, int], None] | None = None
+    exp: Experiment,
+    progress: Callable[[int, int], None] | None = None,
+    plant_options: dict | None = None,
 ) -> SimResult:
     """Run one experiment in this process.
 
@@ -77,6 +79,9 @@ def simulate(
         A resolved scenario.
     progress : callable, optional
         Called as ``progress(tick, n_ticks)`` every 50 ticks.
+    plant_options : dict, optional
+        Keyword arguments for :class:`plant.model.Simulator` (e.g. ``integrator="radau"`` for
+        the reference integrator).
 
     Returns
     -------
@@ -85,7 +90,7 @@ def simulate(
     from plant.model import Simulator
 
     run = exp.scenario.run
-    sim = Simulator(exp.system, model=exp.scenario.plant.model)
+    sim = Simulator(exp.system, model=exp.scenario.plant.model, **(plant_options or {}))
     sim.initialise(initial=run.initial, warmup=run.warmup)
     t0 = time.perf_counter()
     n, n_ticks, gains = exp.n_dg, exp.n_ticks, exp.gains

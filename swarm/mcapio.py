@@ -1,0 +1,996 @@
+"""MCAP files of a run: the writer every recording goes through, and the readers built on it.
+
+The MCAP is the record of a run; everything else (the ``.rrd``, the report, the plots) is derived
+from it. Layout of a file written by :class:`McapRecording`:
+
+- one channel per Zenoh key (``gs/<run>/plant/dg3/state`` ...), message encoding ``json``, with
+  the ``jsonschema`` schema of the key's message type (``gridswarm.State`` ...), the pairing
+  Foxglove reads; a payload that does not decode as its key's type is still kept, on a second
+  channel of the same topic without a schema (channel metadata ``invalid = true``);
+- ``log_time`` = when the recorder received the sample, ``publish_time`` = the sample's Zenoh
+  timestamp, both integer nanoseconds since the Unix epoch; ``sequence`` counts per channel;
+- a metadata record ``gridswarm`` with the run (:class:`RunMetadata`: scenario, seed, pins,
+  graph, droop coefficients, package versions ...), and at a clean finish a second one,
+  ``gridswarm.recorder``, with the writer's counters (so a file without it was not finished);
+- the scenario file as an attachment;
+- zstd chunks, closed at least every ``flush_s`` seconds (default 1 s) and flushed to the OS, so
+  a writer killed without warning loses at most about that much (``gridswarm recover``).
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> from bus import keys, messages as m
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "run.mcap"
+>>> meta = RunMetadata(run="r1", n_dg=1, pins=(1,), mp=(9.4e-5,))
+>>> with McapRecording(path, meta) as rec:
+...     for k in range(3):
+...         s = m.State(run="r1", tick=k, t=k * 1e-3, sender="plant/main", dg=1, v_od=380.0,
+...                     v_oq=0.0, omega=314.0, p=1e3, q=0.0, i_od=1.0, i_oq=0.0)
+...         _ = rec.write(keys.state("r1", 1), m.encode(s), log_time=k, publish_time=k)
+>>> read_metadata(path).pins
+(1,)
+>>> [r.msg.tick for r in iter_messages(path)]
+[0, 1, 2]
+>>> trajectory_from_mcap(path).v_od.shape
+(3, 1)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import logging
+import math
+import os
+import platform
+import struct
+import time
+from collections import Counter, defaultdict
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import msgspec
+import numpy as np
+
+from bus import keys
+from bus import messages as bm
+from swarm.exceptions import RecordingError
+
+__all__ = [
+    "MESSAGE_ENCODING",
+    "METADATA_NAME",
+    "RECORDER_METADATA_NAME",
+    "SCHEMA_ENCODING",
+    "McapRecording",
+    "Recorded",
+    "RecordingSummary",
+    "RrdCollector",
+    "RunMetadata",
+    "check_mcap",
+    "iter_messages",
+    "message_counts",
+    "package_versions",
+    "read_metadata",
+    "read_summary",
+    "rrd_input_from_mcap",
+    "trajectory_from_mcap",
+]
+
+log = logging.getLogger(__name__)
+
+SCHEMA_ENCODING = "jsonschema"
+"""MCAP schema encoding of every channel of ours."""
+MESSAGE_ENCODING = "json"
+"""MCAP message encoding of every channel of ours."""
+METADATA_NAME = "gridswarm"
+"""Name of the metadata record holding :class:`RunMetadata`."""
+RECORDER_METADATA_NAME = "gridswarm.recorder"
+"""Name of the metadata record a writer adds when it finishes cleanly (its counters)."""
+PROFILE = ""
+"""MCAP profile (none of the well-known ones applies to JSON)."""
+
+
+@dataclass(frozen=True)
+class RunMetadata:
+    """What a recording says about its run (the ``gridswarm`` MCAP metadata record).
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    scenario : str
+        Scenario name or path, as the run was started with.
+    seed : int or None
+        Seed of the impairments.
+    mode : str
+        ``lockstep`` or ``realtime`` (empty if unknown).
+    n_dg : int or None
+        Number of DGs.
+    pins : tuple of int
+        Pinned DGs, 1-based.
+    edges : tuple of (int, int)
+        Communication links ``(j, i)``: DG j sends to DG i.
+    mp : tuple of float
+        Active-power droop coefficient per DG, rad/s/W.
+    ts : float or None
+        Control period, s.
+    duration : float or None
+        Simulated seconds after islanding.
+    v_ref, omega_ref : float
+        References, V and rad/s.
+    wall_s : float or None
+        Wall time the run took, s, when the writer knows it.
+    created_ns : int
+        When the file was started, ns since the Unix epoch.
+    versions : dict of str to str
+        Package versions of the writer (:func:`package_versions`).
+    extra : dict of str to str
+        Anything else, kept as is.
+    """
+
+    run: str
+    scenario: str = ""
+    seed: int | None = None
+    mode: str = ""
+    n_dg: int | None = None
+    pins: tuple[int, ...] = ()
+    edges: tuple[tuple[int, int], ...] = ()
+    mp: tuple[float, ...] = ()
+    ts: float | None = None
+    duration: float | None = None
+    v_ref: float = 380.0
+    omega_ref: float = 2.0 * math.pi * 50.0
+    wall_s: float | None = None
+    created_ns: int = 0
+    versions: dict[str, str] = field(default_factory=dict)
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def to_record(self) -> dict[str, str]:
+        """As an MCAP metadata map (string values; non-strings as JSON).
+
+        >>> RunMetadata(run="r", pins=(3,)).to_record()["pins"]
+        '[3]'
+        """
+        out: dict[str, str] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "extra":
+                continue
+            out[f.name] = value if isinstance(value, str) else json.dumps(_plain(value))
+        for k, v in self.extra.items():
+            out.setdefault(k, str(v))
+        return out
+
+    @classmethod
+    def from_record(cls, record: Mapping[str, str], source: str = "<metadata>") -> RunMetadata:
+        """Parse :meth:`to_record`'s output; unknown keys land in ``extra``.
+
+        >>> RunMetadata.from_record(RunMetadata(run="r", edges=((1, 2),)).to_record()).edges
+        ((1, 2),)
+        """
+        known = {f.name for f in fields(cls)} - {"extra"}
+        if "run" not in record:
+            raise RecordingError(f"{source}: gridswarm metadata without a run id")
+        values: dict[str, Any] = {}
+        for name in known & set(record):
+            raw = record[name]
+            if name in ("run", "scenario", "mode"):
+                values[name] = raw
+                continue
+            try:
+                values[name] = json.loads(raw)
+            except json.JSONDecodeError:
+                raise RecordingError(f"{source}: metadata {name}: not JSON: {raw[:40]!r}") from None
+        values["pins"] = tuple(int(x) for x in values.get("pins") or ())
+        values["edges"] = tuple((int(a), int(b)) for a, b in values.get("edges") or ())
+        values["mp"] = tuple(float(x) for x in values.get("mp") or ())
+        values["versions"] = dict(values.get("versions") or {})
+        extra = {k: v for k, v in record.items() if k not in known}
+        try:
+            return cls(**values, extra=extra)
+        except TypeError as exc:
+            raise RecordingError(f"{source}: bad gridswarm metadata: {exc}") from None
+
+    def merged(self, updates: Mapping[str, Any]) -> RunMetadata:
+        """A copy with the fields in ``updates`` replaced (unknown names go to ``extra``)."""
+        known = {f.name for f in fields(self)}
+        direct = {k: v for k, v in updates.items() if k in known and k != "extra"}
+        for name in ("pins", "mp"):
+            if name in direct:
+                direct[name] = tuple(direct[name])
+        if "edges" in direct:
+            direct["edges"] = tuple((int(a), int(b)) for a, b in direct["edges"])
+        extra = dict(self.extra)
+        extra.update({k: str(v) for k, v in updates.items() if k not in known})
+        return replace(self, **direct, extra=extra)
+
+
+class Recorded(NamedTuple):
+    """One message read back: its key, times (ns), raw payload and decoded message (or None)."""
+
+    key: str
+    log_time: int
+    publish_time: int
+    data: bytes
+    msg: bm.Message | None
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What ``gridswarm info`` prints: channels, counts, time range, metadata."""
+
+    path: Path
+    size: int
+    metadata: RunMetadata
+    recorder: dict[str, str]
+    channels: dict[str, int]
+    schemas: dict[str, str]
+    message_count: int
+    start_ns: int
+    end_ns: int
+    chunk_count: int
+    attachments: tuple[str, ...]
+    finished: bool
+
+    @property
+    def duration_s(self) -> float:
+        """Wall seconds between the first and the last message received."""
+        return max(0, self.end_ns - self.start_ns) / 1e9
+
+
+class McapRecording:
+    """Write one run's MCAP file; use as a context manager, which always finishes the file.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.mcap`` to write (its folder is created).
+    metadata : RunMetadata
+        Written as the ``gridswarm`` metadata record at the start.
+    attachments : sequence of (name, bytes)
+        Files to attach (e.g. the scenario), media type guessed from the name.
+    flush_s : float
+        Longest time between two chunk flushes, s (default 1). Call :meth:`poll` while idle.
+    chunk_size : int
+        Chunk size in bytes that closes a chunk early (default 1 MiB).
+    force : bool
+        Overwrite an existing file (otherwise :class:`~swarm.exceptions.RecordingError`).
+    validate : bool
+        Decode every payload as its key's type (about 1 us each); invalid ones go to a schemaless
+        channel. Off: every payload goes to its key's channel as is.
+
+    Attributes
+    ----------
+    count : int
+        Messages written.
+    invalid : int
+        Of those, payloads that did not decode as their key's type.
+    per_kind : collections.Counter
+        Messages written per key kind (``state``, ``consensus`` ...).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: RunMetadata,
+        *,
+        attachments: Sequence[tuple[str, bytes]] = (),
+        flush_s: float = 1.0,
+        chunk_size: int = 1 << 20,
+        force: bool = False,
+        validate: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        self.metadata = metadata
+        self.attachments = tuple(attachments)
+        self.flush_s = float(flush_s)
+        self.chunk_size = int(chunk_size)
+        self.force = force
+        self.validate = validate
+        self.count = 0
+        self.invalid = 0
+        self.bytes = 0
+        self.flushes = 0
+        self.per_kind: Counter[str] = Counter()
+        self.first_log_ns: int | None = None
+        self.last_log_ns: int | None = None
+        self.extra_final: dict[str, str] = {}
+        self._file: io.BufferedWriter | None = None
+        self._writer: Any = None
+        self._schemas: dict[type[bm.Message], int] = {}
+        self._channels: dict[str, tuple[int, Any, str]] = {}
+        self._invalid_channels: dict[str, int] = {}
+        self._seq: Counter[int] = Counter()
+        self._next_flush = 0.0
+        self._dirty = False
+        self._fast: _FastMessages | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> McapRecording:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Create the file, write the header, the run metadata and the attachments."""
+        from mcap.writer import CompressionType, Writer
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        mode = "wb" if self.force else "xb"
+        try:
+            self._file = open(self.path, mode)  # noqa: SIM115 - closed in close()
+        except FileExistsError:
+            raise RecordingError(
+                f"{self.path}: already exists (use --force to overwrite)"
+            ) from None
+        self._writer = Writer(
+            self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
+        )
+        self._writer.start(profile=PROFILE, library=f"gridswarm/{_version('gridswarm')}")
+        self._fast = _FastMessages.attach(self._writer, self.chunk_size)
+        meta = self.metadata
+        if not meta.versions or not meta.created_ns:
+            meta = replace(
+                meta,
+                versions=meta.versions or package_versions(),
+                created_ns=meta.created_ns or time.time_ns(),
+            )
+            self.metadata = meta
+        self._writer.add_metadata(METADATA_NAME, meta.to_record())
+        now = time.time_ns()
+        for name, data in self.attachments:
+            self._writer.add_attachment(
+                create_time=now, log_time=now, name=name, media_type=_media_type(name), data=data
+            )
+        self._file.flush()
+        self._next_flush = time.monotonic() + self.flush_s
+
+    def close(self) -> None:
+        """Write the counters, the indexes and the footer; close the file (idempotent)."""
+        if self._writer is None:
+            return
+        writer, self._writer = self._writer, None
+        if self._fast is not None:
+            self._fast.sync()
+        try:
+            writer.add_metadata(RECORDER_METADATA_NAME, self.final_record())
+            writer.finish()
+        finally:
+            assert self._file is not None
+            self._file.close()
+            self._file = None
+
+    def final_record(self) -> dict[str, str]:
+        """The ``gridswarm.recorder`` metadata written at the end (counters as strings)."""
+        rec = {
+            "messages": str(self.count),
+            "invalid": str(self.invalid),
+            "bytes": str(self.bytes),
+            "flushes": str(self.flushes),
+            "per_kind": json.dumps(dict(sorted(self.per_kind.items()))),
+            "first_log_ns": str(self.first_log_ns or 0),
+            "last_log_ns": str(self.last_log_ns or 0),
+            "finished_ns": str(time.time_ns()),
+        }
+        rec.update(self.extra_final)
+        return rec
+
+    # -- writing -----------------------------------------------------------------------------
+    def write(
+        self, key: str, data: bytes, *, log_time: int, publish_time: int
+    ) -> bm.Message | None:
+        """Write one payload received on ``key`` (times in integer ns).
+
+        Returns the decoded message, or None (not validating, a key without a type, or a
+        payload that is not its key's type: then written to the key's schemaless channel).
+        """
+        writer = self._writer
+        if writer is None:
+            raise RecordingError(f"{self.path}: recording is not open")
+        entry = self._channels.get(key)
+        if entry is None:
+            entry = self._new_channel(key)
+        channel_id, decoder, kind = entry
+        msg = None
+        if decoder is not None and self.validate:
+            try:
+                msg = decoder.decode(data)
+            except msgspec.DecodeError:
+                channel_id = self._invalid_channel(key)
+                self.invalid += 1
+        seq = self._seq[channel_id]
+        self._seq[channel_id] = seq + 1
+        if self._fast is not None:
+            self._fast.add(channel_id, seq & 0xFFFFFFFF, log_time, publish_time, data)
+        else:
+            writer.add_message(channel_id, log_time, data, publish_time, seq & 0xFFFFFFFF)
+        self.count += 1
+        self.bytes += len(data)
+        self.per_kind[kind] += 1
+        if self.first_log_ns is None:
+            self.first_log_ns = log_time
+        self.last_log_ns = log_time
+        self._dirty = True
+        if time.monotonic() >= self._next_flush:
+            self.flush()
+        return msg
+
+    def write_message(self, key: str, msg: bm.Message, *, log_time: int, publish_time: int) -> None:
+        """Encode ``msg`` and :meth:`write` it."""
+        self.write(key, bm.encode(msg), log_time=log_time, publish_time=publish_time)
+
+    def poll(self) -> None:
+        """Flush if the flush interval has passed; call it while no messages arrive."""
+        if time.monotonic() >= self._next_flush:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the OS now."""
+        if self._writer is not None and self._dirty:
+            if self._fast is not None:
+                self._fast.sync()
+            self._writer.flush()
+            self.flushes += 1
+            self._dirty = False
+        self._next_flush = time.monotonic() + self.flush_s
+
+    def _schema_id(self, tp: type[bm.Message]) -> int:
+        sid = self._schemas.get(tp)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=bm.schema_name(tp), encoding=SCHEMA_ENCODING, data=bm.schema_json(tp)
+            )
+            self._schemas[tp] = sid
+        return sid
+
+    def _new_channel(self, key: str) -> tuple[int, Any, str]:
+        tp = bm.type_for_key(key)
+        try:
+            kind = keys.parse(key).kind
+        except ValueError:
+            kind = "other"
+        if tp is None:
+            cid = self._writer.register_channel(key, MESSAGE_ENCODING, 0)
+            entry: tuple[int, Any, str] = (cid, None, kind)
+        else:
+            cid = self._writer.register_channel(key, MESSAGE_ENCODING, self._schema_id(tp))
+            entry = (cid, msgspec.json.Decoder(tp), kind)
+        self._channels[key] = entry
+        return entry
+
+    def _invalid_channel(self, key: str) -> int:
+        cid = self._invalid_channels.get(key)
+        if cid is None:
+            cid = self._writer.register_channel(
+                key, MESSAGE_ENCODING, 0, metadata={"invalid": "true"}
+            )
+            self._invalid_channels[key] = cid
+        return cid
+
+
+class _FastMessages:
+    """Append Message records straight into an mcap 1.6 ``Writer``'s open chunk.
+
+    ``Writer.add_message`` builds a record object and writes it field by field (several us a
+    message in this interpreter); this packs the record header and fields in one ``struct`` call
+    into the same chunk buffer, keeps the same message index, and brings the writer's statistics
+    up to date before every chunk is closed (:meth:`sync`), so the file is byte for byte what the
+    writer would produce. :meth:`attach` returns None (and the writer's own path is used) when the
+    installed mcap lacks the internals this relies on.
+    """
+
+    _HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+
+    def __init__(self, writer: Any, builder: Any, stats: Any, chunk_size: int) -> None:
+        self.writer, self.builder, self.stats = writer, builder, stats
+        self.chunk_size = chunk_size
+        self._counts: Counter[int] = Counter()
+        self._n = 0
+        self._first = self._last = 0
+
+    @classmethod
+    def attach(cls, writer: Any, chunk_size: int) -> _FastMessages | None:
+        builder = getattr(writer, "_Writer__chunk_builder", None)
+        stats = getattr(writer, "_Writer__statistics", None)
+        needed = ("record_writer", "message_indices", "num_messages", "message_start_time")
+        if builder is None or stats is None or not all(hasattr(builder, n) for n in needed):
+            return None
+        if not isinstance(getattr(builder.record_writer, "_buffer", None), io.BytesIO):
+            return None
+        return cls(writer, builder, stats, chunk_size)
+
+    def add(self, channel_id: int, seq: int, log_time: int, publish_time: int, data: bytes) -> None:
+        b = self.builder
+        buf = b.record_writer._buffer
+        index = b.message_indices.get(channel_id)
+        if index is None:
+            index = b.message_indices[channel_id] = _MessageIndex(channel_id, [])
+        index.records.append((log_time, buf.tell()))
+        if b.num_messages == 0:
+            b.message_start_time = b.message_end_time = log_time
+        elif log_time > b.message_end_time:
+            b.message_end_time = log_time
+        elif log_time < b.message_start_time:
+            b.message_start_time = log_time
+        b.num_messages += 1
+        buf.write(self._HEAD.pack(0x05, 22 + len(data), channel_id, seq, log_time, publish_time))
+        buf.write(data)
+        self._counts[channel_id] += 1
+        if self._n == 0:
+            self._first = self._last = log_time
+        elif log_time > self._last:
+            self._last = log_time
+        elif log_time < self._first:
+            self._first = log_time
+        self._n += 1
+        if buf.tell() > self.chunk_size:
+            self.sync()
+            self.writer.flush()
+
+    def sync(self) -> None:
+        """Add the messages written since the last call to the writer's statistics."""
+        if not self._n:
+            return
+        st = self.stats
+        if st.message_count == 0:
+            st.message_start_time, st.message_end_time = self._first, self._last
+        else:
+            st.message_start_time = min(st.message_start_time, self._first)
+            st.message_end_time = max(st.message_end_time, self._last)
+        for cid, n in self._counts.items():
+            st.channel_message_counts[cid] += n
+        st.message_count += self._n
+        self._counts.clear()
+        self._n = 0
+
+
+def _message_index_type() -> type:
+    from mcap.data_stream import RecordBuilder
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+
+    class FastMessageIndex(MessageIndex):
+        """A MessageIndex whose entries are packed in one call when the chunk closes."""
+
+        def write(self, stream: RecordBuilder) -> None:
+            flat = [v for pair in self.records for v in pair]
+            stream.start_record(Opcode.MESSAGE_INDEX)
+            stream.write(struct.pack(f"<HI{len(flat)}Q", self.channel_id, 8 * len(flat), *flat))
+            stream.finish_record()
+
+    return FastMessageIndex
+
+
+_MessageIndex = _message_index_type()
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+def check_mcap(path: str | os.PathLike[str], *, need_metadata: bool = True) -> Path:
+    """Check that ``path`` is a finished MCAP file of ours; raise RecordingError (one line) if not.
+
+    Checks, in order: it exists, is a non-empty file, starts and ends with the MCAP magic (an
+    unfinished file is named as such, with the command that repairs it), and holds the
+    ``gridswarm`` metadata record.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file")
+    if p.is_dir():
+        raise RecordingError(f"{p}: a folder, not an MCAP file")
+    size = p.stat().st_size
+    if size == 0:
+        raise RecordingError(f"{p}: empty file")
+    with open(p, "rb") as f:
+        head = f.read(8)
+        if head != _MAGIC:
+            raise RecordingError(f"{p}: not an MCAP file")
+        f.seek(max(0, size - 8))
+        tail = f.read(8)
+    if size < 8 + 8 + 29 or tail != _MAGIC:
+        raise RecordingError(
+            f"{p}: unfinished MCAP (its writer did not finish); repair it with "
+            f"'gridswarm recover {p}'"
+        )
+    if need_metadata:
+        _run_metadata(p)
+    return p
+
+
+def read_metadata(path: str | os.PathLike[str]) -> RunMetadata:
+    """The run metadata of a recording of ours."""
+    p = check_mcap(path, need_metadata=False)
+    return _run_metadata(p)
+
+
+def iter_messages(
+    path: str | os.PathLike[str], *, kinds: Iterable[str] | None = None, decode: bool = True
+) -> Iterator[Recorded]:
+    """Every message of a recording in file order, decoded as its key's type.
+
+    File order is the order the recorder received them in (``log_time`` order).
+
+    Parameters
+    ----------
+    path : path-like
+        A finished MCAP of ours.
+    kinds : iterable of str, optional
+        Only keys of these kinds (``"state"``, ``"event"`` ... see :data:`bus.keys.KINDS`).
+    decode : bool
+        Decode payloads (``Recorded.msg``; None for a payload that is not its type).
+    """
+    p = check_mcap(path)
+    want = set(kinds) if kinds is not None else None
+    decoders: dict[type[bm.Message], msgspec.json.Decoder[Any]] = {}
+    per_channel: dict[int, tuple[str, Any]] = {}
+    with _reader(p) as reader:
+        summary = reader.get_summary()
+        topics = None
+        if want is not None and summary is not None:
+            topics = {c.topic for c in summary.channels.values() if _kind(c.topic) in want}
+            if not topics:
+                return
+        # file order is receive order for files of ours (the recorder writes as it receives)
+        for _schema, channel, message in reader.iter_messages(
+            topics=topics, log_time_order=False
+        ):
+            entry = per_channel.get(channel.id)
+            if entry is None:
+                dec = None
+                tp = bm.type_for_key(channel.topic)
+                if decode and tp is not None and not channel.metadata.get("invalid"):
+                    dec = decoders.get(tp) or decoders.setdefault(tp, msgspec.json.Decoder(tp))
+                entry = per_channel[channel.id] = (channel.topic, dec)
+            topic, dec = entry
+            msg = None
+            if dec is not None:
+                try:
+                    msg = dec.decode(message.data)
+                except msgspec.DecodeError:
+                    msg = None
+            yield Recorded(topic, message.log_time, message.publish_time, message.data, msg)
+
+
+def read_summary(path: str | os.PathLike[str]) -> RecordingSummary:
+    """Channels, counts, time range and metadata of a recording (what ``gridswarm info`` shows)."""
+    p = check_mcap(path)
+    with _reader(p) as reader:
+        summary = reader.get_summary()
+        meta_records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        attachments = tuple(a.name for a in reader.iter_attachments())
+    if summary is None or summary.statistics is None:
+        raise RecordingError(f"{p}: MCAP without a summary; run 'gridswarm recover {p}'")
+    stats = summary.statistics
+    channels: dict[str, int] = defaultdict(int)
+    for cid, ch in summary.channels.items():
+        channels[ch.topic] += stats.channel_message_counts.get(cid, 0)
+    schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()
+               if ch.schema_id in summary.schemas}  # fmt: skip
+    return RecordingSummary(
+        path=p,
+        size=p.stat().st_size,
+        metadata=RunMetadata.from_record(meta_records[METADATA_NAME], str(p)),
+        recorder=meta_records.get(RECORDER_METADATA_NAME, {}),
+        channels=dict(sorted(channels.items())),
+        schemas=schemas,
+        message_count=stats.message_count,
+        start_ns=stats.message_start_time,
+        end_ns=stats.message_end_time,
+        chunk_count=stats.chunk_count,
+        attachments=attachments,
+        finished=RECORDER_METADATA_NAME in meta_records,
+    )
+
+
+def trajectory_from_mcap(path: str | os.PathLike[str]) -> Any:
+    """The plant's State messages of a recording as the report's ``Trajectory``.
+
+    One row per tick at which every DG's state was recorded (ticks in order), columns DG 1..N;
+    ``mp``, ``v_ref`` and ``omega_ref`` come from the run metadata, events from the Event
+    messages (``(t, text)``).
+
+    Raises
+    ------
+    RecordingError
+        If the file holds no complete tick of states.
+    """
+    from swarm.report import Trajectory
+
+    p = check_mcap(path)
+    meta = _run_metadata(p)
+    rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
+    events: list[tuple[float, str]] = []
+    for rec in iter_messages(p, kinds=("state", "event")):
+        if isinstance(rec.msg, bm.State):
+            rows[rec.msg.tick][rec.msg.dg] = rec.msg
+        elif isinstance(rec.msg, bm.Event):
+            events.append((rec.msg.t, _event_text(rec.msg)))
+    n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
+    ticks = sorted(k for k, row in rows.items() if len(row) == n and n > 0)
+    if not ticks:
+        raise RecordingError(f"{p}: no tick with the state of every DG ({n}) in this recording")
+    grid = {name: np.empty((len(ticks), n)) for name in ("v_od", "omega", "p", "q")}
+    tripped = np.zeros((len(ticks), n), dtype=bool)
+    t = np.empty(len(ticks))
+    for r, k in enumerate(ticks):
+        row = rows[k]
+        t[r] = row[1].t
+        for dg in range(1, n + 1):
+            s = row[dg]
+            grid["v_od"][r, dg - 1] = s.v_od
+            grid["omega"][r, dg - 1] = s.omega
+            grid["p"][r, dg - 1] = s.p
+            grid["q"][r, dg - 1] = s.q
+            tripped[r, dg - 1] = s.tripped
+    mp = np.array(meta.mp, dtype=float) if len(meta.mp) == n else np.full(n, np.nan)
+    return Trajectory(
+        t=t,
+        v_od=grid["v_od"],
+        omega=grid["omega"],
+        p=grid["p"],
+        q=grid["q"],
+        mp=mp,
+        v_ref=meta.v_ref,
+        omega_ref=meta.omega_ref,
+        tripped=tripped if tripped.any() else None,
+        events=tuple(sorted(events, key=lambda e: e[0])),
+    )
+
+
+def message_counts(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Message counters of a run, from its recording alone.
+
+    ``recorded`` counts the messages in the file per key kind; ``links`` adds up, per link
+    (``"2->3"``, ``"plant->3"``) or kind, the counters every process published in its final
+    Stats message (``sent``, ``received``, ``dropped``, ``delayed``, ``late``); ``rejected`` and
+    ``missed`` are summed over processes; ``events`` counts Event messages per kind;
+    ``processes`` lists the processes whose Stats are in the file.
+    """
+    p = check_mcap(path)
+    recorded: Counter[str] = Counter()
+    events: Counter[str] = Counter()
+    links: dict[str, Counter[str]] = defaultdict(Counter)
+    rejected: Counter[str] = Counter()
+    missed = 0
+    processes: list[str] = []
+    for rec in iter_messages(p):
+        recorded[_kind(rec.key)] += 1
+        msg = rec.msg
+        if isinstance(msg, bm.Event):
+            events[msg.kind] += 1
+        elif isinstance(msg, bm.Stats):
+            processes.append(f"{msg.role}/{msg.id}")
+            for counter in ("sent", "received", "dropped", "delayed", "late"):
+                for name, value in getattr(msg, counter).items():
+                    links[name][counter] += int(value)
+            rejected.update(msg.rejected)
+            missed += int(msg.missed)
+    return {
+        "recorded": dict(sorted(recorded.items())),
+        "total": int(sum(recorded.values())),
+        "links": {name: dict(sorted(c.items())) for name, c in sorted(links.items())},
+        "rejected": dict(sorted(rejected.items())),
+        "missed": missed,
+        "events": dict(sorted(events.items())),
+        "processes": sorted(processes),
+    }
+
+
+def rrd_input_from_mcap(path: str | os.PathLike[str]) -> Any:
+    """Everything :func:`swarm.rrd.write_rrd` draws, read from a recording.
+
+    Each DG's state and set point series is one point per message on its key (``wall_time`` =
+    the message's ``log_time``); events become text entries; ``cut``/``restore`` events (link
+    ``"j->i"``) become the graph's link history.
+    """
+    p = check_mcap(path)
+    collector = RrdCollector()
+    for rec in iter_messages(p, kinds=("state", "setpoint", "event")):
+        collector.feed(rec.log_time, rec.msg)
+    return collector.result(_run_metadata(p))
+
+
+class RrdCollector:
+    """Gather what the ``.rrd`` draws from messages as they come (the recorder feeds it live).
+
+    Examples
+    --------
+    >>> c = RrdCollector()
+    >>> c.feed(5, bm.Setpoint(run="r", tick=0, t=0.0, sender="agent/dg1", dg=1, omega_n=314.0,
+    ...                       v_n=381.0))
+    >>> c.result(RunMetadata(run="r")).setpoints[0].v_n.tolist()
+    [381.0]
+    """
+
+    def __init__(self) -> None:
+        self._states: dict[int, list[list[float]]] = {}
+        self._setpoints: dict[int, list[list[float]]] = {}
+        self._events: list[Any] = []
+        self._cut: set[tuple[int, int]] = set()
+        self._history: list[Any] = []
+        self._marks: dict[tuple[str, int], int] = {}
+
+    def feed(self, log_time: int, msg: bm.Message | None) -> None:
+        """Take one decoded message (others are ignored)."""
+        if isinstance(msg, bm.State):
+            cols = self._states.get(msg.dg)
+            if cols is None:
+                cols = self._states[msg.dg] = [[] for _ in range(6)]
+            for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
+                                  strict=True):  # fmt: skip
+                col.append(value)
+        elif isinstance(msg, bm.Setpoint):
+            cols = self._setpoints.get(msg.dg)
+            if cols is None:
+                cols = self._setpoints[msg.dg] = [[] for _ in range(4)]
+            for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
+                col.append(value)
+        elif isinstance(msg, bm.Event):
+            from swarm.rrd import LinkCut, RrdEvent
+
+            self._events.append(
+                RrdEvent(msg.t, _event_text(msg), _event_level(msg.kind), log_time)
+            )
+            change = _link_change(msg, self._cut)
+            if change is not None:
+                self._history.append(LinkCut(msg.t, frozenset(change)))
+
+    def new_points(self, meta: RunMetadata) -> Any:
+        """An :class:`swarm.rrd.RrdInput` of the points fed since the previous call (live view)."""
+        return self.result(meta, since=self._marks)
+
+    def result(self, meta: RunMetadata, since: dict[tuple[str, int], int] | None = None) -> Any:
+        """The :class:`swarm.rrd.RrdInput` of everything fed so far.
+
+        With ``since`` (marks per series, updated in place), only the points after the marks.
+        """
+        from swarm.rrd import DgSeries, RrdInput, SetpointSeries
+
+        def cut(kind: str, dg: int, cols: list[list[float]]) -> list[list[float]]:
+            if since is None:
+                return cols
+            start = since.get((kind, dg), 0)
+            since[(kind, dg)] = len(cols[0])
+            return [c[start:] for c in cols]
+
+        states = []
+        for dg in sorted(self._states):
+            w, t, v, om, p, q = cut("state", dg, self._states[dg])
+            states.append(DgSeries(dg, np.array(t), np.array(v), np.array(om), np.array(p),
+                                   np.array(q), np.array(w, dtype=np.int64)))  # fmt: skip
+        setpoints = []
+        for dg in sorted(self._setpoints):
+            w, t, vn, wn = cut("setpoint", dg, self._setpoints[dg])
+            setpoints.append(SetpointSeries(dg, np.array(t), np.array(vn), np.array(wn),
+                                            np.array(w, dtype=np.int64)))  # fmt: skip
+        start = meta.created_ns
+        if states and len(states[0].t):
+            start = int(states[0].wall_ns[0] - round(states[0].t[0] * 1e9))
+        return RrdInput(
+            run=meta.run,
+            states=tuple(states),
+            setpoints=tuple(setpoints),
+            edges=meta.edges,
+            pins=meta.pins,
+            events=tuple(self._events),
+            cuts=tuple(self._history),
+            v_ref=meta.v_ref,
+            omega_ref=meta.omega_ref,
+            start_wall_ns=start,
+        )
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a recording depends on, and of Python.
+
+    >>> "python" in package_versions()
+    True
+    """
+    out = {"python": platform.python_version()}
+    for name in ("gridswarm", "eclipse-zenoh", "mcap", "rerun-sdk", "msgspec", "numpy", "scipy"):
+        out[name] = _version(name)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+
+_MAGIC = b"\x89MCAP0\r\n"
+_WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
+_ERROR_KINDS = frozenset({"trip"})
+
+
+def _version(name: str) -> str:
+    try:
+        return importlib_metadata.version(name)
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if hasattr(value, "__dataclass_fields__"):
+        return _plain(asdict(value))
+    return value
+
+
+def _media_type(name: str) -> str:
+    suffix = Path(name).suffix.lower()
+    types = {".toml": "application/toml", ".json": "application/json", ".txt": "text/plain"}
+    return types.get(suffix, "application/octet-stream")
+
+
+def _kind(key: str) -> str:
+    try:
+        return keys.parse(key).kind
+    except ValueError:
+        return "other"
+
+
+@contextlib.contextmanager
+def _reader(p: Path) -> Iterator[Any]:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    with open(p, "rb") as f:
+        try:
+            yield make_reader(f)
+        except RecordingError:
+            raise
+        except (McapError, Exception) as exc:  # struct.error and friends from a damaged record
+            raise RecordingError(f"{p}: damaged MCAP ({exc}); try 'gridswarm recover'") from None
+
+
+def _run_metadata(p: Path) -> RunMetadata:
+    with _reader(p) as reader:
+        for m in reader.iter_metadata():
+            if m.name == METADATA_NAME:
+                return RunMetadata.from_record(dict(m.metadata), str(p))
+    raise RecordingError(f"{p}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
+
+
+def _event_text(ev: bm.Event) -> str:
+    where = ev.link or (f"DG{ev.dg}" if ev.dg is not None else "")
+    parts = [ev.kind]
+    if where:
+        parts.append(where)
+    text = " ".join(parts)
+    if ev.value is not None:
+        text += f" ({ev.value:g})"
+    if ev.text:
+        text += f": {ev.text}"
+    return text
+
+
+def _event_level(kind: str) -> str:
+    if kind in _ERROR_KINDS:
+        return "ERROR"
+    if kind in _WARN_KINDS:
+        return "WARN"
+    return "INFO"
+
+
+def _link_change(ev: bm.Event, cut: set[tuple[int, int]]) -> set[tuple[int, int]] | None:
+    """Update the set of cut links from a cut/restore event; return the new set if it changed."""
+    if ev.kind not in ("cut", "restore") or not ev.link or "->" not in ev.link:
+        return None
+    a, _, b = ev.link.partition("->")
+    if not (a.isdigit() and b.isdigit()):
+        return None
+    link = (int(a), int(b))
+    before = set(cut)
+    if ev.kind == "cut":
+        cut.add(link)
+    else:
+        cut.discard(link)
+    return set(cut) if cut != before else None

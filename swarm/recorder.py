@@ -1,0 +1,521 @@
+"""``gridswarm recorder``: the process that writes every message of a run to MCAP (and ``.rrd``).
+
+It joins the run's router, subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
+queue blocks the Zenoh thread, so with publishers on ``CongestionControl.BLOCK`` a slow recorder
+slows the run down instead of losing messages), writes each sample to ``<out>/run.mcap`` as it
+comes (see :mod:`swarm.mcapio`), and only then declares its liveliness token
+``gs/<run>/alive/recorder/main``: that token is its readiness.
+
+It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
+recording until every other process of the run (except the launcher) has gone (their tokens
+vanish after they publish their final Stats) or ``linger_s`` passes, so the counters of every
+process are in the file. Then it drains its queue, finishes the MCAP and,
+unless told not to, writes ``<out>/run.rrd`` (:func:`swarm.rrd.write_rrd`) from the series it
+collected while recording (the same as converting the MCAP afterwards, without reading it again).
+
+It never drops a message silently: it counts what it wrote per key kind, the payloads that did
+not decode as their key's type, and the ticks missing per key (a message lost before it
+reached the recorder, e.g. by a publisher on ``DROP``) and the largest lag between a sample's
+Zenoh timestamp and its arrival; all of it goes into the file (metadata ``gridswarm.recorder``)
+and into a warning when something is missing or it fell behind.
+
+Examples
+--------
+>>> cfg = RecorderConfig(run="r1", connect=("tcp/127.0.0.1:7447",), out=Path("/tmp/r1"))
+>>> cfg.mcap_path.name, cfg.rrd_path.name
+('run.mcap', 'run.rrd')
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus import keys
+from bus import messages as bm
+from swarm.exceptions import RecordingError
+from swarm.mcapio import McapRecording, RrdCollector, RunMetadata
+
+__all__ = [
+    "LAG_WARN_S",
+    "RecorderConfig",
+    "RecorderResult",
+    "TickGaps",
+    "main",
+    "metadata_from_scenario",
+    "register",
+]
+
+log = logging.getLogger(__name__)
+
+LAG_WARN_S = 1.0
+"""A sample that arrives later than this after its Zenoh timestamp means the recorder lags."""
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Parameters of one recorder.
+
+    Attributes
+    ----------
+    run : str
+        Run id; the recorder takes ``gs/<run>/**``.
+    connect : tuple of str
+        Router endpoint(s).
+    out : Path
+        Folder for ``run.mcap`` and ``run.rrd``.
+    scenario : Path or None
+        Scenario file: attached to the MCAP, and the run metadata is read from it.
+    meta : mapping
+        Metadata fields that override the scenario's (e.g. ``{"seed": 3, "mode": "realtime"}``).
+    mode : str
+        How to join the router: ``"peer"`` or ``"client"`` (default: the bus's default).
+    rrd : bool
+        Write ``run.rrd`` from the MCAP at the end (default True).
+    viewer : str or None
+        Also stream to a Rerun viewer while recording (``"spawn"`` or an address, see
+        :class:`swarm.rrd.LiveView`).
+    force : bool
+        Overwrite existing files.
+    flush_s : float
+        Longest time between MCAP flushes, s (default 1).
+    capacity : int
+        FIFO capacity, samples (default 65536).
+    linger_s : float
+        After a stop command, longest wait for the other processes to finish, s (default 10).
+    quiet_s : float
+        After they have gone, how long the queue must stay empty before finishing, s.
+    config_timeout_s : float
+        How long to keep asking the launcher's config queryable, s (0: do not ask).
+    """
+
+    run: str
+    connect: tuple[str, ...]
+    out: Path
+    scenario: Path | None = None
+    meta: Mapping[str, Any] = field(default_factory=dict)
+    mode: str = ""
+    rrd: bool = True
+    viewer: str | None = None
+    force: bool = False
+    flush_s: float = 1.0
+    capacity: int = 1 << 16
+    linger_s: float = 10.0
+    quiet_s: float = 0.2
+    config_timeout_s: float = 10.0
+
+    @property
+    def mcap_path(self) -> Path:
+        """``<out>/run.mcap``."""
+        return Path(self.out) / "run.mcap"
+
+    @property
+    def rrd_path(self) -> Path:
+        """``<out>/run.rrd``."""
+        return Path(self.out) / "run.rrd"
+
+
+@dataclass
+class RecorderResult:
+    """What a recorder did: counts, lag, gaps and the files written."""
+
+    mcap: Path
+    rrd: Path | None = None
+    messages: int = 0
+    invalid: int = 0
+    per_kind: dict[str, int] = field(default_factory=dict)
+    gaps: dict[str, int] = field(default_factory=dict)
+    max_lag_s: float = 0.0
+    stopped_by: str = ""
+    wall_s: float = 0.0
+    rrd_s: float = 0.0
+
+
+class TickGaps:
+    """Count ticks missing per key: a key whose messages come once per tick should not skip.
+
+    Examples
+    --------
+    >>> g = TickGaps()
+    >>> for k in (0, 1, 2, 5, 6):
+    ...     g.see("gs/r/plant/dg1/state", k)
+    >>> g.missing
+    {'gs/r/plant/dg1/state': 2}
+    """
+
+    KINDS = ("state", "setpoint")
+    """Key kinds published every tick (consensus may be held back by impairments)."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] = {}
+        self.missing: dict[str, int] = {}
+
+    def see(self, key: str, tick: int) -> None:
+        """Note that ``key`` carried ``tick``."""
+        last = self._last.get(key)
+        if last is not None and tick > last + 1:
+            self.missing[key] = self.missing.get(key, 0) + tick - last - 1
+        if last is None or tick > last:
+            self._last[key] = tick
+
+
+def metadata_from_scenario(run: str, path: Path | None, meta: Mapping[str, Any]) -> RunMetadata:
+    """The run metadata from a scenario file (if any) with ``meta`` overriding fields."""
+    base = RunMetadata(run=run)
+    if path is not None:
+        from swarm.scenario import load_scenario
+
+        exp = load_scenario(path)
+        sc = exp.scenario
+        base = RunMetadata(
+            run=run,
+            scenario=str(path),
+            seed=sc.run.seed,
+            mode=sc.run.mode,
+            n_dg=exp.n_dg,
+            pins=tuple(exp.pins),
+            edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
+            mp=tuple(float(exp.agent_spec(i).mp) for i in range(1, exp.n_dg + 1)),
+            ts=exp.gains.ts,
+            duration=sc.run.duration,
+            v_ref=exp.gains.v_ref,
+            omega_ref=exp.gains.omega_ref,
+        )
+    return base.merged(meta) if meta else base
+
+
+def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderResult:
+    """Record one run until stopped; always finish the MCAP. Returns the counts.
+
+    Parameters
+    ----------
+    cfg : RecorderConfig
+        What to record and where.
+    stop : threading.Event, optional
+        Set it to stop like SIGTERM does (for embedding; the CLI wires signals to it).
+    """
+    from bus.session import DEFAULT_MODE, open_session
+
+    keys.check_run(cfg.run)
+    stop = stop or threading.Event()
+    meta = metadata_from_scenario(cfg.run, cfg.scenario, cfg.meta)
+    attachments = []
+    if cfg.scenario is not None:
+        attachments.append((Path(cfg.scenario).name, Path(cfg.scenario).read_bytes()))
+    if cfg.mcap_path.exists() and not cfg.force:
+        raise RecordingError(f"{cfg.mcap_path}: already exists (use --force to overwrite)")
+    mode = cfg.mode or DEFAULT_MODE
+    if cfg.rrd:
+        import rerun  # noqa: F401 - half a second of import now, not when the run ends
+    t0 = time.monotonic()
+    with open_session(list(cfg.connect), mode=mode) as session:  # type: ignore[arg-type]
+        meta, extra = _with_config(session, cfg, meta)
+        attachments += extra
+        with McapRecording(
+            cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
+        ) as rec:
+            loop = _Loop(session, cfg, rec, stop)
+            try:
+                result = loop.run()
+            finally:
+                loop.close_live()
+            meta = rec.metadata
+        result.wall_s = time.monotonic() - t0
+    if cfg.rrd and loop.collector is not None:
+        t_rrd = time.monotonic()
+        result.rrd = _write_rrd(cfg, loop.collector, meta)
+        result.rrd_s = time.monotonic() - t_rrd
+    _say(result)
+    return result
+
+
+def register(subparsers: Any) -> None:
+    """Add ``gridswarm recorder``."""
+    p = subparsers.add_parser(
+        "recorder", help="record every message of a run to MCAP (and .rrd)",
+        description=__doc__.splitlines()[0],
+    )  # fmt: skip
+    p.add_argument("--run", required=True, help="run id")
+    p.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                   help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")  # fmt: skip
+    p.add_argument("--out", required=True, type=Path, help="folder for run.mcap and run.rrd")
+    p.add_argument("--scenario", type=Path, help="scenario file (attached; metadata read from it)")
+    p.add_argument("--meta-json", default="{}", metavar="JSON",
+                   help='metadata overrides, e.g. \'{"seed": 3, "mode": "realtime"}\'')  # fmt: skip
+    p.add_argument("--mode", choices=("peer", "client"), default="", help="how to join the router")
+    p.add_argument("--no-rrd", action="store_true", help="do not write run.rrd at the end")
+    p.add_argument("--viewer", metavar="ADDR",
+                   help="stream live to a Rerun viewer: HOST:PORT, a URL or 'spawn'")  # fmt: skip
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+    p.add_argument("--config-timeout-s", type=float, default=10.0,
+                   help="how long to ask the launcher for its config, s (0: never)")  # fmt: skip
+    p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
+    p.add_argument("--linger-s", type=float, default=10.0,
+                   help="after stop, longest wait for the others' final counters, s")  # fmt: skip
+    p.set_defaults(func=_run)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+class _Loop:
+    """The receive-and-write loop, on the main thread (so signals are seen)."""
+
+    def __init__(
+        self, session: Any, cfg: RecorderConfig, rec: McapRecording, stop: threading.Event
+    ) -> None:
+        self.session = session
+        self.cfg = cfg
+        self.rec = rec
+        self.stop = stop
+        self.gaps = TickGaps()
+        self.max_lag_ns = 0
+        self.stop_key = keys.stop(cfg.run)
+        self.stopped_by = ""
+        self.collector = RrdCollector() if cfg.rrd or cfg.viewer else None
+        self.live = None
+        if cfg.viewer:
+            from swarm.rrd import LiveView
+
+            meta = rec.metadata
+            self.live = LiveView(cfg.run, cfg.viewer, edges=meta.edges, pins=meta.pins)
+
+    def run(self) -> RecorderResult:
+        import zenoh
+
+        from bus.session import AliveWatcher, declare_alive
+
+        cfg = self.cfg
+        with (
+            self.session.declare_subscriber(
+                keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
+            ) as sub,
+            AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
+            declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
+        ):
+            log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
+            self._receive(sub, until=self._stop_requested)
+            if self.stopped_by == "stop command":
+                others = self._others(watcher)
+                self._receive(sub, until=others, deadline=time.monotonic() + cfg.linger_s)
+            self._drain(sub)
+        self.rec.extra_final.update(self._final_extra())
+        return RecorderResult(
+            mcap=cfg.mcap_path,
+            messages=self.rec.count,
+            invalid=self.rec.invalid,
+            per_kind=dict(self.rec.per_kind),
+            gaps=dict(self.gaps.missing),
+            max_lag_s=self.max_lag_ns / 1e9,
+            stopped_by=self.stopped_by,
+        )
+
+    def _stop_requested(self) -> bool:
+        if self.stop.is_set() and not self.stopped_by:
+            self.stopped_by = "signal"
+        return bool(self.stopped_by)
+
+    def _others(self, watcher: Any) -> Callable[[], bool]:
+        """A predicate: True once no process but the launcher and recorders is alive."""
+        mine = tuple(f"/alive/{role}/" for role in ("recorder", "launcher"))
+
+        def gone() -> bool:
+            if self.stop.is_set():
+                return True
+            return all(any(part in key for part in mine) for key in list(watcher.present))
+
+        return gone
+
+    def _receive(
+        self, sub: Any, *, until: Callable[[], bool], deadline: float | None = None
+    ) -> None:
+        """Write samples until ``until()`` is true (checked when idle) or ``deadline`` passes."""
+        idle = _IDLE_MIN
+        busy = 0
+        while True:
+            sample = sub.try_recv()
+            if sample is not None:
+                self._write(sample)
+                idle = _IDLE_MIN
+                busy += 1
+                if busy % 4096:
+                    continue  # under load, look at the clock and the flags now and then
+            if until() or (deadline is not None and time.monotonic() >= deadline):
+                return
+            self._push_live()
+            if sample is not None:
+                continue
+            self.rec.poll()
+            time.sleep(idle)
+            idle = min(idle * 2, _IDLE_MAX)
+
+    def _push_live(self, force: bool = False) -> None:
+        if self.live is not None and self.collector is not None:
+            collector, meta = self.collector, self.rec.metadata
+            self.live.push(lambda: collector.new_points(meta), force=force)
+
+    def close_live(self) -> None:
+        """Send the rest to the live viewer and disconnect from it."""
+        if self.live is not None and self.collector is not None:
+            self._push_live(force=True)
+            self.live.close(self.collector.result(self.rec.metadata))
+
+    def _drain(self, sub: Any) -> None:
+        """Write what is still queued, until the queue stays empty for ``quiet_s``.
+
+        Bounded by ``linger_s`` in all, so a publisher that never stops cannot keep it open.
+        """
+        quiet_until = time.monotonic() + self.cfg.quiet_s
+        hard_end = time.monotonic() + max(self.cfg.linger_s, self.cfg.quiet_s)
+        while time.monotonic() < min(quiet_until, hard_end):
+            sample = sub.try_recv()
+            if sample is None:
+                time.sleep(_IDLE_MIN)
+                continue
+            self._write(sample)
+            quiet_until = time.monotonic() + self.cfg.quiet_s
+
+    def _write(self, sample: Any) -> None:
+        now = time.time_ns()
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        ts = sample.timestamp
+        pub = ts.get_time_as_ntp64().as_nanos() if ts is not None else now
+        lag = now - pub
+        if lag > self.max_lag_ns:
+            self.max_lag_ns = lag
+        msg = self.rec.write(key, data, log_time=now, publish_time=pub)
+        if key == self.stop_key and not self.stopped_by:
+            self.stopped_by = "stop command"
+        if isinstance(msg, bm.State | bm.Setpoint):
+            self.gaps.see(key, msg.tick)
+        if self.collector is not None and msg is not None:
+            self.collector.feed(now, msg)
+
+    def _final_extra(self) -> dict[str, str]:
+        return {
+            "gaps": json.dumps(self.gaps.missing),
+            "max_lag_s": f"{self.max_lag_ns / 1e9:.6f}",
+            "stopped_by": self.stopped_by or "end",
+        }
+
+
+_IDLE_MIN = 2e-4
+_IDLE_MAX = 5e-3
+
+
+def _with_config(
+    session: Any, cfg: RecorderConfig, meta: RunMetadata
+) -> tuple[RunMetadata, list[tuple[str, bytes]]]:
+    """Merge the launcher's config (``gs/<run>/control/config``) into the metadata.
+
+    Asks until an answer comes or ``config_timeout_s`` passes (the launcher may declare its
+    queryable after starting us). Its ``metadata`` section fills the run metadata (``--meta-json``
+    still wins), its ``scenario_text`` and the whole document become attachments.
+    """
+    doc = _fetch_config(session, cfg.run, cfg.config_timeout_s)
+    if doc is None:
+        return meta, []
+    attachments = [("config.json", json.dumps(doc, indent=1).encode())]
+    fields = doc.get("metadata")
+    if isinstance(fields, dict):
+        fields = {k: v for k, v in fields.items() if k != "run"}
+        meta = meta.merged({**fields, **dict(cfg.meta)})
+    text = doc.get("scenario_text")
+    if isinstance(text, str) and text and cfg.scenario is None:
+        name = Path(str(doc.get("scenario") or "scenario")).stem or "scenario"
+        attachments.insert(0, (f"{name}.toml", text.encode()))
+    return meta, attachments
+
+
+def _fetch_config(session: Any, run: str, timeout: float) -> dict | None:
+    key = keys.config(run)
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            if timeout > 0:
+                log.warning("no answer on %s within %g s: metadata from the command line only",
+                            key, timeout)  # fmt: skip
+            return None
+        try:
+            for reply in session.get(key, timeout=min(left, 2.0)):
+                if reply.ok is not None:
+                    doc = json.loads(reply.ok.payload.to_bytes())
+                    return doc if isinstance(doc, dict) else None
+        except ValueError as exc:  # JSON or payload problems only lose metadata
+            log.warning("%s: unreadable config (%s)", key, exc)
+            return None
+        time.sleep(0.05)
+
+
+def _write_rrd(cfg: RecorderConfig, collector: RrdCollector, meta: RunMetadata) -> Path | None:
+    """Write ``run.rrd`` from what was collected while recording (no second pass on the MCAP)."""
+    from swarm.rrd import write_rrd
+
+    try:
+        return write_rrd(collector.result(meta), cfg.rrd_path, force=cfg.force)
+    except RecordingError as exc:
+        log.warning("run.rrd not written: %s", exc)
+        return None
+
+
+def _say(result: RecorderResult) -> None:
+    gaps = sum(result.gaps.values())
+    if gaps:
+        log.warning(
+            "%d messages missing before they reached the recorder (tick gaps on %d keys)",
+            gaps, len(result.gaps),
+        )  # fmt: skip
+    if result.max_lag_s > LAG_WARN_S:
+        log.warning("recorder fell behind: largest lag %.2f s", result.max_lag_s)
+    if result.invalid:
+        log.warning("%d payloads did not decode as their key's type (kept as is)", result.invalid)
+    log.info(
+        "recorded %d messages in %.2f s (%s) -> %s",
+        result.messages, result.wall_s, result.stopped_by or "end", result.mcap,
+    )  # fmt: skip
+
+
+def _run(args: Any) -> int:
+    try:
+        meta = json.loads(args.meta_json)
+    except json.JSONDecodeError as exc:
+        raise RecordingError(f"--meta-json: not JSON ({exc.msg})") from None
+    if not isinstance(meta, dict):
+        raise RecordingError("--meta-json: expected a JSON object")
+    cfg = RecorderConfig(
+        run=args.run,
+        connect=tuple(args.connect),
+        out=args.out,
+        scenario=args.scenario,
+        meta=meta,
+        mode=args.mode,
+        rrd=not args.no_rrd,
+        viewer=args.viewer,
+        force=args.force,
+        flush_s=args.flush_s,
+        linger_s=args.linger_s,
+        config_timeout_s=args.config_timeout_s,
+    )
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    result = main(cfg, stop)
+    print(
+        json.dumps({
+            "mcap": str(result.mcap), "rrd": str(result.rrd) if result.rrd else None,
+            "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
+            "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
+            "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
+        }),
+        flush=True,
+    )  # fmt: skip
+    return 0

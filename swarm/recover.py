@@ -1,0 +1,252 @@
+"""``gridswarm recover``: make a valid, indexed file out of one whose writer was killed.
+
+An MCAP whose recorder died (SIGKILL, power loss) has no summary, no footer and maybe a record
+cut in half at its end. :func:`recover_mcap` reads it record by record, keeps every schema,
+channel, metadata record, attachment and every message of every chunk that is whole (its CRC
+checked) and writes them, in their order, to a new finished file with full indexes, plus a
+metadata record ``gridswarm.recovered`` saying where it came from and what was lost. A file
+that is already finished is copied the same way (harmless). Since the recorder flushes its chunks
+at least every second, the loss is the last second or so of the run.
+
+A ``.rrd`` (recognised by its first bytes) is repaired with :func:`swarm.rrd.repair_rrd`.
+
+The output defaults to ``<stem>.recovered.<ext>`` beside the input; nothing is overwritten
+without ``--force``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from swarm.exceptions import RecordingError
+from swarm.mcapio import METADATA_NAME
+
+__all__ = ["RECOVERED_METADATA_NAME", "Recovery", "recover", "recover_mcap", "register"]
+
+log = logging.getLogger(__name__)
+
+RECOVERED_METADATA_NAME = "gridswarm.recovered"
+"""Metadata record added to a recovered MCAP."""
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What a recovery kept and lost.
+
+    Attributes
+    ----------
+    out : Path
+        The file written.
+    messages : int
+        Messages kept (for a ``.rrd``: chunks kept).
+    bad_chunks : int
+        Chunks that were cut short or failed their CRC.
+    lost_bytes : int
+        Bytes at the end of the input that could not be read as whole records.
+    was_finished : bool
+        The input already had its footer.
+    """
+
+    out: Path
+    messages: int
+    bad_chunks: int
+    lost_bytes: int
+    was_finished: bool
+
+
+def recover(
+    path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *, force: bool = False
+) -> Recovery:
+    """Recover an MCAP or repair an ``.rrd``, by the file's first bytes."""
+    src = Path(path)
+    head = _head(src)
+    if head.startswith(b"RRF2"):
+        from swarm.rrd import repair_rrd
+
+        dst, chunks = repair_rrd(src, out, force=force)
+        return Recovery(dst, chunks, 0, 0, False)
+    return recover_mcap(src, out, force=force)
+
+
+def recover_mcap(
+    path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None, *, force: bool = False
+) -> Recovery:
+    """Write every record of ``path`` that reached the disk whole to a new finished MCAP.
+
+    Raises
+    ------
+    RecordingError
+        Missing, empty or not an MCAP; ``out`` exists without ``force``; or nothing of ours in
+        it (no ``gridswarm`` metadata record).
+    """
+    from mcap.writer import CompressionType, Writer
+
+    src = Path(path)
+    head = _head(src)
+    if head != _MAGIC:
+        raise RecordingError(f"{src}: not an MCAP file")
+    dst = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
+    if dst.exists() and not force:
+        raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
+    salvage = _salvage(src)
+    if METADATA_NAME not in {m.name for m in salvage.metadata}:
+        raise RecordingError(f"{src}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
+    tmp = dst.with_name(dst.name + ".part")
+    with open(tmp, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile=salvage.profile, library=salvage.library)
+        schema_ids = {
+            s.id: writer.register_schema(s.name, s.encoding, s.data) for s in salvage.schemas
+        }
+        channel_ids = {}
+        for c in salvage.channels:
+            channel_ids[c.id] = writer.register_channel(
+                c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), dict(c.metadata)
+            )
+        for m in salvage.metadata:
+            writer.add_metadata(m.name, dict(m.metadata))
+        for a in salvage.attachments:
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        kept = 0
+        for msg in salvage.messages:
+            cid = channel_ids.get(msg.channel_id)
+            if cid is None:
+                continue
+            writer.add_message(cid, msg.log_time, msg.data, msg.publish_time, msg.sequence)
+            kept += 1
+        writer.add_metadata(RECOVERED_METADATA_NAME, {
+            "source": str(src),
+            "messages": str(kept),
+            "bad_chunks": str(salvage.bad_chunks),
+            "lost_bytes": str(salvage.lost_bytes),
+            "was_finished": json.dumps(salvage.finished),
+        })  # fmt: skip
+        writer.finish()
+    os.replace(tmp, dst)
+    return Recovery(dst, kept, salvage.bad_chunks, salvage.lost_bytes, salvage.finished)
+
+
+def register(subparsers: Any) -> None:
+    """Add ``gridswarm recover``."""
+    p = subparsers.add_parser(
+        "recover", help="make a valid indexed MCAP (or .rrd) from one whose writer was killed",
+        description=__doc__.splitlines()[0],
+    )  # fmt: skip
+    p.add_argument("path", type=Path, help="the damaged run.mcap or run.rrd")
+    p.add_argument("-o", "--out", type=Path, help="output (default <stem>.recovered.<ext>)")
+    p.add_argument("--force", action="store_true", help="overwrite the output")
+    p.set_defaults(func=_run)
+
+
+# ---------------------------------------------------------------------------------------------
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class _Salvage:
+    profile: str = ""
+    library: str = ""
+    schemas: list[Any] = None  # type: ignore[assignment]
+    channels: list[Any] = None  # type: ignore[assignment]
+    metadata: list[Any] = None  # type: ignore[assignment]
+    attachments: list[Any] = None  # type: ignore[assignment]
+    messages: list[Any] = None  # type: ignore[assignment]
+    bad_chunks: int = 0
+    lost_bytes: int = 0
+    finished: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("schemas", "channels", "metadata", "attachments", "messages"):
+            setattr(self, name, [])
+
+
+def _head(src: Path) -> bytes:
+    if not src.exists():
+        raise RecordingError(f"{src}: no such file")
+    if not src.is_file():
+        raise RecordingError(f"{src}: not a file")
+    if src.stat().st_size == 0:
+        raise RecordingError(f"{src}: empty file")
+    with open(src, "rb") as f:
+        return f.read(8)
+
+
+def _salvage(src: Path) -> _Salvage:
+    """Read records until the end or the first one that is cut short or unreadable."""
+    from mcap.stream_reader import StreamReader
+
+    out = _Salvage()
+    size = src.stat().st_size
+    good_end = 8
+    with open(src, "rb") as f:
+        records = StreamReader(f, emit_chunks=True, record_size_limit=size).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # struct.error, EndOfFile ...: a record cut short
+                log.info("%s: stopped reading at byte %d (%s)", src, good_end, exc)
+                break
+            good_end = f.tell()
+            if _keep(out, record, src):
+                break
+    out.lost_bytes = 0 if out.finished else max(0, size - good_end)
+    return out
+
+
+def _keep(out: _Salvage, record: Any, src: Path) -> bool:
+    """File one record into ``out``; True at the footer (the end)."""
+    from mcap.records import Attachment, Chunk, DataEnd, Footer, Header, Metadata
+    from mcap.stream_reader import breakup_chunk
+
+    if isinstance(record, Header):
+        out.profile, out.library = record.profile, record.library
+    elif isinstance(record, Chunk):
+        try:
+            inner = breakup_chunk(record, validate_crc=True)
+        except Exception as exc:  # a chunk cut short or corrupt: skip it
+            out.bad_chunks += 1
+            log.info("%s: skipped a bad chunk (%s)", src, exc)
+            return False
+        for rec in inner:
+            _take(out, rec)
+    elif isinstance(record, Metadata):
+        out.metadata.append(record)
+    elif isinstance(record, Attachment):
+        out.attachments.append(record)
+    elif isinstance(record, DataEnd | Footer):
+        out.finished = True
+        return isinstance(record, Footer)
+    else:
+        _take(out, record)
+    return False
+
+
+def _take(out: _Salvage, record: Any) -> None:
+    from mcap.records import Channel, Message, Schema
+
+    if isinstance(record, Message):
+        out.messages.append(record)
+    elif isinstance(record, Schema) and all(s.id != record.id for s in out.schemas):
+        out.schemas.append(record)
+    elif isinstance(record, Channel) and all(c.id != record.id for c in out.channels):
+        out.channels.append(record)
+
+
+def _run(args: Any) -> int:
+    result = recover(args.path, args.out, force=args.force)
+    if result.was_finished:
+        print(f"{args.path}: was already finished; copied {result.messages} messages to "
+              f"{result.out}")  # fmt: skip
+    else:
+        what = "chunks" if result.out.suffix == ".rrd" else "messages"
+        print(f"recovered {result.messages} {what} to {result.out} ({result.bad_chunks} bad "
+              f"chunks, {result.lost_bytes} bytes at the end lost)")  # fmt: skip
+    return 0
