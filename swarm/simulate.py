@@ -190,7 +190,9 @@ def main(
     from swarm.plots import plot_runs
 
     plot_runs([(run_id, result.traj)], folder)
-    _write_rrd(exp, result, folder, run_id, viewer)
+    from swarm import rrd
+
+    rrd.write_simulation(exp, result, folder / "run.rrd", run_id, viewer=viewer)
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
@@ -207,38 +209,6 @@ def _with_progress(exp: Experiment) -> SimResult:
         task = bar.add_task("simulating", total=exp.n_ticks)
         result = simulate(exp, progress=lambda k, total: bar.update(task, completed=k))
     return result
-
-
-def _write_rrd(
-    exp: Experiment, result: SimResult, folder: Path, run_id: str, viewer: str | None
-) -> None:
-    from swarm import rrd
-
-    traj = result.traj
-    data = rrd.RrdInput.from_arrays(
-        run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
-        v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
-        events=[rrd.RrdEvent(t=t, text=text) for t, text in traj.events],
-        cuts=_cut_history(exp), v_ref=traj.v_ref, omega_ref=traj.omega_ref,
-    )
-    rrd.write_rrd(data, folder / "run.rrd", force=True, viewer=viewer)
-
-
-def _cut_history(exp: Experiment) -> list:
-    """The set of cut links after every link event, for the graph view."""
-    from swarm import rrd
-
-    cut: set[tuple[int, int]] = set()
-    history = []
-    for ev in sorted(exp.scenario.event, key=lambda e: e.t):
-        if ev.kind == "link_cut":
-            cut.add((ev.src, ev.dst))
-        elif ev.kind == "link_restore":
-            cut.discard((ev.src, ev.dst))
-        else:
-            continue
-        history.append(rrd.LinkCut(t=ev.t, cut=frozenset(cut)))
-    return history
 
 
 def _summary(report: dict, folder: Path) -> None:
