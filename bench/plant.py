@@ -11,7 +11,11 @@ All in one process, so every ratio compares runs made on the same machine at the
    factor (simulated seconds per wall second, target >= 5).
 3. The phasor model on a 100-DG chain from rest: real-time factor (target >= 1).
 
-Usage: ``.venv/bin/python bench/plant.py [--quick]`` (``--quick``: 0.2 s of case 1).
+Radau restarted every 0.5 ms period costs about 10 minutes per simulated second here, so case 1
+compares the first 0.3 s after islanding (the hardest part: the largest transients) unless
+``--full`` asks for the whole 1.5 s with both load steps.
+
+Usage: ``.venv/bin/python bench/plant.py [--full]``.
 """
 
 from __future__ import annotations
@@ -54,12 +58,11 @@ def timed(fn):
 
 
 def main() -> int:
-    quick = "--quick" in sys.argv
+    full = "--full" in sys.argv
     case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
-    if quick:
-        run = msgspec.structs.replace(case2.scenario.run, duration=0.2)
-        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run,
-                                                event=[]))
+    if not full:
+        run = msgspec.structs.replace(case2.scenario.run, duration=0.3)
+        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
     ros, t_ros = timed(lambda: simulate(case2))
     rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
     dur = case2.scenario.run.duration
@@ -72,7 +75,7 @@ def main() -> int:
           f"(after warm-up {res.wall_s:.2f} s): real-time factor {1.5 / wall:.1f}x")
     sim = Simulator(chain(100), model="phasor")
     sim.initialise("rest", warmup=0.0)
-    sim_s = 0.2 if quick else 1.0
+    sim_s = 1.0
     _, t_ph = timed(lambda: sim.advance(sim_s))
     print(f"{'phasor chain(100), from rest':46s} wall {t_ph:.3f} s for {sim_s} s: "
           f"real-time factor {sim_s / t_ph:.1f}x")

@@ -1,1 +1,68 @@
-"""Pinning-set selection for cooperative secondary control (Talebi et al., Sections III-IV)."""
+"""Pinning-set selection for cooperative secondary control (Talebi et al., Sections III-IV).
+
+Which DGs should receive the voltage and frequency references so that the errors of the
+distributed secondary control decay fastest (Pinning Problem 1, given m pins), or with the fewest
+pins for a desired rate (Problem 2)? Everything here is a pure function of a communication graph
+(:mod:`selector.graphs`): phi(Z) and its spectrum (:mod:`selector.spectral`), the paper's path and
+degree measures and Algorithms 1-2 (:mod:`selector.paper`), the Appendix bounds
+(:mod:`selector.bounds`), comparison methods (:mod:`selector.methods`) and :func:`select`.
+
+Examples
+--------
+>>> import selector
+>>> s = selector.select("ring5", rate=10, method="paper")
+>>> s.pins, s.ties
+((2,), ((2,), (3,)))
+"""
+
+from selector.bounds import corrected_bounds, layers, paper_bounds
+from selector.exceptions import (
+    ExactLimitError,
+    GraphError,
+    NoSpanningTreeError,
+    ParameterError,
+    SelectorError,
+)
+from selector.graphs import (
+    BUILTIN,
+    adjacency,
+    builtin,
+    laplacian,
+    load_graph,
+    parse_edgelist,
+    read_edgelist,
+)
+from selector.methods import METHODS
+from selector.paper import algorithm1, algorithm2, deg, path, path_length
+from selector.selection import Selection, select
+from selector.spectral import left_null_vector, phi, phi_sym, pinned_matrix
+
+__all__ = [
+    "BUILTIN",
+    "METHODS",
+    "ExactLimitError",
+    "GraphError",
+    "NoSpanningTreeError",
+    "ParameterError",
+    "Selection",
+    "SelectorError",
+    "adjacency",
+    "algorithm1",
+    "algorithm2",
+    "builtin",
+    "corrected_bounds",
+    "deg",
+    "laplacian",
+    "layers",
+    "left_null_vector",
+    "load_graph",
+    "paper_bounds",
+    "parse_edgelist",
+    "path",
+    "path_length",
+    "phi",
+    "phi_sym",
+    "pinned_matrix",
+    "read_edgelist",
+    "select",
+]
