@@ -67,18 +67,24 @@ def main() -> int:
     rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
     dur = case2.scenario.run.duration
     print(f"{'case':46s} {'Radau s':>9s} {'ROS2 s':>8s} {'speed-up':>9s} {'max rel err':>12s}")
-    print(f"{f'ring5 Case 2, {dur} s, Radau restarted per period':46s} {t_rad:9.2f} "
-          f"{t_ros:8.3f} {t_rad / t_ros:8.1f}x {rel_err(ros.traj, rad.traj):12.1e}")
+    print(
+        f"{f'ring5 Case 2, {dur} s, Radau restarted per period':46s} {t_rad:9.2f} "
+        f"{t_ros:8.3f} {t_rad / t_ros:8.1f}x {rel_err(ros.traj, rad.traj):12.1e}"
+    )
     case1 = load_scenario(SCENARIOS / "ring5_pin3.toml")
     res, wall = timed(lambda: simulate(case1))
-    print(f"{'simulate ring5_pin3 (1.5 s, Ts 0.5 ms)':46s} wall {wall:.2f} s "
-          f"(after warm-up {res.wall_s:.2f} s): real-time factor {1.5 / wall:.1f}x")
+    print(
+        f"{'simulate ring5_pin3 (1.5 s, Ts 0.5 ms)':46s} wall {wall:.2f} s "
+        f"(after warm-up {res.wall_s:.2f} s): real-time factor {1.5 / wall:.1f}x"
+    )
     sim = Simulator(chain(100), model="phasor")
     sim.initialise("rest", warmup=0.0)
     sim_s = 1.0
     _, t_ph = timed(lambda: sim.advance(sim_s))
-    print(f"{'phasor chain(100), from rest':46s} wall {t_ph:.3f} s for {sim_s} s: "
-          f"real-time factor {sim_s / t_ph:.1f}x")
+    print(
+        f"{'phasor chain(100), from rest':46s} wall {t_ph:.3f} s for {sim_s} s: "
+        f"real-time factor {sim_s / t_ph:.1f}x"
+    )
     return 0
 
 

@@ -64,7 +64,7 @@ class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 class SelectSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """``select = {method = ..., m = ... | rate = ...}``: let the selector choose the pins."""
 
-    method: Literal["paper", "greedy", "leftvec", "degree", "exact", "best"] = "best"
+    method: Literal["paper", "greedy", "leftvec", "degree", "exact", "swap", "best"] = "best"
     m: Annotated[int, msgspec.Meta(ge=1)] | None = None
     rate: _Pos | None = None
 

@@ -1,0 +1,756 @@
+"""``gridswarm agent``: one DG's secondary controller as a process on the bus.
+
+The agent needs nothing but the run id, its DG number and where the router is: it fetches its
+parameters (graph row, gains, pinning, link impairments) from the launcher's queryable
+``gs/<run>/control/config``, subscribes to its own measured state and to its in-neighbours'
+consensus messages, runs the pure control law of :mod:`agents.control` and publishes its
+consensus message and its set points.
+
+Lockstep protocol (the default time mode; the plant is the clock). For tick k:
+
+1. wait until the plant's state of DG i at tick k is here and, from every in-neighbour j that
+   is alive and running, the consensus message of tick k - 1 (a wall-clock deadline bounds the
+   wait; a miss is recorded and the tick goes on with what is held);
+2. take in, in a fixed order, every consensus message that arrived: the link model
+   (:mod:`bus.impair`, seeded per run) decides per (link, tick) whether it is dropped, delayed by
+   d ticks (held back until tick m + 1 + d) or delivered; a scheduled or live cut drops it.
+   Every drop and delay is published as an Event;
+3. the newest value held from each in-neighbour, if at most ``max_age`` ticks old, enters
+   :func:`agents.control.step` with the own measurement of tick k;
+4. publish the Setpoint of tick k (what the plant waits for), then the Consensus of tick k.
+
+Only the messages the agent needs wake it: its own state, its in-neighbours' consensus, link
+commands, the stop command and liveliness changes. Samples are handed over by callbacks on the
+Zenoh thread, and the controller thread is woken once per tick, when everything it waits for is
+in (not per message).
+
+Start and end: the agent declares its subscribers, waits for the plant and fetches the set
+points in force (its integrators start from them, so the hand-over is continuous), and only
+then declares its liveliness token. Before its first message it waits until it has seen the
+tokens of everyone it sends to (plant, recorder, out-neighbours): a session declares its
+subscribers before its token, so none of them misses the first tick. After its last tick it
+stays until the plant has gone, then publishes its Stats. The agent of a DG that trips stops.
+A dropped or delayed own measurement leaves the newest one that is due in use.
+
+In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
+time for) with the newest neighbour values it holds, and never waits for neighbours; link
+delays are then in seconds of wall time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Literal
+
+import msgspec
+import zenoh
+
+from agents import control
+from bus import keys
+from bus import messages as msg
+from bus.impair import PLANT, LinkSpec, build_links, link_name
+
+__all__ = ["AgentRunConfig", "CutStep", "fetch_config", "main", "register", "run_agent"]
+
+log = logging.getLogger(__name__)
+
+_ROLE = "agent"
+
+
+class CutStep(msgspec.Struct, frozen=True, kw_only=True):
+    """A scheduled change of one link's cut state, from the scenario's link events.
+
+    Attributes
+    ----------
+    tick : int
+        Tick at which the plant applies the event; messages sampled at a later tick see it
+        (the same rule as ``gridswarm simulate``).
+    src, dst : int
+        The link ``src -> dst`` (DG numbers).
+    cut : bool
+        True for a cut, False for a restore.
+    """
+
+    tick: int
+    src: int
+    dst: int
+    cut: bool
+
+
+class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything one agent needs, as served on ``gs/<run>/control/config``.
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    n_dg : int
+        Number of DGs in the system.
+    spec : agents.control.AgentSpec
+        The DG: number, in-neighbours, pinned or not, droop gains.
+    gains : agents.control.ControlGains
+        Shared gains, references and control period ``ts`` [s].
+    mode : {"lockstep", "realtime"}
+        Time mode.
+    n_ticks : int
+        Control periods in the run; the agent computes ticks 0 .. n_ticks - 1.
+    max_age : int
+        A neighbour value older than this many ticks is stale and left out (default 50).
+    deadline_s : float
+        Wall-clock seconds the agent waits for a live in-neighbour's message in lockstep.
+    seed : int
+        Seed of the link models.
+    edges : list of (int, int)
+        Every link ``(j, i)`` of the communication graph (the link entries are matched on it).
+    links : list of bus.impair.LinkSpec
+        The scenario's ``[[link]]`` entries.
+    cuts : list of CutStep
+        Scheduled cuts and restores (the scenario's ``link_cut`` / ``link_restore`` events).
+    """
+
+    run: str
+    n_dg: int
+    spec: control.AgentSpec
+    gains: control.ControlGains
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    n_ticks: int
+    max_age: int = 50
+    deadline_s: float = 1.0
+    seed: int = 0
+    edges: list[tuple[int, int]] = msgspec.field(default_factory=list)
+    links: list[LinkSpec] = msgspec.field(default_factory=list)
+    cuts: list[CutStep] = msgspec.field(default_factory=list)
+
+
+def fetch_config(session: zenoh.Session, run: str, timeout: float = 15.0) -> dict:
+    """Ask the launcher's queryable ``gs/<run>/control/config`` for the run's parameters.
+
+    Retries until an answer comes or ``timeout`` seconds pass.
+
+    Raises
+    ------
+    TimeoutError
+        No launcher answered in time (the message names the key).
+    ValueError
+        The answer is not a JSON object.
+    """
+    key = keys.config(run)
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"no answer on {key} within {timeout:g} s (is the launcher up?)")
+        for reply in session.get(key, timeout=min(left, 2.0)):
+            if reply.ok is not None:
+                data = msgspec.json.decode(reply.ok.payload.to_bytes())
+                if not isinstance(data, dict):
+                    raise ValueError(f"{key}: the configuration is not a JSON object")
+                return data
+        time.sleep(0.05)  # the queryable is not declared yet: ask again shortly
+
+
+def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool = False) -> int:
+    """Join the run ``run`` as DG ``dg``'s agent, via the router at ``connect``; return 0.
+
+    Parameters
+    ----------
+    run : str
+        Run id.
+    dg : int
+        DG number (from 1).
+    connect : str
+        Router endpoint, e.g. ``tcp/127.0.0.1:7447``.
+    mode : {"peer", "client"}, optional
+        How to join the router (default :data:`bus.session.DEFAULT_MODE`).
+    rejoin : bool
+        Join a run under way (see :func:`run_agent`).
+    """
+    from bus.session import DEFAULT_MODE, open_session
+
+    keys.check_run(run)
+    with open_session(connect, mode=mode or DEFAULT_MODE) as session:
+        doc = fetch_config(session, run)
+        agents = doc.get("agents", {})
+        if str(dg) not in agents:
+            raise ValueError(f"{keys.config(run)}: no agent for DG {dg} in this run")
+        cfg = msgspec.convert(agents[str(dg)], AgentRunConfig)
+        run_agent(session, cfg, rejoin=rejoin)
+    return 0
+
+
+def run_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event | None = None,
+              *, rejoin: bool = False) -> msg.Stats:
+    """Run one agent on an open session until the last tick, a stop command or the plant's end.
+
+    With ``rejoin`` the agent joins a run under way (after a crash): it starts from the
+    plant's current tick and takes its integrators from the set points in force.
+    Returns the Stats it published.
+    """
+    agent = _Agent(session, cfg, stop or threading.Event(), rejoin)
+    return agent.run()
+
+
+def register(subparsers) -> None:
+    """Add ``gridswarm agent``."""
+    p = subparsers.add_parser("agent", help="one DG's secondary controller on the bus")
+    p.add_argument("--dg", type=int, required=True, help="DG number (from 1)")
+    p.add_argument("--run", required=True, help="run id")
+    p.add_argument("--connect", required=True, help="router endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--bus-mode", choices=("peer", "client"), default=None,
+                   help="join the router as a peer (direct links) or a client")
+    p.add_argument("--rejoin", action="store_true",
+                   help="join a run under way (after a crash), from the plant's current tick")
+    p.set_defaults(func=_run)
+
+
+# --------------------------------------------------------------------------------- internals
+
+
+def _run(args) -> int:
+    _install_sigterm()
+    return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+
+
+def _install_sigterm() -> None:
+    import signal
+
+    def _raise(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+
+
+@dataclass
+class _Counters:
+    """Counters of one process, published as Stats at the end."""
+
+    sent: Counter = field(default_factory=Counter)
+    received: Counter = field(default_factory=Counter)
+    dropped: Counter = field(default_factory=Counter)
+    delayed: Counter = field(default_factory=Counter)
+    late: Counter = field(default_factory=Counter)
+    missed: int = 0
+
+
+class _Inbox:
+    """What arrived for the agent; the controller thread waits on it for one tick's inputs.
+
+    Filled by Zenoh callbacks, which wake the controller thread only when :meth:`ready`: the
+    state of tick k and the consensus of tick k - 1 from every live, running in-neighbour are
+    in (lockstep), or a new state is in (realtime), or the run stops.
+    """
+
+    def __init__(self, in_neighbours: tuple[int, ...], lockstep: bool) -> None:
+        self.cond = threading.Condition()
+        self.lockstep = lockstep
+        self.states: dict[int, msg.State] = {}
+        self.arrivals: list[tuple[float, msg.Consensus]] = []
+        self.newest: dict[int, int] = {}  # neighbour -> newest tick arrived
+        self.silent: set[int] = set()  # neighbours not alive (or done)
+        self.present: set[str] = set()  # liveliness tokens seen
+        self.commands: list[msg.LinkCommand] = []
+        self.stopped = ""
+        self.want = 0  # tick waited for
+        self.in_neighbours = in_neighbours
+
+    def ready(self) -> bool:
+        """Whether tick ``want`` can be computed (called with the lock held)."""
+        if self.stopped:
+            return True
+        if not self.has_state():
+            return False
+        if not self.lockstep:
+            return True
+        need = self.want - 1
+        return need < 0 or all(
+            self.newest.get(j, -1) >= need or j in self.silent for j in self.in_neighbours
+        )
+
+    def has_state(self) -> bool:
+        """Lockstep: the state of tick ``want`` is here; realtime: any new state is."""
+        return self.want in self.states if self.lockstep else bool(self.states)
+
+    def pop_state(self) -> msg.State:
+        """Lockstep: the state of tick ``want``; realtime: the newest (older ones are skipped)."""
+        if self.lockstep:
+            return self.states.pop(self.want)
+        state = self.states[max(self.states)]
+        self.states.clear()
+        return state
+
+    def put_state(self, state: msg.State) -> None:
+        with self.cond:
+            if not self.lockstep and state.tick < self.want:
+                return  # realtime: older than what was computed already
+            self.states[state.tick] = state
+            if self.ready():
+                self.cond.notify()
+
+    def put_consensus(self, c: msg.Consensus) -> None:
+        with self.cond:
+            self.arrivals.append((time.monotonic(), c))
+            if c.tick > self.newest.get(c.dg, -1):
+                self.newest[c.dg] = c.tick
+            if self.lockstep and self.ready():
+                self.cond.notify()
+
+    def take_arrivals(self, tick: int) -> list[tuple[float, msg.Consensus]]:
+        """Remove and return the consensus messages to take in at ``tick`` (lock held).
+
+        Lockstep: those sampled before ``tick`` (a neighbour that is already one tick ahead
+        keeps its newer message for the next tick, so what is taken in never depends on
+        timing); realtime: all.
+        """
+        if not self.lockstep:
+            out, self.arrivals = self.arrivals, []
+            return out
+        out = [a for a in self.arrivals if a[1].tick < tick]
+        self.arrivals = [a for a in self.arrivals if a[1].tick >= tick]
+        return out
+
+    def put_command(self, cmd: msg.LinkCommand) -> None:
+        with self.cond:
+            self.commands.append(cmd)
+
+    def set_present(self, key: str, here: bool) -> None:
+        with self.cond:
+            (self.present.add if here else self.present.discard)(key)
+            self.cond.notify()
+
+    def set_silent(self, j: int, silent: bool) -> None:
+        with self.cond:
+            if silent:
+                self.silent.add(j)
+            else:
+                self.silent.discard(j)
+            if self.ready():
+                self.cond.notify()
+
+    def stop(self, why: str) -> None:
+        with self.cond:
+            self.stopped = self.stopped or why
+            self.cond.notify()
+
+
+class _Agent:
+    """The agent's state and loop (one per process)."""
+
+    def __init__(self, session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event,
+                 rejoin: bool = False):
+        self.session = session
+        self.cfg = cfg
+        self.spec = cfg.spec
+        self.gains = cfg.gains
+        self.dg = cfg.spec.dg
+        self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
+        self.lockstep = cfg.mode == "lockstep"
+        self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
+        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg)
+        self.count = _Counters()
+        self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,
+                                 ts=cfg.gains.ts).into(self.dg)
+        self.cuts = sorted(cfg.cuts, key=lambda c: c.tick)
+        self.stop_event = stop
+        self.held: dict[int, tuple[int, control.Consensus]] = {}
+        self.pending: list[tuple[float, int, int, control.Consensus]] = []  # due, j, tick, value
+        self.meas_pending: list[tuple[float, int, control.Measurement]] = []  # due, tick, value
+        self.meas: tuple[int, control.Measurement] | None = None
+        self.state: control.ControlState | None = None
+        self.tick = 0
+        self.rejoin = rejoin
+        self.receivers_seen = False
+        self.in_force: tuple[float, float] | None = None
+
+    # ---- set-up ---------------------------------------------------------------------------
+    def run(self) -> msg.Stats:
+        s, run, me = self.session, self.cfg.run, keys.agent_id(self.dg)
+        with (
+            _publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
+            _publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
+            _publisher(s, keys.event(run)) as self.pub_ev,
+            _publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
+            s.declare_subscriber(keys.state(run, self.dg), _cb(self._on_state)),
+            s.declare_subscriber(keys.link(run), _cb(self._on_link)),
+            s.declare_subscriber(keys.stop(run), _cb(self._on_stop)),
+            s.liveliness().declare_subscriber(
+                keys.alive_all(run), _cb(self._on_alive), history=True
+            ),
+            _Subscribers(s, [keys.consensus(run, j) for j in self.spec.in_neighbours],
+                         self._on_consensus),
+            _Later(self._prefetch),
+            s.liveliness().declare_token(keys.alive(run, _ROLE, me)),
+        ):
+            why = "interrupted"
+            try:
+                if self.rejoin:
+                    self._join_now()
+                why = self._loop()
+                if why == "last tick":
+                    self._linger()
+            finally:
+                stats = self._stats()
+                pub_stats.put(msg.encode(stats))
+                log.info("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
+                         self.tick, time.process_time())
+        return stats
+
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.State, key=str(sample.key_expr))
+        if m is not None:
+            self.inbox.put_state(m)
+
+    def _on_consensus(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.Consensus,
+                                key=str(sample.key_expr))
+        if m is not None:
+            self.inbox.put_consensus(m)
+
+    def _on_link(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
+                                key=str(sample.key_expr))
+        if m is not None:
+            self.inbox.put_command(m)
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
+        if m is not None and m.action == "stop":
+            self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            role, ident = keys.member(str(sample.key_expr))
+        except ValueError:
+            return
+        gone = sample.kind == zenoh.SampleKind.DELETE
+        self.inbox.set_present(str(sample.key_expr), not gone)
+        if role == "plant" and gone:
+            self.inbox.stop("the plant is gone")
+        elif role == _ROLE and ident.startswith("dg") and ident[2:].isdigit():
+            j = int(ident[2:])
+            if j in self.spec.in_neighbours:
+                self.inbox.set_silent(j, gone)
+
+    # ---- the loop (controller thread) -----------------------------------------------------
+    def _loop(self) -> str:
+        """Compute ticks until the last one; return why it ended."""
+        inbox = self.inbox
+        while self.tick < self.cfg.n_ticks:
+            with inbox.cond:
+                inbox.want = self.tick
+                late = self._wait(inbox)
+                if inbox.stopped:
+                    return inbox.stopped
+                state = inbox.pop_state()
+                arrivals = inbox.take_arrivals(state.tick)
+                commands, inbox.commands = inbox.commands, []
+            if state.tick >= self.cfg.n_ticks:
+                break  # realtime: the plant's last state needs no set point
+            self.tick = self.decoder.now = state.tick  # far-future / far-past ticks: rejected
+            for cmd in commands:
+                self._command(cmd)
+            if late:
+                self._missed(late)
+            if state.tripped:
+                self._event("trip", f"DG{self.dg} tripped: its agent stops", dg=self.dg)
+                return "tripped"
+            self._take_in(arrivals, state.tick)
+            self._compute(state)
+            self.tick = state.tick + 1
+        return "last tick"
+
+    def _linger(self, timeout: float = 30.0) -> None:
+        """After the last tick, stay until the plant is gone (or a stop).
+
+        Closing a session while the plant still waits for the others' last set points was
+        seen to hold their delivery back by more than a second; so nobody leaves first.
+        """
+        with self.inbox.cond:
+            self.inbox.cond.wait_for(lambda: bool(self.inbox.stopped), timeout)
+
+    def _wait(self, inbox: _Inbox) -> list[int]:
+        """Wait (lock held) until tick ``want`` can be computed; return the late neighbours.
+
+        The state itself is waited for without a deadline (the plant is the clock, and the
+        agent stops when the plant goes); once it is here, neighbours that are alive but late
+        get ``deadline_s`` of wall time, then the tick goes on without them.
+        """
+        while not inbox.ready():
+            if not inbox.has_state():
+                inbox.cond.wait(1.0)
+                if self.stop_event.is_set():
+                    inbox.stopped = inbox.stopped or "stopped"
+                continue
+            if inbox.cond.wait_for(inbox.ready, self.cfg.deadline_s):
+                break
+            return [j for j in self.spec.in_neighbours
+                    if inbox.newest.get(j, -1) < inbox.want - 1 and j not in inbox.silent]
+        return []
+
+    def _missed(self, late: list[int]) -> None:
+        self.count.missed += 1
+        for j in late:
+            link = link_name(j, self.dg)
+            self.count.late[link] += 1
+            self._event("late", f"tick {self.tick}: no consensus of tick {self.tick - 1} from "
+                        f"DG{j} within {self.cfg.deadline_s:g} s", link=link)
+
+    def _take_in(self, arrivals: list[tuple[float, msg.Consensus]], tick: int) -> None:
+        """Apply the link models to what arrived and update the held neighbour values.
+
+        Arrivals are taken in by (tick, sender), so the events they cause come out in the same
+        order in every run.
+        """
+        for arrived, c in sorted(arrivals, key=lambda a: (a[1].tick, a[1].dg)):
+            link = link_name(c.dg, self.dg)
+            self.count.received[link] += 1
+            if c.tick < tick - 1 and self.lockstep:
+                self.count.late[link] += 1  # came after the tick that needed it
+            value = control.Consensus(e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p)
+            due = self._admit(c.dg, c.tick, arrived, 1)
+            if due is not None:
+                self.pending.append((due, c.dg, c.tick, value))
+        clock = tick if self.lockstep else time.monotonic()
+        keep = []
+        for due, j, sampled, value in self.pending:
+            if due > clock:
+                keep.append((due, j, sampled, value))
+            elif sampled > self.held.get(j, (-1, None))[0]:
+                self.held[j] = (sampled, value)
+        self.pending = keep
+
+    def _admit(self, src: int, tick: int, arrived: float, lag: int) -> float | None:
+        """Decide a message's fate on link ``src -> self``: None if dropped, else when due.
+
+        ``lag`` is the tick a value waits anyway (1 for neighbours' consensus, which is used
+        from the next tick, 0 for the own measurement).
+        """
+        link = link_name(src, self.dg)
+        if self._cut(src, tick):
+            self.count.dropped[link] += 1
+            self._event("drop", f"{link}: message of tick {tick} dropped (cut)", link=link,
+                        value=float(tick))
+            return None
+        model = self.links.get((src, self.dg))
+        decision = model.admit(tick) if model is not None else None
+        if decision is None or not (decision.drop or decision.delay_ticks or decision.delay_s):
+            return float(tick + lag) if self.lockstep else arrived
+        if decision.drop:
+            self.count.dropped[link] += 1
+            self._event("drop", f"{link}: message of tick {tick} dropped ({decision.reason})",
+                        link=link, value=float(tick))
+            return None
+        self.count.delayed[link] += 1
+        if self.lockstep:
+            self._event("delay", f"{link}: message of tick {tick} held {decision.delay_ticks} "
+                        "ticks", link=link, value=float(decision.delay_ticks))
+            return float(tick + lag + decision.delay_ticks)
+        self._event("delay", f"{link}: message of tick {tick} held {decision.delay_s:g} s",
+                    link=link, value=decision.delay_s)
+        return arrived + decision.delay_s
+
+    def _cut(self, src: int, tick: int) -> bool:
+        """Whether a scheduled cut holds for link ``src -> self`` at sample ``tick``.
+
+        A cut applied at tick c drops the values sampled after c (the tick's own value is
+        already out), as in ``gridswarm simulate``.
+        """
+        state = False
+        for step in self.cuts:
+            if step.tick >= tick:
+                break
+            if step.src == src and step.dst == self.dg:
+                state = step.cut
+        return state
+
+    def _await_receivers(self) -> None:
+        """Before the first message: wait until every receiver's token is seen here.
+
+        A process declares its subscribers before its liveliness token, and Zenoh keeps the
+        order of one session's declarations; so once this session has seen the tokens of the
+        plant, the recorder and every out-neighbour, it knows their subscribers too and the
+        first messages cannot go to a peer that does not know them yet.
+        """
+        run = self.cfg.run
+        need = {keys.alive(run, "plant", "main")}
+        need |= {keys.alive(run, _ROLE, keys.agent_id(i)) for j, i in self.cfg.edges
+                 if j == self.dg}
+        recorders = keys.alive_all(run, "recorder")[:-1]
+        inbox = self.inbox
+
+        def seen() -> bool:
+            return need <= inbox.present and any(k.startswith(recorders) for k in inbox.present)
+
+        with inbox.cond:
+            if not inbox.cond.wait_for(seen, max(5.0, 5 * self.cfg.deadline_s)):
+                log.warning("agent %d: not every receiver is alive: %s", self.dg,
+                            sorted(need - inbox.present))
+        self.receivers_seen = True
+
+    def _compute(self, state: msg.State) -> None:
+        """Run the control law for ``state``'s tick and publish Setpoint and Consensus."""
+        k = state.tick
+        if not self.receivers_seen:
+            self._await_receivers()
+        meas = self._measurement(state)
+        if meas is None:  # nothing measured yet (the first ones lost): hold the set points
+            sp = self._in_force()
+            c = None
+        else:
+            if self.state is None:
+                v_n0, omega_n0 = self._in_force_values()
+                self.state = control.initial_state(self.spec, meas, v_n0, omega_n0)
+            neighbours = control.fresh(self.held, k, self.cfg.max_age)
+            self.state, sp = control.step(self.spec, self.gains, self.state, meas, neighbours)
+            c = control.share(self.spec, self.gains, meas)
+        head = {"run": self.cfg.run, "tick": k, "t": state.t, "sender": self.me}
+        self.pub_sp.put(msg.encode(msg.Setpoint(**head, dg=self.dg, omega_n=sp.omega_n,
+                                                v_n=sp.v_n)))
+        self.count.sent["setpoint"] += 1
+        if c is not None:
+            self.pub_c.put(msg.encode(msg.Consensus(**head, dg=self.dg, e_v=c.e_v, e_w=c.e_w,
+                                                    mp_p=c.mp_p)))
+            self.count.sent["consensus"] += 1
+
+    def _measurement(self, state: msg.State) -> control.Measurement | None:
+        """The own measurement to use at this tick, after the plant -> DG link model.
+
+        A dropped or delayed measurement leaves the newest one that is due in use (a sampled
+        controller holding its input); None if there is none yet.
+        """
+        link = link_name(PLANT, self.dg)
+        self.count.received[link] += 1
+        value = control.Measurement(v_od=state.v_od, omega=state.omega, p=state.p, q=state.q)
+        due = self._admit(PLANT, state.tick, time.monotonic(), 0)
+        if due is not None:
+            self.meas_pending.append((due, state.tick, value))
+        clock = state.tick if self.lockstep else time.monotonic()
+        keep = []
+        for when, sampled, v in self.meas_pending:
+            if when > clock:
+                keep.append((when, sampled, v))
+            elif self.meas is None or sampled > self.meas[0]:
+                self.meas = (sampled, v)
+        self.meas_pending = keep
+        return None if self.meas is None else self.meas[1]
+
+    def _join_now(self) -> None:
+        """Rejoin a run under way: start from the plant's current tick (its queryable)."""
+        key = keys.state(self.cfg.run, self.dg)
+        for reply in self.session.get(key, timeout=10.0):
+            if reply.ok is None:
+                continue
+            state = self.decoder.decode(reply.ok.payload.to_bytes(), msg.State, key=key)
+            if state is not None:
+                self.inbox.put_state(state)
+                self.tick = state.tick
+                log.info("agent %d rejoins at tick %d", self.dg, self.tick)
+                return
+        raise TimeoutError(f"the plant did not answer {key} with the current state")
+
+    def _prefetch(self) -> None:
+        """Before declaring the token: wait for the plant, fetch the set points in force.
+
+        So the first tick needs no round trip (it matters in realtime), and a process whose
+        token is up is ready to compute.
+        """
+        plant = keys.alive(self.cfg.run, "plant", "main")
+        with self.inbox.cond:
+            if not self.inbox.cond.wait_for(lambda: plant in self.inbox.present, 60.0):
+                raise TimeoutError(f"the plant of run {self.cfg.run} is not alive after 60 s")
+        self.in_force = self._in_force_values()
+
+    def _in_force_values(self) -> tuple[float, float]:
+        """``(V_n, omega_n)`` in force at the plant, from its queryable (for the hand-over)."""
+        if self.in_force is not None and not self.rejoin:
+            return self.in_force
+        key = keys.setpoint(self.cfg.run, self.dg)
+        for reply in self.session.get(key, timeout=10.0):
+            if reply.ok is None:
+                continue
+            sp = self.decoder.decode(reply.ok.payload.to_bytes(), msg.Setpoint, key=key)
+            if sp is not None:
+                return sp.v_n, sp.omega_n
+        raise TimeoutError(f"the plant did not answer {key} with the set points in force")
+
+    def _in_force(self) -> control.Setpoint:
+        v_n, omega_n = self._in_force_values()
+        return control.Setpoint(omega_n=omega_n, v_n=v_n)
+
+    def _command(self, cmd: msg.LinkCommand) -> None:
+        for model in self.links.values():
+            if model.apply(cmd):
+                what = f" {cmd.value:g}" if cmd.value is not None else ""
+                self._event(cmd.action, f"{model.name}: live {cmd.action}{what}",
+                            link=model.name, value=cmd.value)
+
+    def _event(self, kind: str, text: str, *, link: str | None = None,
+               value: float | None = None, dg: int | None = None) -> None:
+        if value is not None and not math.isfinite(value):
+            value = None
+        ev = msg.Event(run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts,
+                       sender=self.me, kind=kind, dg=dg, link=link, value=value, text=text)
+        self.pub_ev.put(msg.encode(ev))
+        self.count.sent["event"] += 1
+
+    def _stats(self) -> msg.Stats:
+        self.count.sent["stats"] += 1
+        c = self.count
+        return msg.Stats(
+            run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
+            role=_ROLE, id=keys.agent_id(self.dg), sent=dict(c.sent), received=dict(c.received),
+            rejected=dict(self.decoder.rejected), dropped=dict(c.dropped),
+            delayed=dict(c.delayed), late=dict(c.late), missed=c.missed,
+        )
+
+
+class _Later:
+    """A context manager that calls ``fn`` on entry (to order a step inside a ``with``)."""
+
+    def __init__(self, fn) -> None:
+        self.fn = fn
+
+    def __enter__(self) -> None:
+        self.fn()
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+class _Subscribers:
+    """Several subscribers with one callback, declared and undeclared together."""
+
+    def __init__(self, session: zenoh.Session, key_list: list[str], callback) -> None:
+        self._subs = [session.declare_subscriber(k, _cb(callback)) for k in key_list]
+
+    def __enter__(self) -> _Subscribers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+
+def _cb(fn) -> zenoh.handlers.Callback:
+    """A callback run directly on the Zenoh thread that never lets an exception out."""
+
+    def guarded(sample):
+        try:
+            fn(sample)
+        except Exception:  # a bad sample must never stop the process
+            log.exception("error handling a sample on %s", getattr(sample, "key_expr", "?"))
+
+    return zenoh.handlers.Callback(guarded, indirect=False)
+
+
+def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    from bus.session import publisher
+
+    return publisher(session, key, block=True)
+
+

@@ -1,0 +1,573 @@
+"""``gridswarm plant``: the plant simulator as a process on the bus; the clock of a lockstep run.
+
+The server fetches its parameters from the launcher's queryable ``gs/<run>/control/config``,
+builds the :class:`plant.model.Simulator` (with the warm-up), declares its liveliness token,
+waits for ``control/start`` and then runs the ticks. Per tick k (lockstep, the default):
+
+1. measure every DG at t_k and publish one State per DG (``gs/<run>/plant/dg<i>/state``);
+2. wait for the Setpoint of tick k of every running DG whose agent is alive, up to a wall-clock
+   deadline; a DG whose set point does not come holds its last one (an Event
+   ``missed_deadline`` records it);
+3. apply the set points, then the scenario events due at t_k (first tick with t_k >= t_event);
+4. integrate to t_{k+1}.
+
+That is the order of :func:`swarm.simulate.simulate`, so a lockstep run without impairments
+computes the same numbers. In ``realtime`` mode tick k starts at wall time t_start + k ts and
+never waits: at its start the newest set point of every DG is applied (one computed from the
+state of tick k - 1 acts over [t_k, t_{k+1}), a period of actuation delay as on a real
+controller); a DG whose newest set point is older missed its deadline and is held. A tick that
+starts more than a period late is an overrun and the schedule slips. The lateness of tick starts
+(jitter), the overruns and the misses are reported at the end (an Event ``timing``).
+
+The server also answers queries: ``gs/<run>/plant/dg<i>/state`` with the newest State of DG i,
+``gs/<run>/agent/dg<i>/setpoint`` with the set point in force (an agent that starts or restarts
+takes its integrators from it, so the hand-over is continuous).
+
+At the end it publishes Clock ``end`` and its Stats, then exits.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from typing import Any, Literal
+
+import msgspec
+import numpy as np
+import zenoh
+
+from bus import keys
+from bus import messages as msg
+from plant.params import LoadSpec, PlantConfig
+
+__all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
+
+log = logging.getLogger(__name__)
+
+_ROLE, _ID = "plant", "main"
+
+
+class PlantEvent(msgspec.Struct, frozen=True, kw_only=True):
+    """A scenario event, with the tick at which the plant applies it.
+
+    ``kind`` is one of ``load_on``, ``load_off``, ``dg_trip``, ``link_cut``, ``link_restore``;
+    link events change nothing in the plant (the receiving agents apply them) but are recorded
+    by the plant as events, like every other.
+    """
+
+    tick: int
+    kind: str
+    bus: int | None = None
+    dg: int | None = None
+    p: float | None = None
+    q: float | None = None
+    r: float | None = None
+    l: float | None = None  # noqa: E741 - the scenario's inductance
+    src: int | None = None
+    dst: int | None = None
+
+
+class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything the plant server needs, as served on ``gs/<run>/control/config``.
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    system : str
+        Built-in system name (``plant.systems.SYSTEMS``).
+    plant : PlantConfig
+        The scenario's ``[plant]`` table.
+    load : list of LoadSpec or None
+        The scenario's ``[[load]]`` entries (None: the system's own loads).
+    initial : {"rest", "steady"}
+        How the state before islanding is reached.
+    warmup : float
+        Warm-up before islanding [s].
+    ts : float
+        Control period [s].
+    n_ticks : int
+        Control periods after islanding; states are published for ticks 0..n_ticks.
+    secondary : bool
+        Whether the agents send set points (False: primary droop only, nothing is waited for).
+    agents : list of int
+        The DGs that have an agent process.
+    events : list of PlantEvent
+        Scheduled events.
+    mode : {"lockstep", "realtime"}
+        Time mode.
+    deadline_s : float
+        Lockstep: wall-clock seconds to wait for the set points of a tick (default 1 s).
+    clock_every : int
+        Publish a Clock ``tick`` message every this many ticks (default 10; 0 = never).
+    """
+
+    run: str
+    system: str
+    plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
+    load: list[LoadSpec] | None = None
+    initial: Literal["rest", "steady"] = "rest"
+    warmup: float = 1.0
+    ts: float = 1e-3
+    n_ticks: int
+    secondary: bool = True
+    agents: list[int] = msgspec.field(default_factory=list)
+    events: list[PlantEvent] = msgspec.field(default_factory=list)
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    deadline_s: float = 1.0
+    clock_every: int = 10
+
+
+def main(run: str, connect: str, mode: str | None = None) -> int:
+    """Serve the plant of run ``run`` via the router at ``connect``; return 0 at the end.
+
+    Parameters
+    ----------
+    run : str
+        Run id.
+    connect : str
+        Router endpoint, e.g. ``tcp/127.0.0.1:7447``.
+    mode : {"peer", "client"}, optional
+        How to join the router (default :data:`bus.session.DEFAULT_MODE`).
+    """
+    from bus.session import DEFAULT_MODE, open_session
+
+    keys.check_run(run)
+    with open_session(connect, mode=mode or DEFAULT_MODE) as session:
+        doc = _fetch_config(session, run)
+        if "plant" not in doc:
+            raise ValueError(f"{keys.config(run)}: no plant section in the configuration")
+        cfg = msgspec.convert(doc["plant"], PlantRunConfig)
+        serve(session, cfg)
+    return 0
+
+
+def serve(session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event | None = None
+          ) -> msg.Stats:
+    """Run the plant on an open session: initialise, wait for start, run every tick.
+
+    Returns the Stats it published.
+    """
+    server = _Server(session, cfg, stop or threading.Event())
+    return server.run()
+
+
+def register(subparsers) -> None:
+    """Add ``gridswarm plant``."""
+    p = subparsers.add_parser("plant", help="the plant simulator on the bus (the run's clock)")
+    p.add_argument("--run", required=True, help="run id")
+    p.add_argument("--connect", required=True, help="router endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--bus-mode", choices=("peer", "client"), default=None,
+                   help="join the router as a peer (direct links) or a client")
+    p.set_defaults(func=_run)
+
+
+# --------------------------------------------------------------------------------- internals
+
+
+def _run(args) -> int:
+    import signal
+
+    def _raise(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+    return main(args.run, args.connect, args.bus_mode)
+
+
+def _fetch_config(session: zenoh.Session, run: str, timeout: float = 15.0) -> dict:
+    """The run's configuration from ``gs/<run>/control/config`` (retried until ``timeout``)."""
+    key = keys.config(run)
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"no answer on {key} within {timeout:g} s (is the launcher up?)")
+        for reply in session.get(key, timeout=min(left, 2.0)):
+            if reply.ok is not None:
+                data = msgspec.json.decode(reply.ok.payload.to_bytes())
+                if not isinstance(data, dict):
+                    raise ValueError(f"{key}: the configuration is not a JSON object")
+                return data
+        time.sleep(0.05)  # the launcher's queryable is not declared yet: ask again
+
+
+class _Inbox:
+    """Set points of the tick waited for, filled by a Zenoh callback.
+
+    The controller thread sleeps until every expected set point of tick ``want`` is in (one
+    wake-up per tick, not one per message), a stop, or a change of the agents alive.
+    """
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.want = -1
+        self.expected: set[int] = set()
+        self.got: dict[int, msg.Setpoint] = {}
+        self.late: Counter = Counter()
+        self.received: Counter = Counter()
+        self.newest: dict[int, msg.Setpoint] = {}
+        self.started = False
+        self.stopped = ""
+        self.alive: set[int] = set()
+        self.recorders: set[str] = set()
+
+    def complete(self) -> bool:
+        return bool(self.stopped) or self.expected <= (self.got.keys() | (self.expected
+                                                                         - self.alive))
+
+    def put(self, sp: msg.Setpoint) -> None:
+        with self.cond:
+            self.received[sp.dg] += 1
+            old = self.newest.get(sp.dg)
+            if old is None or sp.tick > old.tick:
+                self.newest[sp.dg] = sp
+            if sp.tick == self.want:
+                self.got[sp.dg] = sp
+                if self.complete():
+                    self.cond.notify()
+            elif sp.tick < self.want:
+                self.late[sp.dg] += 1
+            # a set point from the future cannot be: the tick's state has not been sent
+
+    def set_alive(self, dg: int, alive: bool) -> None:
+        with self.cond:
+            (self.alive.add if alive else self.alive.discard)(dg)
+            if self.complete():
+                self.cond.notify()
+
+    def start(self) -> None:
+        with self.cond:
+            self.started = True
+            self.cond.notify()
+
+    def stop(self, why: str) -> None:
+        with self.cond:
+            self.stopped = self.stopped or why
+            self.cond.notify()
+
+
+class _Server:
+    """The plant process's state and loop."""
+
+    def __init__(self, session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event):
+        self.session = session
+        self.cfg = cfg
+        self.me = msg.sender(_ROLE, _ID)
+        self.stop_event = stop
+        self.inbox = _Inbox()
+        self.decoder: msg.Decoder | None = None
+        self.sent: Counter = Counter()
+        self.missed = 0
+        self.tick = 0
+        self.jitter: list[float] = []
+        self.overruns = 0
+        self.slip = 0.0
+        self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
+        self.lock = threading.Lock()
+
+    def run(self) -> msg.Stats:
+        from plant.model import Simulator
+        from plant.systems import build_system
+
+        cfg, s = self.cfg, self.session
+        system = build_system(cfg.system, cfg.plant, cfg.load)
+        self.n = len(system.dgs)
+        self.decoder = msg.Decoder(cfg.run, n_dg=self.n)
+        self.sim = Simulator(system, model=cfg.plant.model)
+        self.sim.initialise(initial=cfg.initial, warmup=cfg.warmup)
+        omega_n, v_n = self.sim.nominal_setpoints()
+        self.omega_n = np.array(omega_n, dtype=float)
+        self.v_n = np.array(v_n, dtype=float)
+        self._remember_states(self.sim.measure(), np.asarray(self.sim.tripped, dtype=bool))
+        run = cfg.run
+        self.pubs = [_publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
+        try:
+            with (
+                _publisher(s, keys.clock(run)) as self.pub_clock,
+                _publisher(s, keys.event(run)) as self.pub_ev,
+                _publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
+                s.declare_subscriber(keys.setpoint_all(run), _cb(self._on_setpoint)) as _a,
+                s.declare_subscriber(keys.start(run), _cb(self._on_start)) as _b,
+                s.declare_subscriber(keys.stop(run), _cb(self._on_stop)) as _c,
+                s.declare_queryable(keys.state_all(run), _cb(self._on_state_query)) as _d,
+                s.declare_queryable(keys.setpoint_all(run), _cb(self._on_sp_query)) as _e,
+                s.liveliness().declare_subscriber(
+                    keys.alive_all(run), _cb(self._on_alive), history=True) as _f,
+                s.liveliness().declare_token(keys.alive(run, _ROLE, _ID)),
+            ):
+                why = "interrupted"
+                try:
+                    why = self._wait_start() or self._loop()
+                finally:
+                    self._clock("end")
+                    stats = self._stats()
+                    pub_stats.put(msg.encode(stats))
+                    log.info("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
+                             time.process_time())
+        finally:
+            for pub in self.pubs:
+                pub.undeclare()
+        return stats
+
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
+    def _on_setpoint(self, sample: zenoh.Sample) -> None:
+        sp = self.decoder.decode(sample.payload.to_bytes(), msg.Setpoint,
+                                 key=str(sample.key_expr))
+        if sp is not None:
+            self.inbox.put(sp)
+
+    def _on_start(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
+        if m is not None and m.action == "start":
+            self.inbox.start()
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
+        if m is not None and m.action == "stop":
+            self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        here = sample.kind == zenoh.SampleKind.PUT
+        role, _ = keys.member(key)
+        parsed = keys.parse(key)
+        if role == "agent" and parsed.dg is not None:
+            self.inbox.set_alive(parsed.dg, here)
+        elif role == "recorder":
+            with self.inbox.cond:
+                (self.inbox.recorders.add if here else self.inbox.recorders.discard)(key)
+                self.inbox.cond.notify()
+
+    def _on_state_query(self, query: zenoh.Query) -> None:
+        with self.lock:
+            latest = dict(self.latest)
+        for dg, payload in sorted(latest.items()):
+            key = keys.state(self.cfg.run, dg)
+            if query.key_expr.intersects(key):
+                query.reply(key, payload, encoding="application/json")
+
+    def _on_sp_query(self, query: zenoh.Query) -> None:
+        with self.lock:
+            omega_n, v_n, tick = self.omega_n.copy(), self.v_n.copy(), self.tick
+        for i in range(self.n):
+            key = keys.setpoint(self.cfg.run, i + 1)
+            if query.key_expr.intersects(key):
+                sp = msg.Setpoint(run=self.cfg.run, tick=tick, t=tick * self.cfg.ts,
+                                  sender=self.me, dg=i + 1, omega_n=float(omega_n[i]),
+                                  v_n=float(v_n[i]))
+                query.reply(key, msg.encode(sp), encoding="application/json")
+
+    # ---- the loop -------------------------------------------------------------------------
+    def _wait_start(self) -> str:
+        """Block until the start command (or a stop); return '' to go on, else why not."""
+        inbox = self.inbox
+        with inbox.cond:
+            while not (inbox.started or inbox.stopped):
+                inbox.cond.wait(1.0)
+                if self.stop_event.is_set():
+                    inbox.stopped = "stopped"
+            if inbox.stopped:
+                return inbox.stopped
+            # every receiver's token seen here => its subscribers are known here too (Zenoh
+            # keeps the order of a session's declarations), so no first state is lost
+            agents = set(self.cfg.agents)
+
+            def seen() -> bool:
+                return agents <= inbox.alive and bool(inbox.recorders)
+
+            if not inbox.cond.wait_for(seen, max(5.0, 5 * self.cfg.deadline_s)):
+                log.warning("plant: not every receiver is alive: agents %s, recorder %s",
+                            sorted(agents - inbox.alive), bool(inbox.recorders))
+        self._clock("start")
+        return ""
+
+    def _loop(self) -> str:
+        cfg = self.cfg
+        due: dict[int, list[PlantEvent]] = {}
+        for ev in cfg.events:
+            due.setdefault(ev.tick, []).append(ev)
+        realtime = cfg.mode == "realtime"
+        t_start = time.perf_counter()
+        for k in range(cfg.n_ticks + 1):
+            self.tick = self.decoder.now = k  # far-future / far-past ticks: rejected
+            if realtime:
+                t_start += self._pace(t_start + k * cfg.ts)
+                if cfg.secondary and k > 0:
+                    self._take_newest(k)
+            m = self.sim.measure()
+            tripped = np.asarray(self.sim.tripped, dtype=bool)
+            expect = self._expect(tripped) if cfg.secondary and k < cfg.n_ticks else set()
+            with self.inbox.cond:  # open the inbox for tick k before the states go out
+                self.inbox.expected, self.inbox.got = expect, {}
+                self.inbox.want = -1 if realtime else k  # realtime: nothing is waited for
+            self._publish_states(k, m, tripped)
+            if k == cfg.n_ticks:
+                break
+            if cfg.secondary and not realtime:
+                why = self._collect(k)
+                if why:
+                    return why
+                self.sim.set_setpoints(self.omega_n.copy(), self.v_n.copy())
+            for ev in due.get(k, ()):
+                self._apply(ev)
+            self.sim.advance(cfg.ts)
+            if cfg.clock_every and k % cfg.clock_every == 0 and k:
+                self._clock("tick")
+            if self.stop_event.is_set() or self.inbox.stopped:
+                return self.inbox.stopped or "stopped"
+        self.tick = cfg.n_ticks
+        return "last tick"
+
+    def _expect(self, tripped: np.ndarray) -> set[int]:
+        return {dg for dg in self.cfg.agents if not tripped[dg - 1]}
+
+    def _collect(self, k: int) -> str:
+        """Lockstep: wait for tick k's set points (up to the deadline), hold the missing."""
+        inbox = self.inbox
+        with inbox.cond:
+            inbox.cond.wait_for(inbox.complete, self.cfg.deadline_s)
+            if inbox.stopped:
+                return inbox.stopped
+            got, missing = dict(inbox.got), sorted(inbox.expected - inbox.got.keys())
+            inbox.want = k + 1  # from now on, set points of tick k are late
+        self._hold(k, got, missing)
+        return ""
+
+    def _take_newest(self, k: int) -> None:
+        """Realtime, at the start of tick k: apply the newest set point of every DG.
+
+        A set point computed from the state of tick k - 1 acts over [t_k, t_{k+1}) (one period
+        of actuation delay, as on a real controller); a DG whose newest is older missed it.
+        """
+        inbox = self.inbox
+        with inbox.cond:
+            expected = set(inbox.expected)
+            newest = dict(inbox.newest)
+        got = {dg: sp for dg, sp in newest.items() if dg in expected}
+        missing = sorted(dg for dg in expected if dg not in got or got[dg].tick < k - 1)
+        self._hold(k - 1, got, missing)
+        self.sim.set_setpoints(self.omega_n.copy(), self.v_n.copy())
+
+    def _hold(self, k: int, got: dict[int, msg.Setpoint], missing: list[int]) -> None:
+        with self.lock:
+            for dg, sp in got.items():
+                self.omega_n[dg - 1], self.v_n[dg - 1] = sp.omega_n, sp.v_n
+        for dg in missing:
+            self.missed += 1
+            self._event("missed_deadline", f"tick {k}: no set point from DG{dg}; the last "
+                        "one is held", dg=dg)
+
+    def _pace(self, target: float) -> float:
+        """Realtime: sleep until ``target`` (perf_counter seconds); record the lateness.
+
+        A tick that starts more than a period late is an overrun: the schedule slips by the
+        lateness (returned) instead of running the next ticks back to back to catch up, so
+        every tick still lasts about ``ts`` of wall time.
+        """
+        now = time.perf_counter()
+        if target - now > 0:
+            time.sleep(target - now)
+            now = time.perf_counter()
+        late = now - target
+        if late > self.cfg.ts:
+            self.overruns += 1
+            self.slip += late
+            return late
+        self.jitter.append(late)
+        return 0.0
+
+    def _publish_states(self, k: int, m: Any, tripped: np.ndarray) -> None:
+        payloads = self._remember_states(m, tripped, k)
+        for pub, payload in zip(self.pubs, payloads, strict=True):
+            pub.put(payload)
+        self.sent["state"] += self.n
+
+    def _remember_states(self, m: Any, tripped: np.ndarray, k: int = 0) -> list[bytes]:
+        t = k * self.cfg.ts
+        payloads = [
+            msg.encode(msg.State(
+                run=self.cfg.run, tick=k, t=t, sender=self.me, dg=i + 1,
+                v_od=float(m.v_od[i]), v_oq=float(m.v_oq[i]), omega=float(m.omega[i]),
+                p=float(m.p[i]), q=float(m.q[i]), i_od=float(m.i_od[i]), i_oq=float(m.i_oq[i]),
+                tripped=bool(tripped[i]),
+            ))
+            for i in range(self.n)
+        ]
+        with self.lock:
+            self.latest = dict(enumerate(payloads, start=1))
+        return payloads
+
+    def _apply(self, ev: PlantEvent) -> None:
+        """Apply one scenario event (as ``gridswarm simulate`` does) and record it."""
+        if ev.kind == "link_cut":
+            self._event("cut", f"link {ev.src}->{ev.dst} cut", link=f"{ev.src}->{ev.dst}")
+            return
+        if ev.kind == "link_restore":
+            self._event("restore", f"link {ev.src}->{ev.dst} restored",
+                        link=f"{ev.src}->{ev.dst}")
+            return
+        if ev.kind == "dg_trip":
+            self.sim.apply_event("dg_trip", dg=ev.dg)
+            self._event("trip", f"DG{ev.dg} tripped", dg=ev.dg)
+            return
+        fields = {k: getattr(ev, k) for k in ("p", "q", "r", "l") if getattr(ev, k) is not None}
+        self.sim.apply_event(ev.kind, bus=ev.bus, **fields)
+        what = ", ".join(f"{k}={v:g}" for k, v in fields.items())
+        self._event("load", f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else ""),
+                    value=fields.get("p"))
+
+    def _event(self, kind: str, text: str, *, dg: int | None = None, link: str | None = None,
+               value: float | None = None) -> None:
+        if value is not None and not math.isfinite(value):
+            value = None
+        ev = msg.Event(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
+                       sender=self.me, kind=kind, dg=dg, link=link, value=value, text=text)
+        self.pub_ev.put(msg.encode(ev))
+        self.sent["event"] += 1
+
+    def _clock(self, phase: str) -> None:
+        c = msg.Clock(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
+                      sender=self.me, phase=phase)
+        self.pub_clock.put(msg.encode(c))
+        self.sent["clock"] += 1
+
+    def _stats(self) -> msg.Stats:
+        if self.jitter or self.overruns:
+            j = np.array(self.jitter or [0.0])
+            p50, p99, worst = np.percentile(j, 50), np.percentile(j, 99), j.max()
+            n = len(self.jitter) + self.overruns
+            self._event("timing", f"tick start lateness p50 {p50 * 1e6:.0f} us, p99 "
+                        f"{p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us; {self.overruns} of {n} "
+                        f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "
+                        "points missed", value=float(p99))
+        self.sent["stats"] += 1
+        late = {f"{dg}->plant": n for dg, n in sorted(self.inbox.late.items())}
+        return msg.Stats(
+            run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts, sender=self.me,
+            role=_ROLE, id=_ID, sent=dict(self.sent),
+            received={f"{dg}->plant": n for dg, n in sorted(self.inbox.received.items())},
+            rejected=dict(self.decoder.rejected) if self.decoder else {}, late=late,
+            missed=self.missed,
+        )
+
+
+def _cb(fn) -> zenoh.handlers.Callback:
+    """A callback run directly on the Zenoh thread that never lets an exception out."""
+
+    def guarded(item):
+        try:
+            fn(item)
+        except Exception:  # a bad sample must never stop the process
+            log.exception("error handling %s", getattr(item, "key_expr", "?"))
+
+    return zenoh.handlers.Callback(guarded, indirect=False)
+
+
+def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    from bus.session import publisher
+
+    return publisher(session, key, block=True)

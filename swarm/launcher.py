@@ -1,0 +1,815 @@
+"""``gridswarm run``: launch a swarm (router, recorder, plant, one agent per DG) and supervise it.
+
+What a run does, in order:
+
+1. validate the scenario (:func:`swarm.scenario.load_scenario`); nothing starts on a bad one;
+2. start the embedded router (``python -m bus.router``) and read its READY line; write
+   ``router.json`` (run id and locator) into the run folder, for ``gridswarm link``;
+3. start the recorder, the plant and one agent per DG as OS processes
+   (``python -m swarm.cli <role> --run RUN --connect LOC``), each in its own process group and
+   with its output in ``logs/<name>.log``; serve their parameters on the queryable
+   ``gs/<run>/control/config``;
+4. wait until every process's liveliness token is present (no sleeps), then send
+   ``control/start``; show a progress bar of simulated time on a terminal;
+5. at the end (the plant publishes Clock ``end`` and exits; the agents end after their last
+   tick), collect every process's Stats, send ``control/stop`` so the recorder finalises
+   ``run.mcap``, wait for every child and stop the router;
+6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
+   ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
+   rejected per sender) from the Stats.
+
+Ctrl-C or SIGTERM stops every child by its handle (plant and agents first, so their last
+messages are recorded, then the recorder, then the router) and leaves a readable MCAP. A child
+that fails to start ends the run with one line naming it and its last log line, and nothing left
+running. With ``--restart`` the supervisor restarts an agent that died (seen through its
+liveliness token, lease about 2 s); the plant holds that DG's last set point meanwhile and the
+new agent rejoins from the plant's current tick.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import queue
+import selectors
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import zenoh
+
+from bus import keys
+from bus import messages as msg
+from swarm.exceptions import GridswarmError
+
+__all__ = ["LaunchError", "RunOptions", "build_config", "main", "message_table", "register"]
+
+log = logging.getLogger(__name__)
+
+ROUTER_FILE = "router.json"
+"""File in the run folder that tells ``gridswarm link`` where the router is."""
+
+
+class LaunchError(GridswarmError, OSError):
+    """A process of the swarm did not start, or died in a way the run cannot survive."""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of ``gridswarm run`` (each also a command-line flag).
+
+    Attributes
+    ----------
+    scenario : str or Path
+        The scenario TOML file.
+    out : str or Path or None
+        Output folder (default ``recordings/<run-id>``).
+    seed : int or None
+        Overrides ``[run] seed`` (the link models' seed).
+    mode : {"lockstep", "realtime"} or None
+        Overrides ``[run] mode``.
+    as_json : bool
+        Print the report as one JSON line instead of a table.
+    deadline_s : float
+        Lockstep: wall seconds the plant waits for a tick's set points, and an agent for a live
+        neighbour's message, before going on without (default 1 s).
+    restart : bool
+        Restart an agent that dies during the run (default False).
+    bus_mode : {"peer", "client"} or None
+        How the processes join the router (default :data:`bus.session.DEFAULT_MODE`).
+    progress : bool or None
+        Show a progress bar (default: when stderr is a terminal).
+    start_timeout_s : float
+        Wall seconds every process gets to become alive (default 60).
+    clock_every : int
+        The plant publishes a Clock ``tick`` every this many ticks (default 10).
+    verbose : int
+        Log level of the children (like ``-v``).
+    """
+
+    scenario: str | Path
+    out: str | Path | None = None
+    seed: int | None = None
+    mode: str | None = None
+    as_json: bool = False
+    deadline_s: float = 1.0
+    restart: bool = False
+    bus_mode: str | None = None
+    progress: bool | None = None
+    start_timeout_s: float = 60.0
+    clock_every: int = 10
+    verbose: int = 0
+
+
+def main(cfg: RunOptions) -> dict:
+    """Run a scenario through the swarm; return the report (also written to ``report.json``).
+
+    Raises
+    ------
+    swarm.exceptions.ScenarioError
+        The scenario is invalid (nothing is started).
+    LaunchError
+        A process did not start or the plant died (everything started is stopped).
+    KeyboardInterrupt
+        On Ctrl-C / SIGTERM, after every child is stopped and the files are finalised.
+    """
+    from swarm.paths import new_run_id, run_dir
+    from swarm.scenario import load_scenario
+
+    exp = load_scenario(cfg.scenario)
+    if cfg.mode not in (None, "lockstep", "realtime"):
+        raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
+    if not cfg.deadline_s > 0:
+        raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
+    seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
+    mode = cfg.mode or exp.scenario.run.mode
+    run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
+    folder = run_dir(run_id, cfg.out)
+    doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
+                       clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
+    swarm = _Swarm(cfg, exp, run_id, folder, doc)
+    with _signals_as_interrupt():
+        report = swarm.run()
+    _print(report, folder, cfg.as_json)
+    return report
+
+
+def build_config(exp: Any, run_id: str, *, seed: int, mode: str, deadline_s: float = 1.0,
+                 clock_every: int = 10, scenario_name: str = "") -> dict:
+    """The document served on ``gs/<run>/control/config``: every process's parameters.
+
+    Keys: ``run``; ``plant`` (:class:`plant.server.PlantRunConfig`); ``agents`` (DG number as
+    a string -> :class:`agents.process.AgentRunConfig`, empty with secondary control off);
+    ``metadata`` (what the recorder writes as the run's MCAP metadata:
+    :class:`swarm.mcapio.RunMetadata` fields); ``scenario`` (name) and ``scenario_text``.
+    """
+    from agents.process import AgentRunConfig, CutStep
+    from plant.server import PlantEvent, PlantRunConfig
+    from swarm.simulate import event_ticks
+
+    sc = exp.scenario
+    ts, n_ticks, n = exp.gains.ts, exp.n_ticks, exp.n_dg
+    events, cuts = [], []
+    for tick, evs in sorted(event_ticks(exp).items()):
+        for ev in evs:
+            events.append(PlantEvent(tick=tick, kind=ev.kind, bus=ev.bus, dg=ev.dg, p=ev.p,
+                                     q=ev.q, r=ev.r, l=ev.l, src=ev.src, dst=ev.dst))
+            if ev.kind in ("link_cut", "link_restore"):
+                cuts.append(CutStep(tick=tick, src=ev.src, dst=ev.dst,
+                                    cut=ev.kind == "link_cut"))
+    edges = sorted((int(j), int(i)) for j, i in exp.graph.edges)
+    secondary = sc.control.secondary
+    agents = {}
+    if secondary:
+        for dg in range(1, n + 1):
+            agents[str(dg)] = AgentRunConfig(
+                run=run_id, n_dg=n, spec=exp.agent_spec(dg), gains=exp.gains, mode=mode,
+                n_ticks=n_ticks, max_age=max(1, round(sc.control.stale_after / ts)),
+                deadline_s=deadline_s, seed=seed, edges=edges, links=list(sc.link), cuts=cuts,
+            )
+    plant = PlantRunConfig(
+        run=run_id, system=sc.run.system, plant=sc.plant, load=sc.load, initial=sc.run.initial,
+        warmup=sc.run.warmup, ts=ts, n_ticks=n_ticks, secondary=secondary,
+        agents=[int(k) for k in agents], events=events, mode=mode, deadline_s=deadline_s,
+        clock_every=clock_every,
+    )
+    metadata = {
+        "run": run_id, "scenario": scenario_name, "seed": seed, "mode": mode, "n_dg": n,
+        "pins": list(exp.pins), "edges": [list(e) for e in edges],
+        "mp": [exp.agent_spec(i).mp for i in range(1, n + 1)], "ts": ts,
+        "duration": sc.run.duration, "v_ref": exp.gains.v_ref, "omega_ref": exp.gains.omega_ref,
+    }
+    return msgspec.to_builtins({
+        "run": run_id, "plant": plant, "agents": agents, "metadata": metadata,
+        "scenario": scenario_name, "scenario_text": exp.text,
+    })
+
+
+def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | None = None
+                  ) -> dict:
+    """The report's ``messages``: per-link counters from the processes' Stats.
+
+    Links: ``"j->i"`` (consensus j -> i), ``"plant->i"`` (DG i's state), ``"i->plant"`` (DG i's
+    set point). Per link: ``sent`` (by the sender; the plant's states are split evenly over
+    ``n_dg`` DGs), ``received`` (taken in by the receiver),
+    ``delivered`` (received and not dropped), ``dropped``, ``delayed``, ``late``. Also
+    ``sent`` per message kind, ``sent_total`` (every message published, the launcher's control
+    messages included: it equals the number of messages in the MCAP), ``rejected`` per sender
+    and ``missed`` deadlines per process.
+
+    Examples
+    --------
+    >>> a = msg.Stats(run="r", tick=9, t=0.009, sender="agent/dg2", role="agent", id="dg2",
+    ...               sent={"consensus": 10, "setpoint": 10, "stats": 1},
+    ...               received={"1->2": 10, "plant->2": 10}, dropped={"1->2": 3})
+    >>> table = message_table([a], launcher_sent=2)
+    >>> table["links"]["1->2"]["delivered"], table["sent_total"]
+    (7, 23)
+    """
+    links: dict[str, Counter] = defaultdict(Counter)
+    kinds: Counter = Counter()
+    rejected: Counter = Counter()
+    missed: dict[str, int] = {}
+    out_edges = _out_edges(stats)
+    for st in stats:
+        kinds.update(st.sent)
+        rejected.update(st.rejected)
+        missed[f"{st.role}/{st.id}"] = st.missed
+        for name in ("received", "dropped", "delayed", "late"):
+            for link, n in getattr(st, name).items():
+                if "->" in link:
+                    links[link][name] += n
+        if st.role == "agent":
+            dg = int(st.id[2:])
+            for dst in out_edges.get(dg, ()):
+                links[f"{dg}->{dst}"]["sent"] += st.sent.get("consensus", 0)
+            links[f"{dg}->plant"]["sent"] += st.sent.get("setpoint", 0)
+    plant = next((s for s in stats if s.role == "plant"), None)
+    if plant is not None and n_dg:
+        for dg in range(1, n_dg + 1):
+            links[f"plant->{dg}"]["sent"] += plant.sent.get("state", 0) // n_dg
+    table = {}
+    for link, c in sorted(links.items()):
+        row = {k: int(c.get(k, 0)) for k in ("sent", "received", "dropped", "delayed", "late")}
+        row["delivered"] = row["received"] - row["dropped"]
+        table[link] = row
+    return {
+        "links": table,
+        "sent": dict(sorted(kinds.items())),
+        "sent_total": int(sum(kinds.values()) + launcher_sent),
+        "rejected": dict(sorted(rejected.items())),
+        "missed": dict(sorted(missed.items())),
+    }
+
+
+def register(subparsers) -> None:
+    """Add ``gridswarm run``."""
+    p = subparsers.add_parser("run", help="run a scenario through the swarm of processes")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--out", help="output folder (default recordings/<run-id>)")
+    p.add_argument("--seed", type=int, help="seed of the link impairments (overrides [run])")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="time mode (overrides [run])")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--deadline", type=float, default=1.0,
+                   help="lockstep: wall seconds to wait for a tick's messages (default 1)")
+    p.add_argument("--restart", action="store_true", help="restart agents that die")
+    p.add_argument("--bus-mode", choices=("peer", "client"),
+                   help="how processes join the router (default: peer)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+
+
+# --------------------------------------------------------------------------------- internals
+
+
+def _run(args) -> int:
+    cfg = RunOptions(
+        scenario=args.scenario, out=args.out, seed=args.seed, mode=args.mode,
+        as_json=args.json, deadline_s=args.deadline, restart=args.restart,
+        bus_mode=args.bus_mode, progress=False if args.no_progress else None,
+        verbose=getattr(args, "verbose", 0),
+    )
+    main(cfg)
+    return 0
+
+
+def _out_edges(stats: list[msg.Stats]) -> dict[int, list[int]]:
+    """Who receives each DG's consensus, from the receivers' counters."""
+    out: dict[int, set[int]] = defaultdict(set)
+    for st in stats:
+        if st.role != "agent":
+            continue
+        dst = int(st.id[2:])
+        for link in st.received:
+            src, _, _ = link.partition("->")
+            if src.isdigit():
+                out[int(src)].add(dst)
+    return {k: sorted(v) for k, v in out.items()}
+
+
+class _signals_as_interrupt:
+    """Within the block, SIGTERM raises KeyboardInterrupt like SIGINT does (main thread only)."""
+
+    def __enter__(self) -> None:
+        self.old = None
+        if _main_thread():
+            self.old = signal.signal(signal.SIGTERM, _raise_interrupt)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _raise_interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
+@dataclass
+class _Child:
+    """One child process of the swarm, started and stopped by its handle."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    role: str
+    dg: int | None = None
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+
+    def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        logf = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the child's life
+        try:
+            self.proc = subprocess.Popen(
+                self.argv, stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
+                start_new_session=True,
+                preexec_fn=_die_with_parent if orphan_guard else None,
+            )
+        finally:
+            logf.close()
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def last_line(self) -> str:
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln]
+        except OSError:
+            return ""
+        for line in reversed(lines):
+            if "Traceback" not in line and not line.startswith(" "):
+                return line.strip()
+        return lines[-1].strip() if lines else ""
+
+    def signal(self, sig: int) -> None:
+        if self.alive:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> bool:
+        if self.proc is None:
+            return True
+        try:
+            self.proc.wait(timeout)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+    def stop(self, grace: float = 5.0) -> None:
+        """SIGTERM, wait ``grace`` s, then SIGKILL; always reaps the process."""
+        if self.proc is None:
+            return
+        if self.alive:
+            self.signal(signal.SIGTERM)
+            if not self.wait(grace):
+                log.warning("%s did not stop in %.0f s; killing it", self.name, grace)
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux: the child gets SIGTERM if the launcher dies without cleaning up (SIGKILL)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class _Swarm:
+    """The processes of one run and the launcher's side of the protocol."""
+
+    def __init__(self, cfg: RunOptions, exp: Any, run_id: str, folder: Path, doc: dict):
+        self.cfg, self.exp, self.run_id, self.folder = cfg, exp, run_id, folder
+        self.doc = doc
+        self.config_bytes = msgspec.json.encode(doc)
+        self.children: dict[str, _Child] = {}
+        self.router: _Child | None = None
+        self.locator = ""
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.stats: dict[str, msg.Stats] = {}
+        self.alive: set[str] = set()
+        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg)
+        self.sent = 0
+        self.tick = 0
+        self.wall_s = 0.0
+        self.ended = False
+        self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
+        self.interrupted = False
+        self.started = False
+        self.t_start: float | None = None
+        self.failure: LaunchError | None = None
+
+    # ---- the run ----------------------------------------------------------------------------
+    def run(self) -> dict:
+        try:
+            self._start_router()
+            self._spawn_all()
+            with self._session() as session:
+                self._serve_and_run(session)
+        except KeyboardInterrupt:  # before the session, or a second Ctrl-C while stopping
+            self.interrupted = True
+        finally:
+            self._stop_everything()
+        if not self.started or (self.failure is not None and not self._mcap_ready()):
+            if self.failure is not None:
+                raise self.failure
+            raise KeyboardInterrupt  # interrupted before the start: nothing to report
+        report = self._report(self.interrupted or self.failure is not None)
+        if self.interrupted:
+            raise KeyboardInterrupt
+        if self.failure is not None:
+            raise self.failure
+        return report
+
+    def _serve_and_run(self, session: zenoh.Session) -> None:
+        from bus.session import publisher
+
+        run = self.run_id
+        with (
+            session.declare_queryable(keys.config(run), _cb(self._on_config_query)),
+            session.declare_subscriber(keys.stats_all(run), _cb(self._on_stats)),
+            session.declare_subscriber(keys.clock(run), _cb(self._on_clock)),
+            _maybe(self._progress_shown(), lambda: session.declare_subscriber(
+                keys.event(run), _cb(self._on_event))),
+            session.liveliness().declare_subscriber(keys.alive_all(run), _cb(self._on_alive),
+                                                    history=True),
+            publisher(session, keys.start(run)) as self.pub_start,
+            publisher(session, keys.stop(run)) as self.pub_stop,
+        ):
+            try:
+                self._wait_ready()
+                self.t_start = time.perf_counter()
+                self._control(self.pub_start, "start", "all processes alive")
+                self.started = True
+                try:
+                    self._supervise()
+                finally:
+                    if not self._plant_done():
+                        self.wall_s = time.perf_counter() - self.t_start
+                self._finish()
+            except KeyboardInterrupt:
+                self.interrupted = True
+                log.warning("interrupted: stopping every process")
+                self._shutdown("interrupted")
+            except LaunchError as exc:
+                self.failure = exc
+                self._shutdown(str(exc))
+
+    # ---- processes --------------------------------------------------------------------------
+    def _argv(self, role: str, *extra: str) -> list[str]:
+        argv = [sys.executable, "-m", "swarm.cli"]
+        argv += ["-v"] * min(self.cfg.verbose, 2)
+        argv += [role, "--run", self.run_id, "--connect", self.locator, *extra]
+        if role in ("plant", "agent") and self.cfg.bus_mode:
+            argv += ["--bus-mode", self.cfg.bus_mode]
+        elif role == "recorder" and self.cfg.bus_mode:
+            argv += ["--mode", self.cfg.bus_mode]
+        return argv
+
+    def _start_router(self) -> None:
+        from bus.router import READY
+
+        router = _Child("router", [sys.executable, "-m", "bus.router"],
+                        self.folder / "logs" / "router.log", "router")
+        self.router = router
+        router.start(stdout_pipe=True)
+        line = _read_line(router.proc, 20.0)
+        if not line.startswith(READY + " "):
+            raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
+        self.locator = line.split()[1]
+        info = {"run": self.run_id, "locator": self.locator, "pid": router.proc.pid,
+                "launcher_pid": os.getpid()}
+        (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        log.info("router at %s", self.locator)
+
+    def _spawn_all(self) -> None:
+        """Start the recorder, the plant and the agents (before any Zenoh thread exists here)."""
+        logs = self.folder / "logs"
+        meta = {k: self.doc["metadata"][k] for k in ("seed", "mode", "scenario")}
+        rec_args = ["--out", str(self.folder), "--meta-json", json.dumps(meta)]
+        if self.exp.path is not None:
+            rec_args += ["--scenario", str(self.exp.path)]
+        specs = [("recorder", "recorder", None, rec_args)]
+        specs.append(("plant", "plant", None, []))
+        for dg in sorted(int(k) for k in self.doc["agents"]):
+            specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
+        for name, role, dg, extra in specs:
+            child = _Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg)
+            self.children[name] = child
+            child.start()
+
+    def _expected_tokens(self) -> dict[str, str]:
+        tokens = {}
+        for name, child in self.children.items():
+            if child.role == "agent":
+                tokens[name] = keys.alive(self.run_id, "agent", keys.agent_id(child.dg))
+            elif child.role == "plant":
+                tokens[name] = keys.alive(self.run_id, "plant", "main")
+        return tokens
+
+    def _wait_ready(self) -> None:
+        """Wait until every child's token is present; a child that exits first is an error."""
+        want = self._expected_tokens()
+        deadline = time.monotonic() + self.cfg.start_timeout_s
+        while True:
+            recorder_ok = any(k.startswith(keys.alive_all(self.run_id, "recorder")[:-1])
+                              for k in self.alive)
+            if recorder_ok and all(tok in self.alive for tok in want.values()):
+                return
+            for child in self.children.values():
+                if not child.alive:
+                    raise LaunchError(
+                        f"{child.name} exited with code {child.proc.returncode} during start-up: "
+                        f"{child.last_line() or 'no output'} (log: {child.log_path})"
+                    )
+            if time.monotonic() > deadline:
+                missing = [n for n, tok in want.items() if tok not in self.alive]
+                if not recorder_ok:
+                    missing.insert(0, "recorder")
+                raise LaunchError(f"not alive after {self.cfg.start_timeout_s:g} s: "
+                                  f"{', '.join(missing)}")
+            self._next_event(0.2)
+
+    def _supervise(self) -> None:
+        """Until the plant has ended: progress, restarts, failures."""
+        plant = self.children["plant"]
+        per_tick = self.exp.n_dg + 2 * len(self.doc["agents"])  # states, set points, consensus
+        with _Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick) as bar:
+            while plant.alive and not self._plant_done():
+                self._next_event(0.25)
+                bar.update(self.tick, self.n_events)
+                self._check_agents()
+            plant.wait(30.0)
+            bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
+        if not self._plant_done():
+            code = plant.proc.returncode
+            raise LaunchError(f"the plant exited with code {code} before the end: "
+                              f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
+
+    def _progress_shown(self) -> bool:
+        return _Progress(self.cfg, 0, 0.0).show
+
+    def _plant_done(self) -> bool:
+        return "plant/main" in self.stats
+
+    def _check_agents(self) -> None:
+        for child in self.children.values():
+            if child.role != "agent" or child.alive or child.proc is None:
+                continue
+            code = child.proc.returncode
+            if code == 0 or f"agent/dg{child.dg}" in self.stats:
+                continue  # ended by itself (last tick, tripped)
+            if self.cfg.restart and child.restarts < 5:
+                log.warning("%s died (code %s); restarting it", child.name, code)
+                child.restarts += 1
+                child.argv = self._argv("agent", "--dg", str(child.dg), "--rejoin")
+                child.start(orphan_guard=False)
+            elif child.restarts >= 0:
+                log.warning("%s died (code %s); the plant holds its last set point",
+                            child.name, code)
+                child.restarts = -1  # reported once
+
+    def _finish(self) -> None:
+        """After the plant's end: wait for the agents' Stats, then stop the recorder."""
+        deadline = time.monotonic() + max(10.0, 3 * self.cfg.deadline_s)
+        agents = [c for c in self.children.values() if c.role == "agent"]
+        while time.monotonic() < deadline:
+            pending = [c for c in agents if c.alive and f"agent/dg{c.dg}" not in self.stats]
+            if not pending:
+                break
+            self._next_event(0.2)
+        for child in agents:
+            if not child.wait(max(0.0, deadline - time.monotonic())):
+                child.stop(2.0)
+        self._stop_recorder("end of run")
+
+    def _shutdown(self, why: str) -> None:
+        """Stop plant and agents (their finally blocks publish Stats), then the recorder."""
+        workers = [c for c in self.children.values() if c.role in ("plant", "agent")]
+        for child in workers:
+            child.signal(signal.SIGTERM)
+        for child in workers:
+            child.stop(5.0)
+        self._stop_recorder(why)
+
+    def _stop_recorder(self, why: str) -> None:
+        recorder = self.children.get("recorder")
+        self._drain()
+        self._control(self.pub_stop, "stop", why)
+        if recorder is not None and not recorder.wait(30.0):
+            recorder.stop(10.0)
+
+    def _stop_everything(self) -> None:
+        """Every child by its handle: workers, recorder, router; always reaped."""
+        order = [c for c in self.children.values() if c.role in ("plant", "agent")]
+        order += [c for c in self.children.values() if c.role == "recorder"]
+        for child in order:
+            child.signal(signal.SIGTERM)
+        for child in order:
+            child.stop(10.0)
+        if self.router is not None:
+            self.router.stop(10.0)
+
+    def _control(self, pub: zenoh.Publisher, action: str, text: str) -> None:
+        pub.put(msg.encode(msg.Control(run=self.run_id, tick=self.tick,
+                                       t=self.tick * self.exp.gains.ts,
+                                       sender=msg.sender("launcher", "main"),
+                                       action=action, text=text)))
+        self.sent += 1
+
+    # ---- bus --------------------------------------------------------------------------------
+    def _session(self):
+        from bus.session import open_session
+
+        return open_session(self.locator, mode="client")
+
+    def _on_config_query(self, query: zenoh.Query) -> None:
+        query.reply(keys.config(self.run_id), self.config_bytes, encoding="application/json")
+
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        st = self.decoder.decode(sample.payload.to_bytes(), msg.Stats, key=str(sample.key_expr))
+        if st is not None:
+            self.events.put(("stats", st))
+
+    def _on_clock(self, sample: zenoh.Sample) -> None:
+        c = self.decoder.decode(sample.payload.to_bytes(), msg.Clock, key=str(sample.key_expr))
+        if c is not None:
+            self.events.put(("clock", c))
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        self.events.put(("event", None))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        self.events.put(("alive", (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)))
+
+    def _next_event(self, timeout: float) -> None:
+        try:
+            kind, value = self.events.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self._handle(kind, value)
+        self._drain()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                kind, value = self.events.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(kind, value)
+
+    def _handle(self, kind: str, value: Any) -> None:
+        if kind == "stats":
+            self.stats[f"{value.role}/{value.id}"] = value
+            if value.role == "plant" and self.t_start is not None:
+                self.wall_s = time.perf_counter() - self.t_start  # the plant's last tick
+        elif kind == "clock":
+            self.tick = max(self.tick, value.tick)
+            if value.phase == "end":
+                self.ended = True
+        elif kind == "event":
+            self.n_events += 1
+        elif kind == "alive":
+            key, here = value
+            (self.alive.add if here else self.alive.discard)(key)
+
+    # ---- results ----------------------------------------------------------------------------
+    def _mcap_ready(self) -> bool:
+        return (self.folder / "run.mcap").exists()
+
+    def _report(self, partial: bool) -> dict:
+        from swarm.mcapio import trajectory_from_mcap
+        from swarm.report import build_report
+
+        path = self.folder / "run.mcap"
+        messages = message_table(list(self.stats.values()), launcher_sent=self.sent,
+                                 n_dg=self.exp.n_dg)
+        try:
+            traj = trajectory_from_mcap(path)
+        except (OSError, ValueError) as exc:
+            if not partial:
+                raise LaunchError(f"{path}: cannot read the recording back: {exc}") from None
+            log.warning("no report: %s", exc)
+            return {"run": self.run_id, "messages": messages, "partial": True}
+        report = build_report(traj, run=self.run_id, scenario=str(self.cfg.scenario),
+                              pins=self.exp.pins, wall_s=self.wall_s, messages=messages)
+        report["mode"] = self.doc["plant"]["mode"]
+        report["seed"] = self.doc["metadata"]["seed"]
+        if partial:
+            report["partial"] = True
+        (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        return report
+
+
+class _Progress:
+    """A rich progress bar of simulated time and events, only on a terminal."""
+
+    def __init__(self, cfg: RunOptions, n_ticks: int, ts: float, per_tick: int = 0) -> None:
+        self.per_tick = per_tick
+        show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
+        self.show = bool(show) and not cfg.as_json
+        self.n_ticks, self.ts = n_ticks, ts
+        self.bar = None
+
+    def __enter__(self) -> _Progress:
+        if self.show:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(
+                TextColumn("[bold]swarm"), BarColumn(),
+                TextColumn("{task.fields[sim]:.3f} s simulated"),
+                TextColumn("~{task.fields[msgs]} messages"),
+                TextColumn("{task.fields[events]} events"), TimeElapsedColumn(),
+                transient=True,
+            )
+            self.bar.__enter__()
+            self.task = self.bar.add_task("run", total=self.n_ticks, sim=0.0, msgs=0, events=0)
+        return self
+
+    def update(self, tick: int, events: int) -> None:
+        """Show ``tick``; messages are estimated as the tick's share of the run's total."""
+        if self.bar is not None:
+            self.bar.update(self.task, completed=tick, sim=tick * self.ts,
+                            msgs=tick * self.per_tick, events=events)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+
+
+class _maybe:
+    """``with _maybe(flag, make)``: enter ``make()`` only when ``flag`` is true."""
+
+    def __init__(self, flag: bool, make) -> None:
+        self.obj = make() if flag else None
+
+    def __enter__(self):
+        return self.obj.__enter__() if self.obj is not None else None
+
+    def __exit__(self, *exc: object) -> None:
+        if self.obj is not None:
+            self.obj.__exit__(*exc)
+
+
+def _read_line(proc: subprocess.Popen, timeout: float) -> str:
+    """One line of a child's stdout within ``timeout`` s ('' if none)."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout):
+            return ""
+        return proc.stdout.readline().decode(errors="replace")
+
+
+def _cb(fn) -> zenoh.handlers.Callback:
+    def guarded(item):
+        try:
+            fn(item)
+        except Exception:
+            log.exception("error handling %s", getattr(item, "key_expr", "?"))
+
+    return zenoh.handlers.Callback(guarded, indirect=False)
+
+
+def _print(report: dict, folder: Path, as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(report) + "\n")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if "dg" in report:
+        table = Table(title=f"{report['run']}  pins {report['pins']}  ({report.get('mode')})")
+        for col in ("DG", "v_od (V)", "omega (rad/s)", "P (W)", "Q (var)"):
+            table.add_column(col, justify="right")
+        for name, d in report["dg"].items():
+            f = d["final"]
+            table.add_row(name, f"{f['v_od']:.2f}", f"{f['omega']:.3f}", f"{f['P']:.0f}",
+                          f"{f['Q']:.0f}")
+        console.print(table)
+    m = report["messages"]
+    dropped = sum(row["dropped"] for row in m["links"].values())
+    console.print(
+        f"{m['sent_total']} messages, {dropped} dropped, "
+        f"{sum(m['missed'].values())} deadlines missed; "
+        f"{report.get('t_end', 0):.3f} s simulated in {report.get('wall_s', 0):.2f} s -> {folder}"
+    )

@@ -1,0 +1,236 @@
+"""Starting and stopping a swarm: Ctrl-C, a bad scenario, a child that cannot start.
+
+::
+
+    gridswarm run --SIGINT-->  launcher --SIGTERM--> plant, agents (Stats published)
+                                        --stop-----> recorder (run.mcap finished)
+                                        --SIGTERM--> router
+    => exit 130, no process of the run left, the MCAP readable
+
+With ``--restart`` a killed agent is restarted and rejoins from the plant's current tick while
+the plant holds its last set point. A bad scenario exits 2 with one line before anything
+starts; a child that fails to start (here the recorder, whose file already exists) exits 2
+with one line naming it, and nothing of the run is left running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from bus import keys
+from bus import messages as bm
+from bus.session import open_session
+from swarm.mcapio import check_mcap, iter_messages
+
+pytestmark = pytest.mark.processes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENARIO = """
+[run]
+system = "ring5"
+duration = {duration}
+warmup = 0.05
+initial = "steady"
+ts = 1e-3
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+
+
+@pytest.fixture(params=[30.0])
+def launcher(tmp_path, request):
+    """Start ``gridswarm -v run`` of a long scenario; yields (process, out folder)."""
+    duration, *extra = request.param if isinstance(request.param, tuple) else (request.param,)
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(SCENARIO.format(duration=duration))
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out", str(out),
+            "--json", "--no-progress", *extra]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        yield proc, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=60)
+        _kill_leftovers(out)
+
+
+def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launcher):
+    proc, out = launcher
+    _wait_for_line(proc, b"router at", timeout=60)
+    info = json.loads((out / "router.json").read_text())
+    with _Watch(info["run"], info["locator"]) as watch:
+        assert watch.ticking.wait(120), "the run did not start ticking"
+        link = subprocess.run(
+            [sys.executable, "-m", "swarm.cli", "link", info["run"], "--cut", "2-3",
+             "--dir", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=60)
+        assert link.returncode == 0, link.stderr
+        assert watch.live_cut.wait(60), "the agent did not apply the live cut"
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=120)
+    assert proc.returncode == 130
+    assert _processes_of(info["run"]) == []
+    assert not _running(info["pid"])  # the router
+    check_mcap(out / "run.mcap")
+    kinds = {rec.key.rsplit("/", 1)[-1] for rec in iter_messages(out / "run.mcap")}
+    assert {"state", "setpoint", "consensus", "link", "stop"} <= kinds
+    texts = [r.msg.text for r in iter_messages(out / "run.mcap", kinds=["event"])]
+    assert any("2->3" in t and "live cut" in t for t in texts)
+
+
+@pytest.mark.parametrize("launcher", [(2.0, "--restart")], indirect=True)
+def test_killed_agent_is_restarted_and_rejoins(launcher):
+    proc, out = launcher
+    _wait_for_line(proc, b"router at", timeout=60)
+    info = json.loads((out / "router.json").read_text())
+    with _Watch(info["run"], info["locator"]) as watch:
+        assert watch.ticking.wait(120), "the run did not start ticking"
+    [pid] = [p for p in _processes_of(info["run"]) if _is_agent(p, 2)]
+    os.kill(pid, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 0, stderr
+    assert b"restarting it" in stderr
+    report = json.loads(stdout.splitlines()[-1])
+    assert report["t_end"] == pytest.approx(2.0)
+    assert report["messages"]["missed"]["plant/main"] > 0  # held while DG2 was away
+    assert "rejoins at tick" in (out / "logs" / "agent-dg2.log").read_text()
+    assert _processes_of(info["run"]) == []
+
+
+def test_bad_scenario_exits_2_with_one_line_and_starts_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[run]\nts = -1\n")
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "run", str(bad), "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "run.ts" in lines[0] and "Traceback" not in done.stderr
+    assert not out.exists()
+
+
+def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SCENARIO.format(duration=0.1))
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=180,
+    )
+    try:
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "recorder" in lines[0], done.stderr
+        info = json.loads((out / "router.json").read_text())
+        assert _processes_of(info["run"]) == []
+        assert not _running(info["pid"])
+    finally:
+        _kill_leftovers(out)
+
+
+def _wait_for_line(proc: subprocess.Popen, text: bytes, timeout: float) -> None:
+    """Read the child's stderr until a line contains ``text`` (fail on end or timeout)."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stderr, selectors.EVENT_READ)
+        while True:
+            assert sel.select(timeout), f"no {text!r} within {timeout} s"
+            line = proc.stderr.readline()
+            assert line, "the launcher ended before it got going"
+            if text in line:
+                return
+
+
+class _Watch:
+    """Join a run's router; set ``ticking`` at the plant's first Clock tick and ``live_cut``
+    at the first message dropped by a live cut."""
+
+    def __init__(self, run: str, locator: str) -> None:
+        self.run, self.locator = run, locator
+        self.ticking, self.live_cut = threading.Event(), threading.Event()
+        self.decoder = bm.Decoder(run)
+
+    def __enter__(self) -> _Watch:
+        self._session = open_session(self.locator, mode="client")
+        session = self._session.__enter__()
+        self._subs = [session.declare_subscriber(keys.clock(self.run), self._on_clock),
+                      session.declare_subscriber(keys.event(self.run), self._on_event)]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._session.__exit__(None, None, None)
+
+    def _on_clock(self, sample) -> None:
+        c = self.decoder.decode(sample.payload.to_bytes(), bm.Clock)
+        if c is not None and c.phase == "tick":
+            self.ticking.set()
+
+    def _on_event(self, sample) -> None:
+        ev = self.decoder.decode(sample.payload.to_bytes(), bm.Event)
+        if ev is not None and ev.kind == "drop" and "live cut" in ev.text:
+            self.live_cut.set()
+
+
+def _processes_of(run: str) -> list[int]:
+    """Pids whose command line names the run (the run's children)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            status = (entry / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if run.encode() in cmd and status != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def _is_agent(pid: int, dg: int) -> bool:
+    try:
+        cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return False
+    return b"agent" in cmd and b"--dg" in cmd and cmd[cmd.index(b"--dg") + 1] == str(dg).encode()
+
+
+def _running(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _kill_leftovers(out: Path) -> None:
+    """Teardown: end any process of the run that is still there (a failed test's)."""
+    try:
+        info = json.loads((out / "router.json").read_text())
+    except (OSError, ValueError):
+        return
+    pids = _processes_of(info["run"]) + ([info["pid"]] if _running(info["pid"]) else [])
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)

@@ -1,0 +1,143 @@
+"""A lockstep swarm run without impairments computes what ``gridswarm simulate`` computes.
+
+::
+
+    launcher --start/stop--> router <--- recorder (run.mcap)
+                               |
+           plant --state k--> agent i --setpoint k--> plant
+                              agent j --consensus k--> agent i (used at k + 1)
+
+Same plant code, same control law, JSON floats round-trip: the trajectories read back from the
+MCAP equal the in-process simulation to the last digit (a scheduled cut of link 3 -> 4 included),
+and every message the processes say they sent is in the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.mcapio import message_counts, trajectory_from_mcap
+from swarm.scenario import load_scenario
+from swarm.simulate import simulate
+
+pytestmark = pytest.mark.processes
+
+SCENARIO = """
+[run]
+system = "ring5"
+duration = 0.2
+warmup = 0.05
+initial = "steady"
+ts = 1e-3
+seed = 3
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+
+[[event]]
+t = 0.05
+kind = "link_cut"
+from = 3
+to = 4
+
+[[event]]
+t = 0.1
+kind = "link_restore"
+from = 3
+to = 4
+"""
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """One lockstep run of the 5-bus swarm; yields (scenario path, run folder, report)."""
+    root = tmp_path_factory.mktemp("lockstep")
+    scenario = root / "ring5_short.toml"
+    scenario.write_text(SCENARIO)
+    out = root / "run"
+    with _launch(scenario, out) as proc:
+        stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 0, stderr
+    yield scenario, out, json.loads(stdout.splitlines()[-1])
+
+
+def test_trajectories_equal_simulate_to_the_last_digit(lockstep_run):
+    scenario, out, report = lockstep_run
+    reference = simulate(load_scenario(scenario)).traj
+    recorded = trajectory_from_mcap(out / "run.mcap")
+    np.testing.assert_array_equal(recorded.t, reference.t)
+    for name in ("v_od", "omega", "p", "q"):
+        np.testing.assert_array_equal(getattr(recorded, name), getattr(reference, name),
+                                      err_msg=name)
+    assert report["t_end"] == pytest.approx(0.2)
+    assert set(report["dg"]) == {f"DG{i}" for i in range(1, 6)}
+
+
+def test_every_message_sent_is_in_the_mcap(lockstep_run):
+    _, out, report = lockstep_run
+    counts = message_counts(out / "run.mcap")
+    assert counts["total"] == report["messages"]["sent_total"]
+    sent = report["messages"]["sent"]
+    assert sent["state"] == 5 * 201 and sent["setpoint"] == 5 * 200
+    assert counts["recorded"]["consensus"] == sent["consensus"] == 5 * 200
+
+
+def test_no_deadline_missed_and_only_the_cut_link_dropped(lockstep_run):
+    _, out, report = lockstep_run
+    m = report["messages"]
+    assert sum(m["missed"].values()) == 0
+    links = m["links"]
+    # the 5-bus graph: 1<->2<->3<->4 both ways, 1->5, 4->5
+    assert {k for k in links if "plant" not in k} == {
+        "1->2", "2->1", "2->3", "3->2", "3->4", "4->3", "1->5", "4->5"}
+    for name, row in links.items():
+        assert row["late"] == 0, name
+        assert row["dropped"] == (50 if name == "3->4" else 0), name
+    assert links["2->3"]["sent"] == 200
+    assert links["2->3"]["delivered"] == 199  # the last tick's value is never needed
+    assert links["3->4"]["delivered"] == 149  # cut at tick 50: ticks 51..100 dropped
+    assert links["3->plant"]["received"] == 200
+    events = message_counts(out / "run.mcap")["events"]
+    assert events == {"cut": 1, "restore": 1, "drop": 50}
+
+
+def test_report_written_next_to_the_recording(lockstep_run):
+    _, out, report = lockstep_run
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk["messages"] == report["messages"]
+    router = json.loads((out / "router.json").read_text())
+    assert router["run"] == report["run"] and router["locator"].startswith("tcp/")
+
+
+class _launch:
+    """``gridswarm run SCENARIO --out OUT --json`` as a child; always ended on exit."""
+
+    def __init__(self, scenario: Path, out: Path, *extra: str) -> None:
+        self.argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
+                     "--json", "--no-progress", *extra]
+
+    def __enter__(self) -> subprocess.Popen:
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, cwd=Path(__file__).resolve().parents[1],
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return self.proc
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.communicate()
