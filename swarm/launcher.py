@@ -454,6 +454,7 @@ class _Swarm:
                                                     history=True),
             publisher(session, keys.start(run)) as self.pub_start,
             publisher(session, keys.stop(run)) as self.pub_stop,
+            publisher(session, keys.event(run)) as self.pub_event,
         ):
             try:
                 self._wait_ready()
@@ -614,6 +615,13 @@ class _Swarm:
     def _stop_recorder(self, why: str) -> None:
         recorder = self.children.get("recorder")
         self._drain()
+        if self.started:  # the run's wall time goes into the record, so a report of the file
+            self.pub_event.put(msg.encode(msg.Event(  # alone gives the same wall_s and rtf
+                run=self.run_id, tick=self.tick, t=self.tick * self.exp.gains.ts,
+                sender=msg.sender("launcher", "main"), kind="end", value=self.wall_s,
+                text=f"run ended ({why}) after {self.wall_s:.3f} s wall",
+            )))
+            self.sent += 1
         self._control(self.pub_stop, "stop", why)
         if recorder is not None and not recorder.wait(30.0):
             recorder.stop(10.0)
@@ -697,23 +705,19 @@ class _Swarm:
         return (self.folder / "run.mcap").exists()
 
     def _report(self, partial: bool) -> dict:
-        from swarm.mcapio import trajectory_from_mcap
-        from swarm.report import build_report
+        """``report.json``: the same function ``gridswarm report RUN.mcap`` uses, on the file."""
+        from swarm.reportcmd import report_from_mcap
 
         path = self.folder / "run.mcap"
-        messages = message_table(list(self.stats.values()), launcher_sent=self.sent,
-                                 n_dg=self.exp.n_dg)
         try:
-            traj = trajectory_from_mcap(path)
+            report = report_from_mcap(path, scenario=str(self.cfg.scenario), wall_s=self.wall_s)
         except (OSError, ValueError) as exc:
             if not partial:
                 raise LaunchError(f"{path}: cannot read the recording back: {exc}") from None
             log.warning("no report: %s", exc)
+            messages = message_table(list(self.stats.values()), launcher_sent=self.sent,
+                                     n_dg=self.exp.n_dg)
             return {"run": self.run_id, "messages": messages, "partial": True}
-        report = build_report(traj, run=self.run_id, scenario=str(self.cfg.scenario),
-                              pins=self.exp.pins, wall_s=self.wall_s, messages=messages)
-        report["mode"] = self.doc["plant"]["mode"]
-        report["seed"] = self.doc["metadata"]["seed"]
         if partial:
             report["partial"] = True
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -49,11 +49,8 @@ def test_report_from_the_mcap_equals_report_json(swarm_run: Path) -> None:
     assert done.returncode == 0, done.stderr
     mine = json.loads(done.stdout)
     events = [r.msg for r in iter_messages(swarm_run / "run.mcap", kinds=("event",))]
-    launcher_wall = any(isinstance(e, bm.Event) and e.kind == "end" for e in events)
-    if not launcher_wall:  # the launcher did not record its wall time: everything else agrees
-        for report in (own, mine):
-            report.pop("wall_s")
-            report.pop("rtf")
+    # the launcher records its wall time, so even wall_s and rtf come back from the file
+    assert any(isinstance(e, bm.Event) and e.kind == "end" for e in events)
     assert mine == own
 
 

@@ -109,10 +109,16 @@ def test_report_counts_match_the_file(runs):
 
 
 def _contents(folder: Path, report: dict) -> Counter:
-    """Every recorded (key, payload) with the run id blanked out, as a multiset."""
+    """Every recorded (key, payload) with the run id blanked out, as a multiset.
+
+    The launcher's closing event carries the run's wall time, the one thing a rerun cannot
+    repeat; it is left out.
+    """
     run = re.escape(report["run"])
     found: Counter = Counter()
     for rec in iter_messages(folder / "run.mcap", decode=False):
+        if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
+            continue
         key = re.sub(run, "RUN", rec.key)
         found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
     return found

@@ -109,7 +109,7 @@ def test_no_deadline_missed_and_only_the_cut_link_dropped(lockstep_run):
     assert links["3->4"]["delivered"] == 149  # cut at tick 50: ticks 51..100 dropped
     assert links["3->plant"]["received"] == 200
     events = message_counts(out / "run.mcap")["events"]
-    assert events == {"cut": 1, "restore": 1, "drop": 50}
+    assert events == {"cut": 1, "restore": 1, "drop": 50, "end": 1}  # end: the launcher's
 
 
 def test_report_written_next_to_the_recording(lockstep_run):
