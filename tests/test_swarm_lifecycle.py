@@ -95,7 +95,9 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
     assert any("2->3" in t and "live cut" in t for t in texts)
 
 
-@pytest.mark.parametrize("launcher", [(2.0, "--restart")], indirect=True)
+# long enough that a restarted agent (a fresh interpreter importing numpy, scipy and zenoh on a
+# loaded 2-core machine: seconds) rejoins before the plant's last tick
+@pytest.mark.parametrize("launcher", [(6.0, "--restart")], indirect=True)
 def test_killed_agent_is_restarted_and_rejoins(launcher):
     proc, out = launcher
     _wait_for_line(proc, b"router at", timeout=60)
@@ -108,7 +110,7 @@ def test_killed_agent_is_restarted_and_rejoins(launcher):
     assert proc.returncode == 0, stderr
     assert b"restarting it" in stderr
     report = json.loads(stdout.splitlines()[-1])
-    assert report["t_end"] == pytest.approx(2.0)
+    assert report["t_end"] == pytest.approx(6.0)
     assert report["messages"]["missed"]["plant/main"] > 0  # held while DG2 was away
     assert "rejoins at tick" in (out / "logs" / "agent-dg2.log").read_text()
     assert _processes_of(info["run"]) == []
