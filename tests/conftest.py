@@ -4,3 +4,44 @@ import os
 
 # small matrices: threaded OpenBLAS only costs here (see swarm/cli.py)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class SwarmRun:
+    """``gridswarm run SCENARIO --out OUT --json`` as a child process; always ended on exit.
+
+    ``with SwarmRun(scenario, out, "--seed", "2") as proc: stdout, stderr = proc.communicate()``
+    """
+
+    def __init__(self, scenario: Path, out: Path, *extra: str) -> None:
+        self.argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
+                     "--json", "--no-progress", *extra]
+
+    def __enter__(self) -> subprocess.Popen:
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, cwd=ROOT,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return self.proc
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.communicate()
+
+
+@pytest.fixture(scope="session")
+def launch():
+    """The :class:`SwarmRun` context manager, for tests that start whole swarm runs."""
+    return SwarmRun

@@ -14,11 +14,7 @@ file's.
 from __future__ import annotations
 
 import json
-import os
 import re
-import signal
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -60,7 +56,7 @@ loss = 0.05
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, launch):
     """Three runs of the impaired scenario: seeds 1, 1 and 2; yields {name: (folder, report)}."""
     root = tmp_path_factory.mktemp("impair")
     scenario = root / "ring5_lossy.toml"
@@ -68,7 +64,7 @@ def runs(tmp_path_factory):
     out = {}
     for name, seed in (("a", 1), ("b", 1), ("c", 2)):
         folder = root / name
-        with _launch(scenario, folder, "--seed", str(seed)) as proc:
+        with launch(scenario, folder, "--seed", str(seed)) as proc:
             stdout, stderr = proc.communicate(timeout=240)
         assert proc.returncode == 0, stderr
         out[name] = (folder, json.loads(stdout.splitlines()[-1]))
@@ -122,26 +118,3 @@ def _contents(folder: Path, report: dict) -> Counter:
         key = re.sub(run, "RUN", rec.key)
         found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
     return found
-
-
-class _launch:
-    """``gridswarm run SCENARIO --out OUT --json`` as a child; always ended on exit."""
-
-    def __init__(self, scenario: Path, out: Path, *extra: str) -> None:
-        self.argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
-                     "--json", "--no-progress", *extra]
-
-    def __enter__(self) -> subprocess.Popen:
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, cwd=Path(__file__).resolve().parents[1],
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        return self.proc
-
-    def __exit__(self, *exc: object) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.communicate(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.communicate()

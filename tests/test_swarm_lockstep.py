@@ -15,11 +15,6 @@ and every message the processes say they sent is in the file.
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -60,13 +55,13 @@ to = 4
 
 
 @pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory):
+def lockstep_run(tmp_path_factory, launch):
     """One lockstep run of the 5-bus swarm; yields (scenario path, run folder, report)."""
     root = tmp_path_factory.mktemp("lockstep")
     scenario = root / "ring5_short.toml"
     scenario.write_text(SCENARIO)
     out = root / "run"
-    with _launch(scenario, out) as proc:
+    with launch(scenario, out) as proc:
         stdout, stderr = proc.communicate(timeout=240)
     assert proc.returncode == 0, stderr
     yield scenario, out, json.loads(stdout.splitlines()[-1])
@@ -118,26 +113,3 @@ def test_report_written_next_to_the_recording(lockstep_run):
     assert on_disk["messages"] == report["messages"]
     router = json.loads((out / "router.json").read_text())
     assert router["run"] == report["run"] and router["locator"].startswith("tcp/")
-
-
-class _launch:
-    """``gridswarm run SCENARIO --out OUT --json`` as a child; always ended on exit."""
-
-    def __init__(self, scenario: Path, out: Path, *extra: str) -> None:
-        self.argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
-                     "--json", "--no-progress", *extra]
-
-    def __enter__(self) -> subprocess.Popen:
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, cwd=Path(__file__).resolve().parents[1],
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        return self.proc
-
-    def __exit__(self, *exc: object) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.communicate(timeout=60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.communicate()
