@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ControlGains:
     """Gains and references of the secondary control, shared by every agent.
 
@@ -48,7 +48,10 @@ class ControlGains:
     omega_ref : float
         Angular frequency reference, rad/s.
     ts : float
-        Control period, s. Stable sampling needs ``ts < 2 / (c * lambda_max(L + gZ))``.
+        Control period, s. Sampled with neighbour values one period old, the consensus alone
+        needs ``ts < 2 / (c * lambda_max(L + gZ))``; with the inverter's voltage loop adding
+        about one more period of lag, ``c ts lambda_max < 1``: 1 ms diverges at c = 400 on the
+        paper's 5-bus case, 0.5 ms (the default) converges.
     """
 
     c_v: float = 400.0
@@ -57,10 +60,10 @@ class ControlGains:
     g: float = 0.2
     v_ref: float = 380.0
     omega_ref: float = 2.0 * math.pi * 50.0
-    ts: float = 1e-3
+    ts: float = 5e-4
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class AgentSpec:
     """What one agent knows about itself.
 
@@ -85,7 +88,7 @@ class AgentSpec:
     nq: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Measurement:
     """An agent's own measurement at one sample: d-axis output voltage (V), angular frequency
     (rad/s), filtered active (W) and reactive (var) power."""
@@ -96,7 +99,7 @@ class Measurement:
     q: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Consensus:
     """What a DG shares with its out-neighbours each period: its voltage error (V), frequency
     error (rad/s) and droop-scaled active power ``mP_i P_i`` (rad/s)."""
@@ -106,7 +109,7 @@ class Consensus:
     mp_p: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ControlState:
     """The agent's integrators: ``v_int`` = integral of ``u_v`` (V) and ``omega_n`` (rad/s)."""
 
@@ -114,7 +117,7 @@ class ControlState:
     omega_n: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Setpoint:
     """Primary-control set points sent to the inverter: ``omega_n`` (rad/s) and ``v_n`` (V)."""
 
@@ -147,11 +150,7 @@ def share(spec: AgentSpec, gains: ControlGains, meas: Measurement) -> Consensus:
     >>> share(spec, ControlGains(), Measurement(379.0, 314.0, 5000.0, 0.0)).e_v
     -1.0
     """
-    return Consensus(
-        e_v=meas.v_od - gains.v_ref,
-        e_w=meas.omega - gains.omega_ref,
-        mp_p=spec.mp * meas.p,
-    )
+    return Consensus(*_errors(spec, gains, meas))
 
 
 def step(
@@ -192,31 +191,31 @@ def step(
     Two DGs; DG1 is pinned and 1 V low, its neighbour on reference: DG1 raises its voltage.
 
     >>> spec = AgentSpec(dg=1, in_neighbours=(2,), pinned=True, mp=1e-4, nq=1e-3)
-    >>> g = ControlGains()
+    >>> g = ControlGains(ts=1e-3)
     >>> meas = Measurement(379.0, g.omega_ref, 0.0, 0.0)
     >>> s0 = initial_state(spec, meas, 380.0, g.omega_ref)
     >>> s1, sp = step(spec, g, s0, meas, {2: Consensus(0.0, 0.0, 0.0)})
     >>> round(sp.v_n - 380.0, 6)
     0.48
     """
-    own = share(spec, gains, meas)
+    e_v, e_w, mp_p = _errors(spec, gains, meas)  # what share() sends
     sum_v = sum_w = sum_p = 0.0
+    get = neighbours.get
     for j in spec.in_neighbours:
-        other = neighbours.get(j)
+        other = get(j)
         if other is None:
             continue
-        sum_v += own.e_v - other.e_v
-        sum_w += own.e_w - other.e_w
-        sum_p += own.mp_p - other.mp_p
+        sum_v += e_v - other.e_v
+        sum_w += e_w - other.e_w
+        sum_p += mp_p - other.mp_p
     pin = gains.g if spec.pinned else 0.0
-    u_v = -gains.c_v * (sum_v + pin * own.e_v)
-    u_w = -gains.c_w * (sum_w + pin * own.e_w)
+    u_v = -gains.c_v * (sum_v + pin * e_v)
+    u_w = -gains.c_w * (sum_w + pin * e_w)
     u_p = -gains.c_p * sum_p
-    new = ControlState(
-        v_int=state.v_int + gains.ts * u_v,
-        omega_n=state.omega_n + gains.ts * (u_w + u_p),
-    )
-    return new, Setpoint(omega_n=new.omega_n, v_n=spec.nq * meas.q + new.v_int)
+    ts = gains.ts
+    v_int = state.v_int + ts * u_v
+    omega_n = state.omega_n + ts * (u_w + u_p)
+    return ControlState(v_int, omega_n), Setpoint(omega_n, spec.nq * meas.q + v_int)
 
 
 def fresh(
@@ -235,3 +234,8 @@ def fresh(
     [2]
     """
     return {j: value for j, (sampled, value) in held.items() if tick - sampled <= max_age}
+
+
+def _errors(spec: AgentSpec, gains: ControlGains, meas: Measurement) -> tuple[float, float, float]:
+    """Voltage error, frequency error and ``mP_i P_i``: the terms of eqs. (4)-(6)."""
+    return meas.v_od - gains.v_ref, meas.omega - gains.omega_ref, spec.mp * meas.p

@@ -28,5 +28,7 @@ def new_run_id(stem: str, seed: int, now: float | None = None) -> str:
 def run_dir(run_id: str, out: str | Path | None = None) -> Path:
     """The folder of a run: ``out`` if given, else ``recordings/<run-id>``; created if missing."""
     path = Path(out) if out is not None else RECORDINGS / run_id
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"{path}: exists and is not a folder")
     path.mkdir(parents=True, exist_ok=True)
     return path

@@ -10,7 +10,7 @@ system, the communication graph, the pinning set and the control gains. Every pr
 
 from __future__ import annotations
 
-import math
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -32,12 +32,16 @@ __all__ = [
     "SelectSpec",
     "links",
     "load_scenario",
+    "parse_scenario",
     "resolve",
 ]
 
-_Pos = Annotated[float, msgspec.Meta(gt=0)]
-_NonNeg = Annotated[float, msgspec.Meta(ge=0)]
+_BIG = 1e12  # an upper bound for every number: msgspec's gt/ge alone let inf through
+_Pos = Annotated[float, msgspec.Meta(gt=0, le=_BIG)]
+_NonNeg = Annotated[float, msgspec.Meta(ge=0, le=_BIG)]
 _RunId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+
+_GAINS = ControlGains()  # the control defaults are declared once, in the control law
 
 # communication graph of each built-in system (the paper's, as reconstructed in DESIGN.md)
 _SYSTEM_GRAPHS = {"ring5": "ring5", "bidram4": "bidram4"}
@@ -55,7 +59,7 @@ class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     duration: _Pos = 1.5
     warmup: _NonNeg = 1.0
     initial: Literal["rest", "steady"] = "rest"
-    ts: _Pos = 5e-4
+    ts: _Pos = _GAINS.ts
     seed: Annotated[int, msgspec.Meta(ge=0)] = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     name: _RunId | None = None
@@ -76,12 +80,12 @@ class ControlSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     pins: list[int] | None = None
     select: SelectSpec | None = None
     graph: str | None = None
-    g: _NonNeg = 0.2
-    c_v: _Pos = 400.0
-    c_w: _Pos = 400.0
-    c_p: _NonNeg = 400.0
-    v_ref: _Pos = 380.0
-    omega_ref: _Pos = 2.0 * math.pi * 50.0
+    g: _NonNeg = _GAINS.g
+    c_v: _Pos = _GAINS.c_v
+    c_w: _Pos = _GAINS.c_w
+    c_p: _NonNeg = _GAINS.c_p
+    v_ref: _Pos = _GAINS.v_ref
+    omega_ref: _Pos = _GAINS.omega_ref
     stale_after: _Pos = 0.05
 
 
@@ -92,10 +96,10 @@ class EventSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     kind: Literal["load_on", "load_off", "dg_trip", "link_cut", "link_restore"]
     bus: int | None = None
     dg: int | None = None
-    p: float | None = None
-    q: float | None = None
-    r: float | None = None
-    l: float | None = None  # noqa: E741 - the scenario key is the inductance symbol
+    p: _NonNeg | None = None
+    q: _NonNeg | None = None
+    r: _NonNeg | None = None
+    l: _NonNeg | None = None  # noqa: E741 - the scenario key is the inductance symbol
     src: int | None = msgspec.field(default=None, name="from")
     dst: int | None = msgspec.field(default=None, name="to")
 
@@ -145,6 +149,11 @@ class Experiment:
     def n_dg(self) -> int:
         """Number of DGs."""
         return self.graph.number_of_nodes()
+
+    @property
+    def max_age(self) -> int:
+        """Ticks after which a neighbour's value is stale (``control.stale_after``, >= 1)."""
+        return max(1, round(self.scenario.control.stale_after / self.gains.ts))
 
     @property
     def n_ticks(self) -> int:
@@ -225,9 +234,7 @@ def resolve(scenario: Scenario, text: str = "", path: Path | None = None) -> Exp
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     graph = _graph(scenario, system, path, source)
-    n = len(system.dgs)
-    n_bus = system.n_bus
-    _check_events(scenario, n, n_bus, graph, source)
+    _check_events(scenario, system, graph, source)
     pins = _pins(scenario, graph, source)
     links(scenario, graph, source)
     c = scenario.control
@@ -327,9 +334,15 @@ def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]
     return tuple(chosen.pins)
 
 
-def _check_events(scenario, n: int, n_bus: int, graph: nx.DiGraph, source: str) -> None:
-    duration = scenario.run.duration
-    for k, ev in enumerate(scenario.event):
+def _check_events(scenario, system, graph: nx.DiGraph, source: str) -> None:
+    duration, n, n_bus = scenario.run.duration, len(system.dgs), system.n_bus
+    if scenario.run.ts > duration:
+        raise ScenarioError(
+            f"{source}: run.ts: the control period {scenario.run.ts} s is longer than the run "
+            f"({duration} s)"
+        )
+    loads = Counter(load.bus for load in system.loads)  # loads connected, per bus, in time order
+    for k, ev in sorted(enumerate(scenario.event), key=lambda item: item[1].t):
         key = f"{source}: event[{k}]"
         if ev.t > duration:
             raise ScenarioError(f"{key}.t: {ev.t} s is after the end of the run ({duration} s)")
@@ -338,6 +351,9 @@ def _check_events(scenario, n: int, n_bus: int, graph: nx.DiGraph, source: str) 
                 raise ScenarioError(f"{key}.bus: {ev.kind} needs a bus in 1..{n_bus}")
             if ev.kind == "load_on" and not _one_load_form(ev):
                 raise ScenarioError(f"{key}: load_on needs either p and q, or r and l")
+            if ev.kind == "load_off" and loads[ev.bus] == 0:
+                raise ScenarioError(f"{key}.bus: no load is connected at bus {ev.bus} then")
+            loads[ev.bus] += 1 if ev.kind == "load_on" else -1
         elif ev.kind == "dg_trip":
             if ev.dg is None or not 1 <= ev.dg <= n:
                 raise ScenarioError(f"{key}.dg: dg_trip needs a DG in 1..{n}")

@@ -37,6 +37,7 @@ from agents.control import (
     share,
     step,
 )
+from swarm.exceptions import RecordingError
 from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
 from swarm.scenario import Experiment, load_scenario
@@ -96,37 +97,41 @@ def simulate(
     n, n_ticks, gains = exp.n_dg, exp.n_ticks, exp.gains
     specs = [exp.agent_spec(i + 1) for i in range(n)]
     omega_n, v_n = (np.array(a, dtype=float) for a in sim.nominal_setpoints())
-    max_age = max(1, round(exp.scenario.control.stale_after / gains.ts))
+    max_age = exp.max_age
     due = event_ticks(exp)
     cut: set[tuple[int, int]] = set()
     held: list[dict[int, tuple[int, Consensus]]] = [{} for _ in range(n)]
     states: list[ControlState | None] = [None] * n
     rows = {k: np.empty((n_ticks + 1, n)) for k in ("v_od", "omega", "p", "q", "wn", "vn")}
+    rows_m = [(key, rows[key]) for key in ("v_od", "omega", "p", "q")]
     tripped = np.zeros((n_ticks + 1, n), dtype=bool)
     log_events: list[tuple[float, str]] = []
+    secondary = exp.scenario.control.secondary
+    w_list, v_list = omega_n.tolist(), v_n.tolist()
+    agents = list(enumerate(specs))
     for k in range(n_ticks + 1):
         m = sim.measure()
-        for key in ("v_od", "omega", "p", "q"):
-            rows[key][k] = getattr(m, key)
-        tripped[k] = sim.tripped
+        for key, row in rows_m:
+            row[k] = getattr(m, key)
+        tripped[k] = m.tripped
         if k == n_ticks:
             rows["wn"][k], rows["vn"][k] = omega_n, v_n
             break
-        if exp.scenario.control.secondary:
+        if secondary:
             shared = {}
-            for i, spec in enumerate(specs):
-                if tripped[k, i]:
+            down = m.tripped.tolist()
+            v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
+            for i, spec in agents:
+                if down[i]:
                     continue
-                meas = Measurement(
-                    v_od=float(m.v_od[i]), omega=float(m.omega[i]), p=float(m.p[i]),
-                    q=float(m.q[i]),
-                )
+                meas = Measurement(v_od=v_od[i], omega=omega[i], p=p[i], q=q[i])
                 if states[i] is None:
-                    states[i] = initial_state(spec, meas, float(v_n[i]), float(omega_n[i]))
+                    states[i] = initial_state(spec, meas, v_list[i], w_list[i])
                 states[i], sp = step(spec, gains, states[i], meas, fresh(held[i], k, max_age))
-                omega_n[i], v_n[i] = sp.omega_n, sp.v_n
+                w_list[i], v_list[i] = sp.omega_n, sp.v_n
                 shared[spec.dg] = share(spec, gains, meas)
             _deliver(shared, specs, held, cut, k)
+            omega_n, v_n = np.array(w_list), np.array(v_list)
             sim.set_setpoints(omega_n, v_n)
         rows["wn"][k], rows["vn"][k] = omega_n, v_n
         for ev in due.get(k, ()):
@@ -147,9 +152,10 @@ def simulate(
 def _deliver(shared, specs, held, cut, tick: int) -> None:
     """Hand tick ``tick``'s consensus values to every out-neighbour over links not cut."""
     for i, spec in enumerate(specs):
+        got = held[i]
         for j in spec.in_neighbours:
-            if j in shared and (j, spec.dg) not in cut:
-                held[i][j] = (tick, shared[j])
+            if j in shared and (not cut or (j, spec.dg) not in cut):
+                got[j] = (tick, shared[j])
 
 
 def _apply(sim, ev, cut: set[tuple[int, int]]) -> str:
@@ -174,6 +180,7 @@ def main(
     out: str | Path | None = None,
     as_json: bool = False,
     viewer: str | None = None,
+    force: bool = False,
 ) -> dict:
     """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
 
@@ -181,6 +188,8 @@ def main(
     """
     exp = load_scenario(scenario)
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, exp.scenario.run.seed)
+    if out is not None and (Path(out) / "report.json").exists() and not force:
+        raise RecordingError(f"{out}: already holds a run; use --force to write over it")
     folder = run_dir(run_id, out)
     result = _with_progress(exp)
     report = build_report(
@@ -249,4 +258,5 @@ def register(subparsers) -> None:
         "--viewer", nargs="?", const="spawn", metavar="ADDR",
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
     )
-    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer), 0)[1])
+    p.add_argument("--force", action="store_true", help="write over a run already in --out")
+    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force), 0)[1])

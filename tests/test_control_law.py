@@ -35,7 +35,7 @@ RING5_IN = {1: (2,), 2: (1, 3), 3: (2, 4), 4: (3,), 5: (1, 4)}  # DG j -> DG i: 
 
 
 def _ideal_run(pins: set[int], ticks: int = 1500) -> np.ndarray:
-    gains = ControlGains()
+    gains = ControlGains(ts=1e-3)  # the DESIGN's measurements are at 1 ms
     nq, mp, q, p = 1.3e-3, 9.4e-5, 5000.0, 8000.0
     specs = [AgentSpec(i, RING5_IN[i], i in pins, mp, nq) for i in range(1, 6)]
     v_n = np.full(5, 380.0)
@@ -114,7 +114,7 @@ def test_consensus_sum_vanishes_on_a_balanced_graph(e, mpp):
 
 def test_missing_neighbour_contributes_nothing():
     spec = AgentSpec(2, (1, 3), True, 1e-4, 1e-3)
-    gains = ControlGains()
+    gains = ControlGains(ts=1e-3)
     meas = Measurement(379.0, gains.omega_ref, 0.0, 0.0)
     state = initial_state(spec, meas, 380.0, gains.omega_ref)
     only1, _ = step(spec, gains, state, meas, {1: Consensus(0.0, 0.0, 0.0)})

@@ -53,6 +53,16 @@ BAD = {
     ),
     "pins and select": ("[control]\npins=[1]\nselect = {method = 'paper', m = 1}", "control"),
     "not toml": ("[run\nsystem=", "TOML"),
+    "infinite duration": ("[run]\nduration = inf\n[control]\npins=[3]", "run.duration"),
+    "infinite reference": ("[control]\npins=[3]\nv_ref = inf", "control.v_ref"),
+    "ts above duration": ("[run]\nduration = 0.01\nts = 0.1\n[control]\npins=[3]", "run.ts"),
+    "negative load step": (
+        "[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'load_on'\nbus = 3\np = -1e9\nq = 0.0",
+        "event[0].p",
+    ),
+    "load off where none is": (
+        "[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'load_off'\nbus = 2", "event[0].bus"
+    ),
     "loss above one": ("[control]\npins=[1]\n[[link]]\nfrom = 2\nto = 3\nloss = 1.5", "link[0]"),
     "link not in graph": ("[control]\npins=[1]\n[[link]]\nfrom = 5\nto = 1\nloss = 0.1",
                           "link[0]"),

@@ -106,3 +106,7 @@ def test_cli_writes_report_and_plots(tmp_path, capsys):
     for name in ("voltage", "frequency", "active_power", "reactive_power"):
         assert (out / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "run.rrd").stat().st_size > 0
+    # a second run into the same folder is refused without --force, and leaves the first alone
+    assert cli(["simulate", str(SCENARIOS / "bidram4_pin1.toml"), "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert json.loads((out / "report.json").read_text()) == stored
