@@ -13,7 +13,10 @@ lines and loads, is linear with constant coefficients; the rotations then only t
 non-stiff inverter states, and a Jacobian may be reused over many steps. The right-hand side is
 ``f = A_loc y_loc + A_net y + b + n(y)``: ``y_loc`` is ``y`` with the output current turned into
 the DG's frame, ``A_loc`` the inverter's linear part, ``A_net`` the network, ``b`` the set points
-and ``n(y)`` the frequency and power products and the rotation of ``v_o``.
+and ``n(y)`` the frequency and power products and the rotation of ``v_o``. :meth:`DQModel.rhs`
+evaluates all of it as one matrix-vector product ``M z(y)`` over a vector ``z`` of the states
+and their products (a dozen ufunc calls in all, no temporaries), because at a few states per DG
+numpy's per-call overhead, not arithmetic, is what a right-hand side costs.
 
 References
 ----------
@@ -83,7 +86,8 @@ class DQModel:
         self.n_full = self.o_load + 2 * self.nd
         self._build_network()
         self._build_linear()
-        self.b = np.zeros(self.n_full)
+        self._build_features()
+        self._build_outputs()
 
     # ------------------------------------------------------------------ building
 
@@ -199,17 +203,113 @@ class DQModel:
         self._w1_q = np.concatenate((self.idx(IOQ), ol + nl + il, od + nd + idd))
         self._w1_act = np.concatenate((act, np.ones(nl + nd)))
 
+    def _build_features(self) -> None:
+        """The right-hand side as one matrix over a vector of products (see :meth:`rhs`).
+
+        ``f = M z`` with ``z = [y | (cos, sin) x (v_od, v_oq, i_oD, i_oQ) | omega x (i_ld, i_lq,
+        v_od, v_oq) | (cos, sin) x (v_od, v_oq) x (i_oD, i_oQ) | omega_1 x (i_oD, i_oQ, lines,
+        loads) | omega_n | V_n]``; the products are DG by DG (cos and sin of the DG's own
+        delta, omega = omega_n - mP P its own frequency). Each block is one ufunc call into a
+        preallocated buffer; ``M`` holds every coefficient (``A_loc``, ``A_net``, the frame
+        rotations of ``v_o`` and ``i_o``, the power products, the set-point terms ``b``) and
+        never changes while the topology holds.
+        """
+        n, g, act, nf = self.n, self.g, self.active, self.n_full
+        ar = np.arange(n)
+        o_io = IOD * n  # i_oD, i_oQ, lines and loads: the contiguous tail that turns with omega_1
+        o_rot, o_w = nf, nf + 8 * n
+        o_pq, o_w1 = o_w + 4 * n, o_w + 12 * n
+        o_sp = o_w1 + nf - o_io
+        nz = o_sp + 2 * n
+
+        def rot(a: int, b: int) -> np.ndarray:  # (cos, sin)[a] x (v_od, v_oq, i_oD, i_oQ)[b]
+            return o_rot + (4 * a + b) * n + ar
+
+        def pq(a: int, b: int, c: int) -> np.ndarray:  # (cos, sin)[a] (v_od, v_oq)[b] i_o[c]
+            return o_pq + (4 * a + 2 * b + c) * n + ar
+
+        mz = np.zeros((nf, nz))
+        cd, cq = self.idx(IOD), self.idx(IOQ)
+        loc_d, loc_q = self.a_loc[:, cd], self.a_loc[:, cq]
+        mz[:, :nf] = self.a_loc + self.a_net
+        mz[:, cd] -= loc_d  # the inverter sees its current in its own frame:
+        mz[:, cq] -= loc_q  # i_od = c i_oD + s i_oQ, i_oq = c i_oQ - s i_oD
+        mz[:, rot(0, 2)] += loc_d
+        mz[:, rot(1, 3)] += loc_d
+        mz[:, rot(0, 3)] += loc_q
+        mz[:, rot(1, 2)] -= loc_q
+        k = act / g["lc"]  # v_o in the common frame: v_oD = c v_od - s v_oq, v_oQ = s v_od + c v_oq
+        mz[cd, rot(0, 0)] = k
+        mz[cd, rot(1, 1)] = -k
+        mz[cq, rot(1, 0)] = k
+        mz[cq, rot(0, 1)] = k
+        for rs, cs, sg in zip(_W_ROWS, _W_COLS, _W_SIGN, strict=True):  # x' += sign omega y
+            mz[self.idx(rs), o_w + (cs - ILD) * n + ar] = sg * act
+        wc = g["omega_c"] * act  # P = v_od i_od + v_oq i_oq, Q = v_oq i_od - v_od i_oq, eq. (PQ)
+        for a, b, c, sp, sq in ((0, 0, 0, 1, 0), (1, 0, 1, 1, 0), (0, 1, 1, 1, 0),
+                                (1, 1, 0, -1, 0), (0, 1, 0, 0, 1), (1, 1, 1, 0, 1),
+                                (0, 0, 1, 0, -1), (1, 0, 0, 0, 1)):
+            mz[self.idx(P), pq(a, b, c)] += sp * wc
+            mz[self.idx(Q), pq(a, b, c)] += sq * wc
+        rd, rq = self._w1_d, self._w1_q
+        mz[rd, o_w1 + rq - o_io] += self._w1_act
+        mz[rq, o_w1 + rd - o_io] -= self._w1_act
+        d_rows = self.idx(D)
+        mz[d_rows, o_sp + ar] += act  # delta_i' = omega_n,i - omega_n,1 + ...
+        mz[d_rows, o_sp] -= act
+        mz[self.idx(PHD), o_sp + n + ar] = act
+        mz[self.idx(GAD), o_sp + n + ar] = g["kpv"] * act
+        mz[self.idx(ILD), o_sp + n + ar] = g["kpc"] * g["kpv"] / g["lf"] * act
+        self._mz = mz
+        self._mz_red = np.ascontiguousarray(mz[1:])
+        # buffers and fixed views into them: rhs() fills z without allocating
+        self._z = z = np.zeros(nz)
+        self._yb = yb = z[:nf]  # the state block of z is the input buffer
+        self._cs = cs = np.zeros((2, n))
+        self._mpp = np.zeros(n)
+        self._om = om = np.zeros(n)
+        self._v_y = yb[1:]
+        self._v_delta = yb[:n]
+        self._v_p = yb[P * n : (P + 1) * n]
+        self._v_voio = yb[VOD * n : (IOQ + 1) * n].reshape(1, 4, n)
+        self._v_io4 = yb[o_io : (IOQ + 1) * n].reshape(1, 1, 2, n)
+        self._v_ilvo = yb[ILD * n : (VOQ + 1) * n].reshape(4, n)
+        self._v_tail = yb[o_io:]
+        self._v_cs0, self._v_cs1, self._v_cs3 = cs[0], cs[1], cs[:, None, :]
+        self._v_om4, self._v_om0 = om[None, :], om[:1]
+        self._z_rot = rotb = z[o_rot:o_w].reshape(2, 4, n)
+        self._z_cv4 = rotb[:, :2, None, :]
+        self._z_w = z[o_w:o_pq].reshape(4, n)
+        self._z_pq = z[o_pq:o_w1].reshape(2, 2, 2, n)
+        self._z_w1 = z[o_w1:o_sp]
+        self._z_wn, self._z_vn = z[o_sp : o_sp + n], z[o_sp + n :]
+        self._mp = g["mp"]
+        self._z_wn[:] = g["omega_n"]
+        self._z_vn[:] = g["v_n"]
+
+    def _build_outputs(self) -> None:
+        """One matrix from the full state to the bus voltages (D rows, then Q rows)."""
+        n, nl, nd, nb = self.n, self.nl, self.nd, self.n_bus
+        ol, od = self.o_line, self.o_load
+        out = np.zeros((2 * nb, self.n_full))
+        out[:nb, IOD * n : (IOD + 1) * n] = self.m[:, :n]
+        out[:nb, ol : ol + nl] = self.m[:, n : n + nl]
+        out[:nb, od : od + nd] = self.m[:, n + nl :]
+        out[nb:, IOQ * n : (IOQ + 1) * n] = self.m[:, :n]
+        out[nb:, ol + nl : od] = self.m[:, n : n + nl]
+        out[nb:, od + nd :] = self.m[:, n + nl :]
+        self._m_bus = out
+        self._o_meas = np.concatenate([self.idx(k) for k in (VOD, VOQ, P, Q, D, IOD, IOQ)])
+
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
-        """Rebuild ``b`` for per-DG droop set points (rad/s, V)."""
-        g, act = self.g, self.active
-        b = np.zeros(self.n_full)
-        b[self.idx(D)] = (omega_n - omega_n[0]) * act
-        b[self.idx(PHD)] = v_n * act
-        b[self.idx(GAD)] = g["kpv"] * v_n * act
-        b[self.idx(ILD)] = g["kpc"] * g["kpv"] * v_n / g["lf"] * act
-        b[0] = 0.0
-        self.b = b
-        self.omega_n = np.array(omega_n, dtype=float)
+        """Set per-DG droop set points (rad/s, V); they enter every later evaluation."""
+        self._z_wn[:] = omega_n
+        self._z_vn[:] = v_n
+
+    @property
+    def omega_n(self) -> np.ndarray:
+        """The frequency set points in force (rad/s, a copy)."""
+        return self._z_wn.copy()
 
     # ------------------------------------------------------------------ evaluation
 
@@ -222,37 +322,65 @@ class DQModel:
 
     def bus_voltages(self, yf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bus voltages (D, Q) in the common frame."""
-        ol, od, nl, nd, n = self.o_line, self.o_load, self.nl, self.nd, self.n
-        zd = np.concatenate((yf[IOD * n : (IOD + 1) * n], yf[ol : ol + nl], yf[od : od + nd]))
-        zq = np.concatenate((yf[IOQ * n : (IOQ + 1) * n], yf[ol + nl : od], yf[od + nd :]))
-        return self.m @ zd, self.m @ zq
+        v = self._m_bus.dot(yf)
+        return v[: self.n_bus], v[self.n_bus :]
+
+    def outputs(self, yf: np.ndarray) -> dict[str, np.ndarray]:
+        """What the plant measures: v_od, v_oq, P, Q, i_od, i_oq per DG and bus |v| (fresh)."""
+        x = yf[self._o_meas].reshape(7, self.n)  # v_od v_oq P Q delta i_oD i_oQ
+        c, s, i_d, i_q = np.cos(x[4]), np.sin(x[4]), x[5], x[6]
+        vb = self._m_bus.dot(yf)
+        nb = self.n_bus
+        return {"v_od": x[0], "v_oq": x[1], "p": x[2], "q": x[3],
+                "i_od": c * i_d + s * i_q, "i_oq": c * i_q - s * i_d,
+                "v_bus": np.hypot(vb[:nb], vb[nb:])}
 
     def rhs_full(self, yf: np.ndarray) -> np.ndarray:
-        """Time derivative of the full state vector."""
-        n, g = self.n, self.g
-        x = yf[: NS * n].reshape(NS, n)
-        c, s = np.cos(x[D]), np.sin(x[D])
-        iod = c * x[IOD] + s * x[IOQ]
-        ioq = c * x[IOQ] - s * x[IOD]
-        y_loc = yf.copy()
-        y_loc[IOD * n : (IOD + 1) * n] = iod
-        y_loc[IOQ * n : (IOQ + 1) * n] = ioq
-        f = self.a_loc @ y_loc + self.a_net @ yf + self.b
-        omega = self.omega_n - g["mp"] * x[P]
-        fx = f[: NS * n].reshape(NS, n)
-        act = self.active
-        fx[_W_ROWS] += (_W_SIGN[:, None] * (omega * act)) * x[_W_COLS]
-        wc = g["omega_c"] * act
-        vod, voq = x[VOD], x[VOQ]
-        fx[P] += wc * (vod * iod + voq * ioq)
-        fx[Q] += wc * (voq * iod - vod * ioq)
-        k = act / g["lc"]
-        fx[IOD] += k * (c * vod - s * voq)
-        fx[IOQ] += k * (s * vod + c * voq)
-        w1 = omega[0] * self._w1_act
-        f[self._w1_d] += w1 * yf[self._w1_q]
-        f[self._w1_q] -= w1 * yf[self._w1_d]
+        """Time derivative of the full state vector.
+
+        Examples
+        --------
+        The Jacobian (written out term by term in :meth:`jac_full`) agrees with finite
+        differences of the right-hand side.
+
+        >>> from plant.systems import ring5
+        >>> s = ring5()
+        >>> m = DQModel(s, s.loads, np.ones(5, dtype=bool))
+        >>> rng = np.random.default_rng(1)
+        >>> y = m.scales() * rng.uniform(-1.0, 1.0, m.n_full)
+        >>> y[0] = 0.0
+        >>> h = 1e-7 * m.scales()
+        >>> fd = np.column_stack([(m.rhs_full(y + h[j] * e) - m.rhs_full(y - h[j] * e))
+        ...                       / (2 * h[j]) for j, e in enumerate(np.eye(m.n_full))])
+        >>> jac = m.jac_full(y)
+        >>> bool(np.max(np.abs(fd - jac) * m.scales()) < 1e-6 * np.max(np.abs(jac) * m.scales()))
+        True
+        >>> bool(np.allclose(m.rhs(y[1:]), m.rhs_full(y)[1:], rtol=1e-12, atol=1e-6))
+        True
+        """
+        self._yb[:] = yf
+        self._features_of_buffer()
+        f = self._mz.dot(self._z)
+        self._yb[0] = 0.0  # rhs() leaves DG1's delta alone
         return f
+
+    def rhs(self, y: np.ndarray) -> np.ndarray:
+        """Time derivative of the integrated states ``y = full[1:]`` (DG1's delta is zero)."""
+        self._v_y[:] = y
+        self._features_of_buffer()
+        return self._mz_red.dot(self._z)
+
+    def _features_of_buffer(self) -> None:
+        """Fill ``z`` from the state in its first block, one ufunc call per block."""
+        mul = np.multiply  # outputs passed by position: the cheapest call there is
+        np.cos(self._v_delta, self._v_cs0)
+        np.sin(self._v_delta, self._v_cs1)
+        mul(self._v_cs3, self._v_voio, self._z_rot)
+        mul(self._mp, self._v_p, self._mpp)
+        np.subtract(self._z_wn, self._mpp, self._om)  # omega = omega_n - mP P, eq. (ndg)
+        mul(self._v_om4, self._v_ilvo, self._z_w)
+        mul(self._z_cv4, self._v_io4, self._z_pq)
+        mul(self._v_tail, self._v_om0, self._z_w1)
 
     def jac_full(self, yf: np.ndarray) -> np.ndarray:
         """Analytic Jacobian of :meth:`rhs_full`."""

@@ -1,11 +1,12 @@
 """Adaptive two-stage Rosenbrock-W integrator ROS2 (private).
 
-L-stable, second order for any approximation of the Jacobian (a W-method), so the Jacobian is
-evaluated once per chunk (one control period) and reused on every substep. Substeps are
-``H / 2**k`` for a chunk of length ``H``; the factor of ``I - gamma h J`` is kept per level ``k``
-while the Jacobian is unchanged. The error estimate against the embedded first-order solution is
-filtered through ``(I - gamma h J)^-1`` (Shampine) so that decaying stiff components do not force
-tiny steps.
+L-stable, second order for any approximation of the Jacobian (a W-method), so one Jacobian is
+evaluated at the start of a chunk and reused on every substep, and on up to ``jac_every``
+chunks. Substeps are ``H / 2**k`` for a chunk of length ``H``; the inverse of ``I - gamma h J``
+is kept per level ``k`` while the Jacobian is unchanged (on systems of a few hundred states at
+most, a matrix-vector product costs a fraction of a pair of triangular solves). The error
+estimate against the embedded first-order solution is filtered through ``(I - gamma h J)^-1``
+(Shampine) so that decaying stiff components do not force tiny steps.
 
 References
 ----------
@@ -20,7 +21,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-import scipy.linalg as sla
 
 from plant.exceptions import IntegrationError
 
@@ -30,8 +30,8 @@ log = logging.getLogger(__name__)
 
 _GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 _KMAX = 24
-_GETRF = sla.lapack.dgetrf
-_GETRS = sla.lapack.dgetrs
+_MAX = np.maximum.reduce
+_SUM = np.add.reduce
 
 
 class Ros2:
@@ -79,13 +79,16 @@ class Ros2:
         self.n_jac = 0
         self.jac_every = max(1, int(jac_every))
         self._age = self.jac_every
-        self._solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}
+        self._solvers: dict[float, np.ndarray] = {}  # W^-1 per step length
         self._jac: np.ndarray | None = None
+        self._tmp = self._y1 = np.zeros(0)
 
     def advance(self, y: np.ndarray, dt: float) -> np.ndarray:
         """Return the state after ``dt`` seconds (``dt >= 0``)."""
         if dt <= 0.0:
             return y
+        if dt <= self.chunk:  # one control period: one chunk
+            return self._chunk(y, dt)
         n_chunks = max(1, math.ceil(dt / self.chunk - 1e-9))
         h_chunk = dt / n_chunks
         for _ in range(n_chunks):
@@ -99,9 +102,14 @@ class Ros2:
             self._solvers = {}
             self._age = 0
         self._age += 1
-        jac = self._jac
-        solvers = self._solvers
-        eye = None
+        fun, solvers = self.fun, self._solvers
+        rtol = self.rtol
+        a_r = self.atol / rtol
+        abs_y = np.abs(y)
+        if self._tmp.shape != y.shape:
+            self._tmp, self._y1 = np.empty_like(y), np.empty_like(y)
+        tmp, y1 = self._tmp, self._y1  # scratch: nothing returned lives in them
+        add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
         total = 1 << _KMAX
         done = 0
         k = self.level
@@ -109,21 +117,29 @@ class Ros2:
             while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
                 k += 1
             h = big_h / (1 << k)
-            if h not in solvers:
-                if eye is None:
-                    eye = np.eye(len(y))
-                solvers[h] = _solver(eye - (_GAMMA * h) * jac)
-            y_new, err = _step(self.fun, solvers[h], y, h)
-            scale = self.atol + self.rtol * np.maximum(np.abs(y), np.abs(y_new))
-            e = float(np.max(np.abs(err) / scale)) if len(y) else 0.0
+            w_inv = solvers.get(h)
+            if w_inv is None:
+                w_inv = solvers[h] = _inverse(np.eye(len(y)) - (_GAMMA * h) * self._jac)
+            # one ROS2 step (Verwer et al. 1999): W k1 = f(y), W k2 = f(y + h k1) - 2 k1,
+            # y+ = y + 3/2 h k1 + 1/2 h k2; error W^-1 (h/2)(k1 + k2) (Shampine's filter)
+            k1 = w_inv.dot(fun(y))
+            add(y, mul(k1, h, out=tmp), out=y1)
+            f2 = fun(y1)
+            k12 = w_inv.dot(sub(f2, mul(k1, 2.0, out=tmp), out=f2))
+            add(k12, k1, out=k12)
+            y_new = y1 + mul(k12, 0.5 * h, out=tmp)
+            abs_new = np.abs(y_new)
+            err = np.abs(w_inv.dot(k12))
+            div(err, add(np.maximum(abs_y, abs_new, out=tmp), a_r, out=tmp), out=err)
+            e = (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
             if not math.isfinite(e):
                 e = math.inf
             if e <= 1.0 or k >= _KMAX:
                 if e > 1.0:
                     log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
-                if not np.all(np.isfinite(y_new)):
+                if not math.isfinite(_SUM(abs_new)):
                     raise IntegrationError(f"non-finite state after a step of {h:g} s")
-                y = y_new
+                y, abs_y = y_new, abs_new
                 done += 1 << (_KMAX - k)
                 self.n_steps += 1
                 if e < 0.1 and k > 0 and done % (1 << (_KMAX - k + 1)) == 0:
@@ -137,16 +153,12 @@ class Ros2:
         return y
 
 
-def _step(fun, solve, y: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    k1 = solve(fun(y))
-    k2 = solve(fun(y + h * k1) - 2.0 * k1)
-    y_new = y + (1.5 * h) * k1 + (0.5 * h) * k2
-    err = solve((0.5 * h) * (k1 + k2))
-    return y_new, err
-
-
-def _solver(w: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    lu, piv, info = _GETRF(w)
-    if info != 0:
-        raise IntegrationError(f"singular iteration matrix (getrf info {info})")
-    return lambda v: _GETRS(lu, piv, v)[0]
+def _inverse(w: np.ndarray) -> np.ndarray:
+    """``W^-1``: a product with it costs less than a triangular solve on a matrix this small."""
+    try:
+        w_inv = np.linalg.inv(w)
+    except np.linalg.LinAlgError as exc:
+        raise IntegrationError(f"singular iteration matrix ({exc})") from None
+    if not np.all(np.isfinite(w_inv)):
+        raise IntegrationError("singular iteration matrix (non-finite inverse)")
+    return w_inv

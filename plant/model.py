@@ -51,8 +51,11 @@ log = logging.getLogger(__name__)
 EVENT_KINDS = ("load_on", "load_off", "dg_trip")
 """Event kinds :meth:`Simulator.apply_event` understands."""
 
+_ZERO = np.zeros(1)
+_ALL, _FINITE = np.logical_and.reduce, np.isfinite
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, slots=True)
 class Measurement:
     """What the plant reports at one instant, one array entry per DG (DG1 first).
 
@@ -101,12 +104,22 @@ class Simulator:
     rtol : float
         Relative tolerance of the dq integrator (absolute tolerances are ``rtol`` times each
         state's nominal size).
-    chunk : float
-        Longest piece the dq integrator takes at once (s); the Jacobian is evaluated at the
-        start of a piece.
+    chunk : float, optional
+        Longest piece the dq integrator takes at once (s), default 5 ms (a call to
+        :meth:`advance` shorter than that is one piece); the step length of the phasor
+        variant, default 1 ms.
     jac_every : int
         Reuse one Jacobian of the dq model for up to this many pieces (refreshed earlier after a
-        rejected step or an event). 1 = a fresh Jacobian every control period.
+        rejected step or an event). 1 = a fresh Jacobian every control period. The stiff part
+        of the model (network, inductors) is linear with constant coefficients, so an old
+        Jacobian only misses the slow rotation and power terms: the W-method stays second
+        order and L-stable on the stiff part.
+    warmup_rtol : float, optional
+        Relative tolerance of the dq integrator during the warm-up of :meth:`initialise`
+        (default ``10 * rtol``). Only the warm-up's end state is used, and the droop dynamics
+        contract towards their equilibrium, so the start-up transient from rest needs no more:
+        on ``ring5`` after 1 s the end state differs from the Radau reference by 4e-5 at
+        ``warmup_rtol = 1e-3`` as at ``1e-4``, in a third of the steps.
     integrator : {"ros2", "radau"}
         ``"radau"`` integrates each :meth:`advance` with ``scipy.integrate.solve_ivp``
         (Radau, ``rtol = atol = ref_tol``, analytic Jacobian): the reference for validation.
@@ -116,8 +129,8 @@ class Simulator:
 
     def __init__(
         self, system: System, model: str | None = None, *, rtol: float = 1e-4,
-        chunk: float = 1e-3, jac_every: int = 20, integrator: str = "ros2",
-        ref_tol: float = 1e-9,
+        chunk: float | None = None, jac_every: int = 200, integrator: str = "ros2",
+        ref_tol: float = 1e-9, warmup_rtol: float | None = None,
     ):
         model = system.model if model is None else model
         self.system = system
@@ -126,13 +139,14 @@ class Simulator:
             if integrator not in ("ros2", "radau"):
                 raise ModelError(f"integrator: unknown {integrator!r}; valid: ros2, radau")
             self._engine: _Engine = _DQEngine(
-                system, rtol=rtol, chunk=chunk, jac_every=jac_every, integrator=integrator,
-                ref_tol=ref_tol,
+                system, rtol=rtol, chunk=5e-3 if chunk is None else chunk, jac_every=jac_every,
+                integrator=integrator, ref_tol=ref_tol,
+                warmup_rtol=10.0 * rtol if warmup_rtol is None else warmup_rtol,
             )
         elif model == "phasor":
             from plant.phasor import PhasorEngine
 
-            self._engine = PhasorEngine(system, h_max=chunk)
+            self._engine = PhasorEngine(system, h_max=1e-3 if chunk is None else chunk)
         else:
             raise ModelError(f"plant.model: unknown model {model!r}; valid: dq, phasor")
         self.n_dg = system.n_dg
@@ -170,7 +184,7 @@ class Simulator:
         else:
             self._engine.reset_steady()
         if warmup > 0.0:
-            self._engine.advance(warmup)
+            self._engine.warm_up(warmup)
         self.t = 0.0
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
@@ -179,9 +193,9 @@ class Simulator:
         v = np.array(v_n, dtype=float).reshape(-1)
         if w.shape != (self.n_dg,) or v.shape != (self.n_dg,):
             raise ModelError(f"set points: need {self.n_dg} values each, got {w.size}, {v.size}")
-        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(v))):
+        if not _ALL(_FINITE(w)) or not _ALL(_FINITE(v)):
             raise ModelError("set points: must be finite")
-        if hasattr(self, "_omega_n"):
+        if self._any_tripped:
             w = np.where(self._active, w, self._omega_n)
             v = np.where(self._active, v, self._v_n)
         self._omega_n, self._v_n = w, v
@@ -226,9 +240,12 @@ class Simulator:
         """The per-DG measurement at ``t`` (tripped DGs report zeros)."""
         m = self._engine.measure()
         act = self._active
-        out = {k: np.where(act, m[k], 0.0) for k in ("v_od", "v_oq", "p", "q", "i_od", "i_oq")}
-        out["omega"] = np.where(act, self._omega_n - self._mp * m["p"], 0.0)
-        return Measurement(t=self.t, tripped=~act, v_bus=m["v_bus"], **out)
+        omega = self._omega_n - self._mp * m["p"]
+        if self._any_tripped:
+            m = {k: np.where(act, m[k], 0.0) if k != "v_bus" else m[k] for k in m}
+            omega = np.where(act, omega, 0.0)
+        return Measurement(self.t, m["v_od"], m["v_oq"], omega, m["p"], m["q"], m["i_od"],
+                           m["i_oq"], ~act, m["v_bus"])
 
     def apply_event(self, kind: str, **fields) -> None:
         """Apply an event now.
@@ -258,6 +275,7 @@ class Simulator:
 
     def _reset_topology(self) -> None:
         self._active = np.ones(self.n_dg, dtype=bool)
+        self._any_tripped = False
         self._mp = np.array([d.mp for d in self.system.dgs], dtype=float)
         self._loads: list[tuple[LoadParams, bool]] = [(ld, False) for ld in self.system.loads]
         self._engine.rebuild(self.loads(), self._active, keep=None)
@@ -306,6 +324,7 @@ class Simulator:
         if not self._active[dg - 1]:
             raise ModelError(f"event.dg: DG {dg} is already tripped")
         self._active[dg - 1] = False
+        self._any_tripped = True
         self._engine.rebuild(self.loads(), self._active, keep=list(range(len(self._loads))))
         self._engine.set_setpoints(self._omega_n, self._v_n)
 
@@ -328,6 +347,10 @@ class _Engine:
     def advance(self, dt: float) -> None:  # pragma: no cover
         raise NotImplementedError
 
+    def warm_up(self, dt: float) -> None:
+        """Advance through the warm-up, where only the end state counts."""
+        self.advance(dt)
+
     def measure(self) -> dict:  # pragma: no cover
         raise NotImplementedError
 
@@ -336,9 +359,10 @@ class _DQEngine(_Engine):
     """The dq model, its state and its integrator."""
 
     def __init__(self, system: System, rtol: float, chunk: float, jac_every: int = 1,
-                 integrator: str = "ros2", ref_tol: float = 1e-9):
+                 integrator: str = "ros2", ref_tol: float = 1e-9, warmup_rtol: float = 1e-3):
         self.system = system
         self.rtol, self.chunk, self.jac_every = rtol, chunk, jac_every
+        self.warmup_rtol = warmup_rtol
         self.integrator, self.ref_tol = integrator, ref_tol
         self.model: DQModel | None = None
         self.yf = np.zeros(0)
@@ -371,7 +395,7 @@ class _DQEngine(_Engine):
     def _make_integrator(self) -> None:
         m = self.model
         self.ros = Ros2(
-            lambda y: m.rhs_full(np.concatenate(([0.0], y)))[1:],
+            m.rhs,
             lambda y: m.jac_full(np.concatenate(([0.0], y)))[1:, 1:],
             rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
             jac_every=self.jac_every,
@@ -391,15 +415,29 @@ class _DQEngine(_Engine):
         self._make_integrator()
 
     def set_setpoints(self, omega_n, v_n) -> None:
-        self._sp = (np.array(omega_n, dtype=float), np.array(v_n, dtype=float))
-        self.model.set_setpoints(*self._sp)
+        self._sp = (omega_n, v_n)  # Simulator hands over arrays of its own
+        self.model.set_setpoints(omega_n, v_n)
 
     def advance(self, dt: float) -> None:
-        y = self._radau(dt) if self.integrator == "radau" else self.ros.advance(self.yf[1:], dt)
-        if not np.all(np.isfinite(y)):
-            raise IntegrationError("dq model: non-finite state")
-        self.yf = np.concatenate(([0.0], y))
+        if self.integrator == "radau":
+            y = self._radau(dt)
+            if not np.all(np.isfinite(y)):
+                raise IntegrationError("dq model: non-finite state")
+        else:
+            y = self.ros.advance(self.yf[1:], dt)  # checks every step's state
+        self.yf = np.concatenate((_ZERO, y))
         self.level = self.ros.level
+
+    def warm_up(self, dt: float) -> None:
+        if self.integrator == "radau":
+            self.advance(dt)
+            return
+        ros, scales = self.ros, self.model.scales()[1:]
+        ros.rtol, ros.atol = self.warmup_rtol, self.warmup_rtol * scales
+        try:
+            self.advance(dt)
+        finally:
+            ros.rtol, ros.atol = self.rtol, self.rtol * scales
 
     def _radau(self, dt: float) -> np.ndarray:
         from scipy.integrate import solve_ivp
@@ -429,12 +467,7 @@ class _DQEngine(_Engine):
         return [np.concatenate(([0.0], res.y[:, k])) for k in range(n)]
 
     def measure(self) -> dict:
-        m, yf = self.model, self.yf
-        x = yf[: NS * m.n].reshape(NS, m.n)
-        vd, vq = m.bus_voltages(yf)
-        iod, ioq = m.local_current(yf)
-        return {"v_od": x[_dq.VOD].copy(), "v_oq": x[_dq.VOQ].copy(), "p": x[_dq.P].copy(),
-                "q": x[_dq.Q].copy(), "i_od": iod, "i_oq": ioq, "v_bus": np.hypot(vd, vq)}
+        return self.model.outputs(self.yf)
 
 
 def _rl_positions(loads) -> list[int | None]:

@@ -145,6 +145,10 @@ class PhasorEngine:
         if not np.all(np.isfinite(x)):
             raise IntegrationError("phasor model: non-finite state")
 
+    def warm_up(self, dt: float) -> None:
+        """The warm-up: fixed steps, as :meth:`advance`."""
+        self.advance(dt)
+
     def measure(self) -> dict:
         v, i = self._terminal(self.x)
         rot = np.exp(-1j * self.x[0])

@@ -124,7 +124,7 @@ def simulate(
             for i, spec in agents:
                 if down[i]:
                     continue
-                meas = Measurement(v_od=v_od[i], omega=omega[i], p=p[i], q=q[i])
+                meas = Measurement(v_od[i], omega[i], p[i], q[i])
                 if states[i] is None:
                     states[i] = initial_state(spec, meas, v_list[i], w_list[i])
                 states[i], sp = step(spec, gains, states[i], meas, fresh(held[i], k, max_age))
