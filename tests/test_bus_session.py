@@ -142,9 +142,10 @@ def test_router_cli_ends_cleanly_on_sigint():
 
 
 def test_bad_session_arguments():
+    port = free_port()  # nothing listens or connects: only the arguments are checked
     with pytest.raises(BusError, match="connect endpoint"):
-        session_config("127.0.0.1:7447")
+        session_config(f"127.0.0.1:{port}")
     with pytest.raises(BusError, match="mode"):
-        session_config("tcp/127.0.0.1:7447", mode="router")
+        session_config(f"tcp/127.0.0.1:{port}", mode="router")
     with pytest.raises(BusError, match="a client does not listen"):
-        session_config("tcp/127.0.0.1:7447", mode="client", listen="tcp/127.0.0.1:0")
+        session_config(f"tcp/127.0.0.1:{port}", mode="client", listen="tcp/127.0.0.1:0")

@@ -68,7 +68,7 @@ def test_sigterm_finishes_the_file_and_rrd(bus, tmp_path: Path) -> None:
     assert code == 0, err
     check_mcap(tmp_path / "run.mcap")
     assert json.loads(out.strip().splitlines()[-1])["stopped_by"] == "signal"
-    assert 0 <= read_summary(tmp_path / "run.mcap").message_count <= n
+    assert 0 < read_summary(tmp_path / "run.mcap").message_count <= n
     assert (tmp_path / "run.rrd").stat().st_size > 0
 
 
@@ -86,7 +86,7 @@ def test_sigkill_then_recover_loses_at_most_about_a_second(bus, tmp_path: Path) 
                     pubs[key] = publisher(session, key)
                 ahead = t0 + msg.tick * 1e-3 - time.perf_counter()
                 if ahead > 0:
-                    time.sleep(ahead)  # pacing the publisher, not waiting for readiness
+                    time.sleep(ahead)  # pacing at 1 kHz, not a readiness wait (noqa: sleep-ok)
                 pubs[key].put(bm.encode(msg))
                 if msg.tick == 2400 and killed_tick is None:
                     killed_tick = msg.tick
@@ -163,7 +163,7 @@ def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> N
         deadline = time.monotonic() + 30
         while not _port_open(port):
             assert server.poll() is None and time.monotonic() < deadline, "no rerun server"
-            time.sleep(0.05)
+            time.sleep(0.05)  # the rerun binary gives no readiness signal (noqa: sleep-ok)
         locator, session = bus
         args = [*FAST, "--viewer", f"127.0.0.1:{port}"]
         with RecorderProcess(session, "r6", locator, tmp_path / "out", args) as rec:

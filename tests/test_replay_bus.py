@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import pytest
@@ -39,17 +39,19 @@ def router():
 
 
 def _collect(session, key_expr: str, n: int, run) -> list[tuple[str, bytes]]:
+    """Subscribe, call ``run()``, and wait (on an event, at most 30 s) for ``n`` samples."""
     got: list[tuple[str, bytes]] = []
-    with session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(1 << 16)) as sub:
+    enough = threading.Event()
+
+    def take(sample: zenoh.Sample) -> None:
+        got.append((str(sample.key_expr), sample.payload.to_bytes()))
+        if len(got) >= n:
+            enough.set()
+
+    with session.declare_subscriber(key_expr, take):
         result = run()
-        deadline = time.monotonic() + 30
-        while len(got) < n and time.monotonic() < deadline:
-            sample = sub.try_recv()
-            if sample is None:
-                time.sleep(0.001)
-                continue
-            got.append((str(sample.key_expr), sample.payload.to_bytes()))
-    return got, result
+        enough.wait(30)
+    return list(got), result
 
 
 def test_speed_0_delivers_every_message_in_order(recording: Path, router: str) -> None:
