@@ -20,9 +20,13 @@ Lockstep protocol (the default time mode; the plant is the clock). For tick k:
 4. publish the Setpoint of tick k (what the plant waits for), then the Consensus of tick k.
 
 Only the messages the agent needs wake it: its own state, its in-neighbours' consensus, link
-commands, the stop command and liveliness changes. Samples are handed over by callbacks on the
-Zenoh thread, and the controller thread is woken once per tick, when everything it waits for is
-in (not per message).
+commands, the stop command and liveliness changes. The state and the consensus messages (the
+per-tick traffic) go into FIFO channels that the controller thread reads itself, blocked in
+``recv()`` on the one it waits for: no Python runs on Zenoh's threads for them and no second
+thread is woken (measured about twice as cheap per message as a callback handing over to the
+controller thread). The rare ones (link commands, stop, liveliness) are callbacks; one that
+matters to a wait wakes the controller thread with a session-local sample
+(:class:`bus.session.Waker`), which also enforces the neighbours' deadline.
 
 Start and end: the agent declares its subscribers, waits for the plant and fetches the set
 points in force (its integrators start from them, so the hand-over is continuous), and only
@@ -54,6 +58,7 @@ from agents import control
 from bus import keys
 from bus import messages as msg
 from bus.impair import PLANT, LinkSpec, build_links, link_name
+from bus.session import Waker
 
 __all__ = ["AgentRunConfig", "CutStep", "fetch_config", "main", "register", "run_agent"]
 
@@ -240,9 +245,10 @@ class _Counters:
 class _Inbox:
     """What arrived for the agent; the controller thread waits on it for one tick's inputs.
 
-    Filled by Zenoh callbacks, which wake the controller thread only when :meth:`ready`: the
-    state of tick k and the consensus of tick k - 1 from every live, running in-neighbour are
-    in (lockstep), or a new state is in (realtime), or the run stops.
+    States and consensus messages are put in by the controller thread itself (it reads their
+    FIFO channels); liveliness, link commands and the stop are put in by Zenoh callbacks under
+    ``cond``. :meth:`ready`: the state of tick k and the consensus of tick k - 1 from every live,
+    running in-neighbour are in (lockstep), or a new state is in (realtime), or the run stops.
     """
 
     def __init__(self, in_neighbours: tuple[int, ...], lockstep: bool) -> None:
@@ -284,20 +290,16 @@ class _Inbox:
         return state
 
     def put_state(self, state: msg.State) -> None:
-        with self.cond:
-            if not self.lockstep and state.tick < self.want:
-                return  # realtime: older than what was computed already
-            self.states[state.tick] = state
-            if self.ready():
-                self.cond.notify()
+        """Take in a state (controller thread)."""
+        if not self.lockstep and state.tick < self.want:
+            return  # realtime: older than what was computed already
+        self.states[state.tick] = state
 
     def put_consensus(self, c: msg.Consensus) -> None:
-        with self.cond:
-            self.arrivals.append((time.monotonic(), c))
-            if c.tick > self.newest.get(c.dg, -1):
-                self.newest[c.dg] = c.tick
-            if self.lockstep and self.ready():
-                self.cond.notify()
+        """Take in a neighbour's consensus message (controller thread)."""
+        self.arrivals.append((time.monotonic(), c))
+        if c.tick > self.newest.get(c.dg, -1):
+            self.newest[c.dg] = c.tick
 
     def take_arrivals(self, tick: int) -> list[tuple[float, msg.Consensus]]:
         """Remove and return the consensus messages to take in at ``tick`` (lock held).
@@ -355,6 +357,7 @@ class _Agent:
         self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,
                                  ts=cfg.gains.ts).into(self.dg)
         self.cuts = sorted(cfg.cuts, key=lambda c: c.tick)
+        self.link_names = {j: link_name(j, self.dg) for j in (PLANT, *cfg.spec.in_neighbours)}
         self.stop_event = stop
         self.held: dict[int, tuple[int, control.Consensus]] = {}
         self.pending: list[tuple[float, int, int, control.Consensus]] = []  # due, j, tick, value
@@ -365,6 +368,11 @@ class _Agent:
         self.rejoin = rejoin
         self.receivers_seen = False
         self.in_force: tuple[float, float] | None = None
+        self.waker: Waker | None = None
+        self.sub_state: zenoh.Subscriber | None = None
+        self.sub_c: dict[int, zenoh.Subscriber] = {}
+        self.state_key = keys.state(cfg.run, self.dg)
+        self.c_keys = {j: keys.consensus(cfg.run, j) for j in cfg.spec.in_neighbours}
 
     # ---- set-up ---------------------------------------------------------------------------
     def run(self) -> msg.Stats:
@@ -374,14 +382,15 @@ class _Agent:
             _publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
             _publisher(s, keys.event(run)) as self.pub_ev,
             _publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
-            s.declare_subscriber(keys.state(run, self.dg), _cb(self._on_state)),
+            s.declare_subscriber(self.state_key, _fifo()) as self.sub_state,
+            _Fifos(s, self.c_keys) as self.sub_c,
+            Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event)
+            as self.waker,
             s.declare_subscriber(keys.link(run), _cb(self._on_link)),
             s.declare_subscriber(keys.stop(run), _cb(self._on_stop)),
             s.liveliness().declare_subscriber(
                 keys.alive_all(run), _cb(self._on_alive), history=True
             ),
-            _Subscribers(s, [keys.consensus(run, j) for j in self.spec.in_neighbours],
-                         self._on_consensus),
             _Later(self._prefetch),
             s.liveliness().declare_token(keys.alive(run, _ROLE, me)),
         ):
@@ -399,17 +408,35 @@ class _Agent:
                          self.tick, time.process_time())
         return stats
 
-    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        m = self.decoder.decode(sample.payload.to_bytes(), msg.State, key=str(sample.key_expr))
-        if m is not None:
+    # ---- the per-tick messages (controller thread, from FIFO channels) ---------------------
+    def _take(self, sample: zenoh.Sample, tp: type[msg.State] | type[msg.Consensus]) -> None:
+        """Decode one sample of a FIFO channel into the inbox (a DELETE is only a wake-up)."""
+        if sample.kind == zenoh.SampleKind.DELETE:
+            return
+        m = self.decoder.decode(sample.payload.to_bytes(), tp, key=str(sample.key_expr))
+        if m is None:
+            return
+        if tp is msg.State:
             self.inbox.put_state(m)
-
-    def _on_consensus(self, sample: zenoh.Sample) -> None:
-        m = self.decoder.decode(sample.payload.to_bytes(), msg.Consensus,
-                                key=str(sample.key_expr))
-        if m is not None:
+        else:
             self.inbox.put_consensus(m)
+
+    def _drain(self) -> None:
+        """Take in everything already queued on the state and consensus channels (no wait)."""
+        for sample in iter(self.sub_state.try_recv, None):
+            self._take(sample, msg.State)
+        for sub in self.sub_c.values():
+            for sample in iter(sub.try_recv, None):
+                self._take(sample, msg.Consensus)
+
+    def _recv(self, sub: zenoh.Subscriber, tp: type[msg.State] | type[msg.Consensus]) -> None:
+        """Block until one sample (or a wake-up) comes on ``sub``; take it in."""
+        self._take(sub.recv(), tp)
+
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
+    def _wake(self) -> None:
+        if self.waker is not None:
+            self.waker.wake()
 
     def _on_link(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
@@ -421,6 +448,7 @@ class _Agent:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
         if m is not None and m.action == "stop":
             self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+            self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -431,23 +459,25 @@ class _Agent:
         self.inbox.set_present(str(sample.key_expr), not gone)
         if role == "plant" and gone:
             self.inbox.stop("the plant is gone")
+            self._wake()
         elif role == _ROLE and ident.startswith("dg") and ident[2:].isdigit():
             j = int(ident[2:])
             if j in self.spec.in_neighbours:
                 self.inbox.set_silent(j, gone)
+                self._wake()
 
     # ---- the loop (controller thread) -----------------------------------------------------
     def _loop(self) -> str:
         """Compute ticks until the last one; return why it ended."""
         inbox = self.inbox
         while self.tick < self.cfg.n_ticks:
+            inbox.want = self.tick
+            late = self._wait(inbox)
+            if inbox.stopped:
+                return inbox.stopped
+            state = inbox.pop_state()
+            arrivals = inbox.take_arrivals(state.tick)
             with inbox.cond:
-                inbox.want = self.tick
-                late = self._wait(inbox)
-                if inbox.stopped:
-                    return inbox.stopped
-                state = inbox.pop_state()
-                arrivals = inbox.take_arrivals(state.tick)
                 commands, inbox.commands = inbox.commands, []
             if state.tick >= self.cfg.n_ticks:
                 break  # realtime: the plant's last state needs no set point
@@ -474,23 +504,44 @@ class _Agent:
             self.inbox.cond.wait_for(lambda: bool(self.inbox.stopped), timeout)
 
     def _wait(self, inbox: _Inbox) -> list[int]:
-        """Wait (lock held) until tick ``want`` can be computed; return the late neighbours.
+        """Wait until tick ``want`` can be computed; return the late neighbours.
 
         The state itself is waited for without a deadline (the plant is the clock, and the
         agent stops when the plant goes); once it is here, neighbours that are alive but late
-        get ``deadline_s`` of wall time, then the tick goes on without them.
+        get ``deadline_s`` of wall time, then the tick goes on without them. Blocks in the FIFO
+        channel of what is missing; at the end takes in whatever else is queued, so what a
+        tick takes in does not depend on the order of the waits.
         """
-        while not inbox.ready():
-            if not inbox.has_state():
-                inbox.cond.wait(1.0)
-                if self.stop_event.is_set():
-                    inbox.stopped = inbox.stopped or "stopped"
-                continue
-            if inbox.cond.wait_for(inbox.ready, self.cfg.deadline_s):
-                break
-            return [j for j in self.spec.in_neighbours
-                    if inbox.newest.get(j, -1) < inbox.want - 1 and j not in inbox.silent]
-        return []
+        waker = self.waker
+        self._drain()
+        try:
+            while not (inbox.stopped or inbox.has_state()):
+                waker.block(self.state_key)
+                if waker.stopped:
+                    inbox.stop("stopped")
+                if inbox.stopped or inbox.has_state():
+                    break
+                self._recv(self.sub_state, msg.State)
+            if not self.lockstep or inbox.stopped:
+                return []
+            due = time.monotonic() + self.cfg.deadline_s
+            while not inbox.ready():
+                j = next(j for j in self.spec.in_neighbours
+                         if inbox.newest.get(j, -1) < inbox.want - 1 and j not in inbox.silent)
+                waker.block(self.c_keys[j], due)
+                if waker.stopped:
+                    inbox.stop("stopped")
+                if inbox.ready():
+                    break
+                if waker.overdue():
+                    return [j for j in self.spec.in_neighbours
+                            if inbox.newest.get(j, -1) < inbox.want - 1
+                            and j not in inbox.silent]
+                self._recv(self.sub_c[j], msg.Consensus)
+            return []
+        finally:
+            waker.unblock()
+            self._drain()
 
     def _missed(self, late: list[int]) -> None:
         self.count.missed += 1
@@ -507,7 +558,7 @@ class _Agent:
         order in every run.
         """
         for arrived, c in sorted(arrivals, key=lambda a: (a[1].tick, a[1].dg)):
-            link = link_name(c.dg, self.dg)
+            link = self._link(c.dg)
             self.count.received[link] += 1
             if c.tick < tick - 1 and self.lockstep:
                 self.count.late[link] += 1  # came after the tick that needed it
@@ -530,15 +581,17 @@ class _Agent:
         ``lag`` is the tick a value waits anyway (1 for neighbours' consensus, which is used
         from the next tick, 0 for the own measurement).
         """
-        link = link_name(src, self.dg)
-        if self._cut(src, tick):
+        link = self._link(src)
+        if self.cuts and self._cut(src, tick):
             self.count.dropped[link] += 1
             self._event("drop", f"{link}: message of tick {tick} dropped (cut)", link=link,
                         value=float(tick))
             return None
         model = self.links.get((src, self.dg))
-        decision = model.admit(tick) if model is not None else None
-        if decision is None or not (decision.drop or decision.delay_ticks or decision.delay_s):
+        if model is None or not model.impaired:  # passes everything (the usual case)
+            return float(tick + lag) if self.lockstep else arrived
+        decision = model.admit(tick)
+        if not (decision.drop or decision.delay_ticks or decision.delay_s):
             return float(tick + lag) if self.lockstep else arrived
         if decision.drop:
             self.count.dropped[link] += 1
@@ -553,6 +606,13 @@ class _Agent:
         self._event("delay", f"{link}: message of tick {tick} held {decision.delay_s:g} s",
                     link=link, value=decision.delay_s)
         return arrived + decision.delay_s
+
+    def _link(self, src: int) -> str:
+        """The name of link ``src -> self`` (remembered)."""
+        name = self.link_names.get(src)
+        if name is None:
+            name = self.link_names[src] = link_name(src, self.dg)
+        return name
 
     def _cut(self, src: int, tick: int) -> bool:
         """Whether a scheduled cut holds for link ``src -> self`` at sample ``tick``.
@@ -623,7 +683,7 @@ class _Agent:
         A dropped or delayed measurement leaves the newest one that is due in use (a sampled
         controller holding its input); None if there is none yet.
         """
-        link = link_name(PLANT, self.dg)
+        link = self._link(PLANT)
         self.count.received[link] += 1
         value = control.Measurement(v_od=state.v_od, omega=state.omega, p=state.p, q=state.q)
         due = self._admit(PLANT, state.tick, time.monotonic(), 0)
@@ -722,18 +782,26 @@ class _Later:
         return None
 
 
-class _Subscribers:
-    """Several subscribers with one callback, declared and undeclared together."""
+class _Fifos:
+    """FIFO subscribers by DG number, declared and undeclared together (``with`` gives the dict)."""
 
-    def __init__(self, session: zenoh.Session, key_list: list[str], callback) -> None:
-        self._subs = [session.declare_subscriber(k, _cb(callback)) for k in key_list]
+    def __init__(self, session: zenoh.Session, key_of: dict[int, str]) -> None:
+        self._subs = {j: session.declare_subscriber(k, _fifo()) for j, k in key_of.items()}
 
-    def __enter__(self) -> _Subscribers:
-        return self
+    def __enter__(self) -> dict[int, zenoh.Subscriber]:
+        return self._subs
 
     def __exit__(self, *exc: object) -> None:
-        for sub in self._subs:
+        for sub in self._subs.values():
             sub.undeclare()
+
+
+_FIFO_CAPACITY = 1 << 12
+"""Samples a per-tick FIFO channel holds (a full one makes the sender's link wait)."""
+
+
+def _fifo() -> zenoh.handlers.FifoChannel:
+    return zenoh.handlers.FifoChannel(_FIFO_CAPACITY)
 
 
 def _cb(fn) -> zenoh.handlers.Callback:

@@ -1,13 +1,22 @@
-"""Bus benchmark: the raw Zenoh baseline of a lockstep tick's critical path.
+"""Bus benchmark: a lockstep tick of the 5-bus swarm against the raw Zenoh baseline, in one run.
 
-Three Python processes A, B, C and an embedded router; a round is three one-way hops
-A -> B -> C -> A, each process blocked in a FIFO subscriber's ``recv`` and republishing at once
-(the shape of a lockstep tick: plant -> agent -> neighbour agent -> plant). Measured for both
-ways of joining the router (``client``: every hop through the router; ``peer``: direct links
-found through the router), so the choice of :data:`bus.session.DEFAULT_MODE` rests on a number.
+1. The raw baseline of a lockstep tick's critical path: three Python processes A, B, C and an
+   embedded router; a round is three one-way hops A -> B -> C -> A, each process blocked in a
+   FIFO subscriber's ``recv`` and republishing at once (the shape of a tick: plant -> agent ->
+   neighbour agent -> plant). Measured for both ways of joining the router (``client``: every
+   hop through the router; ``peer``: direct links found through the router), so the choice of
+   :data:`bus.session.DEFAULT_MODE` rests on a number; the default mode's ring is the baseline.
+2. The lockstep tick of the whole swarm (5 agents, plant, router, recorder: ``gridswarm run``),
+   per tick from the plant's State timestamps in the MCAP, with its ratio to the baseline and
+   where the tick goes (states out -> last set point in: the agents; last set point -> next
+   states: the plant), for a scenario whose plant is cheap (gains c = 40, so the integrator
+   takes few steps: the tick is mostly the bus) and for the paper's 1.5 s single-pin case
+   (``scenarios/ring5_pin3.toml`` at the file's ts), with the real-time factor and the plant and
+   law alone (``gridswarm simulate``) for comparison.
+3. Realtime mode at 1 kHz and 200 Hz: missed set points, overrun ticks and the lateness (jitter)
+   of tick starts, p50/p99, and whether the recording is complete.
 
-Run ``.venv/bin/python bench/bus.py [--rounds N]``. Other benchmarks import :func:`baseline_tick`
-(seconds per round) and :func:`print_table` to put their own rows next to the baseline.
+Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm]``.
 
 ::
 
@@ -18,9 +27,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -32,7 +43,9 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from bus.router import RouterProcess
 from bus.session import DEFAULT_MODE, AliveWatcher, Mode, declare_alive, open_session
 
-__all__ = ["Result", "baseline_tick", "measure", "print_table"]
+__all__ = ["Result", "baseline_tick", "main", "measure", "print_table", "swarm_run"]
+
+ROOT = Path(__file__).resolve().parents[1]
 
 _PREFIX = "gsbench"
 
@@ -92,9 +105,11 @@ def print_table(results: Sequence[Result], baseline: Result) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Measure client and peer rings and print the table (or run one relay, internally)."""
+    """Measure the rings and the swarm; print the tables (or run one relay, internally)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=3000, help="timed rounds per case")
+    parser.add_argument("--rounds", type=int, default=3000, help="timed rounds per ring")
+    parser.add_argument("--quick", action="store_true", help="short swarm runs, no paper case")
+    parser.add_argument("--no-swarm", action="store_true", help="only the raw rings")
     parser.add_argument(
         "--relay", nargs=4, metavar=("CONNECT", "MODE", "IN", "OUT"), help=argparse.SUPPRESS
     )
@@ -102,12 +117,147 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.relay:
         _relay(*args.relay)
         return 0
-    client = measure(args.rounds, mode="client")
-    peer = measure(args.rounds, mode="peer")
-    print(f"three one-way hops A->B->C->A between Python processes, {args.rounds} rounds")
-    print_table([client, peer], baseline=client)
-    print(f"default mode: {DEFAULT_MODE}")
+    rings = {mode: measure(args.rounds, mode=mode) for mode in ("client", "peer")}
+    baseline = rings[DEFAULT_MODE]
+    print(f"three one-way hops A->B->C->A between Python processes, {args.rounds} rounds; "
+          f"baseline: {DEFAULT_MODE} (the default mode)")
+    print_table(list(rings.values()), baseline=baseline)
+    if args.no_swarm:
+        return 0
+    print()
+    _print_swarm(_swarm_rows(args.quick), baseline)
     return 0
+
+
+CHEAP = """
+[run]
+system = "ring5"
+duration = {duration}
+warmup = 0.05
+initial = "steady"
+ts = {ts}
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+"""A scenario whose plant is cheap to integrate (low gains): its tick is mostly the bus."""
+
+
+def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
+    """``gridswarm run`` one scenario; return its report plus per-tick times from the MCAP.
+
+    Adds ``tick_s`` (wall seconds between DG 1's consecutive States), ``agents_s`` (first
+    State of a tick -> its last Setpoint), ``plant_s`` (last Setpoint -> the next tick's first
+    State), ``ts`` and ``timing`` (the plant's realtime timing event, if any).
+    """
+    argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
+            "--json", "--no-progress", *extra]
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"gridswarm run {scenario} failed: {done.stderr.strip()[-400:]}")
+    report = json.loads(done.stdout.splitlines()[-1])
+    report.update(_phases(out / "run.mcap"))
+    from swarm.scenario import load_scenario
+
+    report["ts"] = load_scenario(scenario).gains.ts
+    report["timing"] = _timing_event(out / "run.mcap")
+    return report
+
+
+def _swarm_rows(quick: bool) -> dict[str, object]:
+    tmp = Path(tempfile.mkdtemp(prefix="gs-bench-"))  # kept: the runs' logs and recordings
+    print(f"swarm runs in {tmp}", file=sys.stderr)
+    duration = 0.5 if quick else 1.5
+    cheap = tmp / "cheap.toml"
+    cheap.write_text(CHEAP.format(duration=duration, ts=1e-3))
+    slow = tmp / "cheap200.toml"
+    slow.write_text(CHEAP.format(duration=duration, ts=5e-3))
+    found: dict[str, object] = {"cheap": swarm_run(cheap, tmp / "cheap"),
+                                "cheap_sim": _simulate(cheap)}
+    if not quick:
+        paper = ROOT / "scenarios" / "ring5_pin3.toml"
+        found["paper"] = swarm_run(paper, tmp / "paper")
+        found["paper_sim"] = _simulate(paper)
+    found["realtime"] = swarm_run(cheap, tmp / "rt", "--mode", "realtime")
+    found["realtime200"] = swarm_run(slow, tmp / "rt200", "--mode", "realtime")
+    return found
+
+
+def _print_swarm(found: dict, baseline: Result) -> None:
+    cases = [(k, label) for k, label in (("cheap", "swarm tick, cheap plant"),
+                                         ("paper", "swarm tick, paper case")) if k in found]
+    print("lockstep tick of the 5-bus swarm vs the baseline (ratio = tick / three hops)")
+    print_table([baseline] + [Result(label, found[k]["tick_s"]) for k, label in cases],
+                baseline=baseline)
+    print()
+    print(f"{'run':<36}{'sim s':>7}{'wall s':>8}{'sim/wall':>9}{'alone s':>9}{'missed':>8}"
+          f"{'agents p50 us':>15}{'plant p50 us':>14}")
+    for key, label in (("cheap", "cheap plant, lockstep"), ("paper", "paper case, lockstep")):
+        if key not in found:
+            continue
+        rep = found[key]
+        label = f"{label}, ts {rep['ts'] * 1e3:g} ms"
+        missed = sum(rep["messages"]["missed"].values())
+        print(f"{label:<36}{rep['t_end']:>7.2f}{rep['wall_s']:>8.2f}"
+              f"{rep['t_end'] / rep['wall_s']:>9.2f}{found[key + '_sim']:>9.2f}{missed:>8}"
+              f"{statistics.median(rep['agents_s']) * 1e6:>15.0f}"
+              f"{statistics.median(rep['plant_s']) * 1e6:>14.0f}")
+    print("(alone: gridswarm simulate of the same scenario, the plant and the law in one "
+          "process; agents: a tick's first State -> its last Setpoint; plant: last Setpoint -> "
+          "next States)")
+    print()
+    for key, hz in (("realtime", 1000), ("realtime200", 200)):
+        rt = found[key]
+        missed = rt["messages"]["missed"]
+        expect = round(rt["t_end"] / rt["ts"]) * len(rt["dg"])
+        complete = "plant/main" in missed  # the plant's final counters are in the file
+        n = missed.get("plant/main", 0)
+        print(f"realtime {hz} Hz, {rt['t_end']:.2f} s recorded"
+              f"{'' if complete else ' (INCOMPLETE: no plant counters in the file)'}: "
+              f"{n} of {expect} set points missed ({100 * n / max(1, expect):.1f}%); "
+              f"{rt['timing'] or 'no timing event'}")
+
+
+def _phases(mcap: Path) -> dict[str, list[float]]:
+    """Per-tick wall times from the MCAP's publish times (Zenoh timestamps) [s]."""
+    import numpy as np
+
+    from swarm.mcapio import iter_messages
+
+    stamps: dict[str, dict[int, dict[int, int]]] = {"state": {}, "setpoint": {}}
+    for r in iter_messages(mcap, kinds=["state", "setpoint"]):
+        if r.msg is not None:
+            kind = "state" if type(r.msg).__name__ == "State" else "setpoint"
+            stamps[kind].setdefault(r.msg.tick, {})[r.msg.dg] = r.publish_time
+    st, sp = stamps["state"], stamps["setpoint"]
+    one = [st[k][1] for k in sorted(st) if 1 in st[k]]
+    full = [k for k in sorted(sp) if k + 1 in st and k in st and len(sp[k]) == len(st[k])]
+    agents = [max(sp[k].values()) - min(st[k].values()) for k in full]
+    plant = [min(st[k + 1].values()) - max(sp[k].values()) for k in full]
+    return {
+        "tick_s": list(np.diff(np.array(one, dtype=np.int64)) / 1e9),
+        "agents_s": [x / 1e9 for x in agents] or [float("nan")],
+        "plant_s": [x / 1e9 for x in plant] or [float("nan")],
+    }
+
+
+def _timing_event(mcap: Path) -> str:
+    from swarm.mcapio import iter_messages
+
+    texts = [r.msg.text for r in iter_messages(mcap, kinds=["event"])
+             if r.msg is not None and r.msg.kind == "timing"]
+    return texts[-1] if texts else ""
+
+
+def _simulate(scenario: Path) -> float:
+    """Wall seconds of ``gridswarm simulate`` after the warm-up (the plant and the law alone)."""
+    from swarm.scenario import load_scenario
+    from swarm.simulate import simulate
+
+    return simulate(load_scenario(scenario)).wall_s
 
 
 @contextlib.contextmanager

@@ -434,9 +434,9 @@ class Decoder:
     def _check(self, msg: Message, key: str | None) -> str | None:
         if msg.run != self.run:
             return "wrong run"
-        for name in msg.__struct_fields__:
+        for name in _float_fields(type(msg)):
             value = getattr(msg, name)
-            if isinstance(value, float) and not math.isfinite(value):
+            if value is not None and not math.isfinite(value):
                 return f"non-finite {name}"
         if msg.tick < 0 or msg.t < 0.0:
             return "negative tick or time"
@@ -516,14 +516,50 @@ def _claimed_sender(data: Any) -> str | None:
 
 
 def _check_key(msg: Message, key: str) -> str | None:
-    try:
-        parsed = keys.parse(key)
-    except BusError:
+    info = _key_info(key)
+    if info is None:
         return "key mismatch"
-    if parsed.run != msg.run or type_for_key(key) is not type(msg):
+    run, tp, dg = info
+    if run != msg.run or tp is not type(msg):
         return "key mismatch"
-    if parsed.dg is not None and getattr(msg, "dg", parsed.dg) != parsed.dg:
+    if dg is not None and getattr(msg, "dg", dg) != dg:
         return "key mismatch"
     if isinstance(msg, Stats) and keys.member(key) != (msg.role, msg.id):
         return "key mismatch"
     return None
+
+
+def _key_info(key: str) -> tuple[str, type[Message] | None, int | None] | None:
+    """``(run, type, dg)`` of a key (None if it is not one of ours), remembered per key.
+
+    A process sees a few dozen keys, so parsing each once takes the key check off the per
+    message path; the memory is bounded (:data:`_KEY_CACHE_MAX`) against a flood of odd keys.
+    """
+    info = _KEY_CACHE.get(key, _MISSING)
+    if info is not _MISSING:
+        return info  # type: ignore[return-value]
+    try:
+        parsed = keys.parse(key)
+    except BusError:
+        info = None
+    else:
+        info = (parsed.run, _KIND_TYPES.get(parsed.kind), parsed.dg)
+    if len(_KEY_CACHE) < _KEY_CACHE_MAX:
+        _KEY_CACHE[key] = info
+    return info  # type: ignore[return-value]
+
+
+def _float_fields(tp: type[Message]) -> tuple[str, ...]:
+    """Names of a type's float fields (``float`` or ``float | None``), remembered per type."""
+    names = _FLOAT_FIELDS.get(tp)
+    if names is None:
+        names = _FLOAT_FIELDS[tp] = tuple(
+            f.name for f in msgspec.structs.fields(tp) if "float" in repr(f.type)
+        )
+    return names
+
+
+_MISSING = object()
+_KEY_CACHE_MAX = 4096
+_KEY_CACHE: dict[str, Any] = {}
+_FLOAT_FIELDS: dict[type, tuple[str, ...]] = {}

@@ -24,6 +24,12 @@ The server also answers queries: ``gs/<run>/plant/dg<i>/state`` with the newest 
 takes its integrators from it, so the hand-over is continuous).
 
 At the end it publishes Clock ``end`` and its Stats, then exits.
+
+The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself:
+no Python runs on Zenoh's threads for them, and the loop is woken by the channel only while it
+waits. The rare messages (start, stop, liveliness) are callbacks; one that matters to a wait
+wakes the loop with a session-local sample (:class:`bus.session.Waker`), which also enforces
+the deadline.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
+from bus.session import Waker
 from plant.params import LoadSpec, PlantConfig
 
 __all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
@@ -196,10 +203,11 @@ def _fetch_config(session: zenoh.Session, run: str, timeout: float = 15.0) -> di
 
 
 class _Inbox:
-    """Set points of the tick waited for, filled by a Zenoh callback.
+    """Set points of the tick waited for, put in by the loop from its FIFO channel.
 
-    The controller thread sleeps until every expected set point of tick ``want`` is in (one
-    wake-up per tick, not one per message), a stop, or a change of the agents alive.
+    The loop waits until every expected set point of tick ``want`` is in, a stop, or a change
+    of the agents alive (``alive``, ``started``, ``stopped`` and ``recorders`` are set by
+    callbacks under ``cond``).
     """
 
     def __init__(self) -> None:
@@ -220,18 +228,16 @@ class _Inbox:
                                                                          - self.alive))
 
     def put(self, sp: msg.Setpoint) -> None:
-        with self.cond:
-            self.received[sp.dg] += 1
-            old = self.newest.get(sp.dg)
-            if old is None or sp.tick > old.tick:
-                self.newest[sp.dg] = sp
-            if sp.tick == self.want:
-                self.got[sp.dg] = sp
-                if self.complete():
-                    self.cond.notify()
-            elif sp.tick < self.want:
-                self.late[sp.dg] += 1
-            # a set point from the future cannot be: the tick's state has not been sent
+        """Take in one set point (the loop's thread)."""
+        self.received[sp.dg] += 1
+        old = self.newest.get(sp.dg)
+        if old is None or sp.tick > old.tick:
+            self.newest[sp.dg] = sp
+        if sp.tick == self.want:
+            self.got[sp.dg] = sp
+        elif sp.tick < self.want:
+            self.late[sp.dg] += 1
+        # a set point from the future cannot be: the tick's state has not been sent
 
     def set_alive(self, dg: int, alive: bool) -> None:
         with self.cond:
@@ -268,6 +274,8 @@ class _Server:
         self.slip = 0.0
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
         self.lock = threading.Lock()
+        self.waker: Waker | None = None
+        self.sub_sp: zenoh.Subscriber | None = None
 
     def run(self) -> msg.Stats:
         from plant.model import Simulator
@@ -284,13 +292,17 @@ class _Server:
         self.v_n = np.array(v_n, dtype=float)
         self._remember_states(self.sim.measure(), np.asarray(self.sim.tripped, dtype=bool))
         run = cfg.run
+        self._wake_key = keys.setpoint(run, 1)  # any key of the set point subscriber
         self.pubs = [_publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
         try:
             with (
                 _publisher(s, keys.clock(run)) as self.pub_clock,
                 _publisher(s, keys.event(run)) as self.pub_ev,
                 _publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
-                s.declare_subscriber(keys.setpoint_all(run), _cb(self._on_setpoint)) as _a,
+                s.declare_subscriber(keys.setpoint_all(run),
+                                     zenoh.handlers.FifoChannel(_FIFO_CAPACITY)) as self.sub_sp,
+                Waker(s, period=min(0.05, cfg.deadline_s / 5), stop=self.stop_event)
+                as self.waker,
                 s.declare_subscriber(keys.start(run), _cb(self._on_start)) as _b,
                 s.declare_subscriber(keys.stop(run), _cb(self._on_stop)) as _c,
                 s.declare_queryable(keys.state_all(run), _cb(self._on_state_query)) as _d,
@@ -313,12 +325,25 @@ class _Server:
                 pub.undeclare()
         return stats
 
-    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
-    def _on_setpoint(self, sample: zenoh.Sample) -> None:
+    # ---- set points (the loop's thread, from the FIFO channel) ------------------------------
+    def _take(self, sample: zenoh.Sample) -> None:
+        """Decode one set point into the inbox (a DELETE sample is only a wake-up)."""
+        if sample.kind == zenoh.SampleKind.DELETE:
+            return
         sp = self.decoder.decode(sample.payload.to_bytes(), msg.Setpoint,
                                  key=str(sample.key_expr))
         if sp is not None:
             self.inbox.put(sp)
+
+    def _drain(self) -> None:
+        """Take in every set point already queued (no wait)."""
+        for sample in iter(self.sub_sp.try_recv, None):
+            self._take(sample)
+
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
+    def _wake(self) -> None:
+        if self.waker is not None:
+            self.waker.wake()
 
     def _on_start(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
@@ -329,6 +354,7 @@ class _Server:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
         if m is not None and m.action == "stop":
             self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+            self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -337,6 +363,7 @@ class _Server:
         parsed = keys.parse(key)
         if role == "agent" and parsed.dg is not None:
             self.inbox.set_alive(parsed.dg, here)
+            self._wake()
         elif role == "recorder":
             with self.inbox.cond:
                 (self.inbox.recorders.add if here else self.inbox.recorders.discard)(key)
@@ -427,11 +454,22 @@ class _Server:
 
     def _collect(self, k: int) -> str:
         """Lockstep: wait for tick k's set points (up to the deadline), hold the missing."""
-        inbox = self.inbox
+        inbox, waker = self.inbox, self.waker
+        due = time.monotonic() + self.cfg.deadline_s
+        self._drain()
+        try:
+            while not inbox.complete():
+                waker.block(self._wake_key, due)
+                if waker.stopped:
+                    inbox.stop("stopped")
+                if inbox.complete() or waker.overdue():
+                    break
+                self._take(self.sub_sp.recv())
+        finally:
+            waker.unblock()
+        if inbox.stopped:
+            return inbox.stopped
         with inbox.cond:
-            inbox.cond.wait_for(inbox.complete, self.cfg.deadline_s)
-            if inbox.stopped:
-                return inbox.stopped
             got, missing = dict(inbox.got), sorted(inbox.expected - inbox.got.keys())
             inbox.want = k + 1  # from now on, set points of tick k are late
         self._hold(k, got, missing)
@@ -444,6 +482,7 @@ class _Server:
         of actuation delay, as on a real controller); a DG whose newest is older missed it.
         """
         inbox = self.inbox
+        self._drain()
         with inbox.cond:
             expected = set(inbox.expected)
             newest = dict(inbox.newest)
@@ -488,14 +527,16 @@ class _Server:
 
     def _remember_states(self, m: Any, tripped: np.ndarray, k: int = 0) -> list[bytes]:
         t = k * self.cfg.ts
+        run, me, state, encode = self.cfg.run, self.me, msg.State, msg.encode
+        columns = zip(  # Python floats and bools, one call per column (not per element)
+            _floats(m.v_od), _floats(m.v_oq), _floats(m.omega), _floats(m.p), _floats(m.q),
+            _floats(m.i_od), _floats(m.i_oq), np.asarray(tripped, dtype=bool).tolist(),
+            strict=True,
+        )
         payloads = [
-            msg.encode(msg.State(
-                run=self.cfg.run, tick=k, t=t, sender=self.me, dg=i + 1,
-                v_od=float(m.v_od[i]), v_oq=float(m.v_oq[i]), omega=float(m.omega[i]),
-                p=float(m.p[i]), q=float(m.q[i]), i_od=float(m.i_od[i]), i_oq=float(m.i_oq[i]),
-                tripped=bool(tripped[i]),
-            ))
-            for i in range(self.n)
+            encode(state(run=run, tick=k, t=t, sender=me, dg=i, v_od=v_od, v_oq=v_oq,
+                         omega=omega, p=p, q=q, i_od=i_od, i_oq=i_oq, tripped=trip))
+            for i, (v_od, v_oq, omega, p, q, i_od, i_oq, trip) in enumerate(columns, start=1)
         ]
         with self.lock:
             self.latest = dict(enumerate(payloads, start=1))
@@ -553,6 +594,15 @@ class _Server:
             rejected=dict(self.decoder.rejected) if self.decoder else {}, late=late,
             missed=self.missed,
         )
+
+
+def _floats(values: Any) -> list[float]:
+    """A column of the measurement as Python floats (the same doubles as ``float(v[i])``)."""
+    return np.asarray(values, dtype=float).tolist()
+
+
+_FIFO_CAPACITY = 1 << 14
+"""Set points the FIFO channel holds (a full one makes the senders' links wait)."""
 
 
 def _cb(fn) -> zenoh.handlers.Callback:

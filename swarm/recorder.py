@@ -2,8 +2,10 @@
 
 It joins the run's router, subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
 queue blocks the Zenoh thread, so with publishers on ``CongestionControl.BLOCK`` a slow recorder
-slows the run down instead of losing messages), writes each sample to ``<out>/run.mcap`` as it
-comes (see :mod:`swarm.mcapio`), and only then declares its liveliness token
+slows the run down instead of losing messages), writes the samples to ``<out>/run.mcap`` in
+batches (everything queued, then a short sleep: a wake-up per sample would cost more than the
+sample; see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents
+are a tick's critical path), and only then declares its liveliness token
 ``gs/<run>/alive/recorder/main``: that token is its readiness.
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -45,6 +48,7 @@ from swarm.mcapio import McapRecording, RrdCollector, RunMetadata
 
 __all__ = [
     "LAG_WARN_S",
+    "NICE",
     "RecorderConfig",
     "RecorderResult",
     "TickGaps",
@@ -57,6 +61,14 @@ log = logging.getLogger(__name__)
 
 LAG_WARN_S = 1.0
 """A sample that arrives later than this after its Zenoh timestamp means the recorder lags."""
+
+NICE = 10
+"""How much ``gridswarm recorder`` lowers its CPU priority by default.
+
+The recorder only has to keep up on average (a large queue, publishers on ``BLOCK``), while the
+plant and the agents are a lockstep tick's critical path: on a machine with fewer cores than
+processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``).
+"""
 
 
 @dataclass(frozen=True)
@@ -259,6 +271,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
     p.add_argument("--linger-s", type=float, default=10.0,
                    help="after stop, longest wait for the others' final counters, s")  # fmt: skip
+    p.add_argument("--nice", type=int, default=NICE, metavar="N",
+                   help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
 
 
@@ -336,25 +350,29 @@ class _Loop:
     def _receive(
         self, sub: Any, *, until: Callable[[], bool], deadline: float | None = None
     ) -> None:
-        """Write samples until ``until()`` is true (checked when idle) or ``deadline`` passes."""
-        idle = _IDLE_MIN
-        busy = 0
+        """Write samples until ``until()`` is true (checked when idle) or ``deadline`` passes.
+
+        Works in batches: write everything queued, then sleep :data:`_IDLE` while the FIFO
+        channel collects the next batch (waking per sample costs far more than the sample:
+        about a tick of a lockstep run's CPU for every few messages). The channel holds
+        :attr:`RecorderConfig.capacity` samples and a full one makes the publishers wait
+        (``BLOCK``), so nothing is lost; the receive time is when a batch is taken in.
+        """
+        write, try_recv = self._write, sub.try_recv
         while True:
-            sample = sub.try_recv()
-            if sample is not None:
-                self._write(sample)
-                idle = _IDLE_MIN
-                busy += 1
-                if busy % 4096:
-                    continue  # under load, look at the clock and the flags now and then
+            n = 0
+            for sample in iter(try_recv, None):
+                write(sample)
+                n += 1
+                if n >= _BATCH_MAX:
+                    break  # under load, look at the clock and the flags now and then
             if until() or (deadline is not None and time.monotonic() >= deadline):
                 return
             self._push_live()
-            if sample is not None:
+            if n >= _BATCH_MAX:
                 continue
             self.rec.poll()
-            time.sleep(idle)
-            idle = min(idle * 2, _IDLE_MAX)
+            time.sleep(_IDLE)
 
     def _push_live(self, force: bool = False) -> None:
         if self.live is not None and self.collector is not None:
@@ -407,8 +425,10 @@ class _Loop:
         }
 
 
+_IDLE = 0.01
+"""Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
 _IDLE_MIN = 2e-4
-_IDLE_MAX = 5e-3
+_BATCH_MAX = 4096
 
 
 def _with_config(
@@ -484,6 +504,14 @@ def _say(result: RecorderResult) -> None:
     )  # fmt: skip
 
 
+def _lower_priority(nice: int) -> None:
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError as exc:  # not allowed here: record at the normal priority
+            log.info("could not lower the priority (%s)", exc)
+
+
 def _run(args: Any) -> int:
     try:
         meta = json.loads(args.meta_json)
@@ -505,6 +533,7 @@ def _run(args: Any) -> int:
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
     )
+    _lower_priority(args.nice)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
