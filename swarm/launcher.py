@@ -93,6 +93,8 @@ class RunOptions:
         The plant publishes a Clock ``tick`` every this many ticks (default 10).
     verbose : int
         Log level of the children (like ``-v``).
+    viewer : str or None
+        Also stream the run to a Rerun viewer (``"spawn"`` or an address), via the recorder.
     """
 
     scenario: str | Path
@@ -107,6 +109,7 @@ class RunOptions:
     start_timeout_s: float = 60.0
     clock_every: int = 10
     verbose: int = 0
+    viewer: str | None = None
 
 
 def main(cfg: RunOptions) -> dict:
@@ -264,6 +267,10 @@ def register(subparsers) -> None:
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--viewer", nargs="?", const="spawn", metavar="ADDR",
+        help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -275,7 +282,7 @@ def _run(args) -> int:
         scenario=args.scenario, out=args.out, seed=args.seed, mode=args.mode,
         as_json=args.json, deadline_s=args.deadline, restart=args.restart,
         bus_mode=args.bus_mode, progress=False if args.no_progress else None,
-        verbose=getattr(args, "verbose", 0),
+        verbose=getattr(args, "verbose", 0), viewer=args.viewer,
     )
     main(cfg)
     return 0
@@ -509,6 +516,8 @@ class _Swarm:
         rec_args = ["--out", str(self.folder), "--meta-json", json.dumps(meta)]
         if self.exp.path is not None:
             rec_args += ["--scenario", str(self.exp.path)]
+        if self.cfg.viewer:
+            rec_args += ["--viewer", self.cfg.viewer]
         specs = [("recorder", "recorder", None, rec_args)]
         specs.append(("plant", "plant", None, []))
         for dg in sorted(int(k) for k in self.doc["agents"]):
@@ -561,8 +570,8 @@ class _Swarm:
                 self._check_agents()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
-        if not self._plant_done():
-            code = plant.proc.returncode
+        code = plant.proc.returncode
+        if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
 
@@ -570,15 +579,19 @@ class _Swarm:
         return _Progress(self.cfg, 0, 0.0).show
 
     def _plant_done(self) -> bool:
-        return "plant/main" in self.stats
+        """The plant sent its final counters after its last tick (it also sends them when it
+        fails, from an earlier tick)."""
+        st = self.stats.get("plant/main")
+        return st is not None and st.tick >= self.exp.n_ticks
 
     def _check_agents(self) -> None:
         for child in self.children.values():
             if child.role != "agent" or child.alive or child.proc is None:
                 continue
             code = child.proc.returncode
-            if code == 0 or f"agent/dg{child.dg}" in self.stats:
-                continue  # ended by itself (last tick, tripped)
+            if code == 0:
+                continue  # ended by itself (last tick, tripped); a failing one exits non-zero
+
             if self.cfg.restart and child.restarts < 5:
                 log.warning("%s died (code %s); restarting it", child.name, code)
                 child.restarts += 1
@@ -615,6 +628,9 @@ class _Swarm:
     def _stop_recorder(self, why: str) -> None:
         recorder = self.children.get("recorder")
         self._drain()
+        if recorder is not None and not any("/alive/recorder/" in k for k in self.alive):
+            recorder.stop(5.0)  # it never joined (or already left): no stop command to wait for
+            return
         if self.started:  # the run's wall time goes into the record, so a report of the file
             self.pub_event.put(msg.encode(msg.Event(  # alone gives the same wall_s and rtf
                 run=self.run_id, tick=self.tick, t=self.tick * self.exp.gains.ts,
