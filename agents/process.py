@@ -55,12 +55,13 @@ import msgspec
 import zenoh
 
 from agents import control
+from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
 from bus.impair import PLANT, LinkSpec, build_links, link_name
-from bus.session import Waker
+from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
 
-__all__ = ["AgentRunConfig", "CutStep", "fetch_config", "main", "register", "run_agent"]
+__all__ = ["AgentRunConfig", "CutStep", "main", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
 
@@ -132,33 +133,6 @@ class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
     cuts: list[CutStep] = msgspec.field(default_factory=list)
 
 
-def fetch_config(session: zenoh.Session, run: str, timeout: float = 15.0) -> dict:
-    """Ask the launcher's queryable ``gs/<run>/control/config`` for the run's parameters.
-
-    Retries until an answer comes or ``timeout`` seconds pass.
-
-    Raises
-    ------
-    TimeoutError
-        No launcher answered in time (the message names the key).
-    ValueError
-        The answer is not a JSON object.
-    """
-    key = keys.config(run)
-    deadline = time.monotonic() + timeout
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            raise TimeoutError(f"no answer on {key} within {timeout:g} s (is the launcher up?)")
-        for reply in session.get(key, timeout=min(left, 2.0)):
-            if reply.ok is not None:
-                data = msgspec.json.decode(reply.ok.payload.to_bytes())
-                if not isinstance(data, dict):
-                    raise ValueError(f"{key}: the configuration is not a JSON object")
-                return data
-        time.sleep(0.05)  # the queryable is not declared yet: ask again shortly
-
-
 def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool = False) -> int:
     """Join the run ``run`` as DG ``dg``'s agent, via the router at ``connect``; return 0.
 
@@ -179,10 +153,10 @@ def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool 
 
     keys.check_run(run)
     with open_session(connect, mode=mode or DEFAULT_MODE) as session:
-        doc = fetch_config(session, run)
+        doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
         agents = doc.get("agents", {})
         if str(dg) not in agents:
-            raise ValueError(f"{keys.config(run)}: no agent for DG {dg} in this run")
+            raise AgentError(f"{keys.config(run)}: no agent for DG {dg} in this run")
         cfg = msgspec.convert(agents[str(dg)], AgentRunConfig)
         run_agent(session, cfg, rejoin=rejoin)
     return 0
@@ -217,17 +191,8 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    _install_sigterm()
-    return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
-
-
-def _install_sigterm() -> None:
-    import signal
-
-    def _raise(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _raise)
+    with sigterm_as_interrupt():
+        return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
 
 
 @dataclass
@@ -378,18 +343,18 @@ class _Agent:
     def run(self) -> msg.Stats:
         s, run, me = self.session, self.cfg.run, keys.agent_id(self.dg)
         with (
-            _publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
-            _publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
-            _publisher(s, keys.event(run)) as self.pub_ev,
-            _publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
+            publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
+            publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
+            publisher(s, keys.event(run)) as self.pub_ev,
+            publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
             s.declare_subscriber(self.state_key, _fifo()) as self.sub_state,
             _Fifos(s, self.c_keys) as self.sub_c,
             Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event)
             as self.waker,
-            s.declare_subscriber(keys.link(run), _cb(self._on_link)),
-            s.declare_subscriber(keys.stop(run), _cb(self._on_stop)),
+            s.declare_subscriber(keys.link(run), guarded(self._on_link, log)),
+            s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)),
             s.liveliness().declare_subscriber(
-                keys.alive_all(run), _cb(self._on_alive), history=True
+                keys.alive_all(run), guarded(self._on_alive, log), history=True
             ),
             _Later(self._prefetch),
             s.liveliness().declare_token(keys.alive(run, _ROLE, me)),
@@ -802,23 +767,3 @@ _FIFO_CAPACITY = 1 << 12
 
 def _fifo() -> zenoh.handlers.FifoChannel:
     return zenoh.handlers.FifoChannel(_FIFO_CAPACITY)
-
-
-def _cb(fn) -> zenoh.handlers.Callback:
-    """A callback run directly on the Zenoh thread that never lets an exception out."""
-
-    def guarded(sample):
-        try:
-            fn(sample)
-        except Exception:  # a bad sample must never stop the process
-            log.exception("error handling a sample on %s", getattr(sample, "key_expr", "?"))
-
-    return zenoh.handlers.Callback(guarded, indirect=False)
-
-
-def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    from bus.session import publisher
-
-    return publisher(session, key, block=True)
-
-

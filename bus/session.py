@@ -37,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import signal
 import socket
 import threading
 import time
@@ -59,13 +60,16 @@ __all__ = [
     "Waker",
     "client_config",
     "declare_alive",
+    "fetch_json",
     "free_port",
+    "guarded",
     "open_session",
     "peer_config",
     "publisher",
     "router_config",
     "router_locators",
     "session_config",
+    "sigterm_as_interrupt",
     "wait_alive",
     "wake",
 ]
@@ -223,6 +227,115 @@ def publisher(session: zenoh.Session, key: str, *, block: bool = True) -> zenoh.
     """
     cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
     return session.declare_publisher(key, encoding=JSON, congestion_control=cc)
+
+
+def fetch_json(
+    session: zenoh.Session,
+    key: str,
+    timeout: float = 15.0,
+    *,
+    required: bool = True,
+    hint: str = "",
+) -> dict | None:
+    """Ask the queryable on ``key`` for one JSON object, retrying until ``timeout`` seconds pass.
+
+    Used for the launcher's ``gs/<run>/control/config`` (:func:`bus.keys.config`), which may be
+    declared a little after the asking process starts: while nobody answers, it asks again.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The session to ask on.
+    key : str
+        The key of the queryable.
+    timeout : float
+        Seconds to keep asking (at most 2 s per query); 0 or less: do not ask at all.
+    required : bool
+        Without an answer in time, raise (True) or return None (False).
+    hint : str
+        Appended to the timeout message, e.g. ``"is the launcher up?"``.
+
+    Returns
+    -------
+    dict or None
+        The first answer; None if nobody answered and ``required`` is False.
+
+    Raises
+    ------
+    BusTimeout
+        Nobody answered in time and ``required`` is True (the message names the key).
+    BusError
+        The answer is not JSON, or not a JSON object (a ValueError naming the key).
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            if not required:
+                return None
+            extra = f" ({hint})" if hint else ""
+            raise BusTimeout(f"no answer on {key} within {timeout:g} s{extra}")
+        for reply in session.get(key, timeout=min(left, 2.0)):
+            if reply.ok is not None:
+                try:
+                    data = msgspec.json.decode(reply.ok.payload.to_bytes())
+                except msgspec.DecodeError as exc:
+                    raise BusError(f"{key}: the answer is not JSON ({exc})") from None
+                if not isinstance(data, dict):
+                    raise BusError(f"{key}: the answer is not a JSON object")
+                return data
+        time.sleep(0.05)  # the queryable is not declared yet: ask again shortly
+
+
+def guarded(
+    fn: Callable[[object], None], logger: logging.Logger | None = None
+) -> zenoh.handlers.Callback:
+    """``fn`` as a callback run directly on the Zenoh thread that never lets an exception out.
+
+    An exception is logged (with its traceback, on ``logger``, default this module's) and the
+    sample or query is dropped: a bad message must never stop the process.
+
+    Examples
+    --------
+    >>> cb = guarded(lambda sample: 1 / 0)
+    >>> isinstance(cb, zenoh.handlers.Callback)
+    True
+    """
+    out = logger or log
+
+    def _guarded(item: object) -> None:
+        try:
+            fn(item)
+        except Exception:  # a bad sample must never stop the process
+            out.exception("error handling %s", getattr(item, "key_expr", "?"))
+
+    return zenoh.handlers.Callback(_guarded, indirect=False)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises KeyboardInterrupt like SIGINT does.
+
+    So a process stopped by its launcher (SIGTERM) unwinds its ``with`` blocks and closes its
+    session and files as on Ctrl-C. The old handler is restored on exit. Only the main thread
+    may set signal handlers: elsewhere this does nothing.
+
+    Examples
+    --------
+    >>> with sigterm_as_interrupt():
+    ...     signal.getsignal(signal.SIGTERM) is _raise_interrupt
+    True
+    >>> signal.getsignal(signal.SIGTERM) is _raise_interrupt
+    False
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:  # None: the handler was not set from Python; the default is then restored
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
 
 
 def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
@@ -448,6 +561,10 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
+
+
+def _raise_interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _endpoints(value: str | Sequence[str], field: str) -> list[str]:

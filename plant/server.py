@@ -47,7 +47,7 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
-from bus.session import Waker
+from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
 from plant.params import LoadSpec, PlantConfig
 
 __all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
@@ -144,7 +144,7 @@ def main(run: str, connect: str, mode: str | None = None) -> int:
 
     keys.check_run(run)
     with open_session(connect, mode=mode or DEFAULT_MODE) as session:
-        doc = _fetch_config(session, run)
+        doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
         if "plant" not in doc:
             raise ValueError(f"{keys.config(run)}: no plant section in the configuration")
         cfg = msgspec.convert(doc["plant"], PlantRunConfig)
@@ -176,30 +176,8 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    import signal
-
-    def _raise(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _raise)
-    return main(args.run, args.connect, args.bus_mode)
-
-
-def _fetch_config(session: zenoh.Session, run: str, timeout: float = 15.0) -> dict:
-    """The run's configuration from ``gs/<run>/control/config`` (retried until ``timeout``)."""
-    key = keys.config(run)
-    deadline = time.monotonic() + timeout
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            raise TimeoutError(f"no answer on {key} within {timeout:g} s (is the launcher up?)")
-        for reply in session.get(key, timeout=min(left, 2.0)):
-            if reply.ok is not None:
-                data = msgspec.json.decode(reply.ok.payload.to_bytes())
-                if not isinstance(data, dict):
-                    raise ValueError(f"{key}: the configuration is not a JSON object")
-                return data
-        time.sleep(0.05)  # the launcher's queryable is not declared yet: ask again
+    with sigterm_as_interrupt():
+        return main(args.run, args.connect, args.bus_mode)
 
 
 class _Inbox:
@@ -293,22 +271,22 @@ class _Server:
         self._remember_states(self.sim.measure(), np.asarray(self.sim.tripped, dtype=bool))
         run = cfg.run
         self._wake_key = keys.setpoint(run, 1)  # any key of the set point subscriber
-        self.pubs = [_publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
+        self.pubs = [publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
         try:
             with (
-                _publisher(s, keys.clock(run)) as self.pub_clock,
-                _publisher(s, keys.event(run)) as self.pub_ev,
-                _publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
+                publisher(s, keys.clock(run)) as self.pub_clock,
+                publisher(s, keys.event(run)) as self.pub_ev,
+                publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
                 s.declare_subscriber(keys.setpoint_all(run),
                                      zenoh.handlers.FifoChannel(_FIFO_CAPACITY)) as self.sub_sp,
                 Waker(s, period=min(0.05, cfg.deadline_s / 5), stop=self.stop_event)
                 as self.waker,
-                s.declare_subscriber(keys.start(run), _cb(self._on_start)) as _b,
-                s.declare_subscriber(keys.stop(run), _cb(self._on_stop)) as _c,
-                s.declare_queryable(keys.state_all(run), _cb(self._on_state_query)) as _d,
-                s.declare_queryable(keys.setpoint_all(run), _cb(self._on_sp_query)) as _e,
+                s.declare_subscriber(keys.start(run), guarded(self._on_start, log)) as _b,
+                s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)) as _c,
+                s.declare_queryable(keys.state_all(run), guarded(self._on_state_query, log)) as _d,
+                s.declare_queryable(keys.setpoint_all(run), guarded(self._on_sp_query, log)) as _e,
                 s.liveliness().declare_subscriber(
-                    keys.alive_all(run), _cb(self._on_alive), history=True) as _f,
+                    keys.alive_all(run), guarded(self._on_alive, log), history=True) as _f,
                 s.liveliness().declare_token(keys.alive(run, _ROLE, _ID)),
             ):
                 why = "interrupted"
@@ -603,21 +581,3 @@ def _floats(values: Any) -> list[float]:
 
 _FIFO_CAPACITY = 1 << 14
 """Set points the FIFO channel holds (a full one makes the senders' links wait)."""
-
-
-def _cb(fn) -> zenoh.handlers.Callback:
-    """A callback run directly on the Zenoh thread that never lets an exception out."""
-
-    def guarded(item):
-        try:
-            fn(item)
-        except Exception:  # a bad sample must never stop the process
-            log.exception("error handling %s", getattr(item, "key_expr", "?"))
-
-    return zenoh.handlers.Callback(guarded, indirect=False)
-
-
-def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    from bus.session import publisher
-
-    return publisher(session, key, block=True)

@@ -1,6 +1,6 @@
 """Errors of the swarm package; each subclasses a built-in so callers may catch broadly."""
 
-__all__ = ["GridswarmError", "RecordingError", "ScenarioError"]
+__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError"]
 
 
 class GridswarmError(Exception):
@@ -13,3 +13,7 @@ class ScenarioError(GridswarmError, ValueError):
 
 class RecordingError(GridswarmError, ValueError):
     """A recording (MCAP or .rrd) is missing, not ours, or damaged beyond repair."""
+
+
+class LaunchError(GridswarmError, OSError):
+    """A process of the swarm did not start, or died in a way the run cannot survive."""

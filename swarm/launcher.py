@@ -48,7 +48,8 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
-from swarm.exceptions import GridswarmError
+from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
+from swarm.exceptions import LaunchError
 
 __all__ = ["LaunchError", "RunOptions", "build_config", "main", "message_table", "register"]
 
@@ -56,10 +57,6 @@ log = logging.getLogger(__name__)
 
 ROUTER_FILE = "router.json"
 """File in the run folder that tells ``gridswarm link`` where the router is."""
-
-
-class LaunchError(GridswarmError, OSError):
-    """A process of the swarm did not start, or died in a way the run cannot survive."""
 
 
 @dataclass(frozen=True)
@@ -139,7 +136,7 @@ def main(cfg: RunOptions) -> dict:
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
-    with _signals_as_interrupt():
+    with sigterm_as_interrupt():
         report = swarm.run()
     _print(report, folder, cfg.as_json)
     return report
@@ -302,29 +299,6 @@ def _out_edges(stats: list[msg.Stats]) -> dict[int, list[int]]:
     return {k: sorted(v) for k, v in out.items()}
 
 
-class _signals_as_interrupt:
-    """Within the block, SIGTERM raises KeyboardInterrupt like SIGINT does (main thread only)."""
-
-    def __enter__(self) -> None:
-        self.old = None
-        if _main_thread():
-            self.old = signal.signal(signal.SIGTERM, _raise_interrupt)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.old is not None:
-            signal.signal(signal.SIGTERM, self.old)
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
-
-
-def _raise_interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
-
-
 @dataclass
 class _Child:
     """One child process of the swarm, started and stopped by its handle."""
@@ -448,17 +422,15 @@ class _Swarm:
         return report
 
     def _serve_and_run(self, session: zenoh.Session) -> None:
-        from bus.session import publisher
-
         run = self.run_id
         with (
-            session.declare_queryable(keys.config(run), _cb(self._on_config_query)),
-            session.declare_subscriber(keys.stats_all(run), _cb(self._on_stats)),
-            session.declare_subscriber(keys.clock(run), _cb(self._on_clock)),
+            session.declare_queryable(keys.config(run), guarded(self._on_config_query, log)),
+            session.declare_subscriber(keys.stats_all(run), guarded(self._on_stats, log)),
+            session.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
             _maybe(self._progress_shown(), lambda: session.declare_subscriber(
-                keys.event(run), _cb(self._on_event))),
-            session.liveliness().declare_subscriber(keys.alive_all(run), _cb(self._on_alive),
-                                                    history=True),
+                keys.event(run), guarded(self._on_event, log))),
+            session.liveliness().declare_subscriber(
+                keys.alive_all(run), guarded(self._on_alive, log), history=True),
             publisher(session, keys.start(run)) as self.pub_start,
             publisher(session, keys.stop(run)) as self.pub_stop,
             publisher(session, keys.event(run)) as self.pub_event,
@@ -662,8 +634,6 @@ class _Swarm:
 
     # ---- bus --------------------------------------------------------------------------------
     def _session(self):
-        from bus.session import open_session
-
         return open_session(self.locator, mode="client")
 
     def _on_config_query(self, query: zenoh.Query) -> None:
@@ -797,16 +767,6 @@ def _read_line(proc: subprocess.Popen, timeout: float) -> str:
         if not sel.select(timeout):
             return ""
         return proc.stdout.readline().decode(errors="replace")
-
-
-def _cb(fn) -> zenoh.handlers.Callback:
-    def guarded(item):
-        try:
-            fn(item)
-        except Exception:
-            log.exception("error handling %s", getattr(item, "key_expr", "?"))
-
-    return zenoh.handlers.Callback(guarded, indirect=False)
 
 
 def _print(report: dict, folder: Path, as_json: bool) -> None:

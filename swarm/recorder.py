@@ -225,7 +225,9 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
         raise RecordingError(f"{cfg.mcap_path}: already exists (use --force to overwrite)")
     mode = cfg.mode or DEFAULT_MODE
     if cfg.rrd:
-        import rerun  # noqa: F401 - half a second of import now, not when the run ends
+        from swarm import rrd
+
+        rrd.preload()
     t0 = time.monotonic()
     with open_session(list(cfg.connect), mode=mode) as session:  # type: ignore[arg-type]
         meta, extra = _with_config(session, cfg, meta)
@@ -456,24 +458,19 @@ def _with_config(
 
 
 def _fetch_config(session: Any, run: str, timeout: float) -> dict | None:
+    """The launcher's config, or None (logged) if none came in ``timeout`` s or it is unreadable."""
+    from bus.session import fetch_json
+
     key = keys.config(run)
-    deadline = time.monotonic() + timeout
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            if timeout > 0:
-                log.warning("no answer on %s within %g s: metadata from the command line only",
-                            key, timeout)  # fmt: skip
-            return None
-        try:
-            for reply in session.get(key, timeout=min(left, 2.0)):
-                if reply.ok is not None:
-                    doc = json.loads(reply.ok.payload.to_bytes())
-                    return doc if isinstance(doc, dict) else None
-        except ValueError as exc:  # JSON or payload problems only lose metadata
-            log.warning("%s: unreadable config (%s)", key, exc)
-            return None
-        time.sleep(0.05)
+    try:
+        doc = fetch_json(session, key, timeout, required=False)
+    except ValueError as exc:  # JSON or payload problems only lose metadata
+        log.warning("%s: unreadable config (%s)", key, exc)
+        return None
+    if doc is None and timeout > 0:
+        log.warning("no answer on %s within %g s: metadata from the command line only",
+                    key, timeout)  # fmt: skip
+    return doc
 
 
 def _write_rrd(cfg: RecorderConfig, collector: RrdCollector, meta: RunMetadata) -> Path | None:

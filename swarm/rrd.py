@@ -62,6 +62,7 @@ __all__ = [
     "RrdInput",
     "SetpointSeries",
     "has_display",
+    "preload",
     "repair_rrd",
     "verify_rrd",
     "write_rrd",
@@ -345,6 +346,18 @@ def has_display() -> bool:
     if sys.platform in ("darwin", "win32"):
         return True
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def preload() -> None:
+    """Import the Rerun SDK now (about half a second), not when a run ends and its file is due.
+
+    Examples
+    --------
+    >>> preload()
+    >>> "rerun" in sys.modules
+    True
+    """
+    import rerun  # noqa: F401
 
 
 def verify_rrd(path: str | os.PathLike[str]) -> None:
