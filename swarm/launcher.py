@@ -28,6 +28,7 @@ new agent rejoins from the plant's current tick.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import logging
@@ -203,7 +204,8 @@ def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | No
     ``delivered`` (received and not dropped), ``dropped``, ``delayed``, ``late``. Also
     ``sent`` per message kind, ``sent_total`` (every message published, the launcher's control
     messages included: it equals the number of messages in the MCAP), ``rejected`` per sender
-    and ``missed`` deadlines per process.
+    (and per link, in each link's row, where the sender is a DG or the plant) and ``missed``
+    deadlines per process.
 
     Examples
     --------
@@ -223,6 +225,11 @@ def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | No
         kinds.update(st.sent)
         rejected.update(st.rejected)
         missed[f"{st.role}/{st.id}"] = st.missed
+        here = st.id[2:] if st.role == "agent" else st.role
+        for sender, n in st.rejected.items():
+            src = _link_end(sender)
+            if src is not None:
+                links[f"{src}->{here}"]["rejected"] += n
         for name in ("received", "dropped", "delayed", "late"):
             for link, n in getattr(st, name).items():
                 if "->" in link:
@@ -238,7 +245,8 @@ def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | No
             links[f"plant->{dg}"]["sent"] += plant.sent.get("state", 0) // n_dg
     table = {}
     for link, c in sorted(links.items()):
-        row = {k: int(c.get(k, 0)) for k in ("sent", "received", "dropped", "delayed", "late")}
+        row = {k: int(c.get(k, 0))
+               for k in ("sent", "received", "dropped", "delayed", "late", "rejected")}
         row["delivered"] = row["received"] - row["dropped"]
         table[link] = row
     return {
@@ -250,12 +258,31 @@ def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | No
     }
 
 
+def _seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
+    return value
+
+
+def _link_end(sender: str) -> str | None:
+    """``"agent/dg3"`` -> ``"3"``, ``"plant/main"`` -> ``"plant"``; anything else: None."""
+    role, _, ident = sender.partition("/")
+    if role == "agent" and ident.startswith("dg") and ident[2:].isdigit():
+        return ident[2:]
+    return "plant" if role == "plant" else None
+
+
 def register(subparsers) -> None:
     """Add ``gridswarm run``."""
     p = subparsers.add_parser("run", help="run a scenario through the swarm of processes")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default recordings/<run-id>)")
-    p.add_argument("--seed", type=int, help="seed of the link impairments (overrides [run])")
+    p.add_argument("--seed", type=_seed, help="seed of the link impairments (overrides [run])")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="time mode (overrides [run])")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--deadline", type=float, default=1.0,

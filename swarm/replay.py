@@ -20,6 +20,7 @@ Examples
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -100,8 +101,10 @@ def main(cfg: ReplayConfig, *, announce: Any = None) -> ReplayResult:
 
     from bus.session import DEFAULT_MODE, open_session, router_locators
 
-    if cfg.speed < 0:
+    if not 0 <= cfg.speed < math.inf:
         raise RecordingError(f"--speed {cfg.speed:g}: expected 0 (as fast as possible) or more")
+    if not 0 <= cfg.wait_s < math.inf:
+        raise RecordingError(f"--wait-s {cfg.wait_s:g}: expected a number of seconds >= 0")
     if cfg.prefix is not None:
         _check_prefix(cfg.prefix)
     path = check_mcap(cfg.mcap)

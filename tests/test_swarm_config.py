@@ -73,13 +73,15 @@ def test_message_table_adds_up_per_link():
     agent = msg.Stats(run="r", tick=9, t=0.009, sender="agent/dg2", role="agent", id="dg2",
                       sent={"consensus": 10, "setpoint": 10, "event": 3, "stats": 1},
                       received={"1->2": 9, "plant->2": 10}, dropped={"1->2": 3},
-                      delayed={"plant->2": 2})
+                      delayed={"plant->2": 2}, rejected={"agent/dg1": 1, "plant/main": 2})
     one = msg.Stats(run="r", tick=9, t=0.009, sender="agent/dg1", role="agent", id="dg1",
                     sent={"consensus": 10, "setpoint": 10, "stats": 1}, received={"2->1": 9})
     table = message_table([plant, agent, one], launcher_sent=2, n_dg=2)
     links = table["links"]
     assert links["1->2"] == {"sent": 10, "received": 9, "dropped": 3, "delayed": 0, "late": 0,
-                             "delivered": 6}
+                             "rejected": 1, "delivered": 6}
+    assert links["plant->2"]["rejected"] == 2 and links["2->1"]["rejected"] == 0
+    assert table["rejected"] == {"agent/dg1": 1, "plant/main": 2}
     assert links["plant->2"]["sent"] == 11 and links["plant->2"]["delayed"] == 2
     assert links["2->plant"]["late"] == 1 and links["2->1"]["sent"] == 10
     assert table["sent_total"] == 24 + 24 + 21 + 2
