@@ -329,25 +329,31 @@ class McapRecording:
             raise RecordingError(
                 f"{self.path}: already exists (use --force to overwrite)"
             ) from None
-        self._writer = Writer(
-            self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
-        )
-        self._writer.start(profile=PROFILE, library=f"gridswarm/{_version('gridswarm')}")
-        self._fast = _FastMessages.attach(self._writer, self.chunk_size)
-        meta = self.metadata
-        if not meta.versions or not meta.created_ns:
-            meta = replace(
-                meta,
-                versions=meta.versions or package_versions(),
-                created_ns=meta.created_ns or time.time_ns(),
+        try:
+            self._writer = Writer(
+                self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
             )
-            self.metadata = meta
-        self._writer.add_metadata(METADATA_NAME, meta.to_record())
-        now = time.time_ns()
-        for name, data in self.attachments:
-            self._writer.add_attachment(
-                create_time=now, log_time=now, name=name, media_type=_media_type(name), data=data
-            )
+            self._writer.start(profile=PROFILE, library=f"gridswarm/{_version('gridswarm')}")
+            self._fast = _FastMessages.attach(self._writer, self.chunk_size)
+            meta = self.metadata
+            if not meta.versions or not meta.created_ns:
+                meta = replace(
+                    meta,
+                    versions=meta.versions or package_versions(),
+                    created_ns=meta.created_ns or time.time_ns(),
+                )
+                self.metadata = meta
+            self._writer.add_metadata(METADATA_NAME, meta.to_record())
+            now = time.time_ns()
+            for name, data in self.attachments:
+                self._writer.add_attachment(
+                    create_time=now, log_time=now, name=name, media_type=_media_type(name),
+                    data=data,
+                )
+        except BaseException:
+            self._writer = None
+            self._file.close()  # the header never made it: do not leave the file open
+            raise
         self._file.flush()
         self._next_flush = time.monotonic() + self.flush_s
 
