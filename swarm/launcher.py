@@ -200,7 +200,8 @@ def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | No
 
     Links: ``"j->i"`` (consensus j -> i), ``"plant->i"`` (DG i's state), ``"i->plant"`` (DG i's
     set point). Per link: ``sent`` (by the sender; the plant's states are split evenly over
-    ``n_dg`` DGs), ``received`` (taken in by the receiver),
+    ``n_dg`` DGs, which is exact: it publishes every DG's state every tick, tripped or not),
+    ``received`` (taken in by the receiver),
     ``delivered`` (received and not dropped), ``dropped``, ``delayed``, ``late``. Also
     ``sent`` per message kind, ``sent_total`` (every message published, the launcher's control
     messages included: it equals the number of messages in the MCAP), ``rejected`` per sender
