@@ -666,17 +666,10 @@ class _Agent:
 
     def _join_now(self) -> None:
         """Rejoin a run under way: start from the plant's current tick (its queryable)."""
-        key = keys.state(self.cfg.run, self.dg)
-        for reply in self.session.get(key, timeout=10.0):
-            if reply.ok is None:
-                continue
-            state = self.decoder.decode(reply.ok.payload.to_bytes(), msg.State, key=key)
-            if state is not None:
-                self.inbox.put_state(state)
-                self.tick = state.tick
-                log.info("agent %d rejoins at tick %d", self.dg, self.tick)
-                return
-        raise TimeoutError(f"the plant did not answer {key} with the current state")
+        state = self._ask_plant(keys.state(self.cfg.run, self.dg), msg.State, "the current state")
+        self.inbox.put_state(state)
+        self.tick = state.tick
+        log.info("agent %d rejoins at tick %d", self.dg, self.tick)
 
     def _prefetch(self) -> None:
         """Before declaring the token: wait for the plant, fetch the set points in force.
@@ -695,13 +688,18 @@ class _Agent:
         if self.in_force is not None and not self.rejoin:
             return self.in_force
         key = keys.setpoint(self.cfg.run, self.dg)
+        sp = self._ask_plant(key, msg.Setpoint, "the set points in force")
+        return sp.v_n, sp.omega_n
+
+    def _ask_plant(self, key: str, tp: type, what: str):
+        """The first valid ``tp`` the plant's queryable on ``key`` answers with."""
         for reply in self.session.get(key, timeout=10.0):
             if reply.ok is None:
                 continue
-            sp = self.decoder.decode(reply.ok.payload.to_bytes(), msg.Setpoint, key=key)
-            if sp is not None:
-                return sp.v_n, sp.omega_n
-        raise TimeoutError(f"the plant did not answer {key} with the set points in force")
+            answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key)
+            if answer is not None:
+                return answer
+        raise TimeoutError(f"the plant did not answer {key} with {what}")
 
     def _in_force(self) -> control.Setpoint:
         v_n, omega_n = self._in_force_values()
