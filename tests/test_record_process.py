@@ -144,13 +144,26 @@ def _port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+def _viewer_rows(saved: Path) -> int:
+    """Rows of DG1's voltage in a file a Rerun server is streaming to (-1: none readable yet)."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a stream saved by the server has no footer yet
+            chunks = list(RrdReader(saved).stream())
+    except Exception:  # not there yet, or its last chunk half written
+        return -1
+    return sum(c.num_rows for c in chunks if c.entity_path == "/voltage/dg1" and not c.is_static)
+
+
 def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> None:
     """A Rerun gRPC server that saves what it receives stands in for the viewer."""
     import subprocess
-    import warnings
 
     import rerun_cli
-    from rerun.chunk import RrdReader
 
     from bus.session import free_port
 
@@ -171,6 +184,14 @@ def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> N
             _stop(session, "r6")
             code, _, err = rec.wait()
         assert code == 0, err
+        state = keys.state("r6", 1)
+        recorded = sum(r.key == state for r in iter_messages(tmp_path / "out" / "run.mcap"))
+        assert recorded == 301
+        # The server writes what it has received as it goes, and may still be taking in the
+        # last batch when the recorder has gone: wait for the file to catch up, then stop it.
+        deadline = time.monotonic() + 20
+        while (rows := _viewer_rows(saved)) < recorded and time.monotonic() < deadline:
+            time.sleep(0.05)  # no signal but the file itself (noqa: sleep-ok)
     finally:
         server.send_signal(signal.SIGINT)
         try:
@@ -178,9 +199,5 @@ def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> N
         except subprocess.TimeoutExpired:
             server.kill()
             server.wait()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a stream saved by the server may have no footer
-        chunks = list(RrdReader(saved).stream())
-    rows = sum(c.num_rows for c in chunks if c.entity_path == "/voltage/dg1" and not c.is_static)
-    assert rows == 301
+    assert rows == recorded == _viewer_rows(saved)
     assert not (tmp_path / "out" / "run.rrd").exists()  # --no-rrd: the viewer only
