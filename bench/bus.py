@@ -6,14 +6,21 @@
    neighbour agent -> plant). Measured for both ways of joining the router (``client``: every
    hop through the router; ``peer``: direct links found through the router), so the choice of
    :data:`bus.session.DEFAULT_MODE` rests on a number; the default mode's ring is the baseline.
-2. The lockstep tick of the whole swarm (5 agents, plant, router, recorder: ``gridswarm run``),
+2. The floor of a swarm tick: the same eight processes (5 agents, plant, router, recorder) and
+   the same messages per tick as the 5-bus swarm (the plant's 5 States; each agent, once it
+   has its State and its in-neighbours' Consensus of the tick before, sends a Setpoint and a
+   Consensus; the recorder takes in everything), with real encoded payloads but no work at
+   all: no decoding, no control law, no integration. No implementation with one Python
+   process per DG on this bus can have a faster tick on this machine, so it says how much of
+   a tick is ours and how much is the message pattern.
+3. The lockstep tick of the whole swarm (5 agents, plant, router, recorder: ``gridswarm run``),
    per tick from the plant's State timestamps in the MCAP, with its ratio to the baseline and
    where the tick goes (states out -> last set point in: the agents; last set point -> next
    states: the plant), for a scenario whose plant is cheap (gains c = 40, so the integrator
    takes few steps: the tick is mostly the bus) and for the paper's 1.5 s single-pin case
    (``scenarios/ring5_pin3.toml`` at the file's ts), with the real-time factor and the plant and
    law alone (``gridswarm simulate``) for comparison.
-3. Realtime mode at 1 kHz and 200 Hz: missed set points, overrun ticks and the lateness (jitter)
+4. Realtime mode at 1 kHz and 200 Hz: missed set points, overrun ticks and the lateness (jitter)
    of tick starts, p50/p99, and whether the recording is complete.
 
 Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm]``.
@@ -21,6 +28,9 @@ Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm]``.
 ::
 
     A --hop/1--> B --hop/2--> C --hop/3--> A     (each arrow one Zenoh put, one wake-up)
+
+    floor, per tick:  plant --state x5--> agents --setpoint x5--> plant
+                      agent j --consensus--> agent i (10 links)     all 20 --> recorder
 """
 
 from __future__ import annotations
@@ -43,7 +53,15 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from bus.router import RouterProcess
 from bus.session import DEFAULT_MODE, AliveWatcher, Mode, declare_alive, open_session
 
-__all__ = ["Result", "baseline_tick", "main", "measure", "print_table", "swarm_run"]
+__all__ = [
+    "Result",
+    "baseline_tick",
+    "main",
+    "measure",
+    "pattern_floor",
+    "print_table",
+    "swarm_run",
+]
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,6 +102,113 @@ def measure(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200) -> R
     return Result(mode, times)
 
 
+def pattern_floor(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200) -> Result:
+    """Time ``n`` ticks of the 5-bus swarm's message pattern with no work (see the module doc).
+
+    This process is the plant; the five agents and the recorder are processes of their own.
+    """
+    import zenoh
+
+    from bus import keys
+    from bus import messages as bm
+
+    run, n_dg = "floor", 5
+    ticks = warmup + n
+    state = bm.encode(bm.State(run=run, tick=ticks, t=ticks * 5e-4, sender="plant/main", dg=1,
+                               v_od=380.123456, v_oq=0.0123456, omega=314.159265, p=12345.678,
+                               q=2345.6789, i_od=12.345678, i_oq=0.1234567))  # fmt: skip
+    with (
+        RouterProcess() as router,
+        open_session(router.locator, mode=mode) as session,
+        AliveWatcher(session, keys.alive_all(run)) as watcher,
+        session.declare_subscriber(keys.setpoint_all(run), zenoh.handlers.FifoChannel(4096)) as sub,
+        contextlib.ExitStack() as stack,
+    ):
+        pubs = [stack.enter_context(_publisher(session, keys.state(run, i)))
+                for i in range(1, n_dg + 1)]  # fmt: skip
+        roles = [*map(str, range(1, n_dg + 1)), "recorder"]
+        argv = [sys.executable, __file__, "--pattern", router.locator, mode]
+        procs = [subprocess.Popen([*argv, role]) for role in roles]
+        stack.callback(_reap, procs)
+        with declare_alive(session, keys.alive(run, "plant", "main")):
+            watcher.wait([keys.alive(run, "agent", keys.agent_id(i)) for i in range(1, n_dg + 1)]
+                         + [keys.alive(run, "recorder", "main")], timeout=60)  # fmt: skip
+            times = []
+            for _k in range(ticks):
+                t0 = time.perf_counter()
+                for pub in pubs:
+                    pub.put(state)
+                for _ in range(n_dg):
+                    sub.recv()
+                times.append(time.perf_counter() - t0)
+            for pub in pubs:
+                pub.put(b"")  # the end
+    return Result(f"swarm's messages, no work ({mode})", times[warmup:])
+
+
+def _pattern_role(locator: str, mode: str, role: str) -> None:
+    """One process of :func:`pattern_floor`: agent ``role`` (a DG number) or the recorder."""
+    import zenoh
+
+    from bus import keys
+    from bus import messages as bm
+    from selector.graphs import builtin
+
+    run = "floor"
+    with open_session(locator, mode=mode) as session:  # type: ignore[arg-type]
+        fifo = zenoh.handlers.FifoChannel
+        if role == "recorder":
+            with (
+                session.declare_subscriber(keys.all(run), fifo(1 << 16)) as sub,
+                declare_alive(session, keys.alive(run, "recorder", "main")),
+            ):
+                ends = 0
+                while ends < 5:  # drain in batches, as the recorder does
+                    for sample in iter(sub.try_recv, None):
+                        ends += not sample.payload.to_bytes()
+                    time.sleep(0.01)  # the recorder's batching, not a wait (noqa: sleep-ok)
+            return
+        dg = int(role)
+        ins = sorted(j for j, i in builtin("ring5").edges if i == dg)
+        head = {"run": run, "tick": 99999, "t": 49.9995, "sender": f"agent/dg{dg}"}
+        sp = bm.encode(bm.Setpoint(**head, dg=dg, omega_n=314.26543, v_n=381.234567))
+        cons = bm.encode(bm.Consensus(**head, dg=dg, e_v=0.00123456, e_w=1.234e-05, mp_p=0.0314))
+        with (
+            session.declare_subscriber(keys.state(run, dg), fifo(4096)) as own,
+            contextlib.ExitStack() as stack,
+        ):
+            declare = session.declare_subscriber
+            subs = [stack.enter_context(declare(keys.consensus(run, j), fifo(4096))) for j in ins]
+            pub_sp = stack.enter_context(_publisher(session, keys.setpoint(run, dg)))
+            pub_c = stack.enter_context(_publisher(session, keys.consensus(run, dg)))
+            with (
+                AliveWatcher(session, keys.alive_all(run)) as watcher,
+                declare_alive(session, keys.alive(run, "agent", keys.agent_id(dg))),
+            ):
+                watcher.wait([keys.alive(run, "recorder", "main"),  # every receiver is there
+                              *(keys.alive(run, "agent", keys.agent_id(j)) for j in range(1, 6))],
+                             60)  # fmt: skip
+                have = dict.fromkeys(ins, 0)
+                k = 0
+                while own.recv().payload.to_bytes():
+                    for j, s in zip(ins, subs, strict=True):
+                        while have[j] < k:  # the neighbour's value of tick k - 1
+                            s.recv()
+                            have[j] += 1
+                    pub_sp.put(sp)
+                    pub_c.put(cons)
+                    k += 1
+
+
+def _reap(procs: Sequence[subprocess.Popen]) -> None:
+    for p in procs:
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def baseline_tick(n: int = 2000, *, mode: Mode = DEFAULT_MODE) -> float:
     """Seconds per round of the raw three-hop baseline (the denominator of tick ratios)."""
     return measure(n, mode=mode).mean
@@ -113,19 +238,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--relay", nargs=4, metavar=("CONNECT", "MODE", "IN", "OUT"), help=argparse.SUPPRESS
     )
+    parser.add_argument("--pattern", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.relay:
         _relay(*args.relay)
         return 0
+    if args.pattern:
+        _pattern_role(*args.pattern)
+        return 0
     rings = {mode: measure(args.rounds, mode=mode) for mode in ("client", "peer")}
     baseline = rings[DEFAULT_MODE]
-    print(f"three one-way hops A->B->C->A between Python processes, {args.rounds} rounds; "
-          f"baseline: {DEFAULT_MODE} (the default mode)")
+    print(
+        f"three one-way hops A->B->C->A between Python processes, {args.rounds} rounds; "
+        f"baseline: {DEFAULT_MODE} (the default mode)"
+    )
     print_table(list(rings.values()), baseline=baseline)
     if args.no_swarm:
         return 0
     print()
-    _print_swarm(_swarm_rows(args.quick), baseline)
+    floor = pattern_floor(args.rounds)
+    _print_swarm(_swarm_rows(args.quick), baseline, floor)
     return 0
 
 
@@ -153,8 +285,18 @@ def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
     State of a tick -> its last Setpoint), ``plant_s`` (last Setpoint -> the next tick's first
     State), ``ts`` and ``timing`` (the plant's realtime timing event, if any).
     """
-    argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
-            "--json", "--no-progress", *extra]
+    argv = [
+        sys.executable,
+        "-m",
+        "swarm.cli",
+        "run",
+        str(scenario),
+        "--out",
+        str(out),
+        "--json",
+        "--no-progress",
+        *extra,
+    ]
     done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"gridswarm run {scenario} failed: {done.stderr.strip()[-400:]}")
@@ -175,8 +317,10 @@ def _swarm_rows(quick: bool) -> dict[str, object]:
     cheap.write_text(CHEAP.format(duration=duration, ts=1e-3))
     slow = tmp / "cheap200.toml"
     slow.write_text(CHEAP.format(duration=duration, ts=5e-3))
-    found: dict[str, object] = {"cheap": swarm_run(cheap, tmp / "cheap"),
-                                "cheap_sim": _simulate(cheap)}
+    found: dict[str, object] = {
+        "cheap": swarm_run(cheap, tmp / "cheap"),
+        "cheap_sim": _simulate(cheap),
+    }
     if not quick:
         paper = ROOT / "scenarios" / "ring5_pin3.toml"
         found["paper"] = swarm_run(paper, tmp / "paper")
@@ -186,28 +330,39 @@ def _swarm_rows(quick: bool) -> dict[str, object]:
     return found
 
 
-def _print_swarm(found: dict, baseline: Result) -> None:
-    cases = [(k, label) for k, label in (("cheap", "swarm tick, cheap plant"),
-                                         ("paper", "swarm tick, paper case")) if k in found]
+def _print_swarm(found: dict, baseline: Result, floor: Result) -> None:
+    cases = [
+        (k, label)
+        for k, label in (("cheap", "swarm tick, cheap plant"), ("paper", "swarm tick, paper case"))
+        if k in found
+    ]
     print("lockstep tick of the 5-bus swarm vs the baseline (ratio = tick / three hops)")
-    print_table([baseline] + [Result(label, found[k]["tick_s"]) for k, label in cases],
-                baseline=baseline)
+    ticks = [Result(label, found[k]["tick_s"]) for k, label in cases]
+    print_table([baseline, floor, *ticks], baseline=baseline)
+    for r in ticks:
+        print(f"{r.name}: p50 {r.quantile(0.5) / floor.quantile(0.5):.2f}x the floor")
     print()
-    print(f"{'run':<36}{'sim s':>7}{'wall s':>8}{'sim/wall':>9}{'alone s':>9}{'missed':>8}"
-          f"{'agents p50 us':>15}{'plant p50 us':>14}")
+    print(
+        f"{'run':<36}{'sim s':>7}{'wall s':>8}{'sim/wall':>9}{'alone s':>9}{'missed':>8}"
+        f"{'agents p50 us':>15}{'plant p50 us':>14}"
+    )
     for key, label in (("cheap", "cheap plant, lockstep"), ("paper", "paper case, lockstep")):
         if key not in found:
             continue
         rep = found[key]
         label = f"{label}, ts {rep['ts'] * 1e3:g} ms"
         missed = sum(rep["messages"]["missed"].values())
-        print(f"{label:<36}{rep['t_end']:>7.2f}{rep['wall_s']:>8.2f}"
-              f"{rep['t_end'] / rep['wall_s']:>9.2f}{found[key + '_sim']:>9.2f}{missed:>8}"
-              f"{statistics.median(rep['agents_s']) * 1e6:>15.0f}"
-              f"{statistics.median(rep['plant_s']) * 1e6:>14.0f}")
-    print("(alone: gridswarm simulate of the same scenario, the plant and the law in one "
-          "process; agents: a tick's first State -> its last Setpoint; plant: last Setpoint -> "
-          "next States)")
+        print(
+            f"{label:<36}{rep['t_end']:>7.2f}{rep['wall_s']:>8.2f}"
+            f"{rep['t_end'] / rep['wall_s']:>9.2f}{found[key + '_sim']:>9.2f}{missed:>8}"
+            f"{statistics.median(rep['agents_s']) * 1e6:>15.0f}"
+            f"{statistics.median(rep['plant_s']) * 1e6:>14.0f}"
+        )
+    print(
+        "(alone: gridswarm simulate of the same scenario, the plant and the law in one "
+        "process; agents: a tick's first State -> its last Setpoint; plant: last Setpoint -> "
+        "next States)"
+    )
     print()
     for key, hz in (("realtime", 1000), ("realtime200", 200)):
         rt = found[key]
@@ -215,10 +370,12 @@ def _print_swarm(found: dict, baseline: Result) -> None:
         expect = round(rt["t_end"] / rt["ts"]) * len(rt["dg"])
         complete = "plant/main" in missed  # the plant's final counters are in the file
         n = missed.get("plant/main", 0)
-        print(f"realtime {hz} Hz, {rt['t_end']:.2f} s recorded"
-              f"{'' if complete else ' (INCOMPLETE: no plant counters in the file)'}: "
-              f"{n} of {expect} set points missed ({100 * n / max(1, expect):.1f}%); "
-              f"{rt['timing'] or 'no timing event'}")
+        print(
+            f"realtime {hz} Hz, {rt['t_end']:.2f} s recorded"
+            f"{'' if complete else ' (INCOMPLETE: no plant counters in the file)'}: "
+            f"{n} of {expect} set points missed ({100 * n / max(1, expect):.1f}%); "
+            f"{rt['timing'] or 'no timing event'}"
+        )
 
 
 def _phases(mcap: Path) -> dict[str, list[float]]:
@@ -247,8 +404,11 @@ def _phases(mcap: Path) -> dict[str, list[float]]:
 def _timing_event(mcap: Path) -> str:
     from swarm.mcapio import iter_messages
 
-    texts = [r.msg.text for r in iter_messages(mcap, kinds=["event"])
-             if r.msg is not None and r.msg.kind == "timing"]
+    texts = [
+        r.msg.text
+        for r in iter_messages(mcap, kinds=["event"])
+        if r.msg is not None and r.msg.kind == "timing"
+    ]
     return texts[-1] if texts else ""
 
 
