@@ -22,14 +22,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
+import os
 import signal
 import subprocess
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 
-from bus.session import LOOPBACK_ANY, open_session, router_locators
+from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
 __all__ = ["READY", "RouterProcess", "main", "serve"]
 
@@ -39,10 +42,28 @@ READY = "READY"
 """First word of the line the router prints once it listens."""
 
 
-def serve(listen: Sequence[str], stop: threading.Event, out=None) -> None:
-    """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``."""
+def serve(
+    listen: Sequence[str],
+    stop: threading.Event,
+    out=None,
+    *,
+    users: str | None = None,
+    acl: str | None = None,
+) -> None:
+    """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``.
+
+    ``users`` (a ``user:password`` file) and ``acl`` (a JSON ``access_control`` file) secure
+    it (:mod:`bus.security`).
+    """
     out = sys.stdout if out is None else out
-    with open_session(mode="router", listen=list(listen)) as session:
+    rules = None
+    if acl is not None:
+        try:
+            rules = json.loads(Path(acl).read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{acl}: not JSON: {exc}") from None
+    config = router_config(list(listen), users=users, acl=rules)
+    with open_session(mode="router", config=config) as session:
         locators = router_locators(session)
         print(READY, *locators, file=out, flush=True)
         log.info("router %s listening on %s", session.zid(), " ".join(locators))
@@ -61,12 +82,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="ENDPOINT",
         help=f"endpoint to listen on, repeatable (default {LOOPBACK_ANY})",
     )
+    parser.add_argument("--users", metavar="FILE", help="secured: the user:password file")
+    parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        serve(args.listen or [LOOPBACK_ANY], stop)
+        serve(args.listen or [LOOPBACK_ANY], stop, users=args.users, acl=args.acl)
     except (OSError, ValueError) as exc:
         print(f"router: error: {exc}", file=sys.stderr, flush=True)
         return 2
@@ -82,6 +105,8 @@ class RouterProcess:
         Listen endpoints (default :data:`bus.session.LOOPBACK_ANY`).
     timeout : float
         Seconds to wait for the READY line.
+    users, acl : path, optional
+        Secure the router (see :func:`serve`).
 
     Attributes
     ----------
@@ -93,8 +118,13 @@ class RouterProcess:
         The child.
     """
 
-    def __init__(self, listen: Sequence[str] | None = None, timeout: float = 20.0) -> None:
+    def __init__(
+        self, listen: Sequence[str] | None = None, timeout: float = 20.0, *,
+        users: str | os.PathLike[str] | None = None, acl: str | os.PathLike[str] | None = None,
+    ) -> None:  # fmt: skip
         self.listen = list(listen or [LOOPBACK_ANY])
+        self.secured = [arg for flag, path in (("--users", users), ("--acl", acl))
+                        if path is not None for arg in (flag, str(path))]  # fmt: skip
         self.timeout = timeout
         self.locators: list[str] = []
         self.proc: subprocess.Popen[str] | None = None
@@ -109,6 +139,7 @@ class RouterProcess:
         cmd = [sys.executable, "-m", "bus.router"]
         for ep in self.listen:
             cmd += ["--listen", ep]
+        cmd += self.secured
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = _readline(self.proc, self.timeout)
         if not line.startswith(READY + " "):

@@ -37,17 +37,20 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
+import secrets
 import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import Literal
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Literal
 
 import msgspec
 import zenoh
 
 from bus.exceptions import BusError, BusTimeout
+from bus.security import Credentials, from_env
 
 __all__ = [
     "CONNECT_TIMEOUT_MS",
@@ -95,21 +98,41 @@ JSON = "application/json"
 """Encoding of every message of ours."""
 
 
-def router_config(listen: str | Sequence[str] = LOOPBACK_ANY) -> zenoh.Config:
+def router_config(
+    listen: str | Sequence[str] = LOOPBACK_ANY,
+    *,
+    users: str | os.PathLike[str] | None = None,
+    acl: Mapping[str, Any] | None = None,
+) -> zenoh.Config:
     """Config of the embedded router listening on ``listen`` (port 0: the OS picks one).
 
     The admin space is enabled (read only) so that :func:`router_locators` can report the port.
+    A secured router (:mod:`bus.security`) takes ``users``, a file of ``user:password`` lines
+    that every session must match to join, and ``acl``, its ``access_control`` config.
     """
-    cfg = _base("router", connect=(), listen=_endpoints(listen, "listen"))
+    cfg = _base("router", connect=(), listen=_endpoints(listen, "listen"), credentials=None)
     cfg.insert_json5("adminspace/enabled", "true")
+    if users is not None:
+        auth = {"user": "router", "password": secrets.token_urlsafe(32),
+                "dictionary_file": str(users)}  # fmt: skip
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    if acl is not None:
+        cfg.insert_json5("access_control", json.dumps(acl))
     return cfg
 
 
 def client_config(
-    connect: str | Sequence[str], *, timeout_ms: int = CONNECT_TIMEOUT_MS
+    connect: str | Sequence[str],
+    *,
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
+    credentials: Credentials | Literal["env"] | None = "env",
 ) -> zenoh.Config:
-    """Config of a client joining the router(s) at ``connect``; all data goes via the router."""
-    return _base("client", connect=_endpoints(connect, "connect"), listen=(), timeout_ms=timeout_ms)
+    """Config of a client joining the router(s) at ``connect``; all data goes via the router.
+
+    ``credentials`` log in to a secured router (default "env": :func:`bus.security.from_env`).
+    """
+    return _base("client", connect=_endpoints(connect, "connect"), listen=(),
+                 timeout_ms=timeout_ms, credentials=credentials)  # fmt: skip
 
 
 def peer_config(
@@ -117,6 +140,7 @@ def peer_config(
     listen: str | Sequence[str] = LOOPBACK_ANY,
     *,
     timeout_ms: int = CONNECT_TIMEOUT_MS,
+    credentials: Credentials | Literal["env"] | None = "env",
 ) -> zenoh.Config:
     """Config of a peer joining the router(s) at ``connect`` and listening on ``listen``.
 
@@ -128,6 +152,7 @@ def peer_config(
         connect=_endpoints(connect, "connect"),
         listen=_endpoints(listen, "listen"),
         timeout_ms=timeout_ms,
+        credentials=credentials,
     )
 
 
@@ -137,16 +162,16 @@ def session_config(
     mode: Mode = DEFAULT_MODE,
     listen: str | Sequence[str] | None = None,
     timeout_ms: int = CONNECT_TIMEOUT_MS,
+    credentials: Credentials | Literal["env"] | None = "env",
 ) -> zenoh.Config:
     """:func:`client_config` or :func:`peer_config` by ``mode``."""
     if mode == "client":
         if listen:
             raise BusError("listen: a client does not listen; use mode 'peer'")
-        return client_config(connect, timeout_ms=timeout_ms)
+        return client_config(connect, timeout_ms=timeout_ms, credentials=credentials)
     if mode == "peer":
-        return peer_config(
-            connect, LOOPBACK_ANY if listen is None else listen, timeout_ms=timeout_ms
-        )
+        return peer_config(connect, LOOPBACK_ANY if listen is None else listen,
+                           timeout_ms=timeout_ms, credentials=credentials)  # fmt: skip
     raise BusError(f"mode {mode!r}: expected 'client' or 'peer'")
 
 
@@ -158,6 +183,7 @@ def open_session(
     listen: str | Sequence[str] | None = None,
     timeout_ms: int = CONNECT_TIMEOUT_MS,
     config: zenoh.Config | None = None,
+    credentials: Credentials | Literal["env"] | None = "env",
 ) -> Iterator[zenoh.Session]:
     """Open a Zenoh session joining the router at ``connect``, and close it on exit.
 
@@ -173,6 +199,9 @@ def open_session(
         How long to keep trying to reach the router before failing.
     config : zenoh.Config, optional
         Use this config as is instead (the other arguments are ignored).
+    credentials : Credentials or "env" or None
+        User and password for a secured router (:mod:`bus.security`); the default "env" takes
+        them from the environment when set there.
 
     Raises
     ------
@@ -194,12 +223,17 @@ def open_session(
         else:
             if connect is None:
                 raise BusError("connect: a router endpoint is needed, e.g. tcp/127.0.0.1:7447")
-            config = session_config(connect, mode=mode, listen=listen, timeout_ms=timeout_ms)
+            config = session_config(connect, mode=mode, listen=listen, timeout_ms=timeout_ms,
+                                    credentials=credentials)  # fmt: skip
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:
         where = connect if connect is not None else listen
-        raise ConnectionError(f"cannot open a zenoh {mode} session ({where}): {exc}") from None
+        who = from_env() if credentials == "env" else credentials
+        as_user = f" as user {who.user} (a secured router refuses unknown users)" if who else ""
+        raise ConnectionError(
+            f"cannot open a zenoh {mode} session ({where}){as_user}: {exc}"
+        ) from None
     try:
         yield session
     finally:
@@ -581,9 +615,11 @@ def _base(
     connect: Sequence[str],
     listen: Sequence[str],
     timeout_ms: int = CONNECT_TIMEOUT_MS,
+    credentials: Credentials | Literal["env"] | None = "env",
 ) -> zenoh.Config:
+    """The settings every session shares; ``credentials`` ("env": :func:`from_env`) to log in."""
     cfg = zenoh.Config()
-    settings = {
+    settings: dict[str, Any] = {
         "mode": mode,
         "connect/endpoints": list(connect),
         "listen/endpoints": list(listen),
@@ -596,6 +632,11 @@ def _base(
     if connect:
         settings["connect/timeout_ms"] = int(timeout_ms)
         settings["connect/exit_on_failure"] = True
+    if credentials == "env":
+        credentials = from_env()
+    if credentials is not None:
+        settings["transport/auth/usrpwd"] = {"user": credentials.user,
+                                             "password": credentials.password}  # fmt: skip
     for key, value in settings.items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg

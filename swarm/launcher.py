@@ -30,14 +30,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import os
 import queue
 import selectors
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -47,7 +50,7 @@ from typing import Any
 import msgspec
 import zenoh
 
-from bus import keys
+from bus import keys, security
 from bus import messages as msg
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
 from swarm.exceptions import LaunchError
@@ -130,6 +133,11 @@ def main(cfg: RunOptions) -> dict:
         raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
     if not cfg.deadline_s > 0:
         raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
+    if exp.scenario.run.security:
+        if cfg.bus_mode == "peer":
+            raise ValueError("--bus-mode peer: a secured run ([run] security = true) sends "
+                             "everything through the router, which checks it; use client")
+        cfg = dataclasses.replace(cfg, bus_mode="client")
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
@@ -338,6 +346,7 @@ class _Child:
     dg: int | None = None
     proc: subprocess.Popen | None = None
     restarts: int = 0
+    env: dict[str, str] | None = None
 
     def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -346,7 +355,7 @@ class _Child:
             self.proc = subprocess.Popen(
                 self.argv, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
-                start_new_session=True,
+                start_new_session=True, env=self.env,
                 preexec_fn=_die_with_parent if orphan_guard else None,
             )
         finally:
@@ -426,10 +435,13 @@ class _Swarm:
         self.started = False
         self.t_start: float | None = None
         self.failure: LaunchError | None = None
+        self.creds: dict[str, security.Credentials] | None = None
+        self.secrets: Path | None = None  # the router's user list and ACL, operator.env
 
     # ---- the run ----------------------------------------------------------------------------
     def run(self) -> dict:
         try:
+            self._secure()
             self._start_router()
             self._spawn_all()
             with self._session() as session:
@@ -438,6 +450,8 @@ class _Swarm:
             self.interrupted = True
         finally:
             self._stop_everything()
+            if self.secrets is not None:  # the credentials die with the run
+                shutil.rmtree(self.secrets, ignore_errors=True)
         if not self.started or (self.failure is not None and not self._mcap_ready()):
             if self.failure is not None:
                 raise self.failure
@@ -493,11 +507,36 @@ class _Swarm:
             argv += ["--mode", self.cfg.bus_mode]
         return argv
 
+    def _secure(self) -> None:
+        """A secured run: credentials per process, the router's files in a private folder."""
+        if not self.exp.scenario.run.security:
+            return
+        self.creds = security.generate(self.exp.n_dg)
+        self.secrets = Path(tempfile.mkdtemp(prefix=f"gs-{self.run_id}-"))  # mode 0700
+        security.write_router_files(self.secrets, self.run_id, self.creds)
+        operator = self.creds["operator/main"].env()
+        security.write_private(self.secrets / "operator.env",
+                               "".join(f"{k}={v}\n" for k, v in operator.items()))  # fmt: skip
+        log.warning("secured run: credentials for 'gridswarm link' in %s (deleted at the end)",
+                    self.secrets / "operator.env")
+
+    def _env(self, member: str | None) -> dict[str, str]:
+        """A child's environment: ours without credentials, plus its own on a secured run."""
+        env = {k: v for k, v in os.environ.items()
+               if k not in (security.ENV_USER, security.ENV_PASSWORD)}  # fmt: skip
+        if self.creds is not None and member is not None:
+            env.update(self.creds[member].env())
+        return env
+
     def _start_router(self) -> None:
         from bus.router import READY
 
-        router = _Child("router", [sys.executable, "-m", "bus.router"],
-                        self.folder / "logs" / "router.log", "router")
+        argv = [sys.executable, "-m", "bus.router"]
+        if self.secrets is not None:
+            argv += ["--users", str(self.secrets / "users.txt"),
+                     "--acl", str(self.secrets / "acl.json")]  # fmt: skip
+        router = _Child("router", argv, self.folder / "logs" / "router.log", "router",
+                        env=self._env(None))  # fmt: skip
         self.router = router
         router.start(stdout_pipe=True)
         line = _read_line(router.proc, 20.0)
@@ -523,7 +562,9 @@ class _Swarm:
         for dg in sorted(int(k) for k in self.doc["agents"]):
             specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
         for name, role, dg, extra in specs:
-            child = _Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg)
+            member = f"agent/{keys.agent_id(dg)}" if dg is not None else f"{role}/main"
+            child = _Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
+                           env=self._env(member))  # fmt: skip
             self.children[name] = child
             child.start()
 
@@ -662,7 +703,8 @@ class _Swarm:
 
     # ---- bus --------------------------------------------------------------------------------
     def _session(self):
-        return open_session(self.locator, mode="client")
+        mine = self.creds["launcher/main"] if self.creds is not None else None
+        return open_session(self.locator, mode="client", credentials=mine)
 
     def _on_config_query(self, query: zenoh.Query) -> None:
         query.reply(keys.config(self.run_id), self.config_bytes, encoding="application/json")

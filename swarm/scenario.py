@@ -63,6 +63,7 @@ class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     seed: Annotated[int, msgspec.Meta(ge=0)] = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     name: _RunId | None = None
+    security: bool = False
 
 
 class SelectSpec(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

@@ -1,0 +1,186 @@
+"""A secured run: a user and password per process, and a router that checks every message.
+
+::
+
+    agent-dg1 --(own keys only)--> router (users.txt, acl.json) --> everyone who may read
+    no credentials / wrong password --X  router
+    agent-dg1 --setpoint of DG2--X  router (dropped: not its key)
+
+At the bus: a session without credentials or with a wrong password cannot join, and a member
+can publish its own keys only. A forged message is followed by a marker on the sender's own
+key; one session's messages keep their order, so once the marker is in, a forged message that
+had passed would be in too. Then a whole secured ``gridswarm run`` computes exactly what the
+open run computes, and leaves no credential behind.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import keys, security
+from bus import messages as bm
+from bus.router import RouterProcess
+from bus.session import AliveWatcher, Waker, declare_alive, open_session
+from swarm.mcapio import message_counts, trajectory_from_mcap
+
+pytestmark = pytest.mark.processes
+
+RUN = "sec"
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory):
+    """A secured router for run ``sec`` with 3 agents; yields (locator, credentials)."""
+    creds = security.generate(3)
+    folder = tmp_path_factory.mktemp("secrets")
+    users, acl = security.write_router_files(folder, RUN, creds)
+    assert users.stat().st_mode & 0o077 == 0 and acl.stat().st_mode & 0o077 == 0
+    with RouterProcess(users=users, acl=acl) as router:
+        yield router.locator, creds
+
+
+@pytest.fixture
+def reader(secured):
+    """The recorder's credentials, subscribed to the whole run; yields (session, subscriber)."""
+    import zenoh
+
+    locator, creds = secured
+    with (
+        open_session(locator, mode="client", credentials=creds["recorder/main"]) as session,
+        session.declare_subscriber(keys.all(RUN), zenoh.handlers.FifoChannel(1024)) as sub,
+        declare_alive(session, keys.alive(RUN, "recorder", "main")),
+    ):
+        yield session, sub
+
+
+def _setpoint(dg: int, sender: str = "agent/dg1") -> bytes:
+    return bm.encode(bm.Setpoint(run=RUN, tick=1, t=1e-3, sender=sender, dg=dg, omega_n=314.2,
+                                 v_n=380.0))  # fmt: skip
+
+
+def _forge(secured, reader, member: str, forged: list[tuple[str, bytes]],
+           marker: str) -> list[str]:  # fmt: skip
+    """Publish ``forged``, then a marker on ``marker``, as ``member``; return the keys received.
+
+    Fails if the marker has not come within 20 s (a waker ends the wait).
+    """
+    locator, creds = secured
+    reading, sub = reader
+    with (
+        open_session(locator, mode="client", credentials=creds[member]) as session,
+        AliveWatcher(session, keys.alive_all(RUN)) as watcher,
+        Waker(reading, period=0.05) as waker,
+    ):
+        watcher.wait([keys.alive(RUN, "recorder", "main")], timeout=20)  # its subscriber too
+        for key, data in forged:
+            session.put(key, data)
+        session.put(marker, _setpoint(1))
+        got: list[str] = []
+        waker.block(marker, time.monotonic() + 20)
+        while not got or got[-1] != marker:
+            sample = sub.recv()
+            assert not waker.overdue(), f"no marker on {marker} within 20 s; got {got}"
+            got.append(str(sample.key_expr))
+        return got
+
+
+@pytest.mark.parametrize("password", [None, "wrong"])
+def test_no_join_without_the_right_password(secured, password) -> None:
+    locator, creds = secured
+    who = None if password is None else security.Credentials(creds["agent/dg1"].user, password)
+    with (
+        pytest.raises(ConnectionError, match="cannot open a zenoh client session"),
+        open_session(locator, mode="client", credentials=who, timeout_ms=1500),
+    ):
+        pass
+
+
+def test_an_agent_publishes_its_own_keys_only(secured, reader) -> None:
+    forged = [
+        (keys.setpoint(RUN, 2), _setpoint(2, "agent/dg2")),  # another agent's set point
+        (keys.state(RUN, 1), b"{}"),  # the plant's key
+        (keys.stop(RUN), b"{}"),  # the launcher's
+    ]
+    got = _forge(secured, reader, "agent/dg1", forged, keys.setpoint(RUN, 1))
+    assert got == [keys.setpoint(RUN, 1)]
+    own = keys.consensus(RUN, 1)
+    assert _forge(secured, reader, "agent/dg1", [], own) == [own]
+
+
+def test_the_operator_commands_links_and_nothing_else(secured, reader) -> None:
+    forged = [(keys.stop(RUN), b"{}"), (keys.setpoint(RUN, 1), _setpoint(1))]
+    got = _forge(secured, reader, "operator/main", forged, keys.link(RUN))
+    assert got == [keys.link(RUN)]
+
+
+def test_what_each_member_may_write_is_its_own() -> None:
+    """The list itself: the recorder only declares its token; nobody writes another's keys."""
+    creds = security.generate(4)
+    acl = security.access_control(RUN, creds)
+    rules = {r["id"]: r for r in acl["rules"]}
+    by_subject = {p["subjects"][0]: [rules[r] for r in p["rules"]] for p in acl["policies"]}
+    recorder = by_subject["recorder/main"]
+    assert [(r["messages"], r["key_exprs"]) for r in recorder] == [
+        (["liveliness_token"], [keys.alive(RUN, "recorder", "main")])]  # fmt: skip
+    for i in range(1, 5):
+        written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
+        assert all(f"/dg{i}" in k or k in (keys.event(RUN),) for k in written), written
+    assert acl["default_permission"] == "deny"
+    assert all(r["flows"] == ["ingress"] for r in rules.values() if r["id"] != "deliver")
+
+
+SCENARIO = """
+[run]
+system = "ring5"
+duration = 0.1
+warmup = 0.0
+initial = "steady"
+ts = 1e-3
+security = {security}
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+
+
+def _run(launch, tmp_path: Path, secure: bool, *extra: str):
+    scenario = tmp_path / f"ring5_{'secured' if secure else 'open'}.toml"
+    scenario.write_text(SCENARIO.format(security=str(secure).lower()))
+    out = tmp_path / scenario.stem
+    with launch(scenario, out, *extra) as proc:
+        stdout, stderr = proc.communicate(timeout=240)
+    return proc.returncode, stdout, stderr, out
+
+
+def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path) -> None:
+    code, stdout, stderr, out = _run(launch, tmp_path, True)
+    assert code == 0, stderr
+    report = json.loads(stdout.splitlines()[-1])
+    code, _, err, plain = _run(launch, tmp_path, False)
+    assert code == 0, err
+    a, b = trajectory_from_mcap(out / "run.mcap"), trajectory_from_mcap(plain / "run.mcap")
+    for name in ("t", "v_od", "omega", "p", "q"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert message_counts(out / "run.mcap")["total"] == report["messages"]["sent_total"]
+    # the credentials lived in a private folder that is gone, and never in the run's files
+    [line] = [ln for ln in stderr.splitlines() if "secured run" in ln]
+    assert not Path(line.split(" in ")[1].split(" (")[0]).parent.exists()
+    names = {p.name for p in out.rglob("*")}
+    assert not names & {"users.txt", "acl.json", "operator.env"}
+    assert all(b"password" not in p.read_bytes().lower() for p in out.rglob("*") if p.is_file())
+
+
+def test_a_secured_run_refuses_the_peer_mesh(launch, tmp_path: Path) -> None:
+    code, _, stderr, out = _run(launch, tmp_path, True, "--bus-mode", "peer")
+    assert code == 2
+    assert stderr.strip().splitlines() == [stderr.strip().splitlines()[-1]]
+    assert "--bus-mode peer" in stderr and "Traceback" not in stderr
+    assert not out.exists()
