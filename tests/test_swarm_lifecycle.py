@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from bus import keys
+from bus import keys, security
 from bus import messages as bm
 from bus.session import open_session
 from swarm.mcapio import check_mcap, iter_messages
@@ -43,6 +43,7 @@ duration = {duration}
 warmup = 0.05
 initial = "steady"
 ts = 1e-3
+security = {security}
 
 [control]
 pins = [3]
@@ -54,10 +55,16 @@ c_p = 40.0
 
 @pytest.fixture(params=[30.0])
 def launcher(tmp_path, request):
-    """Start ``gridswarm -v run`` of a long scenario; yields (process, out folder)."""
+    """Start ``gridswarm -v run`` of a long scenario; yields (process, out folder).
+
+    The param is a duration, or a tuple (duration, *flags); a flag "secured" sets
+    ``[run] security = true`` instead of being passed on.
+    """
     duration, *extra = request.param if isinstance(request.param, tuple) else (request.param,)
+    secured = "secured" in extra
+    extra = [e for e in extra if e != "secured"]
     scenario = tmp_path / "long.toml"
-    scenario.write_text(SCENARIO.format(duration=duration))
+    scenario.write_text(SCENARIO.format(duration=duration, security=str(secured).lower()))
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out", str(out),
             "--json", "--no-progress", *extra]
@@ -93,6 +100,32 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
     assert {"state", "setpoint", "consensus", "link", "stop"} <= kinds
     texts = [r.msg.text for r in iter_messages(out / "run.mcap", kinds=["event"])]
     assert any("2->3" in t and "live cut" in t for t in texts)
+
+
+@pytest.mark.parametrize("launcher", [(30.0, "secured")], indirect=True)
+def test_secured_run_takes_live_commands_from_the_operator_only(launcher):
+    """The operator's credentials (named by the launcher) cut a link; at the end they are gone."""
+    proc, out = launcher
+    line = _wait_for_line(proc, b"secured run", timeout=60).decode()
+    env_file = Path(line.split(" in ", 1)[1].split(" (deleted")[0])
+    operator = dict(ln.split("=", 1) for ln in env_file.read_text().splitlines())
+    assert set(operator) == {security.ENV_USER, security.ENV_PASSWORD}
+    _wait_for_line(proc, b"router at", timeout=60)
+    info = json.loads((out / "router.json").read_text())
+    who = security.Credentials(operator[security.ENV_USER], operator[security.ENV_PASSWORD])
+    with _Watch(info["run"], info["locator"], who) as watch:
+        assert watch.ticking.wait(120), "the run did not start ticking"
+        link = subprocess.run(
+            [sys.executable, "-m", "swarm.cli", "link", info["run"], "--cut", "2-3",
+             "--dir", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=60,
+            env={**os.environ, **operator})  # fmt: skip
+        assert link.returncode == 0, link.stderr
+        assert watch.live_cut.wait(60), "the agent did not apply the live cut"
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=120)
+    assert proc.returncode == 130
+    assert _processes_of(info["run"]) == []
+    assert not env_file.parent.exists()
 
 
 # long enough that a restarted agent (a fresh interpreter importing numpy, scipy and zenoh on a
@@ -132,7 +165,7 @@ def test_bad_scenario_exits_2_with_one_line_and_starts_nothing(tmp_path):
 
 def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
     scenario = tmp_path / "short.toml"
-    scenario.write_text(SCENARIO.format(duration=0.1))
+    scenario.write_text(SCENARIO.format(duration=0.1, security="false"))
     out = tmp_path / "run"
     out.mkdir()
     (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
@@ -151,7 +184,7 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
         _kill_leftovers(out)
 
 
-def _wait_for_line(proc: subprocess.Popen, text: bytes, timeout: float) -> None:
+def _wait_for_line(proc: subprocess.Popen, text: bytes, timeout: float) -> bytes:
     """Read the child's stderr until a line contains ``text`` (fail on end or timeout)."""
     with selectors.DefaultSelector() as sel:
         sel.register(proc.stderr, selectors.EVENT_READ)
@@ -160,20 +193,20 @@ def _wait_for_line(proc: subprocess.Popen, text: bytes, timeout: float) -> None:
             line = proc.stderr.readline()
             assert line, "the launcher ended before it got going"
             if text in line:
-                return
+                return line
 
 
 class _Watch:
     """Join a run's router; set ``ticking`` at the plant's first Clock tick and ``live_cut``
     at the first message dropped by a live cut."""
 
-    def __init__(self, run: str, locator: str) -> None:
-        self.run, self.locator = run, locator
+    def __init__(self, run: str, locator: str, credentials=None) -> None:
+        self.run, self.locator, self.credentials = run, locator, credentials
         self.ticking, self.live_cut = threading.Event(), threading.Event()
         self.decoder = bm.Decoder(run)
 
     def __enter__(self) -> _Watch:
-        self._session = open_session(self.locator, mode="client")
+        self._session = open_session(self.locator, mode="client", credentials=self.credentials)
         session = self._session.__enter__()
         self._subs = [session.declare_subscriber(keys.clock(self.run), self._on_clock),
                       session.declare_subscriber(keys.event(self.run), self._on_event)]
