@@ -57,6 +57,8 @@ def serve(
     """
     out = sys.stdout if out is None else out
     rules = None
+    if users is not None:
+        Path(users).read_bytes()  # a missing or unreadable file: an OSError naming it
     if acl is not None:
         try:
             rules = json.loads(Path(acl).read_text())

@@ -117,7 +117,10 @@ def router_config(
                 "dictionary_file": str(users)}  # fmt: skip
         cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
     if acl is not None:
-        cfg.insert_json5("access_control", json.dumps(acl))
+        try:
+            cfg.insert_json5("access_control", json.dumps(acl))
+        except zenoh.ZError as exc:
+            raise BusError(f"access_control: not a valid access list: {exc}") from None
     return cfg
 
 

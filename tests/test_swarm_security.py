@@ -184,3 +184,22 @@ def test_a_secured_run_refuses_the_peer_mesh(launch, tmp_path: Path) -> None:
     assert stderr.strip().splitlines() == [stderr.strip().splitlines()[-1]]
     assert "--bus-mode peer" in stderr and "Traceback" not in stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("files", ["users-missing", "acl-not-json", "acl-wrong-type"])
+def test_a_router_with_bad_security_files_gives_one_line(tmp_path: Path, files: str) -> None:
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad"
+    if files == "acl-not-json":
+        bad.write_text("{")
+    elif files == "acl-wrong-type":
+        bad.write_text('{"enabled": 3}')
+    flag = "--users" if files.startswith("users") else "--acl"
+    done = subprocess.run([sys.executable, "-m", "bus.router", flag, str(bad)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2 and done.stdout == ""
+    [line] = done.stderr.strip().splitlines()
+    assert line.startswith("router: error:")
+    assert str(bad) in line or "not a valid access list" in line
