@@ -96,6 +96,13 @@ class RunOptions:
         Log level of the children (like ``-v``).
     viewer : str or None
         Also stream the run to a Rerun viewer (``"spawn"`` or an address), via the recorder.
+    listen : tuple of str
+        Where the router listens (default a free loopback port); e.g. ``("tcp/0.0.0.0:7447",)``
+        so that agents on other machines can join.
+    external : tuple of int
+        DGs whose agents the launcher does not start: it waits for them to join (on another
+        machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
+        process then joins as a client, since the others' loopback peers are out of reach.
     """
 
     scenario: str | Path
@@ -111,6 +118,8 @@ class RunOptions:
     clock_every: int = 10
     verbose: int = 0
     viewer: str | None = None
+    listen: tuple[str, ...] = ()
+    external: tuple[int, ...] = ()
 
 
 def main(cfg: RunOptions) -> dict:
@@ -141,9 +150,18 @@ def main(cfg: RunOptions) -> dict:
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
-    folder = run_dir(run_id, cfg.out)
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
+    if cfg.external:
+        agents = {int(k) for k in doc["agents"]}
+        if unknown := sorted(set(cfg.external) - agents):
+            raise ValueError(f"--external {','.join(map(str, unknown))}: no agent of that DG "
+                             f"in this scenario (agents: {sorted(agents) or 'none'})")
+        if cfg.bus_mode == "peer":
+            raise ValueError("--bus-mode peer: with --external agents every process joins "
+                             "the router as a client")
+        cfg = dataclasses.replace(cfg, bus_mode="client")
+    folder = run_dir(run_id, cfg.out)
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
         report = swarm.run()
@@ -300,6 +318,10 @@ def register(subparsers) -> None:
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="where the router listens, repeatable (default: a free loopback port)")
+    p.add_argument("--external", metavar="DGS", default="",
+                   help="DGs whose agents join from elsewhere, e.g. 3,4 (not started here)")
     p.add_argument(
         "--viewer", nargs="?", const="spawn", metavar="ADDR",
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
@@ -316,9 +338,25 @@ def _run(args) -> int:
         as_json=args.json, deadline_s=args.deadline, restart=args.restart,
         bus_mode=args.bus_mode, progress=False if args.no_progress else None,
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
+        listen=tuple(args.listen), external=_dgs(args.external),
     )
     main(cfg)
     return 0
+
+
+def _dgs(text: str) -> tuple[int, ...]:
+    """``--external 3,4`` as DG numbers.
+
+    >>> _dgs("3, 4"), _dgs("")
+    ((3, 4), ())
+    """
+    try:
+        dgs = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise ValueError(f"--external {text!r}: expected DG numbers like 3,4") from None
+    if any(dg < 1 for dg in dgs) or len(set(dgs)) != len(dgs):
+        raise ValueError(f"--external {text!r}: expected distinct DG numbers >= 1")
+    return dgs
 
 
 def _out_edges(stats: list[msg.Stats]) -> dict[int, list[int]]:
@@ -422,6 +460,7 @@ class _Swarm:
         self.children: dict[str, _Child] = {}
         self.router: _Child | None = None
         self.locator = ""
+        self.locators: list[str] = []
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stats: dict[str, msg.Stats] = {}
         self.alive: set[str] = set()
@@ -532,6 +571,8 @@ class _Swarm:
         from bus.router import READY
 
         argv = [sys.executable, "-m", "bus.router"]
+        for endpoint in self.cfg.listen:
+            argv += ["--listen", endpoint]
         if self.secrets is not None:
             argv += ["--users", str(self.secrets / "users.txt"),
                      "--acl", str(self.secrets / "acl.json")]  # fmt: skip
@@ -542,7 +583,8 @@ class _Swarm:
         line = _read_line(router.proc, 20.0)
         if not line.startswith(READY + " "):
             raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
-        self.locator = line.split()[1]
+        self.locators = line.split()[1:]
+        self.locator = self.locators[0]
         info = {"run": self.run_id, "locator": self.locator, "pid": router.proc.pid,
                 "launcher_pid": os.getpid()}
         (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
@@ -560,7 +602,8 @@ class _Swarm:
         specs = [("recorder", "recorder", None, rec_args)]
         specs.append(("plant", "plant", None, []))
         for dg in sorted(int(k) for k in self.doc["agents"]):
-            specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
+            if dg not in self.cfg.external:
+                specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
         for name, role, dg, extra in specs:
             member = f"agent/{keys.agent_id(dg)}" if dg is not None else f"{role}/main"
             child = _Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
@@ -569,7 +612,8 @@ class _Swarm:
             child.start()
 
     def _expected_tokens(self) -> dict[str, str]:
-        tokens = {}
+        tokens = {f"agent-dg{dg} (external)": keys.alive(self.run_id, "agent", keys.agent_id(dg))
+                  for dg in self.cfg.external}  # fmt: skip
         for name, child in self.children.items():
             if child.role == "agent":
                 tokens[name] = keys.alive(self.run_id, "agent", keys.agent_id(child.dg))
@@ -580,6 +624,7 @@ class _Swarm:
     def _wait_ready(self) -> None:
         """Wait until every child's token is present; a child that exits first is an error."""
         want = self._expected_tokens()
+        self._invite_external()
         deadline = time.monotonic() + self.cfg.start_timeout_s
         while True:
             recorder_ok = any(k.startswith(keys.alive_all(self.run_id, "recorder")[:-1])
@@ -599,6 +644,20 @@ class _Swarm:
                 raise LaunchError(f"not alive after {self.cfg.start_timeout_s:g} s: "
                                   f"{', '.join(missing)}")
             self._next_event(0.2)
+
+    def _invite_external(self) -> None:
+        """Say how each external agent joins (and where its credentials are, if secured)."""
+        for dg in self.cfg.external:
+            env = ""
+            if self.creds is not None and self.secrets is not None:
+                path = self.secrets / f"agent-dg{dg}.env"
+                cred = self.creds[f"agent/{keys.agent_id(dg)}"].env()
+                security.write_private(path, "".join(f"{k}={v}\n" for k, v in cred.items()))
+                env = f"env $(cat {path}) "
+            also = f" (the router also listens on {' '.join(self.locators[1:])})"
+            log.warning("waiting for DG%d's agent to join: %sgridswarm agent --run %s --dg %d "
+                        "--connect %s --bus-mode client%s", dg, env, self.run_id, dg,
+                        self.locator, also if len(self.locators) > 1 else "")  # fmt: skip
 
     def _supervise(self) -> None:
         """Until the plant has ended: progress, restarts, failures."""
@@ -647,8 +706,12 @@ class _Swarm:
         """After the plant's end: wait for the agents' Stats, then stop the recorder."""
         deadline = time.monotonic() + max(10.0, 3 * self.cfg.deadline_s)
         agents = [c for c in self.children.values() if c.role == "agent"]
+        external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
+                    for dg in self.cfg.external}  # fmt: skip
         while time.monotonic() < deadline:
             pending = [c for c in agents if c.alive and f"agent/dg{c.dg}" not in self.stats]
+            pending += [dg for dg, token in external.items()
+                        if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:
                 break
             self._next_event(0.2)

@@ -5,6 +5,7 @@ import os
 # small matrices: threaded OpenBLAS only costs here (see swarm/cli.py)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import selectors
 import signal
 import subprocess
 import sys
@@ -45,3 +46,21 @@ class SwarmRun:
 def launch():
     """The :class:`SwarmRun` context manager, for tests that start whole swarm runs."""
     return SwarmRun
+
+
+def _wait_for_line(proc: subprocess.Popen, text: str | bytes, timeout: float) -> str | bytes:
+    """Read the child's stderr until a line contains ``text``; return it (fail on end/timeout)."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stderr, selectors.EVENT_READ)
+        while True:
+            assert sel.select(timeout), f"no {text!r} within {timeout} s"
+            line = proc.stderr.readline()
+            assert line, "the launcher ended before it got going"
+            if text in line:
+                return line
+
+
+@pytest.fixture(scope="session")
+def wait_for_line():
+    """``wait_for_line(proc, text, timeout)``: read a child's stderr up to a line with text."""
+    return _wait_for_line

@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import selectors
 import signal
 import subprocess
 import sys
@@ -79,9 +78,9 @@ def launcher(tmp_path, request):
         _kill_leftovers(out)
 
 
-def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launcher):
+def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launcher, wait_for_line):
     proc, out = launcher
-    _wait_for_line(proc, b"router at", timeout=60)
+    wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
     with _Watch(info["run"], info["locator"]) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
@@ -103,14 +102,14 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
 
 
 @pytest.mark.parametrize("launcher", [(30.0, "secured")], indirect=True)
-def test_secured_run_takes_live_commands_from_the_operator_only(launcher):
+def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_for_line):
     """The operator's credentials (named by the launcher) cut a link; at the end they are gone."""
     proc, out = launcher
-    line = _wait_for_line(proc, b"secured run", timeout=60).decode()
+    line = wait_for_line(proc, b"secured run", timeout=60).decode()
     env_file = Path(line.split(" in ", 1)[1].split(" (deleted")[0])
     operator = dict(ln.split("=", 1) for ln in env_file.read_text().splitlines())
     assert set(operator) == {security.ENV_USER, security.ENV_PASSWORD}
-    _wait_for_line(proc, b"router at", timeout=60)
+    wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
     who = security.Credentials(operator[security.ENV_USER], operator[security.ENV_PASSWORD])
     with _Watch(info["run"], info["locator"], who) as watch:
@@ -131,9 +130,9 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher):
 # long enough that a restarted agent (a fresh interpreter importing numpy, scipy and zenoh on a
 # loaded 2-core machine: seconds) rejoins before the plant's last tick
 @pytest.mark.parametrize("launcher", [(6.0, "--restart")], indirect=True)
-def test_killed_agent_is_restarted_and_rejoins(launcher):
+def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line):
     proc, out = launcher
-    _wait_for_line(proc, b"router at", timeout=60)
+    wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
     with _Watch(info["run"], info["locator"]) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
@@ -182,18 +181,6 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
         assert not _running(info["pid"])
     finally:
         _kill_leftovers(out)
-
-
-def _wait_for_line(proc: subprocess.Popen, text: bytes, timeout: float) -> bytes:
-    """Read the child's stderr until a line contains ``text`` (fail on end or timeout)."""
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stderr, selectors.EVENT_READ)
-        while True:
-            assert sel.select(timeout), f"no {text!r} within {timeout} s"
-            line = proc.stderr.readline()
-            assert line, "the launcher ended before it got going"
-            if text in line:
-                return line
 
 
 class _Watch:
