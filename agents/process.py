@@ -65,6 +65,8 @@ __all__ = ["AgentRunConfig", "CutStep", "main", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
 
+_DELETE = zenoh.SampleKind.DELETE
+
 _ROLE = "agent"
 
 
@@ -374,11 +376,15 @@ class _Agent:
         return stats
 
     # ---- the per-tick messages (controller thread, from FIFO channels) ---------------------
-    def _take(self, sample: zenoh.Sample, tp: type[msg.State] | type[msg.Consensus]) -> None:
-        """Decode one sample of a FIFO channel into the inbox (a DELETE is only a wake-up)."""
-        if sample.kind == zenoh.SampleKind.DELETE:
+    def _take(self, sample: zenoh.Sample, tp: type[msg.State] | type[msg.Consensus],
+              key: str) -> None:  # fmt: skip
+        """Decode one sample of a FIFO channel on ``key`` into the inbox (a DELETE: a wake-up).
+
+        Each channel subscribes to one exact key, so that is the sample's key too.
+        """
+        if sample.kind == _DELETE:
             return
-        m = self.decoder.decode(sample.payload.to_bytes(), tp, key=str(sample.key_expr))
+        m = self.decoder.decode(sample.payload.to_bytes(), tp, key=key)
         if m is None:
             return
         if tp is msg.State:
@@ -389,14 +395,15 @@ class _Agent:
     def _drain(self) -> None:
         """Take in everything already queued on the state and consensus channels (no wait)."""
         for sample in iter(self.sub_state.try_recv, None):
-            self._take(sample, msg.State)
-        for sub in self.sub_c.values():
+            self._take(sample, msg.State, self.state_key)
+        for j, sub in self.sub_c.items():
             for sample in iter(sub.try_recv, None):
-                self._take(sample, msg.Consensus)
+                self._take(sample, msg.Consensus, self.c_keys[j])
 
-    def _recv(self, sub: zenoh.Subscriber, tp: type[msg.State] | type[msg.Consensus]) -> None:
-        """Block until one sample (or a wake-up) comes on ``sub``; take it in."""
-        self._take(sub.recv(), tp)
+    def _recv(self, sub: zenoh.Subscriber, tp: type[msg.State] | type[msg.Consensus],
+              key: str) -> None:  # fmt: skip
+        """Block until one sample (or a wake-up) comes on ``sub`` (on ``key``); take it in."""
+        self._take(sub.recv(), tp, key)
 
     # ---- callbacks (Zenoh thread) ---------------------------------------------------------
     def _wake(self) -> None:
@@ -486,7 +493,7 @@ class _Agent:
                     inbox.stop("stopped")
                 if inbox.stopped or inbox.has_state():
                     break
-                self._recv(self.sub_state, msg.State)
+                self._recv(self.sub_state, msg.State, self.state_key)
             if not self.lockstep or inbox.stopped:
                 return []
             due = time.monotonic() + self.cfg.deadline_s
@@ -502,7 +509,7 @@ class _Agent:
                     return [j for j in self.spec.in_neighbours
                             if inbox.newest.get(j, -1) < inbox.want - 1
                             and j not in inbox.silent]
-                self._recv(self.sub_c[j], msg.Consensus)
+                self._recv(self.sub_c[j], msg.Consensus, self.c_keys[j])
             return []
         finally:
             waker.unblock()

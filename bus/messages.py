@@ -31,7 +31,6 @@ True
 from __future__ import annotations
 
 import logging
-import math
 from collections import Counter
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -432,12 +431,10 @@ class Decoder:
         return dec
 
     def _check(self, msg: Message, key: str | None) -> str | None:
+        # No float needs a finiteness check: the JSON decoder rejects NaN and Infinity
+        # literals, numbers out of the float range and null, so every decoded float is finite.
         if msg.run != self.run:
             return "wrong run"
-        for name in _float_fields(type(msg)):
-            value = getattr(msg, name)
-            if value is not None and not math.isfinite(value):
-                return f"non-finite {name}"
         if msg.tick < 0 or msg.t < 0.0:
             return "negative tick or time"
         if self.now is not None and abs(msg.tick - self.now) > self.window:
@@ -549,17 +546,6 @@ def _key_info(key: str) -> tuple[str, type[Message] | None, int | None] | None:
     return info  # type: ignore[return-value]
 
 
-def _float_fields(tp: type[Message]) -> tuple[str, ...]:
-    """Names of a type's float fields (``float`` or ``float | None``), remembered per type."""
-    names = _FLOAT_FIELDS.get(tp)
-    if names is None:
-        names = _FLOAT_FIELDS[tp] = tuple(
-            f.name for f in msgspec.structs.fields(tp) if "float" in repr(f.type)
-        )
-    return names
-
-
 _MISSING = object()
 _KEY_CACHE_MAX = 4096
 _KEY_CACHE: dict[str, Any] = {}
-_FLOAT_FIELDS: dict[type, tuple[str, ...]] = {}

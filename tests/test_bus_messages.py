@@ -229,7 +229,9 @@ def test_non_finite_floats_are_rejected():
     dec = Decoder(RUN, n_dg=N_DG)
     assert dec.decode(encode(_state(omega=float("nan"))), State) is None  # NaN goes out as null
     assert dec.decode(encode(_state(p=float("inf"))), State) is None
-    assert dec.reasons == {"invalid field": 2}
+    huge = encode(_state(p=1.5)).replace(b'"p":1.5', b'"p":1e999')  # beyond the float range
+    assert dec.decode(huge, State) is None
+    assert dec.reasons == {"invalid field": 3}
 
 
 def test_key_must_agree_with_payload():
