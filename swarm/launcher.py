@@ -33,6 +33,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import math
 import os
 import queue
 import selectors
@@ -142,6 +143,8 @@ def main(cfg: RunOptions) -> dict:
         raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
     if not cfg.deadline_s > 0:
         raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
+    if not 0 < cfg.start_timeout_s < math.inf:
+        raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
     if exp.scenario.run.security:
         if cfg.bus_mode == "peer":
             raise ValueError("--bus-mode peer: a secured run ([run] security = true) sends "
@@ -322,6 +325,9 @@ def register(subparsers) -> None:
                    help="where the router listens, repeatable (default: a free loopback port)")
     p.add_argument("--external", metavar="DGS", default="",
                    help="DGs whose agents join from elsewhere, e.g. 3,4 (not started here)")
+    p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                   help="wall seconds every process (and external agent) gets to join "
+                        "(default 60)")  # fmt: skip
     p.add_argument(
         "--viewer", nargs="?", const="spawn", metavar="ADDR",
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
@@ -339,6 +345,7 @@ def _run(args) -> int:
         bus_mode=args.bus_mode, progress=False if args.no_progress else None,
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
         listen=tuple(args.listen), external=_dgs(args.external),
+        start_timeout_s=args.start_timeout,
     )
     main(cfg)
     return 0

@@ -88,6 +88,7 @@ def test_an_agent_started_elsewhere_joins_and_takes_part(scenario, tmp_path, lau
     (["--external", "9"], "--external 9: no agent of that DG"),
     (["--external", "two"], "--external 'two': expected DG numbers"),
     (["--external", "2", "--bus-mode", "peer"], "--bus-mode peer"),
+    (["--external", "2", "--start-timeout", "0"], "--start-timeout 0.0: expected seconds > 0"),
 ])  # fmt: skip
 def test_bad_external_gives_one_line_and_starts_nothing(scenario, tmp_path, launch, extra,
                                                         says) -> None:  # fmt: skip
