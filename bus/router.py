@@ -32,6 +32,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.security import TlsFiles
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
 __all__ = ["READY", "RouterProcess", "main", "serve"]
@@ -49,22 +50,27 @@ def serve(
     *,
     users: str | None = None,
     acl: str | None = None,
+    tls: Sequence[str] | None = None,
 ) -> None:
     """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``.
 
     ``users`` (a ``user:password`` file) and ``acl`` (a JSON ``access_control`` file) secure
-    it (:mod:`bus.security`).
+    it (:mod:`bus.security`); ``tls`` (CA, certificate and key files) serves its ``tls/``
+    endpoints with mutual TLS.
     """
     out = sys.stdout if out is None else out
     rules = None
-    if users is not None:
-        Path(users).read_bytes()  # a missing or unreadable file: an OSError naming it
+    files = None
+    for path in [*([users] if users else []), *(tls or [])]:
+        Path(path).read_bytes()  # a missing or unreadable file: an OSError naming it
+    if tls:
+        files = TlsFiles(*map(Path, tls))
     if acl is not None:
         try:
             rules = json.loads(Path(acl).read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{acl}: not JSON: {exc}") from None
-    config = router_config(list(listen), users=users, acl=rules)
+    config = router_config(list(listen), users=users, acl=rules, tls=files)
     with open_session(mode="router", config=config) as session:
         locators = router_locators(session)
         print(READY, *locators, file=out, flush=True)
@@ -86,12 +92,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--users", metavar="FILE", help="secured: the user:password file")
     parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
+    parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
+                        help="serve tls/ endpoints with this certificate, mutual TLS")
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        serve(args.listen or [LOOPBACK_ANY], stop, users=args.users, acl=args.acl)
+        serve(args.listen or [LOOPBACK_ANY], stop, users=args.users, acl=args.acl,
+              tls=args.tls)
     except (OSError, ValueError) as exc:
         print(f"router: error: {exc}", file=sys.stderr, flush=True)
         return 2
@@ -109,6 +118,8 @@ class RouterProcess:
         Seconds to wait for the READY line.
     users, acl : path, optional
         Secure the router (see :func:`serve`).
+    tls : bus.security.TlsFiles, optional
+        Serve ``tls/`` endpoints with these files (see :func:`serve`).
 
     Attributes
     ----------
@@ -123,10 +134,13 @@ class RouterProcess:
     def __init__(
         self, listen: Sequence[str] | None = None, timeout: float = 20.0, *,
         users: str | os.PathLike[str] | None = None, acl: str | os.PathLike[str] | None = None,
+        tls: TlsFiles | None = None,
     ) -> None:  # fmt: skip
         self.listen = list(listen or [LOOPBACK_ANY])
         self.secured = [arg for flag, path in (("--users", users), ("--acl", acl))
                         if path is not None for arg in (flag, str(path))]  # fmt: skip
+        if tls is not None:
+            self.secured += ["--tls", str(tls.ca), str(tls.cert), str(tls.key)]
         self.timeout = timeout
         self.locators: list[str] = []
         self.proc: subprocess.Popen[str] | None = None

@@ -15,8 +15,13 @@ not allow. Each process may read the whole run, and may write only its own keys:
 A process without credentials, or with a wrong password, cannot join; one with an agent's
 credentials cannot publish another agent's set point (the router drops it). A process reads
 its credentials from :data:`ENV_USER` and :data:`ENV_PASSWORD`, never from its command line,
-which other users of the machine can see. On several machines the router should also listen
-on TLS (Zenoh's ``tls/`` endpoints, with certificates), which this module does not set up.
+which other users of the machine can see.
+
+Across machines the router listens on a ``tls/`` endpoint: :func:`make_tls` makes a
+certificate authority for the run (with the ``openssl`` command), a certificate for the router
+naming the hosts it is reached at, and one client certificate per process, so both ends of
+every link prove who they are (mutual TLS) and the traffic is encrypted. A process finds its
+files through :data:`ENV_TLS_CA`, :data:`ENV_TLS_CERT` and :data:`ENV_TLS_KEY`.
 
 Examples
 --------
@@ -32,22 +37,32 @@ Examples
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import secrets
-from collections.abc import Mapping
-from dataclasses import dataclass
+import socket
+import subprocess
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from bus import keys
 
 __all__ = [
     "ENV_PASSWORD",
+    "ENV_TLS_CA",
+    "ENV_TLS_CERT",
+    "ENV_TLS_KEY",
     "ENV_USER",
     "Credentials",
+    "TlsFiles",
     "access_control",
     "from_env",
     "generate",
+    "make_tls",
+    "tls_hosts",
+    "with_tls",
     "write_private",
     "write_router_files",
 ]
@@ -58,6 +73,15 @@ ENV_USER = "GRIDSWARM_USER"
 ENV_PASSWORD = "GRIDSWARM_PASSWORD"
 """Environment variable holding a process's password on a secured run."""
 
+ENV_TLS_CA = "GRIDSWARM_TLS_CA"
+"""Environment variable naming the run's CA certificate (PEM) on a run over TLS."""
+
+ENV_TLS_CERT = "GRIDSWARM_TLS_CERT"
+"""Environment variable naming a process's own certificate (PEM) on a run over TLS."""
+
+ENV_TLS_KEY = "GRIDSWARM_TLS_KEY"
+"""Environment variable naming a process's private key (PEM) on a run over TLS."""
+
 _EVERY_MESSAGE = [
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
@@ -66,18 +90,33 @@ _READ = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveli
 
 
 @dataclass(frozen=True)
+class TlsFiles:
+    """The PEM files of one end of a TLS link: the run's CA, a certificate and its key."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+    def env(self) -> dict[str, str]:
+        """The environment variables that name these files to a child process."""
+        return {ENV_TLS_CA: str(self.ca), ENV_TLS_CERT: str(self.cert), ENV_TLS_KEY: str(self.key)}
+
+
+@dataclass(frozen=True)
 class Credentials:
-    """A user name and password of one process of a secured run."""
+    """A user name and password of one process of a secured run (and its TLS files, if any)."""
 
     user: str
     password: str
+    tls: TlsFiles | None = None
 
     def env(self) -> dict[str, str]:
         """The environment variables that hand these credentials to a child process."""
-        return {ENV_USER: self.user, ENV_PASSWORD: self.password}
+        env = {ENV_USER: self.user, ENV_PASSWORD: self.password}
+        return env | (self.tls.env() if self.tls is not None else {})
 
     def __repr__(self) -> str:  # never print a password
-        return f"Credentials(user={self.user!r}, password=<hidden>)"
+        return f"Credentials(user={self.user!r}, password=<hidden>, tls={self.tls is not None})"
 
 
 def generate(n_dg: int) -> dict[str, Credentials]:
@@ -143,11 +182,75 @@ def from_env(environ: Mapping[str, str] | None = None) -> Credentials | None:
     """
     env = os.environ if environ is None else environ
     user, password = env.get(ENV_USER, ""), env.get(ENV_PASSWORD, "")
+    names = (ENV_TLS_CA, ENV_TLS_CERT, ENV_TLS_KEY)
+    files = [env.get(name, "") for name in names]
     if not user and not password:
+        if any(files):
+            raise ValueError(f"{', '.join(names)}: TLS files without {ENV_USER} and "
+                             f"{ENV_PASSWORD}")  # fmt: skip
         return None
     if not user or not password:
         raise ValueError(f"{ENV_USER} and {ENV_PASSWORD}: set both or neither")
-    return Credentials(user, password)
+    if not any(files):
+        return Credentials(user, password)
+    if not all(files):
+        raise ValueError(f"{', '.join(names)}: set all three or none")
+    for name, path in zip(names, files, strict=True):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{name}={path}: no such file")
+    return Credentials(user, password, TlsFiles(*map(Path, files)))
+
+
+def tls_hosts(listen: Sequence[str]) -> list[str]:
+    """The names and addresses a router listening on ``listen`` is reached at (for its cert).
+
+    Loopback always; a wildcard address (``0.0.0.0``, ``[::]``) adds this host's name and
+    addresses.
+
+    >>> tls_hosts(["tls/127.0.0.1:0"])
+    ['127.0.0.1', 'localhost']
+    >>> tls_hosts(["tls/10.1.2.3:7447"])
+    ['127.0.0.1', 'localhost', '10.1.2.3']
+    """
+    hosts = ["127.0.0.1", "localhost"]
+    for endpoint in listen:
+        host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+        if host in ("0.0.0.0", "::"):
+            name = socket.gethostname()
+            try:
+                found = socket.gethostbyname_ex(name)[2]
+            except OSError:
+                found = []
+            hosts += [name, *found]
+        elif host:
+            hosts.append(host)
+    return list(dict.fromkeys(hosts))
+
+
+def make_tls(
+    folder: str | os.PathLike[str], members: Iterable[str], hosts: Sequence[str], days: int = 7
+) -> tuple[TlsFiles, dict[str, TlsFiles]]:
+    """Make a run's CA, the router's certificate for ``hosts`` and a client cert per member.
+
+    Keys are EC P-256, written owner-only into ``folder``; certificates last ``days``.
+    Returns ``(router files, {member: files})``. Needs the ``openssl`` command.
+    """
+    folder = Path(folder)
+    ca = folder / "ca.pem"
+    _openssl(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+              "-nodes", "-keyout", str(folder / "ca.key"), "-out", str(ca), "-days", str(days),
+              "-subj", "/CN=gridswarm run CA"])  # fmt: skip
+    alt = ",".join(f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts)
+    router = _issue(folder, "router", days, f"subjectAltName={alt}\nextendedKeyUsage=serverAuth")
+    clients = {m: _issue(folder, m.replace("/", "-"), days, "extendedKeyUsage=clientAuth")
+               for m in members}  # fmt: skip
+    return router, clients
+
+
+def with_tls(creds: Mapping[str, Credentials],
+             files: Mapping[str, TlsFiles]) -> dict[str, Credentials]:  # fmt: skip
+    """``creds`` with each member's TLS files added."""
+    return {m: replace(c, tls=files[m]) for m, c in creds.items()}
 
 
 def write_private(path: str | os.PathLike[str], text: str) -> None:
@@ -158,6 +261,42 @@ def write_private(path: str | os.PathLike[str], text: str) -> None:
 
 
 # ---- helpers ------------------------------------------------------------------------------
+def _issue(folder: Path, name: str, days: int, extensions: str) -> TlsFiles:
+    """A key and a certificate for ``name``, signed by the CA in ``folder``."""
+    key, csr, cert = (folder / f"{name}.{ext}" for ext in ("key", "csr", "pem"))
+    ext = folder / f"{name}.ext"
+    write_private(ext, extensions + "\n")
+    _openssl(["req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+              "-keyout", str(key), "-out", str(csr), "-subj", f"/CN={name}"])  # fmt: skip
+    _openssl(["x509", "-req", "-in", str(csr), "-CA", str(folder / "ca.pem"), "-CAkey",
+              str(folder / "ca.key"), "-CAcreateserial", "-out", str(cert), "-days", str(days),
+              "-extfile", str(ext)])  # fmt: skip
+    csr.unlink()
+    ext.unlink()
+    return TlsFiles(folder / "ca.pem", cert, key)
+
+
+def _openssl(args: list[str]) -> None:
+    old = os.umask(0o077)  # keys are created owner-only
+    try:
+        done = subprocess.run(["openssl", *args], capture_output=True, text=True, check=False)
+    except FileNotFoundError:
+        raise OSError("openssl: command not found (needed for a run over TLS)") from None
+    finally:
+        os.umask(old)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["failed"])[-1]
+        raise OSError(f"openssl {args[0]}: {last}")
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
+
+
 def _rule(ident: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict:
     return {"id": ident, "permission": "allow", "flows": [flow], "messages": messages,
             "key_exprs": key_exprs}  # fmt: skip

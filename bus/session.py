@@ -50,7 +50,7 @@ import msgspec
 import zenoh
 
 from bus.exceptions import BusError, BusTimeout
-from bus.security import Credentials, from_env
+from bus.security import Credentials, TlsFiles, from_env
 
 __all__ = [
     "CONNECT_TIMEOUT_MS",
@@ -103,12 +103,15 @@ def router_config(
     *,
     users: str | os.PathLike[str] | None = None,
     acl: Mapping[str, Any] | None = None,
+    tls: TlsFiles | None = None,
 ) -> zenoh.Config:
     """Config of the embedded router listening on ``listen`` (port 0: the OS picks one).
 
     The admin space is enabled (read only) so that :func:`router_locators` can report the port.
     A secured router (:mod:`bus.security`) takes ``users``, a file of ``user:password`` lines
-    that every session must match to join, and ``acl``, its ``access_control`` config.
+    that every session must match to join, and ``acl``, its ``access_control`` config; with
+    ``tls`` its ``tls/`` endpoints use that certificate and require one from every client,
+    signed by the same CA (mutual TLS).
     """
     cfg = _base("router", connect=(), listen=_endpoints(listen, "listen"), credentials=None)
     cfg.insert_json5("adminspace/enabled", "true")
@@ -116,6 +119,11 @@ def router_config(
         auth = {"user": "router", "password": secrets.token_urlsafe(32),
                 "dictionary_file": str(users)}  # fmt: skip
         cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    if tls is not None:
+        for key, value in {"listen_certificate": tls.cert, "listen_private_key": tls.key,
+                           "root_ca_certificate": tls.ca}.items():  # fmt: skip
+            cfg.insert_json5(f"transport/link/tls/{key}", json.dumps(str(value)))
+        cfg.insert_json5("transport/link/tls/enable_mtls", "true")
     if acl is not None:
         try:
             cfg.insert_json5("access_control", json.dumps(acl))
@@ -640,6 +648,11 @@ def _base(
     if credentials is not None:
         settings["transport/auth/usrpwd"] = {"user": credentials.user,
                                              "password": credentials.password}  # fmt: skip
+        if credentials.tls is not None:
+            settings["transport/link/tls/root_ca_certificate"] = str(credentials.tls.ca)
+            settings["transport/link/tls/connect_certificate"] = str(credentials.tls.cert)
+            settings["transport/link/tls/connect_private_key"] = str(credentials.tls.key)
+            settings["transport/link/tls/enable_mtls"] = True  # present the certificate
     for key, value in settings.items():
         cfg.insert_json5(key, json.dumps(value))
     return cfg

@@ -145,6 +145,10 @@ def main(cfg: RunOptions) -> dict:
         raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
     if not 0 < cfg.start_timeout_s < math.inf:
         raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
+    over_tls = any(endpoint.startswith("tls/") for endpoint in cfg.listen)
+    if over_tls and not exp.scenario.run.security:
+        raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
+                         "certificates are made with the run's credentials)")
     if exp.scenario.run.security:
         if cfg.bus_mode == "peer":
             raise ValueError("--bus-mode peer: a secured run ([run] security = true) sends "
@@ -483,6 +487,7 @@ class _Swarm:
         self.failure: LaunchError | None = None
         self.creds: dict[str, security.Credentials] | None = None
         self.secrets: Path | None = None  # the router's user list and ACL, operator.env
+        self.router_tls: security.TlsFiles | None = None
 
     # ---- the run ----------------------------------------------------------------------------
     def run(self) -> dict:
@@ -560,6 +565,11 @@ class _Swarm:
         self.creds = security.generate(self.exp.n_dg)
         self.secrets = Path(tempfile.mkdtemp(prefix=f"gs-{self.run_id}-"))  # mode 0700
         security.write_router_files(self.secrets, self.run_id, self.creds)
+        if any(endpoint.startswith("tls/") for endpoint in self.cfg.listen):
+            hosts = security.tls_hosts(self.cfg.listen)
+            self.router_tls, files = security.make_tls(self.secrets, self.creds, hosts)
+            self.creds = security.with_tls(self.creds, files)
+            log.info("TLS certificates for %s in %s", ", ".join(hosts), self.secrets)
         operator = self.creds["operator/main"].env()
         security.write_private(self.secrets / "operator.env",
                                "".join(f"{k}={v}\n" for k, v in operator.items()))  # fmt: skip
@@ -583,6 +593,9 @@ class _Swarm:
         if self.secrets is not None:
             argv += ["--users", str(self.secrets / "users.txt"),
                      "--acl", str(self.secrets / "acl.json")]  # fmt: skip
+        if self.router_tls is not None:
+            tls = self.router_tls
+            argv += ["--tls", str(tls.ca), str(tls.cert), str(tls.key)]
         router = _Child("router", argv, self.folder / "logs" / "router.log", "router",
                         env=self._env(None))  # fmt: skip
         self.router = router

@@ -5,11 +5,13 @@
     agent-dg1 --(own keys only)--> router (users.txt, acl.json) --> everyone who may read
     no credentials / wrong password --X  router
     agent-dg1 --setpoint of DG2--X  router (dropped: not its key)
+    over tls/: no client certificate, or plain tcp/ to the TLS port --X  router
 
 At the bus: a session without credentials or with a wrong password cannot join, and a member
 can publish its own keys only. A forged message is followed by a marker on the sender's own
 key; one session's messages keep their order, so once the marker is in, a forged message that
-had passed would be in too. Then a whole secured ``gridswarm run`` computes exactly what the
+had passed would be in too. Over TLS a member also needs its certificate from the run's CA.
+Then a whole secured ``gridswarm run`` (over TCP and over mutual TLS) computes exactly what the
 open run computes, and leaves no credential behind.
 """
 
@@ -160,8 +162,9 @@ def _run(launch, tmp_path: Path, secure: bool, *extra: str):
     return proc.returncode, stdout, stderr, out
 
 
-def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path) -> None:
-    code, stdout, stderr, out = _run(launch, tmp_path, True)
+@pytest.mark.parametrize("extra", [(), ("--listen", "tls/127.0.0.1:0")], ids=["tcp", "tls"])
+def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path, extra) -> None:
+    code, stdout, stderr, out = _run(launch, tmp_path, True, *extra)
     assert code == 0, stderr
     report = json.loads(stdout.splitlines()[-1])
     code, _, err, plain = _run(launch, tmp_path, False)
@@ -178,12 +181,42 @@ def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path) -
     assert all(b"password" not in p.read_bytes().lower() for p in out.rglob("*") if p.is_file())
 
 
-def test_a_secured_run_refuses_the_peer_mesh(launch, tmp_path: Path) -> None:
-    code, _, stderr, out = _run(launch, tmp_path, True, "--bus-mode", "peer")
+@pytest.mark.parametrize(("secure", "extra", "says"), [
+    (True, ["--bus-mode", "peer"], "--bus-mode peer"),
+    (False, ["--listen", "tls/127.0.0.1:0"], "needs [run] security = true"),
+])  # fmt: skip
+def test_bad_secured_flags_give_one_line(launch, tmp_path: Path, secure, extra, says) -> None:
+    code, _, stderr, out = _run(launch, tmp_path, secure, *extra)
     assert code == 2
-    assert stderr.strip().splitlines() == [stderr.strip().splitlines()[-1]]
-    assert "--bus-mode peer" in stderr and "Traceback" not in stderr
+    [line] = stderr.strip().splitlines()
+    assert says in line
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def over_tls(tmp_path_factory):
+    """A secured router for run ``sec`` on a ``tls/`` endpoint with mutual TLS."""
+    creds = security.generate(1)
+    folder = tmp_path_factory.mktemp("tls")
+    users, acl = security.write_router_files(folder, RUN, creds)
+    router_files, files = security.make_tls(folder, creds, security.tls_hosts(["tls/127.0.0.1:0"]))
+    assert all(f.key.stat().st_mode & 0o077 == 0 for f in [router_files, *files.values()])
+    with RouterProcess(["tls/127.0.0.1:0"], users=users, acl=acl, tls=router_files) as router:
+        yield router.locator, creds, security.with_tls(creds, files)
+
+
+def test_over_tls_a_member_needs_its_certificate(over_tls) -> None:
+    locator, plain, with_files = over_tls
+    assert locator.startswith("tls/")
+    with open_session(locator, mode="client", credentials=with_files["plant/main"]) as session:
+        assert session.info.routers_zid()  # joined through the TLS link
+    for who, where in [(plain["plant/main"], locator),  # a password but no certificate
+                       (with_files["plant/main"], locator.replace("tls/", "tcp/"))]:  # fmt: skip
+        with (
+            pytest.raises(ConnectionError, match="cannot open a zenoh client session"),
+            open_session(where, mode="client", credentials=who, timeout_ms=1500),
+        ):
+            pass
 
 
 @pytest.mark.parametrize("files", ["users-missing", "acl-not-json", "acl-wrong-type"])
