@@ -204,8 +204,8 @@ def from_env(environ: Mapping[str, str] | None = None) -> Credentials | None:
 def tls_hosts(listen: Sequence[str]) -> list[str]:
     """The names and addresses a router listening on ``listen`` is reached at (for its cert).
 
-    Loopback always; a wildcard address (``0.0.0.0``, ``[::]``) adds this host's name and
-    addresses.
+    Loopback always; a wildcard address (``0.0.0.0``, ``[::]``) adds this host's name and the
+    IPv4 addresses of its interfaces.
 
     >>> tls_hosts(["tls/127.0.0.1:0"])
     ['127.0.0.1', 'localhost']
@@ -216,12 +216,7 @@ def tls_hosts(listen: Sequence[str]) -> list[str]:
     for endpoint in listen:
         host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
         if host in ("0.0.0.0", "::"):
-            name = socket.gethostname()
-            try:
-                found = socket.gethostbyname_ex(name)[2]
-            except OSError:
-                found = []
-            hosts += [name, *found]
+            hosts += [socket.gethostname(), *_interface_addresses()]
         elif host:
             hosts.append(host)
     return list(dict.fromkeys(hosts))
@@ -287,6 +282,27 @@ def _openssl(args: list[str]) -> None:
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["failed"])[-1]
         raise OSError(f"openssl {args[0]}: {last}")
+
+
+def _interface_addresses() -> list[str]:
+    """The IPv4 address of each network interface that has one (Linux; elsewhere none)."""
+    import struct
+
+    try:
+        import fcntl
+
+        names = [name for _, name in socket.if_nameindex()]
+    except (ImportError, AttributeError, OSError):
+        return []
+    found = []
+    for name in names:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                req = struct.pack("256s", name[:15].encode())
+                found.append(socket.inet_ntoa(fcntl.ioctl(s.fileno(), 0x8915, req)[20:24]))
+            except OSError:  # no IPv4 address (SIOCGIFADDR fails)
+                continue
+    return found
 
 
 def _is_ip(host: str) -> bool:
