@@ -50,6 +50,7 @@ from pathlib import Path
 from bus import keys
 
 __all__ = [
+    "ENV_ALL",
     "ENV_PASSWORD",
     "ENV_TLS_CA",
     "ENV_TLS_CERT",
@@ -81,6 +82,9 @@ ENV_TLS_CERT = "GRIDSWARM_TLS_CERT"
 
 ENV_TLS_KEY = "GRIDSWARM_TLS_KEY"
 """Environment variable naming a process's private key (PEM) on a run over TLS."""
+
+ENV_ALL = (ENV_USER, ENV_PASSWORD, ENV_TLS_CA, ENV_TLS_CERT, ENV_TLS_KEY)
+"""Every variable :func:`from_env` reads."""
 
 _EVERY_MESSAGE = [
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -114,6 +118,10 @@ class Credentials:
         """The environment variables that hand these credentials to a child process."""
         env = {ENV_USER: self.user, ENV_PASSWORD: self.password}
         return env | (self.tls.env() if self.tls is not None else {})
+
+    def write_env(self, path: str | os.PathLike[str]) -> None:
+        """Write :meth:`env` as ``NAME=value`` lines to an owner-only file (for ``env $(cat)``)."""
+        write_private(path, "".join(f"{k}={v}\n" for k, v in self.env().items()))
 
     def __repr__(self) -> str:  # never print a password
         return f"Credentials(user={self.user!r}, password=<hidden>, tls={self.tls is not None})"

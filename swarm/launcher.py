@@ -570,16 +570,13 @@ class _Swarm:
             self.router_tls, files = security.make_tls(self.secrets, self.creds, hosts)
             self.creds = security.with_tls(self.creds, files)
             log.info("TLS certificates for %s in %s", ", ".join(hosts), self.secrets)
-        operator = self.creds["operator/main"].env()
-        security.write_private(self.secrets / "operator.env",
-                               "".join(f"{k}={v}\n" for k, v in operator.items()))  # fmt: skip
+        self.creds["operator/main"].write_env(self.secrets / "operator.env")
         log.warning("secured run: credentials for 'gridswarm link' in %s (deleted at the end)",
                     self.secrets / "operator.env")
 
     def _env(self, member: str | None) -> dict[str, str]:
         """A child's environment: ours without credentials, plus its own on a secured run."""
-        env = {k: v for k, v in os.environ.items()
-               if k not in (security.ENV_USER, security.ENV_PASSWORD)}  # fmt: skip
+        env = {k: v for k, v in os.environ.items() if k not in security.ENV_ALL}
         if self.creds is not None and member is not None:
             env.update(self.creds[member].env())
         return env
@@ -671,8 +668,7 @@ class _Swarm:
             env = ""
             if self.creds is not None and self.secrets is not None:
                 path = self.secrets / f"agent-dg{dg}.env"
-                cred = self.creds[f"agent/{keys.agent_id(dg)}"].env()
-                security.write_private(path, "".join(f"{k}={v}\n" for k, v in cred.items()))
+                self.creds[f"agent/{keys.agent_id(dg)}"].write_env(path)
                 env = f"env $(cat {path}) "
             also = f" (the router also listens on {' '.join(self.locators[1:])})"
             log.warning("waiting for DG%d's agent to join: %sgridswarm agent --run %s --dg %d "
