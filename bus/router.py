@@ -35,7 +35,7 @@ from pathlib import Path
 from bus.security import TlsFiles
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
-__all__ = ["READY", "RouterProcess", "main", "serve"]
+__all__ = ["READY", "RouterProcess", "die_with_parent", "main", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +156,8 @@ class RouterProcess:
         for ep in self.listen:
             cmd += ["--listen", ep]
         cmd += self.secured
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=die_with_parent)  # fmt: skip
         line = _readline(self.proc, self.timeout)
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()
@@ -201,6 +202,15 @@ class RouterProcess:
             err = ""
         self.stop()
         return err or ""
+
+
+def die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux, in a child before exec: get SIGTERM when the parent dies without cleaning up."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _readline(proc: subprocess.Popen[str], timeout: float) -> str:

@@ -41,6 +41,7 @@ import ipaddress
 import json
 import os
 import secrets
+import shlex
 import socket
 import subprocess
 from collections.abc import Iterable, Mapping, Sequence
@@ -120,8 +121,13 @@ class Credentials:
         return env | (self.tls.env() if self.tls is not None else {})
 
     def write_env(self, path: str | os.PathLike[str]) -> None:
-        """Write :meth:`env` as ``NAME=value`` lines to an owner-only file (for ``env $(cat)``)."""
-        write_private(path, "".join(f"{k}={v}\n" for k, v in self.env().items()))
+        """Write :meth:`env` as shell ``NAME=value`` lines to an owner-only file.
+
+        A shell takes them in with ``set -a; . FILE; set +a`` (which keeps the password off
+        every command line, unlike ``env $(cat FILE)``).
+        """
+        lines = (f"{k}={shlex.quote(v)}\n" for k, v in self.env().items())
+        write_private(path, "".join(lines))
 
     def __repr__(self) -> str:  # never print a password
         return f"Credentials(user={self.user!r}, password=<hidden>, tls={self.tls is not None})"
@@ -212,8 +218,8 @@ def from_env(environ: Mapping[str, str] | None = None) -> Credentials | None:
 def tls_hosts(listen: Sequence[str]) -> list[str]:
     """The names and addresses a router listening on ``listen`` is reached at (for its cert).
 
-    Loopback always; a wildcard address (``0.0.0.0``, ``[::]``) adds this host's name and the
-    IPv4 addresses of its interfaces.
+    Loopback always; the wildcard address ``0.0.0.0`` adds this host's name and the IPv4
+    addresses of its interfaces.
 
     >>> tls_hosts(["tls/127.0.0.1:0"])
     ['127.0.0.1', 'localhost']
@@ -223,7 +229,7 @@ def tls_hosts(listen: Sequence[str]) -> list[str]:
     hosts = ["127.0.0.1", "localhost"]
     for endpoint in listen:
         host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-        if host in ("0.0.0.0", "::"):
+        if host == "0.0.0.0":
             hosts += [socket.gethostname(), *_interface_addresses()]
         elif host:
             hosts.append(host)
@@ -235,18 +241,22 @@ def make_tls(
 ) -> tuple[TlsFiles, dict[str, TlsFiles]]:
     """Make a run's CA, the router's certificate for ``hosts`` and a client cert per member.
 
-    Keys are EC P-256, written owner-only into ``folder``; certificates last ``days``.
-    Returns ``(router files, {member: files})``. Needs the ``openssl`` command.
+    Keys are EC P-256, written owner-only into ``folder``; certificates last ``days``, and the
+    CA's own key is deleted once they are signed. Returns ``(router files, {member: files})``.
+    Needs the ``openssl`` command.
     """
     folder = Path(folder)
     ca = folder / "ca.pem"
     _openssl(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
               "-nodes", "-keyout", str(folder / "ca.key"), "-out", str(ca), "-days", str(days),
-              "-subj", "/CN=gridswarm run CA"])  # fmt: skip
+              "-subj", "/CN=gridswarm run CA", "-addext", "basicConstraints=critical,CA:TRUE",
+              "-addext", "keyUsage=critical,keyCertSign,cRLSign"])  # fmt: skip
     alt = ",".join(f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts)
     router = _issue(folder, "router", days, f"subjectAltName={alt}\nextendedKeyUsage=serverAuth")
     clients = {m: _issue(folder, m.replace("/", "-"), days, "extendedKeyUsage=clientAuth")
                for m in members}  # fmt: skip
+    (folder / "ca.key").unlink()  # nothing more is signed: the CA's key has done its work
+    (folder / "ca.srl").unlink(missing_ok=True)
     return router, clients
 
 

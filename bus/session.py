@@ -241,10 +241,11 @@ def open_session(
     except zenoh.ZError as exc:
         where = connect if connect is not None else listen
         who = from_env() if credentials == "env" else credentials
-        as_user = f" as user {who.user} (a secured router refuses unknown users)" if who else ""
-        raise ConnectionError(
-            f"cannot open a zenoh {mode} session ({where}){as_user}: {exc}"
-        ) from None
+        hint = ("; is the router up and reachable?" if who is None else
+                f" as user {who.user}: is the router up and reachable, are the user and password "
+                "this run's" + (", the certificates and the host name right" if who.tls else "")
+                + "?")  # fmt: skip
+        raise ConnectionError(f"cannot open a zenoh {mode} session ({where}){hint} {exc}") from None
     try:
         yield session
     finally:
@@ -359,11 +360,12 @@ def guarded(
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM raises KeyboardInterrupt like SIGINT does.
+    """Within the block, SIGTERM (and SIGHUP) raise KeyboardInterrupt like SIGINT does.
 
-    So a process stopped by its launcher (SIGTERM) unwinds its ``with`` blocks and closes its
-    session and files as on Ctrl-C. The old handler is restored on exit. Only the main thread
-    may set signal handlers: elsewhere this does nothing.
+    So a process stopped by its launcher (SIGTERM), or whose terminal went away (SIGHUP),
+    unwinds its ``with`` blocks and closes its session and files as on Ctrl-C. The old handlers
+    are restored on exit. Only the main thread may set signal handlers: elsewhere this does
+    nothing.
 
     Examples
     --------
@@ -376,11 +378,13 @@ def sigterm_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    signals = [signal.SIGTERM, *([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])]
+    old = {sig: signal.signal(sig, _raise_interrupt) for sig in signals}
     try:
         yield
     finally:  # None: the handler was not set from Python; the default is then restored
-        signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
+        for sig, handler in old.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:

@@ -37,6 +37,7 @@ import math
 import os
 import queue
 import selectors
+import shlex
 import shutil
 import signal
 import subprocess
@@ -53,6 +54,7 @@ import zenoh
 
 from bus import keys, security
 from bus import messages as msg
+from bus.router import die_with_parent
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
 from swarm.exceptions import LaunchError
 
@@ -149,6 +151,13 @@ def main(cfg: RunOptions) -> dict:
     if over_tls and not exp.scenario.run.security:
         raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
                          "certificates are made with the run's credentials)")
+    if v6 := [ep for ep in cfg.listen if ep.startswith("tls/[")]:
+        raise ValueError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
+                         "Zenoh version (measured); listen on tls/0.0.0.0:PORT")
+    if over_tls and shutil.which("openssl") is None:
+        raise OSError("--listen tls/...: the openssl command, which makes the run's "
+                      "certificates, is not installed")
+    _warn_if_exposed(cfg.listen, exp.scenario.run.security)
     if exp.scenario.run.security:
         if cfg.bus_mode == "peer":
             raise ValueError("--bus-mode peer: a secured run ([run] security = true) sends "
@@ -355,6 +364,20 @@ def _run(args) -> int:
     return 0
 
 
+def _warn_if_exposed(listen: tuple[str, ...], secured: bool) -> None:
+    """Warn when the router is reachable beyond this machine without the protection it needs."""
+    beyond = [ep for ep in listen
+              if ep.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+              not in ("127.0.0.1", "::1", "localhost")]  # fmt: skip
+    if beyond and not secured:
+        log.warning("the router listens on %s with no security: anyone who reaches it can send "
+                    "set points and link commands ([run] security = true and a tls/ endpoint "
+                    "protect it)", " ".join(beyond))
+    elif secured and [ep for ep in beyond if not ep.startswith("tls/")]:
+        log.warning("the router listens on %s without TLS: passwords and data cross the "
+                    "network unencrypted (use a tls/ endpoint)", " ".join(beyond))
+
+
 def _dgs(text: str) -> tuple[int, ...]:
     """``--external 3,4`` as DG numbers.
 
@@ -405,7 +428,7 @@ class _Child:
                 self.argv, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
                 start_new_session=True, env=self.env,
-                preexec_fn=_die_with_parent if orphan_guard else None,
+                preexec_fn=die_with_parent if orphan_guard else None,
             )
         finally:
             logf.close()
@@ -450,15 +473,6 @@ class _Child:
                 self.proc.wait()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    """Linux: the child gets SIGTERM if the launcher dies without cleaning up (SIGKILL)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class _Swarm:
@@ -665,15 +679,15 @@ class _Swarm:
     def _invite_external(self) -> None:
         """Say how each external agent joins (and where its credentials are, if secured)."""
         for dg in self.cfg.external:
-            env = ""
+            cmd = (f"gridswarm agent --run {self.run_id} --dg {dg} --connect {self.locator} "
+                   "--bus-mode client")  # fmt: skip
             if self.creds is not None and self.secrets is not None:
                 path = self.secrets / f"agent-dg{dg}.env"
                 self.creds[f"agent/{keys.agent_id(dg)}"].write_env(path)
-                env = f"env $(cat {path}) "
+                cmd = f"(set -a; . {shlex.quote(str(path))}; set +a; exec {cmd})"
             also = f" (the router also listens on {' '.join(self.locators[1:])})"
-            log.warning("waiting for DG%d's agent to join: %sgridswarm agent --run %s --dg %d "
-                        "--connect %s --bus-mode client%s", dg, env, self.run_id, dg,
-                        self.locator, also if len(self.locators) > 1 else "")  # fmt: skip
+            log.warning("waiting for DG%d's agent to join: %s%s", dg, cmd,
+                        also if len(self.locators) > 1 else "")
 
     def _supervise(self) -> None:
         """Until the plant has ended: progress, restarts, failures."""

@@ -9,6 +9,7 @@ import selectors
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -49,15 +50,27 @@ def launch():
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str | bytes, timeout: float) -> str | bytes:
-    """Read the child's stderr until a line contains ``text``; return it (fail on end/timeout)."""
+    """Read the child's stderr until a line contains ``text``; return it (fail on end/timeout).
+
+    Reads the file descriptor itself (no buffered readline, which could hold a line back from
+    ``select``) and leaves the rest for ``communicate``, within one deadline for the whole wait.
+    """
+    want = text.encode() if isinstance(text, str) else text
+    fd = proc.stderr.fileno()
+    deadline = time.monotonic() + timeout
+    buf = b""
     with selectors.DefaultSelector() as sel:
-        sel.register(proc.stderr, selectors.EVENT_READ)
+        sel.register(fd, selectors.EVENT_READ)
         while True:
-            assert sel.select(timeout), f"no {text!r} within {timeout} s"
-            line = proc.stderr.readline()
-            assert line, "the launcher ended before it got going"
-            if text in line:
-                return line
+            *lines, buf = buf.split(b"\n")
+            for line in lines:
+                if want in line:
+                    return line.decode() if isinstance(text, str) else line
+            left = deadline - time.monotonic()
+            assert left > 0 and sel.select(left), f"no {text!r} within {timeout} s"
+            chunk = os.read(fd, 65536)
+            assert chunk, "the launcher ended before it got going"
+            buf += chunk
 
 
 @pytest.fixture(scope="session")

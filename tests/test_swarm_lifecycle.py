@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -103,11 +104,12 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
 
 @pytest.mark.parametrize("launcher", [(30.0, "secured")], indirect=True)
 def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_for_line):
-    """The operator's credentials (named by the launcher) cut a link; at the end they are gone."""
+    """The operator's credentials (named by the launcher) cut a link; SIGHUP stops the run, and
+    the credentials are gone, and never were in the run's folder."""
     proc, out = launcher
     line = wait_for_line(proc, b"secured run", timeout=60).decode()
     env_file = Path(line.split(" in ", 1)[1].split(" (deleted")[0])
-    operator = dict(ln.split("=", 1) for ln in env_file.read_text().splitlines())
+    operator = dict(shlex.split(ln)[0].split("=", 1) for ln in env_file.read_text().splitlines())
     assert set(operator) == {security.ENV_USER, security.ENV_PASSWORD}
     wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
@@ -120,11 +122,13 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
             env={**os.environ, **operator})  # fmt: skip
         assert link.returncode == 0, link.stderr
         assert watch.live_cut.wait(60), "the agent did not apply the live cut"
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGHUP)  # the terminal went away: stops like Ctrl-C
     proc.wait(timeout=120)
     assert proc.returncode == 130
     assert _processes_of(info["run"]) == []
     assert not env_file.parent.exists()
+    password = operator[security.ENV_PASSWORD].encode()
+    assert not [p for p in out.rglob("*") if p.is_file() and password in p.read_bytes()]
 
 
 # long enough that a restarted agent (a fresh interpreter importing numpy, scipy and zenoh on a
