@@ -36,6 +36,7 @@ import logging
 import math
 import os
 import queue
+import re
 import selectors
 import shlex
 import shutil
@@ -102,6 +103,9 @@ class RunOptions:
     listen : tuple of str
         Where the router listens (default a free loopback port); e.g. ``("tcp/0.0.0.0:7447",)``
         so that agents on other machines can join.
+    tls_names : tuple of str
+        Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
+        DNS name that the devices use); only with a ``tls/`` listen endpoint.
     external : tuple of int
         DGs whose agents the launcher does not start: it waits for them to join (on another
         machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
@@ -122,6 +126,7 @@ class RunOptions:
     verbose: int = 0
     viewer: str | None = None
     listen: tuple[str, ...] = ()
+    tls_names: tuple[str, ...] = ()
     external: tuple[int, ...] = ()
 
 
@@ -141,42 +146,15 @@ def main(cfg: RunOptions) -> dict:
     from swarm.scenario import load_scenario
 
     exp = load_scenario(cfg.scenario)
-    if cfg.mode not in (None, "lockstep", "realtime"):
-        raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
-    if not cfg.deadline_s > 0:
-        raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
-    if not 0 < cfg.start_timeout_s < math.inf:
-        raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
-    over_tls = any(endpoint.startswith("tls/") for endpoint in cfg.listen)
-    if over_tls and not exp.scenario.run.security:
-        raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
-                         "certificates are made with the run's credentials)")
-    if v6 := [ep for ep in cfg.listen if ep.startswith("tls/[")]:
-        raise ValueError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
-                         "Zenoh version (measured); listen on tls/0.0.0.0:PORT")
-    if over_tls and shutil.which("openssl") is None:
-        raise OSError("--listen tls/...: the openssl command, which makes the run's "
-                      "certificates, is not installed")
-    _warn_if_exposed(cfg.listen, exp.scenario.run.security)
-    if exp.scenario.run.security:
-        if cfg.bus_mode == "peer":
-            raise ValueError("--bus-mode peer: a secured run ([run] security = true) sends "
-                             "everything through the router, which checks it; use client")
-        cfg = dataclasses.replace(cfg, bus_mode="client")
+    cfg = _checked(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
-    if cfg.external:
-        agents = {int(k) for k in doc["agents"]}
-        if unknown := sorted(set(cfg.external) - agents):
-            raise ValueError(f"--external {','.join(map(str, unknown))}: no agent of that DG "
-                             f"in this scenario (agents: {sorted(agents) or 'none'})")
-        if cfg.bus_mode == "peer":
-            raise ValueError("--bus-mode peer: with --external agents every process joins "
-                             "the router as a client")
-        cfg = dataclasses.replace(cfg, bus_mode="client")
+    if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
+        raise ValueError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
+                         f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
     folder = run_dir(run_id, cfg.out)
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
@@ -336,6 +314,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="where the router listens, repeatable (default: a free loopback port)")
+    p.add_argument("--tls-name", action="append", default=[], metavar="NAME",
+                   help="another name or address of this host for the router's TLS "
+                        "certificate, repeatable")  # fmt: skip
     p.add_argument("--external", metavar="DGS", default="",
                    help="DGs whose agents join from elsewhere, e.g. 3,4 (not started here)")
     p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
@@ -358,10 +339,49 @@ def _run(args) -> int:
         bus_mode=args.bus_mode, progress=False if args.no_progress else None,
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
         listen=tuple(args.listen), external=_dgs(args.external),
+        tls_names=tuple(args.tls_name),
         start_timeout_s=args.start_timeout,
     )
     main(cfg)
     return 0
+
+
+def _checked(cfg: RunOptions, secured: bool) -> RunOptions:
+    """``cfg`` checked before anything starts (ValueError naming the flag), with the bus mode
+    that security or external agents need."""
+    if cfg.mode not in (None, "lockstep", "realtime"):
+        raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
+    if not cfg.deadline_s > 0:
+        raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
+    if not 0 < cfg.start_timeout_s < math.inf:
+        raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
+    _check_tls(cfg, secured)
+    _warn_if_exposed(cfg.listen, secured)
+    if not (secured or cfg.external):
+        return cfg
+    if cfg.bus_mode == "peer":
+        why = ("a secured run ([run] security = true) sends everything through the router, "
+               "which checks it" if secured else "with --external agents every process joins "
+               "the router")  # fmt: skip
+        raise ValueError(f"--bus-mode peer: {why}; use client")
+    return dataclasses.replace(cfg, bus_mode="client")
+
+
+def _check_tls(cfg: RunOptions, secured: bool) -> None:
+    over_tls = any(endpoint.startswith("tls/") for endpoint in cfg.listen)
+    if over_tls and not secured:
+        raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
+                         "certificates are made with the run's credentials)")
+    if v6 := [ep for ep in cfg.listen if ep.startswith("tls/[")]:
+        raise ValueError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
+                         "Zenoh version (measured); listen on tls/0.0.0.0:PORT")
+    if cfg.tls_names and not over_tls:
+        raise ValueError("--tls-name: only for a router on a tls/ endpoint (--listen tls/...)")
+    if bad := [n for n in cfg.tls_names if not re.fullmatch(r"[A-Za-z0-9.:-]{1,253}", n)]:
+        raise ValueError(f"--tls-name {bad[0]!r}: expected a host name or an IP address")
+    if over_tls and shutil.which("openssl") is None:
+        raise OSError("--listen tls/...: the openssl command, which makes the run's "
+                      "certificates, is not installed")
 
 
 def _warn_if_exposed(listen: tuple[str, ...], secured: bool) -> None:
@@ -580,7 +600,8 @@ class _Swarm:
         self.secrets = Path(tempfile.mkdtemp(prefix=f"gs-{self.run_id}-"))  # mode 0700
         security.write_router_files(self.secrets, self.run_id, self.creds)
         if any(endpoint.startswith("tls/") for endpoint in self.cfg.listen):
-            hosts = security.tls_hosts(self.cfg.listen)
+            hosts = list(dict.fromkeys([*security.tls_hosts(self.cfg.listen),
+                                        *self.cfg.tls_names]))  # fmt: skip
             self.router_tls, files = security.make_tls(self.secrets, self.creds, hosts)
             self.creds = security.with_tls(self.creds, files)
             log.info("TLS certificates for %s in %s", ", ".join(hosts), self.secrets)

@@ -107,13 +107,9 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
     """The operator's credentials (named by the launcher) cut a link; SIGHUP stops the run, and
     the credentials are gone, and never were in the run's folder."""
     proc, out = launcher
-    line = wait_for_line(proc, b"secured run", timeout=60).decode()
-    env_file = Path(line.split(" in ", 1)[1].split(" (deleted")[0])
-    operator = dict(shlex.split(ln)[0].split("=", 1) for ln in env_file.read_text().splitlines())
-    assert set(operator) == {security.ENV_USER, security.ENV_PASSWORD}
+    env_file, operator, who = _operator(proc, wait_for_line)
     wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
-    who = security.Credentials(operator[security.ENV_USER], operator[security.ENV_PASSWORD])
     with _Watch(info["run"], info["locator"], who) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
         link = subprocess.run(
@@ -131,14 +127,28 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
     assert not [p for p in out.rglob("*") if p.is_file() and password in p.read_bytes()]
 
 
+def _operator(proc, wait_for_line) -> tuple[Path, dict[str, str], security.Credentials]:
+    """A secured run's operator credentials, from the file the launcher names on stderr."""
+    line = wait_for_line(proc, b"secured run", timeout=60).decode()
+    env_file = Path(line.split(" in ", 1)[1].split(" (deleted")[0])
+    operator = dict(shlex.split(ln)[0].split("=", 1) for ln in env_file.read_text().splitlines())
+    assert set(operator) == {security.ENV_USER, security.ENV_PASSWORD}
+    who = security.Credentials(operator[security.ENV_USER], operator[security.ENV_PASSWORD])
+    return env_file, operator, who
+
+
 # long enough that a restarted agent (a fresh interpreter importing numpy, scipy and zenoh on a
-# loaded 2-core machine: seconds) rejoins before the plant's last tick
-@pytest.mark.parametrize("launcher", [(6.0, "--restart")], indirect=True)
+# loaded 2-core machine: seconds) rejoins before the plant's last tick; on a secured run its
+# rejoin queries to the plant pass the router's access list
+@pytest.mark.parametrize("launcher", [(6.0, "--restart"), (6.0, "--restart", "secured")],
+                         indirect=True, ids=["open", "secured"])  # fmt: skip
 def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line):
     proc, out = launcher
+    secured = b"security = true" in (out.parent / "long.toml").read_bytes()
+    who = _operator(proc, wait_for_line)[2] if secured else None
     wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
-    with _Watch(info["run"], info["locator"]) as watch:
+    with _Watch(info["run"], info["locator"], who) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
     [pid] = [p for p in _processes_of(info["run"]) if _is_agent(p, 2)]
     os.kill(pid, signal.SIGKILL)

@@ -185,6 +185,8 @@ def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path, e
     (True, ["--bus-mode", "peer"], "--bus-mode peer"),
     (False, ["--listen", "tls/127.0.0.1:0"], "needs [run] security = true"),
     (True, ["--listen", "tls/[::]:0"], "TLS on an IPv6 address does not connect"),
+    (True, ["--tls-name", "gw.example"], "--tls-name: only for a router on a tls/ endpoint"),
+    (True, ["--listen", "tls/127.0.0.1:0", "--tls-name", "a b"], "expected a host name"),
 ])  # fmt: skip
 def test_bad_secured_flags_give_one_line(launch, tmp_path: Path, secure, extra, says) -> None:
     code, _, stderr, out = _run(launch, tmp_path, secure, *extra)
