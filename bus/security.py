@@ -60,6 +60,7 @@ __all__ = [
     "Credentials",
     "TlsFiles",
     "access_control",
+    "endpoint_host",
     "from_env",
     "generate",
     "make_tls",
@@ -150,7 +151,7 @@ def generate(n_dg: int) -> dict[str, Credentials]:
 
 def access_control(run: str, creds: Mapping[str, Credentials]) -> dict:
     """The router's ``access_control`` config for ``run`` (default deny; see the module doc)."""
-    everything = f"{keys.all(run)}"
+    everything = keys.all(run)
     rules = [
         _rule("read", "ingress", _READ, [everything]),
         _rule("deliver", "egress", _EVERY_MESSAGE, [everything]),
@@ -228,12 +229,21 @@ def tls_hosts(listen: Sequence[str]) -> list[str]:
     """
     hosts = ["127.0.0.1", "localhost"]
     for endpoint in listen:
-        host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+        host = endpoint_host(endpoint)
         if host == "0.0.0.0":
             hosts += [socket.gethostname(), *_interface_addresses()]
         elif host:
             hosts.append(host)
     return list(dict.fromkeys(hosts))
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host part of a Zenoh endpoint.
+
+    >>> endpoint_host("tls/10.1.2.3:7447"), endpoint_host("tcp/[::1]:0")
+    ('10.1.2.3', '::1')
+    """
+    return endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
 
 
 def make_tls(

@@ -386,9 +386,8 @@ def _check_tls(cfg: RunOptions, secured: bool) -> None:
 
 def _warn_if_exposed(listen: tuple[str, ...], secured: bool) -> None:
     """Warn when the router is reachable beyond this machine without the protection it needs."""
-    beyond = [ep for ep in listen
-              if ep.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-              not in ("127.0.0.1", "::1", "localhost")]  # fmt: skip
+    loopback = ("127.0.0.1", "::1", "localhost")
+    beyond = [ep for ep in listen if security.endpoint_host(ep) not in loopback]
     if beyond and not secured:
         log.warning("the router listens on %s with no security: anyone who reaches it can send "
                     "set points and link commands ([run] security = true and a tls/ endpoint "
