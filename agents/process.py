@@ -58,7 +58,8 @@ from agents import control
 from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
-from bus.impair import PLANT, LinkSpec, build_links, link_name
+from bus.impair import LinkSpec, build_links
+from bus.keys import PLANT, Link
 from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
 
 __all__ = ["AgentRunConfig", "CutStep", "main", "register", "run_agent"]
@@ -324,7 +325,7 @@ class _Agent:
         self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,
                                  ts=cfg.gains.ts).into(self.dg)
         self.cuts = sorted(cfg.cuts, key=lambda c: c.tick)
-        self.link_names = {j: link_name(j, self.dg) for j in (PLANT, *cfg.spec.in_neighbours)}
+        self.link_names = {j: Link(j, self.dg).name for j in (PLANT, *cfg.spec.in_neighbours)}
         self.stop_event = stop
         self.held: dict[int, tuple[int, control.Consensus]] = {}
         self.pending: list[tuple[float, int, int, control.Consensus]] = []  # due, j, tick, value
@@ -424,19 +425,17 @@ class _Agent:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
-            role, ident = keys.member(str(sample.key_expr))
+            who = keys.member(str(sample.key_expr))
         except ValueError:
             return
         gone = sample.kind == zenoh.SampleKind.DELETE
         self.inbox.set_present(str(sample.key_expr), not gone)
-        if role == "plant" and gone:
+        if who.role == "plant" and gone:
             self.inbox.stop("the plant is gone")
             self._wake()
-        elif role == _ROLE and ident.startswith("dg") and ident[2:].isdigit():
-            j = int(ident[2:])
-            if j in self.spec.in_neighbours:
-                self.inbox.set_silent(j, gone)
-                self._wake()
+        elif (j := who.dg) is not None and j in self.spec.in_neighbours:
+            self.inbox.set_silent(j, gone)
+            self._wake()
 
     # ---- the loop (controller thread) -----------------------------------------------------
     def _loop(self) -> str:
@@ -518,7 +517,7 @@ class _Agent:
     def _missed(self, late: list[int]) -> None:
         self.count.missed += 1
         for j in late:
-            link = link_name(j, self.dg)
+            link = Link(j, self.dg).name
             self.count.late[link] += 1
             self._event("late", f"tick {self.tick}: no consensus of tick {self.tick - 1} from "
                         f"DG{j} within {self.cfg.deadline_s:g} s", link=link)
@@ -583,7 +582,7 @@ class _Agent:
         """The name of link ``src -> self`` (remembered)."""
         name = self.link_names.get(src)
         if name is None:
-            name = self.link_names[src] = link_name(src, self.dg)
+            name = self.link_names[src] = Link(src, self.dg).name
         return name
 
     def _cut(self, src: int, tick: int) -> bool:

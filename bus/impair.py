@@ -58,11 +58,11 @@ from typing import Literal
 import msgspec
 
 from bus.exceptions import BusError
+from bus.keys import PLANT, Link
 from bus.messages import Event, LinkCommand
 
 __all__ = [
     "PASS",
-    "PLANT",
     "Burst",
     "Decision",
     "DelayRange",
@@ -71,15 +71,11 @@ __all__ = [
     "Links",
     "build_links",
     "event_for",
-    "link_name",
-    "parse_link",
     "parse_link_specs",
 ]
 
 log = logging.getLogger(__name__)
 
-PLANT = 0
-"""Source number of the measurement path plant -> DG i."""
 
 
 class DelayRange(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -169,34 +165,6 @@ class Decision(msgspec.Struct, frozen=True):
 PASS = Decision(drop=False)
 
 
-def link_name(src: int, dst: int) -> str:
-    """The name of a link in events and counters: ``"2->3"``, or ``"plant->3"`` for source 0.
-
-    >>> link_name(2, 3), link_name(PLANT, 3)
-    ('2->3', 'plant->3')
-    """
-    return f"{'plant' if src == PLANT else src}->{dst}"
-
-
-def parse_link(text: str) -> tuple[int, int]:
-    """Parse ``"2->3"``, ``"2-3"`` or ``"plant->3"`` into ``(src, dst)``; BusError if not.
-
-    >>> parse_link("2-3"), parse_link("plant->1")
-    ((2, 3), (0, 1))
-    """
-    parts = text.replace("->", "-").split("-")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        src = PLANT if parts[0].strip() == "plant" else int(parts[0])
-        dst = int(parts[1])
-        if src < 0 or dst < 1:
-            raise ValueError
-    except ValueError:
-        raise BusError(f"link {text!r}: expected FROM-TO with DG numbers, e.g. 2-3") from None
-    return src, dst
-
-
 class LinkModel:
     """The impairments of one directed link ``src -> dst``.
 
@@ -237,7 +205,7 @@ class LinkModel:
         cuts: Sequence[tuple[float, float]] = (),
     ) -> None:
         self.src, self.dst, self.ts = src, dst, ts
-        self.name = link_name(src, dst)
+        self.name = Link(src, dst).name
         self.delay, self.loss, self.burst = delay, loss, burst
         self.cuts = tuple(cuts)
         self._cut_ticks = tuple((_to_tick(a, ts), _to_tick(b, ts)) for a, b in self.cuts)
@@ -436,7 +404,7 @@ def event_for(
     Event(run='r', tick=5, t=0.005, sender='agent/dg3', kind='drop', dg=3, link='2->3',
           value=None, text='cut')
     """
-    head = dict(run=run, tick=tick, t=t, sender=sender, dg=dst, link=link_name(src, dst))
+    head = dict(run=run, tick=tick, t=t, sender=sender, dg=dst, link=Link(src, dst).name)
     if decision.drop:
         return Event(**head, kind="drop", text=decision.reason)
     if decision.delay_ticks or decision.delay_s:

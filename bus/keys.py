@@ -26,7 +26,9 @@ Key(run='r1', kind='consensus', dg=2)
 >>> parse(alive("r1", "agent", agent_id(4)))
 Key(run='r1', kind='alive', dg=4)
 >>> member(stats("r1", "plant", "main"))
-('plant', 'main')
+Member(role='plant', id='main')
+>>> str(Link.parse("2-3")), str(Link(4, PLANT)), Member.parse("agent/dg3").dg
+('2->3', '4->plant', 3)
 """
 
 from __future__ import annotations
@@ -39,8 +41,11 @@ from bus.exceptions import BusError
 __all__ = [
     "CONTROL_NAMES",
     "KINDS",
+    "PLANT",
     "PREFIX",
     "Key",
+    "Link",
+    "Member",
     "agent_id",
     "alive",
     "alive_all",
@@ -87,6 +92,90 @@ KINDS = (
     "alive",
 )
 """Every ``kind`` that :func:`parse` returns."""
+
+
+PLANT = 0
+"""The plant's end of a link: ``Link(PLANT, i)`` is DG i's measurement, ``Link(i, PLANT)`` its
+set point."""
+
+
+class Link(NamedTuple):
+    """A directed link: ``src`` sends to ``dst``; DGs from 1, :data:`PLANT` (0) is the plant.
+
+    Its text form, in events, counters and commands, is ``"2->3"``, ``"plant->3"`` or
+    ``"3->plant"``; :meth:`parse` also takes ``"2-3"``.
+
+    >>> Link(2, 3).name, Link(PLANT, 1).name
+    ('2->3', 'plant->1')
+    >>> Link.parse("plant->1"), Link.parse("5->plant")
+    (Link(src=0, dst=1), Link(src=5, dst=0))
+    >>> Link.parse("2->x")
+    Traceback (most recent call last):
+    ...
+    bus.exceptions.BusError: link '2->x': expected FROM-TO with DG numbers, e.g. 2-3
+    """
+
+    src: int
+    dst: int
+
+    @property
+    def name(self) -> str:
+        """The text form, ``"2->3"``."""
+        return f"{_end(self.src)}->{_end(self.dst)}"
+
+    def __str__(self) -> str:
+        return self.name
+
+    @classmethod
+    def parse(cls, text: str) -> Link:
+        """Parse ``"2->3"``, ``"2-3"``, ``"plant->3"`` or ``"3->plant"``; BusError if not a link."""
+        parts = str(text).replace("->", "-").split("-")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            src, dst = (_end_of(p) for p in parts)
+            if src == dst or (src == PLANT and dst == PLANT):
+                raise ValueError
+        except ValueError:
+            raise BusError(f"link {text!r}: expected FROM-TO with DG numbers, e.g. 2-3") from None
+        return cls(src, dst)
+
+
+class Member(NamedTuple):
+    """A process of a run: its ``role`` (``agent``, ``plant``, ``recorder``, ...) and ``id``.
+
+    Its text form ``"<role>/<id>"`` is a message's ``sender`` and a member's credentials name; an
+    agent's id is ``dg<i>`` (:func:`agent_id`).
+
+    >>> Member.agent(3), str(Member("plant", "main"))
+    (Member(role='agent', id='dg3'), 'plant/main')
+    >>> Member.parse("agent/dg12").dg, Member.parse("plant/main").dg
+    (12, None)
+    """
+
+    role: str
+    id: str
+
+    @classmethod
+    def agent(cls, dg: int) -> Member:
+        """DG ``dg``'s agent."""
+        return cls("agent", agent_id(dg))
+
+    @classmethod
+    def parse(cls, text: str) -> Member:
+        """Parse ``"<role>/<id>"``; BusError if either part is not a safe key chunk."""
+        role, sep, ident = str(text).partition("/")
+        if not sep:
+            raise BusError(f"member {text[:80]!r}: expected ROLE/ID, e.g. agent/dg3")
+        return cls(check_part(role, "role"), check_part(ident, "id"))
+
+    @property
+    def dg(self) -> int | None:
+        """The DG number of an agent (``agent/dg3`` -> 3); None for any other member."""
+        return _dg_of(self.id) if self.role == "agent" else None
+
+    def __str__(self) -> str:
+        return f"{self.role}/{self.id}"
 
 
 class Key(NamedTuple):
@@ -254,17 +343,17 @@ def parse(key: str) -> Key:
     return Key(run, *found)
 
 
-def member(key: str) -> tuple[str, str]:
-    """The ``(role, id)`` of a ``stats`` or ``alive`` key.
+def member(key: str) -> Member:
+    """The member (role and id) of a ``stats`` or ``alive`` key.
 
     >>> member("gs/r/alive/agent/dg2")
-    ('agent', 'dg2')
+    Member(role='agent', id='dg2')
     """
     kind = parse(key).kind
     if kind not in ("stats", "alive"):
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
     parts = key.split("/")
-    return parts[3], parts[4]
+    return Member(parts[3], parts[4])
 
 
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
@@ -275,6 +364,19 @@ _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 def _run(run: str) -> str:
     return f"{PREFIX}/{check_run(run)}"
+
+
+def _end(node: int) -> str:
+    return "plant" if node == PLANT else str(_check_dg(node))
+
+
+def _end_of(part: str) -> int:
+    part = part.strip()
+    if part == "plant":
+        return PLANT
+    if not part.isdigit() or not 1 <= int(part) <= 999_999:
+        raise ValueError(part)
+    return int(part)
 
 
 def _check_dg(dg: int) -> int:

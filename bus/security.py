@@ -351,7 +351,8 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
     token = (["liveliness_token"], [keys.alive(run, role, ident)])
     put = ["put", "delete"]
     if role == "agent":
-        dg = int(ident[2:])
+        dg = keys.Member(role, ident).dg
+        assert dg is not None, ident
         own = f"{keys.setpoint(run, dg).rsplit('/', 1)[0]}/**"
         return [token, (put, [own, keys.event(run), keys.stats(run, role, ident)])]
     if role == "plant":

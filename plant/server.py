@@ -564,12 +564,14 @@ class _Server:
                         f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "
                         "points missed", value=float(p99))
         self.sent["stats"] += 1
-        late = {f"{dg}->plant": n for dg, n in sorted(self.inbox.late.items())}
+        def by_link(counts: dict[int, int]) -> dict[str, int]:
+            return {keys.Link(dg, keys.PLANT).name: n for dg, n in sorted(counts.items())}
+
         return msg.Stats(
             run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts, sender=self.me,
             role=_ROLE, id=_ID, sent=dict(self.sent),
-            received={f"{dg}->plant": n for dg, n in sorted(self.inbox.received.items())},
-            rejected=dict(self.decoder.rejected) if self.decoder else {}, late=late,
+            received=by_link(self.inbox.received), late=by_link(self.inbox.late),
+            rejected=dict(self.decoder.rejected) if self.decoder else {},
             missed=self.missed,
         )
 

@@ -73,9 +73,12 @@ def parse_command(action: str, text: str) -> Command:
             raise ValueError(f"--delay {text}: a delay is >= 0 s")
     if link.replace(" ", "") in ("*-*", "*->*"):
         return Command(action, "*", "*", value)
-    from bus.impair import parse_link
+    from bus.keys import PLANT, Link
 
-    src, dst = parse_link(link)
+    src, dst = Link.parse(link)
+    if dst == PLANT:
+        raise ValueError(f"link {link!r}: only consensus links and the measurement path "
+                         "(plant-i) can be impaired")
     return Command(action, src, dst, value)
 
 

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from bus.exceptions import BusError
 from bus.impair import (
-    PLANT,
     Burst,
     Decision,
     DelayRange,
@@ -21,10 +20,9 @@ from bus.impair import (
     LinkSpec,
     build_links,
     event_for,
-    link_name,
-    parse_link,
     parse_link_specs,
 )
+from bus.keys import PLANT, Link
 from bus.messages import LinkCommand
 
 TS = 1e-3
@@ -147,7 +145,7 @@ def test_live_commands():
     assert links.apply(_cmd("restore", 2, 3)) == ["2->3"]
     assert not links.admit(2, 3, 10).drop
     assert sorted(links.apply(_cmd("delay", "*", "*", 0.002))) == sorted(
-        link_name(j, i) for j, i in RING
+        Link(j, i).name for j, i in RING
     )
     assert links.admit(4, 5, 1).delay_ticks == 2
     assert not links.admit(PLANT, 5, 1).delay_ticks  # "*" leaves the plant paths alone
@@ -217,11 +215,11 @@ def test_link_spec_uses_from_and_to_on_the_wire():
 
 
 def test_link_names_parse_back():
-    for src, dst in [(1, 2), (12, 3), (PLANT, 4)]:
-        assert parse_link(link_name(src, dst)) == (src, dst)
-    for bad in ["2", "a-b", "2-3-4", "-1-2", "2-0", ""]:
+    for src, dst in [(1, 2), (12, 3), (PLANT, 4), (4, PLANT)]:
+        assert Link.parse(Link(src, dst).name) == (src, dst)
+    for bad in ["2", "a-b", "2-3-4", "-1-2", "2-0", "", "plant-plant", "3-3"]:
         with pytest.raises(BusError, match="link"):
-            parse_link(bad)
+            Link.parse(bad)
 
 
 def test_events_for_drops_and_delays():
