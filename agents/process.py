@@ -320,7 +320,8 @@ class _Agent:
         self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
         self.lockstep = cfg.mode == "lockstep"
         self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
-        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg)
+        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts,
+                                   now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
         self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,
                                  ts=cfg.gains.ts).into(self.dg)
@@ -452,7 +453,7 @@ class _Agent:
                 commands, inbox.commands = inbox.commands, []
             if state.tick >= self.cfg.n_ticks:
                 break  # realtime: the plant's last state needs no set point
-            self.tick = self.decoder.now = state.tick  # far-future / far-past ticks: rejected
+            self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
             for cmd in commands:
                 self._command(cmd)
             if late:
@@ -702,7 +703,8 @@ class _Agent:
         for reply in self.session.get(key, timeout=10.0):
             if reply.ok is None:
                 continue
-            answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key)
+            answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key,
+                                         owner=keys.PLANT_MEMBER)
             if answer is not None:
                 return answer
         raise TimeoutError(f"the plant did not answer {key} with {what}")

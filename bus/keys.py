@@ -41,7 +41,9 @@ from bus.exceptions import BusError
 __all__ = [
     "CONTROL_NAMES",
     "KINDS",
+    "LAUNCHER",
     "PLANT",
+    "PLANT_MEMBER",
     "PREFIX",
     "Key",
     "Link",
@@ -61,6 +63,7 @@ __all__ = [
     "event",
     "link",
     "member",
+    "owner",
     "parse",
     "setpoint",
     "setpoint_all",
@@ -176,6 +179,13 @@ class Member(NamedTuple):
 
     def __str__(self) -> str:
         return f"{self.role}/{self.id}"
+
+
+PLANT_MEMBER = Member("plant", "main")
+"""The plant process: the sender of every state and clock message."""
+
+LAUNCHER = Member("launcher", "main")
+"""The launcher: the sender of the run's start and stop commands."""
 
 
 class Key(NamedTuple):
@@ -354,6 +364,33 @@ def member(key: str) -> Member:
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
     parts = key.split("/")
     return Member(parts[3], parts[4])
+
+
+def owner(key: str) -> Member | None:
+    """The one member whose messages ``key`` carries, or None where any member may write.
+
+    States and the clock are the plant's, an agent's consensus and set points its own, a
+    ``stats`` or ``alive`` key names its member, start, stop and config are the launcher's;
+    the shared event log and ``control/link`` (an operator's) have no single owner. A
+    message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
+    raises BusError.
+
+    >>> owner("gs/r/agent/dg2/setpoint"), owner("gs/r/plant/dg1/state")
+    (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
+    >>> owner("gs/r/control/stop"), owner("gs/r/event") is None
+    (Member(role='launcher', id='main'), True)
+    """
+    parsed = parse(key)
+    kind = parsed.kind
+    if kind in ("state", "clock"):
+        return PLANT_MEMBER
+    if kind in ("consensus", "setpoint"):
+        return Member.agent(parsed.dg)  # type: ignore[arg-type]
+    if kind in ("stats", "alive"):
+        return member(key)
+    if kind in ("control/start", "control/stop", "control/config"):
+        return LAUNCHER
+    return None
 
 
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")

@@ -1,14 +1,16 @@
 """Message types on the wire: one msgspec Struct per type, JSON encoded, with its JSON Schema.
 
 Every message carries ``run`` (the run id), ``tick`` (the plant's tick index k, from 0), ``t``
-(simulated seconds, t = k * Ts in lockstep) and ``sender`` (``"<role>/<id>"``, see
+(simulated seconds, t = k * Ts) and ``sender`` (``"<role>/<id>"``, see
 :func:`sender`), plus a ``type`` tag with the type's name. Floats round-trip exactly (the JSON
 encoder writes the shortest repr that reads back to the same double), so a lockstep run over the
 bus computes the same numbers as a run in one process.
 
 Sending is ``encode(msg)``; receiving goes through one :class:`Decoder` per process, which checks
-what JSON Schema cannot (the run, finite floats, existing DGs, a plausible tick, the key agreeing
-with the payload), counts and logs rejects, and returns None instead of raising.
+what JSON Schema cannot (the run, existing DGs, a tick near the receiver's, ``t`` agreeing with
+the tick, the key's DG and owner agreeing with the payload) besides what it can (types, finite
+floats in their physical ranges), counts rejects under the key's owner, logs the first of each,
+and returns None instead of raising.
 
 Examples
 --------
@@ -17,13 +19,14 @@ Examples
 >>> data = encode(m)
 >>> data[:41]
 b'{"type":"State","run":"r1","tick":3,"t":0'
->>> dec = Decoder("r1", n_dg=5)
->>> dec.decode(data, State) == m
+>>> dec = Decoder("r1", n_dg=5, ts=1e-3, now=0)
+>>> dec.decode(data, State, key="gs/r1/plant/dg2/state") == m
 True
->>> dec.decode(data.replace(b'"dg":2', b'"dg":9'), State) is None
+>>> dec.decode(data.replace(b'"dg":2', b'"dg":9'), State, key="gs/r1/plant/dg2/state") is None
 True
->>> dec.rejected
-{'plant/main': 1}
+>>> dec.decode(data.replace(b'"plant/main"', b'"agent/dg2"'), State, key="gs/r1/plant/dg2/state")
+>>> dec.rejected, dict(dec.reasons)
+({'plant/main': 2}, {'no such DG': 1, 'wrong sender': 1})
 >>> schema(State)["title"], schema_name(State)
 ('State', 'gridswarm.State')
 """
@@ -66,6 +69,24 @@ M = TypeVar("M", bound="Message")
 DG = Annotated[int, msgspec.Meta(ge=1, description="DG number, 1-based")]
 Tick = Annotated[int, msgspec.Meta(ge=0, description="tick index k of the plant clock")]
 Seconds = Annotated[float, msgspec.Meta(ge=0.0, description="simulated time [s]")]
+
+# Physical ranges, declared once here: a value outside its range is no measurement or set
+# point of a low-voltage microgrid (380 V, 50 Hz, DGs of tens of kW) but an attack or a
+# runaway, and the decoder rejects it before any control law or integrator sees it. They are
+# wide (26x the nominal voltage, 30x the nominal frequency), so a genuine transient never
+# reaches them, and they go into the JSON Schema as minimum / maximum.
+V_MAX = 1e4
+"""Largest magnitude of a voltage or voltage consensus variable [V]."""
+W_MAX = 1e4
+"""Largest magnitude of an angular frequency or frequency consensus variable [rad/s]."""
+P_MAX = 1e8
+"""Largest magnitude of an active [W] or reactive [var] power."""
+I_MAX = 1e5
+"""Largest magnitude of a current [A]."""
+Volts = Annotated[float, msgspec.Meta(ge=-V_MAX, le=V_MAX, description="[V]")]
+RadPerS = Annotated[float, msgspec.Meta(ge=-W_MAX, le=W_MAX, description="[rad/s]")]
+Power = Annotated[float, msgspec.Meta(ge=-P_MAX, le=P_MAX, description="[W] or [var]")]
+Amps = Annotated[float, msgspec.Meta(ge=-I_MAX, le=I_MAX, description="[A]")]
 
 
 class Message(
@@ -114,13 +135,13 @@ class State(Message, tag=True, kw_only=True):
     """
 
     dg: DG
-    v_od: float
-    v_oq: float
-    omega: float
-    p: float
-    q: float
-    i_od: float
-    i_oq: float
+    v_od: Volts
+    v_oq: Volts
+    omega: RadPerS
+    p: Power
+    q: Power
+    i_od: Amps
+    i_oq: Amps
     tripped: bool = False
 
 
@@ -140,9 +161,9 @@ class Consensus(Message, tag=True, kw_only=True):
     """
 
     dg: DG
-    e_v: float
-    e_w: float
-    mp_p: float
+    e_v: Volts
+    e_w: RadPerS
+    mp_p: RadPerS
 
 
 class Setpoint(Message, tag=True, kw_only=True):
@@ -159,8 +180,8 @@ class Setpoint(Message, tag=True, kw_only=True):
     """
 
     dg: DG
-    omega_n: float
-    v_n: float
+    omega_n: RadPerS
+    v_n: Volts
 
 
 class Clock(Message, tag=True, kw_only=True):
@@ -341,7 +362,16 @@ def schema_json(tp: type[Message]) -> bytes:
 
 
 class Decoder:
-    """Decode and validate incoming messages for one process; never raises on bad input.
+    """Decode and check incoming messages for one process; never raises on bad input.
+
+    A message is accepted only if it is its key's type, is of this run, has its values in
+    their physical ranges (:data:`V_MAX` ...), a size of at most :data:`MAX_PAYLOAD` bytes, a
+    ``t`` equal to ``tick * ts`` (when ``ts`` is given), a tick within :attr:`ahead` /
+    :attr:`behind` ticks of :attr:`now` (data and events; commands and Stats carry their
+    sender's view of the clock) and, when the key is given, the key's run, DG and owner
+    (:func:`bus.keys.owner`) in its ``run``, ``dg`` and ``sender``. Everything else is counted
+    under the key's owner (never under what the message claims: a forger picks that), and the
+    first reject of each owner is logged, truncated.
 
     Parameters
     ----------
@@ -350,49 +380,80 @@ class Decoder:
     n_dg : int or None
         Number of DGs; when given, a ``dg`` outside 1..n_dg (or a link end outside 0..n_dg) is
         rejected.
-    window : int
-        Largest accepted ``|tick - now|`` when :attr:`now` is set (default 10000 ticks).
+    ts : float or None
+        The run's control period [s]; when given, a ``t`` that is not ``tick * ts`` is rejected.
+    now : int or None
+        The receiver's current tick to start from (0 for a process there from the start, None
+        when it does not know yet: then the first accepted message sets it).
+    ahead, behind : int
+        How far a data message's tick may be ahead of / behind :attr:`now` (defaults
+        :data:`AHEAD`, :data:`BEHIND`).
 
     Attributes
     ----------
     now : int or None
-        The receiver's current tick; set it as the run goes on to reject ticks from the far
-        future or past. None (default) checks only ``tick >= 0``.
+        The receiver's current tick. Every accepted state, consensus, set point or clock
+        message moves it up to its tick (so a process that falls behind keeps up with what it
+        takes in); a process that owns the clock sets it each tick.
     received : int
         Messages accepted.
     rejected : dict[str, int]
-        Rejected messages per sender (the claimed ``sender``, else the key, else ``"?"``).
+        Rejected messages per owner of the key they came on (``"agent/dg2"``), or per key kind
+        for keys without one (``"event"``, ``"control/link"``), ``"unknown key"`` for keys
+        that are not ours, ``"?"`` when no key was given; at most :data:`MAX_NAMES` names,
+        the rest under ``"other"``.
     reasons : collections.Counter
-        Rejected messages per reason (``"malformed JSON"``, ``"wrong type"``, ``"wrong run"``, ...).
+        Rejected messages per reason (``"malformed JSON"``, ``"wrong type"``, ``"wrong run"``,
+        ``"out of range"``, ``"wrong sender"``, ...).
 
     Examples
     --------
-    >>> dec = Decoder("r1", n_dg=3)
-    >>> dec.now = 100
+    >>> dec = Decoder("r1", n_dg=3, ts=1e-3, now=100)
     >>> ok = encode(Setpoint(run="r1", tick=100, t=0.1, sender="agent/dg1", dg=1,
     ...                      omega_n=314.0, v_n=380.0))
     >>> dec.decode(ok, Setpoint, key="gs/r1/agent/dg1/setpoint").dg
     1
     >>> dec.decode(ok, Setpoint, key="gs/r1/agent/dg2/setpoint") is None  # key disagrees
     True
+    >>> dec.decode(ok.replace(b'"v_n":380.0', b'"v_n":1e300'), Setpoint,
+    ...            key="gs/r1/agent/dg1/setpoint") is None
+    True
     >>> dec.decode(ok, Consensus) is None, dec.decode(b"{", State) is None
     (True, True)
     >>> dict(dec.reasons)
-    {'key mismatch': 1, 'wrong type': 1, 'malformed JSON': 1}
+    {'wrong DG': 1, 'out of range': 1, 'wrong type': 1, 'malformed JSON': 1}
+    >>> dec.rejected
+    {'agent/dg2': 1, 'agent/dg1': 1, '?': 2}
     """
 
-    def __init__(self, run: str, *, n_dg: int | None = None, window: int = 10_000) -> None:
+    def __init__(
+        self,
+        run: str,
+        *,
+        n_dg: int | None = None,
+        ts: float | None = None,
+        now: int | None = None,
+        ahead: int = 0,
+        behind: int = 0,
+    ) -> None:
         self.run = keys.check_run(run)
         self.n_dg = n_dg
-        self.window = window
-        self.now: int | None = None
+        self.ts = ts
+        self.now = now
+        self.ahead = ahead or AHEAD
+        self.behind = behind or BEHIND
         self.received = 0
         self.rejected: dict[str, int] = {}
         self.reasons: Counter[str] = Counter()
         self._decoders: dict[type[Message], msgspec.json.Decoder[Any]] = {}
 
     def decode(
-        self, data: bytes | bytearray | memoryview, tp: type[M], *, key: str | None = None
+        self,
+        data: bytes | bytearray | memoryview,
+        tp: type[M],
+        *,
+        key: str | None = None,
+        owner: keys.Member | None = None,
     ) -> M | None:
         """Decode ``data`` as a ``tp``; return it, or None if it is bad (counted and logged).
 
@@ -403,24 +464,49 @@ class Decoder:
         tp : type
             The expected message type.
         key : str, optional
-            The key it arrived on; when given, its run and DG must agree with the payload.
+            The key it arrived on; when given, its run, DG and owner must agree with the
+            payload.
+        owner : Member, optional
+            Who must have sent it, where that is not the key's owner (a queryable's answer).
         """
+        if len(data) > MAX_PAYLOAD:
+            return self._reject(data, key, owner, "too large", f"{len(data)} bytes")
         try:
             msg = self._decoder(tp).decode(data)
         except msgspec.DecodeError as exc:
-            return self._reject(data, key, _classify(exc), str(exc))
-        problem = self._check(msg, key)
-        if problem is not None:
-            return self._reject(data, key, problem, "", msg.sender)
-        self.received += 1
-        return msg
+            return self._reject(data, key, owner, _classify(exc), str(exc))
+        return self.check(msg, key=key, owner=owner, data=data)
 
     def decode_key(self, data: bytes | bytearray | memoryview, key: str) -> Message | None:
         """Decode a payload as the type :func:`type_for_key` gives for ``key`` (None if none)."""
         tp = type_for_key(str(key))
         if tp is None:
-            return self._reject(data, key, "unknown key", str(key))
+            return self._reject(data, key, None, "unknown key", "")
         return self.decode(data, tp, key=str(key))
+
+    def check(
+        self,
+        msg: M,
+        *,
+        key: str | None = None,
+        owner: keys.Member | None = None,
+        data: bytes | bytearray | memoryview = b"",
+    ) -> M | None:
+        """Check a message decoded elsewhere (as :meth:`decode` does); it, or None if rejected.
+
+        ``data`` is the payload, for the log line of a reject.
+        """
+        problem = self._check(msg, key, owner)
+        if problem is not None:
+            return self._reject(data, key, owner, problem, "")
+        if type(msg) in _PER_TICK and (self.now is None or msg.tick > self.now):
+            self.now = msg.tick
+        self.received += 1
+        return msg
+
+    def reject(self, data: bytes | bytearray | memoryview, key: str | None, reason: str) -> None:
+        """Count and log a payload that was found bad elsewhere (as :meth:`decode` would)."""
+        self._reject(data, key, None, reason, "")
 
     # -- checks ------------------------------------------------------------------------------
     def _decoder(self, tp: type[Message]) -> msgspec.json.Decoder[Any]:
@@ -430,18 +516,25 @@ class Decoder:
             dec = self._decoders[tp] = msgspec.json.Decoder(tp)
         return dec
 
-    def _check(self, msg: Message, key: str | None) -> str | None:
+    def _check(self, msg: Message, key: str | None, owner: keys.Member | None) -> str | None:
         # No float needs a finiteness check: the JSON decoder rejects NaN and Infinity
-        # literals, numbers out of the float range and null, so every decoded float is finite.
+        # literals, numbers out of the float range and null, so every decoded float is
+        # finite; the ranges of the field types bound the rest.
         if msg.run != self.run:
             return "wrong run"
-        if msg.tick < 0 or msg.t < 0.0:
-            return "negative tick or time"
-        if self.now is not None and abs(msg.tick - self.now) > self.window:
+        ts = self.ts
+        if ts is not None and abs(msg.t - msg.tick * ts) > 1e-9 * max(1.0, msg.t):
+            return "time does not match tick"
+        now = self.now
+        if now is not None and type(msg) not in _OWN_CLOCK and not (
+            now - self.behind <= msg.tick <= now + self.ahead
+        ):
             return "tick out of window"
         problem = self._check_dgs(msg)
         if problem is None and key is not None:
-            problem = _check_key(msg, str(key))
+            problem = _check_key(msg, str(key), owner)
+        if problem is None and isinstance(msg, LinkCommand):
+            problem = _check_command(msg)
         return problem
 
     def _check_dgs(self, msg: Message) -> str | None:
@@ -457,21 +550,47 @@ class Decoder:
         return None
 
     def _reject(
-        self, data: Any, key: str | None, reason: str, detail: str, who: str | None = None
+        self,
+        data: Any,
+        key: str | None,
+        owner: keys.Member | None,
+        reason: str,
+        detail: str,
     ) -> None:
-        who = who or _claimed_sender(data) or (str(key) if key is not None else "?")
+        who = _filed_under(key, owner)
+        if who not in self.rejected and len(self.rejected) >= MAX_NAMES:
+            who = "other"
         first = who not in self.rejected
         self.rejected[who] = self.rejected.get(who, 0) + 1
         self.reasons[reason] += 1
         if first:
             log.warning(
-                "rejected a message from %s%s: %s%s (further rejects from it are only counted)",
+                "rejected a message on %s (%s): %s%s; payload %s (further rejects on %s's keys "
+                "are only counted)",
+                _short(key) if key is not None else "no key",
                 who,
-                f" on {key}" if key else "",
                 reason,
-                f" ({detail})" if detail else "",
+                f" ({_short(detail)})" if detail else "",
+                _short(bytes(data)),
+                who,
             )
         return None
+
+
+AHEAD = 100
+"""Ticks a data message may be ahead of the receiver's current tick (:attr:`Decoder.now`).
+
+Every tick's messages follow from the plant's state of that tick, so nothing genuine is more
+than a tick or two ahead of the newest state a process has taken in; the margin is for
+messages that overtake one another between processes."""
+BEHIND = 10_000
+"""Ticks a data message may be behind :attr:`Decoder.now` (older ones are no use to anyone)."""
+MAX_PAYLOAD = 1 << 16
+"""Largest payload the decoder reads [bytes]; the largest genuine message, the Stats of a
+large run's plant, is a few kB."""
+MAX_NAMES = 64
+"""Most names :attr:`Decoder.rejected` holds; rejects on any further owner go under ``"other"``
+(a flood of made-up stats keys cannot grow it)."""
 
 
 _ENCODER = msgspec.json.Encoder()
@@ -496,38 +615,63 @@ def _check_type(tp: Any) -> None:
 def _classify(exc: msgspec.DecodeError) -> str:
     if not isinstance(exc, msgspec.ValidationError):
         return "malformed JSON"
-    if "`$.type`" in str(exc):
+    text = str(exc)
+    if "`$.type`" in text:
         return "wrong type"
+    if text.startswith("Expected `") and ("` >= " in text or "` <= " in text):
+        return "out of range"
     return "invalid field"
 
 
-def _claimed_sender(data: Any) -> str | None:
-    try:
-        obj = msgspec.json.decode(data)
-    except (msgspec.DecodeError, TypeError):
-        return None
-    who = obj.get("sender") if isinstance(obj, dict) else None
-    if isinstance(who, str) and 0 < len(who) <= 129:
-        return who
-    return None
+def _filed_under(key: str | None, owner: keys.Member | None) -> str:
+    """The name a reject is counted under: the key's owner, else its kind (see Decoder)."""
+    if owner is not None:
+        return str(owner)
+    if key is None:
+        return "?"
+    info = _key_info(str(key))
+    if info is None:
+        return "unknown key"
+    return str(info[3]) if info[3] is not None else info[4]
 
 
-def _check_key(msg: Message, key: str) -> str | None:
+def _short(text: Any, limit: int = 120) -> str:
+    """``text`` for a log line: its repr, cut to about ``limit`` characters."""
+    r = repr(text) if not isinstance(text, str) else text
+    return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
+
+
+def _check_key(msg: Message, key: str, owner: keys.Member | None) -> str | None:
     info = _key_info(key)
     if info is None:
         return "key mismatch"
-    run, tp, dg = info
+    run, tp, dg, key_owner, kind = info
     if run != msg.run or tp is not type(msg):
         return "key mismatch"
+    if isinstance(msg, Control) and kind != f"control/{msg.action}":
+        return "key mismatch"  # a stop on the start key, or the other way round
     if dg is not None and getattr(msg, "dg", dg) != dg:
-        return "key mismatch"
-    if isinstance(msg, Stats) and keys.member(key) != (msg.role, msg.id):
-        return "key mismatch"
+        return "wrong DG"
+    who = owner or key_owner
+    if who is not None and msg.sender != str(who):
+        return "wrong sender"
+    if isinstance(msg, Stats) and key_owner != (msg.role, msg.id):
+        return "wrong sender"
     return None
 
 
-def _key_info(key: str) -> tuple[str, type[Message] | None, int | None] | None:
-    """``(run, type, dg)`` of a key (None if it is not one of ours), remembered per key.
+def _check_command(cmd: LinkCommand) -> str | None:
+    """A live link command's value: a probability for ``loss``, a delay for ``delay``."""
+    value = cmd.value
+    if cmd.action == "loss" and (value is None or not 0.0 <= value <= 1.0):
+        return "out of range"
+    if cmd.action == "delay" and (value is None or not 0.0 <= value <= _MAX_DELAY):
+        return "out of range"
+    return None
+
+
+def _key_info(key: str) -> tuple[str, type[Message] | None, int | None, Any, str] | None:
+    """``(run, type, dg, owner, kind)`` of a key (None if not one of ours), remembered per key.
 
     A process sees a few dozen keys, so parsing each once takes the key check off the per
     message path; the memory is bounded (:data:`_KEY_CACHE_MAX`) against a flood of odd keys.
@@ -540,12 +684,19 @@ def _key_info(key: str) -> tuple[str, type[Message] | None, int | None] | None:
     except BusError:
         info = None
     else:
-        info = (parsed.run, _KIND_TYPES.get(parsed.kind), parsed.dg)
+        info = (parsed.run, _KIND_TYPES.get(parsed.kind), parsed.dg, keys.owner(key),
+                parsed.kind)
     if len(_KEY_CACHE) < _KEY_CACHE_MAX:
         _KEY_CACHE[key] = info
     return info  # type: ignore[return-value]
 
 
+_PER_TICK = (State, Consensus, Setpoint, Clock)
+"""Types whose tick moves :attr:`Decoder.now` (every tick's data, from the plant's clock)."""
+_OWN_CLOCK = (LinkCommand, Control, Stats)
+"""Types whose tick is the sender's own view (an operator's command says tick 0): no window."""
+_MAX_DELAY = 1e6
+"""Longest delay a live link command may set (ticks in lockstep, seconds in realtime)."""
 _MISSING = object()
 _KEY_CACHE_MAX = 4096
 _KEY_CACHE: dict[str, Any] = {}

@@ -15,8 +15,12 @@ process are in the file. Then it drains its queue, finishes the MCAP and,
 unless told not to, writes ``<out>/run.rrd`` (:func:`swarm.rrd.write_rrd`) from the series it
 collected while recording (the same as converting the MCAP afterwards, without reading it again).
 
-It never drops a message silently: it counts what it wrote per key kind, the payloads that did
-not decode as their key's type, and the ticks missing per key (a message lost before it
+It records every message it gets, hostile ones included (they are evidence), but only messages
+that pass the checks every process makes (:class:`bus.messages.Decoder`: key, owner, run,
+ranges, tick) count: stop the recording, feed the ``.rrd`` and the tick gaps; the rest are
+counted per owner of their key (metadata ``rejected``). It never drops a message silently: it
+counts what it wrote per key kind, the payloads that did not decode as their key's type, and
+the ticks missing per key (a message lost before it
 reached the recorder, e.g. by a publisher on ``DROP``) and the largest lag between a sample's
 Zenoh timestamp and its arrival; all of it goes into the file (metadata ``gridswarm.recorder``)
 and into a warning when something is missing or it fell behind.
@@ -144,6 +148,7 @@ class RecorderResult:
     invalid: int = 0
     per_kind: dict[str, int] = field(default_factory=dict)
     gaps: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
     max_lag_s: float = 0.0
     stopped_by: str = ""
     wall_s: float = 0.0
@@ -296,6 +301,8 @@ class _Loop:
         self.stop_key = keys.stop(cfg.run)
         self.stopped_by = ""
         self.collector = RrdCollector() if cfg.rrd or cfg.viewer else None
+        meta = rec.metadata
+        self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, now=0)
         self.live = None
         if cfg.viewer:
             from swarm.rrd import LiveView
@@ -329,6 +336,7 @@ class _Loop:
             invalid=self.rec.invalid,
             per_kind=dict(self.rec.per_kind),
             gaps=dict(self.gaps.missing),
+            rejected=dict(self.decoder.rejected),
             max_lag_s=self.max_lag_ns / 1e9,
             stopped_by=self.stopped_by,
         )
@@ -411,16 +419,26 @@ class _Loop:
         lag = now - pub
         if lag > self.max_lag_ns:
             self.max_lag_ns = lag
-        msg = self.rec.write(key, data, log_time=now, publish_time=pub)
-        if key == self.stop_key and not self.stopped_by:
+        msg = self.rec.write(key, data, log_time=now, publish_time=pub)  # evidence, all of it
+        if msg is not None:  # only what passes every process's checks counts for the run
+            msg = self.decoder.check(msg, key=key, data=data)
+        else:
+            self.decoder.decode_key(data, key)  # not its key's type, or no key of ours: counted
+            return
+        if msg is None:
+            return
+        stop = isinstance(msg, bm.Control) and msg.action == "stop" and key == self.stop_key
+        if stop and not self.stopped_by:
             self.stopped_by = "stop command"
         if isinstance(msg, bm.State | bm.Setpoint):
             self.gaps.see(key, msg.tick)
-        if self.collector is not None and msg is not None:
+        if self.collector is not None:
             self.collector.feed(now, msg)
 
     def _final_extra(self) -> dict[str, str]:
         return {
+            "rejected": json.dumps(dict(sorted(self.decoder.rejected.items()))),
+            "reject_reasons": json.dumps(dict(sorted(self.decoder.reasons.items()))),
             "gaps": json.dumps(self.gaps.missing),
             "max_lag_s": f"{self.max_lag_ns / 1e9:.6f}",
             "stopped_by": self.stopped_by or "end",
@@ -495,6 +513,9 @@ def _say(result: RecorderResult) -> None:
         log.warning("recorder fell behind: largest lag %.2f s", result.max_lag_s)
     if result.invalid:
         log.warning("%d payloads did not decode as their key's type (kept as is)", result.invalid)
+    if result.rejected:
+        log.warning("%d messages failed the checks (recorded, left out of the .rrd): %s",
+                    sum(result.rejected.values()), result.rejected)
     log.info(
         "recorded %d messages in %.2f s (%s) -> %s",
         result.messages, result.wall_s, result.stopped_by or "end", result.mcap,
@@ -539,6 +560,7 @@ def _run(args: Any) -> int:
         json.dumps({
             "mcap": str(result.mcap), "rrd": str(result.rrd) if result.rrd else None,
             "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
+            "rejected": result.rejected,
             "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
             "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
         }),

@@ -14,7 +14,11 @@ from hypothesis import strategies as st
 
 from bus import keys
 from bus.messages import (
+    I_MAX,
+    P_MAX,
     TYPES,
+    V_MAX,
+    W_MAX,
     Clock,
     Consensus,
     Control,
@@ -34,6 +38,8 @@ from bus.messages import (
 RUN = "run-1"
 N_DG = 5
 finite = st.floats(allow_nan=False, allow_infinity=False)
+volts, rad_s = st.floats(-V_MAX, V_MAX), st.floats(-W_MAX, W_MAX)
+power, amps = st.floats(-P_MAX, P_MAX), st.floats(-I_MAX, I_MAX)
 small = st.integers(min_value=0, max_value=10**6)
 dg = st.integers(min_value=1, max_value=N_DG)
 counts = st.dictionaries(st.text(max_size=8), st.integers(min_value=0, max_value=10**9), max_size=4)
@@ -54,18 +60,18 @@ STRATEGIES = {
         State,
         **header(
             dg=dg,
-            v_od=finite,
-            v_oq=finite,
-            omega=finite,
-            p=finite,
-            q=finite,
-            i_od=finite,
-            i_oq=finite,
+            v_od=volts,
+            v_oq=volts,
+            omega=rad_s,
+            p=power,
+            q=power,
+            i_od=amps,
+            i_oq=amps,
             tripped=st.booleans(),
         ),
     ),
-    Consensus: st.builds(Consensus, **header(dg=dg, e_v=finite, e_w=finite, mp_p=finite)),
-    Setpoint: st.builds(Setpoint, **header(dg=dg, omega_n=finite, v_n=finite)),
+    Consensus: st.builds(Consensus, **header(dg=dg, e_v=volts, e_w=rad_s, mp_p=rad_s)),
+    Setpoint: st.builds(Setpoint, **header(dg=dg, omega_n=rad_s, v_n=volts)),
     Clock: st.builds(Clock, **header(phase=st.sampled_from(["start", "tick", "end"]))),
     Event: st.builds(
         Event,
@@ -83,7 +89,7 @@ STRATEGIES = {
             action=st.sampled_from(["cut", "restore", "loss", "delay"]),
             src=st.just("*") | st.integers(0, N_DG),
             dst=st.just("*") | dg,
-            value=st.none() | st.floats(0, 1),
+            value=st.floats(0, 1),  # loss and delay need one
         ),
     ),
     Control: st.builds(
@@ -124,7 +130,7 @@ def test_round_trip_is_exact(msg):
     assert dec.rejected == {}
 
 
-@given(x=finite)
+@given(x=volts)
 def test_floats_round_trip_bit_for_bit(x):
     msg = Setpoint(run=RUN, tick=1, t=1e-3, sender="agent/dg1", dg=1, omega_n=x, v_n=-x)
     back = Decoder(RUN).decode(encode(msg), Setpoint)
@@ -197,32 +203,46 @@ BAD = {
         b"[1]",
         b"42",
         b"[1,2",
-        _raw(dg=0),
         _raw(dg=True),
         _raw(omega=None),
         _raw(omega="1"),
         _raw(extra=1),
-        _raw(tick=-3),
         _raw(tick=1.5),
         encode(_state()).replace(b"314.16", b"1e999"),
     ],
+    "out of range": [
+        _raw(dg=0),
+        _raw(tick=-3),
+        _raw(v_od=1e300),
+        _raw(v_oq=-V_MAX * 1.01),
+        _raw(omega=W_MAX * 2),
+        _raw(p=1e12),
+        _raw(q=-1e12),
+        _raw(i_od=I_MAX * 10),
+    ],
     "wrong run": [_raw(run="other")],
     "no such DG": [_raw(dg=N_DG + 1)],
-    "tick out of window": [_raw(tick=10**9)],
+    "tick out of window": [_raw(tick=10**9, t=10**9 * 1e-3), _raw(tick=11 + 101, t=0.112)],
+    "time does not match tick": [_raw(t=0.0), _raw(t=1e6), _raw(t=0.0100001)],
+    "wrong sender": [_raw(sender="agent/dg2"), _raw(sender="x" * 1000)],
+    "wrong DG": [_raw(dg=3)],
+    "too large": [_raw(text="x" * (1 << 16))],
 }
+KEY = keys.state(RUN, 2)
 
 
 @pytest.mark.parametrize("reason", sorted(BAD))
 def test_decoder_rejects_each_kind_of_bad_message(reason, caplog):
-    dec = Decoder(RUN, n_dg=N_DG, window=1000)
-    dec.now = 10
+    dec = Decoder(RUN, n_dg=N_DG, ts=1e-3, now=11)
     with caplog.at_level(logging.WARNING, logger="bus.messages"):
         for data in BAD[reason]:
-            assert dec.decode(data, State) is None
+            assert dec.decode(data, State, key=KEY) is None
     assert dec.reasons == {reason: len(BAD[reason])}
-    assert sum(dec.rejected.values()) == len(BAD[reason])
-    assert len(caplog.records) == len(dec.rejected)  # once per sender
+    assert dec.rejected == {"plant/main": len(BAD[reason])}  # the key's owner, whatever it says
+    assert len(caplog.records) == 1  # once per owner ...
+    assert len(caplog.records[0].getMessage()) < 600  # ... and short, even for 1 MB
     assert dec.received == 0
+    assert dec.decode(encode(_state()), State, key=KEY) == _state()  # and it goes on
 
 
 def test_non_finite_floats_are_rejected():
@@ -234,6 +254,12 @@ def test_non_finite_floats_are_rejected():
     assert dec.reasons == {"invalid field": 3}
 
 
+def test_ranges_are_in_the_schema():
+    props = schema(Consensus)["properties"]
+    assert props["e_v"]["maximum"] == V_MAX and props["e_v"]["minimum"] == -V_MAX
+    assert schema(State)["properties"]["p"]["maximum"] == P_MAX
+
+
 def test_key_must_agree_with_payload():
     dec = Decoder(RUN, n_dg=N_DG)
     data = encode(_state(dg=2))
@@ -243,36 +269,72 @@ def test_key_must_agree_with_payload():
     assert dec.decode(data, State, key="gs/other/plant/dg2/state") is None
     assert dec.decode_key(data, keys.state(RUN, 2)) == _state(dg=2)
     assert dec.decode_key(data, keys.config(RUN)) is None
-    assert dec.reasons == {"key mismatch": 3, "unknown key": 1}
+    assert dec.reasons == {"key mismatch": 2, "wrong DG": 1, "unknown key": 1}
 
 
-def test_rejects_are_counted_per_sender_and_logged_once(caplog):
+def test_sender_must_be_the_keys_owner():
+    dec = Decoder(RUN, n_dg=N_DG)
+    sp = Setpoint(run=RUN, tick=1, t=1e-3, sender="agent/dg2", dg=2, omega_n=314.0, v_n=380.0)
+    assert dec.decode(encode(sp), Setpoint, key=keys.setpoint(RUN, 2)) == sp
+    forged = msgspec.structs.replace(sp, sender="agent/dg3")
+    assert dec.decode(encode(forged), Setpoint, key=keys.setpoint(RUN, 2)) is None
+    # the plant answers a query on an agent's key: the caller names who must have sent it
+    answer = msgspec.structs.replace(sp, sender="plant/main")
+    assert dec.decode(encode(answer), Setpoint, key=keys.setpoint(RUN, 2)) is None
+    got = dec.decode(encode(answer), Setpoint, key=keys.setpoint(RUN, 2), owner=keys.PLANT_MEMBER)
+    assert got == answer
+    stop = Control(run=RUN, tick=0, t=0.0, sender="agent/dg1", action="stop")
+    assert dec.decode(encode(stop), Control, key=keys.stop(RUN)) is None
+    assert dec.rejected == {"agent/dg2": 2, "launcher/main": 1}
+    ev = Event(run=RUN, tick=1, t=1e-3, sender="anyone/x", kind="drop")
+    assert dec.decode(encode(ev), Event, key=keys.event(RUN)) == ev  # the shared log: anyone
+
+
+def test_rejects_are_counted_per_owner_and_logged_once(caplog):
     dec = Decoder(RUN, n_dg=N_DG)
     with caplog.at_level(logging.WARNING, logger="bus.messages"):
         for _ in range(3):
-            dec.decode(_raw(run="x", sender="agent/dg4"), State)
-        dec.decode(_raw(run="x", sender="agent/dg5"), State)
-        dec.decode(b"garbage", State, key="gs/run-1/plant/dg1/state")
-    assert dec.rejected == {"agent/dg4": 3, "agent/dg5": 1, "gs/run-1/plant/dg1/state": 1}
-    assert len(caplog.records) == 3
+            dec.decode(_raw(run="x", sender="agent/dg4"), State, key=keys.state(RUN, 2))
+        dec.decode(b"garbage", Consensus, key=keys.consensus(RUN, 4))
+        dec.decode(b"garbage", Event, key=keys.event(RUN))
+        dec.decode_key(b"garbage", f"gs/{RUN}/elsewhere")
+        dec.decode(b"garbage", State)
+    assert dec.rejected == {"plant/main": 3, "agent/dg4": 1, "event": 1, "unknown key": 1,
+                            "?": 1}
+    assert len(caplog.records) == 5
 
 
-def test_window_and_bad_type():
-    dec = Decoder(RUN, n_dg=N_DG, window=5)
-    assert dec.decode(encode(_state(tick=1000)), State) is not None  # no `now`: no window
-    dec.now = 1000
+def test_made_up_owners_cannot_grow_the_counters():
+    dec = Decoder(RUN, n_dg=N_DG)
+    for i in range(1000):
+        dec.decode(b"x", Stats, key=keys.stats(RUN, "role", f"id{i}"))
+    assert len(dec.rejected) == 65 and dec.rejected["other"] == 1000 - 64
+
+
+def test_window_follows_what_is_taken_in():
+    dec = Decoder(RUN, n_dg=N_DG, ahead=5, behind=5)
+    assert dec.decode(encode(_state(tick=1000)), State) is not None  # no `now`: it sets it
+    assert dec.now == 1000
     assert dec.decode(encode(_state(tick=1005)), State) is not None
-    assert dec.decode(encode(_state(tick=994)), State) is None
+    assert dec.now == 1005  # moved up by what it took in
+    assert dec.decode(encode(_state(tick=999)), State) is None
+    assert dec.decode(encode(_state(tick=1011)), State) is None
+    cmd = LinkCommand(run=RUN, tick=0, t=0.0, sender="link/cli", action="cut", src=1, dst=2)
+    assert dec.decode(encode(cmd), LinkCommand) is not None  # a command has its own clock
     with pytest.raises(ValueError, match="message type"):
         dec.decode(b"{}", dict)
 
 
-def test_link_command_ends_are_checked():
+def test_link_command_ends_and_values_are_checked():
     dec = Decoder(RUN, n_dg=3)
-    cmd = dict(run=RUN, tick=0, t=0.0, sender="cli/link", action="cut")
-    assert dec.decode(encode(LinkCommand(**cmd, src=0, dst=3)), LinkCommand) is not None
-    assert dec.decode(encode(LinkCommand(**cmd, src="*", dst="*")), LinkCommand) is not None
-    assert dec.decode(encode(LinkCommand(**cmd, src=4, dst=1)), LinkCommand) is None
+    cmd = dict(run=RUN, tick=0, t=0.0, sender="cli/link")
+    assert dec.decode(encode(LinkCommand(**cmd, action="cut", src=0, dst=3)), LinkCommand)
+    assert dec.decode(encode(LinkCommand(**cmd, action="cut", src="*", dst="*")), LinkCommand)
+    assert dec.decode(encode(LinkCommand(**cmd, action="cut", src=4, dst=1)), LinkCommand) is None
+    for action, value in (("loss", 5.0), ("loss", None), ("delay", -1.0), ("delay", 1e300)):
+        bad = LinkCommand(**cmd, action=action, src=1, dst=2, value=value)
+        assert dec.decode(encode(bad), LinkCommand) is None
+    assert dec.reasons == {"no such DG": 1, "out of range": 4}
 
 
 @given(data=st.binary(max_size=300), tp=st.sampled_from(sorted(TYPES.values(), key=str)))
