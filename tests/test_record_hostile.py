@@ -52,7 +52,7 @@ def _garbage(run: str) -> list[tuple[str, bytes]]:
     return [
         (keys.stop(run), os.urandom(16)),
         (keys.stop(run), bm.encode(bm.Control(run=run, tick=0, t=0.0, sender="agent/dg1",
-                                              action="stop"))),  # fmt: skip
+                                              action="stop"))),
         (keys.stop(run), bm.encode(bm.Control(run="other", tick=0, t=0.0,
                                               sender="launcher/main", action="stop"))),
         (keys.start(run), bm.encode(stop)),  # a stop on the start key: not a stop
