@@ -24,17 +24,30 @@ from plant.params import LoadSpec, PlantConfig
 from swarm.exceptions import ScenarioError
 
 __all__ = [
+    "MAX_SEED",
+    "MAX_TICKS",
+    "MIN_TS",
     "ControlSection",
     "EventSpec",
     "Experiment",
     "RunSection",
     "Scenario",
     "SelectSpec",
+    "check_seed",
     "links",
     "load_scenario",
     "parse_scenario",
     "resolve",
 ]
+
+MAX_TICKS = 10**8
+"""Most control periods (warm-up included) a scenario may ask for without ``--force``: 10^8
+ticks is about 14 hours of lockstep at the fastest tick measured here, and each holds a few
+hundred bytes of recording per DG."""
+MIN_TS = 1e-6
+"""Shortest control period [s] a scenario may ask for without ``--force``."""
+MAX_SEED = 2**63 - 1
+"""Largest seed (the impairments' generators take 64-bit seeds)."""
 
 _BIG = 1e12  # an upper bound for every number: msgspec's gt/ge alone let inf through
 _Pos = Annotated[float, msgspec.Meta(gt=0, le=_BIG)]
@@ -60,7 +73,7 @@ class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     warmup: _NonNeg = 1.0
     initial: Literal["rest", "steady"] = "rest"
     ts: _Pos = _GAINS.ts
-    seed: Annotated[int, msgspec.Meta(ge=0)] = 0
+    seed: Annotated[int, msgspec.Meta(ge=0, le=MAX_SEED)] = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     name: _RunId | None = None
     security: bool = False
@@ -173,13 +186,15 @@ class Experiment:
         )
 
 
-def load_scenario(path: str | Path) -> Experiment:
+def load_scenario(path: str | Path, *, force: bool = False) -> Experiment:
     """Read, validate and resolve a scenario file.
 
     Parameters
     ----------
     path : str or Path
         A TOML scenario file.
+    force : bool
+        Accept a run beyond :data:`MAX_TICKS` or a control period below :data:`MIN_TS`.
 
     Returns
     -------
@@ -201,7 +216,7 @@ def load_scenario(path: str | Path) -> Experiment:
         text = raw.decode()
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: not a text file") from None
-    return resolve(parse_scenario(text, source=str(path)), text=text, path=path)
+    return resolve(parse_scenario(text, source=str(path)), text=text, path=path, force=force)
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
@@ -224,12 +239,19 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
 
 
-def resolve(scenario: Scenario, text: str = "", path: Path | None = None) -> Experiment:
-    """Check a decoded scenario against its system and build the :class:`Experiment`."""
+def resolve(
+    scenario: Scenario, text: str = "", path: Path | None = None, *, force: bool = False
+) -> Experiment:
+    """Check a decoded scenario against its system and build the :class:`Experiment`.
+
+    ``force`` lifts the limits that protect the user (:data:`MAX_TICKS`, :data:`MIN_TS`).
+    """
     from plant.exceptions import ModelError
     from plant.systems import build_system
 
     source = str(path) if path else "<scenario>"
+    if not force:
+        _check_limits(scenario.run, source)
     try:
         system = build_system(scenario.run.system, scenario.plant, scenario.load)
     except ModelError as exc:
@@ -264,6 +286,37 @@ def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>"):
         )
     except BusError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def check_seed(value: int, where: str = "seed") -> int:
+    """Return ``value`` if it is a seed (an integer in 0..:data:`MAX_SEED`), else ScenarioError.
+
+    >>> check_seed(3)
+    3
+    >>> check_seed(10**23)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.ScenarioError: seed 100000000000000000000000: expected an integer in 0..922...
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+        raise ScenarioError(f"{where} {value!r}: expected an integer in 0..{MAX_SEED}")
+    return value
+
+
+def _check_limits(run: RunSection, source: str) -> None:
+    """Refuse what would run for days or fill the disk by mistake (``--force`` lifts it)."""
+    if run.ts < MIN_TS:
+        raise ScenarioError(
+            f"{source}: run.ts: {run.ts:g} s is below {MIN_TS:g} s (1 us); use --force to run "
+            "it anyway"
+        )
+    ticks = (run.duration + run.warmup) / run.ts
+    if ticks > MAX_TICKS:
+        raise ScenarioError(
+            f"{source}: run.duration: {run.duration:g} s (plus {run.warmup:g} s warm-up) at ts "
+            f"{run.ts:g} s is {ticks:.3g} ticks, more than {MAX_TICKS:.0e}; use --force to run "
+            "it anyway"
+        )
 
 
 def _where(message: str) -> str:

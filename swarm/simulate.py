@@ -186,7 +186,7 @@ def main(
 
     Returns the report.
     """
-    exp = load_scenario(scenario)
+    exp = load_scenario(scenario, force=force)
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, exp.scenario.run.seed)
     if out is not None and (Path(out) / "report.json").exists() and not force:
         raise RecordingError(f"{out}: already holds a run; use --force to write over it")
@@ -258,5 +258,7 @@ def register(subparsers) -> None:
         "--viewer", nargs="?", const="spawn", metavar="ADDR",
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
     )
-    p.add_argument("--force", action="store_true", help="write over a run already in --out")
+    p.add_argument("--force", action="store_true",
+                   help="write over a run already in --out; accept more than 1e8 ticks or a ts "
+                        "below 1 us")  # fmt: skip
     p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force), 0)[1])

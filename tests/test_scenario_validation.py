@@ -66,7 +66,14 @@ BAD = {
     "loss above one": ("[control]\npins=[1]\n[[link]]\nfrom = 2\nto = 3\nloss = 1.5", "link[0]"),
     "link not in graph": ("[control]\npins=[1]\n[[link]]\nfrom = 5\nto = 1\nloss = 0.1",
                           "link[0]"),
+    # limits that protect the user: days of wall time, or a seed the generators cannot take
+    "2e12 ticks": ("[run]\nduration = 1e9\n[control]\npins=[3]", "run.duration"),
+    "long warm-up": ("[run]\nduration = 1.0\nwarmup = 1e6\n[control]\npins=[3]", "run.duration"),
+    "ts of 1 ns": ("[run]\nduration = 1e-3\nts = 1e-9\n[control]\npins=[3]", "run.ts"),
+    "seed of 1e23": ("[run]\nseed = 100000000000000000000000\n[control]\npins=[3]", "run.seed"),
+    "seed of 2^63": ("[run]\nseed = 9223372036854775808\n[control]\npins=[3]", "run.seed"),
 }
+LIMITS = ("2e12 ticks", "long warm-up", "ts of 1 ns")
 
 
 def _write(tmp_path, text: str):
@@ -101,7 +108,19 @@ def test_bad_scenario_names_file_and_key(tmp_path, case):
     assert "\n" not in message
 
 
-@pytest.mark.parametrize("case", ["wrong type", "pin not a DG", "not toml"])
+@pytest.mark.parametrize("case", LIMITS)
+def test_force_lifts_the_limits(tmp_path, case):
+    exp = load_scenario(_write(tmp_path, BAD[case][0]), force=True)
+    assert exp.n_ticks >= 1
+
+
+def test_largest_seed_is_taken(tmp_path):
+    exp = load_scenario(_write(tmp_path, "[run]\nseed = 9223372036854775807\n[control]\npins=[3]"))
+    assert exp.scenario.run.seed == 2**63 - 1
+
+
+@pytest.mark.parametrize("case", ["wrong type", "pin not a DG", "not toml", "ts of 1 ns",
+                                  "seed of 1e23"])
 def test_cli_prints_one_line_and_exits_2(tmp_path, capsys, case):
     path = _write(tmp_path, BAD[case][0])
     assert cli(["simulate", str(path), "--out", str(tmp_path / "out")]) == 2
