@@ -45,7 +45,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,9 +56,10 @@ from bus import keys, security
 from bus import messages as msg
 from bus.router import die_with_parent
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
+from swarm import counts
 from swarm.exceptions import LaunchError
 
-__all__ = ["LaunchError", "RunOptions", "build_config", "main", "message_table", "register"]
+__all__ = ["LaunchError", "RunOptions", "build_config", "main", "register"]
 
 log = logging.getLogger(__name__)
 
@@ -214,71 +214,6 @@ def build_config(exp: Any, run_id: str, *, seed: int, mode: str, deadline_s: flo
     })
 
 
-def message_table(stats: list[msg.Stats], launcher_sent: int = 0, n_dg: int | None = None
-                  ) -> dict:
-    """The report's ``messages``: per-link counters from the processes' Stats.
-
-    Links: ``"j->i"`` (consensus j -> i), ``"plant->i"`` (DG i's state), ``"i->plant"`` (DG i's
-    set point). Per link: ``sent`` (by the sender; the plant's states are split evenly over
-    ``n_dg`` DGs, which is exact: it publishes every DG's state every tick, tripped or not),
-    ``received`` (taken in by the receiver),
-    ``delivered`` (received and not dropped), ``dropped``, ``delayed``, ``late``. Also
-    ``sent`` per message kind, ``sent_total`` (every message published, the launcher's control
-    messages included: it equals the number of messages in the MCAP), ``rejected`` per sender
-    (and per link, in each link's row, where the sender is a DG or the plant) and ``missed``
-    deadlines per process.
-
-    Examples
-    --------
-    >>> a = msg.Stats(run="r", tick=9, t=0.009, sender="agent/dg2", role="agent", id="dg2",
-    ...               sent={"consensus": 10, "setpoint": 10, "stats": 1},
-    ...               received={"1->2": 10, "plant->2": 10}, dropped={"1->2": 3})
-    >>> table = message_table([a], launcher_sent=2)
-    >>> table["links"]["1->2"]["delivered"], table["sent_total"]
-    (7, 23)
-    """
-    links: dict[str, Counter] = defaultdict(Counter)
-    kinds: Counter = Counter()
-    rejected: Counter = Counter()
-    missed: dict[str, int] = {}
-    out_edges = _out_edges(stats)
-    for st in stats:
-        kinds.update(st.sent)
-        rejected.update(st.rejected)
-        missed[f"{st.role}/{st.id}"] = st.missed
-        here = st.id[2:] if st.role == "agent" else st.role
-        for sender, n in st.rejected.items():
-            src = _link_end(sender)
-            if src is not None:
-                links[f"{src}->{here}"]["rejected"] += n
-        for name in ("received", "dropped", "delayed", "late"):
-            for link, n in getattr(st, name).items():
-                if "->" in link:
-                    links[link][name] += n
-        if st.role == "agent":
-            dg = int(st.id[2:])
-            for dst in out_edges.get(dg, ()):
-                links[f"{dg}->{dst}"]["sent"] += st.sent.get("consensus", 0)
-            links[f"{dg}->plant"]["sent"] += st.sent.get("setpoint", 0)
-    plant = next((s for s in stats if s.role == "plant"), None)
-    if plant is not None and n_dg:
-        for dg in range(1, n_dg + 1):
-            links[f"plant->{dg}"]["sent"] += plant.sent.get("state", 0) // n_dg
-    table = {}
-    for link, c in sorted(links.items()):
-        row = {k: int(c.get(k, 0))
-               for k in ("sent", "received", "dropped", "delayed", "late", "rejected")}
-        row["delivered"] = row["received"] - row["dropped"]
-        table[link] = row
-    return {
-        "links": table,
-        "sent": dict(sorted(kinds.items())),
-        "sent_total": int(sum(kinds.values()) + launcher_sent),
-        "rejected": dict(sorted(rejected.items())),
-        "missed": dict(sorted(missed.items())),
-    }
-
-
 def _seed(text: str) -> int:
     """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
     try:
@@ -288,14 +223,6 @@ def _seed(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
     return value
-
-
-def _link_end(sender: str) -> str | None:
-    """``"agent/dg3"`` -> ``"3"``, ``"plant/main"`` -> ``"plant"``; anything else: None."""
-    role, _, ident = sender.partition("/")
-    if role == "agent" and ident.startswith("dg") and ident[2:].isdigit():
-        return ident[2:]
-    return "plant" if role == "plant" else None
 
 
 def register(subparsers) -> None:
@@ -410,20 +337,6 @@ def _dgs(text: str) -> tuple[int, ...]:
     if any(dg < 1 for dg in dgs) or len(set(dgs)) != len(dgs):
         raise ValueError(f"--external {text!r}: expected distinct DG numbers >= 1")
     return dgs
-
-
-def _out_edges(stats: list[msg.Stats]) -> dict[int, list[int]]:
-    """Who receives each DG's consensus, from the receivers' counters."""
-    out: dict[int, set[int]] = defaultdict(set)
-    for st in stats:
-        if st.role != "agent":
-            continue
-        dst = int(st.id[2:])
-        for link in st.received:
-            src, _, _ = link.partition("->")
-            if src.isdigit():
-                out[int(src)].add(dst)
-    return {k: sorted(v) for k, v in out.items()}
 
 
 @dataclass
@@ -884,7 +797,7 @@ class _Swarm:
             if not partial:
                 raise LaunchError(f"{path}: cannot read the recording back: {exc}") from None
             log.warning("no report: %s", exc)
-            messages = message_table(list(self.stats.values()), launcher_sent=self.sent,
+            messages = counts.message_table(list(self.stats.values()), launcher_sent=self.sent,
                                      n_dg=self.exp.n_dg)
             return {"run": self.run_id, "messages": messages, "partial": True}
         if partial:

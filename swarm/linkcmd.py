@@ -77,8 +77,8 @@ def parse_command(action: str, text: str) -> Command:
 
     src, dst = Link.parse(link)
     if dst == PLANT:
-        raise ValueError(f"link {link!r}: only consensus links and the measurement path "
-                         "(plant-i) can be impaired")
+        raise ValueError(f"link {link!r}: a set-point link; only consensus links and the "
+                         "measurement path (plant-i) can be impaired")
     return Command(action, src, dst, value)
 
 

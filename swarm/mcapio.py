@@ -1,7 +1,9 @@
-"""MCAP files of a run: the writer every recording goes through, and the readers built on it.
+"""MCAP files of a run: the file format, its writer and its reader of records.
 
 The MCAP is the record of a run; everything else (the ``.rrd``, the report, the plots) is derived
-from it. Layout of a file written by :class:`McapRecording`:
+from it, by the modules that own those (:mod:`swarm.report`, :mod:`swarm.rrd`,
+:mod:`swarm.counts`), through :func:`iter_messages` and :func:`read_metadata`. Layout of a file
+written by :class:`McapRecording`:
 
 - one channel per Zenoh key (``gs/<run>/plant/dg3/state`` ...), message encoding ``json``, with
   the ``jsonschema`` schema of the key's message type (``gridswarm.State`` ...), the pairing
@@ -31,8 +33,6 @@ Examples
 (1,)
 >>> [r.msg.tick for r in iter_messages(path)]
 [0, 1, 2]
->>> trajectory_from_mcap(path).v_od.shape
-(3, 1)
 """
 
 from __future__ import annotations
@@ -54,7 +54,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import msgspec
-import numpy as np
 
 from bus import keys
 from bus import messages as bm
@@ -68,16 +67,12 @@ __all__ = [
     "McapRecording",
     "Recorded",
     "RecordingSummary",
-    "RrdCollector",
     "RunMetadata",
     "check_mcap",
     "iter_messages",
-    "message_counts",
     "package_versions",
     "read_metadata",
     "read_summary",
-    "rrd_input_from_mcap",
-    "trajectory_from_mcap",
 ]
 
 log = logging.getLogger(__name__)
@@ -240,6 +235,14 @@ class RecordingSummary:
     def duration_s(self) -> float:
         """Wall seconds between the first and the last message received."""
         return max(0, self.end_ns - self.start_ns) / 1e9
+
+    @property
+    def per_kind(self) -> dict[str, int]:
+        """Messages per key kind (``"state"``, ``"event"`` ..., ``"other"`` for foreign keys)."""
+        out: Counter[str] = Counter()
+        for topic, n in self.channels.items():
+            out[_kind(topic)] += n
+        return dict(sorted(out.items()))
 
 
 class McapRecording:
@@ -696,204 +699,6 @@ def read_summary(path: str | os.PathLike[str]) -> RecordingSummary:
     )
 
 
-def trajectory_from_mcap(path: str | os.PathLike[str]) -> Any:
-    """The plant's State messages of a recording as the report's ``Trajectory``.
-
-    One row per tick at which every DG's state was recorded (ticks in order), columns DG 1..N;
-    ``mp``, ``v_ref`` and ``omega_ref`` come from the run metadata, events from the Event
-    messages (``(t, text)``).
-
-    Raises
-    ------
-    RecordingError
-        If the file holds no complete tick of states.
-    """
-    from swarm.report import Trajectory
-
-    p = check_mcap(path)
-    meta = _run_metadata(p)
-    rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
-    events: list[tuple[float, str]] = []
-    for rec in iter_messages(p, kinds=("state", "event")):
-        if isinstance(rec.msg, bm.State):
-            rows[rec.msg.tick][rec.msg.dg] = rec.msg
-        elif isinstance(rec.msg, bm.Event):
-            events.append((rec.msg.t, _event_text(rec.msg)))
-    n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
-    ticks = sorted(k for k, row in rows.items() if len(row) == n and n > 0)
-    if not ticks:
-        raise RecordingError(f"{p}: no tick with the state of every DG ({n}) in this recording")
-    grid = {name: np.empty((len(ticks), n)) for name in ("v_od", "omega", "p", "q")}
-    tripped = np.zeros((len(ticks), n), dtype=bool)
-    t = np.empty(len(ticks))
-    for r, k in enumerate(ticks):
-        row = rows[k]
-        t[r] = row[1].t
-        for dg in range(1, n + 1):
-            s = row[dg]
-            grid["v_od"][r, dg - 1] = s.v_od
-            grid["omega"][r, dg - 1] = s.omega
-            grid["p"][r, dg - 1] = s.p
-            grid["q"][r, dg - 1] = s.q
-            tripped[r, dg - 1] = s.tripped
-    mp = np.array(meta.mp, dtype=float) if len(meta.mp) == n else np.full(n, np.nan)
-    return Trajectory(
-        t=t,
-        v_od=grid["v_od"],
-        omega=grid["omega"],
-        p=grid["p"],
-        q=grid["q"],
-        mp=mp,
-        v_ref=meta.v_ref,
-        omega_ref=meta.omega_ref,
-        tripped=tripped if tripped.any() else None,
-        events=tuple(sorted(events, key=lambda e: e[0])),
-    )
-
-
-def message_counts(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Message counters of a run, from its recording alone.
-
-    ``recorded`` counts the messages in the file per key kind; ``links`` adds up, per link
-    (``"2->3"``, ``"plant->3"``) or kind, the counters every process published in its final
-    Stats message (``sent``, ``received``, ``dropped``, ``delayed``, ``late``); ``rejected`` and
-    ``missed`` are summed over processes; ``events`` counts Event messages per kind;
-    ``processes`` lists the processes whose Stats are in the file.
-    """
-    p = check_mcap(path)
-    recorded: Counter[str] = Counter()
-    events: Counter[str] = Counter()
-    links: dict[str, Counter[str]] = defaultdict(Counter)
-    rejected: Counter[str] = Counter()
-    missed = 0
-    processes: list[str] = []
-    for rec in iter_messages(p):
-        recorded[_kind(rec.key)] += 1
-        msg = rec.msg
-        if isinstance(msg, bm.Event):
-            events[msg.kind] += 1
-        elif isinstance(msg, bm.Stats):
-            processes.append(f"{msg.role}/{msg.id}")
-            for counter in ("sent", "received", "dropped", "delayed", "late"):
-                for name, value in getattr(msg, counter).items():
-                    links[name][counter] += int(value)
-            rejected.update(msg.rejected)
-            missed += int(msg.missed)
-    return {
-        "recorded": dict(sorted(recorded.items())),
-        "total": int(sum(recorded.values())),
-        "links": {name: dict(sorted(c.items())) for name, c in sorted(links.items())},
-        "rejected": dict(sorted(rejected.items())),
-        "missed": missed,
-        "events": dict(sorted(events.items())),
-        "processes": sorted(processes),
-    }
-
-
-def rrd_input_from_mcap(path: str | os.PathLike[str]) -> Any:
-    """Everything :func:`swarm.rrd.write_rrd` draws, read from a recording.
-
-    Each DG's state and set point series is one point per message on its key (``wall_time`` =
-    the message's ``log_time``); events become text entries; ``cut``/``restore`` events (link
-    ``"j->i"``) become the graph's link history.
-    """
-    p = check_mcap(path)
-    collector = RrdCollector()
-    for rec in iter_messages(p, kinds=("state", "setpoint", "event")):
-        collector.feed(rec.log_time, rec.msg)
-    return collector.result(_run_metadata(p))
-
-
-class RrdCollector:
-    """Gather what the ``.rrd`` draws from messages as they come (the recorder feeds it live).
-
-    Examples
-    --------
-    >>> c = RrdCollector()
-    >>> c.feed(5, bm.Setpoint(run="r", tick=0, t=0.0, sender="agent/dg1", dg=1, omega_n=314.0,
-    ...                       v_n=381.0))
-    >>> c.result(RunMetadata(run="r")).setpoints[0].v_n.tolist()
-    [381.0]
-    """
-
-    def __init__(self) -> None:
-        self._states: dict[int, list[list[float]]] = {}
-        self._setpoints: dict[int, list[list[float]]] = {}
-        self._events: list[Any] = []
-        self._cut: set[tuple[int, int]] = set()
-        self._history: list[Any] = []
-        self._marks: dict[tuple[str, int], int] = {}
-
-    def feed(self, log_time: int, msg: bm.Message | None) -> None:
-        """Take one decoded message (others are ignored)."""
-        if isinstance(msg, bm.State):
-            cols = self._states.get(msg.dg)
-            if cols is None:
-                cols = self._states[msg.dg] = [[] for _ in range(6)]
-            for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
-                                  strict=True):  # fmt: skip
-                col.append(value)
-        elif isinstance(msg, bm.Setpoint):
-            cols = self._setpoints.get(msg.dg)
-            if cols is None:
-                cols = self._setpoints[msg.dg] = [[] for _ in range(4)]
-            for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
-                col.append(value)
-        elif isinstance(msg, bm.Event):
-            from swarm.rrd import LinkCut, RrdEvent
-
-            self._events.append(
-                RrdEvent(msg.t, _event_text(msg), _event_level(msg.kind), log_time)
-            )
-            change = _link_change(msg, self._cut)
-            if change is not None:
-                self._history.append(LinkCut(msg.t, frozenset(change)))
-
-    def new_points(self, meta: RunMetadata) -> Any:
-        """An :class:`swarm.rrd.RrdInput` of the points fed since the previous call (live view)."""
-        return self.result(meta, since=self._marks)
-
-    def result(self, meta: RunMetadata, since: dict[tuple[str, int], int] | None = None) -> Any:
-        """The :class:`swarm.rrd.RrdInput` of everything fed so far.
-
-        With ``since`` (marks per series, updated in place), only the points after the marks.
-        """
-        from swarm.rrd import DgSeries, RrdInput, SetpointSeries
-
-        def cut(kind: str, dg: int, cols: list[list[float]]) -> list[list[float]]:
-            if since is None:
-                return cols
-            start = since.get((kind, dg), 0)
-            since[(kind, dg)] = len(cols[0])
-            return [c[start:] for c in cols]
-
-        states = []
-        for dg in sorted(self._states):
-            w, t, v, om, p, q = cut("state", dg, self._states[dg])
-            states.append(DgSeries(dg, np.array(t), np.array(v), np.array(om), np.array(p),
-                                   np.array(q), np.array(w, dtype=np.int64)))  # fmt: skip
-        setpoints = []
-        for dg in sorted(self._setpoints):
-            w, t, vn, wn = cut("setpoint", dg, self._setpoints[dg])
-            setpoints.append(SetpointSeries(dg, np.array(t), np.array(vn), np.array(wn),
-                                            np.array(w, dtype=np.int64)))  # fmt: skip
-        start = meta.created_ns
-        if states and len(states[0].t):
-            start = int(states[0].wall_ns[0] - round(states[0].t[0] * 1e9))
-        return RrdInput(
-            run=meta.run,
-            states=tuple(states),
-            setpoints=tuple(setpoints),
-            edges=meta.edges,
-            pins=meta.pins,
-            events=tuple(self._events),
-            cuts=tuple(self._history),
-            v_ref=meta.v_ref,
-            omega_ref=meta.omega_ref,
-            start_wall_ns=start,
-        )
-
-
 def package_versions() -> dict[str, str]:
     """Versions of the packages a recording depends on, and of Python.
 
@@ -909,8 +714,6 @@ def package_versions() -> dict[str, str]:
 # ---------------------------------------------------------------------------------------------
 
 _MAGIC = b"\x89MCAP0\r\n"
-_WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
-_ERROR_KINDS = frozenset({"trip"})
 
 
 def _version(name: str) -> str:
@@ -963,40 +766,3 @@ def _run_metadata(p: Path) -> RunMetadata:
             if m.name == METADATA_NAME:
                 return RunMetadata.from_record(dict(m.metadata), str(p))
     raise RecordingError(f"{p}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
-
-
-def _event_text(ev: bm.Event) -> str:
-    where = ev.link or (f"DG{ev.dg}" if ev.dg is not None else "")
-    parts = [ev.kind]
-    if where:
-        parts.append(where)
-    text = " ".join(parts)
-    if ev.value is not None:
-        text += f" ({ev.value:g})"
-    if ev.text:
-        text += f": {ev.text}"
-    return text
-
-
-def _event_level(kind: str) -> str:
-    if kind in _ERROR_KINDS:
-        return "ERROR"
-    if kind in _WARN_KINDS:
-        return "WARN"
-    return "INFO"
-
-
-def _link_change(ev: bm.Event, cut: set[tuple[int, int]]) -> set[tuple[int, int]] | None:
-    """Update the set of cut links from a cut/restore event; return the new set if it changed."""
-    if ev.kind not in ("cut", "restore") or not ev.link or "->" not in ev.link:
-        return None
-    a, _, b = ev.link.partition("->")
-    if not (a.isdigit() and b.isdigit()):
-        return None
-    link = (int(a), int(b))
-    before = set(cut)
-    if ev.kind == "cut":
-        cut.add(link)
-    else:
-        cut.discard(link)
-    return set(cut) if cut != before else None

@@ -11,9 +11,10 @@ are a tick's critical path), and only then declares its liveliness token
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
 recording until every other process of the run (except the launcher) has gone (their tokens
 vanish after they publish their final Stats) or ``linger_s`` passes, so the counters of every
-process are in the file. Then it drains its queue, finishes the MCAP and,
-unless told not to, writes ``<out>/run.rrd`` (:func:`swarm.rrd.write_rrd`) from the series it
-collected while recording (the same as converting the MCAP afterwards, without reading it again).
+process are in the file. Then it drains its queue and finishes the MCAP. Unless told not to, it
+writes ``<out>/run.rrd`` as it records (a :class:`swarm.rrd.RrdStream` fed every half second
+with the points received since, which are then forgotten, so its memory does not grow with the
+run), the same as converting the MCAP afterwards, without reading it again.
 
 It never drops a message silently: it counts what it wrote per key kind, the payloads that did
 not decode as their key's type, and the ticks missing per key (a message lost before it
@@ -44,7 +45,7 @@ from typing import Any
 from bus import keys
 from bus import messages as bm
 from swarm.exceptions import RecordingError
-from swarm.mcapio import McapRecording, RrdCollector, RunMetadata
+from swarm.mcapio import McapRecording, RunMetadata
 
 __all__ = [
     "LAG_WARN_S",
@@ -90,10 +91,10 @@ class RecorderConfig:
     mode : str
         How to join the router: ``"peer"`` or ``"client"`` (default: the bus's default).
     rrd : bool
-        Write ``run.rrd`` from the MCAP at the end (default True).
+        Write ``run.rrd`` while recording (default True).
     viewer : str or None
         Also stream to a Rerun viewer while recording (``"spawn"`` or an address, see
-        :class:`swarm.rrd.LiveView`).
+        :class:`swarm.rrd.RrdStream`).
     force : bool
         Overwrite existing files.
     flush_s : float
@@ -235,17 +236,14 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
         with McapRecording(
             cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
         ) as rec:
-            loop = _Loop(session, cfg, rec, stop)
-            try:
+            with _rrd_stream(cfg, rec.metadata) as stream:
+                loop = _Loop(session, cfg, rec, stop, stream)
                 result = loop.run()
-            finally:
-                loop.close_live()
-            meta = rec.metadata
+                t_rrd = time.monotonic()
+                loop.finish_rrd()
+            result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
+            result.rrd_s = time.monotonic() - t_rrd
         result.wall_s = time.monotonic() - t0
-    if cfg.rrd and loop.collector is not None:
-        t_rrd = time.monotonic()
-        result.rrd = _write_rrd(cfg, loop.collector, meta)
-        result.rrd_s = time.monotonic() - t_rrd
     _say(result)
     return result
 
@@ -285,7 +283,8 @@ class _Loop:
     """The receive-and-write loop, on the main thread (so signals are seen)."""
 
     def __init__(
-        self, session: Any, cfg: RecorderConfig, rec: McapRecording, stop: threading.Event
+        self, session: Any, cfg: RecorderConfig, rec: McapRecording, stop: threading.Event,
+        stream: Any,
     ) -> None:
         self.session = session
         self.cfg = cfg
@@ -295,13 +294,12 @@ class _Loop:
         self.max_lag_ns = 0
         self.stop_key = keys.stop(cfg.run)
         self.stopped_by = ""
-        self.collector = RrdCollector() if cfg.rrd or cfg.viewer else None
-        self.live = None
-        if cfg.viewer:
-            from swarm.rrd import LiveView
+        self.stream = stream
+        self.collector = None
+        if stream.active:
+            from swarm.rrd import RrdCollector
 
-            meta = rec.metadata
-            self.live = LiveView(cfg.run, cfg.viewer, edges=meta.edges, pins=meta.pins)
+            self.collector = RrdCollector()
 
     def run(self) -> RecorderResult:
         import zenoh
@@ -370,22 +368,23 @@ class _Loop:
                     break  # under load, look at the clock and the flags now and then
             if until() or (deadline is not None and time.monotonic() >= deadline):
                 return
-            self._push_live()
+            self._push_rrd()
             if n >= _BATCH_MAX:
                 continue
             self.rec.poll()
             time.sleep(_IDLE)
 
-    def _push_live(self, force: bool = False) -> None:
-        if self.live is not None and self.collector is not None:
-            collector, meta = self.collector, self.rec.metadata
-            self.live.push(lambda: collector.new_points(meta), force=force)
+    def _push_rrd(self) -> None:
+        """Hand the points collected so far to the ``.rrd`` stream, every ``every_s``."""
+        if self.collector is not None and self.stream.due():
+            self.stream.push(self.collector.drain(self.rec.metadata))
 
-    def close_live(self) -> None:
-        """Send the rest to the live viewer and disconnect from it."""
-        if self.live is not None and self.collector is not None:
-            self._push_live(force=True)
-            self.live.close(self.collector.result(self.rec.metadata))
+    def finish_rrd(self) -> None:
+        """Send the last points and what is drawn over the whole run (events, links, limits)."""
+        if self.collector is not None:
+            meta = self.rec.metadata
+            self.stream.push(self.collector.drain(meta))
+            self.stream.finish(self.collector.drain(meta))
 
     def _drain(self, sub: Any) -> None:
         """Write what is still queued, until the queue stays empty for ``quiet_s``.
@@ -473,15 +472,21 @@ def _fetch_config(session: Any, run: str, timeout: float) -> dict | None:
     return doc
 
 
-def _write_rrd(cfg: RecorderConfig, collector: RrdCollector, meta: RunMetadata) -> Path | None:
-    """Write ``run.rrd`` from what was collected while recording (no second pass on the MCAP)."""
-    from swarm.rrd import write_rrd
+def _rrd_stream(cfg: RecorderConfig, meta: RunMetadata) -> Any:
+    """The ``.rrd`` written while recording: ``run.rrd`` unless ``--no-rrd``, and the viewer."""
+    from swarm.rrd import RrdStream
 
     try:
-        return write_rrd(collector.result(meta), cfg.rrd_path, force=cfg.force)
+        return RrdStream(cfg.run, cfg.rrd_path if cfg.rrd else None, viewer=cfg.viewer,
+                         edges=meta.edges, pins=meta.pins, force=cfg.force, every_s=_RRD_EVERY_S)
     except RecordingError as exc:
         log.warning("run.rrd not written: %s", exc)
-        return None
+        return RrdStream(cfg.run, None, viewer=cfg.viewer, edges=meta.edges, pins=meta.pins,
+                         every_s=_RRD_EVERY_S)
+
+
+_RRD_EVERY_S = 0.5
+"""How often the recorder hands its points to the ``.rrd`` stream [s] (bounds its memory)."""
 
 
 def _say(result: RecorderResult) -> None:

@@ -86,10 +86,9 @@ def rewrite_key(key: str, run: str, prefix: str | None) -> str:
 
 def to_rrd(mcap: str | Path, out: str | Path, *, force: bool = False) -> Path:
     """Rebuild a ``.rrd`` from an MCAP recording alone."""
-    from swarm.mcapio import rrd_input_from_mcap
-    from swarm.rrd import write_rrd
+    from swarm.rrd import rrd_from_mcap
 
-    return write_rrd(rrd_input_from_mcap(mcap), out, force=force)
+    return rrd_from_mcap(mcap, out, force=force)
 
 
 def main(cfg: ReplayConfig, *, announce: Any = None) -> ReplayResult:

@@ -3,6 +3,8 @@
 One pure function, :func:`build_report`, turns a :class:`Trajectory` (what the plant's state
 messages hold, tick by tick, from islanding on) into the report that ``gridswarm simulate``,
 ``gridswarm run`` and ``gridswarm report`` all write, so the three agree by construction.
+:meth:`Trajectory.from_records` builds the trajectory from a recording's messages
+(:func:`read_trajectory` from an MCAP file).
 
 References
 ----------
@@ -13,11 +15,26 @@ magnitude) with the settling time of a 1% band.
 from __future__ import annotations
 
 import math
+import os
+from collections import defaultdict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["RELAY_OMEGA", "RELAY_V_PU", "Trajectory", "build_report", "settling_time"]
+from bus import messages as bm
+from swarm.exceptions import RecordingError
+from swarm.mcapio import Recorded, RunMetadata, iter_messages, read_metadata
+
+__all__ = [
+    "RELAY_OMEGA",
+    "RELAY_V_PU",
+    "Trajectory",
+    "build_report",
+    "event_text",
+    "read_trajectory",
+    "settling_time",
+]
 
 RELAY_V_PU = (0.88, 1.1)
 """Voltage relay limits, per unit of the voltage reference."""
@@ -67,6 +84,85 @@ class Trajectory:
         if self.tripped is None:
             return np.ones(self.v_od.shape, dtype=bool)
         return ~self.tripped
+
+    @classmethod
+    def from_records(cls, records: Iterable[Recorded], meta: RunMetadata,
+                     source: str = "<recording>") -> Trajectory:
+        """The trajectory held by a recording's State and Event messages.
+
+        One row per tick at which every DG's state was recorded (ticks in order), columns DG
+        1..N; ``mp``, ``v_ref`` and ``omega_ref`` come from the run metadata, events from the
+        Event messages (``(t, text)``, see :func:`event_text`). Records of other types are
+        ignored.
+
+        Raises
+        ------
+        RecordingError
+            If the records hold no complete tick of states.
+        """
+        rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
+        events: list[tuple[float, str]] = []
+        for rec in records:
+            if isinstance(rec.msg, bm.State):
+                rows[rec.msg.tick][rec.msg.dg] = rec.msg
+            elif isinstance(rec.msg, bm.Event):
+                events.append((rec.msg.t, event_text(rec.msg)))
+        n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
+        ticks = sorted(k for k, row in rows.items() if len(row) == n and n > 0)
+        if not ticks:
+            raise RecordingError(
+                f"{source}: no tick with the state of every DG ({n}) in this recording"
+            )
+        grid = {name: np.empty((len(ticks), n)) for name in ("v_od", "omega", "p", "q")}
+        tripped = np.zeros((len(ticks), n), dtype=bool)
+        t = np.empty(len(ticks))
+        for r, k in enumerate(ticks):
+            row = rows[k]
+            t[r] = row[1].t
+            for dg in range(1, n + 1):
+                st = row[dg]
+                for name in grid:
+                    grid[name][r, dg - 1] = getattr(st, name)
+                tripped[r, dg - 1] = st.tripped
+        mp = np.array(meta.mp, dtype=float) if len(meta.mp) == n else np.full(n, np.nan)
+        return cls(
+            t=t, v_od=grid["v_od"], omega=grid["omega"], p=grid["p"], q=grid["q"], mp=mp,
+            v_ref=meta.v_ref, omega_ref=meta.omega_ref,
+            tripped=tripped if tripped.any() else None,
+            events=tuple(sorted(events, key=lambda e: e[0])),
+        )  # fmt: skip
+
+
+def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
+    """The :class:`Trajectory` of a recorded run (``run.mcap``), from the file alone.
+
+    Raises
+    ------
+    RecordingError
+        Not a finished recording of ours, or no complete tick of states in it.
+    """
+    meta = read_metadata(path)
+    return Trajectory.from_records(iter_messages(path, kinds=("state", "event")), meta,
+                                   str(path))
+
+
+def event_text(ev: bm.Event) -> str:
+    """One line saying what an event was: its kind, link or DG, value and text.
+
+    >>> event_text(bm.Event(run="r", tick=0, t=0.0, sender="plant/main", kind="cut",
+    ...                     link="2->3", text="link 2->3 cut"))
+    'cut 2->3: link 2->3 cut'
+    """
+    where = ev.link or (f"DG{ev.dg}" if ev.dg is not None else "")
+    parts = [ev.kind]
+    if where:
+        parts.append(where)
+    text = " ".join(parts)
+    if ev.value is not None:
+        text += f" ({ev.value:g})"
+    if ev.text:
+        text += f": {ev.text}"
+    return text
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, scale: float) -> float | None:

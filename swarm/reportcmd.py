@@ -2,9 +2,10 @@
 
 ``gridswarm report RUN.mcap`` computes what ``report.json`` holds (settling times, rates,
 overshoot, sharing error, relay violations, message counts per link) from the recording:
-the trajectory from the plant's State messages (:func:`swarm.mcapio.trajectory_from_mcap`), the
-counters from the Stats messages every process published at its end, the run's parameters from
-the MCAP metadata. ``--json`` prints it as one JSON line; ``--plots DIR`` draws the PNG plots.
+the trajectory from the plant's State messages (:func:`swarm.report.read_trajectory`), the
+counters from the Stats messages every process published at its end (:mod:`swarm.counts`), the
+run's parameters from the MCAP metadata. ``--json`` prints it as one JSON line; ``--plots DIR``
+draws the PNG plots.
 
 ``gridswarm report A.mcap B.mcap ...`` puts the runs side by side: one table, one column per
 run, and plots with the runs overlaid, which is how pinning choices or a link-failure run and its
@@ -20,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from bus import messages as bm
-from swarm.mcapio import iter_messages, read_metadata, trajectory_from_mcap
+from swarm.counts import message_table, recorded_stats
+from swarm.mcapio import iter_messages, read_metadata
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
            "run_wall_s"]  # fmt: skip
@@ -72,12 +74,12 @@ def report_from_mcap(
 
 
 def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, Any]:
-    from swarm.report import build_report
+    from swarm.report import build_report, read_trajectory
 
     meta = read_metadata(p)
-    traj = trajectory_from_mcap(p)
-    stats, launcher_sent = _stats(p)
-    messages = _message_table(stats, launcher_sent, meta.n_dg or traj.n_dg)
+    traj = read_trajectory(p)
+    stats, launcher_sent = recorded_stats(p)
+    messages = message_table(stats, launcher_sent, meta.n_dg or traj.n_dg)
     if wall_s is None:
         wall_s = meta.wall_s if meta.wall_s is not None else run_wall_s(p)
     report = build_report(
@@ -148,27 +150,6 @@ def register(subparsers: Any) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-
-
-def _stats(p: Path) -> tuple[list[bm.Stats], int]:
-    """Final Stats of every process but the recorders, and how many messages the launcher sent."""
-    stats: dict[str, bm.Stats] = {}
-    launcher_sent = 0
-    for rec in iter_messages(p):
-        msg = rec.msg
-        if msg is None:
-            continue
-        if msg.sender.startswith("launcher/"):
-            launcher_sent += 1
-        if isinstance(msg, bm.Stats) and msg.role != "recorder":
-            stats[f"{msg.role}/{msg.id}"] = msg  # the last one of each process counts
-    return list(stats.values()), launcher_sent
-
-
-def _message_table(stats: list[bm.Stats], launcher_sent: int, n_dg: int) -> dict:
-    from swarm.launcher import message_table
-
-    return message_table(stats, launcher_sent=launcher_sent, n_dg=n_dg)
 
 
 def _cell(report: dict, key: str) -> str:

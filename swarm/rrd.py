@@ -16,9 +16,11 @@ Every series is logged in batches with ``send_columns`` on two timelines, ``sim_
 seconds since islanding) and ``wall_time`` (when it happened). A blueprint stored in the file
 opens it laid out: voltage, frequency, power (and set points), the graph and the event log.
 
-The one entry point is :func:`write_rrd`, fed an :class:`RrdInput` either from in-memory arrays
-(``gridswarm simulate``, see :meth:`RrdInput.from_arrays`) or from an MCAP file
-(:func:`swarm.mcapio.rrd_input_from_mcap`). :func:`repair_rrd` salvages a truncated file.
+Files are written by an :class:`RrdStream`, fed batches of points: the recorder drains an
+:class:`RrdCollector` into one as messages arrive (to the file and to a live viewer), and
+:func:`rrd_from_mcap` rebuilds a file from an MCAP the same way, so neither holds a whole run in
+memory. :func:`write_rrd` writes one in-memory :class:`RrdInput` (``gridswarm simulate``, see
+:meth:`RrdInput.from_arrays`). :func:`repair_rrd` salvages a truncated file.
 
 References
 ----------
@@ -42,7 +44,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,14 +58,16 @@ __all__ = [
     "LIMITS",
     "DgSeries",
     "LinkCut",
-    "LiveView",
     "RelayLimits",
+    "RrdCollector",
     "RrdEvent",
     "RrdInput",
+    "RrdStream",
     "SetpointSeries",
     "has_display",
     "preload",
     "repair_rrd",
+    "rrd_from_mcap",
     "verify_rrd",
     "write_rrd",
     "write_simulation",
@@ -293,25 +297,35 @@ def write_rrd(
     pathlib.Path
         The file written.
     """
-    import rerun as rr
+    with RrdStream(data.run, path, viewer=viewer, edges=data.edges, pins=data.pins,
+                   force=force) as stream:  # fmt: skip
+        stream.push(data)
+        stream.finish(data)
+    assert stream.path is not None
+    return stream.path
 
-    out = Path(path)
-    if out.exists() and not force:
-        raise RecordingError(f"{out}: already exists (use --force to overwrite)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".part")
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=data.run, send_properties=False)
-    sinks: list[Any] = [rr.FileSink(str(tmp))]
-    sinks += _viewer_sinks(viewer)
-    rec.set_sinks(*sinks, default_blueprint=blueprint())
-    try:
-        rec.send_recording_name(f"gridswarm {data.run}")
-        _log_all(rec, data)
-        rec.flush()
-    finally:
-        rec.disconnect()
-    os.replace(tmp, out)
-    return out
+
+def rrd_from_mcap(
+    mcap: str | os.PathLike[str], path: str | os.PathLike[str], *, force: bool = False,
+    batch: int = 20_000,
+) -> Path:
+    """Rebuild the ``.rrd`` of a run from its MCAP alone, ``batch`` messages at a time.
+
+    Memory stays bounded by the batch, whatever the length of the run.
+    """
+    from swarm.mcapio import iter_messages, read_metadata
+
+    meta = read_metadata(mcap)
+    collector = RrdCollector()
+    with RrdStream(meta.run, path, edges=meta.edges, pins=meta.pins, force=force) as stream:
+        for n, rec in enumerate(iter_messages(mcap, kinds=("state", "setpoint", "event")), 1):
+            collector.feed(rec.log_time, rec.msg)
+            if n % batch == 0:
+                stream.push(collector.drain(meta))
+        stream.push(collector.drain(meta))
+        stream.finish(collector.drain(meta))
+    assert stream.path is not None
+    return stream.path
 
 
 def blueprint() -> Any:
@@ -672,73 +686,186 @@ def _log_events(rec: Any, data: RrdInput) -> None:
     rec.send_columns("events", indexes=times, columns=cols)
 
 
-class LiveView:
-    """Stream a run to a Rerun viewer while it is being recorded (``--viewer ADDR``).
+class RrdStream:
+    """A Rerun recording written as it goes: to a ``.rrd`` file, to a viewer, or both.
 
-    :meth:`push` sends the points added since the previous push (call it often; it sends at
-    most every ``every_s`` seconds); :meth:`close` sends the rest, the events, the link history
-    and the reference lines. The graph and the layout go first. Where no viewer can be reached
-    (``"spawn"`` without a display), it does nothing and says so once.
+    :meth:`push` sends a batch of points (an :class:`RrdInput` of the points since the previous
+    batch; see :meth:`RrdCollector.drain`), so nothing of a long run need stay in memory;
+    :meth:`finish` sends the parts drawn over the whole run (events, link history, reference
+    lines over the time range seen). The graph and the layout go first. The file is written as
+    ``<path>.part`` and renamed at :meth:`close` (also on leaving the ``with`` block); where no
+    viewer can be reached (``"spawn"`` without a display) the viewer is left out, said once.
 
     Parameters
     ----------
     run : str
-        Run id (the recording id in the viewer).
-    viewer : str
+        Run id (the Rerun recording id).
+    path : path-like or None
+        The ``.rrd`` to write (None: viewer only).
+    viewer : str or None
         ``"spawn"`` or a viewer address, as for :func:`write_rrd`.
     edges, pins : tuple
         The communication graph and the pinned DGs.
+    force : bool
+        Overwrite an existing file.
     every_s : float
-        Shortest time between two sends, s.
+        Shortest time between two sends of :meth:`push` with ``force=False``, s.
     """
 
     def __init__(
-        self, run: str, viewer: str, *, edges: Sequence[tuple[int, int]] = (),
-        pins: Sequence[int] = (), every_s: float = 0.5,
+        self, run: str, path: str | os.PathLike[str] | None = None, *, viewer: str | None = None,
+        edges: Sequence[tuple[int, int]] = (), pins: Sequence[int] = (), force: bool = False,
+        every_s: float = 0.0,
     ) -> None:  # fmt: skip
         import rerun as rr
 
+        self.path = Path(path) if path is not None else None
         self.every_s = every_s
         self._next = 0.0
         self._styled: set[str] = set()
+        self._span = (math.inf, -math.inf)
         self._rec: Any = None
-        sinks = _viewer_sinks(viewer)
+        self._tmp: Path | None = None
+        sinks: list[Any] = []
+        if self.path is not None:
+            if self.path.exists() and not force:
+                raise RecordingError(f"{self.path}: already exists (use --force to overwrite)")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = self.path.with_name(self.path.name + ".part")
+            sinks.append(rr.FileSink(str(self._tmp)))
+        if viewer:
+            sinks += _viewer_sinks(viewer)
         if not sinks:
             return
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=run, send_properties=False)
         self._rec.set_sinks(*sinks, default_blueprint=blueprint())
-        self._rec.send_recording_name(f"gridswarm {run} (live)")
+        self._rec.send_recording_name(f"gridswarm {run}")
         _log_graph(self._rec, RrdInput(run=run, states=(), edges=tuple(edges), pins=tuple(pins)))
+
+    def __enter__(self) -> RrdStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @property
     def active(self) -> bool:
-        """Whether a viewer is being fed."""
+        """Whether anything (a file or a viewer) is being fed."""
         return self._rec is not None
 
-    def push(self, new: Callable[[], RrdInput], *, force: bool = False) -> None:
-        """Send ``new()`` (the points since the last push) if ``every_s`` has passed."""
-        now = time.monotonic()
-        if self._rec is None or (now < self._next and not force):
-            return
-        self._next = now + self.every_s
-        _log_series(self._rec, new(), self._styled)
+    def due(self) -> bool:
+        """Whether ``every_s`` has passed since the last timed push."""
+        return self._rec is not None and time.monotonic() >= self._next
 
-    def close(self, final: RrdInput | None = None) -> None:
-        """Send what is left of ``final`` (events, links, references) and disconnect."""
+    def push(self, batch: RrdInput) -> None:
+        """Send the series of ``batch`` (points not sent before)."""
+        if self._rec is None:
+            return
+        self._next = time.monotonic() + self.every_s
+        lo, hi = _log_series(self._rec, batch, self._styled)
+        self._span = (min(self._span[0], lo), max(self._span[1], hi))
+
+    def finish(self, final: RrdInput) -> None:
+        """Send what is drawn over the whole run: reference lines, link history, events."""
+        if self._rec is None:
+            return
+        lo, hi = self._span
+        if lo <= hi:
+            _log_references(self._rec, final, lo, hi)
+        _log_graph(self._rec, final)
+        _log_events(self._rec, final)
+
+    def close(self) -> None:
+        """Flush, disconnect and put the file in place (idempotent)."""
         if self._rec is None:
             return
         try:
-            if final is not None:
-                t = [float(s.t[-1]) for s in final.states if len(s.t)]
-                t0 = [float(s.t[0]) for s in final.states if len(s.t)]
-                if t:
-                    _log_references(self._rec, final, min(t0), max(t))
-                _log_graph(self._rec, final)
-                _log_events(self._rec, final)
             self._rec.flush()
         finally:
             self._rec.disconnect()
             self._rec = None
+        if self._tmp is not None and self.path is not None and self._tmp.exists():
+            os.replace(self._tmp, self.path)
+
+
+class RrdCollector:
+    """Gather what the ``.rrd`` draws from recorded messages, batch by batch.
+
+    The series are kept only until :meth:`drain` hands them out, so a recorder that drains
+    every so often holds a bounded amount whatever the run's length; events and the link
+    history (a few per run) are kept for :meth:`RrdStream.finish`.
+
+    Examples
+    --------
+    >>> from bus import messages as bm
+    >>> from swarm.mcapio import RunMetadata
+    >>> c = RrdCollector()
+    >>> c.feed(5, bm.Setpoint(run="r", tick=0, t=0.0, sender="agent/dg1", dg=1, omega_n=314.0,
+    ...                       v_n=381.0))
+    >>> c.drain(RunMetadata(run="r")).setpoints[0].v_n.tolist()
+    [381.0]
+    >>> c.drain(RunMetadata(run="r")).setpoints
+    ()
+    """
+
+    def __init__(self) -> None:
+        self._states: dict[int, list[list[float]]] = {}
+        self._setpoints: dict[int, list[list[float]]] = {}
+        self._events: list[RrdEvent] = []
+        self._cut: set[tuple[int, int]] = set()
+        self._history: list[LinkCut] = []
+        self._start_ns: int | None = None
+
+    def feed(self, log_time: int, msg: object) -> None:
+        """Take one decoded message (anything but a State, Setpoint or Event is ignored)."""
+        from bus import messages as bm
+
+        if isinstance(msg, bm.State):
+            cols = self._states.get(msg.dg)
+            if cols is None:
+                cols = self._states[msg.dg] = [[] for _ in range(6)]
+            if self._start_ns is None:
+                self._start_ns = int(log_time - round(msg.t * 1e9))
+            for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
+                                  strict=True):  # fmt: skip
+                col.append(value)
+        elif isinstance(msg, bm.Setpoint):
+            cols = self._setpoints.get(msg.dg)
+            if cols is None:
+                cols = self._setpoints[msg.dg] = [[] for _ in range(4)]
+            for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
+                col.append(value)
+        elif isinstance(msg, bm.Event):
+            from swarm.report import event_text
+
+            self._events.append(RrdEvent(msg.t, event_text(msg), _event_level(msg.kind),
+                                         log_time))  # fmt: skip
+            if _link_change(msg.kind, msg.link, self._cut):
+                self._history.append(LinkCut(msg.t, frozenset(self._cut)))
+
+    def drain(self, meta: Any) -> RrdInput:
+        """The :class:`RrdInput` of the points fed since the previous call, then forget them.
+
+        ``meta`` is the run's :class:`swarm.mcapio.RunMetadata` (graph, pins, references).
+        """
+        states = tuple(
+            DgSeries(dg, np.array(t), np.array(v), np.array(om), np.array(p), np.array(q),
+                     np.array(w, dtype=np.int64))
+            for dg, (w, t, v, om, p, q) in sorted(self._states.items())
+        )  # fmt: skip
+        setpoints = tuple(
+            SetpointSeries(dg, np.array(t), np.array(vn), np.array(wn),
+                           np.array(w, dtype=np.int64))
+            for dg, (w, t, vn, wn) in sorted(self._setpoints.items())
+        )  # fmt: skip
+        self._states.clear()
+        self._setpoints.clear()
+        return RrdInput(
+            run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
+            events=tuple(self._events), cuts=tuple(self._history), v_ref=meta.v_ref,
+            omega_ref=meta.omega_ref,
+            start_wall_ns=self._start_ns if self._start_ns is not None else meta.created_ns,
+        )  # fmt: skip
 
 
 def write_simulation(
@@ -781,3 +908,36 @@ def write_simulation(
         start_wall_ns=time.time_ns(),
     )  # fmt: skip
     return write_rrd(data, path, force=True, viewer=viewer)
+
+
+_WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
+_ERROR_KINDS = frozenset({"trip"})
+
+
+def _event_level(kind: str) -> str:
+    if kind in _ERROR_KINDS:
+        return "ERROR"
+    if kind in _WARN_KINDS:
+        return "WARN"
+    return "INFO"
+
+
+def _link_change(kind: str, link: str | None, cut: set[tuple[int, int]]) -> bool:
+    """Update the set of cut consensus links from a cut/restore event; True if it changed."""
+    from bus.exceptions import BusError
+    from bus.keys import PLANT, Link
+
+    if kind not in ("cut", "restore") or not link:
+        return False
+    try:
+        src, dst = Link.parse(link)
+    except BusError:
+        return False
+    if PLANT in (src, dst):
+        return False
+    before = len(cut)
+    if kind == "cut":
+        cut.add((src, dst))
+    else:
+        cut.discard((src, dst))
+    return len(cut) != before

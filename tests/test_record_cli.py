@@ -1,6 +1,6 @@
 """The recording commands on files: report, ls, info, recover, replay --to-rrd; and bad input.
 
-    run.mcap --gridswarm report --json--> == build_report(trajectory_from_mcap(run.mcap))
+    run.mcap --gridswarm report --json--> == build_report(read_trajectory(run.mcap))
     A.mcap B.mcap --gridswarm report --plots--> table + overlaid PNGs
     junk / empty / missing / foreign MCAP --any command--> one line on stderr, exit 2
 """
@@ -14,9 +14,8 @@ import pytest
 from mcap.writer import Writer
 
 from swarm.cli import main
-from swarm.mcapio import trajectory_from_mcap
 from swarm.recordings import write_synthetic
-from swarm.report import build_report
+from swarm.report import build_report, read_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +47,7 @@ def test_report_json_equals_the_report_of_the_trajectory(runs, capsys) -> None:
     a, _ = runs
     assert main(["report", str(a), "--json"]) == 0
     got = json.loads(capsys.readouterr().out)
-    expected = build_report(trajectory_from_mcap(a), run="a", scenario="synthetic", pins=(1,),
+    expected = build_report(read_trajectory(a), run="a", scenario="synthetic", pins=(1,),
                             wall_s=got["wall_s"], messages=got["messages"])  # fmt: skip
     expected.update(mode="lockstep", seed=0)
     assert got == json.loads(json.dumps(expected))

@@ -2,7 +2,7 @@
 
     synthetic run --McapRecording--> run.mcap --mcap reader + jsonschema--> all valid
                                              --rerun mcap info--> exit 0
-                                             --trajectory_from_mcap--> same numbers
+                                             --read_trajectory--> same numbers
 
 No process is started here: recordings are written directly with the writer.
 """
@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+from collections import Counter
 from pathlib import Path
 
 import jsonschema
@@ -29,11 +30,10 @@ from swarm.mcapio import (
     McapRecording,
     RunMetadata,
     iter_messages,
-    message_counts,
     read_summary,
-    trajectory_from_mcap,
 )
 from swarm.recordings import synthetic_messages, write_synthetic
+from swarm.report import read_trajectory
 
 N_DG, N_TICKS = 3, 200
 
@@ -100,7 +100,7 @@ def test_rerun_reads_the_mcap(recording: Path) -> None:
 
 
 def test_trajectory_holds_the_published_numbers(recording: Path) -> None:
-    traj = trajectory_from_mcap(recording)
+    traj = read_trajectory(recording)
     states = [m for _, m in synthetic_messages("r1", n_dg=N_DG, n_ticks=N_TICKS)
               if isinstance(m, bm.State)]  # fmt: skip
     v = np.array([s.v_od for s in states]).reshape(N_TICKS + 1, N_DG)
@@ -113,9 +113,9 @@ def test_trajectory_holds_the_published_numbers(recording: Path) -> None:
 
 
 def test_message_counts_per_kind(recording: Path) -> None:
-    counts = message_counts(recording)
-    assert counts["recorded"]["state"] == (N_TICKS + 1) * N_DG
-    assert counts["events"] == {"cut": 1, "restore": 1}
+    assert read_summary(recording).per_kind["state"] == (N_TICKS + 1) * N_DG
+    events = Counter(r.msg.kind for r in iter_messages(recording, kinds=["event"]))
+    assert events == {"cut": 1, "restore": 1}
 
 
 def test_invalid_payload_is_kept_on_a_schemaless_channel(tmp_path: Path) -> None:

@@ -16,13 +16,14 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from agents.process import AgentRunConfig
 from bus import messages as msg
 from plant.server import PlantRunConfig
-from swarm.launcher import build_config, message_table
+from swarm.counts import message_table
+from swarm.launcher import build_config
 from swarm.linkcmd import Command, parse_command, router_of
 from swarm.scenario import load_scenario
 
@@ -90,6 +91,7 @@ def test_message_table_adds_up_per_link():
 @given(st.sampled_from(["loss", "delay"]), st.integers(0, 50), st.integers(1, 50),
        st.floats(0.0, 1.0, allow_nan=False))
 def test_parse_command_round_trips(action, src, dst, value):
+    assume(src != dst)  # no DG sends to itself
     text = f"{'plant' if src == 0 else src}-{dst}={value!r}"
     assert parse_command(action, text) == Command(action, src, dst, value)
 
@@ -99,6 +101,8 @@ def test_parse_command_round_trips(action, src, dst, value):
     ("loss", "2-3=1.5", "probability"),
     ("delay", "2-3=-1", ">= 0"),
     ("cut", "2:3", "FROM-TO"),
+    ("cut", "3-3", "FROM-TO"),
+    ("cut", "3-plant", "set-point link"),
     ("loss", "2-3=x", "not a number"),
 ])
 def test_parse_command_errors_name_the_option(action, text, problem):

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.mcapio import message_counts, trajectory_from_mcap
+from swarm.mcapio import read_summary
+from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate
 
@@ -74,11 +75,11 @@ def test_an_agent_started_elsewhere_joins_and_takes_part(scenario, tmp_path, lau
     assert agent.returncode == 0, agent_err
     report = json.loads(stdout.splitlines()[-1])
     reference = simulate(load_scenario(scenario)).traj
-    recorded = trajectory_from_mcap(out / "run.mcap")
+    recorded = read_trajectory(out / "run.mcap")
     for name in ("t", "v_od", "omega", "p", "q"):
         np.testing.assert_array_equal(getattr(recorded, name), getattr(reference, name),
                                       err_msg=name)  # fmt: skip
-    assert message_counts(out / "run.mcap")["total"] == report["messages"]["sent_total"]
+    assert read_summary(out / "run.mcap").message_count == report["messages"]["sent_total"]
     links = report["messages"]["links"]  # DG2's consensus reached its neighbours
     assert links["2->1"]["received"] > 0 and links["2->3"]["received"] > 0
     assert not (out / "logs" / "agent-dg2.log").exists()  # not started by the launcher

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.mcapio import iter_messages, message_counts
+from swarm.mcapio import iter_messages, read_summary
 
 pytestmark = pytest.mark.processes
 
@@ -91,17 +91,15 @@ def test_thirty_percent_loss_completes_and_drops_are_recorded(runs):
 
 def test_report_counts_match_the_file(runs):
     folder, report = runs["a"]
-    counts = message_counts(folder / "run.mcap")
     links = report["messages"]["links"]
     events = Counter((r.msg.kind, r.msg.link)
                      for r in iter_messages(folder / "run.mcap", kinds=["event"]))
     for link in ("2->3", "plant->5", "1->2"):
-        assert links[link]["dropped"] == events["drop", link] == counts["links"][link].get(
-            "dropped", 0)
+        assert links[link]["dropped"] == events["drop", link]
         assert links[link]["delayed"] == events["delay", link]
     assert links["1->2"]["delayed"] == links["1->2"]["received"] > 0
     assert links["2->3"]["delivered"] == links["2->3"]["received"] - links["2->3"]["dropped"]
-    assert counts["total"] == report["messages"]["sent_total"]
+    assert read_summary(folder / "run.mcap").message_count == report["messages"]["sent_total"]
 
 
 def _contents(folder: Path, report: dict) -> Counter:

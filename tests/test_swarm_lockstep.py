@@ -15,11 +15,13 @@ and every message the processes say they sent is in the file.
 from __future__ import annotations
 
 import json
+from collections import Counter
 
 import numpy as np
 import pytest
 
-from swarm.mcapio import message_counts, trajectory_from_mcap
+from swarm.mcapio import iter_messages, read_summary
+from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate
 
@@ -70,7 +72,7 @@ def lockstep_run(tmp_path_factory, launch):
 def test_trajectories_equal_simulate_to_the_last_digit(lockstep_run):
     scenario, out, report = lockstep_run
     reference = simulate(load_scenario(scenario)).traj
-    recorded = trajectory_from_mcap(out / "run.mcap")
+    recorded = read_trajectory(out / "run.mcap")
     np.testing.assert_array_equal(recorded.t, reference.t)
     for name in ("v_od", "omega", "p", "q"):
         np.testing.assert_array_equal(getattr(recorded, name), getattr(reference, name),
@@ -81,11 +83,11 @@ def test_trajectories_equal_simulate_to_the_last_digit(lockstep_run):
 
 def test_every_message_sent_is_in_the_mcap(lockstep_run):
     _, out, report = lockstep_run
-    counts = message_counts(out / "run.mcap")
-    assert counts["total"] == report["messages"]["sent_total"]
+    summary = read_summary(out / "run.mcap")
+    assert summary.message_count == report["messages"]["sent_total"]
     sent = report["messages"]["sent"]
     assert sent["state"] == 5 * 201 and sent["setpoint"] == 5 * 200
-    assert counts["recorded"]["consensus"] == sent["consensus"] == 5 * 200
+    assert summary.per_kind["consensus"] == sent["consensus"] == 5 * 200
 
 
 def test_no_deadline_missed_and_only_the_cut_link_dropped(lockstep_run):
@@ -103,7 +105,7 @@ def test_no_deadline_missed_and_only_the_cut_link_dropped(lockstep_run):
     assert links["2->3"]["delivered"] == 199  # the last tick's value is never needed
     assert links["3->4"]["delivered"] == 149  # cut at tick 50: ticks 51..100 dropped
     assert links["3->plant"]["received"] == 200
-    events = message_counts(out / "run.mcap")["events"]
+    events = Counter(r.msg.kind for r in iter_messages(out / "run.mcap", kinds=["event"]))
     assert events == {"cut": 1, "restore": 1, "drop": 50, "end": 1}  # end: the launcher's
 
 

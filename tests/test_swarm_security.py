@@ -28,7 +28,8 @@ from bus import keys, security
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import AliveWatcher, Waker, declare_alive, open_session
-from swarm.mcapio import message_counts, trajectory_from_mcap
+from swarm.mcapio import read_summary
+from swarm.report import read_trajectory
 
 pytestmark = pytest.mark.processes
 
@@ -169,10 +170,10 @@ def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path, e
     report = json.loads(stdout.splitlines()[-1])
     code, _, err, plain = _run(launch, tmp_path, False)
     assert code == 0, err
-    a, b = trajectory_from_mcap(out / "run.mcap"), trajectory_from_mcap(plain / "run.mcap")
+    a, b = read_trajectory(out / "run.mcap"), read_trajectory(plain / "run.mcap")
     for name in ("t", "v_od", "omega", "p", "q"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    assert message_counts(out / "run.mcap")["total"] == report["messages"]["sent_total"]
+    assert read_summary(out / "run.mcap").message_count == report["messages"]["sent_total"]
     # the credentials lived in a private folder that is gone, and never in the run's files
     [line] = [ln for ln in stderr.splitlines() if "secured run" in ln]
     assert not Path(line.split(" in ")[1].split(" (")[0]).parent.exists()
