@@ -1,14 +1,17 @@
 """``gridswarm run``: launch a swarm (router, recorder, plant, one agent per DG) and supervise it.
 
-What a run does, in order:
+This module is the orchestration only: the options and the configuration document are
+:mod:`swarm.options`, a child process is a :class:`swarm.children.Child`, the message counters are
+:mod:`swarm.counts` and the report is :mod:`swarm.report`. What a run does, in order:
 
-1. validate the scenario (:func:`swarm.scenario.load_scenario`); nothing starts on a bad one;
+1. validate the scenario (:func:`swarm.scenario.load_scenario`) and the options
+   (:func:`swarm.options.check_options`); nothing starts on a bad one;
 2. start the embedded router (``python -m bus.router``) and read its READY line; write
    ``router.json`` (run id and locator) into the run folder, for ``gridswarm link``;
 3. start the recorder, the plant and one agent per DG as OS processes
    (``python -m swarm.cli <role> --run RUN --connect LOC``), each in its own process group and
-   with its output in ``logs/<name>.log``; serve their parameters on the queryable
-   ``gs/<run>/control/config``;
+   with its output in ``logs/<name>.log``; serve their parameters and the run's metadata
+   (:func:`swarm.options.build_config`, built once) on the queryable ``gs/<run>/control/config``;
 4. wait until every process's liveliness token is present (no sleeps), then send
    ``control/start``; show a progress bar of simulated time on a terminal;
 5. at the end (the plant publishes Clock ``end`` and exits; the agents end after their last
@@ -16,7 +19,7 @@ What a run does, in order:
    ``run.mcap``, wait for every child and stop the router;
 6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
    ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
-   rejected per sender) from the Stats.
+   rejected per sender) from the Stats (:func:`swarm.counts.message_table`).
 
 Ctrl-C or SIGTERM stops every child by its handle (plant and agents first, so their last
 messages are recorded, then the recorder, then the router) and leaves a readable MCAP. A child
@@ -28,24 +31,16 @@ new agent rejoins from the plant's current tick.
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import dataclasses
 import json
 import logging
-import math
 import os
 import queue
-import re
-import selectors
 import shlex
 import shutil
 import signal
-import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,80 +49,17 @@ import zenoh
 
 from bus import keys, security
 from bus import messages as msg
-from bus.router import die_with_parent
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
 from swarm import counts
+from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError
+from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
+from swarm.paths import ROUTER_FILE
 
-__all__ = ["LaunchError", "RunOptions", "build_config", "main", "register"]
+__all__ = ["main", "register"]
 
 log = logging.getLogger(__name__)
 
-ROUTER_FILE = "router.json"
-"""File in the run folder that tells ``gridswarm link`` where the router is."""
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """Options of ``gridswarm run`` (each also a command-line flag).
-
-    Attributes
-    ----------
-    scenario : str or Path
-        The scenario TOML file.
-    out : str or Path or None
-        Output folder (default ``recordings/<run-id>``).
-    seed : int or None
-        Overrides ``[run] seed`` (the link models' seed).
-    mode : {"lockstep", "realtime"} or None
-        Overrides ``[run] mode``.
-    as_json : bool
-        Print the report as one JSON line instead of a table.
-    deadline_s : float
-        Lockstep: wall seconds the plant waits for a tick's set points, and an agent for a live
-        neighbour's message, before going on without (default 1 s).
-    restart : bool
-        Restart an agent that dies during the run (default False).
-    bus_mode : {"peer", "client"} or None
-        How the processes join the router (default :data:`bus.session.DEFAULT_MODE`).
-    progress : bool or None
-        Show a progress bar (default: when stderr is a terminal).
-    start_timeout_s : float
-        Wall seconds every process gets to become alive (default 60).
-    clock_every : int
-        The plant publishes a Clock ``tick`` every this many ticks (default 10).
-    verbose : int
-        Log level of the children (like ``-v``).
-    viewer : str or None
-        Also stream the run to a Rerun viewer (``"spawn"`` or an address), via the recorder.
-    listen : tuple of str
-        Where the router listens (default a free loopback port); e.g. ``("tcp/0.0.0.0:7447",)``
-        so that agents on other machines can join.
-    tls_names : tuple of str
-        Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
-        DNS name that the devices use); only with a ``tls/`` listen endpoint.
-    external : tuple of int
-        DGs whose agents the launcher does not start: it waits for them to join (on another
-        machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
-        process then joins as a client, since the others' loopback peers are out of reach.
-    """
-
-    scenario: str | Path
-    out: str | Path | None = None
-    seed: int | None = None
-    mode: str | None = None
-    as_json: bool = False
-    deadline_s: float = 1.0
-    restart: bool = False
-    bus_mode: str | None = None
-    progress: bool | None = None
-    start_timeout_s: float = 60.0
-    clock_every: int = 10
-    verbose: int = 0
-    viewer: str | None = None
-    listen: tuple[str, ...] = ()
-    tls_names: tuple[str, ...] = ()
-    external: tuple[int, ...] = ()
 
 
 def main(cfg: RunOptions) -> dict:
@@ -146,7 +78,7 @@ def main(cfg: RunOptions) -> dict:
     from swarm.scenario import load_scenario
 
     exp = load_scenario(cfg.scenario)
-    cfg = _checked(cfg, exp.scenario.run.security)
+    cfg = check_options(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
@@ -163,74 +95,12 @@ def main(cfg: RunOptions) -> dict:
     return report
 
 
-def build_config(exp: Any, run_id: str, *, seed: int, mode: str, deadline_s: float = 1.0,
-                 clock_every: int = 10, scenario_name: str = "") -> dict:
-    """The document served on ``gs/<run>/control/config``: every process's parameters.
-
-    Keys: ``run``; ``plant`` (:class:`plant.server.PlantRunConfig`); ``agents`` (DG number as
-    a string -> :class:`agents.process.AgentRunConfig`, empty with secondary control off);
-    ``metadata`` (what the recorder writes as the run's MCAP metadata:
-    :class:`swarm.mcapio.RunMetadata` fields); ``scenario`` (name) and ``scenario_text``.
-    """
-    from agents.process import AgentRunConfig, CutStep
-    from plant.server import PlantEvent, PlantRunConfig
-    from swarm.simulate import event_ticks
-
-    sc = exp.scenario
-    ts, n_ticks, n = exp.gains.ts, exp.n_ticks, exp.n_dg
-    events, cuts = [], []
-    for tick, evs in sorted(event_ticks(exp).items()):
-        for ev in evs:
-            events.append(PlantEvent(tick=tick, kind=ev.kind, bus=ev.bus, dg=ev.dg, p=ev.p,
-                                     q=ev.q, r=ev.r, l=ev.l, src=ev.src, dst=ev.dst))
-            if ev.kind in ("link_cut", "link_restore"):
-                cuts.append(CutStep(tick=tick, src=ev.src, dst=ev.dst,
-                                    cut=ev.kind == "link_cut"))
-    edges = sorted((int(j), int(i)) for j, i in exp.graph.edges)
-    secondary = sc.control.secondary
-    agents = {}
-    if secondary:
-        for dg in range(1, n + 1):
-            agents[str(dg)] = AgentRunConfig(
-                run=run_id, n_dg=n, spec=exp.agent_spec(dg), gains=exp.gains, mode=mode,
-                n_ticks=n_ticks, max_age=max(1, round(sc.control.stale_after / ts)),
-                deadline_s=deadline_s, seed=seed, edges=edges, links=list(sc.link), cuts=cuts,
-            )
-    plant = PlantRunConfig(
-        run=run_id, system=sc.run.system, plant=sc.plant, load=sc.load, initial=sc.run.initial,
-        warmup=sc.run.warmup, ts=ts, n_ticks=n_ticks, secondary=secondary,
-        agents=[int(k) for k in agents], events=events, mode=mode, deadline_s=deadline_s,
-        clock_every=clock_every,
-    )
-    metadata = {
-        "run": run_id, "scenario": scenario_name, "seed": seed, "mode": mode, "n_dg": n,
-        "pins": list(exp.pins), "edges": [list(e) for e in edges],
-        "mp": [exp.agent_spec(i).mp for i in range(1, n + 1)], "ts": ts,
-        "duration": sc.run.duration, "v_ref": exp.gains.v_ref, "omega_ref": exp.gains.omega_ref,
-    }
-    return msgspec.to_builtins({
-        "run": run_id, "plant": plant, "agents": agents, "metadata": metadata,
-        "scenario": scenario_name, "scenario_text": exp.text,
-    })
-
-
-def _seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
-    return value
-
-
 def register(subparsers) -> None:
     """Add ``gridswarm run``."""
     p = subparsers.add_parser("run", help="run a scenario through the swarm of processes")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default recordings/<run-id>)")
-    p.add_argument("--seed", type=_seed, help="seed of the link impairments (overrides [run])")
+    p.add_argument("--seed", type=parse_seed, help="seed of the link impairments (overrides [run])")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="time mode (overrides [run])")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--deadline", type=float, default=1.0,
@@ -265,146 +135,12 @@ def _run(args) -> int:
         as_json=args.json, deadline_s=args.deadline, restart=args.restart,
         bus_mode=args.bus_mode, progress=False if args.no_progress else None,
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
-        listen=tuple(args.listen), external=_dgs(args.external),
+        listen=tuple(args.listen), external=parse_dgs(args.external),
         tls_names=tuple(args.tls_name),
         start_timeout_s=args.start_timeout,
     )
     main(cfg)
     return 0
-
-
-def _checked(cfg: RunOptions, secured: bool) -> RunOptions:
-    """``cfg`` checked before anything starts (ValueError naming the flag), with the bus mode
-    that security or external agents need."""
-    if cfg.mode not in (None, "lockstep", "realtime"):
-        raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
-    if not cfg.deadline_s > 0:
-        raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
-    if not 0 < cfg.start_timeout_s < math.inf:
-        raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
-    _check_tls(cfg, secured)
-    _warn_if_exposed(cfg.listen, secured)
-    if not (secured or cfg.external):
-        return cfg
-    if cfg.bus_mode == "peer":
-        why = ("a secured run ([run] security = true) sends everything through the router, "
-               "which checks it" if secured else "with --external agents every process joins "
-               "the router")  # fmt: skip
-        raise ValueError(f"--bus-mode peer: {why}; use client")
-    return dataclasses.replace(cfg, bus_mode="client")
-
-
-def _check_tls(cfg: RunOptions, secured: bool) -> None:
-    over_tls = any(endpoint.startswith("tls/") for endpoint in cfg.listen)
-    if over_tls and not secured:
-        raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
-                         "certificates are made with the run's credentials)")
-    if v6 := [ep for ep in cfg.listen if ep.startswith("tls/[")]:
-        raise ValueError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
-                         "Zenoh version (measured); listen on tls/0.0.0.0:PORT")
-    if cfg.tls_names and not over_tls:
-        raise ValueError("--tls-name: only for a router on a tls/ endpoint (--listen tls/...)")
-    if bad := [n for n in cfg.tls_names if not re.fullmatch(r"[A-Za-z0-9.:-]{1,253}", n)]:
-        raise ValueError(f"--tls-name {bad[0]!r}: expected a host name or an IP address")
-    if over_tls and shutil.which("openssl") is None:
-        raise OSError("--listen tls/...: the openssl command, which makes the run's "
-                      "certificates, is not installed")
-
-
-def _warn_if_exposed(listen: tuple[str, ...], secured: bool) -> None:
-    """Warn when the router is reachable beyond this machine without the protection it needs."""
-    loopback = ("127.0.0.1", "::1", "localhost")
-    beyond = [ep for ep in listen if security.endpoint_host(ep) not in loopback]
-    if beyond and not secured:
-        log.warning("the router listens on %s with no security: anyone who reaches it can send "
-                    "set points and link commands ([run] security = true and a tls/ endpoint "
-                    "protect it)", " ".join(beyond))
-    elif secured and [ep for ep in beyond if not ep.startswith("tls/")]:
-        log.warning("the router listens on %s without TLS: passwords and data cross the "
-                    "network unencrypted (use a tls/ endpoint)", " ".join(beyond))
-
-
-def _dgs(text: str) -> tuple[int, ...]:
-    """``--external 3,4`` as DG numbers.
-
-    >>> _dgs("3, 4"), _dgs("")
-    ((3, 4), ())
-    """
-    try:
-        dgs = tuple(int(part) for part in text.split(",") if part.strip())
-    except ValueError:
-        raise ValueError(f"--external {text!r}: expected DG numbers like 3,4") from None
-    if any(dg < 1 for dg in dgs) or len(set(dgs)) != len(dgs):
-        raise ValueError(f"--external {text!r}: expected distinct DG numbers >= 1")
-    return dgs
-
-
-@dataclass
-class _Child:
-    """One child process of the swarm, started and stopped by its handle."""
-
-    name: str
-    argv: list[str]
-    log_path: Path
-    role: str
-    dg: int | None = None
-    proc: subprocess.Popen | None = None
-    restarts: int = 0
-    env: dict[str, str] | None = None
-
-    def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        logf = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the child's life
-        try:
-            self.proc = subprocess.Popen(
-                self.argv, stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
-                start_new_session=True, env=self.env,
-                preexec_fn=die_with_parent if orphan_guard else None,
-            )
-        finally:
-            logf.close()
-
-    @property
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def last_line(self) -> str:
-        try:
-            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln]
-        except OSError:
-            return ""
-        for line in reversed(lines):
-            if "Traceback" not in line and not line.startswith(" "):
-                return line.strip()
-        return lines[-1].strip() if lines else ""
-
-    def signal(self, sig: int) -> None:
-        if self.alive:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
-
-    def wait(self, timeout: float) -> bool:
-        if self.proc is None:
-            return True
-        try:
-            self.proc.wait(timeout)
-            return True
-        except subprocess.TimeoutExpired:
-            return False
-
-    def stop(self, grace: float = 5.0) -> None:
-        """SIGTERM, wait ``grace`` s, then SIGKILL; always reaps the process."""
-        if self.proc is None:
-            return
-        if self.alive:
-            self.signal(signal.SIGTERM)
-            if not self.wait(grace):
-                log.warning("%s did not stop in %.0f s; killing it", self.name, grace)
-                self.proc.kill()
-                self.proc.wait()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
 
 
 class _Swarm:
@@ -414,8 +150,8 @@ class _Swarm:
         self.cfg, self.exp, self.run_id, self.folder = cfg, exp, run_id, folder
         self.doc = doc
         self.config_bytes = msgspec.json.encode(doc)
-        self.children: dict[str, _Child] = {}
-        self.router: _Child | None = None
+        self.children: dict[str, Child] = {}
+        self.router: Child | None = None
         self.locator = ""
         self.locators: list[str] = []
         self.events: queue.SimpleQueue = queue.SimpleQueue()
@@ -540,11 +276,11 @@ class _Swarm:
         if self.router_tls is not None:
             tls = self.router_tls
             argv += ["--tls", str(tls.ca), str(tls.cert), str(tls.key)]
-        router = _Child("router", argv, self.folder / "logs" / "router.log", "router",
+        router = Child("router", argv, self.folder / "logs" / "router.log", "router",
                         env=self._env(None))  # fmt: skip
         self.router = router
         router.start(stdout_pipe=True)
-        line = _read_line(router.proc, 20.0)
+        line = read_line(router.proc, 20.0)
         if not line.startswith(READY + " "):
             raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
         self.locators = line.split()[1:]
@@ -557,10 +293,7 @@ class _Swarm:
     def _spawn_all(self) -> None:
         """Start the recorder, the plant and the agents (before any Zenoh thread exists here)."""
         logs = self.folder / "logs"
-        meta = {k: self.doc["metadata"][k] for k in ("seed", "mode", "scenario")}
-        rec_args = ["--out", str(self.folder), "--meta-json", json.dumps(meta)]
-        if self.exp.path is not None:
-            rec_args += ["--scenario", str(self.exp.path)]
+        rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
         specs = [("recorder", "recorder", None, rec_args)]
@@ -570,7 +303,7 @@ class _Swarm:
                 specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
         for name, role, dg, extra in specs:
             member = f"agent/{keys.agent_id(dg)}" if dg is not None else f"{role}/main"
-            child = _Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
+            child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
                            env=self._env(member))  # fmt: skip
             self.children[name] = child
             child.start()
@@ -854,15 +587,6 @@ class _maybe:
     def __exit__(self, *exc: object) -> None:
         if self.obj is not None:
             self.obj.__exit__(*exc)
-
-
-def _read_line(proc: subprocess.Popen, timeout: float) -> str:
-    """One line of a child's stdout within ``timeout`` s ('' if none)."""
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        if not sel.select(timeout):
-            return ""
-        return proc.stdout.readline().decode(errors="replace")
 
 
 def _print(report: dict, folder: Path, as_json: bool) -> None:

@@ -90,8 +90,7 @@ def router_of(run: str, folder: str | Path | None = None) -> str:
     FileNotFoundError / ValueError
         No such file, or not one ``gridswarm run`` wrote.
     """
-    from swarm.launcher import ROUTER_FILE
-    from swarm.paths import RECORDINGS
+    from swarm.paths import RECORDINGS, ROUTER_FILE
 
     path = Path(folder if folder is not None else RECORDINGS / run) / ROUTER_FILE
     try:

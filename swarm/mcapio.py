@@ -51,13 +51,16 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import metadata as importlib_metadata
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import msgspec
 
 from bus import keys
 from bus import messages as bm
 from swarm.exceptions import RecordingError
+
+if TYPE_CHECKING:
+    from swarm.scenario import Experiment
 
 __all__ = [
     "MESSAGE_ENCODING",
@@ -189,6 +192,31 @@ class RunMetadata:
             return cls(**values, extra=extra)
         except TypeError as exc:
             raise RecordingError(f"{source}: bad gridswarm metadata: {exc}") from None
+
+    @classmethod
+    def from_experiment(cls, exp: Experiment, run: str, *, seed: int | None = None,
+                        mode: str | None = None, scenario: str = "") -> RunMetadata:
+        """The metadata of a run of the resolved scenario ``exp``.
+
+        ``seed`` and ``mode`` default to the scenario's ``[run]`` values; ``scenario`` names it
+        (default: its file).
+        """
+        sc = exp.scenario
+        n = exp.n_dg
+        return cls(
+            run=run,
+            scenario=scenario or (str(exp.path) if exp.path is not None else ""),
+            seed=sc.run.seed if seed is None else seed,
+            mode=mode or sc.run.mode,
+            n_dg=n,
+            pins=tuple(int(x) for x in exp.pins),
+            edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
+            mp=tuple(float(exp.agent_spec(i).mp) for i in range(1, n + 1)),
+            ts=exp.gains.ts,
+            duration=sc.run.duration,
+            v_ref=exp.gains.v_ref,
+            omega_ref=exp.gains.omega_ref,
+        )
 
     def merged(self, updates: Mapping[str, Any]) -> RunMetadata:
         """A copy with the fields in ``updates`` replaced (unknown names go to ``extra``)."""

@@ -6,10 +6,12 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["RECORDINGS", "new_run_id", "run_dir"]
+__all__ = ["RECORDINGS", "ROUTER_FILE", "new_run_id", "run_dir"]
 
 RECORDINGS = Path("recordings")
 """Default folder of runs, relative to the working directory."""
+ROUTER_FILE = "router.json"
+"""File in a run's folder that tells ``gridswarm link`` where the run's router is."""
 
 
 def new_run_id(stem: str, seed: int, now: float | None = None) -> str:

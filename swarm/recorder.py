@@ -180,27 +180,16 @@ class TickGaps:
 
 
 def metadata_from_scenario(run: str, path: Path | None, meta: Mapping[str, Any]) -> RunMetadata:
-    """The run metadata from a scenario file (if any) with ``meta`` overriding fields."""
+    """The run metadata from a scenario file (if any) with ``meta`` overriding fields.
+
+    For a recorder started by hand: under ``gridswarm run`` the launcher hands the metadata over
+    (on ``gs/<run>/control/config``) and no file is read.
+    """
     base = RunMetadata(run=run)
     if path is not None:
         from swarm.scenario import load_scenario
 
-        exp = load_scenario(path)
-        sc = exp.scenario
-        base = RunMetadata(
-            run=run,
-            scenario=str(path),
-            seed=sc.run.seed,
-            mode=sc.run.mode,
-            n_dg=exp.n_dg,
-            pins=tuple(exp.pins),
-            edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
-            mp=tuple(float(exp.agent_spec(i).mp) for i in range(1, exp.n_dg + 1)),
-            ts=exp.gains.ts,
-            duration=sc.run.duration,
-            v_ref=exp.gains.v_ref,
-            omega_ref=exp.gains.omega_ref,
-        )
+        base = RunMetadata.from_experiment(load_scenario(path), run, scenario=str(path))
     return base.merged(meta) if meta else base
 
 
@@ -438,8 +427,9 @@ def _with_config(
     """Merge the launcher's config (``gs/<run>/control/config``) into the metadata.
 
     Asks until an answer comes or ``config_timeout_s`` passes (the launcher may declare its
-    queryable after starting us). Its ``metadata`` section fills the run metadata (``--meta-json``
-    still wins), its ``scenario_text`` and the whole document become attachments.
+    queryable after starting us). Its ``metadata`` section (a :class:`RunMetadata` record, built
+    once by the launcher) is the run metadata (``--meta-json`` still wins), its ``scenario_text``
+    (the scenario as it was resolved) and the whole document become attachments.
     """
     doc = _fetch_config(session, cfg.run, cfg.config_timeout_s)
     if doc is None:
@@ -447,8 +437,13 @@ def _with_config(
     attachments = [("config.json", json.dumps(doc, indent=1).encode())]
     fields = doc.get("metadata")
     if isinstance(fields, dict):
-        fields = {k: v for k, v in fields.items() if k != "run"}
-        meta = meta.merged({**fields, **dict(cfg.meta)})
+        record = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in fields.items()}
+        try:
+            meta = RunMetadata.from_record({**record, "run": cfg.run}, keys.config(cfg.run))
+        except RecordingError as exc:
+            log.warning("%s; metadata from the command line only", exc)
+        else:
+            meta = meta.merged(dict(cfg.meta)) if cfg.meta else meta
     text = doc.get("scenario_text")
     if isinstance(text, str) and text and cfg.scenario is None:
         name = Path(str(doc.get("scenario") or "scenario")).stem or "scenario"

@@ -23,8 +23,9 @@ from agents.process import AgentRunConfig
 from bus import messages as msg
 from plant.server import PlantRunConfig
 from swarm.counts import message_table
-from swarm.launcher import build_config
 from swarm.linkcmd import Command, parse_command, router_of
+from swarm.mcapio import RunMetadata
+from swarm.options import build_config
 from swarm.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -46,7 +47,10 @@ def test_config_is_json_and_every_part_decodes(doc):
     for dg, cfg in agents.items():
         assert cfg.spec == exp.agent_spec(dg)
         assert cfg.gains == exp.gains and cfg.seed == 7 and cfg.deadline_s == 0.5
-    assert again["metadata"]["pins"] == list(exp.pins)
+    meta = RunMetadata.from_record(again["metadata"])
+    assert meta.pins == exp.pins and meta.seed == 7 and meta.mode == "lockstep"
+    assert meta.n_dg == 5 and len(meta.mp) == 5 and (2, 3) in meta.edges
+    assert meta == RunMetadata.from_experiment(exp, "r1", seed=7, mode="lockstep")
 
 
 def test_events_get_the_simulators_ticks_and_link_events_become_cuts(doc):

@@ -1,0 +1,108 @@
+"""The launcher's child processes: each started, watched and stopped by its own handle.
+
+A :class:`Child` is one OS process of a run (router, recorder, plant, an agent) with its log file
+under ``logs/``; it runs in its own session (so a Ctrl-C reaches the launcher only, which stops
+the children in order) and, unless told otherwise, dies with the launcher.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import selectors
+import signal
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from bus.router import die_with_parent
+
+__all__ = ["Child", "read_line"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Child:
+    """One child process of the swarm, started and stopped by its handle."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    role: str
+    dg: int | None = None
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    env: dict[str, str] | None = None
+
+    def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
+        """Start it in its own session, output appended to ``log_path``.
+
+        With ``orphan_guard`` the child dies with this process (Linux), so a killed launcher
+        leaves nothing running.
+        """
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        logf = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the child's life
+        try:
+            self.proc = subprocess.Popen(
+                self.argv, stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
+                start_new_session=True, env=self.env,
+                preexec_fn=die_with_parent if orphan_guard else None,
+            )
+        finally:
+            logf.close()
+
+    @property
+    def alive(self) -> bool:
+        """Whether it was started and has not ended."""
+        return self.proc is not None and self.proc.poll() is None
+
+    def last_line(self) -> str:
+        """The last line of its log that is not part of a traceback ('' if none)."""
+        try:
+            lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln]
+        except OSError:
+            return ""
+        for line in reversed(lines):
+            if "Traceback" not in line and not line.startswith(" "):
+                return line.strip()
+        return lines[-1].strip() if lines else ""
+
+    def signal(self, sig: int) -> None:
+        """Send ``sig`` if it is running."""
+        if self.alive:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for it to end; True if it has ended (or never started)."""
+        if self.proc is None:
+            return True
+        try:
+            self.proc.wait(timeout)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+    def stop(self, grace: float = 5.0) -> None:
+        """SIGTERM, wait ``grace`` s, then SIGKILL; always reaps the process."""
+        if self.proc is None:
+            return
+        if self.alive:
+            self.signal(signal.SIGTERM)
+            if not self.wait(grace):
+                log.warning("%s did not stop in %.0f s; killing it", self.name, grace)
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+
+def read_line(proc: subprocess.Popen, timeout: float) -> str:
+    """One line of a child's stdout within ``timeout`` s ('' if none)."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout):
+            return ""
+        return proc.stdout.readline().decode(errors="replace")
