@@ -388,6 +388,9 @@ class Decoder:
     ahead, behind : int
         How far a data message's tick may be ahead of / behind :attr:`now` (defaults
         :data:`AHEAD`, :data:`BEHIND`).
+    last : int or None
+        The run's last tick, when known: any message with a later tick is rejected (what a
+        reader of a whole recording can check without a current tick).
 
     Attributes
     ----------
@@ -435,11 +438,13 @@ class Decoder:
         now: int | None = None,
         ahead: int = 0,
         behind: int = 0,
+        last: int | None = None,
     ) -> None:
         self.run = keys.check_run(run)
         self.n_dg = n_dg
         self.ts = ts
         self.now = now
+        self.last = last
         self.ahead = ahead or AHEAD
         self.behind = behind or BEHIND
         self.received = 0
@@ -525,6 +530,8 @@ class Decoder:
         ts = self.ts
         if ts is not None and abs(msg.t - msg.tick * ts) > 1e-9 * max(1.0, msg.t):
             return "time does not match tick"
+        if self.last is not None and msg.tick > self.last:
+            return "tick out of window"
         now = self.now
         if now is not None and type(msg) not in _OWN_CLOCK and not (
             now - self.behind <= msg.tick <= now + self.ahead

@@ -67,11 +67,15 @@ __all__ = [
     "METADATA_NAME",
     "RECORDER_METADATA_NAME",
     "SCHEMA_ENCODING",
+    "Damage",
+    "DamagedChunk",
     "McapRecording",
     "Recorded",
     "RecordingSummary",
     "RunMetadata",
     "check_mcap",
+    "file_decoder",
+    "iter_chunk_messages",
     "iter_messages",
     "package_versions",
     "read_metadata",
@@ -649,11 +653,21 @@ def read_metadata(path: str | os.PathLike[str]) -> RunMetadata:
 
 
 def iter_messages(
-    path: str | os.PathLike[str], *, kinds: Iterable[str] | None = None, decode: bool = True
+    path: str | os.PathLike[str],
+    *,
+    kinds: Iterable[str] | None = None,
+    decode: bool = True,
+    decoder: bm.Decoder | None = None,
+    damage: Damage | None = None,
 ) -> Iterator[Recorded]:
-    """Every message of a recording in file order, decoded as its key's type.
+    """Every message of a recording in file order, decoded and checked as its key's type.
 
-    File order is the order the recorder received them in (``log_time`` order).
+    File order is the order the recorder received them in (``log_time`` order). A message is
+    decoded by the same checks every process of a run makes (:class:`bus.messages.Decoder`:
+    run, key owner, DG, ranges, a tick within the run); the recorder keeps what fails them as
+    evidence, and here its ``Recorded.msg`` is None, so nothing derived from a recording (the
+    report, the ``.rrd``) uses a forged or broken message. A damaged chunk (bad CRC, cut short)
+    is skipped and noted in ``damage`` (logged when no ``damage`` is given); the rest is read.
 
     Parameters
     ----------
@@ -662,38 +676,163 @@ def iter_messages(
     kinds : iterable of str, optional
         Only keys of these kinds (``"state"``, ``"event"`` ... see :data:`bus.keys.KINDS`).
     decode : bool
-        Decode payloads (``Recorded.msg``; None for a payload that is not its type).
+        Decode payloads (``Recorded.msg``; None for a payload that fails the checks).
+    decoder : bus.messages.Decoder, optional
+        The decoder to use (its counters then tell what was rejected); default
+        :func:`file_decoder` of the file's metadata.
+    damage : Damage, optional
+        Collects the damaged chunks.
     """
     p = check_mcap(path)
+    if decode and decoder is None:
+        decoder = file_decoder(_run_metadata(p))
     want = set(kinds) if kinds is not None else None
-    decoders: dict[type[bm.Message], msgspec.json.Decoder[Any]] = {}
     per_channel: dict[int, tuple[str, Any]] = {}
-    with _reader(p) as reader:
-        summary = reader.get_summary()
-        topics = None
-        if want is not None and summary is not None:
-            topics = {c.topic for c in summary.channels.values() if _kind(c.topic) in want}
-            if not topics:
-                return
-        # file order is receive order for files of ours (the recorder writes as it receives)
-        for _schema, channel, message in reader.iter_messages(
-            topics=topics, log_time_order=False
-        ):
-            entry = per_channel.get(channel.id)
-            if entry is None:
-                dec = None
-                tp = bm.type_for_key(channel.topic)
-                if decode and tp is not None and not channel.metadata.get("invalid"):
-                    dec = decoders.get(tp) or decoders.setdefault(tp, msgspec.json.Decoder(tp))
-                entry = per_channel[channel.id] = (channel.topic, dec)
-            topic, dec = entry
-            msg = None
-            if dec is not None:
-                try:
-                    msg = dec.decode(message.data)
-                except msgspec.DecodeError:
-                    msg = None
-            yield Recorded(topic, message.log_time, message.publish_time, message.data, msg)
+    for channel, message in iter_chunk_messages(p, want, damage):
+        entry = per_channel.get(channel.id)
+        if entry is None:
+            tp = bm.type_for_key(channel.topic) if decode else None
+            entry = per_channel[channel.id] = (channel.topic, tp)
+        topic, tp = entry
+        msg = None
+        if decode:
+            if tp is None or channel.metadata.get("invalid"):
+                decoder.decode_key(message.data, topic)  # type: ignore[union-attr]  # counted
+            else:
+                msg = decoder.decode(message.data, tp, key=topic)  # type: ignore[union-attr]
+        yield Recorded(topic, message.log_time, message.publish_time, message.data, msg)
+
+
+def file_decoder(meta: RunMetadata) -> bm.Decoder:
+    """The decoder that reads a recording as the run's processes read the bus.
+
+    No current tick (a file is read in one go), but the run's last tick bounds every tick, and
+    the run, DG count and control period of the metadata are checked.
+    """
+    last = None
+    if meta.ts and meta.duration is not None:
+        last = round(meta.duration / meta.ts)
+    return bm.Decoder(meta.run, n_dg=meta.n_dg, ts=meta.ts, last=last)
+
+
+@dataclass(frozen=True)
+class DamagedChunk:
+    """A chunk of a recording that could not be read (bad CRC or compression, cut short).
+
+    Attributes
+    ----------
+    offset : int
+        Its byte offset in the file.
+    start_ns, end_ns : int
+        The log times of its first and last message, from the file's index.
+    messages : int or None
+        How many messages it held, from its message index (None if that is damaged too).
+    error : str
+        What was wrong.
+    """
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    messages: int | None
+    error: str
+
+    def __str__(self) -> str:
+        n = "an unknown number of" if self.messages is None else str(self.messages)
+        return (f"chunk at byte {self.offset} ({n} messages, log time {self.start_ns} to "
+                f"{self.end_ns} ns): {self.error}")  # fmt: skip
+
+
+@dataclass
+class Damage:
+    """The damaged chunks met while reading a recording (see :func:`iter_messages`)."""
+
+    chunks: dict[int, DamagedChunk] = field(default_factory=dict)
+
+    def add(self, chunk: DamagedChunk) -> None:
+        """Note a damaged chunk (once per offset, however many times the file is read)."""
+        self.chunks.setdefault(chunk.offset, chunk)
+
+    @property
+    def lost(self) -> int:
+        """Messages in damaged chunks (those whose index says how many)."""
+        return sum(c.messages or 0 for c in self.chunks.values())
+
+    def to_json(self) -> dict[str, Any]:
+        """``{"chunks": [...], "messages_lost": n}`` for a report."""
+        return {"chunks": [str(c) for c in sorted(self.chunks.values(), key=lambda c: c.offset)],
+                "messages_lost": self.lost}  # fmt: skip
+
+
+def iter_chunk_messages(
+    path: str | os.PathLike[str], kinds: set[str] | None = None, damage: Damage | None = None
+) -> Iterator[tuple[Any, Any]]:
+    """``(channel, message)`` records of a finished MCAP in file order, chunk by chunk.
+
+    Each chunk is read at its indexed offset and checked against its CRC; a damaged one is
+    skipped (noted in ``damage``, else logged) and the next is read, so one flipped byte costs
+    one chunk, never the rest of the file. ``kinds`` keeps only keys of those kinds.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    p = Path(path)
+    with open(p, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except (McapError, Exception) as exc:  # struct.error and friends: a damaged summary
+            raise RecordingError(f"{p}: damaged MCAP ({exc}); try 'gridswarm recover'") from None
+        if summary is None:
+            raise RecordingError(f"{p}: MCAP without a summary; run 'gridswarm recover {p}'")
+        wanted = None
+        if kinds is not None:
+            wanted = {cid for cid, c in summary.channels.items() if _kind(c.topic) in kinds}
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            if wanted is not None and not wanted & index.message_index_offsets.keys():
+                continue
+            try:
+                f.seek(index.chunk_start_offset + 1 + 8)
+                records = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+            except Exception as exc:  # CRC, zstd, struct errors: this chunk only
+                bad = DamagedChunk(index.chunk_start_offset, index.message_start_time,
+                                   index.message_end_time, _indexed_count(f, index),
+                                   _short_error(exc))  # fmt: skip
+                if damage is not None:
+                    damage.add(bad)
+                else:
+                    log.warning("%s: skipped a damaged %s", p, bad)
+                continue
+            for record in records:
+                if not isinstance(record, Message):
+                    continue
+                if wanted is not None and record.channel_id not in wanted:
+                    continue
+                channel = summary.channels.get(record.channel_id)
+                if channel is not None:
+                    yield channel, record
+
+
+def _indexed_count(f: Any, index: Any) -> int | None:
+    """How many messages a chunk's message index records list (None if unreadable)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import MessageIndex
+
+    n = 0
+    try:
+        for offset in index.message_index_offsets.values():
+            f.seek(offset + 1 + 8)
+            n += len(MessageIndex.read(ReadDataStream(f)).records)
+    except Exception:  # the index is damaged too
+        return None
+    return n
+
+
+def _short_error(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}"
+    return text if len(text) <= 160 else text[:160] + "..."
 
 
 def read_summary(path: str | os.PathLike[str]) -> RecordingSummary:

@@ -4,9 +4,14 @@ An MCAP whose recorder died (SIGKILL, power loss) has no summary, no footer and 
 cut in half at its end. :func:`recover_mcap` reads it record by record, keeps every schema,
 channel, metadata record, attachment and every message of every chunk that is whole (its CRC
 checked) and writes them, in their order, to a new finished file with full indexes, plus a
-metadata record ``gridswarm.recovered`` saying where it came from and what was lost. A file
-that is already finished is copied the same way (harmless). Since the recorder flushes its chunks
-at least every second, the loss is the last second or so of the run.
+metadata record ``gridswarm.recovered`` saying where it came from and what was lost. Since the
+recorder flushes its chunks at least every second, the loss is the last second or so of the run.
+
+A finished file (with its index) is read chunk by chunk at the indexed offsets, each checked
+against its CRC, so a damaged chunk costs only its own messages, which the index counts; every
+damaged chunk is named. ``gridswarm recover`` exits with 1 when anything was lost (a damaged
+chunk, messages the index lists but that could not be read, bytes cut off at the end) and 0
+only when the copy is complete.
 
 A ``.rrd`` (recognised by its first bytes) is repaired with :func:`swarm.rrd.repair_rrd`.
 
@@ -19,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +56,10 @@ class Recovery:
         Bytes at the end of the input that could not be read as whole records.
     was_finished : bool
         The input already had its footer.
+    expected : int or None
+        Messages the input's index says it holds (None without an index).
+    damaged : tuple of str
+        Each damaged chunk: where, how many messages, what was wrong.
     """
 
     out: Path
@@ -57,6 +67,18 @@ class Recovery:
     bad_chunks: int
     lost_bytes: int
     was_finished: bool
+    expected: int | None = None
+    damaged: tuple[str, ...] = ()
+
+    @property
+    def lost_messages(self) -> int | None:
+        """Messages the index listed that did not come back (None without an index)."""
+        return None if self.expected is None else max(0, self.expected - self.messages)
+
+    @property
+    def complete(self) -> bool:
+        """Nothing was lost: no damaged chunk, no cut-off bytes, every indexed message."""
+        return not (self.bad_chunks or self.lost_bytes or self.lost_messages)
 
 
 def recover(
@@ -93,7 +115,7 @@ def recover_mcap(
     dst = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
-    salvage = _salvage(src)
+    salvage = _indexed(src) or _salvage(src)
     if METADATA_NAME not in {m.name for m in salvage.metadata}:
         raise RecordingError(f"{src}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
     tmp = dst.with_name(dst.name + ".part")
@@ -125,10 +147,13 @@ def recover_mcap(
             "bad_chunks": str(salvage.bad_chunks),
             "lost_bytes": str(salvage.lost_bytes),
             "was_finished": json.dumps(salvage.finished),
+            "expected": json.dumps(salvage.expected),
+            "damaged": json.dumps(salvage.damaged),
         })  # fmt: skip
         writer.finish()
     os.replace(tmp, dst)
-    return Recovery(dst, kept, salvage.bad_chunks, salvage.lost_bytes, salvage.finished)
+    return Recovery(dst, kept, salvage.bad_chunks, salvage.lost_bytes, salvage.finished,
+                    salvage.expected, tuple(salvage.damaged))
 
 
 def register(subparsers: Any) -> None:
@@ -160,9 +185,11 @@ class _Salvage:
     bad_chunks: int = 0
     lost_bytes: int = 0
     finished: bool = False
+    expected: int | None = None
+    damaged: list[str] = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
-        for name in ("schemas", "channels", "metadata", "attachments", "messages"):
+        for name in ("schemas", "channels", "metadata", "attachments", "messages", "damaged"):
             setattr(self, name, [])
 
 
@@ -175,6 +202,45 @@ def _head(src: Path) -> bytes:
         raise RecordingError(f"{src}: empty file")
     with open(src, "rb") as f:
         return f.read(8)
+
+
+def _indexed(src: Path) -> _Salvage | None:
+    """Read a finished file through its index, chunk by chunk; None if it has no usable index.
+
+    Messages come in file order; a chunk that fails its CRC or does not decompress is named
+    and skipped, and the index's statistics say how many messages there were.
+    """
+    from mcap.reader import make_reader
+
+    from swarm.mcapio import Damage, iter_chunk_messages
+
+    out = _Salvage(finished=True)
+    try:
+        with open(src, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None or not summary.chunk_indexes:
+                return None
+            header = reader.get_header()
+            out.profile, out.library = header.profile, header.library
+            out.schemas = list(summary.schemas.values())
+            out.channels = list(summary.channels.values())
+            out.metadata = list(reader.iter_metadata())
+            out.attachments = list(reader.iter_attachments())
+            out.expected = summary.statistics.message_count
+    except Exception as exc:  # a damaged footer, summary or index: read it record by record
+        log.info("%s: index unusable (%s); reading record by record", src, exc)
+        return None
+    damage = Damage()
+    try:
+        out.messages = [message for _, message in iter_chunk_messages(src, damage=damage)]
+    except Exception as exc:
+        log.info("%s: index unusable (%s); reading record by record", src, exc)
+        return None
+    chunks = sorted(damage.chunks.values(), key=lambda c: c.offset)
+    out.bad_chunks = len(chunks)
+    out.damaged = [str(c) for c in chunks]
+    return out
 
 
 def _salvage(src: Path) -> _Salvage:
@@ -194,14 +260,14 @@ def _salvage(src: Path) -> _Salvage:
             except Exception as exc:  # struct.error, EndOfFile ...: a record cut short
                 log.info("%s: stopped reading at byte %d (%s)", src, good_end, exc)
                 break
-            good_end = f.tell()
-            if _keep(out, record, src):
+            start, good_end = good_end, f.tell()
+            if _keep(out, record, src, start):
                 break
     out.lost_bytes = 0 if out.finished else max(0, size - good_end)
     return out
 
 
-def _keep(out: _Salvage, record: Any, src: Path) -> bool:
+def _keep(out: _Salvage, record: Any, src: Path, offset: int) -> bool:
     """File one record into ``out``; True at the footer (the end)."""
     from mcap.records import Attachment, Chunk, DataEnd, Footer, Header, Metadata
     from mcap.stream_reader import breakup_chunk
@@ -213,6 +279,9 @@ def _keep(out: _Salvage, record: Any, src: Path) -> bool:
             inner = breakup_chunk(record, validate_crc=True)
         except Exception as exc:  # a chunk cut short or corrupt: skip it
             out.bad_chunks += 1
+            out.damaged.append(f"chunk at byte {offset} (log time {record.message_start_time} to "
+                               f"{record.message_end_time} ns): {type(exc).__name__}: "
+                               f"{str(exc)[:120]}")  # fmt: skip
             log.info("%s: skipped a bad chunk (%s)", src, exc)
             return False
         for rec in inner:
@@ -242,11 +311,19 @@ def _take(out: _Salvage, record: Any) -> None:
 
 def _run(args: Any) -> int:
     result = recover(args.path, args.out, force=args.force)
-    if result.was_finished:
-        print(f"{args.path}: was already finished; copied {result.messages} messages to "
-              f"{result.out}")  # fmt: skip
-    else:
-        what = "chunks" if result.out.suffix == ".rrd" else "messages"
-        print(f"recovered {result.messages} {what} to {result.out} ({result.bad_chunks} bad "
-              f"chunks, {result.lost_bytes} bytes at the end lost)")  # fmt: skip
-    return 0
+    what = "chunks" if result.out.suffix == ".rrd" else "messages"
+    of = f" of {result.expected}" if result.expected is not None else ""
+    state = "finished" if result.was_finished else "unfinished"
+    print(f"recovered {result.messages}{of} {what} of a {state} file to {result.out} "
+          f"({result.bad_chunks} damaged chunks, {result.lost_bytes} bytes at the end lost)")
+    for chunk in result.damaged:
+        print(f"damaged {chunk}", file=sys.stderr)
+    if result.complete:
+        return 0
+    lost = result.lost_messages
+    print(f"{args.path}: incomplete copy: "
+          + (f"{lost} messages lost" if lost is not None else "messages lost (count unknown)")
+          + f" in {result.bad_chunks} damaged chunks"
+          + (f" and {result.lost_bytes} bytes cut off at the end" if result.lost_bytes else ""),
+          file=sys.stderr)  # fmt: skip
+    return 1

@@ -24,7 +24,7 @@ import numpy as np
 
 from bus import messages as bm
 from swarm.exceptions import RecordingError
-from swarm.mcapio import Recorded, RunMetadata, iter_messages, read_metadata
+from swarm.mcapio import Damage, Recorded, RunMetadata, iter_messages, read_metadata
 
 __all__ = [
     "RELAY_OMEGA",
@@ -103,8 +103,8 @@ class Trajectory:
         rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
         events: list[tuple[float, str]] = []
         for rec in records:
-            if isinstance(rec.msg, bm.State):
-                rows[rec.msg.tick][rec.msg.dg] = rec.msg
+            if isinstance(rec.msg, bm.State):  # the first of a tick counts, not a later copy
+                rows[rec.msg.tick].setdefault(rec.msg.dg, rec.msg)
             elif isinstance(rec.msg, bm.Event):
                 events.append((rec.msg.t, event_text(rec.msg)))
         n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
@@ -133,8 +133,11 @@ class Trajectory:
         )  # fmt: skip
 
 
-def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
+def read_trajectory(path: str | os.PathLike[str], *, damage: Damage | None = None) -> Trajectory:
     """The :class:`Trajectory` of a recorded run (``run.mcap``), from the file alone.
+
+    Only messages that pass the checks of :func:`swarm.mcapio.iter_messages` count; damaged
+    chunks go into ``damage``.
 
     Raises
     ------
@@ -142,8 +145,8 @@ def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
         Not a finished recording of ours, or no complete tick of states in it.
     """
     meta = read_metadata(path)
-    return Trajectory.from_records(iter_messages(path, kinds=("state", "event")), meta,
-                                   str(path))
+    records = iter_messages(path, kinds=("state", "event"), damage=damage)
+    return Trajectory.from_records(records, meta, str(path))
 
 
 def event_text(ev: bm.Event) -> str:

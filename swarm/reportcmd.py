@@ -22,7 +22,7 @@ from typing import Any
 
 from bus import messages as bm
 from swarm.counts import message_table, recorded_stats
-from swarm.mcapio import iter_messages, read_metadata
+from swarm.mcapio import Damage, file_decoder, iter_messages, read_metadata
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
            "run_wall_s"]  # fmt: skip
@@ -77,15 +77,27 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
     from swarm.report import build_report, read_trajectory
 
     meta = read_metadata(p)
-    traj = read_trajectory(p)
-    stats, launcher_sent = recorded_stats(p)
+    damage = Damage()
+    traj = read_trajectory(p, damage=damage)
+    checked = file_decoder(meta)  # one full pass: it counts what fails the checks
+    stats, launcher_sent = recorded_stats(iter_messages(p, decoder=checked, damage=damage))
     messages = message_table(stats, launcher_sent, meta.n_dg or traj.n_dg)
     if wall_s is None:
-        wall_s = meta.wall_s if meta.wall_s is not None else run_wall_s(p)
+        wall_s = meta.wall_s if meta.wall_s is not None else run_wall_s(p, damage=damage)
     report = build_report(
         traj, run=meta.run, scenario=meta.scenario if scenario is None else scenario,
         pins=meta.pins, wall_s=wall_s, messages=messages,
     )  # fmt: skip
+    report["recording"] = {
+        "rejected": dict(sorted(checked.rejected.items())),
+        "reject_reasons": dict(sorted(checked.reasons.items())),
+        **damage.to_json(),
+    }
+    for chunk in sorted(damage.chunks.values(), key=lambda c: c.offset):
+        log.warning("%s: damaged %s", p, chunk)
+    if checked.rejected:
+        log.warning("%s: %d recorded messages fail the checks and are left out: %s", p,
+                    sum(checked.rejected.values()), dict(sorted(checked.rejected.items())))
     if meta.mode:
         report["mode"] = meta.mode
     if meta.seed is not None:
@@ -93,7 +105,7 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
     return report, traj
 
 
-def run_wall_s(path: str | Path) -> float:
+def run_wall_s(path: str | Path, *, damage: Damage | None = None) -> float:
     """Wall seconds the run took, from its recording.
 
     The launcher's own measure when it recorded one (an ``end`` Event from ``launcher/...`` whose
@@ -103,7 +115,7 @@ def run_wall_s(path: str | Path) -> float:
     start = end = None
     first_state = last_state = None
     kinds = ("control/start", "clock", "state", "event")
-    for rec in iter_messages(resolve_mcap(path), kinds=kinds):
+    for rec in iter_messages(resolve_mcap(path), kinds=kinds, damage=damage):
         msg = rec.msg
         if (isinstance(msg, bm.Event) and msg.kind == "end" and msg.value is not None
                 and msg.sender.startswith("launcher/")):  # fmt: skip

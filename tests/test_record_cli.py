@@ -50,6 +50,8 @@ def test_report_json_equals_the_report_of_the_trajectory(runs, capsys) -> None:
     expected = build_report(read_trajectory(a), run="a", scenario="synthetic", pins=(1,),
                             wall_s=got["wall_s"], messages=got["messages"])  # fmt: skip
     expected.update(mode="lockstep", seed=0)
+    expected["recording"] = {"rejected": {}, "reject_reasons": {}, "chunks": [],
+                             "messages_lost": 0}  # nothing forged, nothing damaged
     assert got == json.loads(json.dumps(expected))
     assert got["t_end"] == pytest.approx(0.4)
     assert got["messages"]["sent_total"] == 2  # no Stats; the launcher's two events
@@ -95,13 +97,14 @@ def test_recover_cut_file_then_report(runs, tmp_path: Path, capsys) -> None:
     cut = tmp_path / "run.mcap"
     cut.write_bytes(a.read_bytes()[: a.stat().st_size // 2])
     _one_error_line(capsys, ["info", str(cut)], "unfinished")
-    assert main(["recover", str(cut)]) == 0
-    assert "recovered" in capsys.readouterr().out
+    assert main(["recover", str(cut)]) == 1  # the cut-off half is lost, and it says so
+    cap = capsys.readouterr()
+    assert "recovered" in cap.out and "incomplete copy" in cap.err
     out = tmp_path / "run.recovered.mcap"
     assert main(["report", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["run"] == "a"
     _one_error_line(capsys, ["recover", str(cut)], "already exists")
-    assert main(["recover", str(cut), "--force"]) == 0
+    assert main(["recover", str(cut), "--force"]) == 1
 
 
 def test_replay_to_rrd_never_overwrites(runs, tmp_path: Path, capsys) -> None:

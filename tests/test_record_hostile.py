@@ -23,11 +23,13 @@ from bus.router import RouterProcess
 from bus.session import open_session, publisher
 from swarm.mcapio import iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
+from swarm.reportcmd import report_from_mcap
 
 pytestmark = pytest.mark.processes
 
 RUN = "hostile1"
-ARGS = ["--config-timeout-s", "0", "--linger-s", "2"]
+META = {"n_dg": 3, "ts": 1e-3, "duration": 0.3, "mp": [9.4e-5] * 3, "pins": [1]}
+ARGS = ["--config-timeout-s", "0", "--linger-s", "2", "--meta-json", json.dumps(META)]
 
 
 @pytest.fixture
@@ -57,6 +59,7 @@ def _garbage(run: str) -> list[tuple[str, bytes]]:
                                               sender="launcher/main", action="stop"))),
         (keys.start(run), bm.encode(stop)),  # a stop on the start key: not a stop
         (state, bm.encode(bm.State(**{**_fields(good), "dg": 9}))),
+        (keys.state(run, 9), bm.encode(bm.State(**{**_fields(good), "dg": 9}))),
         (state, bm.encode(bm.State(**{**_fields(good), "sender": "agent/dg1"}))),
         (state, bm.encode(bm.State(**{**_fields(good), "tick": 10**9, "t": 1e6}))),
         (state, b"x" * (1 << 20)),
@@ -87,7 +90,7 @@ def test_garbage_is_recorded_counted_and_obeyed_by_nobody(bus, tmp_path: Path) -
     result = json.loads(out.strip().splitlines()[-1])
     assert result["stopped_by"] == "stop command"
     assert result["gaps"] == {}  # a forged tick 10**9 made no gap of 10**9 ticks
-    assert result["rejected"] == {"launcher/main": 4, "plant/main": 4, "agent/dg2": 2,
+    assert result["rejected"] == {"launcher/main": 4, "plant/main": 5, "agent/dg2": 2,
                                   "unknown key": 1}  # fmt: skip
     assert len(err) < 20_000  # the 1 MB payload is not in the log
     recorded = [(r.key, r.data) for r in iter_messages(tmp_path / "run.mcap")]
@@ -97,3 +100,8 @@ def test_garbage_is_recorded_counted_and_obeyed_by_nobody(bus, tmp_path: Path) -
         assert item in recorded
     summary = read_summary(tmp_path / "run.mcap")
     assert json.loads(summary.recorder["rejected"]) == result["rejected"]
+    # the report, from the file alone, leaves out (and counts) the same messages: a State of
+    # DG 9 once crashed it
+    report = report_from_mcap(tmp_path / "run.mcap")
+    assert report["recording"]["rejected"] == result["rejected"]
+    assert report["t_end"] == pytest.approx(0.3)
