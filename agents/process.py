@@ -349,7 +349,7 @@ class _Agent:
         with (
             publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
             publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
-            publisher(s, keys.event(run)) as self.pub_ev,
+            publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
             publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
             s.declare_subscriber(self.state_key, _fifo()) as self.sub_state,
             _Fifos(s, self.c_keys) as self.sub_c,

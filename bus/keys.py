@@ -6,7 +6,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/plant/clock              Clock      plant  -> everyone (tick / end)
     gs/<run>/agent/dg<i>/consensus    Consensus  agent i -> its out-neighbours
     gs/<run>/agent/dg<i>/setpoint     Setpoint   agent i -> plant
-    gs/<run>/event                    Event      anyone -> recorder
+    gs/<run>/event/<role>/<id>        Event      each member's own -> recorder, launcher
     gs/<run>/control/config           queryable served by the launcher (parameters of the run)
     gs/<run>/control/start|stop       Control    launcher -> everyone
     gs/<run>/control/link             LinkCommand  live fault commands
@@ -61,6 +61,7 @@ __all__ = [
     "control",
     "control_all",
     "event",
+    "event_all",
     "link",
     "member",
     "owner",
@@ -264,9 +265,22 @@ def setpoint_all(run: str) -> str:
     return f"{_run(run)}/agent/*/setpoint"
 
 
-def event(run: str) -> str:
-    """Key of events (drops, delays, cuts, trips, missed deadlines, ...)."""
-    return f"{_run(run)}/event"
+def event(run: str, role: str, id: str) -> str:
+    """Key of the events (drops, delays, cuts, trips, missed deadlines ...) of ``role``/``id``.
+
+    Each member writes its own key, so on a secured run the router's access list pins every
+    event to its sender (and the decoder checks the ``sender`` against the key). Recordings
+    made before this hold a shared ``gs/<run>/event``, which :func:`parse` still reads.
+
+    >>> event("r1", "agent", "dg3")
+    'gs/r1/event/agent/dg3'
+    """
+    return f"{_run(run)}/event/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def event_all(run: str) -> str:
+    """Key expression matching every member's events."""
+    return f"{_run(run)}/event/**"
 
 
 def control(run: str, name: str) -> str:
@@ -354,15 +368,15 @@ def parse(key: str) -> Key:
 
 
 def member(key: str) -> Member:
-    """The member (role and id) of a ``stats`` or ``alive`` key.
+    """The member (role and id) of a ``stats``, ``alive`` or per-member ``event`` key.
 
-    >>> member("gs/r/alive/agent/dg2")
-    Member(role='agent', id='dg2')
+    >>> member("gs/r/alive/agent/dg2"), member("gs/r/event/plant/main")
+    (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
     """
     kind = parse(key).kind
-    if kind not in ("stats", "alive"):
-        raise BusError(f"key {key!r}: a {kind} key has no role/id")
     parts = key.split("/")
+    if kind not in ("stats", "alive", "event") or len(parts) != 5:
+        raise BusError(f"key {key!r}: a {kind} key has no role/id")
     return Member(parts[3], parts[4])
 
 
@@ -371,14 +385,17 @@ def owner(key: str) -> Member | None:
 
     States and the clock are the plant's, an agent's consensus and set points its own, a
     ``stats`` or ``alive`` key names its member, start, stop and config are the launcher's;
-    the shared event log and ``control/link`` (an operator's) have no single owner. A
+    ``control/link`` (an operator's) and the shared event log of older recordings have no
+    single owner. A
     message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
     raises BusError.
 
     >>> owner("gs/r/agent/dg2/setpoint"), owner("gs/r/plant/dg1/state")
     (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
-    >>> owner("gs/r/control/stop"), owner("gs/r/event") is None
-    (Member(role='launcher', id='main'), True)
+    >>> owner("gs/r/control/stop"), owner("gs/r/event/agent/dg1")
+    (Member(role='launcher', id='main'), Member(role='agent', id='dg1'))
+    >>> owner("gs/r/event") is None  # the shared event log of older recordings
+    True
     """
     parsed = parse(key)
     kind = parsed.kind
@@ -386,7 +403,7 @@ def owner(key: str) -> Member | None:
         return PLANT_MEMBER
     if kind in ("consensus", "setpoint"):
         return Member.agent(parsed.dg)  # type: ignore[arg-type]
-    if kind in ("stats", "alive"):
+    if kind in ("stats", "alive") or (kind == "event" and key.count("/") == 4):
         return member(key)
     if kind in ("control/start", "control/stop", "control/config"):
         return LAUNCHER
@@ -435,8 +452,10 @@ def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
     if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
         dg = _dg_of(rest[1])
         return (rest[2], dg) if dg is not None else None
-    if len(rest) == 3 and rest[0] in ("stats", "alive"):
+    if len(rest) == 3 and rest[0] in ("stats", "alive", "event"):
         if not (_SAFE.fullmatch(rest[1]) and _SAFE.fullmatch(rest[2])):
             return None
+        if rest[0] == "event":
+            return "event", None  # an Event's own dg is the DG it is about, not its sender
         return rest[0], _dg_of(rest[2]) if rest[1] == "agent" else None
     return None

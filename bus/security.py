@@ -5,11 +5,14 @@ With ``security = true`` in a scenario, every process of the run joins the route
 a password generated for this run only, and the router denies everything the list below does
 not allow. Each process may read the whole run, and may write only its own keys::
 
-    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, the event log, its liveliness token
+    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, its events, its liveliness token
     plant/main     gs/<run>/plant/** (states, clock), Stats, events; answers queries on
                    its states and on the set points in force (gs/<run>/agent/*/setpoint)
     recorder/main  nothing but its liveliness token (it only reads)
     launcher/main  gs/<run>/control/** (start, stop, the config queryable), events
+
+Each member's events go on its own key ``gs/<run>/event/<role>/<id>``, so no member can write
+an event in another's name.
     operator       gs/<run>/control/link (``gridswarm link`` on a secured run)
 
 A process without credentials, or with a wrong password, cannot join; one with an agent's
@@ -354,16 +357,16 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
         dg = keys.Member(role, ident).dg
         assert dg is not None, ident
         own = f"{keys.setpoint(run, dg).rsplit('/', 1)[0]}/**"
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident)])]
+        return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident)])]
     if role == "plant":
         own = f"{keys.clock(run).rsplit('/', 1)[0]}/**"
         answers = [own, keys.setpoint_all(run)]  # its queryables: states, set points in force
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident)]),
+        return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident)]),
                 (["declare_queryable", "reply"], answers)]  # fmt: skip
     if role == "recorder":
         return [token]
     if role == "launcher":
-        return [token, (put, [keys.control_all(run), keys.event(run)]),
+        return [token, (put, [keys.control_all(run), keys.event(run, role, ident)]),
                 (["declare_queryable", "reply"], [keys.config(run)])]  # fmt: skip
     if role == "operator":
         return [(put, [keys.link(run)])]

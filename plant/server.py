@@ -275,7 +275,7 @@ class _Server:
         try:
             with (
                 publisher(s, keys.clock(run)) as self.pub_clock,
-                publisher(s, keys.event(run)) as self.pub_ev,
+                publisher(s, keys.event(run, _ROLE, _ID)) as self.pub_ev,
                 publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
                 s.declare_subscriber(keys.setpoint_all(run),
                                      zenoh.handlers.FifoChannel(_FIFO_CAPACITY)) as self.sub_sp,

@@ -203,12 +203,12 @@ class _Swarm:
             session.declare_subscriber(keys.stats_all(run), guarded(self._on_stats, log)),
             session.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
             _maybe(self._progress_shown(), lambda: session.declare_subscriber(
-                keys.event(run), guarded(self._on_event, log))),
+                keys.event_all(run), guarded(self._on_event, log))),
             session.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True),
             publisher(session, keys.start(run)) as self.pub_start,
             publisher(session, keys.stop(run)) as self.pub_stop,
-            publisher(session, keys.event(run)) as self.pub_event,
+            publisher(session, keys.event(run, "launcher", "main")) as self.pub_event,
         ):
             try:
                 self._wait_ready()

@@ -97,7 +97,7 @@ def synthetic_messages(
             )  # fmt: skip
         if k in (cut_at, restore_at) and n_dg >= 2:
             kind = "cut" if k == cut_at else "restore"
-            yield keys.event(run), bm.Event(
+            yield keys.event(run, "launcher", "main"), bm.Event(
                 run=run, tick=k, t=t, sender="launcher/main", kind=kind, link="1->2",
                 text=f"link 1->2 {kind}",
             )  # fmt: skip

@@ -17,7 +17,6 @@ roles = st.sampled_from(["agent", "plant", "recorder", "launcher"])
 PER_DG = {"state": keys.state, "consensus": keys.consensus, "setpoint": keys.setpoint}
 PER_RUN = {
     "clock": keys.clock,
-    "event": keys.event,
     "control/config": keys.config,
     "control/start": keys.start,
     "control/stop": keys.stop,
@@ -45,6 +44,15 @@ def test_member_keys_round_trip(run, role, dg, which):
     assert keys.member(key) == (role, keys.agent_id(dg))
 
 
+@given(run=runs, role=roles, dg=dgs)
+def test_event_keys_name_their_member(run, role, dg):
+    key = keys.event(run, role, keys.agent_id(dg))
+    assert keys.parse(key) == keys.Key(run, "event", None)  # an event's dg is what it is about
+    assert keys.member(key) == keys.owner(key) == (role, keys.agent_id(dg))
+    assert keys.parse(f"gs/{run}/event") == keys.Key(run, "event", None)  # older recordings
+    assert keys.owner(f"gs/{run}/event") is None
+
+
 @given(run=runs, dg=dgs)
 def test_wildcards_match_their_keys(run, dg):
     import zenoh
@@ -55,7 +63,8 @@ def test_wildcards_match_their_keys(run, dg):
         (keys.setpoint_all(run), keys.setpoint(run, dg)),
         (keys.control_all(run), keys.link(run)),
         (keys.alive_all(run, "agent"), keys.alive(run, "agent", keys.agent_id(dg))),
-        (keys.all(run), keys.event(run)),
+        (keys.all(run), keys.event(run, "agent", keys.agent_id(dg))),
+        (keys.event_all(run), keys.event(run, "plant", "main")),
     ]
     for expr, key in pairs:
         assert zenoh.KeyExpr(expr).includes(zenoh.KeyExpr(key))

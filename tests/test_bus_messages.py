@@ -162,7 +162,8 @@ def test_type_for_key():
     assert type_for_key(keys.consensus(RUN, 1)) is Consensus
     assert type_for_key(keys.setpoint(RUN, 1)) is Setpoint
     assert type_for_key(keys.clock(RUN)) is Clock
-    assert type_for_key(keys.event(RUN)) is Event
+    assert type_for_key(keys.event(RUN, "agent", "dg1")) is Event
+    assert type_for_key(f"gs/{RUN}/event") is Event
     assert type_for_key(keys.link(RUN)) is LinkCommand
     assert type_for_key(keys.stop(RUN)) is Control
     assert type_for_key(keys.stats(RUN, "plant", "main")) is Stats
@@ -286,8 +287,10 @@ def test_sender_must_be_the_keys_owner():
     stop = Control(run=RUN, tick=0, t=0.0, sender="agent/dg1", action="stop")
     assert dec.decode(encode(stop), Control, key=keys.stop(RUN)) is None
     assert dec.rejected == {"agent/dg2": 2, "launcher/main": 1}
-    ev = Event(run=RUN, tick=1, t=1e-3, sender="anyone/x", kind="drop")
-    assert dec.decode(encode(ev), Event, key=keys.event(RUN)) == ev  # the shared log: anyone
+    ev = Event(run=RUN, tick=1, t=1e-3, sender="agent/dg3", kind="drop")
+    assert dec.decode(encode(ev), Event, key=keys.event(RUN, "agent", "dg3")) == ev
+    assert dec.decode(encode(ev), Event, key=keys.event(RUN, "agent", "dg2")) is None
+    assert dec.rejected["agent/dg2"] == 3
 
 
 def test_rejects_are_counted_per_owner_and_logged_once(caplog):
@@ -296,7 +299,7 @@ def test_rejects_are_counted_per_owner_and_logged_once(caplog):
         for _ in range(3):
             dec.decode(_raw(run="x", sender="agent/dg4"), State, key=keys.state(RUN, 2))
         dec.decode(b"garbage", Consensus, key=keys.consensus(RUN, 4))
-        dec.decode(b"garbage", Event, key=keys.event(RUN))
+        dec.decode(b"garbage", Event, key=f"gs/{RUN}/event")  # an older recording's shared log
         dec.decode_key(b"garbage", f"gs/{RUN}/elsewhere")
         dec.decode(b"garbage", State)
     assert dec.rejected == {"plant/main": 3, "agent/dg4": 1, "event": 1, "unknown key": 1,

@@ -132,7 +132,7 @@ def test_what_each_member_may_write_is_its_own() -> None:
         (["liveliness_token"], [keys.alive(RUN, "recorder", "main")])]  # fmt: skip
     for i in range(1, 5):
         written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
-        assert all(f"/dg{i}" in k or k in (keys.event(RUN),) for k in written), written
+        assert all(f"/dg{i}" in k for k in written), written  # its events too: event/agent/dg<i>
     assert acl["default_permission"] == "deny"
     assert all(r["flows"] == ["ingress"] for r in rules.values() if r["id"] != "deliver")
 
