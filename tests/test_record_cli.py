@@ -149,6 +149,7 @@ def test_wall_time_recorded_by_the_launcher_wins(tmp_path: Path) -> None:
         for k, (key, msg) in enumerate(synthetic_messages("w", n_dg=2, n_ticks=50)):
             rec.write_message(key, msg, log_time=k * 10**6, publish_time=k * 10**6)
         end = bm.Event(run="w", tick=50, t=0.05, sender="launcher/main", kind="end", value=2.5)
-        rec.write_message(keys.event("w", "launcher", "main"), end, log_time=10**9, publish_time=10**9)
+        rec.write_message(keys.event("w", "launcher", "main"), end, log_time=10**9,
+                          publish_time=10**9)
     assert run_wall_s(path) == 2.5
     assert report_from_mcap(path)["wall_s"] == 2.5
