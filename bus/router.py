@@ -94,6 +94,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
     parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
                         help="serve tls/ endpoints with this certificate, mutual TLS")
+    parser.add_argument("--remove-on-exit", metavar="FILE",
+                        help="delete FILE when the router ends (a file that says it is up)")
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -104,6 +106,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"router: error: {exc}", file=sys.stderr, flush=True)
         return 2
+    finally:
+        if args.remove_on_exit:
+            with contextlib.suppress(OSError):
+                os.unlink(args.remove_on_exit)
+    print("router: stopped", file=sys.stderr, flush=True)
     return 0
 
 

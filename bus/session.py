@@ -60,6 +60,7 @@ __all__ = [
     "LOOPBACK_ANY",
     "AliveWatcher",
     "Mode",
+    "Terminated",
     "Waker",
     "client_config",
     "declare_alive",
@@ -362,6 +363,8 @@ def guarded(
 def sigterm_as_interrupt() -> Iterator[None]:
     """Within the block, SIGTERM (and SIGHUP) raise KeyboardInterrupt like SIGINT does.
 
+    (:class:`Terminated`, a KeyboardInterrupt that names the signal.)
+
     So a process stopped by its launcher (SIGTERM), or whose terminal went away (SIGHUP),
     unwinds its ``with`` blocks and closes its session and files as on Ctrl-C. The old handlers
     are restored on exit. Only the main thread may set signal handlers: elsewhere this does
@@ -612,8 +615,17 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(sock.getsockname()[1])
 
 
-def _raise_interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
+class Terminated(KeyboardInterrupt):
+    """KeyboardInterrupt raised by :func:`sigterm_as_interrupt` for a signal; ``signum`` says
+    which (a command line exits with 128 + it, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise Terminated(signum)
 
 
 def _endpoints(value: str | Sequence[str], field: str) -> list[str]:

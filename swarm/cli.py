@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
 
 # One BLAS thread: the model's matrices are small, and threaded OpenBLAS on 2 cores made the
@@ -74,9 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"gridswarm {args.command}: interrupted\n")
-        return 130
+    except KeyboardInterrupt as exc:  # 128 + the signal: 130 for Ctrl-C, 143 for SIGTERM
+        signum = getattr(exc, "signum", signal.SIGINT)
+        sys.stderr.write(f"gridswarm {args.command}: interrupted ({signal.Signals(signum).name})\n")
+        return 128 + signum
 
 
 def _one_line(exc: BaseException) -> str:

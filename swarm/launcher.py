@@ -74,10 +74,10 @@ def main(cfg: RunOptions) -> dict:
     KeyboardInterrupt
         On Ctrl-C / SIGTERM, after every child is stopped and the files are finalised.
     """
-    from swarm.paths import new_run_id, run_dir
+    from swarm.paths import check_free, new_run_id, run_dir
     from swarm.scenario import load_scenario
 
-    exp = load_scenario(cfg.scenario)
+    exp = load_scenario(cfg.scenario, force=cfg.force)
     cfg = check_options(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
@@ -87,6 +87,7 @@ def main(cfg: RunOptions) -> dict:
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
         raise ValueError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
+    check_free(Path(cfg.out) if cfg.out is not None else None)  # before anything writes there
     folder = run_dir(run_id, cfg.out)
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
@@ -106,6 +107,8 @@ def register(subparsers) -> None:
     p.add_argument("--deadline", type=float, default=1.0,
                    help="lockstep: wall seconds to wait for a tick's messages (default 1)")
     p.add_argument("--restart", action="store_true", help="restart agents that die")
+    p.add_argument("--force", action="store_true",
+                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -137,7 +140,7 @@ def _run(args) -> int:
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
         listen=tuple(args.listen), external=parse_dgs(args.external),
         tls_names=tuple(args.tls_name),
-        start_timeout_s=args.start_timeout,
+        start_timeout_s=args.start_timeout, force=args.force,
     )
     main(cfg)
     return 0
@@ -163,7 +166,7 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
-        self.interrupted = False
+        self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
         self.failure: LaunchError | None = None
@@ -179,19 +182,20 @@ class _Swarm:
             self._spawn_all()
             with self._session() as session:
                 self._serve_and_run(session)
-        except KeyboardInterrupt:  # before the session, or a second Ctrl-C while stopping
-            self.interrupted = True
+        except KeyboardInterrupt as exc:  # before the session, or a second Ctrl-C while stopping
+            self.interrupted = self.interrupted or exc
         finally:
             self._stop_everything()
+            (self.folder / ROUTER_FILE).unlink(missing_ok=True)  # no run to reach any more
             if self.secrets is not None:  # the credentials die with the run
                 shutil.rmtree(self.secrets, ignore_errors=True)
         if not self.started or (self.failure is not None and not self._mcap_ready()):
             if self.failure is not None:
                 raise self.failure
-            raise KeyboardInterrupt  # interrupted before the start: nothing to report
-        report = self._report(self.interrupted or self.failure is not None)
-        if self.interrupted:
-            raise KeyboardInterrupt
+            raise self.interrupted or KeyboardInterrupt()  # before the start: nothing to report
+        report = self._report(self.interrupted is not None or self.failure is not None)
+        if self.interrupted is not None:
+            raise self.interrupted
         if self.failure is not None:
             raise self.failure
         return report
@@ -215,14 +219,15 @@ class _Swarm:
                 self.t_start = time.perf_counter()
                 self._control(self.pub_start, "start", "all processes alive")
                 self.started = True
+                log.info("run %s started: every process is alive", run)
                 try:
                     self._supervise()
                 finally:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
                 self._finish()
-            except KeyboardInterrupt:
-                self.interrupted = True
+            except KeyboardInterrupt as exc:
+                self.interrupted = exc
                 log.warning("interrupted: stopping every process")
                 self._shutdown("interrupted")
             except LaunchError as exc:
@@ -276,6 +281,7 @@ class _Swarm:
         if self.router_tls is not None:
             tls = self.router_tls
             argv += ["--tls", str(tls.ca), str(tls.cert), str(tls.key)]
+        argv += ["--remove-on-exit", str(self.folder / ROUTER_FILE)]  # even if we are killed
         router = Child("router", argv, self.folder / "logs" / "router.log", "router",
                         env=self._env(None))  # fmt: skip
         self.router = router

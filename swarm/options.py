@@ -70,6 +70,9 @@ class RunOptions:
     tls_names : tuple of str
         Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
         DNS name that the devices use); only with a ``tls/`` listen endpoint.
+    force : bool
+        Accept a scenario beyond the limits that protect the user
+        (:data:`swarm.scenario.MAX_TICKS`, :data:`swarm.scenario.MIN_TS`).
     external : tuple of int
         DGs whose agents the launcher does not start: it waits for them to join (on another
         machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
@@ -92,6 +95,7 @@ class RunOptions:
     listen: tuple[str, ...] = ()
     tls_names: tuple[str, ...] = ()
     external: tuple[int, ...] = ()
+    force: bool = False
 
 
 def build_config(exp: Experiment, run_id: str, *, seed: int, mode: str, deadline_s: float = 1.0,
@@ -143,13 +147,15 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: str, deadline
 
 
 def parse_seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
+    """argparse type of ``--seed``: an integer in 0..2^63-1, as ``[run] seed``."""
+    from swarm.scenario import MAX_SEED
+
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{value}: seeds are integers in 0..{MAX_SEED}")
     return value
 
 

@@ -6,12 +6,31 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["RECORDINGS", "ROUTER_FILE", "new_run_id", "run_dir"]
+__all__ = ["RECORDINGS", "ROUTER_FILE", "RUN_FILES", "check_free", "new_run_id", "run_dir"]
 
 RECORDINGS = Path("recordings")
 """Default folder of runs, relative to the working directory."""
 ROUTER_FILE = "router.json"
-"""File in a run's folder that tells ``gridswarm link`` where the run's router is."""
+"""File in a run's folder that tells ``gridswarm link`` where the run's router is (while the
+run goes on: the router deletes it when it ends)."""
+RUN_FILES = ("run.mcap", "run.rrd", "report.json", ROUTER_FILE, "logs")
+"""What a run writes into its folder; any of them there means the folder holds a run."""
+
+
+def check_free(path: Path | None) -> None:
+    """Refuse a folder that already holds a run (FileExistsError), before anything is written.
+
+    >>> check_free(None)  # a new recordings/<run-id> folder: always free
+    """
+    if path is None or not path.exists():
+        return
+    if not path.is_dir():
+        raise NotADirectoryError(f"{path}: exists and is not a folder")
+    taken = [name for name in RUN_FILES if (path / name).exists()]
+    taken += sorted(p.name for p in path.glob("run.*.mcap"))
+    if taken:
+        raise FileExistsError(f"{path}: already holds a run ({', '.join(taken)}); nothing was "
+                              "written; choose another --out")
 
 
 def new_run_id(stem: str, seed: int, now: float | None = None) -> str:

@@ -5,7 +5,7 @@
     gridswarm run --SIGINT-->  launcher --SIGTERM--> plant, agents (Stats published)
                                         --stop-----> recorder (run.mcap finished)
                                         --SIGTERM--> router
-    => exit 130, no process of the run left, the MCAP readable
+    => exit 130 (128 + the signal), no process of the run left, the MCAP readable
 
 With ``--restart`` a killed agent is restarted and rejoins from the plant's current tick while
 the plant holds its last set point. A bad scenario exits 2 with one line before anything
@@ -120,7 +120,7 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
         assert watch.live_cut.wait(60), "the agent did not apply the live cut"
     proc.send_signal(signal.SIGHUP)  # the terminal went away: stops like Ctrl-C
     proc.wait(timeout=120)
-    assert proc.returncode == 130
+    assert proc.returncode == 128 + signal.SIGHUP
     assert _processes_of(info["run"]) == []
     assert not env_file.parent.exists()
     password = operator[security.ENV_PASSWORD].encode()
