@@ -269,8 +269,7 @@ def event(run: str, role: str, id: str) -> str:
     """Key of the events (drops, delays, cuts, trips, missed deadlines ...) of ``role``/``id``.
 
     Each member writes its own key, so on a secured run the router's access list pins every
-    event to its sender (and the decoder checks the ``sender`` against the key). Recordings
-    made before this hold a shared ``gs/<run>/event``, which :func:`parse` still reads.
+    event to its sender, and on any run the decoder checks the ``sender`` against the key.
 
     >>> event("r1", "agent", "dg3")
     'gs/r1/event/agent/dg3'
@@ -375,7 +374,7 @@ def member(key: str) -> Member:
     """
     kind = parse(key).kind
     parts = key.split("/")
-    if kind not in ("stats", "alive", "event") or len(parts) != 5:
+    if kind not in ("stats", "alive", "event"):
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
     return Member(parts[3], parts[4])
 
@@ -385,8 +384,7 @@ def owner(key: str) -> Member | None:
 
     States and the clock are the plant's, an agent's consensus and set points its own, a
     ``stats`` or ``alive`` key names its member, start, stop and config are the launcher's;
-    ``control/link`` (an operator's) and the shared event log of older recordings have no
-    single owner. A
+    ``control/link`` (an operator's) has no single owner. A
     message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
     raises BusError.
 
@@ -394,7 +392,7 @@ def owner(key: str) -> Member | None:
     (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
     >>> owner("gs/r/control/stop"), owner("gs/r/event/agent/dg1")
     (Member(role='launcher', id='main'), Member(role='agent', id='dg1'))
-    >>> owner("gs/r/event") is None  # the shared event log of older recordings
+    >>> owner("gs/r/control/link") is None  # an operator's
     True
     """
     parsed = parse(key)
@@ -403,7 +401,7 @@ def owner(key: str) -> Member | None:
         return PLANT_MEMBER
     if kind in ("consensus", "setpoint"):
         return Member.agent(parsed.dg)  # type: ignore[arg-type]
-    if kind in ("stats", "alive") or (kind == "event" and key.count("/") == 4):
+    if kind in ("stats", "alive", "event"):
         return member(key)
     if kind in ("control/start", "control/stop", "control/config"):
         return LAUNCHER
@@ -412,7 +410,7 @@ def owner(key: str) -> Member | None:
 
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
-_SIMPLE = {("plant", "clock"): "clock", ("event",): "event"}
+_SIMPLE = {("plant", "clock"): "clock"}
 _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 

@@ -540,6 +540,11 @@ class Decoder:
         problem = self._check_dgs(msg)
         if problem is None and key is not None:
             problem = _check_key(msg, str(key), owner)
+            if problem is None and self.n_dg is not None:
+                info = _key_info(str(key))
+                who = info[3] if info is not None else None
+                if who is not None and who.dg is not None and who.dg > self.n_dg:
+                    problem = "no such DG"  # the Stats or events of an agent of DG 9
         if problem is None and isinstance(msg, LinkCommand):
             problem = _check_command(msg)
         return problem

@@ -49,8 +49,6 @@ def test_event_keys_name_their_member(run, role, dg):
     key = keys.event(run, role, keys.agent_id(dg))
     assert keys.parse(key) == keys.Key(run, "event", None)  # an event's dg is what it is about
     assert keys.member(key) == keys.owner(key) == (role, keys.agent_id(dg))
-    assert keys.parse(f"gs/{run}/event") == keys.Key(run, "event", None)  # older recordings
-    assert keys.owner(f"gs/{run}/event") is None
 
 
 @given(run=runs, dg=dgs)
@@ -97,6 +95,7 @@ def test_bad_dg_numbers_are_refused(dg):
         "xx/r/event",
         "gs/a*/event",
         "gs/r/event/extra",
+        "gs/r/event",  # every event is on its member's key
     ],
 )
 def test_parse_refuses_foreign_keys(key):

@@ -163,7 +163,7 @@ def test_type_for_key():
     assert type_for_key(keys.setpoint(RUN, 1)) is Setpoint
     assert type_for_key(keys.clock(RUN)) is Clock
     assert type_for_key(keys.event(RUN, "agent", "dg1")) is Event
-    assert type_for_key(f"gs/{RUN}/event") is Event
+    assert type_for_key(f"gs/{RUN}/event") is None  # every event is on its member's key
     assert type_for_key(keys.link(RUN)) is LinkCommand
     assert type_for_key(keys.stop(RUN)) is Control
     assert type_for_key(keys.stats(RUN, "plant", "main")) is Stats
@@ -299,10 +299,10 @@ def test_rejects_are_counted_per_owner_and_logged_once(caplog):
         for _ in range(3):
             dec.decode(_raw(run="x", sender="agent/dg4"), State, key=keys.state(RUN, 2))
         dec.decode(b"garbage", Consensus, key=keys.consensus(RUN, 4))
-        dec.decode(b"garbage", Event, key=f"gs/{RUN}/event")  # an older recording's shared log
+        dec.decode(b"garbage", LinkCommand, key=keys.link(RUN))  # an operator's: no owner
         dec.decode_key(b"garbage", f"gs/{RUN}/elsewhere")
         dec.decode(b"garbage", State)
-    assert dec.rejected == {"plant/main": 3, "agent/dg4": 1, "event": 1, "unknown key": 1,
+    assert dec.rejected == {"plant/main": 3, "agent/dg4": 1, "control/link": 1, "unknown key": 1,
                             "?": 1}
     assert len(caplog.records) == 5
 

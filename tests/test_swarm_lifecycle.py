@@ -177,24 +177,23 @@ def test_bad_scenario_exits_2_with_one_line_and_starts_nothing(tmp_path):
 
 
 def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
-    scenario = tmp_path / "short.toml"
+    stem = f"cannot-start-{os.getpid()}"  # the run id starts with it: every child's command line
+    scenario = tmp_path / f"{stem}.toml"
     scenario.write_text(SCENARIO.format(duration=0.1, security="false"))
     out = tmp_path / "run"
     out.mkdir()
-    (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
-    done = subprocess.run(
+    (out / "run.mcap").symlink_to(tmp_path / "missing" / "run.mcap")  # the recorder cannot
+    done = subprocess.run(                                             # create its file
         [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out)],
         capture_output=True, text=True, cwd=ROOT, timeout=180,
     )
-    try:
-        assert done.returncode == 2, done.stderr
-        lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and "recorder" in lines[0], done.stderr
-        info = json.loads((out / "router.json").read_text())
-        assert _processes_of(info["run"]) == []
-        assert not _running(info["pid"])
-    finally:
-        _kill_leftovers(out)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "recorder" in lines[0], done.stderr
+    left = [pid for pid in _pids() if stem.encode() in _cmdline(pid)
+            or str(out).encode() in _cmdline(pid)]  # the children (run id), the router (folder)
+    assert left == []
+    assert not (out / "router.json").exists()  # the router deleted it as it ended
 
 
 class _Watch:
@@ -227,6 +226,18 @@ class _Watch:
         ev = self.decoder.decode(sample.payload.to_bytes(), bm.Event)
         if ev is not None and ev.kind == "drop" and "live cut" in ev.text:
             self.live_cut.set()
+
+
+def _pids() -> list[int]:
+    return [int(e.name) for e in Path("/proc").iterdir()
+            if e.name.isdigit() and int(e.name) != os.getpid() and _running(int(e.name))]
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return (Path("/proc") / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return b""
 
 
 def _processes_of(run: str) -> list[int]:
