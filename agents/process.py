@@ -320,7 +320,7 @@ class _Agent:
         self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
         self.lockstep = cfg.mode == "lockstep"
         self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
-        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts,
+        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
                                    now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
         self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,

@@ -262,7 +262,7 @@ class _Server:
         cfg, s = self.cfg, self.session
         system = build_system(cfg.system, cfg.plant, cfg.load)
         self.n = len(system.dgs)
-        self.decoder = msg.Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0)
+        self.decoder = msg.Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0, last=cfg.n_ticks)
         self.sim = Simulator(system, model=cfg.plant.model)
         self.sim.initialise(initial=cfg.initial, warmup=cfg.warmup)
         omega_n, v_n = self.sim.nominal_setpoints()

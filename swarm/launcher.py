@@ -160,7 +160,8 @@ class _Swarm:
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stats: dict[str, msg.Stats] = {}
         self.alive: set[str] = set()
-        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg, ts=exp.gains.ts, now=0)
+        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg, ts=exp.gains.ts, now=0,
+                                   last=exp.n_ticks)
         self.sent = 0
         self.tick = 0
         self.wall_s = 0.0

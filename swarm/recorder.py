@@ -49,7 +49,7 @@ from typing import Any
 from bus import keys
 from bus import messages as bm
 from swarm.exceptions import RecordingError
-from swarm.mcapio import McapRecording, RunMetadata
+from swarm.mcapio import McapRecording, RunMetadata, file_decoder
 
 __all__ = [
     "LAG_WARN_S",
@@ -290,7 +290,8 @@ class _Loop:
         self.stopped_by = ""
         self.stream = stream
         meta = rec.metadata
-        self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, now=0)
+        self.decoder = file_decoder(meta)  # run, DGs, ts and the last tick of the metadata ...
+        self.decoder.now = 0  # ... and, live, a tick window from the start
         self.collector = None
         if stream.active:
             from swarm.rrd import RrdCollector
