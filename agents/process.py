@@ -58,6 +58,7 @@ from agents import control
 from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
+from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.keys import PLANT, Link
 from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
@@ -686,7 +687,7 @@ class _Agent:
         plant = keys.alive(self.cfg.run, "plant", "main")
         with self.inbox.cond:
             if not self.inbox.cond.wait_for(lambda: plant in self.inbox.present, 60.0):
-                raise TimeoutError(f"the plant of run {self.cfg.run} is not alive after 60 s")
+                raise BusTimeout(f"the plant of run {self.cfg.run} is not alive after 60 s")
         self.in_force = self._in_force_values()
 
     def _in_force_values(self) -> tuple[float, float]:
@@ -705,7 +706,7 @@ class _Agent:
             answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key)
             if answer is not None:
                 return answer
-        raise TimeoutError(f"the plant did not answer {key} with {what}")
+        raise BusTimeout(f"the plant did not answer {key} with {what}")
 
     def _in_force(self) -> control.Setpoint:
         v_n, omega_n = self._in_force_values()

@@ -1,6 +1,7 @@
-"""Errors of the bus package; each subclasses a built-in so callers may catch broadly."""
+"""Errors of the bus package: :class:`BusError` is the root of every user-facing one, and each
+subclasses a built-in so callers may catch broadly."""
 
-__all__ = ["BusError", "BusTimeout"]
+__all__ = ["BusError", "BusTimeout", "BusUnreachable"]
 
 
 class BusError(ValueError):
@@ -10,5 +11,9 @@ class BusError(ValueError):
     """
 
 
-class BusTimeout(TimeoutError):
+class BusTimeout(BusError, TimeoutError):
     """Waiting on the bus (for liveliness tokens, a router, a reply) took longer than allowed."""
+
+
+class BusUnreachable(BusError, ConnectionError):
+    """A Zenoh session could not be opened, or the router could not be started or reached."""

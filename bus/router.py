@@ -32,6 +32,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.exceptions import BusError, BusUnreachable
 from bus.security import TlsFiles
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
@@ -69,7 +70,7 @@ def serve(
         try:
             rules = json.loads(Path(acl).read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{acl}: not JSON: {exc}") from None
+            raise BusError(f"{acl}: not JSON: {exc}") from None
     config = router_config(list(listen), users=users, acl=rules, tls=files)
     with open_session(mode="router", config=config) as session:
         locators = router_locators(session)
@@ -151,7 +152,7 @@ class RouterProcess:
         return self.locators[0]
 
     def start(self) -> RouterProcess:
-        """Start the child and wait for its READY line; raise OSError if it does not come."""
+        """Start the child and wait for its READY line; raise BusUnreachable if it does not come."""
         cmd = [sys.executable, "-m", "bus.router"]
         for ep in self.listen:
             cmd += ["--listen", ep]
@@ -162,7 +163,7 @@ class RouterProcess:
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()
             why = (line + err).strip() or "no READY line"
-            raise ChildProcessError(f"router did not start: {why}")
+            raise BusUnreachable(f"router did not start: {why}")
         self.locators = line.split()[1:]
         return self
 

@@ -49,6 +49,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from bus import keys
+from bus.exceptions import BusError
 
 __all__ = [
     "ENV_ALL",
@@ -201,15 +202,15 @@ def from_env(environ: Mapping[str, str] | None = None) -> Credentials | None:
     files = [env.get(name, "") for name in names]
     if not user and not password:
         if any(files):
-            raise ValueError(f"{', '.join(names)}: TLS files without {ENV_USER} and "
+            raise BusError(f"{', '.join(names)}: TLS files without {ENV_USER} and "
                              f"{ENV_PASSWORD}")  # fmt: skip
         return None
     if not user or not password:
-        raise ValueError(f"{ENV_USER} and {ENV_PASSWORD}: set both or neither")
+        raise BusError(f"{ENV_USER} and {ENV_PASSWORD}: set both or neither")
     if not any(files):
         return Credentials(user, password)
     if not all(files):
-        raise ValueError(f"{', '.join(names)}: set all three or none")
+        raise BusError(f"{', '.join(names)}: set all three or none")
     for name, path in zip(names, files, strict=True):
         if not Path(path).is_file():
             raise FileNotFoundError(f"{name}={path}: no such file")
@@ -304,12 +305,12 @@ def _openssl(args: list[str]) -> None:
     try:
         done = subprocess.run(["openssl", *args], capture_output=True, text=True, check=False)
     except FileNotFoundError:
-        raise OSError("openssl: command not found (needed for a run over TLS)") from None
+        raise BusError("openssl: command not found (needed for a run over TLS)") from None
     finally:
         os.umask(old)
     if done.returncode != 0:
         last = (done.stderr.strip().splitlines() or ["failed"])[-1]
-        raise OSError(f"openssl {args[0]}: {last}")
+        raise BusError(f"openssl {args[0]}: {last}")
 
 
 def _interface_addresses() -> list[str]:

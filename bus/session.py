@@ -49,7 +49,7 @@ from typing import Any, Literal
 import msgspec
 import zenoh
 
-from bus.exceptions import BusError, BusTimeout
+from bus.exceptions import BusError, BusTimeout, BusUnreachable
 from bus.security import Credentials, TlsFiles, from_env
 
 __all__ = [
@@ -245,7 +245,7 @@ def open_session(
                 f" as user {who.user}: is the router up and reachable, are the user and password "
                 "this run's" + (", the certificates and the host name right" if who.tls else "")
                 + "?")  # fmt: skip
-        raise ConnectionError(f"cannot open a zenoh {mode} session ({where}){hint} {exc}") from None
+        raise BusUnreachable(f"cannot open a zenoh {mode} session ({where}){hint} {exc}") from None
     try:
         yield session
     finally:

@@ -48,6 +48,7 @@ import zenoh
 from bus import keys
 from bus import messages as msg
 from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
+from plant.exceptions import ModelError
 from plant.params import LoadSpec, PlantConfig
 
 __all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
@@ -146,7 +147,7 @@ def main(run: str, connect: str, mode: str | None = None) -> int:
     with open_session(connect, mode=mode or DEFAULT_MODE) as session:
         doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
         if "plant" not in doc:
-            raise ValueError(f"{keys.config(run)}: no plant section in the configuration")
+            raise ModelError(f"{keys.config(run)}: no plant section in the configuration")
         cfg = msgspec.convert(doc["plant"], PlantRunConfig)
         serve(session, cfg)
     return 0

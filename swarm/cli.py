@@ -2,8 +2,13 @@
 
 Every sub-command lives in its own module exposing ``register(subparsers)``, which adds its
 parser and sets ``func`` to a callable taking the parsed namespace and returning an exit code.
-Errors that are the user's (bad input) subclass ``ValueError``/``OSError`` and end as one line on
-stderr with exit code 2; nothing else is caught here.
+Only the module of the command being run is imported (the agents, the plant and the recorder are
+started as ``python -m swarm.cli <role>``, and pay for nothing else); ``gridswarm --help`` imports
+them all to list them.
+
+Errors that are the user's (bad input, a missing file, an unreachable router) are the packages'
+user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; anything
+else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -18,7 +23,18 @@ import sys
 # plant 10-25 times slower (measured); set before anything imports numpy.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-__all__ = ["main"]
+__all__ = ["USER_ERROR_ROOTS", "build_parser", "main", "user_errors"]
+
+USER_ERROR_ROOTS = {
+    "bus.exceptions": "BusError",
+    "plant.exceptions": "PlantError",
+    "agents.exceptions": "AgentError",
+    "selector.exceptions": "SelectorError",
+    "swarm.exceptions": "GridswarmError",
+}
+"""The user-error root class of each package (module -> class name)."""
+_FILE_ERRORS = (FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError,
+                NotADirectoryError)  # fmt: skip
 
 # sub-command name -> module that registers it
 _COMMANDS = {
@@ -43,40 +59,57 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every sub-command whose module is present."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser, with sub-command ``command`` registered (every one if None or not
+    a command)."""
     parser = _Parser(prog="gridswarm", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    seen: set[str] = set()
-    for module_name in _COMMANDS.values():
-        if module_name in seen:
-            continue
-        seen.add(module_name)
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue  # sub-command not built yet
-            raise
-        module.register(sub)
+    wanted = [_COMMANDS[command]] if command in _COMMANDS else _COMMANDS.values()
+    for module_name in dict.fromkeys(wanted):
+        importlib.import_module(module_name).register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gridswarm`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_of(argv)).parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, OSError) as exc:
+    except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write(f"gridswarm {args.command}: interrupted\n")
         return 130
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """What the command line reports as the user's error (one line, exit code 2).
+
+    The roots of :data:`USER_ERROR_ROOTS` whose package has been imported (no other can have
+    been raised, and importing the rest would cost every process their start-up), and the
+    errors of a missing or unusable file.
+
+    >>> from bus.exceptions import BusError
+    >>> BusError in user_errors() and FileNotFoundError in user_errors()
+    True
+    """
+    roots = tuple(getattr(sys.modules[name], cls) for name, cls in USER_ERROR_ROOTS.items()
+                  if name in sys.modules)  # fmt: skip
+    return roots + _FILE_ERRORS
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The sub-command named in ``argv`` (the first word that is not a top-level option).
+
+    >>> _command_of(["-v", "run", "x.toml"]), _command_of(["--help"])
+    ('run', None)
+    """
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -1,6 +1,6 @@
 """Errors of the swarm package; each subclasses a built-in so callers may catch broadly."""
 
-__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError"]
+__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError", "UsageError"]
 
 
 class GridswarmError(Exception):
@@ -13,6 +13,10 @@ class ScenarioError(GridswarmError, ValueError):
 
 class RecordingError(GridswarmError, ValueError):
     """A recording (MCAP or .rrd) is missing, not ours, or damaged beyond repair."""
+
+
+class UsageError(GridswarmError, ValueError):
+    """A command-line option, or a combination of options, that cannot be carried out."""
 
 
 class LaunchError(GridswarmError, OSError):

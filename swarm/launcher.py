@@ -52,7 +52,7 @@ from bus import messages as msg
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
 from swarm import counts
 from swarm.children import Child, read_line
-from swarm.exceptions import LaunchError
+from swarm.exceptions import LaunchError, UsageError
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
 
@@ -85,7 +85,7 @@ def main(cfg: RunOptions) -> dict:
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
-        raise ValueError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
+        raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
     folder = run_dir(run_id, cfg.out)
     swarm = _Swarm(cfg, exp, run_id, folder, doc)

@@ -25,6 +25,8 @@ from pathlib import Path
 
 from bus import keys
 from bus import messages as msg
+from bus.exceptions import BusTimeout
+from swarm.exceptions import UsageError
 
 __all__ = ["Command", "main", "parse_command", "register", "router_of"]
 
@@ -53,31 +55,31 @@ def parse_command(action: str, text: str) -> Command:
     >>> parse_command("delay", "2-3")
     Traceback (most recent call last):
     ...
-    ValueError: --delay 2-3: give a value, e.g. --delay 2-3=0.3
+    swarm.exceptions.UsageError: --delay 2-3: give a value, e.g. --delay 2-3=0.3
     """
     link, sep, raw = text.partition("=")
     needs_value = action in ("loss", "delay")
     if needs_value != bool(sep):
         hint = f"--{action} {link}=0.3" if needs_value else f"--{action} {link}"
         what = "give a value" if needs_value else "takes no value"
-        raise ValueError(f"--{action} {text}: {what}, e.g. {hint}")
+        raise UsageError(f"--{action} {text}: {what}, e.g. {hint}")
     value = None
     if sep:
         try:
             value = float(raw)
         except ValueError:
-            raise ValueError(f"--{action} {text}: {raw!r} is not a number") from None
+            raise UsageError(f"--{action} {text}: {raw!r} is not a number") from None
         if action == "loss" and not 0.0 <= value <= 1.0:
-            raise ValueError(f"--loss {text}: a probability is in [0, 1]")
+            raise UsageError(f"--loss {text}: a probability is in [0, 1]")
         if action == "delay" and not value >= 0.0:
-            raise ValueError(f"--delay {text}: a delay is >= 0 s")
+            raise UsageError(f"--delay {text}: a delay is >= 0 s")
     if link.replace(" ", "") in ("*-*", "*->*"):
         return Command(action, "*", "*", value)
     from bus.keys import PLANT, Link
 
     src, dst = Link.parse(link)
     if dst == PLANT:
-        raise ValueError(f"link {link!r}: a set-point link; only consensus links and the "
+        raise UsageError(f"link {link!r}: a set-point link; only consensus links and the "
                          "measurement path (plant-i) can be impaired")
     return Command(action, src, dst, value)
 
@@ -87,7 +89,7 @@ def router_of(run: str, folder: str | Path | None = None) -> str:
 
     Raises
     ------
-    FileNotFoundError / ValueError
+    FileNotFoundError / UsageError
         No such file, or not one ``gridswarm run`` wrote.
     """
     from swarm.paths import RECORDINGS, ROUTER_FILE
@@ -100,9 +102,9 @@ def router_of(run: str, folder: str | Path | None = None) -> str:
             f"{path}: no such file (is run {run!r} going on? use --dir or --connect)"
         ) from None
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a router file: {exc}") from None
+        raise UsageError(f"{path}: not a router file: {exc}") from None
     if not isinstance(info, dict) or info.get("run") != run or "locator" not in info:
-        raise ValueError(f"{path}: not the router file of run {run!r}")
+        raise UsageError(f"{path}: not the router file of run {run!r}")
     return str(info["locator"])
 
 
@@ -116,7 +118,7 @@ def main(run: str, commands: list[Command], *, connect: str | None = None,
 
     keys.check_run(run)
     if not commands:
-        raise ValueError("nothing to do: give --cut, --restore, --loss or --delay")
+        raise UsageError("nothing to do: give --cut, --restore, --loss or --delay")
     locator = connect or router_of(run, folder)
     with open_session(locator, mode="client") as session:
         _wait_for_agents(session, run, timeout)
@@ -161,4 +163,4 @@ def _wait_for_agents(session, run: str, timeout: float) -> None:
             if reply.ok is not None:
                 return
         if time.monotonic() > deadline:
-            raise TimeoutError(f"no agent of run {run!r} is alive")
+            raise BusTimeout(f"no agent of run {run!r} is alive")

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import msgspec
 
 from bus import security
+from swarm.exceptions import LaunchError, UsageError
 from swarm.mcapio import RunMetadata
 
 if TYPE_CHECKING:
@@ -157,11 +158,11 @@ def check_options(cfg: RunOptions, secured: bool) -> RunOptions:
     """``cfg`` checked before anything starts (ValueError naming the flag), with the bus mode
     that security or external agents need."""
     if cfg.mode not in (None, "lockstep", "realtime"):
-        raise ValueError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
+        raise UsageError(f"--mode {cfg.mode!r}: expected lockstep or realtime")
     if not cfg.deadline_s > 0:
-        raise ValueError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
+        raise UsageError(f"--deadline {cfg.deadline_s!r}: expected seconds > 0")
     if not 0 < cfg.start_timeout_s < math.inf:
-        raise ValueError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
+        raise UsageError(f"--start-timeout {cfg.start_timeout_s!r}: expected seconds > 0")
     _check_tls(cfg, secured)
     _warn_if_exposed(cfg.listen, secured)
     if not (secured or cfg.external):
@@ -170,24 +171,24 @@ def check_options(cfg: RunOptions, secured: bool) -> RunOptions:
         why = ("a secured run ([run] security = true) sends everything through the router, "
                "which checks it" if secured else "with --external agents every process joins "
                "the router")  # fmt: skip
-        raise ValueError(f"--bus-mode peer: {why}; use client")
+        raise UsageError(f"--bus-mode peer: {why}; use client")
     return dataclasses.replace(cfg, bus_mode="client")
 
 
 def _check_tls(cfg: RunOptions, secured: bool) -> None:
     over_tls = any(endpoint.startswith("tls/") for endpoint in cfg.listen)
     if over_tls and not secured:
-        raise ValueError("--listen tls/...: a run over TLS needs [run] security = true (its "
+        raise UsageError("--listen tls/...: a run over TLS needs [run] security = true (its "
                          "certificates are made with the run's credentials)")
     if v6 := [ep for ep in cfg.listen if ep.startswith("tls/[")]:
-        raise ValueError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
+        raise UsageError(f"--listen {v6[0]}: TLS on an IPv6 address does not connect with this "
                          "Zenoh version (measured); listen on tls/0.0.0.0:PORT")
     if cfg.tls_names and not over_tls:
-        raise ValueError("--tls-name: only for a router on a tls/ endpoint (--listen tls/...)")
+        raise UsageError("--tls-name: only for a router on a tls/ endpoint (--listen tls/...)")
     if bad := [n for n in cfg.tls_names if not re.fullmatch(r"[A-Za-z0-9.:-]{1,253}", n)]:
-        raise ValueError(f"--tls-name {bad[0]!r}: expected a host name or an IP address")
+        raise UsageError(f"--tls-name {bad[0]!r}: expected a host name or an IP address")
     if over_tls and shutil.which("openssl") is None:
-        raise OSError("--listen tls/...: the openssl command, which makes the run's "
+        raise LaunchError("--listen tls/...: the openssl command, which makes the run's "
                       "certificates, is not installed")
 
 
@@ -213,7 +214,7 @@ def parse_dgs(text: str) -> tuple[int, ...]:
     try:
         dgs = tuple(int(part) for part in text.split(",") if part.strip())
     except ValueError:
-        raise ValueError(f"--external {text!r}: expected DG numbers like 3,4") from None
+        raise UsageError(f"--external {text!r}: expected DG numbers like 3,4") from None
     if any(dg < 1 for dg in dgs) or len(set(dgs)) != len(dgs):
-        raise ValueError(f"--external {text!r}: expected distinct DG numbers >= 1")
+        raise UsageError(f"--external {text!r}: expected distinct DG numbers >= 1")
     return dgs
