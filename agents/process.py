@@ -26,7 +26,7 @@ per-tick traffic) go into FIFO channels that the controller thread reads itself,
 thread is woken (measured about twice as cheap per message as a callback handing over to the
 controller thread). The rare ones (link commands, stop, liveliness) are callbacks; one that
 matters to a wait wakes the controller thread with a session-local sample
-(:class:`bus.session.Waker`), which also enforces the neighbours' deadline.
+(:class:`bus.wake.Waker`), which also enforces the neighbours' deadline.
 
 Start and end: the agent declares its subscribers, waits for the plant and fetches the set
 points in force (its integrators start from them, so the hand-over is continuous), and only
@@ -61,7 +61,9 @@ from bus import messages as msg
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.keys import PLANT, Link
-from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
+from bus.session import fetch_json, guarded, publisher
+from bus.signals import sigterm_as_interrupt
+from bus.wake import Waker
 
 __all__ = ["AgentRunConfig", "CutStep", "main", "register", "run_agent"]
 

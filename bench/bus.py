@@ -50,8 +50,9 @@ from pathlib import Path
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bus.liveliness import AliveWatcher, declare_alive
 from bus.router import RouterProcess
-from bus.session import DEFAULT_MODE, AliveWatcher, Mode, declare_alive, open_session
+from bus.session import DEFAULT_MODE, Mode, open_session
 
 __all__ = [
     "Result",

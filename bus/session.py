@@ -1,4 +1,4 @@
-"""Zenoh session configuration, in one place, and the few helpers every process needs.
+"""Zenoh session configuration, in one place, and the helpers for opening and using a session.
 
 Topology: one embedded router (``python -m bus.router``, see :mod:`bus.router`) is the rendezvous;
 every process joins it with multicast scouting off. A process is either a ``client`` (all its
@@ -19,7 +19,9 @@ Settings common to every session:
   ``publish_time``) also when it flows peer to peer.
 
 Close everything you declare: use ``with`` for sessions, publishers, subscribers and tokens
-(a callback subscriber that is never undeclared keeps the interpreter from exiting).
+(a callback subscriber that is never undeclared keeps the interpreter from exiting). Liveliness
+tokens are :mod:`bus.liveliness`, waking a thread blocked on a FIFO channel is :mod:`bus.wake`,
+and turning SIGTERM into KeyboardInterrupt is :mod:`bus.signals`.
 
 Examples
 --------
@@ -39,11 +41,9 @@ import json
 import logging
 import os
 import secrets
-import signal
 import socket
-import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, Literal
 
 import msgspec
@@ -58,11 +58,8 @@ __all__ = [
     "JSON",
     "LEASE_MS",
     "LOOPBACK_ANY",
-    "AliveWatcher",
     "Mode",
-    "Waker",
     "client_config",
-    "declare_alive",
     "fetch_json",
     "free_port",
     "guarded",
@@ -72,9 +69,6 @@ __all__ = [
     "router_config",
     "router_locators",
     "session_config",
-    "sigterm_as_interrupt",
-    "wait_alive",
-    "wake",
 ]
 
 log = logging.getLogger(__name__)
@@ -358,262 +352,11 @@ def guarded(
     return zenoh.handlers.Callback(_guarded, indirect=False)
 
 
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM (and SIGHUP) raise KeyboardInterrupt like SIGINT does.
-
-    So a process stopped by its launcher (SIGTERM), or whose terminal went away (SIGHUP),
-    unwinds its ``with`` blocks and closes its session and files as on Ctrl-C. The old handlers
-    are restored on exit. Only the main thread may set signal handlers: elsewhere this does
-    nothing.
-
-    Examples
-    --------
-    >>> with sigterm_as_interrupt():
-    ...     signal.getsignal(signal.SIGTERM) is _raise_interrupt
-    True
-    >>> signal.getsignal(signal.SIGTERM) is _raise_interrupt
-    False
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    signals = [signal.SIGTERM, *([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])]
-    old = {sig: signal.signal(sig, _raise_interrupt) for sig in signals}
-    try:
-        yield
-    finally:  # None: the handler was not set from Python; the default is then restored
-        for sig, handler in old.items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
-
-
-def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
-    """Declare this process's liveliness token on ``key`` (e.g. :func:`bus.keys.alive`).
-
-    Use the token in a ``with`` block; it vanishes when undeclared, when the session closes, or
-    a lease after the process dies.
-    """
-    return session.liveliness().declare_token(key)
-
-
-class AliveWatcher:
-    """Track the liveliness tokens present under a key expression.
-
-    Declares a liveliness subscriber (with history, so tokens that exist already are reported)
-    and keeps the set of present keys; :meth:`wait` blocks until expected keys are present, and
-    :attr:`lost` lists those that went away. Use in a ``with`` block.
-
-    Parameters
-    ----------
-    session : zenoh.Session
-        The session to watch on.
-    key_expr : str
-        e.g. :func:`bus.keys.alive_all`.
-    on_change : callable, optional
-        Called as ``on_change(key, present)`` on a zenoh thread for every appearance (True) or
-        disappearance (False); keep it short.
-    """
-
-    def __init__(
-        self,
-        session: zenoh.Session,
-        key_expr: str,
-        on_change: Callable[[str, bool], None] | None = None,
-    ) -> None:
-        self.key_expr = key_expr
-        self.present: set[str] = set()
-        self.lost: set[str] = set()
-        self._on_change = on_change
-        self._cond = threading.Condition()
-        self._closed = False
-        self._sub = session.liveliness().declare_subscriber(key_expr, self._sample, history=True)
-
-    def __enter__(self) -> AliveWatcher:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Undeclare the subscriber (idempotent)."""
-        if not self._closed:
-            self._closed = True
-            self._sub.undeclare()
-
-    def wait(self, expected: Iterable[str], timeout: float) -> None:
-        """Block until every key in ``expected`` is present; raise BusTimeout naming the missing.
-
-        Parameters
-        ----------
-        expected : iterable of str
-            Full token keys, e.g. ``[keys.alive(run, "agent", keys.agent_id(i)) for i in ...]``.
-        timeout : float
-            Seconds.
-        """
-        want = set(expected)
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while not want <= self.present:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    missing = ", ".join(sorted(want - self.present))
-                    raise BusTimeout(f"not alive after {timeout:g} s: {missing}")
-                self._cond.wait(left)
-
-    def wait_gone(self, keys: Iterable[str], timeout: float) -> None:
-        """Block until none of ``keys`` is present; raise BusTimeout naming those still there."""
-        want = set(keys)
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while want & self.present:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    still = ", ".join(sorted(want & self.present))
-                    raise BusTimeout(f"still alive after {timeout:g} s: {still}")
-                self._cond.wait(left)
-
-    def _sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        here = sample.kind == zenoh.SampleKind.PUT
-        with self._cond:
-            if here:
-                self.present.add(key)
-                self.lost.discard(key)
-            elif key in self.present:
-                self.present.discard(key)
-                self.lost.add(key)
-            self._cond.notify_all()
-        if self._on_change is not None:
-            self._on_change(key, here)
-
-
-def wake(session: zenoh.Session, key: str) -> None:
-    """Wake this process's own thread blocked in a FIFO subscriber's ``recv()`` on ``key``.
-
-    A session-local DELETE sample on ``key``: it reaches only this session's subscribers (never
-    the network or the recorder), so a thread that waits on one FIFO channel (the cheapest way to
-    receive: no Python on Zenoh's threads) can be told to look at its flags again. The receiver
-    treats any DELETE sample as "look again" (our publishers only put).
-    """
-    session.delete(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
-
-
-class Waker:
-    """Wake a thread blocked in a FIFO ``recv()`` when its deadline passes or on request.
-
-    The waiting thread announces what it waits on with :meth:`block` (a key and a deadline in
-    :func:`time.monotonic` seconds, or None for no deadline) and clears it with :meth:`unblock`;
-    any thread may call :meth:`wake` (e.g. a liveliness callback after a change that matters).
-    A helper thread looks every ``period`` seconds whether the deadline has passed or ``stop``
-    is set, and then wakes the waiter (see :func:`wake`). No per-message or per-tick work: the
-    helper sleeps unless a wait runs long. A spurious wake is harmless by design (the waiter
-    re-checks its condition). Use in a ``with`` block.
-
-    Parameters
-    ----------
-    session : zenoh.Session
-        The session whose subscriber is waited on.
-    period : float
-        How often the helper looks [s] (a deadline is honoured within this).
-    stop : threading.Event, optional
-        When set, :attr:`stopped` becomes True and the waiter is woken.
-
-    Examples
-    --------
-    >>> with open_session(mode="router") as router:
-    ...     [loc] = router_locators(router)
-    ...     with open_session(loc, mode="client") as s, s.declare_subscriber("w/k") as sub:
-    ...         with Waker(s, period=0.01) as waker:
-    ...             waker.block("w/k", time.monotonic() + 0.02)
-    ...             sample = sub.recv()  # woken by the helper after the deadline
-    ...             late = waker.overdue()
-    ...             waker.unblock()
-    ...             sample.kind == zenoh.SampleKind.DELETE, late
-    (True, True)
-    """
-
-    def __init__(
-        self, session: zenoh.Session, period: float = 0.05, stop: threading.Event | None = None
-    ) -> None:
-        self.session = session
-        self.period = float(period)
-        self.stop = stop
-        self.key: str | None = None
-        self.due: float | None = None
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._watch, name="waker", daemon=True)
-
-    def __enter__(self) -> Waker:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Stop the helper thread (idempotent)."""
-        self._done.set()
-        if self._thread.is_alive():
-            self._thread.join()
-
-    @property
-    def stopped(self) -> bool:
-        """Whether the ``stop`` event is set."""
-        return self.stop is not None and self.stop.is_set()
-
-    def block(self, key: str, due: float | None = None) -> None:
-        """Announce a wait on ``key`` until ``due`` (monotonic seconds; None: no deadline).
-
-        Call it before the last check of the condition waited for, then ``recv()``: a change
-        made by another thread after that check finds the key set and wakes the waiter.
-        """
-        self.due = due
-        self.key = key
-
-    def unblock(self) -> None:
-        """The wait is over."""
-        self.key = None
-        self.due = None
-
-    def overdue(self) -> bool:
-        """Whether the deadline of the last :meth:`block` has passed."""
-        return self.due is not None and time.monotonic() >= self.due
-
-    def wake(self) -> None:
-        """Wake the waiter now, if one waits."""
-        key = self.key
-        if key is not None:
-            wake(self.session, key)
-
-    def _watch(self) -> None:
-        while not self._done.wait(self.period):
-            try:
-                if self.stopped or self.overdue():
-                    self.wake()
-            except zenoh.ZError:  # the session is closing
-                return
-
-
-def wait_alive(
-    session: zenoh.Session, key_expr: str, expected: Iterable[str], timeout: float
-) -> None:
-    """Wait until every liveliness key in ``expected`` (matching ``key_expr``) is present.
-
-    Raises :class:`~bus.exceptions.BusTimeout` (a TimeoutError) naming the missing ones.
-    """
-    with AliveWatcher(session, key_expr) as watcher:
-        watcher.wait(expected, timeout)
-
-
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free on ``host`` right now (the OS's pick; racy, so prefer port 0 listens)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
-
-
-def _raise_interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
 
 
 def _endpoints(value: str | Sequence[str], field: str) -> list[str]:

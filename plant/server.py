@@ -28,7 +28,7 @@ At the end it publishes Clock ``end`` and its Stats, then exits.
 The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself:
 no Python runs on Zenoh's threads for them, and the loop is woken by the channel only while it
 waits. The rare messages (start, stop, liveliness) are callbacks; one that matters to a wait
-wakes the loop with a session-local sample (:class:`bus.session.Waker`), which also enforces
+wakes the loop with a session-local sample (:class:`bus.wake.Waker`), which also enforces
 the deadline.
 """
 
@@ -47,7 +47,9 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
-from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
+from bus.session import fetch_json, guarded, publisher
+from bus.signals import sigterm_as_interrupt
+from bus.wake import Waker
 from plant.exceptions import ModelError
 from plant.params import LoadSpec, PlantConfig
 

@@ -49,7 +49,8 @@ import zenoh
 
 from bus import keys, security
 from bus import messages as msg
-from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
+from bus.session import guarded, open_session, publisher
+from bus.signals import sigterm_as_interrupt
 from swarm import counts
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError

@@ -293,7 +293,7 @@ class _Loop:
     def run(self) -> RecorderResult:
         import zenoh
 
-        from bus.session import AliveWatcher, declare_alive
+        from bus.liveliness import AliveWatcher, declare_alive
 
         cfg = self.cfg
         with (

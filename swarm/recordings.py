@@ -157,7 +157,7 @@ class RecorderProcess:
         self.proc: subprocess.Popen[bytes] | None = None
 
     def __enter__(self) -> RecorderProcess:
-        from bus.session import wait_alive
+        from bus.liveliness import wait_alive
 
         cmd = [sys.executable, "-m", "swarm.cli", "recorder", "--run", self.run,
                "--connect", self.connect, "--out", str(self.out), *self.args]  # fmt: skip

@@ -13,17 +13,10 @@ import zenoh
 
 from bus import keys
 from bus.exceptions import BusError, BusTimeout
+from bus.liveliness import AliveWatcher, declare_alive, wait_alive
 from bus.messages import Decoder, Setpoint, encode
 from bus.router import RouterProcess
-from bus.session import (
-    AliveWatcher,
-    declare_alive,
-    free_port,
-    open_session,
-    publisher,
-    session_config,
-    wait_alive,
-)
+from bus.session import free_port, open_session, publisher, session_config
 
 pytestmark = pytest.mark.processes
 RUN = "t1"

@@ -26,8 +26,10 @@ import pytest
 
 from bus import keys, security
 from bus import messages as bm
+from bus.liveliness import AliveWatcher, declare_alive
 from bus.router import RouterProcess
-from bus.session import AliveWatcher, Waker, declare_alive, open_session
+from bus.session import open_session
+from bus.wake import Waker
 from swarm.mcapio import read_summary
 from swarm.report import read_trajectory
 
