@@ -44,7 +44,7 @@ import secrets
 import socket
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import msgspec
 import zenoh
@@ -90,6 +90,10 @@ LOOPBACK_ANY = "tcp/127.0.0.1:0"
 
 JSON = "application/json"
 """Encoding of every message of ours."""
+
+
+_Item = TypeVar("_Item")
+"""What a callback takes: a sample, a query, a reply."""
 
 
 def router_config(
@@ -328,7 +332,7 @@ def fetch_json(
 
 
 def guarded(
-    fn: Callable[[object], None], logger: logging.Logger | None = None
+    fn: Callable[[_Item], None], logger: logging.Logger | None = None
 ) -> zenoh.handlers.Callback:
     """``fn`` as a callback run directly on the Zenoh thread that never lets an exception out.
 
@@ -343,7 +347,7 @@ def guarded(
     """
     out = logger or log
 
-    def _guarded(item: object) -> None:
+    def _guarded(item: _Item) -> None:
         try:
             fn(item)
         except Exception:  # a bad sample must never stop the process

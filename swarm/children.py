@@ -58,6 +58,16 @@ class Child:
         """Whether it was started and has not ended."""
         return self.proc is not None and self.proc.poll() is None
 
+    @property
+    def pid(self) -> int | None:
+        """Its process id (None before it was started)."""
+        return self.proc.pid if self.proc is not None else None
+
+    @property
+    def returncode(self) -> int | None:
+        """Its exit code (None while it runs or before it was started)."""
+        return self.proc.poll() if self.proc is not None else None
+
     def last_line(self) -> str:
         """The last line of its log that is not part of a traceback ('' if none)."""
         try:
@@ -71,7 +81,7 @@ class Child:
 
     def signal(self, sig: int) -> None:
         """Send ``sig`` if it is running."""
-        if self.alive:
+        if self.proc is not None and self.proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 self.proc.send_signal(sig)
 
@@ -99,8 +109,10 @@ class Child:
             self.proc.stdout.close()
 
 
-def read_line(proc: subprocess.Popen, timeout: float) -> str:
-    """One line of a child's stdout within ``timeout`` s ('' if none)."""
+def read_line(proc: subprocess.Popen | None, timeout: float) -> str:
+    """One line of a child's stdout within ``timeout`` s ('' if none, or no stdout pipe)."""
+    if proc is None or proc.stdout is None:
+        return ""
     with selectors.DefaultSelector() as sel:
         sel.register(proc.stdout, selectors.EVENT_READ)
         if not sel.select(timeout):

@@ -18,6 +18,7 @@ import importlib
 import logging
 import os
 import sys
+from typing import NoReturn
 
 # One BLAS thread: the model's matrices are small, and threaded OpenBLAS on 2 cores made the
 # plant 10-25 times slower (measured); set before anything imports numpy.
@@ -54,7 +55,7 @@ _COMMANDS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse's own code too)
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse's own code too)
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 

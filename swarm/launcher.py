@@ -42,10 +42,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import msgspec
 import zenoh
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 from bus import keys, security
 from bus import messages as msg
@@ -286,7 +289,7 @@ class _Swarm:
             raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
         self.locators = line.split()[1:]
         self.locator = self.locators[0]
-        info = {"run": self.run_id, "locator": self.locator, "pid": router.proc.pid,
+        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
                 "launcher_pid": os.getpid()}
         (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
         log.info("router at %s", self.locator)
@@ -297,15 +300,15 @@ class _Swarm:
         rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
-        specs = [("recorder", "recorder", None, rec_args)]
-        specs.append(("plant", "plant", None, []))
-        for dg in sorted(int(k) for k in self.doc["agents"]):
-            if dg not in self.cfg.external:
-                specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
+        specs: list[tuple[str, str, int | None, list[str]]] = [
+            ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
+        for n in sorted(int(k) for k in self.doc["agents"]):
+            if n not in self.cfg.external:
+                specs.append((f"agent-dg{n}", "agent", n, ["--dg", str(n)]))
         for name, role, dg, extra in specs:
-            member = f"agent/{keys.agent_id(dg)}" if dg is not None else f"{role}/main"
+            member = keys.Member.agent(dg) if dg is not None else keys.Member(role, "main")
             child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
-                           env=self._env(member))  # fmt: skip
+                          env=self._env(str(member)))  # fmt: skip
             self.children[name] = child
             child.start()
 
@@ -313,7 +316,7 @@ class _Swarm:
         tokens = {f"agent-dg{dg} (external)": keys.alive(self.run_id, "agent", keys.agent_id(dg))
                   for dg in self.cfg.external}  # fmt: skip
         for name, child in self.children.items():
-            if child.role == "agent":
+            if child.role == "agent" and child.dg is not None:
                 tokens[name] = keys.alive(self.run_id, "agent", keys.agent_id(child.dg))
             elif child.role == "plant":
                 tokens[name] = keys.alive(self.run_id, "plant", "main")
@@ -332,7 +335,7 @@ class _Swarm:
             for child in self.children.values():
                 if not child.alive:
                     raise LaunchError(
-                        f"{child.name} exited with code {child.proc.returncode} during start-up: "
+                        f"{child.name} exited with code {child.returncode} during start-up: "
                         f"{child.last_line() or 'no output'} (log: {child.log_path})"
                     )
             if time.monotonic() > deadline:
@@ -367,7 +370,7 @@ class _Swarm:
                 self._check_agents()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
-        code = plant.proc.returncode
+        code = plant.returncode
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
@@ -406,8 +409,9 @@ class _Swarm:
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
                     for dg in self.cfg.external}  # fmt: skip
         while time.monotonic() < deadline:
-            pending = [c for c in agents if c.alive and f"agent/dg{c.dg}" not in self.stats]
-            pending += [dg for dg, token in external.items()
+            pending = [str(c.dg) for c in agents
+                       if c.alive and f"agent/dg{c.dg}" not in self.stats]  # fmt: skip
+            pending += [str(dg) for dg, token in external.items()
                         if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:
                 break
@@ -454,7 +458,8 @@ class _Swarm:
         if self.router is not None:
             self.router.stop(10.0)
 
-    def _control(self, pub: zenoh.Publisher, action: str, text: str) -> None:
+    def _control(self, pub: zenoh.Publisher, action: Literal["start", "stop"], text: str
+                 ) -> None:  # fmt: skip
         pub.put(msg.encode(msg.Control(run=self.run_id, tick=self.tick,
                                        t=self.tick * self.exp.gains.ts,
                                        sender=msg.sender("launcher", "main"),
@@ -548,7 +553,7 @@ class _Progress:
         show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
         self.show = bool(show) and not cfg.as_json
         self.n_ticks, self.ts = n_ticks, ts
-        self.bar = None
+        self.bar: Progress | None = None
 
     def __enter__(self) -> _Progress:
         if self.show:

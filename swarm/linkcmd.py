@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
+
 from bus import keys
 from bus import messages as msg
 from bus.exceptions import BusTimeout
@@ -124,9 +126,11 @@ def main(run: str, commands: list[Command], *, connect: str | None = None,
         _wait_for_agents(session, run, timeout)
         with publisher(session, keys.link(run)) as pub:
             for cmd in commands:
-                lc = msg.LinkCommand(run=run, tick=0, t=0.0, sender=msg.sender("link", "cli"),
-                                     action=cmd.action, src=cmd.src, dst=cmd.dst,
-                                     value=cmd.value)
+                lc = msgspec.convert(
+                    {"run": run, "tick": 0, "t": 0.0, "sender": msg.sender("link", "cli"),
+                     "action": cmd.action, "src": cmd.src, "dst": cmd.dst, "value": cmd.value},
+                    msg.LinkCommand,
+                )  # fmt: skip
                 pub.put(msg.encode(lc))
                 log.info("sent %s %s->%s %s", cmd.action, cmd.src, cmd.dst, cmd.value or "")
     return len(commands)

@@ -353,16 +353,16 @@ class McapRecording:
         from mcap.writer import CompressionType, Writer
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        mode = "wb" if self.force else "xb"
         try:
-            self._file = open(self.path, mode)  # noqa: SIM115 - closed in close()
+            f = open(self.path, "wb") if self.force else open(self.path, "xb")  # noqa: SIM115
         except FileExistsError:
             raise RecordingError(
                 f"{self.path}: already exists (use --force to overwrite)"
             ) from None
+        self._file = f
         try:
             self._writer = Writer(
-                self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
+                f, chunk_size=self.chunk_size, compression=CompressionType.ZSTD
             )
             self._writer.start(profile=PROFILE, library=f"gridswarm/{_version('gridswarm')}")
             self._fast = _FastMessages.attach(self._writer, self.chunk_size)
@@ -383,9 +383,9 @@ class McapRecording:
                 )
         except BaseException:
             self._writer = None
-            self._file.close()  # the header never made it: do not leave the file open
+            f.close()  # the header never made it: do not leave the file open
             raise
-        self._file.flush()
+        f.flush()
         self._next_flush = time.monotonic() + self.flush_s
 
     def close(self) -> None:

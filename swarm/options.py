@@ -16,7 +16,7 @@ import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import msgspec
 
@@ -30,6 +30,9 @@ if TYPE_CHECKING:
 __all__ = ["RunOptions", "build_config", "check_options", "parse_dgs", "parse_seed"]
 
 log = logging.getLogger(__name__)
+
+TimeMode = Literal["lockstep", "realtime"]
+"""How simulated time advances (see ``[run] mode``)."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,7 @@ class RunOptions:
     scenario: str | Path
     out: str | Path | None = None
     seed: int | None = None
-    mode: str | None = None
+    mode: TimeMode | None = None
     as_json: bool = False
     deadline_s: float = 1.0
     restart: bool = False
@@ -95,8 +98,8 @@ class RunOptions:
     external: tuple[int, ...] = ()
 
 
-def build_config(exp: Experiment, run_id: str, *, seed: int, mode: str, deadline_s: float = 1.0,
-                 clock_every: int = 10, scenario_name: str = "") -> dict:
+def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
+                 deadline_s: float = 1.0, clock_every: int = 10, scenario_name: str = "") -> dict:
     """The document served on ``gs/<run>/control/config``: every process's parameters.
 
     Keys: ``run``; ``plant`` (:class:`plant.server.PlantRunConfig`); ``agents`` (DG number as
@@ -155,7 +158,7 @@ def parse_seed(text: str) -> int:
 
 
 def check_options(cfg: RunOptions, secured: bool) -> RunOptions:
-    """``cfg`` checked before anything starts (ValueError naming the flag), with the bus mode
+    """``cfg`` checked before anything starts (UsageError naming the flag), with the bus mode
     that security or external agents need."""
     if cfg.mode not in (None, "lockstep", "realtime"):
         raise UsageError(f"--mode {cfg.mode!r}: expected lockstep or realtime")

@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import resource
 import signal
 import threading
 import time
@@ -149,6 +150,8 @@ class RecorderResult:
     stopped_by: str = ""
     wall_s: float = 0.0
     rrd_s: float = 0.0
+    max_rss_kb: int = 0
+    """Peak resident memory of the recorder process, KiB (``getrusage``)."""
 
 
 class TickGaps:
@@ -233,6 +236,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
             result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
             result.rrd_s = time.monotonic() - t_rrd
         result.wall_s = time.monotonic() - t0
+    result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
     return result
 
@@ -541,6 +545,7 @@ def _run(args: Any) -> int:
             "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
             "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
             "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
+            "max_rss_kb": result.max_rss_kb,
         }),
         flush=True,
     )  # fmt: skip
