@@ -31,6 +31,7 @@ Examples
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
@@ -264,6 +265,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
     p.add_argument("--linger-s", type=float, default=10.0,
                    help="after stop, longest wait for the others' final counters, s")  # fmt: skip
+    p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,
+                   metavar="N", help="samples queued before publishers wait (default "
+                   f"{RecorderConfig.capacity})")  # fmt: skip
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -505,6 +509,17 @@ def _say(result: RecorderResult) -> None:
     )  # fmt: skip
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
 def _lower_priority(nice: int) -> None:
     if nice > 0:
         try:
@@ -533,6 +548,7 @@ def _run(args: Any) -> int:
         flush_s=args.flush_s,
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
+        capacity=args.capacity,
     )
     _lower_priority(args.nice)
     stop = threading.Event()
