@@ -95,6 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
     parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
                         help="serve tls/ endpoints with this certificate, mutual TLS")
+    parser.add_argument("--run-file", metavar="FILE",
+                        help="a file that names this router (a run's router.json): removed when "
+                        "the router ends, however it is stopped")  # fmt: skip
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -105,6 +108,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"router: error: {exc}", file=sys.stderr, flush=True)
         return 2
+    finally:
+        if args.run_file:  # nobody may find a router that is gone
+            Path(args.run_file).unlink(missing_ok=True)
     return 0
 
 

@@ -7,12 +7,33 @@ import signal
 import threading
 from collections.abc import Iterator
 
-__all__ = ["sigterm_as_interrupt"]
+__all__ = ["Terminated", "exit_code", "sigterm_as_interrupt"]
+
+
+class Terminated(KeyboardInterrupt):
+    """A stop by a signal other than SIGINT (SIGTERM, SIGHUP), raised like Ctrl-C.
+
+    ``signum`` is the signal's number: the process ends with exit code ``128 + signum``, as a
+    shell reports a process killed by it (143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def exit_code(stop: KeyboardInterrupt) -> int:
+    """The exit code of a process stopped by ``stop``: 143 for SIGTERM, 130 for Ctrl-C.
+
+    >>> exit_code(Terminated(signal.SIGTERM)), exit_code(KeyboardInterrupt())
+    (143, 130)
+    """
+    return 128 + (stop.signum if isinstance(stop, Terminated) else signal.SIGINT)
 
 
 @contextlib.contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the block, SIGTERM (and SIGHUP) raise KeyboardInterrupt like SIGINT does.
+    """Within the block, SIGTERM (and SIGHUP) raise :class:`Terminated`, a KeyboardInterrupt.
 
     So a process stopped by its launcher (SIGTERM), or whose terminal went away (SIGHUP),
     unwinds its ``with`` blocks and closes its session and files as on Ctrl-C. The old handlers
@@ -39,5 +60,5 @@ def sigterm_as_interrupt() -> Iterator[None]:
             signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
-def _raise_interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise Terminated(signum)

@@ -83,9 +83,12 @@ def main(argv: list[str] | None = None) -> int:
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"gridswarm {args.command}: interrupted\n")
-        return 130
+    except KeyboardInterrupt as stop:
+        from bus.signals import Terminated, exit_code
+
+        why = f"stopped by {stop.args[0]}" if isinstance(stop, Terminated) else "interrupted"
+        sys.stderr.write(f"gridswarm {args.command}: {why}\n")
+        return exit_code(stop)
 
 
 def user_errors() -> tuple[type[BaseException], ...]:

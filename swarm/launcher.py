@@ -167,7 +167,7 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
-        self.interrupted = False
+        self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
         self.failure: LaunchError | None = None
@@ -183,19 +183,20 @@ class _Swarm:
             self._spawn_all()
             with self._session() as session:
                 self._serve_and_run(session)
-        except KeyboardInterrupt:  # before the session, or a second Ctrl-C while stopping
-            self.interrupted = True
+        except KeyboardInterrupt as stop:  # before the session, or a second one while stopping
+            self.interrupted = stop
         finally:
             self._stop_everything()
+            (self.folder / ROUTER_FILE).unlink(missing_ok=True)  # the router is gone
             if self.secrets is not None:  # the credentials die with the run
                 shutil.rmtree(self.secrets, ignore_errors=True)
         if not self.started or (self.failure is not None and not self._mcap_ready()):
             if self.failure is not None:
                 raise self.failure
-            raise KeyboardInterrupt  # interrupted before the start: nothing to report
-        report = self._report(self.interrupted or self.failure is not None)
-        if self.interrupted:
-            raise KeyboardInterrupt
+            raise self.interrupted or KeyboardInterrupt()  # before the start: nothing to report
+        report = self._report(self.interrupted is not None or self.failure is not None)
+        if self.interrupted is not None:
+            raise self.interrupted
         if self.failure is not None:
             raise self.failure
         return report
@@ -225,9 +226,9 @@ class _Swarm:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
                 self._finish()
-            except KeyboardInterrupt:
-                self.interrupted = True
-                log.warning("interrupted: stopping every process")
+            except KeyboardInterrupt as stop:
+                self.interrupted = stop
+                log.warning("%s: stopping every process", stop or "interrupted")
                 self._shutdown("interrupted")
             except LaunchError as exc:
                 self.failure = exc
@@ -271,7 +272,7 @@ class _Swarm:
     def _start_router(self) -> None:
         from bus.router import READY
 
-        argv = [sys.executable, "-m", "bus.router"]
+        argv = [sys.executable, "-m", "bus.router", "--run-file", str(self.folder / ROUTER_FILE)]
         for endpoint in self.cfg.listen:
             argv += ["--listen", endpoint]
         if self.secrets is not None:

@@ -37,7 +37,6 @@ from agents.control import (
     share,
     step,
 )
-from swarm.exceptions import RecordingError
 from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
 from swarm.scenario import Experiment, load_scenario
@@ -188,9 +187,7 @@ def main(
     """
     exp = load_scenario(scenario)
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, exp.scenario.run.seed)
-    if out is not None and (Path(out) / "report.json").exists() and not force:
-        raise RecordingError(f"{out}: already holds a run; use --force to write over it")
-    folder = run_dir(run_id, out)
+    folder = run_dir(run_id, out, force=force)
     result = _with_progress(exp)
     report = build_report(
         result.traj, run=run_id, scenario=str(scenario), pins=exp.pins, wall_s=result.wall_s

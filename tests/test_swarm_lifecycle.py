@@ -1,16 +1,20 @@
-"""Starting and stopping a swarm: Ctrl-C, a bad scenario, a child that cannot start.
+"""Starting and stopping a swarm: Ctrl-C, signals, a bad scenario, a child that cannot start.
 
 ::
 
     gridswarm run --SIGINT-->  launcher --SIGTERM--> plant, agents (Stats published)
                                         --stop-----> recorder (run.mcap finished)
-                                        --SIGTERM--> router
-    => exit 130, no process of the run left, the MCAP readable
+                                        --SIGTERM--> router (router.json removed)
+    => exit 130 (SIGTERM: 143, SIGHUP: 129), no process of the run left, the MCAP readable
+
+    gridswarm run --SIGKILL--> launcher gone; every child gets SIGTERM from the kernel
+    => no process of the run left, no router.json claiming a live run
 
 With ``--restart`` a killed agent is restarted and rejoins from the plant's current tick while
 the plant holds its last set point. A bad scenario exits 2 with one line before anything
-starts; a child that fails to start (here the recorder, whose file already exists) exits 2
-with one line naming it, and nothing of the run is left running.
+starts, and so does ``--out`` naming a folder that holds a run (whose files stay as they were);
+a child that fails to start (here the router, whose port is taken) exits 2 with one line
+naming it, and nothing of the run is left running.
 """
 
 from __future__ import annotations
@@ -18,11 +22,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import select
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -120,7 +127,7 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
         assert watch.live_cut.wait(60), "the agent did not apply the live cut"
     proc.send_signal(signal.SIGHUP)  # the terminal went away: stops like Ctrl-C
     proc.wait(timeout=120)
-    assert proc.returncode == 130
+    assert proc.returncode == 128 + signal.SIGHUP
     assert _processes_of(info["run"]) == []
     assert not env_file.parent.exists()
     password = operator[security.ENV_PASSWORD].encode()
@@ -180,21 +187,59 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
     scenario = tmp_path / "short.toml"
     scenario.write_text(SCENARIO.format(duration=0.1, security="false"))
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out)],
-        capture_output=True, text=True, cwd=ROOT, timeout=180,
-    )
+    with socket.socket() as taken:  # the router cannot listen on a port already in use
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = subprocess.run(
+            [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
+             "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, cwd=ROOT, timeout=180,
+        )  # fmt: skip
     try:
         assert done.returncode == 2, done.stderr
         lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and "recorder" in lines[0], done.stderr
-        info = json.loads((out / "router.json").read_text())
-        assert _processes_of(info["run"]) == []
-        assert not _running(info["pid"])
+        assert len(lines) == 1 and "router did not start" in lines[0], done.stderr
+        assert "Traceback" not in done.stderr
+        assert _processes_of(str(out)) == [] and not (out / "router.json").exists()
     finally:
         _kill_leftovers(out)
+
+
+def test_out_on_a_folder_holding_a_run_changes_nothing_in_it(tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SCENARIO.format(duration=0.1, security="false"))
+    out = tmp_path / "run"
+    (out / "logs").mkdir(parents=True)
+    files = {"run.mcap": b"an earlier run", "router.json": b'{"run": "old"}',
+             "logs/plant.log": b"what the plant said", "report.json": b"{}"}  # fmt: skip
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out)],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "already holds a run" in lines[0], done.stderr
+    assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == set(files)
+    assert all((out / name).read_bytes() == data for name, data in files.items())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
+def test_a_stopped_launcher_leaves_no_process_and_no_router_file(launcher, wait_for_line, sig):
+    proc, out = launcher
+    wait_for_line(proc, b"router at", timeout=60)
+    info = json.loads((out / "router.json").read_text())
+    with _Watch(info["run"], info["locator"]) as watch:
+        assert watch.ticking.wait(120), "the run did not start ticking"
+    proc.send_signal(sig)
+    proc.wait(timeout=120)
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    _wait_gone(info["run"], info["pid"], timeout=60)  # SIGKILL: the kernel tells the children
+    assert not (out / "router.json").exists()
+    if sig == signal.SIGTERM:
+        check_mcap(out / "run.mcap")
 
 
 class _Watch:
@@ -260,13 +305,35 @@ def _running(pid: int) -> bool:
         return False
 
 
+def _wait_gone(run: str, router_pid: int, timeout: float) -> None:
+    """Wait until every process of the run has ended (through a pidfd each: they are not our
+    children, so they cannot be waited for, but their pidfds become readable when they end)."""
+    deadline = time.monotonic() + timeout
+    for pid in [*_processes_of(run), router_pid]:
+        try:
+            fd = os.pidfd_open(pid)
+        except ProcessLookupError:
+            continue  # gone already
+        try:
+            left = max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([fd], [], [], left)
+            assert ready or not _running(pid), f"process {pid} of run {run} still running"
+        finally:
+            os.close(fd)
+
+
 def _kill_leftovers(out: Path) -> None:
-    """Teardown: end any process of the run that is still there (a failed test's)."""
-    try:
-        info = json.loads((out / "router.json").read_text())
-    except (OSError, ValueError):
-        return
-    pids = _processes_of(info["run"]) + ([info["pid"]] if _running(info["pid"]) else [])
+    """Teardown: end any process of the run that is still there (a failed test's).
+
+    The router and the recorder name the run's folder on their command lines; the recorder also
+    names the run, which every other process of it does.
+    """
+    pids = set(_processes_of(str(out)))
+    for pid in list(pids):
+        with contextlib.suppress(OSError, ValueError):
+            cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes().decode().split("\0")
+            if "--run" in cmd:
+                pids |= set(_processes_of(cmd[cmd.index("--run") + 1]))
     for pid in pids:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
