@@ -32,6 +32,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from bus.exceptions import BusError, BusUnreachable
 from bus.security import TlsFiles
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
@@ -69,7 +70,7 @@ def serve(
         try:
             rules = json.loads(Path(acl).read_text())
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{acl}: not JSON: {exc}") from None
+            raise BusError(f"{acl}: not JSON: {exc}") from None
     config = router_config(list(listen), users=users, acl=rules, tls=files)
     with open_session(mode="router", config=config) as session:
         locators = router_locators(session)
@@ -94,8 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
     parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
                         help="serve tls/ endpoints with this certificate, mutual TLS")
-    parser.add_argument("--remove-on-exit", metavar="FILE",
-                        help="delete FILE when the router ends (a file that says it is up)")
+    parser.add_argument("--run-file", metavar="FILE",
+                        help="a file that names this router (a run's router.json): removed when "
+                        "the router ends, however it is stopped")  # fmt: skip
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -107,10 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"router: error: {exc}", file=sys.stderr, flush=True)
         return 2
     finally:
-        if args.remove_on_exit:
-            with contextlib.suppress(OSError):
-                os.unlink(args.remove_on_exit)
-    print("router: stopped", file=sys.stderr, flush=True)
+        if args.run_file:  # nobody may find a router that is gone
+            Path(args.run_file).unlink(missing_ok=True)
     return 0
 
 
@@ -158,7 +158,7 @@ class RouterProcess:
         return self.locators[0]
 
     def start(self) -> RouterProcess:
-        """Start the child and wait for its READY line; raise OSError if it does not come."""
+        """Start the child and wait for its READY line; raise BusUnreachable if it does not come."""
         cmd = [sys.executable, "-m", "bus.router"]
         for ep in self.listen:
             cmd += ["--listen", ep]
@@ -169,7 +169,7 @@ class RouterProcess:
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()
             why = (line + err).strip() or "no READY line"
-            raise ChildProcessError(f"router did not start: {why}")
+            raise BusUnreachable(f"router did not start: {why}")
         self.locators = line.split()[1:]
         return self
 
