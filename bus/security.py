@@ -364,8 +364,8 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
         answers = [own, keys.setpoint_all(run)]  # its queryables: states, set points in force
         return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident)]),
                 (["declare_queryable", "reply"], answers)]  # fmt: skip
-    if role == "recorder":
-        return [token]
+    if role == "recorder":  # a recorder started in its place has its own token, segment<n>
+        return [(["liveliness_token"], [keys.alive_all(run, "recorder")])]
     if role == "launcher":
         return [token, (put, [keys.control_all(run), keys.event(run, role, ident)]),
                 (["declare_queryable", "reply"], [keys.config(run)])]  # fmt: skip

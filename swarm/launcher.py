@@ -64,6 +64,9 @@ __all__ = ["main", "register"]
 
 log = logging.getLogger(__name__)
 
+_MAX_RESTARTS = 5
+"""How often the supervisor starts a recorder or the router again before it gives up."""
+
 
 
 def main(cfg: RunOptions) -> dict:
@@ -170,6 +173,8 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
+        self.gap: tuple[int, int, int | None, float] | None = None  # a recorder restarting
+        self.router_restarts = 0
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
@@ -373,9 +378,14 @@ class _Swarm:
                 self._next_event(0.25)
                 bar.update(self.tick, self.n_events)
                 self._check_agents()
+                self._check_infrastructure()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
+        if not self._plant_done() and code == 0 and self.router_restarts:
+            log.warning("the plant ended cleanly (exit 0), but its final counters did not reach "
+                        "the launcher while the router was down; the report is the recording's")
+            return
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
@@ -388,6 +398,73 @@ class _Swarm:
         fails, from an earlier tick)."""
         st = self.stats.get("plant/main")
         return st is not None and st.tick >= self.exp.n_ticks
+
+    def _check_infrastructure(self) -> None:
+        """A recorder or router that ended during the run is started again, and said so.
+
+        The recorder goes on in a new segment (``run.<n>.mcap``; the segments are joined at
+        the end) and the gap is recorded as a ``lost`` event once the new one is alive; the
+        router comes back on the same port, where the processes' sessions find it again.
+        """
+        if self.router is not None and not self.router.alive:
+            self._restart_router()
+        rec = self.children.get("recorder")
+        if rec is not None and not rec.alive and self.gap is None:
+            code = rec.returncode
+            if rec.restarts >= _MAX_RESTARTS:
+                raise LaunchError(f"the recorder exited with code {code} {rec.restarts + 1} "
+                                  f"times: {rec.last_line() or 'no output'} (log: {rec.log_path})")
+            rec.restarts += 1
+            self.gap = (rec.restarts, self.tick, code, time.monotonic())
+            log.warning("the recorder exited with code %s at about tick %d; recording on into "
+                        "run.%d.mcap", code, self.tick, rec.restarts)
+            rec.argv = self._argv("recorder", "--out", str(self.folder), "--segment",
+                                  str(rec.restarts))
+            if "--mode" not in rec.argv:  # a late peer was seen to get nothing from the peers
+                rec.argv += ["--mode", "client"]  # that had met its predecessor: via the router
+            rec.argv += ["--nice", "0"]  # at a lowered priority it took seconds to start
+            rec.start()
+        elif self.gap is not None:
+            self._gap_event()
+
+    def _gap_event(self, force: bool = False) -> None:
+        """Once the new recorder is alive (or 10 s later): the gap as an event it records."""
+        n, died, code, since = self.gap  # type: ignore[misc]
+        token = keys.alive(self.run_id, "recorder", f"segment{n}")
+        if not force and token not in self.alive and time.monotonic() - since < 10.0:
+            return
+        self.gap = None
+        ts = self.exp.gains.ts
+        text = (f"the recorder exited with code {code} at about tick {died}; run.{n}.mcap "
+                f"records from about tick {self.tick} on")
+        self.pub_event.put(msg.encode(msg.Event(
+            run=self.run_id, tick=self.tick, t=self.tick * ts,
+            sender=str(keys.LAUNCHER), kind="lost", value=(self.tick - died) * ts, text=text)))
+        self.sent += 1
+        log.warning("%s", text)
+
+    def _restart_router(self) -> None:
+        from bus.router import READY
+
+        router = self.router
+        assert router is not None
+        code = router.returncode
+        if self.router_restarts >= _MAX_RESTARTS:
+            raise LaunchError(f"the router exited with code {code} "
+                              f"{self.router_restarts + 1} times (log: {router.log_path})")
+        self.router_restarts += 1
+        log.warning("the router exited with code %s at about tick %d; starting it again on %s",
+                    code, self.tick, " ".join(self.locators))
+        if not self.cfg.listen:  # it chose a free port: the same one, for the sessions' sake
+            router.argv = [*router.argv, *(a for ep in self.locators for a in ("--listen", ep))]
+        router.start(stdout_pipe=True)
+        line = read_line(router.proc, 20.0)
+        if not line.startswith(READY + " "):
+            raise LaunchError(f"the router did not start again: "
+                              f"{line.strip() or router.last_line()}")
+        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
+                "launcher_pid": os.getpid()}
+        (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
 
     def _check_agents(self) -> None:
         for child in self.children.values():
@@ -409,6 +486,8 @@ class _Swarm:
 
     def _finish(self) -> None:
         """After the plant's end: wait for the agents' Stats, then stop the recorder."""
+        if self.gap is not None:
+            self._gap_event(force=True)
         deadline = time.monotonic() + max(10.0, 3 * self.cfg.deadline_s)
         agents = [c for c in self.children.values() if c.role == "agent"]
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
@@ -530,11 +609,33 @@ class _Swarm:
     def _mcap_ready(self) -> bool:
         return (self.folder / "run.mcap").exists()
 
+    def _join_segments(self, path: Path) -> list[str]:
+        """After a recorder was replaced: its segments joined into ``run.mcap`` (the first one
+        kept as ``run.0.mcap``), and ``run.rrd`` rebuilt from it. Returns the segment files."""
+        later = sorted(self.folder.glob("run.[0-9]*.mcap"), key=lambda p: int(p.name.split(".")[1]))
+        if not later or not path.exists():
+            return []
+        from swarm.recover import join_segments
+        from swarm.rrd import rrd_from_mcap
+
+        first = path.with_name("run.0.mcap")
+        os.replace(path, first)
+        segments = [first, *later]
+        joined = join_segments(segments, path)
+        log.warning("the recording is in %d segments (%s); joined into %s: %d messages",
+                    len(segments), ", ".join(p.name for p in segments), path, joined.messages)
+        try:
+            rrd_from_mcap(path, self.folder / "run.rrd", force=True)
+        except (OSError, ValueError) as exc:
+            log.warning("run.rrd not rebuilt from the joined recording: %s", exc)
+        return [p.name for p in segments]
+
     def _report(self, partial: bool) -> dict:
         """``report.json``: the same function ``gridswarm report RUN.mcap`` uses, on the file."""
         from swarm.reportcmd import report_from_mcap
 
         path = self.folder / "run.mcap"
+        segments = self._join_segments(path)
         try:
             report = report_from_mcap(path, scenario=str(self.cfg.scenario), wall_s=self.wall_s)
         except (OSError, ValueError) as exc:
@@ -546,6 +647,8 @@ class _Swarm:
             return {"run": self.run_id, "messages": messages, "partial": True}
         if partial:
             report["partial"] = True
+        if segments:
+            report["recording"]["segments"] = segments
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         return report
 

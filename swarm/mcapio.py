@@ -706,13 +706,18 @@ def iter_messages(
 def file_decoder(meta: RunMetadata) -> bm.Decoder:
     """The decoder that reads a recording as the run's processes read the bus.
 
-    No current tick (a file is read in one go), but the run's last tick bounds every tick, and
-    the run, DG count and control period of the metadata are checked.
+    No tick window (a file is read in one go, and may have gaps, e.g. where a recorder was
+    replaced), but the run's last tick bounds every tick, and the run, DG count and control
+    period of the metadata are checked.
     """
     last = None
     if meta.ts and meta.duration is not None:
         last = round(meta.duration / meta.ts)
-    return bm.Decoder(meta.run, n_dg=meta.n_dg, ts=meta.ts, last=last)
+    return bm.Decoder(meta.run, n_dg=meta.n_dg, ts=meta.ts, last=last, ahead=_NO_WINDOW,
+                      behind=_NO_WINDOW)
+
+
+_NO_WINDOW = 1 << 62
 
 
 @dataclass(frozen=True)

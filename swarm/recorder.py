@@ -113,6 +113,10 @@ class RecorderConfig:
         After they have gone, how long the queue must stay empty before finishing, s.
     config_timeout_s : float
         How long to keep asking the launcher's config queryable, s (0: do not ask).
+    segment : int
+        0 for the run's recorder (``run.mcap``); n > 0 for one started in its place during the
+        run (``run.<n>.mcap``, no ``.rrd``: that is rebuilt from the segments at the end),
+        which takes the current tick from the first message it accepts.
     """
 
     run: str
@@ -129,11 +133,12 @@ class RecorderConfig:
     linger_s: float = 10.0
     quiet_s: float = 0.2
     config_timeout_s: float = 10.0
+    segment: int = 0
 
     @property
     def mcap_path(self) -> Path:
-        """``<out>/run.mcap``."""
-        return Path(self.out) / "run.mcap"
+        """``<out>/run.mcap``, or ``<out>/run.<segment>.mcap``."""
+        return Path(self.out) / ("run.mcap" if not self.segment else f"run.{self.segment}.mcap")
 
     @property
     def rrd_path(self) -> Path:
@@ -273,6 +278,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,
                    metavar="N", help="samples queued before publishers wait (default "
                    f"{RecorderConfig.capacity})")  # fmt: skip
+    p.add_argument("--segment", type=int, default=0, metavar="N",
+                   help="record into run.N.mcap, in place of a recorder that died (no .rrd)")
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -298,8 +305,9 @@ class _Loop:
         self.stopped_by = ""
         self.stream = stream
         meta = rec.metadata
-        self.decoder = file_decoder(meta)  # run, DGs, ts and the last tick of the metadata ...
-        self.decoder.now = 0  # ... and, live, a tick window from the start
+        last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
+        self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
+                                  now=None if cfg.segment else 0)
         self.collector = None
         if stream.active:
             from swarm.rrd import RrdCollector
@@ -317,7 +325,7 @@ class _Loop:
                 keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
             ) as sub,
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
-            declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
+            declare_alive(self.session, keys.alive(cfg.run, "recorder", _member_id(cfg))),
         ):
             log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
             self._receive(sub, until=self._stop_requested)
@@ -542,6 +550,12 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _member_id(cfg: RecorderConfig) -> str:
+    """The id in the liveliness token: ``main``, or ``segment<n>`` for a later segment (so the
+    launcher tells the new recorder's token from the old one's, which outlives it by a lease)."""
+    return "main" if not cfg.segment else f"segment{cfg.segment}"
+
+
 def _lower_priority(nice: int) -> None:
     if nice > 0:
         try:
@@ -564,13 +578,14 @@ def _run(args: Any) -> int:
         scenario=args.scenario,
         meta=meta,
         mode=args.mode,
-        rrd=not args.no_rrd,
+        rrd=not args.no_rrd and not args.segment,
         viewer=args.viewer,
         force=args.force,
         flush_s=args.flush_s,
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
         capacity=args.capacity,
+        segment=args.segment,
     )
     _lower_priority(args.nice)
     stop = threading.Event()

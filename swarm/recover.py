@@ -32,12 +32,15 @@ from typing import Any
 from swarm.exceptions import RecordingError
 from swarm.mcapio import METADATA_NAME
 
-__all__ = ["RECOVERED_METADATA_NAME", "Recovery", "recover", "recover_mcap", "register"]
+__all__ = ["RECOVERED_METADATA_NAME", "SEGMENTS_METADATA_NAME", "Recovery", "join_segments",
+           "recover", "recover_mcap", "register"]
 
 log = logging.getLogger(__name__)
 
 RECOVERED_METADATA_NAME = "gridswarm.recovered"
 """Metadata record added to a recovered MCAP."""
+SEGMENTS_METADATA_NAME = "gridswarm.segments"
+"""Metadata record of an MCAP joined from the segments of recorders that replaced one another."""
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,95 @@ def recover_mcap(
     os.replace(tmp, dst)
     return Recovery(dst, kept, salvage.bad_chunks, salvage.lost_bytes, salvage.finished,
                     salvage.expected, tuple(salvage.damaged))
+
+
+def join_segments(
+    segments: list[Path], out: str | os.PathLike[str], *, force: bool = False
+) -> Recovery:
+    """Join the files of recorders that replaced one another into one finished MCAP.
+
+    A recorder that died during a run left ``run.mcap`` unfinished; the one started in its
+    place wrote ``run.1.mcap``, and so on. Every whole chunk of every segment goes, in order,
+    into ``out`` (channels and schemas joined by topic), with the run metadata and attachments
+    of the first segment, the recorder counters of the last (and each segment's as
+    ``gridswarm.recorder.<n>``), and a ``gridswarm.segments`` record naming the files and what
+    each lost.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    dst = Path(out)
+    if dst.exists() and not force:
+        raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
+    parts = []
+    for src in segments:
+        if _head(src) != _MAGIC:
+            raise RecordingError(f"{src}: not an MCAP file")
+        parts.append(_indexed(src) or _salvage(src))
+    first = parts[0]
+    if METADATA_NAME not in {m.name for m in first.metadata}:
+        raise RecordingError(f"{segments[0]}: not a gridswarm recording")
+    tmp = dst.with_name(dst.name + ".part")
+    with open(tmp, "wb") as f:
+        writer = Writer(f, compression=CompressionType.ZSTD)
+        writer.start(profile=first.profile, library=first.library)
+        for a in first.attachments:
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for m in first.metadata:
+            if m.name == METADATA_NAME:
+                writer.add_metadata(m.name, dict(m.metadata))
+        joiner = _Joiner(writer)
+        for n, (src, part) in enumerate(zip(segments, parts, strict=True)):
+            joiner.add(n, src, part, last=n == len(parts) - 1)
+        writer.add_metadata(SEGMENTS_METADATA_NAME, {"segments": json.dumps(joiner.report)})
+        writer.finish()
+    os.replace(tmp, dst)
+    return Recovery(dst, joiner.kept, sum(p.bad_chunks for p in parts),
+                    sum(p.lost_bytes for p in parts), all(p.finished for p in parts), None,
+                    tuple(d for p in parts for d in p.damaged))  # fmt: skip
+
+
+class _Joiner:
+    """Writes segments one after the other into one writer, sharing schemas and channels."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+        self.schemas: dict[tuple, int] = {}
+        self.channels: dict[tuple, int] = {}
+        self.kept = 0
+        self.report: list[dict[str, Any]] = []
+
+    def add(self, n: int, src: Path, part: _Salvage, *, last: bool) -> None:
+        from swarm.mcapio import RECORDER_METADATA_NAME
+
+        sids = {s.id: self._schema(s) for s in part.schemas}
+        cids = {c.id: self._channel(c, sids.get(c.schema_id, 0)) for c in part.channels}
+        for msg in part.messages:
+            cid = cids.get(msg.channel_id)
+            if cid is not None:
+                self.writer.add_message(cid, msg.log_time, msg.data, msg.publish_time,
+                                        msg.sequence)  # fmt: skip
+                self.kept += 1
+        for m in part.metadata:
+            if m.name == RECORDER_METADATA_NAME:
+                self.writer.add_metadata(f"{RECORDER_METADATA_NAME}.{n}", dict(m.metadata))
+                if last:
+                    self.writer.add_metadata(m.name, dict(m.metadata))
+        self.report.append({"file": src.name, "messages": len(part.messages),
+                            "finished": part.finished, "lost_bytes": part.lost_bytes,
+                            "damaged": part.damaged})  # fmt: skip
+
+    def _schema(self, s: Any) -> int:
+        key = (s.name, s.encoding, s.data)
+        if key not in self.schemas:
+            self.schemas[key] = self.writer.register_schema(s.name, s.encoding, s.data)
+        return self.schemas[key]
+
+    def _channel(self, c: Any, schema_id: int) -> int:
+        key = (c.topic, c.message_encoding, schema_id, tuple(sorted(c.metadata.items())))
+        if key not in self.channels:
+            self.channels[key] = self.writer.register_channel(
+                c.topic, c.message_encoding, schema_id, dict(c.metadata))
+        return self.channels[key]
 
 
 def register(subparsers: Any) -> None:

@@ -717,8 +717,6 @@ class RrdStream:
         edges: Sequence[tuple[int, int]] = (), pins: Sequence[int] = (), force: bool = False,
         every_s: float = 0.0,
     ) -> None:  # fmt: skip
-        import rerun as rr
-
         self.path = Path(path) if path is not None else None
         self.every_s = every_s
         self._next = 0.0
@@ -726,6 +724,10 @@ class RrdStream:
         self._span = (math.inf, -math.inf)
         self._rec: Any = None
         self._tmp: Path | None = None
+        if self.path is None and not viewer:
+            return  # nothing to feed: not even the import (seconds on a busy machine)
+        import rerun as rr
+
         sinks: list[Any] = []
         if self.path is not None:
             if self.path.exists() and not force:

@@ -131,7 +131,7 @@ def test_what_each_member_may_write_is_its_own() -> None:
     by_subject = {p["subjects"][0]: [rules[r] for r in p["rules"]] for p in acl["policies"]}
     recorder = by_subject["recorder/main"]
     assert [(r["messages"], r["key_exprs"]) for r in recorder] == [
-        (["liveliness_token"], [keys.alive(RUN, "recorder", "main")])]  # fmt: skip
+        (["liveliness_token"], [keys.alive_all(RUN, "recorder")])]  # main, or segment<n>
     for i in range(1, 5):
         written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
         assert all(f"/dg{i}" in k for k in written), written  # its events too: event/agent/dg<i>
