@@ -175,6 +175,7 @@ class _Swarm:
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
         self.gap: tuple[int, int, int | None, float] | None = None  # a recorder restarting
         self.router_restarts = 0
+        self.lost: list[str] = []  # children that ended without a clean stop, not brought back
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
@@ -235,6 +236,9 @@ class _Swarm:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
                 self._finish()
+                if self.lost:  # the run went on without them: reported, but not a clean run
+                    self.failure = LaunchError("; ".join(self.lost) + " (--restart brings an "
+                                               "agent back)")
             except KeyboardInterrupt as stop:
                 self.interrupted = stop
                 log.warning("%s: stopping every process", stop or "interrupted")
@@ -483,6 +487,9 @@ class _Swarm:
                 log.warning("%s died (code %s); the plant holds its last set point",
                             child.name, code)
                 child.restarts = -1  # reported once
+                self.lost.append(f"{child.name} exited with code {code} at about tick "
+                                 f"{self.tick} ({child.last_line() or 'no output'}; log: "
+                                 f"{child.log_path})")
 
     def _finish(self) -> None:
         """After the plant's end: wait for the agents' Stats, then stop the recorder."""

@@ -7,6 +7,8 @@
                           with a "lost" event for the gap
     router   --SIGKILL--> supervisor starts it again on the same port; the peers' direct links
                           carried the data meanwhile => the run is complete, exit 0
+    agent    --SIGKILL--> (no --restart) the plant holds its set point to the end; then exit 2
+                          and one line naming it; report.json marked partial
 
 The recorder's death was not noticed (the run went on unrecorded, recover saved 11% of it); the
 router's made the launcher exit 2 ("the plant exited with code 0 before the end") although the
@@ -113,6 +115,18 @@ def test_a_killed_router_is_restarted_and_the_run_is_complete(run, wait_for_line
     assert not (out / "router.json").exists()
 
 
+def test_an_agent_that_dies_without_restart_fails_the_run_naming_it(run) -> None:
+    proc, out, run_id, locator = run
+    _wait_for_tick(locator, run_id, 500)
+    os.kill(_pid_of(run_id, b"agent", b"2"), signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 2, stderr[-3000:]
+    last = stderr.strip().splitlines()[-1]
+    assert "agent-dg2 exited with code -9" in last and "--restart" in last
+    report = json.loads((out / "report.json").read_text())
+    assert report["partial"] is True  # what was recorded is reported, marked partial
+
+
 def _gap_s(states) -> float:
     """The longest wall-clock gap between consecutive recorded states."""
     times = sorted(r.log_time for r in states)
@@ -137,7 +151,7 @@ def _wait_for_tick(locator: str, run: str, tick: int, timeout: float = 120.0) ->
             sub.undeclare()
 
 
-def _pid_of(run: str, role: bytes) -> int:
+def _pid_of(run: str, role: bytes, dg: bytes | None = None) -> int:
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -145,6 +159,7 @@ def _pid_of(run: str, role: bytes) -> int:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if role in cmd and run.encode() in cmd:
+        own_dg = dg is None or (b"--dg" in cmd and cmd[cmd.index(b"--dg") + 1] == dg)
+        if role in cmd and run.encode() in cmd and own_dg:
             return int(entry.name)
     raise AssertionError(f"no {role.decode()} process of run {run}")
