@@ -305,6 +305,9 @@ class _Loop:
         self.stopped_by = ""
         self.stream = stream
         meta = rec.metadata
+        # realtime agents compute on the newest state only, so their set points skip ticks
+        # when they fall behind: only the plant's states come every tick there
+        self.every_tick = bm.State if meta.mode == "realtime" else (bm.State, bm.Setpoint)
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
         self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
@@ -435,7 +438,7 @@ class _Loop:
         stop = isinstance(msg, bm.Control) and msg.action == "stop" and key == self.stop_key
         if stop and not self.stopped_by:
             self.stopped_by = "stop command"
-        if isinstance(msg, bm.State | bm.Setpoint):
+        if isinstance(msg, self.every_tick):
             self.gaps.see(key, msg.tick)
         if self.collector is not None:
             self.collector.feed(now, msg)
