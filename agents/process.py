@@ -376,7 +376,7 @@ class _Agent:
             finally:
                 stats = self._stats()
                 pub_stats.put(msg.encode(stats))
-                log.info("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
+                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
                          self.tick, time.process_time())
         return stats
 

@@ -299,7 +299,7 @@ class _Server:
                     self._clock("end")
                     stats = self._stats()
                     pub_stats.put(msg.encode(stats))
-                    log.info("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
+                    log.warning("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
                              time.process_time())
         finally:
             for pub in self.pubs:
