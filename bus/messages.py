@@ -274,7 +274,7 @@ class Stats(Message, tag=True, kw_only=True):
     received : dict[str, int]
         Messages taken in (accepted by the decoder), per kind or link.
     rejected : dict[str, int]
-        Messages the decoder rejected, per sender.
+        Messages the decoder rejected, per owner of the key they came on (see Decoder).
     dropped : dict[str, int]
         Messages dropped by an impairment (loss, burst, cut), per link.
     delayed : dict[str, int]

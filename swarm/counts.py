@@ -30,7 +30,7 @@ def message_table(stats: list[bm.Stats], launcher_sent: int = 0, n_dg: int | Non
     ``received`` (taken in by the receiver),
     ``delivered`` (received and not dropped), ``dropped``, ``delayed``, ``late``. Also
     ``sent`` per message kind, ``sent_total`` (every message published, the launcher's control
-    messages included: it equals the number of messages in the MCAP), ``rejected`` per sender
+    messages included: it equals the number of messages in the MCAP), ``rejected`` per key owner
     (and per link, in each link's row, where the sender is a DG or the plant) and ``missed``
     deadlines per process.
 

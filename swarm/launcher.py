@@ -19,7 +19,7 @@ This module is the orchestration only: the options and the configuration documen
    ``run.mcap``, wait for every child and stop the router;
 6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
    ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
-   rejected per sender) from the Stats (:func:`swarm.counts.message_table`).
+   rejected per key owner) from the Stats (:func:`swarm.counts.message_table`).
 
 Ctrl-C or SIGTERM stops every child by its handle (plant and agents first, so their last
 messages are recorded, then the recorder, then the router) and leaves a readable MCAP. A child
