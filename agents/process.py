@@ -435,10 +435,22 @@ class _Agent:
         gone = sample.kind == zenoh.SampleKind.DELETE
         self.inbox.set_present(str(sample.key_expr), not gone)
         if who.role == "plant" and gone:
-            self.inbox.stop("the plant is gone")
-            self._wake()
+            if self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more to compute
+                self.inbox.stop("the plant is gone")
+                self._wake()
+            else:  # a lease that ran out on a busy machine looks the same: give it time
+                timer = threading.Timer(_PLANT_GRACE_S, self._plant_still_gone)
+                timer.daemon = True
+                timer.start()
         elif (j := who.dg) is not None and j in self.spec.in_neighbours:
             self.inbox.set_silent(j, gone)
+            self._wake()
+
+    def _plant_still_gone(self) -> None:
+        if keys.alive(self.cfg.run, "plant", "main") not in self.inbox.present:
+            log.warning("agent %d: the plant's token has been gone for %g s at tick %d",
+                        self.dg, _PLANT_GRACE_S, self.tick)
+            self.inbox.stop("the plant is gone")
             self._wake()
 
     # ---- the loop (controller thread) -----------------------------------------------------
@@ -769,6 +781,14 @@ class _Fifos:
         for sub in self._subs.values():
             sub.undeclare()
 
+
+_PLANT_GRACE_S = 10.0
+"""How long an agent goes on after the plant's liveliness token vanished before the last tick.
+
+A token also vanishes when its lease (2 s) runs out on a machine too busy to send keep-alives;
+an agent that quit on such a blip would leave the plant holding its set point to the end (one
+explanation, not reproduced here, of a long realtime run in which every agent quit at once).
+When the plant really ends early, the launcher stops the agents anyway."""
 
 _FIFO_CAPACITY = 1 << 12
 """Samples a per-tick FIFO channel holds (a full one makes the sender's link wait)."""

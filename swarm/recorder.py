@@ -426,6 +426,10 @@ class _Loop:
         pub = ts.get_time_as_ntp64().as_nanos() if ts is not None else now
         lag = now - pub
         if lag > self.max_lag_ns:
+            if lag > LAG_WARN_S * 1e9 >= self.max_lag_ns:  # said at once, not only at the end
+                log.warning("the recorder is falling behind: a message arrived %.2f s after it "
+                            "was sent (the rest of the run waits for it: publishers block)",
+                            lag / 1e9)
             self.max_lag_ns = lag
         msg = self.rec.write(key, data, log_time=now, publish_time=pub)  # evidence, all of it
         if msg is not None:  # only what passes every process's checks counts for the run

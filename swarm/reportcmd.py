@@ -14,6 +14,7 @@ baseline are compared. A run folder (``recordings/<run-id>/``) stands for its ``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
@@ -92,6 +93,7 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
         "rejected": dict(sorted(checked.rejected.items())),
         "reject_reasons": dict(sorted(checked.reasons.items())),
         **damage.to_json(),
+        **_recorder_said(p),
     }
     for chunk in sorted(damage.chunks.values(), key=lambda c: c.offset):
         log.warning("%s: damaged %s", p, chunk)
@@ -103,6 +105,20 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
     if meta.seed is not None:
         report["seed"] = meta.seed
     return report, traj
+
+
+def _recorder_said(p: Path) -> dict[str, Any]:
+    """The recorder's own account: ticks missing per key before they reached it, its largest
+    lag behind the publishers (s)."""
+    from swarm.mcapio import read_summary
+
+    rec = read_summary(p).recorder
+    out: dict[str, Any] = {}
+    with contextlib.suppress(ValueError, KeyError):
+        out["gaps"] = json.loads(rec["gaps"])
+    with contextlib.suppress(ValueError, KeyError):
+        out["max_lag_s"] = float(rec["max_lag_s"])
+    return out
 
 
 def run_wall_s(path: str | Path, *, damage: Damage | None = None) -> float:
