@@ -250,7 +250,10 @@ class _Server:
         self.sent: Counter = Counter()
         self.missed = 0
         self.tick = 0
-        self.jitter: list[float] = []
+        # tick start lateness [s], one slot per tick, allocated once: a list grew with the run
+        # (7 MB over a 10-minute realtime soak)
+        self.jitter = np.empty(cfg.n_ticks + 1)
+        self.n_jitter = 0
         self.overruns = 0
         self.slip = 0.0
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
@@ -497,7 +500,9 @@ class _Server:
             self.overruns += 1
             self.slip += late
             return late
-        self.jitter.append(late)
+        if self.n_jitter < len(self.jitter):
+            self.jitter[self.n_jitter] = late
+            self.n_jitter += 1
         return 0.0
 
     def _publish_states(self, k: int, m: Any, tripped: np.ndarray) -> None:
@@ -558,10 +563,10 @@ class _Server:
         self.sent["clock"] += 1
 
     def _stats(self) -> msg.Stats:
-        if self.jitter or self.overruns:
-            j = np.array(self.jitter or [0.0])
+        if self.n_jitter or self.overruns:
+            j = self.jitter[: self.n_jitter] if self.n_jitter else np.zeros(1)
             p50, p99, worst = np.percentile(j, 50), np.percentile(j, 99), j.max()
-            n = len(self.jitter) + self.overruns
+            n = self.n_jitter + self.overruns
             self._event("timing", f"tick start lateness p50 {p50 * 1e6:.0f} us, p99 "
                         f"{p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us; {self.overruns} of {n} "
                         f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "
