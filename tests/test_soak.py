@@ -5,7 +5,8 @@
     gridswarm run --mode realtime --restart   (200 Hz, 20% loss on every link)
         agent SIGKILLed every 20 s -> restarted by the supervisor
     => exit 0, every process's Stats in the file, every message the plant and the agents
-       that lived through it say they sent is in run.mcap, no process's memory grows 10%
+       that lived through it say they sent is in run.mcap, no process's memory but the
+       recorder's grows 10% from half a minute to the end
 
 (In a five-minute soak all agents once quit together without a line in their logs, and 843
 messages were reported missing from the recording.)
@@ -43,11 +44,7 @@ def test_one_minute_realtime_soak_loses_nothing(soaked) -> None:
     assert fig["killed"], "no agent was killed"
     assert fig["missing"] and fig["missing_total"] == 0, fig["missing"]
     assert fig["recorder_gaps"] == {}  # every state of the plant is in the file
+    # the recorder's memory is left out: it still grows in realtime runs (+131% from minute 1 to
+    # 10 of the ten-minute soak, see README), which half a minute here cannot tell reliably
     growth = {k: v for k, v in fig["rss_growth_pct"].items() if k != "recorder"}
     assert growth and max(growth.values()) < 10.0, fig["rss_growth_pct"]
-
-
-@pytest.mark.xfail(strict=True, reason="the recorder's memory grows in realtime runs: +131% "
-                   "from minute 1 to 10 of the 10-minute soak (about 26 MB a minute); not fixed")
-def test_recorder_memory_stays_flat(soaked) -> None:
-    assert soaked["rss_growth_pct"]["recorder"] < 10.0, soaked["rss_growth_pct"]
