@@ -113,5 +113,4 @@ def test_report_written_next_to_the_recording(lockstep_run):
     _, out, report = lockstep_run
     on_disk = json.loads((out / "report.json").read_text())
     assert on_disk["messages"] == report["messages"]
-    router = json.loads((out / "router.json").read_text())
-    assert router["run"] == report["run"] and router["locator"].startswith("tcp/")
+    assert not (out / "router.json").exists()  # it names the router only while the run goes on
