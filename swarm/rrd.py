@@ -760,22 +760,23 @@ class RrdStream:
         return self._rec is not None and time.monotonic() >= self._next
 
     def push(self, batch: RrdInput) -> None:
-        """Send the series of ``batch`` (points not sent before)."""
+        """Send the series and events of ``batch`` (points and events not sent before)."""
         if self._rec is None:
             return
         self._next = time.monotonic() + self.every_s
         lo, hi = _log_series(self._rec, batch, self._styled)
         self._span = (min(self._span[0], lo), max(self._span[1], hi))
+        _log_events(self._rec, batch)
 
     def finish(self, final: RrdInput) -> None:
-        """Send what is drawn over the whole run: reference lines, link history, events."""
+        """Send what is drawn over the whole run: reference lines, link history (the events
+        went with the batches, :meth:`push` the last one first)."""
         if self._rec is None:
             return
         lo, hi = self._span
         if lo <= hi:
             _log_references(self._rec, final, lo, hi)
         _log_graph(self._rec, final)
-        _log_events(self._rec, final)
 
     def close(self) -> None:
         """Flush, disconnect and put the file in place (idempotent)."""
@@ -846,7 +847,8 @@ class RrdCollector:
                 self._history.append(LinkCut(msg.t, frozenset(self._cut)))
 
     def drain(self, meta: Any) -> RrdInput:
-        """The :class:`RrdInput` of the points fed since the previous call, then forget them.
+        """The :class:`RrdInput` of the points and events fed since the previous call, then
+        forget them (the link history is kept whole: :meth:`RrdStream.finish` draws it).
 
         ``meta`` is the run's :class:`swarm.mcapio.RunMetadata` (graph, pins, references).
         """
@@ -860,11 +862,14 @@ class RrdCollector:
                            np.array(w, dtype=np.int64))
             for dg, (w, t, vn, wn) in sorted(self._setpoints.items())
         )  # fmt: skip
+        events = tuple(self._events)
         self._states.clear()
         self._setpoints.clear()
+        self._events.clear()  # a run with loss has an event per dropped message: kept for the
+        # whole run, they grew the recorder's memory with its length
         return RrdInput(
             run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
-            events=tuple(self._events), cuts=tuple(self._history), v_ref=meta.v_ref,
+            events=events, cuts=tuple(self._history), v_ref=meta.v_ref,
             omega_ref=meta.omega_ref,
             start_wall_ns=self._start_ns if self._start_ns is not None else meta.created_ns,
         )  # fmt: skip

@@ -255,7 +255,7 @@ class _Watch:
         self._session = open_session(self.locator, mode="client", credentials=self.credentials)
         session = self._session.__enter__()
         self._subs = [session.declare_subscriber(keys.clock(self.run), self._on_clock),
-                      session.declare_subscriber(keys.event(self.run), self._on_event)]
+                      session.declare_subscriber(keys.event_all(self.run), self._on_event)]
         return self
 
     def __exit__(self, *exc: object) -> None:
