@@ -89,9 +89,9 @@ def soak(minutes: float, rate: float = 200.0, loss: float = 0.2, kill_every: flo
         while proc.poll() is None:
             now = time.monotonic()
             if not rss_1 and now >= minute_1:
-                rss_1 = _rss(run_id, proc.pid)
+                rss_1 = _rss(run_id, proc.pid, folder)
             if now >= end - 5.0 and not rss_end:
-                rss_end = _rss(run_id, proc.pid)
+                rss_end = _rss(run_id, proc.pid, folder)
             if now >= next_kill and now < end - kill_every / 2:
                 dg = rng.randint(1, 5)
                 pid = _agent_pid(run_id, dg)
@@ -149,7 +149,9 @@ def _started(folder: Path, t0: float) -> float:
     return t0
 
 
-def _processes(run_id: str, launcher: int) -> dict[str, int]:
+def _processes(run_id: str, launcher: int, folder: Path | None = None) -> dict[str, int]:
+    """The run's processes by name: children by the run id on their command line, the router
+    by the run's folder on its own (its --run-file)."""
     found = {"launcher": launcher}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -158,10 +160,11 @@ def _processes(run_id: str, launcher: int) -> dict[str, int]:
             cmd = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if run_id.encode() not in cmd and not any(b"router" in c for c in cmd[:3]):
-            continue
-        if b"bus.router" in cmd:
+        if b"bus.router" in cmd and folder is not None and any(str(folder).encode() in c
+                                                               for c in cmd):
             found["router"] = int(entry.name)
+        if run_id.encode() not in cmd:
+            continue
         for role in (b"plant", b"recorder"):
             if role in cmd and run_id.encode() in cmd:
                 found[role.decode()] = int(entry.name)
@@ -170,9 +173,9 @@ def _processes(run_id: str, launcher: int) -> dict[str, int]:
     return found
 
 
-def _rss(run_id: str, launcher: int) -> dict[str, int]:
+def _rss(run_id: str, launcher: int, folder: Path) -> dict[str, int]:
     out = {}
-    for name, pid in _processes(run_id, launcher).items():
+    for name, pid in _processes(run_id, launcher, folder).items():
         try:
             for line in (Path("/proc") / str(pid) / "status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
