@@ -423,6 +423,44 @@ class DQModel:
         jac[rq, P * n] += mp[0] * self._w1_act * yf[rd]
         return jac
 
+    def jac_setpoints(self, yf: np.ndarray) -> np.ndarray:
+        """Analytic Jacobian of :meth:`rhs_full` over the set points ``[omega_n (N), V_n (N)]``.
+
+        ``omega_n`` enters through each DG's frequency ``omega = omega_n - mP P`` (the rotation
+        terms, the angle and, for DG1, the turning of the common frame); ``V_n`` through the
+        voltage loop's reference.
+
+        Examples
+        --------
+        >>> from plant.systems import bidram4
+        >>> s = bidram4()
+        >>> m = DQModel(s, s.loads, np.ones(4, dtype=bool))
+        >>> y = m.scales() * np.random.default_rng(2).uniform(-1.0, 1.0, m.n_full)
+        >>> y[0] = 0.0
+        >>> w0, v0 = np.full(4, 314.0), np.full(4, 380.0)
+        >>> def f(u):
+        ...     m.set_setpoints(u[:4], u[4:])
+        ...     return m.rhs_full(y)
+        >>> u0 = np.concatenate((w0, v0))
+        >>> fd = np.column_stack([(f(u0 + 1e-3 * e) - f(u0 - 1e-3 * e)) / 2e-3
+        ...                       for e in np.eye(8)])
+        >>> m.set_setpoints(w0, v0)
+        >>> bool(np.allclose(fd, m.jac_setpoints(y), rtol=1e-7, atol=1e-6 * np.abs(fd).max()))
+        True
+        """
+        n = self.n
+        o_sp = self._mz.shape[1] - 2 * n
+        jb = self._mz[:, o_sp:].copy()
+        x = yf[: NS * n].reshape(NS, n)
+        act = self.active
+        ar = np.arange(n)
+        for rs, cs, sg in zip(_W_ROWS, _W_COLS, _W_SIGN, strict=True):  # x' += sign omega y
+            jb[self.idx(rs), ar] += sg * act * x[cs]
+        rd, rq = self._w1_d, self._w1_q  # the common frame turns with omega_1
+        jb[rd, 0] += self._w1_act * yf[rq]
+        jb[rq, 0] -= self._w1_act * yf[rd]
+        return jb
+
     def scales(self) -> np.ndarray:
         """Nominal magnitude of every full-vector state, for absolute tolerances."""
         sc = np.empty(self.n_full)

@@ -24,6 +24,7 @@ __all__ = ["main"]
 _COMMANDS = {
     "select": "selector.cli",
     "simulate": "swarm.simulate",
+    "modes": "swarm.modes",
     "run": "swarm.launcher",
     "plant": "plant.server",
     "agent": "agents.process",
