@@ -22,7 +22,7 @@ __all__ = ["main"]
 
 # sub-command name -> module that registers it
 _COMMANDS = {
-    "select": "selector.cli",
+    "select": "swarm.select",
     "simulate": "swarm.simulate",
     "modes": "swarm.modes",
     "run": "swarm.launcher",

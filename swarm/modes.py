@@ -60,12 +60,17 @@ __all__ = [
     "analyse",
     "closed_loop",
     "discrete_plant",
+    "envelope_rate",
     "limits",
     "loop_spec",
     "main",
     "modes",
     "operating_point",
     "register",
+    "shifted_point",
+    "spectral_radius",
+    "step_experiments",
+    "step_rates",
 ]
 
 log = logging.getLogger(__name__)
@@ -411,17 +416,24 @@ def modes(f: np.ndarray, names: list[str], ts: float,
     is an initial deviation; each mode's ``obs_v`` / ``obs_f`` is then its largest share of a
     DG's output in the response to that deviation, over the response's largest excursion.
     """
+    return _modes(f, names, ts, outputs, disturbance)[0]
+
+
+def _modes(f, names, ts, outputs, disturbance):
+    """:func:`modes` and the modal response of each output to the disturbance (ticks x DGs)."""
     w, vl, vr = scipy.linalg.eig(f, left=True, right=True)
     keep = w.imag >= -1e-12 * np.maximum(1.0, np.abs(w))
     denom = np.sum(vl.conj() * vr, axis=0)
     part = np.abs(vl.conj() * vr / denom)
     part /= np.maximum(part.sum(axis=0), 1e-300)
     obs = {"v": np.zeros(w.size), "f": np.zeros(w.size)}
+    resp = {}
     if outputs is not None and disturbance is not None:
         coef = (vl.conj().T @ disturbance) / denom
         for key, c_out in outputs.items():
             amp = np.abs(c_out @ vr) * np.abs(coef)  # per DG, per mode
-            peak = _peak(c_out, vr, coef, w)
+            resp[key] = _response(c_out, vr, coef, w)
+            peak = float(np.max(np.abs(resp[key])))
             obs[key] = np.max(amp, axis=0) / peak if peak > 0 else amp.max(axis=0) * 0.0
     out = []
     for k in np.flatnonzero(keep):
@@ -434,12 +446,13 @@ def modes(f: np.ndarray, names: list[str], ts: float,
         out.append(Mode(z, rate, abs(s.imag) / (2 * math.pi), damping, pf,
                         float(obs["v"][k]), float(obs["f"][k])))
     out.sort(key=lambda m: m.rate)
-    return out
+    return out, resp
 
 
 def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | None = None,
             pins: tuple[int, ...] | None = None, delay_ticks: int = 0, meas_ticks: int = 0,
-            point: Linearisation | None = None) -> Analysis:
+            point: Linearisation | None = None, shifted: Linearisation | None = None,
+            plant: DiscretePlant | None = None) -> Analysis:
     """The modes of a scenario's sampled loop and the rates they predict.
 
     Parameters
@@ -456,6 +469,10 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
         Fixed extra ticks of delay on every consensus link and on the measurement path.
     point : Linearisation, optional
         The operating point (default :func:`operating_point`), to share it between calls.
+    shifted : Linearisation, optional
+        The operating point after the small load step (default: solved here).
+    plant : DiscretePlant, optional
+        ``point`` sampled at this ``ts`` (default: discretised here).
     """
     gains = exp.gains if gains is None else gains
     if ts is not None:
@@ -463,15 +480,17 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
     point = operating_point(exp) if point is None else point
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
                      meas_ticks=meas_ticks)
-    loop = _Loop(discrete_plant(point, gains.ts), spec)
+    plant = discrete_plant(point, gains.ts) if plant is None else plant
+    loop = _Loop(plant, spec)
     f, names = loop.matrix()
-    dist = _disturbance(exp, point, loop)
+    shifted = shifted_point(exp) if shifted is None else shifted
+    dist = _disturbance(point, shifted, loop)
     mo = loop.measured()
     n = exp.n_dg
-    ms = modes(f, names, gains.ts, {"v": mo[:n], "f": mo[n : 2 * n]}, dist)
+    ms, resp = _modes(f, names, gains.ts, {"v": mo[:n], "f": mo[n : 2 * n]}, dist)
     radius = max(abs(m.z) for m in ms)
-    rate_v, by_v = _slowest(ms, "obs_v")
-    rate_f, by_f = _slowest(ms, "obs_f")
+    rate_v, by_v = _predicted(ms, resp["v"], gains.ts, "obs_v")
+    rate_f, by_f = _predicted(ms, resp["f"], gains.ts, "obs_f")
     return Analysis(gains.ts, bool(radius < 1.0), radius, rate_v, rate_f, by_v, by_f, ms,
                     f.shape[0])
 
@@ -561,12 +580,16 @@ def _ticks(ok: Callable[[int], bool], max_ticks: int) -> int | None:
     return lo
 
 
-def _disturbance(exp: Experiment, point: Linearisation, loop: _Loop) -> np.ndarray:
-    """Initial deviation after every load steps up 1%: old equilibrium minus the new one."""
+def shifted_point(exp: Experiment) -> Linearisation:
+    """The operating point once every load has stepped up 1% (impedance divided by 1.01)."""
     system = exp.system
     loads = tuple(dataclasses.replace(ld, r=ld.r / (1 + _LOAD_STEP), l=ld.l / (1 + _LOAD_STEP))
                   for ld in system.loads)
-    new = operating_point(exp, dataclasses.replace(system, loads=loads))
+    return operating_point(exp, dataclasses.replace(system, loads=loads))
+
+
+def _disturbance(point: Linearisation, new: Linearisation, loop: _Loop) -> np.ndarray:
+    """Initial deviation after the small load step: old equilibrium minus the new one."""
 
     def state(lin: Linearisation) -> np.ndarray:
         n = lin.n_dg
@@ -576,24 +599,38 @@ def _disturbance(exp: Experiment, point: Linearisation, loop: _Loop) -> np.ndarr
     return state(point) - state(new)
 
 
-def _peak(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray) -> float:
-    """Largest |output| of the modal response sum_k r_k coef_k z_k^t over the first ticks."""
+def _response(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The modal response ``sum_k C r_k coef_k z_k^t`` (ticks x outputs), until it has fallen
+    to 1e-5 of its peak (at most 40 000 ticks; 50 for an unstable loop)."""
     live = np.abs(w) > 1e-6
     amp = (c_out @ vr[:, live]) * coef[live]
-    best = 0.0
-    for t in range(0, 4000, 1):
-        y = np.abs((amp * w[live] ** t).sum(axis=1).real).max()
-        best = max(best, float(y))
-        if t > 50 and y < 1e-4 * best:
-            break
-    return best
+    zl = w[live]
+    slow = float(np.max(np.abs(zl))) if zl.size else 0.0
+    if slow >= 1.0:
+        horizon = 50
+    else:
+        horizon = int(min(40000, max(200, 1.3 * math.log(1e5) / max(-math.log(slow), 1e-9))))
+    t = np.arange(horizon)
+    with np.errstate(over="ignore", invalid="ignore"):
+        powers = zl[:, None] ** t[None, :]
+        return (amp @ powers).real.T
 
 
-def _slowest(ms: list[Mode], key: str) -> tuple[float | None, list[str]]:
-    for m in ms:  # slowest first
-        if getattr(m, key) >= _BAND:
-            return (m.rate if math.isfinite(m.rate) else None), list(m.participation)
-    return None, []
+def _predicted(ms: list[Mode], resp: np.ndarray, ts: float, key: str
+               ) -> tuple[float | None, list[str]]:
+    """The rate of the modal response's envelope between 1% and 0.1% of its peak, and the
+    states of the mode nearest that rate among those the output sees (share >= 0.1%)."""
+    if resp.size == 0 or not np.all(np.isfinite(resp)) or np.max(np.abs(resp)) == 0.0:
+        return None, []
+    try:
+        rate = envelope_rate(np.arange(resp.shape[0]) * ts, resp, 1e-3, _BAND)
+    except ValueError:
+        return None, []
+    seen = [m for m in ms if getattr(m, key) >= 1e-3 and math.isfinite(m.rate)]
+    if not seen:
+        return rate, []
+    near = min(seen, key=lambda m: abs(m.rate - rate))
+    return rate, list(near.participation)
 
 
 def _finite(x: float) -> float | None:
@@ -602,6 +639,72 @@ def _finite(x: float) -> float | None:
 
 def _src(exp: Experiment) -> str:
     return str(exp.path) if exp.path else "<scenario>"
+
+
+# --------------------------------------------------------------------------- checking by simulation
+
+
+def step_rates(exp: Experiment, *, t_step: float = 0.5, after: float = 0.8, rtol: float = 1e-6,
+               ts: float | None = None, band: tuple[float, float] = (1e-3, 1e-2)
+               ) -> tuple[float, float]:
+    """Voltage and frequency rates ``gridswarm simulate`` shows after the small load step.
+
+    Two simulations of the scenario (islanding, then at ``t_step`` every load 1% up, the same
+    step :func:`analyse` predicts for; and the same run without it), the step's response is
+    their difference, and a rate is the slope of the log of that response's envelope (the
+    largest ``|deviation|`` of any DG from then on) while it falls from ``band[1]`` to
+    ``band[0]`` of its peak: the decay of the slowest mode that is still visible in the
+    paper's 1% band. ``rtol`` tightens the plant's integrator, whose error otherwise shows at
+    these levels.
+    """
+    from swarm.simulate import simulate
+
+    base, step = step_experiments(exp, t_step=t_step, after=after, ts=ts)
+    a = simulate(step, plant_options={"rtol": rtol}).traj
+    b = simulate(base, plant_options={"rtol": rtol}).traj
+    k0 = round(t_step / step.gains.ts)
+    t = a.t[k0:] - a.t[k0]
+    return tuple(envelope_rate(t, getattr(a, k)[k0:] - getattr(b, k)[k0:], *band)
+                 for k in ("v_od", "omega"))
+
+
+def step_experiments(exp: Experiment, *, t_step: float, after: float,
+                     ts: float | None = None) -> tuple[Experiment, Experiment]:
+    """The scenario without its events, run to ``t_step + after``: as is, and with the load step
+    (a parallel branch of 100 times each load's impedance at its bus, i.e. every load 1% up)."""
+    import msgspec
+
+    from swarm.scenario import EventSpec, resolve
+
+    sc = exp.scenario
+    run = msgspec.structs.replace(sc.run, duration=t_step + after,
+                                  ts=sc.run.ts if ts is None else ts)
+    base = msgspec.structs.replace(sc, run=run, event=[], link=[])
+    ev = [EventSpec(t=t_step, kind="load_on", bus=ld.bus, r=ld.r / _LOAD_STEP,
+                    l=ld.l / _LOAD_STEP) for ld in exp.system.loads]
+    step = msgspec.structs.replace(base, event=ev)
+    return resolve(base, exp.text, exp.path), resolve(step, exp.text, exp.path)
+
+
+def envelope_rate(t: np.ndarray, dev: np.ndarray, lo: float = 1e-3, hi: float = 1e-2) -> float:
+    """Decay rate (1/s) of ``max_i |dev[:, i]|``'s envelope between ``hi`` and ``lo`` of its peak.
+
+    Examples
+    --------
+    >>> t = np.linspace(0.0, 1.5, 6001)
+    >>> dev = (np.exp(-8 * t) * np.cos(200 * t) - np.exp(-300 * t))[:, None]
+    >>> round(envelope_rate(t, dev), 1)
+    8.0
+    """
+    e = np.max(np.abs(dev), axis=1)
+    env = np.maximum.accumulate(e[::-1])[::-1]
+    peak = env[0]
+    top = np.zeros(e.size, dtype=bool)  # where the envelope steps down: the later peaks
+    top[:-1] = env[:-1] > env[1:]
+    keep = (env <= hi * peak) & (env >= lo * peak) & top
+    if np.count_nonzero(keep) < 3:
+        raise ValueError("envelope_rate: the response does not fall through the band")
+    return float(-np.polyfit(t[keep], np.log(env[keep]), 1)[0])
 
 
 # --------------------------------------------------------------------------- command line
