@@ -671,7 +671,11 @@ def step_rates(exp: Experiment, *, t_step: float = 0.5, after: float = 0.8, rtol
 def step_experiments(exp: Experiment, *, t_step: float, after: float,
                      ts: float | None = None) -> tuple[Experiment, Experiment]:
     """The scenario without its events, run to ``t_step + after``: as is, and with the load step
-    (a parallel branch of 100 times each load's impedance at its bus, i.e. every load 1% up)."""
+    (a parallel branch of 100 times each load's impedance at its bus, i.e. every load 1% up).
+
+    The experiment's system, pins and gains are kept as they are (they may differ from its
+    file's), with the control period ``ts`` if given.
+    """
     import msgspec
 
     from swarm.scenario import EventSpec, resolve
@@ -683,7 +687,10 @@ def step_experiments(exp: Experiment, *, t_step: float, after: float,
     ev = [EventSpec(t=t_step, kind="load_on", bus=ld.bus, r=ld.r / _LOAD_STEP,
                     l=ld.l / _LOAD_STEP) for ld in exp.system.loads]
     step = msgspec.structs.replace(base, event=ev)
-    return resolve(base, exp.text, exp.path), resolve(step, exp.text, exp.path)
+    keep = {"system": exp.system, "pins": exp.pins,
+            "gains": dataclasses.replace(exp.gains, ts=run.ts)}  # overrides made in Python too
+    return tuple(dataclasses.replace(resolve(s, exp.text, exp.path), **keep)
+                 for s in (base, step))
 
 
 def envelope_rate(t: np.ndarray, dev: np.ndarray, lo: float = 1e-3, hi: float = 1e-2) -> float:

@@ -1,0 +1,74 @@
+"""The predicted largest stable control period against simulate, on the paper's Case 1.
+
+    ring5, pins DG1, DG3:   ts = 0.9 ts_max  ->  converges
+                            ts = 1.1 ts_max  ->  diverges: the error grows past its value at islanding
+
+ts_max comes from bisection on the spectral radius of the sampled loop (``gridswarm modes``).
+The delay limits are checked through the pure-consensus identity (test_modes_consensus.py):
+``simulate`` holds no fixed link delay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from plant.exceptions import IntegrationError
+from swarm import modes
+from swarm.scenario import load_scenario
+from swarm.simulate import simulate
+
+SCENARIO = "scenarios/ring5_pin13.toml"
+
+
+@pytest.fixture(scope="module")
+def case():
+    exp = load_scenario(SCENARIO)
+    point = modes.operating_point(exp)
+    return exp, modes.limits(exp, point)
+
+
+def _errors(exp, ts: float, duration: float) -> tuple[float, float]:
+    """|v_od - V_ref| (V) at islanding and its largest value over the last 0.3 s of a run of
+    ``duration`` (inf if the plant blew up)."""
+    base, _ = modes.step_experiments(exp, t_step=duration - 0.1, after=0.1, ts=ts)
+    try:
+        traj = simulate(base).traj
+    except IntegrationError:
+        return np.nan, np.inf
+    err = np.abs(traj.v_od - traj.v_ref).max(axis=1)
+    late = err[traj.t >= duration - 0.3]
+    return float(err[0]), float(late.max()) if np.all(np.isfinite(late)) else np.inf
+
+
+@pytest.mark.slow
+def test_below_ts_max_converges_above_diverges(case):
+    exp, lim = case
+    assert lim.ts_max is not None and exp.gains.ts < lim.ts_max
+    first, late = _errors(exp, 0.9 * lim.ts_max, 1.2)
+    assert late < 1e-4 * first  # about 8 V at islanding
+    first, late = _errors(exp, 1.1 * lim.ts_max, 0.35)  # short: a blow-up is slow to integrate
+    assert not late < 2.0 * first
+
+
+def test_limits_bracket_the_spectral_radius(case):
+    exp, lim = case
+    point = modes.operating_point(exp)
+    g = exp.gains
+
+    def radius(**kw):
+        gains = kw.pop("gains", g)
+        return modes.spectral_radius(exp, point, gains=gains, **kw)
+
+    assert radius(gains=dataclasses.replace(g, ts=0.999 * lim.ts_max)) < 1.0
+    assert radius(gains=dataclasses.replace(g, ts=1.001 * lim.ts_max)) > 1.0
+    d = round(lim.delay_max / g.ts - 0.5)  # the largest stable number of ticks
+    assert radius(delay_ticks=d) < 1.0 < radius(delay_ticks=d + 1)
+    dp = round(lim.delay_max_plant / g.ts - 0.5)
+    assert radius(meas_ticks=dp) < 1.0 < radius(meas_ticks=dp + 1)
+    for name, c_max in lim.gain_max.items():
+        assert c_max is not None and c_max > getattr(g, name)
+        assert radius(gains=dataclasses.replace(g, **{name: 0.999 * c_max})) < 1.0
+        assert radius(gains=dataclasses.replace(g, **{name: 1.001 * c_max})) > 1.0
