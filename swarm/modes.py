@@ -433,7 +433,7 @@ def _modes(f, names, ts, outputs, disturbance):
         for key, c_out in outputs.items():
             amp = np.abs(c_out @ vr) * np.abs(coef)  # per DG, per mode
             resp[key] = _response(c_out, vr, coef, w)
-            peak = float(np.max(np.abs(resp[key])))
+            peak = float(np.max(np.abs(resp[key][1])))
             obs[key] = np.max(amp, axis=0) / peak if peak > 0 else amp.max(axis=0) * 0.0
     out = []
     for k in np.flatnonzero(keep):
@@ -502,6 +502,11 @@ def spectral_radius(exp: Experiment, point: Linearisation, *, gains: ControlGain
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
                      meas_ticks=meas_ticks)
     f, _ = _Loop(discrete_plant(point, gains.ts), spec).matrix()
+    return _radius(f)
+
+
+def _radius(f: np.ndarray) -> float:
+    """Largest |eigenvalue| (dense: ARPACK was slower here, the slow modes cluster near 1)."""
     return float(np.max(np.abs(scipy.linalg.eigvals(f))))
 
 
@@ -599,31 +604,44 @@ def _disturbance(point: Linearisation, new: Linearisation, loop: _Loop) -> np.nd
     return state(point) - state(new)
 
 
-def _response(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """The modal response ``sum_k C r_k coef_k z_k^t`` (ticks x outputs), until it has fallen
-    to 1e-5 of its peak (at most 40 000 ticks; 50 for an unstable loop)."""
-    live = np.abs(w) > 1e-6
-    amp = (c_out @ vr[:, live]) * coef[live]
-    zl = w[live]
+def _response(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The modal response ``sum_k C r_k coef_k z_k^t``: the ticks ``t`` (every one at first,
+    then spaced out) and the outputs there (ticks x outputs), until it has fallen to 1e-5 of
+    its peak (at most 40 000 ticks; 50 for an unstable loop)."""
+    amp = (c_out @ vr) * coef
+    size = np.max(np.abs(amp), axis=0)
+    live = (np.abs(w) > 1e-6) & (size > 1e-6 * max(float(size.max()), 1e-300))
+    amp, zl = amp[:, live], w[live]
     slow = float(np.max(np.abs(zl))) if zl.size else 0.0
     if slow >= 1.0:
         horizon = 50
     else:
         horizon = int(min(40000, max(200, 1.3 * math.log(1e5) / max(-math.log(slow), 1e-9))))
-    t = np.arange(horizon)
+    t = _grid(horizon)
     with np.errstate(over="ignore", invalid="ignore"):
-        powers = zl[:, None] ** t[None, :]
-        return (amp @ powers).real.T
+        powers = np.exp(np.log(zl)[:, None] * t[None, :])  # z^t, cheaper than a complex power
+        return t, (amp @ powers).real.T
 
 
-def _predicted(ms: list[Mode], resp: np.ndarray, ts: float, key: str
+def _grid(horizon: int, dense: int = 2000, points: int = 4000) -> np.ndarray:
+    """Every tick up to ``dense``, then about ``points`` evenly spaced ticks to ``horizon``."""
+    head = np.arange(min(horizon, dense))
+    if horizon <= dense:
+        return head
+    stride = max(1, (horizon - dense) // points)
+    return np.concatenate((head, np.arange(dense, horizon, stride)))
+
+
+def _predicted(ms: list[Mode], response: tuple[np.ndarray, np.ndarray], ts: float, key: str
                ) -> tuple[float | None, list[str]]:
     """The rate of the modal response's envelope between 1% and 0.1% of its peak, and the
     states of the mode nearest that rate among those the output sees (share >= 0.1%)."""
+    ticks, resp = response
     if resp.size == 0 or not np.all(np.isfinite(resp)) or np.max(np.abs(resp)) == 0.0:
         return None, []
     try:
-        rate = envelope_rate(np.arange(resp.shape[0]) * ts, resp, 1e-3, _BAND)
+        rate = envelope_rate(ticks * ts, resp, 1e-3, _BAND)
     except ValueError:
         return None, []
     seen = [m for m in ms if getattr(m, key) >= 1e-3 and math.isfinite(m.rate)]

@@ -84,10 +84,14 @@ def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = 
     if m is not None:
         ranked = rank_loop(exp, m, context=ctx)
     else:
-        for size in range(1, exp.n_dg + 1):
-            ranked = rank_loop(exp, size, context=ctx)
-            if ranked[0].score >= rate:
+        ranked, last = [], -1.0
+        for size in range(1, exp.n_dg + 1):  # the fewest pins; stop once more pins stop helping
+            if math.comb(exp.n_dg, size) > _EXACT_MAX:
                 break
+            ranked = rank_loop(exp, size, context=ctx)
+            if ranked[0].score >= rate or ranked[0].score <= 1.02 * last:
+                break
+            last = ranked[0].score
     best = ranked[0]
     result.update(pins=list(best.pins), loop=best.to_dict(),
                   ranking=[c.to_dict() for c in ranked])

@@ -1,7 +1,7 @@
 """The predicted largest stable control period against simulate, on the paper's Case 1.
 
     ring5, pins DG1, DG3:   ts = 0.9 ts_max  ->  converges
-                            ts = 1.1 ts_max  ->  diverges: the error grows past its value at islanding
+                            ts = 1.1 ts_max  ->  diverges (error grows past islanding's)
 
 ts_max comes from bisection on the spectral radius of the sampled loop (``gridswarm modes``).
 The delay limits are checked through the pure-consensus identity (test_modes_consensus.py):
