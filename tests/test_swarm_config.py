@@ -16,14 +16,16 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from agents.process import AgentRunConfig
 from bus import messages as msg
 from plant.server import PlantRunConfig
-from swarm.launcher import build_config, message_table
+from swarm.counts import message_table
 from swarm.linkcmd import Command, parse_command, router_of
+from swarm.mcapio import RunMetadata
+from swarm.options import build_config
 from swarm.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -45,7 +47,10 @@ def test_config_is_json_and_every_part_decodes(doc):
     for dg, cfg in agents.items():
         assert cfg.spec == exp.agent_spec(dg)
         assert cfg.gains == exp.gains and cfg.seed == 7 and cfg.deadline_s == 0.5
-    assert again["metadata"]["pins"] == list(exp.pins)
+    meta = RunMetadata.from_record(again["metadata"])
+    assert meta.pins == exp.pins and meta.seed == 7 and meta.mode == "lockstep"
+    assert meta.n_dg == 5 and len(meta.mp) == 5 and (2, 3) in meta.edges
+    assert meta == RunMetadata.from_experiment(exp, "r1", seed=7, mode="lockstep")
 
 
 def test_events_get_the_simulators_ticks_and_link_events_become_cuts(doc):
@@ -90,6 +95,7 @@ def test_message_table_adds_up_per_link():
 @given(st.sampled_from(["loss", "delay"]), st.integers(0, 50), st.integers(1, 50),
        st.floats(0.0, 1.0, allow_nan=False))
 def test_parse_command_round_trips(action, src, dst, value):
+    assume(src != dst)  # no DG sends to itself
     text = f"{'plant' if src == 0 else src}-{dst}={value!r}"
     assert parse_command(action, text) == Command(action, src, dst, value)
 
@@ -99,6 +105,8 @@ def test_parse_command_round_trips(action, src, dst, value):
     ("loss", "2-3=1.5", "probability"),
     ("delay", "2-3=-1", ">= 0"),
     ("cut", "2:3", "FROM-TO"),
+    ("cut", "3-3", "FROM-TO"),
+    ("cut", "3-plant", "set-point link"),
     ("loss", "2-3=x", "not a number"),
 ])
 def test_parse_command_errors_name_the_option(action, text, problem):
