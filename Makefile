@@ -24,6 +24,7 @@ bench: venv
 	$(BIN)/python bench/plant.py
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/record.py
+	$(BIN)/python bench/modes.py
 
 lint: venv
 	$(BIN)/ruff check .

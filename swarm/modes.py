@@ -19,10 +19,12 @@ integrators ``v_int`` and ``omega_n``, and the registers. Its eigenvalues ``z`` 
 and right eigenvectors) name the states that make up each mode. The loop is stable when every
 ``|z| < 1``.
 
-The predicted voltage (frequency) rate is the slowest mode the voltages (frequencies) observe:
-of the response to a small load step (every load 1% up), the slowest mode whose share of some
-DG's ``v_od`` (``omega``) exceeds 1% of that response's largest excursion, the paper's settling
-band.
+The predicted voltage (frequency) rate is that of the slowest mode the voltages (frequencies)
+show in the paper's 1% settling band: the response of the loop to a small load step (every load
+1% up), summed mode by mode, and the decay of its envelope (the largest ``|v_od|`` or
+``|omega|`` deviation of any DG from then on) from 1% to 0.1% of its peak. Near-equal modes
+whose shares cancel are thus counted as the sum they make, not one by one.
+:func:`step_rates` measures the same on ``gridswarm simulate``'s response to the same step.
 
 References
 ----------

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -15,6 +16,7 @@ import pytest
 from swarm import modes
 from swarm.cli import main as gridswarm
 from swarm.scenario import load_scenario
+from swarm.select import rank_loop
 
 
 def _run(argv, capsys):
@@ -58,8 +60,7 @@ def test_bad_scenario_one_line_exit_2(tmp_path, capsys, text, what):
     assert err.count("\n") == 1 and what in err
 
 
-def test_select_loop_reports_the_bottleneck(capsys):
-    """lambda* = 20 on ring5: no pin set's frequency gets there; the report says which mode."""
+def test_select_loop_ranks_every_pair(capsys):
     code, out, _ = _run(["select", "scenarios/ring5_pin13.toml", "--model", "loop", "--m", "2",
                          "--json"], capsys)
     assert code == 0
@@ -68,8 +69,14 @@ def test_select_loop_reports_the_bottleneck(capsys):
     scores = [min(c["rate_v"], c["rate_f"]) for c in d["ranking"]]
     assert scores == sorted(scores, reverse=True)
     assert d["loop"]["pins"] == d["pins"]
+
+
+@pytest.mark.slow
+def test_select_loop_rate_20_names_the_frequency_mode(capsys):
+    """lambda* = 20 on ring5: no pin set's frequency gets there; the report says which mode."""
     code, out, _ = _run(["select", "scenarios/ring5_pin13.toml", "--model", "loop", "--rate",
                          "20", "--json"], capsys)
+    assert code == 0
     d = json.loads(out)
     assert d["reached"] is False
     neck = d["bottleneck"]
@@ -81,11 +88,7 @@ def test_select_loop_reports_the_bottleneck(capsys):
 def test_select_loop_bottleneck_is_what_simulate_shows():
     """The best two-pin set's frequency rate, as simulate measures it, is the reported one."""
     exp = load_scenario("scenarios/ring5_pin13.toml")
-    from swarm.select import rank_loop
-
     best = rank_loop(exp, 2)[0]
-    import dataclasses
-
     _, rate_f = modes.step_rates(dataclasses.replace(exp, pins=best.pins))
     assert rate_f < 20
     assert best.rate_f == pytest.approx(rate_f, rel=0.10)
