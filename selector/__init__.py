@@ -5,7 +5,8 @@ distributed secondary control decay fastest (Pinning Problem 1, given m pins), o
 pins for a desired rate (Problem 2)? Everything here is a pure function of a communication graph
 (:mod:`selector.graphs`): phi(Z) and its spectrum (:mod:`selector.spectral`), the paper's path and
 degree measures and Algorithms 1-2 (:mod:`selector.paper`), the Appendix bounds
-(:mod:`selector.bounds`), comparison methods (:mod:`selector.methods`) and :func:`select`.
+(:mod:`selector.bounds`), comparison methods (:mod:`selector.methods`), :func:`select`, and the
+consensus as the agents run it, sampled with late neighbour values (:mod:`selector.sampled`).
 
 Examples
 --------
@@ -34,6 +35,7 @@ from selector.graphs import (
 )
 from selector.methods import METHODS
 from selector.paper import algorithm1, algorithm2, deg, path, path_length
+from selector.sampled import iteration_matrix, sampled_radius, sampled_rate
 from selector.selection import Selection, select
 from selector.spectral import left_null_vector, phi, phi_sym, pinned_matrix
 
@@ -52,6 +54,7 @@ __all__ = [
     "builtin",
     "corrected_bounds",
     "deg",
+    "iteration_matrix",
     "laplacian",
     "layers",
     "left_null_vector",
@@ -64,5 +67,7 @@ __all__ = [
     "phi_sym",
     "pinned_matrix",
     "read_edgelist",
+    "sampled_radius",
+    "sampled_rate",
     "select",
 ]

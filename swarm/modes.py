@@ -276,9 +276,8 @@ class _Loop:
         n, nx, sp = self.n, self.nx, self.spec
         f = np.zeros((self.size, self.size))
         m_now = self.measured()
-        if not sp.secondary:  # set points held: u = u0, no deviation
+        if not sp.secondary:  # set points held: u = u0; the integrators take no part (z = 0)
             f[:nx, :nx] = self.plant.phi
-            f[self.o_vi : self.o_w + n, self.o_vi : self.o_w + n] = np.eye(2 * n)
             return f, self.names()
         if self.dp:
             m_use = np.zeros_like(m_now)
@@ -516,7 +515,10 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
            pins: tuple[int, ...] | None = None, max_ticks: int | None = None) -> Limits:
     """Largest stable ``ts``, uniform consensus-link delay, measurement delay and gains.
 
-    Delays are whole ticks on the lockstep bus (``round(delay / ts)`` ticks on top of the one
+    ``ts_max`` is searched from 1/1000 to 1000 times the scenario's period (below it too
+    when the scenario's own period is unstable); the delay and gain limits are those at the
+    scenario's period, ``None`` when it is unstable there. Delays are whole ticks on the
+    lockstep bus (``round(delay / ts)`` ticks on top of the one
     period every neighbour value is old, :mod:`bus.impair`): with ``d`` the largest stable
     number of ticks, every delay below ``(d + 0.5) ts`` is stable and the next tick is not, so
     that is the limit reported. Delays are searched up to ``control.stale_after`` (beyond it a
@@ -529,12 +531,15 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
         gains = kw.pop("gains", g0)
         return spectral_radius(exp, point, gains=gains, pins=pins, **kw) < 1.0
 
-    searched: dict[str, float] = {}
-    ts_max = None
-    if stable_at():
-        ts_max = _bisect(lambda t: stable_at(gains=dataclasses.replace(g0, ts=t)), g0.ts,
-                         g0.ts * 1e3)
-        searched["ts"] = g0.ts * 1e3
+    searched: dict[str, float] = {"ts": g0.ts * 1e3}
+
+    def ts_ok(t: float) -> bool:
+        return stable_at(gains=dataclasses.replace(g0, ts=t))
+
+    lo = g0.ts
+    while not ts_ok(lo) and lo > g0.ts * 1e-3:  # unstable at its own period: look below
+        lo /= 2.0
+    ts_max = _bisect(ts_ok, lo, g0.ts * 1e3) if ts_ok(lo) else None
     max_ticks = exp.max_age - 1 if max_ticks is None else max_ticks
     d_c = _ticks(lambda d: stable_at(delay_ticks=d), max_ticks)
     d_p = _ticks(lambda d: stable_at(meas_ticks=d), max_ticks)
