@@ -19,6 +19,7 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS on small matrices thrashes
 
+import dataclasses
 import io
 import json
 import sys
@@ -30,8 +31,10 @@ from pathlib import Path
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
+from plant.systems import chain  # noqa: E402
+from selector.graphs import read_edgelist  # noqa: E402
 from swarm import modes  # noqa: E402
-from swarm.scenario import load_scenario  # noqa: E402
+from swarm.scenario import Experiment, load_scenario  # noqa: E402
 from swarm.select import main_loop  # noqa: E402
 from swarm.simulate import simulate  # noqa: E402
 
@@ -39,13 +42,16 @@ ROOT = Path(__file__).resolve().parent.parent
 RING5 = ROOT / "scenarios" / "ring5_pin13.toml"
 
 
-def _chain20(folder: Path) -> Path:
+def _chain20(folder: Path) -> Experiment:
+    """ring5_pin13's settings on :func:`plant.systems.chain` (20 DGs), a two-way chain graph."""
     edges = "\n".join(f"{i} {i + 1}\n{i + 1} {i}" for i in range(1, 20))
     (folder / "chain20.edges").write_text(edges + "\n")
     path = folder / "chain20.toml"
-    path.write_text('[run]\nsystem = "chain20"\nduration = 1.5\nwarmup = 1.0\n'
-                    '[control]\npins = [1, 11]\ngraph = "chain20.edges"\n')
-    return path
+    path.write_text('[run]\nsystem = "ring5"\nduration = 1.5\nwarmup = 1.0\n'
+                    '[control]\npins = [1, 3]\n')
+    base = load_scenario(path)
+    return dataclasses.replace(base, path=folder / "chain20", system=chain(20, name="chain20"),
+                               graph=read_edgelist(folder / "chain20.edges"), pins=(1, 11))
 
 
 def _timed(fn):
@@ -54,14 +60,13 @@ def _timed(fn):
     return time.perf_counter() - t0, out
 
 
-def case(path: Path) -> dict:
+def case(exp: Experiment) -> dict:
     """Time the analysis, the analysis with limits, and one simulation of a scenario."""
-    exp = load_scenario(path)
     t_sim, result = _timed(lambda: simulate(exp))
     t_ana, ana = _timed(lambda: modes.analyse(exp))
     t_lim, lim = _timed(lambda: modes.limits(exp, modes.operating_point(exp)))
     return {
-        "scenario": path.name, "n_states": ana.n_states, "simulate_s": t_sim,
+        "scenario": exp.path.stem, "n_states": ana.n_states, "simulate_s": t_sim,
         "simulate_plant_s": result.wall_s, "modes_s": t_ana, "limits_s": t_lim,
         "modes_with_limits_s": t_ana + t_lim, "ratio_modes": t_ana / t_sim,
         "ratio_with_limits": (t_ana + t_lim) / t_sim, "rate_v": ana.rate_v,
@@ -73,7 +78,7 @@ def case(path: Path) -> dict:
 def main() -> int:
     as_json = "--json" in sys.argv[1:]
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [case(RING5), case(_chain20(Path(tmp)))]
+        rows = [case(load_scenario(RING5)), case(_chain20(Path(tmp)))]
     exp = load_scenario(RING5)
     t_sim, _ = _timed(lambda: simulate(exp))
     t_sel, sel = _timed(lambda: main_loop(str(RING5), 2, None, True, io.StringIO()))

@@ -52,9 +52,7 @@ from plant.params import (
     load_from_spec,
 )
 
-__all__ = [
-    "SYSTEMS", "System", "bidram4", "build_system", "chain", "chain20", "ring", "ring5",
-]
+__all__ = ["SYSTEMS", "System", "bidram4", "build_system", "chain", "ring", "ring5"]
 
 
 @dataclass(frozen=True)
@@ -117,12 +115,7 @@ def ring5() -> System:
     return dataclasses.replace(system, loads=system.loads[:2])  # buses 1 and 3 only
 
 
-def chain20() -> System:
-    """A 20-DG :func:`chain` (benchmarks; it has no built-in communication graph)."""
-    return chain(20, name="chain20")
-
-
-SYSTEMS = {"bidram4": bidram4, "ring5": ring5, "chain20": chain20}
+SYSTEMS = {"bidram4": bidram4, "ring5": ring5}
 """Built-in systems by name."""
 
 
@@ -181,7 +174,7 @@ def build_system(
     >>> build_system("ring9")
     Traceback (most recent call last):
     ...
-    plant.exceptions.ModelError: run.system: unknown system 'ring9'; valid: bidram4, ring5, chain20
+    plant.exceptions.ModelError: run.system: unknown system 'ring9'; valid: bidram4, ring5
     """
     if name not in SYSTEMS:
         raise ModelError(f"run.system: unknown system {name!r}; valid: {', '.join(SYSTEMS)}")
