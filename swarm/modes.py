@@ -17,7 +17,8 @@ integrators ``v_int`` and ``omega_n``, and the registers. Its eigenvalues ``z`` 
 ``s = ln(z) / ts`` is the equivalent continuous eigenvalue, ``rate = -Re(s)`` the decay rate
 (1/s; positive decays), damping ``-Re(s) / |s|``, and participation factors ``|l_k r_k|`` (left
 and right eigenvectors) name the states that make up each mode. The loop is stable when every
-``|z| < 1``.
+``|z| < 1``; a neutral mode at ``|z| = 1`` (within 1e-9, e.g. the undetermined power sharing
+with ``c_p = 0``) does not count as unstable.
 
 The predicted voltage (frequency) rate is that of the slowest mode the voltages (frequencies)
 show in the paper's 1% settling band: the response of the loop to a small load step (every load
@@ -80,6 +81,9 @@ log = logging.getLogger(__name__)
 _BAND = 0.01  # a mode counts for a rate when it exceeds this share of the response's peak
 _LOAD_STEP = 0.01  # the small disturbance: every load 1% up (impedance / 1.01)
 _N_SLOW = 8  # modes listed with their participations in the table
+# |z| - 1 below this is a neutral mode, not an unstable one: with c_p = 0 nothing fixes how the
+# DGs share power, a mode at z = 1 that neither voltage nor frequency sees
+_MARGINAL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -492,8 +496,8 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
     radius = max(abs(m.z) for m in ms)
     rate_v, by_v = _predicted(ms, resp["v"], gains.ts, "obs_v")
     rate_f, by_f = _predicted(ms, resp["f"], gains.ts, "obs_f")
-    return Analysis(gains.ts, bool(radius < 1.0), radius, rate_v, rate_f, by_v, by_f, ms,
-                    f.shape[0])
+    return Analysis(gains.ts, bool(radius < 1.0 + _MARGINAL), radius, rate_v, rate_f, by_v, by_f,
+                    ms, f.shape[0])
 
 
 def spectral_radius(exp: Experiment, point: Linearisation, *, gains: ControlGains,
@@ -529,7 +533,7 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
 
     def stable_at(**kw) -> bool:
         gains = kw.pop("gains", g0)
-        return spectral_radius(exp, point, gains=gains, pins=pins, **kw) < 1.0
+        return spectral_radius(exp, point, gains=gains, pins=pins, **kw) < 1.0 + _MARGINAL
 
     searched: dict[str, float] = {"ts": g0.ts * 1e3}
 
