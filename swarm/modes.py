@@ -12,7 +12,9 @@ control drives to (every ``v_od`` at its reference, the common frequency at its 
 3. the new set points are held over the period (zero-order hold): the dq plant's linearisation
    discretised exactly, ``x_{k+1} = Phi x_k + Gamma u_k`` (:mod:`plant.linear`).
 
-The result is one matrix ``F`` with ``X_{k+1} = F X_k`` over the plant's states, the agents'
+The scenario's events and ``[[link]]`` impairments are not part of it: the analysis is of the
+loop before any event, with fixed delays given as whole ticks. The result is one matrix ``F``
+with ``X_{k+1} = F X_k`` over the plant's states, the agents'
 integrators ``v_int`` and ``omega_n``, and the registers. Its eigenvalues ``z`` are the modes:
 ``s = ln(z) / ts`` is the equivalent continuous eigenvalue, ``rate = -Re(s)`` the decay rate
 (1/s; positive decays), damping ``-Re(s) / |s|``, and participation factors ``|l_k r_k|`` (left
