@@ -62,8 +62,10 @@ __all__ = [
     "Limits",
     "LoopSpec",
     "Mode",
+    "ModesConfig",
     "analyse",
     "closed_loop",
+    "consensus_plant",
     "discrete_plant",
     "envelope_rate",
     "limits",
@@ -76,6 +78,7 @@ __all__ = [
     "spectral_radius",
     "step_experiments",
     "step_rates",
+    "to_dict",
 ]
 
 log = logging.getLogger(__name__)
