@@ -11,10 +11,12 @@ Lockstep protocol (the default time mode; the plant is the clock). For tick k:
 1. wait until the plant's state of DG i at tick k is here and, from every in-neighbour j that
    is alive and running, the consensus message of tick k - 1 (a wall-clock deadline bounds the
    wait; a miss is recorded and the tick goes on with what is held);
-2. take in, in a fixed order, every consensus message that arrived: the link model
-   (:mod:`bus.impair`, seeded per run) decides per (link, tick) whether it is dropped, delayed by
-   d ticks (held back until tick m + 1 + d) or delivered; a scheduled or live cut drops it.
-   Every drop and delay is published as an Event;
+2. take in, in a fixed order, every consensus message that arrived, through the agent's
+   :class:`bus.intake.Intake` (the code ``gridswarm simulate`` takes messages in with): the link
+   model (:mod:`bus.impair`, seeded per run) decides per (link, tick) whether it is dropped,
+   delayed by d ticks (held back until tick m + 1 + d) or delivered; a scheduled or live cut
+   drops it. Drops and delays are counted, and summarised per link every 10 ms as one Event
+   (``drops`` / ``delays`` with the count);
 3. the newest value held from each in-neighbour, if at most ``max_age`` ticks old, enters
    :func:`agents.control.step` with the own measurement of tick k;
 4. publish the Setpoint of tick k (what the plant waits for), then the Consensus of tick k.
@@ -59,36 +61,17 @@ from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
 from bus.impair import LinkSpec, build_links
-from bus.keys import PLANT, Link
+from bus.intake import CutStep, Intake
+from bus.keys import Link
 from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
 
-__all__ = ["AgentRunConfig", "CutStep", "main", "register", "run_agent"]
+__all__ = ["AgentRunConfig", "main", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
 
 _DELETE = zenoh.SampleKind.DELETE
 
 _ROLE = "agent"
-
-
-class CutStep(msgspec.Struct, frozen=True, kw_only=True):
-    """A scheduled change of one link's cut state, from the scenario's link events.
-
-    Attributes
-    ----------
-    tick : int
-        Tick at which the plant applies the event; messages sampled at a later tick see it
-        (the same rule as ``gridswarm simulate``).
-    src, dst : int
-        The link ``src -> dst`` (DG numbers).
-    cut : bool
-        True for a cut, False for a restore.
-    """
-
-    tick: int
-    src: int
-    dst: int
-    cut: bool
 
 
 class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -118,7 +101,7 @@ class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
         Every link ``(j, i)`` of the communication graph (the link entries are matched on it).
     links : list of bus.impair.LinkSpec
         The scenario's ``[[link]]`` entries.
-    cuts : list of CutStep
+    cuts : list of bus.intake.CutStep
         Scheduled cuts and restores (the scenario's ``link_cut`` / ``link_restore`` events).
     """
 
@@ -203,10 +186,7 @@ class _Counters:
     """Counters of one process, published as Stats at the end."""
 
     sent: Counter = field(default_factory=Counter)
-    received: Counter = field(default_factory=Counter)
-    dropped: Counter = field(default_factory=Counter)
-    delayed: Counter = field(default_factory=Counter)
-    late: Counter = field(default_factory=Counter)
+    late: Counter = field(default_factory=Counter)  # neighbours missed by the deadline
     missed: int = 0
 
 
@@ -322,15 +302,10 @@ class _Agent:
         self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
         self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg)
         self.count = _Counters()
-        self.links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed,
-                                 ts=cfg.gains.ts).into(self.dg)
-        self.cuts = sorted(cfg.cuts, key=lambda c: c.tick)
-        self.link_names = {j: Link(j, self.dg).name for j in (PLANT, *cfg.spec.in_neighbours)}
+        links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed, ts=cfg.gains.ts)
+        self.intake: Intake[control.Consensus] = Intake(
+            self.dg, links, cfg.cuts, ts=cfg.gains.ts, lockstep=self.lockstep)
         self.stop_event = stop
-        self.held: dict[int, tuple[int, control.Consensus]] = {}
-        self.pending: list[tuple[float, int, int, control.Consensus]] = []  # due, j, tick, value
-        self.meas_pending: list[tuple[float, int, control.Measurement]] = []  # due, tick, value
-        self.meas: tuple[int, control.Measurement] | None = None
         self.state: control.ControlState | None = None
         self.tick = 0
         self.rejoin = rejoin
@@ -370,6 +345,7 @@ class _Agent:
                 if why == "last tick":
                     self._linger()
             finally:
+                self._summaries(self.intake.flush(self.tick))
                 stats = self._stats()
                 pub_stats.put(msg.encode(stats))
                 log.info("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
@@ -523,81 +499,23 @@ class _Agent:
                         f"DG{j} within {self.cfg.deadline_s:g} s", link=link)
 
     def _take_in(self, arrivals: list[tuple[float, msg.Consensus]], tick: int) -> None:
-        """Apply the link models to what arrived and update the held neighbour values.
+        """Summarise the window just closed, then take in what arrived through the intake.
 
-        Arrivals are taken in by (tick, sender), so the events they cause come out in the same
+        Arrivals are taken in by (tick, sender), so what they cause comes out in the same
         order in every run.
         """
+        self._summaries(self.intake.roll(tick))
+        intake = self.intake
+        now = tick if self.lockstep else time.monotonic()
         for arrived, c in sorted(arrivals, key=lambda a: (a[1].tick, a[1].dg)):
-            link = self._link(c.dg)
-            self.count.received[link] += 1
-            if c.tick < tick - 1 and self.lockstep:
-                self.count.late[link] += 1  # came after the tick that needed it
             value = control.Consensus(e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p)
-            due = self._admit(c.dg, c.tick, arrived, 1)
-            if due is not None:
-                self.pending.append((due, c.dg, c.tick, value))
-        clock = tick if self.lockstep else time.monotonic()
-        keep = []
-        for due, j, sampled, value in self.pending:
-            if due > clock:
-                keep.append((due, j, sampled, value))
-            elif sampled > self.held.get(j, (-1, None))[0]:
-                self.held[j] = (sampled, value)
-        self.pending = keep
+            intake.consensus(c.dg, c.tick, value, now=tick, arrived=arrived)
+        intake.release(now)
 
-    def _admit(self, src: int, tick: int, arrived: float, lag: int) -> float | None:
-        """Decide a message's fate on link ``src -> self``: None if dropped, else when due.
-
-        ``lag`` is the tick a value waits anyway (1 for neighbours' consensus, which is used
-        from the next tick, 0 for the own measurement).
-        """
-        link = self._link(src)
-        if self.cuts and self._cut(src, tick):
-            self.count.dropped[link] += 1
-            self._event("drop", f"{link}: message of tick {tick} dropped (cut)", link=link,
-                        value=float(tick))
-            return None
-        model = self.links.get((src, self.dg))
-        if model is None or not model.impaired:  # passes everything (the usual case)
-            return float(tick + lag) if self.lockstep else arrived
-        decision = model.admit(tick)
-        if not (decision.drop or decision.delay_ticks or decision.delay_s):
-            return float(tick + lag) if self.lockstep else arrived
-        if decision.drop:
-            self.count.dropped[link] += 1
-            self._event("drop", f"{link}: message of tick {tick} dropped ({decision.reason})",
-                        link=link, value=float(tick))
-            return None
-        self.count.delayed[link] += 1
-        if self.lockstep:
-            self._event("delay", f"{link}: message of tick {tick} held {decision.delay_ticks} "
-                        "ticks", link=link, value=float(decision.delay_ticks))
-            return float(tick + lag + decision.delay_ticks)
-        self._event("delay", f"{link}: message of tick {tick} held {decision.delay_s:g} s",
-                    link=link, value=decision.delay_s)
-        return arrived + decision.delay_s
-
-    def _link(self, src: int) -> str:
-        """The name of link ``src -> self`` (remembered)."""
-        name = self.link_names.get(src)
-        if name is None:
-            name = self.link_names[src] = Link(src, self.dg).name
-        return name
-
-    def _cut(self, src: int, tick: int) -> bool:
-        """Whether a scheduled cut holds for link ``src -> self`` at sample ``tick``.
-
-        A cut applied at tick c drops the values sampled after c (the tick's own value is
-        already out), as in ``gridswarm simulate``.
-        """
-        state = False
-        for step in self.cuts:
-            if step.tick >= tick:
-                break
-            if step.src == src and step.dst == self.dg:
-                state = step.cut
-        return state
+    def _summaries(self, summaries: list) -> None:
+        """Publish the intake's per-window summaries of drops and delays as Events."""
+        for sm in summaries:
+            self._event(sm.kind, sm.text, link=sm.link, value=float(sm.value))
 
     def _await_receivers(self) -> None:
         """Before the first message: wait until every receiver's token is seen here.
@@ -636,7 +554,7 @@ class _Agent:
             if self.state is None:
                 v_n0, omega_n0 = self._in_force_values()
                 self.state = control.initial_state(self.spec, meas, v_n0, omega_n0)
-            neighbours = control.fresh(self.held, k, self.cfg.max_age)
+            neighbours = control.fresh(self.intake.held, k, self.cfg.max_age)
             self.state, sp = control.step(self.spec, self.gains, self.state, meas, neighbours)
             c = control.share(self.spec, self.gains, meas)
         head = {"run": self.cfg.run, "tick": k, "t": state.t, "sender": self.me}
@@ -654,21 +572,9 @@ class _Agent:
         A dropped or delayed measurement leaves the newest one that is due in use (a sampled
         controller holding its input); None if there is none yet.
         """
-        link = self._link(PLANT)
-        self.count.received[link] += 1
         value = control.Measurement(v_od=state.v_od, omega=state.omega, p=state.p, q=state.q)
-        due = self._admit(PLANT, state.tick, time.monotonic(), 0)
-        if due is not None:
-            self.meas_pending.append((due, state.tick, value))
-        clock = state.tick if self.lockstep else time.monotonic()
-        keep = []
-        for when, sampled, v in self.meas_pending:
-            if when > clock:
-                keep.append((when, sampled, v))
-            elif self.meas is None or sampled > self.meas[0]:
-                self.meas = (sampled, v)
-        self.meas_pending = keep
-        return None if self.meas is None else self.meas[1]
+        now = state.tick if self.lockstep else time.monotonic()
+        return self.intake.measurement(state.tick, value, now=now, arrived=time.monotonic())
 
     def _join_now(self) -> None:
         """Rejoin a run under way: start from the plant's current tick (its queryable)."""
@@ -712,11 +618,10 @@ class _Agent:
         return control.Setpoint(omega_n=omega_n, v_n=v_n)
 
     def _command(self, cmd: msg.LinkCommand) -> None:
-        for model in self.links.values():
-            if model.apply(cmd):
-                what = f" {cmd.value:g}" if cmd.value is not None else ""
-                self._event(cmd.action, f"{model.name}: live {cmd.action}{what}",
-                            link=model.name, value=cmd.value)
+        what = f" {cmd.value:g}" if cmd.value is not None else ""
+        for name in self.intake.apply(cmd):
+            self._event(cmd.action, f"{name}: live {cmd.action}{what}", link=name,
+                        value=cmd.value)
 
     def _event(self, kind: str, text: str, *, link: str | None = None,
                value: float | None = None, dg: int | None = None) -> None:
@@ -729,12 +634,13 @@ class _Agent:
 
     def _stats(self) -> msg.Stats:
         self.count.sent["stats"] += 1
-        c = self.count
+        c, intake = self.count, self.intake
         return msg.Stats(
             run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
-            role=_ROLE, id=keys.agent_id(self.dg), sent=dict(c.sent), received=dict(c.received),
-            rejected=dict(self.decoder.rejected), dropped=dict(c.dropped),
-            delayed=dict(c.delayed), late=dict(c.late), missed=c.missed,
+            role=_ROLE, id=keys.agent_id(self.dg), sent=dict(c.sent),
+            received=dict(intake.received), rejected=dict(self.decoder.rejected),
+            dropped=dict(intake.dropped), delayed=dict(intake.delayed),
+            late=dict(c.late + intake.late), missed=c.missed,
         )
 
 

@@ -48,33 +48,15 @@ import zenoh
 from bus import keys
 from bus import messages as msg
 from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
+from plant import events as plant_events
+from plant.events import PlantEvent
 from plant.params import LoadSpec, PlantConfig
 
-__all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
+__all__ = ["PlantRunConfig", "main", "register", "serve"]
 
 log = logging.getLogger(__name__)
 
 _ROLE, _ID = "plant", "main"
-
-
-class PlantEvent(msgspec.Struct, frozen=True, kw_only=True):
-    """A scenario event, with the tick at which the plant applies it.
-
-    ``kind`` is one of ``load_on``, ``load_off``, ``dg_trip``, ``link_cut``, ``link_restore``;
-    link events change nothing in the plant (the receiving agents apply them) but are recorded
-    by the plant as events, like every other.
-    """
-
-    tick: int
-    kind: str
-    bus: int | None = None
-    dg: int | None = None
-    p: float | None = None
-    q: float | None = None
-    r: float | None = None
-    l: float | None = None  # noqa: E741 - the scenario's inductance
-    src: int | None = None
-    dst: int | None = None
 
 
 class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -102,7 +84,7 @@ class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
         Whether the agents send set points (False: primary droop only, nothing is waited for).
     agents : list of int
         The DGs that have an agent process.
-    events : list of PlantEvent
+    events : list of plant.events.PlantEvent
         Scheduled events.
     mode : {"lockstep", "realtime"}
         Time mode.
@@ -521,23 +503,11 @@ class _Server:
         return payloads
 
     def _apply(self, ev: PlantEvent) -> None:
-        """Apply one scenario event (as ``gridswarm simulate`` does) and record it."""
-        if ev.kind == "link_cut":
-            self._event("cut", f"link {ev.src}->{ev.dst} cut", link=f"{ev.src}->{ev.dst}")
-            return
-        if ev.kind == "link_restore":
-            self._event("restore", f"link {ev.src}->{ev.dst} restored",
-                        link=f"{ev.src}->{ev.dst}")
-            return
-        if ev.kind == "dg_trip":
-            self.sim.apply_event("dg_trip", dg=ev.dg)
-            self._event("trip", f"DG{ev.dg} tripped", dg=ev.dg)
-            return
-        fields = {k: getattr(ev, k) for k in ("p", "q", "r", "l") if getattr(ev, k) is not None}
-        self.sim.apply_event(ev.kind, bus=ev.bus, **fields)
-        what = ", ".join(f"{k}={v:g}" for k, v in fields.items())
-        self._event("load", f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else ""),
-                    value=fields.get("p"))
+        """Apply one scenario event (:func:`plant.events.apply`, as ``simulate``); publish it."""
+        head = {"run": self.cfg.run, "tick": self.tick, "t": self.tick * self.cfg.ts,
+                "sender": self.me}
+        self.pub_ev.put(msg.encode(plant_events.apply(self.sim, ev, head)))
+        self.sent["event"] += 1
 
     def _event(self, kind: str, text: str, *, dg: int | None = None, link: str | None = None,
                value: float | None = None) -> None:

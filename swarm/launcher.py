@@ -172,20 +172,12 @@ def build_config(exp: Any, run_id: str, *, seed: int, mode: str, deadline_s: flo
     ``metadata`` (what the recorder writes as the run's MCAP metadata:
     :class:`swarm.mcapio.RunMetadata` fields); ``scenario`` (name) and ``scenario_text``.
     """
-    from agents.process import AgentRunConfig, CutStep
-    from plant.server import PlantEvent, PlantRunConfig
-    from swarm.simulate import event_ticks
+    from agents.process import AgentRunConfig
+    from plant.server import PlantRunConfig
 
     sc = exp.scenario
     ts, n_ticks, n = exp.gains.ts, exp.n_ticks, exp.n_dg
-    events, cuts = [], []
-    for tick, evs in sorted(event_ticks(exp).items()):
-        for ev in evs:
-            events.append(PlantEvent(tick=tick, kind=ev.kind, bus=ev.bus, dg=ev.dg, p=ev.p,
-                                     q=ev.q, r=ev.r, l=ev.l, src=ev.src, dst=ev.dst))
-            if ev.kind in ("link_cut", "link_restore"):
-                cuts.append(CutStep(tick=tick, src=ev.src, dst=ev.dst,
-                                    cut=ev.kind == "link_cut"))
+    events, cuts = exp.plant_events(), exp.cut_steps()
     edges = sorted((int(j), int(i)) for j, i in exp.graph.edges)
     secondary = sc.control.secondary
     agents = {}

@@ -10,6 +10,7 @@ system, the communication graph, the pinning set and the control gains. Every pr
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,9 @@ import msgspec
 import networkx as nx
 
 from agents.control import AgentSpec, ControlGains
-from bus.impair import LinkSpec
+from bus.impair import Links, LinkSpec
+from bus.intake import CutStep
+from plant.events import PlantEvent
 from plant.params import LoadSpec, PlantConfig
 from swarm.exceptions import ScenarioError
 
@@ -160,6 +163,32 @@ class Experiment:
     def n_ticks(self) -> int:
         """Control periods after islanding: ``round(duration / ts)``."""
         return round(self.scenario.run.duration / self.gains.ts)
+
+    def plant_events(self) -> list[PlantEvent]:
+        """The scenario's events in time order, each with the tick that applies it.
+
+        An event at ``t`` is applied at the first tick with ``t_k >= t`` (after that tick's set
+        points), in both engines.
+        """
+        ts = self.gains.ts
+        return [
+            PlantEvent(tick=math.ceil(ev.t / ts - 1e-9), kind=ev.kind, bus=ev.bus, dg=ev.dg,
+                       p=ev.p, q=ev.q, r=ev.r, l=ev.l, src=ev.src, dst=ev.dst)
+            for ev in sorted(self.scenario.event, key=lambda e: e.t)
+        ]
+
+    def cut_steps(self) -> list[CutStep]:
+        """The link events (``link_cut``, ``link_restore``) as the receivers apply them."""
+        return [CutStep(tick=ev.tick, src=ev.src, dst=ev.dst, cut=ev.kind == "link_cut")
+                for ev in self.plant_events() if ev.kind in ("link_cut", "link_restore")]
+
+    def links(self, seed: int | None = None) -> Links:
+        """Every link's impairment model (``[[link]]``) with ``seed`` (default: the run's)."""
+        from bus.impair import build_links
+
+        sc = self.scenario
+        return build_links(sc.link, self.graph.edges, n_dg=self.n_dg,
+                           seed=sc.run.seed if seed is None else seed, ts=self.gains.ts)
 
     def agent_spec(self, dg: int) -> AgentSpec:
         """The control law's view of DG ``dg`` (from 1)."""

@@ -1,16 +1,20 @@
 """``gridswarm simulate``: the plant and every agent's control law in one process, no bus.
 
-It is the fast reference that a swarm run is compared against: the same plant code and the same
-control law (:mod:`agents.control`), with each agent using its own measurement of this period and
-its neighbours' consensus values of the previous period, as on a real network without delay.
-Scheduled link cuts are honoured (a cut link delivers nothing); random impairments (``[[link]]``
-delay and loss) need the bus and are applied only by ``gridswarm run``.
+It is the fast engine for studies and the reference that a swarm run is compared against: the
+same plant code, the same control law (:mod:`agents.control`), the same events
+(:func:`plant.events.apply`) and the same intake of messages through the link models
+(:class:`bus.intake.Intake`: every ``[[link]]`` delay, loss, burst and cut window and every
+scheduled ``link_cut`` / ``link_restore``, from the same seeded random streams), with each agent
+using its own measurement of this period and its neighbours' consensus values of the previous
+period. A lockstep ``gridswarm run`` of the same scenario and seed computes the same numbers and
+counts the same messages. Only what needs a bus is the swarm's alone: live ``gridswarm link``
+commands, deadlines and wall-clock (realtime) delays.
 
 Per control period k (t_k = k ts), the order every implementation keeps:
 
 1. measure every DG at t_k;
-2. each running agent computes from its measurement and the neighbour values it holds, and
-   shares its consensus value of tick k (which its neighbours use from tick k + 1);
+2. each running agent takes in its in-neighbours' consensus values of tick k - 1 and its own
+   measurement through its intake, computes, and shares its consensus value of tick k;
 3. the set points are applied, then the events due at t_k (first tick with t_k >= t_event);
 4. the plant integrates to t_{k+1}.
 """
@@ -19,11 +23,11 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +41,17 @@ from agents.control import (
     share,
     step,
 )
+from bus.intake import Intake
+from bus.keys import PLANT, Link, Member
+from bus.messages import Event, Stats
+from plant import events as plant_events
+from plant.events import PlantEvent
 from swarm.exceptions import RecordingError
 from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
 from swarm.scenario import Experiment, load_scenario
 
-__all__ = ["SimResult", "event_ticks", "main", "register", "simulate"]
+__all__ = ["SimResult", "main", "register", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -50,27 +59,21 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class SimResult:
     """What a simulation produced: the trajectory (tick 0 = islanding), the set points sent
-    (shape (K, N), rad/s and V) and the wall time spent after the warm-up."""
+    (shape (K, N), rad/s and V), the wall time spent after the warm-up, and the Stats the
+    swarm's agents and plant would publish (their message counters)."""
 
     traj: Trajectory
     omega_n: np.ndarray
     v_n: np.ndarray
     wall_s: float
-
-
-def event_ticks(exp: Experiment) -> dict[int, list]:
-    """Scenario events grouped by the tick at which they are applied (first t_k >= t)."""
-    ts = exp.gains.ts
-    due: dict[int, list] = {}
-    for ev in sorted(exp.scenario.event, key=lambda e: e.t):
-        due.setdefault(math.ceil(ev.t / ts - 1e-9), []).append(ev)
-    return due
+    stats: list[Stats] = field(default_factory=list)
 
 
 def simulate(
     exp: Experiment,
     progress: Callable[[int, int], None] | None = None,
     plant_options: dict | None = None,
+    seed: int | None = None,
 ) -> SimResult:
     """Run one experiment in this process.
 
@@ -83,6 +86,8 @@ def simulate(
     plant_options : dict, optional
         Keyword arguments for :class:`plant.model.Simulator` (e.g. ``integrator="radau"`` for
         the reference integrator).
+    seed : int, optional
+        Seed of the link models (default the scenario's ``run.seed``; ``gridswarm run --seed``).
 
     Returns
     -------
@@ -95,20 +100,17 @@ def simulate(
     sim.initialise(initial=run.initial, warmup=run.warmup)
     t0 = time.perf_counter()
     n, n_ticks, gains = exp.n_dg, exp.n_ticks, exp.gains
-    specs = [exp.agent_spec(i + 1) for i in range(n)]
+    agents = _Agents(exp, seed)
     omega_n, v_n = (np.array(a, dtype=float) for a in sim.nominal_setpoints())
-    max_age = exp.max_age
-    due = event_ticks(exp)
-    cut: set[tuple[int, int]] = set()
-    held: list[dict[int, tuple[int, Consensus]]] = [{} for _ in range(n)]
-    states: list[ControlState | None] = [None] * n
+    due: dict[int, list[PlantEvent]] = {}
+    for ev in exp.plant_events():
+        due.setdefault(ev.tick, []).append(ev)
     rows = {k: np.empty((n_ticks + 1, n)) for k in ("v_od", "omega", "p", "q", "wn", "vn")}
     rows_m = [(key, rows[key]) for key in ("v_od", "omega", "p", "q")]
     tripped = np.zeros((n_ticks + 1, n), dtype=bool)
-    log_events: list[tuple[float, str]] = []
+    records: list[Event] = []
     secondary = exp.scenario.control.secondary
     w_list, v_list = omega_n.tolist(), v_n.tolist()
-    agents = list(enumerate(specs))
     for k in range(n_ticks + 1):
         m = sim.measure()
         for key, row in rows_m:
@@ -118,61 +120,121 @@ def simulate(
             rows["wn"][k], rows["vn"][k] = omega_n, v_n
             break
         if secondary:
-            shared = {}
-            down = m.tripped.tolist()
-            v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
-            for i, spec in agents:
-                if down[i]:
-                    continue
-                meas = Measurement(v_od[i], omega[i], p[i], q[i])
-                if states[i] is None:
-                    states[i] = initial_state(spec, meas, v_list[i], w_list[i])
-                states[i], sp = step(spec, gains, states[i], meas, fresh(held[i], k, max_age))
-                w_list[i], v_list[i] = sp.omega_n, sp.v_n
-                shared[spec.dg] = share(spec, gains, meas)
-            _deliver(shared, specs, held, cut, k)
+            agents.tick(k, m, w_list, v_list, records)
             omega_n, v_n = np.array(w_list), np.array(v_list)
             sim.set_setpoints(omega_n, v_n)
         rows["wn"][k], rows["vn"][k] = omega_n, v_n
         for ev in due.get(k, ()):
-            log_events.append((k * gains.ts, _apply(sim, ev, cut)))
+            records.append(plant_events.apply(sim, ev, _head(k, gains.ts, _PLANT)))
         sim.advance(gains.ts)
         if progress is not None and k % 50 == 0:
             progress(k, n_ticks)
+    if secondary:
+        agents.finish(n_ticks, records)
     wall = time.perf_counter() - t0
     traj = Trajectory(
         t=np.arange(n_ticks + 1) * gains.ts,
         v_od=rows["v_od"], omega=rows["omega"], p=rows["p"], q=rows["q"],
-        mp=np.array([s.mp for s in specs]), v_ref=gains.v_ref, omega_ref=gains.omega_ref,
-        tripped=tripped if tripped.any() else None, events=tuple(log_events),
+        mp=np.array([s.mp for s in agents.specs]), v_ref=gains.v_ref,
+        omega_ref=gains.omega_ref, tripped=tripped if tripped.any() else None,
+        events=tuple((e.t, e.text) for e in sorted(records, key=lambda e: e.tick)),
     )
-    return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall)
+    messages = agents.stats(n_ticks) if secondary else []
+    return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages)
 
 
-def _deliver(shared, specs, held, cut, tick: int) -> None:
-    """Hand tick ``tick``'s consensus values to every out-neighbour over links not cut."""
-    for i, spec in enumerate(specs):
-        got = held[i]
-        for j in spec.in_neighbours:
-            if j in shared and (not cut or (j, spec.dg) not in cut):
-                got[j] = (tick, shared[j])
+_PLANT = str(Member("plant", "main"))
 
 
-def _apply(sim, ev, cut: set[tuple[int, int]]) -> str:
-    """Apply one scenario event; return its log text."""
-    if ev.kind == "link_cut":
-        cut.add((ev.src, ev.dst))
-        return f"link {ev.src}->{ev.dst} cut"
-    if ev.kind == "link_restore":
-        cut.discard((ev.src, ev.dst))
-        return f"link {ev.src}->{ev.dst} restored"
-    if ev.kind == "dg_trip":
-        sim.apply_event("dg_trip", dg=ev.dg)
-        return f"DG{ev.dg} tripped"
-    fields = {k: getattr(ev, k) for k in ("p", "q", "r", "l") if getattr(ev, k) is not None}
-    sim.apply_event(ev.kind, bus=ev.bus, **fields)
-    what = ", ".join(f"{k}={v:g}" for k, v in fields.items())
-    return f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else "")
+def _head(tick: int, ts: float, sender: str) -> dict:
+    return {"run": "", "tick": tick, "t": tick * ts, "sender": sender}
+
+
+class _Agents:
+    """Every DG's agent as the swarm runs it, minus the bus: an intake and the control law each.
+
+    Per tick each running agent closes its summary window, takes in its in-neighbours'
+    consensus values of the previous tick and its own measurement through its
+    :class:`bus.intake.Intake` (the agent process's code), then computes; an agent whose
+    measurement has never come through holds the set points in force and shares nothing, and
+    one whose DG has tripped stops (as the agent process does).
+    """
+
+    def __init__(self, exp: Experiment, seed: int | None) -> None:
+        n, ts = exp.n_dg, exp.gains.ts
+        self.gains, self.max_age = exp.gains, exp.max_age
+        self.specs = [exp.agent_spec(i + 1) for i in range(n)]
+        links, cuts = exp.links(seed), exp.cut_steps()
+        self.intakes: list[Intake[Consensus]] = [Intake(i + 1, links, cuts, ts=ts)
+                                                 for i in range(n)]
+        self.states: list[ControlState | None] = [None] * n
+        self.stopped = [False] * n
+        self.end = [0] * n  # tick at which each agent stopped
+        self.shared: dict[int, Consensus] = {}
+        self.sent = [Counter() for _ in range(n)]
+
+    def tick(self, k: int, m, w_list: list[float], v_list: list[float],
+             records: list[Event]) -> None:  # fmt: skip
+        """Tick ``k``: every running agent computes; the set points change in place."""
+        gains, shared = self.gains, {}
+        down = m.tripped.tolist()
+        v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
+        for i, spec in enumerate(self.specs):
+            if self.stopped[i]:
+                continue
+            intake = self.intakes[i]
+            if down[i]:  # the agent sees its DG tripped and stops
+                self.stopped[i], self.end[i] = True, k
+                self._summaries(i, intake.flush(k), k, records)
+                continue
+            self._summaries(i, intake.roll(k), k, records)
+            for j in spec.in_neighbours:
+                if j in self.shared:
+                    intake.consensus(j, k - 1, self.shared[j], now=k)
+            intake.release(k)
+            meas = intake.measurement(k, Measurement(v_od[i], omega[i], p[i], q[i]), now=k)
+            self.sent[i]["setpoint"] += 1
+            if meas is None:  # nothing measured yet: the set points in force are held
+                continue
+            if self.states[i] is None:
+                self.states[i] = initial_state(spec, meas, v_list[i], w_list[i])
+            neighbours = fresh(intake.held, k, self.max_age)
+            self.states[i], sp = step(spec, gains, self.states[i], meas, neighbours)
+            w_list[i], v_list[i] = sp.omega_n, sp.v_n
+            shared[spec.dg] = share(spec, gains, meas)
+            self.sent[i]["consensus"] += 1
+        self.shared = shared
+
+    def finish(self, n_ticks: int, records: list[Event]) -> None:
+        """After the last tick: the agents still running summarise their open window."""
+        for i, intake in enumerate(self.intakes):
+            if not self.stopped[i]:
+                self.end[i] = n_ticks
+                self._summaries(i, intake.flush(n_ticks), n_ticks, records)
+
+    def stats(self, n_ticks: int) -> list[Stats]:
+        """The Stats the swarm's agents and plant would publish (for the ``messages`` table)."""
+        ts, out = self.gains.ts, []
+        set_points = {}
+        for i, intake in enumerate(self.intakes):
+            me = Member.agent(i + 1)
+            out.append(Stats(
+                **_head(self.end[i], ts, str(me)), role=me.role, id=me.id,
+                sent=dict(self.sent[i]), received=dict(intake.received),
+                dropped=dict(intake.dropped), delayed=dict(intake.delayed),
+                late=dict(intake.late),
+            ))
+            set_points[Link(i + 1, PLANT).name] = self.sent[i]["setpoint"]
+        n = len(self.specs)
+        out.append(Stats(**_head(n_ticks, ts, _PLANT), role="plant", id="main",
+                         sent={"state": n * (n_ticks + 1)}, received=set_points))
+        return out
+
+    def _summaries(self, i: int, summaries: list, k: int, records: list[Event]) -> None:
+        sender = str(Member.agent(i + 1))
+        for sm in summaries:
+            records.append(Event(**_head(k, self.gains.ts, sender), kind=sm.kind, link=sm.link,
+                                 value=float(sm.value), text=sm.text))
 
 
 def main(

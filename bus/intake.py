@@ -1,0 +1,269 @@
+"""A receiver's intake: the link models applied to what one DG's agent takes in, and the counts.
+
+:mod:`bus.impair` decides the fate of one message on one link; an :class:`Intake` is everything a
+receiver does around those decisions, with no bus in it, so that the swarm's agent process
+(:mod:`agents.process`) and the one-process engine (:mod:`swarm.simulate`) take messages in by the
+same code and reach the same numbers:
+
+- the scheduled link events (:class:`CutStep`: a scenario's ``link_cut`` / ``link_restore``) and
+  the ``[[link]]`` models (cut windows, loss, bursts, delays) of every link into the receiver;
+- the values held back by a delay until they are due, and the newest value due from each sender
+  (a neighbour's consensus, or the receiver's own measurement on the path ``plant -> i``);
+- per link the counters published in the receiver's Stats (``received``, ``dropped``,
+  ``delayed``, ``late``);
+- the summaries that replace one event per message: every 10 ms of simulated time (a *window*,
+  counted in the receiver's ticks) a link that dropped or delayed anything gives one
+  :class:`Summary` (``drops`` or ``delays``, with the count), so the event log stays readable
+  whatever the loss rate and a plot can draw counts per window.
+
+Time: in lockstep ``now`` is the receiver's tick and a message sampled at tick m with a delay of
+d ticks is due at ``m + lag + d`` (``lag`` 1 for a neighbour's consensus, used from the next
+tick; 0 for the own measurement); in realtime ``now`` is wall-clock seconds and a message is due
+``delay_s`` after it arrived.
+
+Examples
+--------
+>>> from bus.impair import LinkSpec, build_links
+>>> links = build_links([LinkSpec(src=1, dst=2, loss=1.0)], [(1, 2), (3, 2)], n_dg=3, seed=0,
+...                     ts=1e-3)
+>>> intake = Intake(2, links, ts=1e-3)
+>>> intake.consensus(1, 0, "a", now=1)   # the link 1->2 loses everything
+>>> intake.consensus(3, 0, "b", now=1)
+>>> intake.release(1)
+>>> intake.held
+{3: (0, 'b')}
+>>> dict(intake.dropped), dict(intake.received)
+({'1->2': 1}, {'1->2': 1, '3->2': 1})
+>>> intake.roll(10)                       # tick 10 closes the first window of 10 ms
+[Summary(kind='drops', link='1->2', value=1, text='1->2: 1 dropped in 0-10 ms (loss)')]
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from typing import Generic, NamedTuple, TypeVar
+
+import msgspec
+
+from bus.impair import Links
+from bus.keys import PLANT, Link
+from bus.messages import LinkCommand
+
+__all__ = ["WINDOW_S", "CutStep", "Intake", "Summary"]
+
+WINDOW_S = 0.01
+"""Simulated seconds summarised by one :class:`Summary` per link."""
+
+V = TypeVar("V")
+
+
+class CutStep(msgspec.Struct, frozen=True, kw_only=True):
+    """A scheduled change of one link's cut state, from the scenario's link events.
+
+    Attributes
+    ----------
+    tick : int
+        Tick at which the plant applies the event; messages sampled at a later tick see it
+        (a value of the tick itself is already out).
+    src, dst : int
+        The link ``src -> dst`` (DG numbers).
+    cut : bool
+        True for a cut, False for a restore.
+    """
+
+    tick: int
+    src: int
+    dst: int
+    cut: bool
+
+
+class Summary(NamedTuple):
+    """What one link did in one window: ``kind`` ``drops`` or ``delays``, ``value`` the count.
+
+    ``text`` names the window in milliseconds of simulated time and, for drops, the reasons.
+    """
+
+    kind: str
+    link: str
+    value: int
+    text: str
+
+
+class Intake(Generic[V]):
+    """The messages into DG ``dst``, through their links (see the module docstring).
+
+    Parameters
+    ----------
+    dst : int
+        The receiving DG.
+    links : bus.impair.Links
+        Link models; those into ``dst`` are used (a link without a model passes everything).
+    cuts : sequence of CutStep
+        Scheduled cuts and restores (any link; those into ``dst`` are used).
+    ts : float
+        Control period [s] (the summary window is ``round(WINDOW_S / ts)`` ticks, at least 1).
+    lockstep : bool
+        Lockstep (``now`` in ticks) or realtime (``now`` in wall seconds).
+
+    Attributes
+    ----------
+    held : dict
+        Sender -> ``(tick sampled, value)``: the newest consensus value due from each neighbour.
+    received, dropped, delayed, late : collections.Counter
+        Per link name (``"2->3"``, ``"plant->3"``): messages taken in, dropped, passed with a
+        delay, and taken in after the tick that needed them (lockstep).
+    """
+
+    def __init__(self, dst: int, links: Links, cuts: Sequence[CutStep] = (), *, ts: float,
+                 lockstep: bool = True) -> None:  # fmt: skip
+        self.dst = dst
+        self.links = links.into(dst)
+        self.cuts = sorted((c for c in cuts if c.dst == dst), key=lambda c: c.tick)
+        self.lockstep = lockstep
+        self.window = max(1, round(WINDOW_S / ts))
+        self.ts = ts
+        self.held: dict[int, tuple[int, V]] = {}
+        self.received: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
+        self.delayed: Counter[str] = Counter()
+        self.late: Counter[str] = Counter()
+        self._names: dict[int, str] = {}
+        self._pending: list[tuple[float, int, int, V]] = []  # due, sender, tick sampled, value
+        self._meas_pending: list[tuple[float, int, V]] = []  # due, tick sampled, value
+        self._meas: tuple[int, V] | None = None
+        self._w_start = 0  # first tick of the open window
+        self._w_drops: Counter[str] = Counter()
+        self._w_delays: Counter[str] = Counter()
+        self._w_why: dict[str, set[str]] = {}
+
+    # ---- taking messages in ---------------------------------------------------------------
+    def consensus(self, src: int, tick: int, value: V, now: float,
+                  arrived: float | None = None) -> None:  # fmt: skip
+        """Take in sender ``src``'s consensus value sampled at ``tick`` (call :meth:`release`).
+
+        ``now`` is the receiver's tick in lockstep (a value older than ``now - 1`` counts as
+        late); ``arrived`` the wall-clock arrival in realtime (default ``now``).
+        """
+        link = self.name(src)
+        self.received[link] += 1
+        if self.lockstep and tick < now - 1:
+            self.late[link] += 1  # came after the tick that needed it
+        due = self._admit(src, tick, now if arrived is None else arrived, 1)
+        if due is not None:
+            self._pending.append((due, src, tick, value))
+
+    def release(self, now: float) -> None:
+        """Move the consensus values due at ``now`` into :attr:`held` (newest sample wins)."""
+        keep = []
+        for due, j, sampled, value in self._pending:
+            if due > now:
+                keep.append((due, j, sampled, value))
+            elif j not in self.held or sampled > self.held[j][0]:
+                self.held[j] = (sampled, value)
+        self._pending = keep
+
+    def measurement(self, tick: int, value: V, now: float,
+                    arrived: float | None = None) -> V | None:  # fmt: skip
+        """Take in the own measurement of ``tick``; return the newest one due at ``now``.
+
+        A dropped or delayed measurement leaves the newest one that is due in use (a sampled
+        controller holding its input); None while none has been due yet.
+        """
+        self.received[self.name(PLANT)] += 1
+        due = self._admit(PLANT, tick, now if arrived is None else arrived, 0)
+        if due is not None:
+            self._meas_pending.append((due, tick, value))
+        keep = []
+        for when, sampled, v in self._meas_pending:
+            if when > now:
+                keep.append((when, sampled, v))
+            elif self._meas is None or sampled > self._meas[0]:
+                self._meas = (sampled, v)
+        self._meas_pending = keep
+        return None if self._meas is None else self._meas[1]
+
+    def apply(self, cmd: LinkCommand) -> list[str]:
+        """Apply a live link command to the links into ``dst``; return the names it changed."""
+        return self.links.apply(cmd)
+
+    # ---- summaries ------------------------------------------------------------------------
+    def roll(self, tick: int) -> list[Summary]:
+        """Close the open window if ``tick`` is past it; return its summaries (link order).
+
+        Call it once per tick before taking that tick's messages in: what the receiver takes in
+        at ticks ``[start, start + window)`` is summarised at ``start + window``.
+        """
+        if tick < self._w_start + self.window:
+            return []
+        out = self.flush(tick)
+        self._w_start = tick - tick % self.window
+        return out
+
+    def flush(self, tick: int) -> list[Summary]:
+        """Summarise what the open window holds so far (at the end of a run, or a trip)."""
+        lo, hi = self._w_start * self.ts * 1e3, max(tick, self._w_start + 1) * self.ts * 1e3
+        span = f"{lo:.0f}-{hi:.0f} ms"
+        out = []
+        for link in sorted(self._w_drops.keys() | self._w_delays.keys(), key=_link_order):
+            if n := self._w_drops[link]:
+                why = ", ".join(sorted(self._w_why.get(link, ())))
+                out.append(Summary("drops", link, n, f"{link}: {n} dropped in {span} ({why})"))
+            if n := self._w_delays[link]:
+                out.append(Summary("delays", link, n, f"{link}: {n} delayed in {span}"))
+        self._w_drops.clear()
+        self._w_delays.clear()
+        self._w_why.clear()
+        self._w_start = tick
+        return out
+
+    def name(self, src: int) -> str:
+        """The name of link ``src -> dst`` (remembered)."""
+        name = self._names.get(src)
+        if name is None:
+            name = self._names[src] = Link(src, self.dst).name
+        return name
+
+    # ---- internals ------------------------------------------------------------------------
+    def _admit(self, src: int, tick: int, arrived: float, lag: int) -> float | None:
+        """The fate of one message on ``src -> dst``: None if dropped, else when it is due."""
+        link = self.name(src)
+        if self.cuts and self._cut(src, tick):
+            return self._drop(link, "cut")
+        model = self.links.get((src, self.dst))
+        if model is None or not model.impaired:  # passes everything (the usual case)
+            return float(tick + lag) if self.lockstep else arrived
+        decision = model.admit(tick)
+        if decision.drop:
+            return self._drop(link, decision.reason)
+        if not (decision.delay_ticks or decision.delay_s):
+            return float(tick + lag) if self.lockstep else arrived
+        self.delayed[link] += 1
+        self._w_delays[link] += 1
+        if self.lockstep:
+            return float(tick + lag + decision.delay_ticks)
+        return arrived + decision.delay_s
+
+    def _drop(self, link: str, reason: str) -> None:
+        self.dropped[link] += 1
+        self._w_drops[link] += 1
+        self._w_why.setdefault(link, set()).add(reason)
+        return None
+
+    def _cut(self, src: int, tick: int) -> bool:
+        """Whether a scheduled cut holds for link ``src -> dst`` at sample ``tick``.
+
+        A cut applied at tick c drops the values sampled after c (the tick's own value is
+        already out).
+        """
+        state = False
+        for step in self.cuts:
+            if step.tick >= tick:
+                break
+            if step.src == src:
+                state = step.cut
+        return state
+
+
+def _link_order(name: str) -> tuple[int, int]:
+    return tuple(Link.parse(name))
