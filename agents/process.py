@@ -513,9 +513,9 @@ class _Agent:
         intake.release(now)
 
     def _summaries(self, summaries: list) -> None:
-        """Publish the intake's per-window summaries of drops and delays as Events."""
+        """Publish the intake's summaries (drops, delays, cut windows) as Events."""
         for sm in summaries:
-            self._event(sm.kind, sm.text, link=sm.link, value=float(sm.value))
+            self._event(sm.kind, sm.text, link=sm.link, value=sm.value)
 
     def _await_receivers(self) -> None:
         """Before the first message: wait until every receiver's token is seen here.

@@ -224,6 +224,11 @@ class LinkModel:
         )
 
     @property
+    def cut_ticks(self) -> tuple[tuple[int, int], ...]:
+        """The cut windows in ticks: a message of tick k is cut when ``on <= k < off``."""
+        return self._cut_ticks
+
+    @property
     def impaired(self) -> bool:
         """True when the link can drop or delay anything (else :meth:`admit` always passes)."""
         return bool(

@@ -35,7 +35,7 @@ Examples
 >>> dict(intake.dropped), dict(intake.received)
 ({'1->2': 1}, {'1->2': 1, '3->2': 1})
 >>> intake.roll(10)                       # tick 10 closes the first window of 10 ms
-[Summary(kind='drops', link='1->2', value=1, text='1->2: 1 dropped in 0-10 ms (loss)')]
+[Summary(kind='drops', link='1->2', value=1.0, text='1->2: 1 dropped in 0-10 ms (loss)')]
 """
 
 from __future__ import annotations
@@ -79,14 +79,16 @@ class CutStep(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class Summary(NamedTuple):
-    """What one link did in one window: ``kind`` ``drops`` or ``delays``, ``value`` the count.
+    """A line for the event log about one link.
 
-    ``text`` names the window in milliseconds of simulated time and, for drops, the reasons.
+    ``kind`` ``drops`` or ``delays`` (``value``: how many in the window just closed; ``text``
+    names the window in milliseconds of simulated time and, for drops, the reasons), or ``cut``
+    / ``restore`` where a ``[[link]]`` cut window starts or ends (``value`` None).
     """
 
     kind: str
     link: str
-    value: int
+    value: float | None
     text: str
 
 
@@ -136,6 +138,14 @@ class Intake(Generic[V]):
         self._w_drops: Counter[str] = Counter()
         self._w_delays: Counter[str] = Counter()
         self._w_why: dict[str, set[str]] = {}
+        self._windows: dict[int, list[Summary]] = {}  # tick -> cut windows starting / ending
+        for (src, _), model in sorted(self.links.items()):
+            name = self.name(src)
+            for on, off in model.cut_ticks:
+                self._windows.setdefault(on, []).append(
+                    Summary("cut", name, None, f"link {name} cut (scheduled window)"))
+                self._windows.setdefault(off, []).append(
+                    Summary("restore", name, None, f"link {name} restored (scheduled window)"))
 
     # ---- taking messages in ---------------------------------------------------------------
     def consensus(self, src: int, tick: int, value: V, now: float,
@@ -192,12 +202,16 @@ class Intake(Generic[V]):
         """Close the open window if ``tick`` is past it; return its summaries (link order).
 
         Call it once per tick before taking that tick's messages in: what the receiver takes in
-        at ticks ``[start, start + window)`` is summarised at ``start + window``.
+        at ticks ``[start, start + window)`` is summarised at ``start + window``. The
+        ``[[link]]`` cut windows that start or end at ``tick`` (for the values sampled from
+        then on) follow.
         """
-        if tick < self._w_start + self.window:
-            return []
-        out = self.flush(tick)
-        self._w_start = tick - tick % self.window
+        out = []
+        if tick >= self._w_start + self.window:
+            out = self.flush(tick)
+            self._w_start = tick - tick % self.window
+        if self._windows:
+            out.extend(self._windows.get(tick, ()))
         return out
 
     def flush(self, tick: int) -> list[Summary]:
@@ -208,9 +222,10 @@ class Intake(Generic[V]):
         for link in sorted(self._w_drops.keys() | self._w_delays.keys(), key=_link_order):
             if n := self._w_drops[link]:
                 why = ", ".join(sorted(self._w_why.get(link, ())))
-                out.append(Summary("drops", link, n, f"{link}: {n} dropped in {span} ({why})"))
+                out.append(Summary("drops", link, float(n),
+                                   f"{link}: {n} dropped in {span} ({why})"))
             if n := self._w_delays[link]:
-                out.append(Summary("delays", link, n, f"{link}: {n} delayed in {span}"))
+                out.append(Summary("delays", link, float(n), f"{link}: {n} delayed in {span}"))
         self._w_drops.clear()
         self._w_delays.clear()
         self._w_why.clear()

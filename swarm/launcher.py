@@ -28,7 +28,6 @@ new agent rejoins from the plant's current tick.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
@@ -58,6 +57,7 @@ from bus.router import die_with_parent
 from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
 from swarm import counts
 from swarm.exceptions import LaunchError
+from swarm.scenario import seed_arg
 
 __all__ = ["LaunchError", "RunOptions", "build_config", "main", "register"]
 
@@ -206,23 +206,12 @@ def build_config(exp: Any, run_id: str, *, seed: int, mode: str, deadline_s: flo
     })
 
 
-def _seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
-    return value
-
-
 def register(subparsers) -> None:
     """Add ``gridswarm run``."""
     p = subparsers.add_parser("run", help="run a scenario through the swarm of processes")
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--out", help="output folder (default recordings/<run-id>)")
-    p.add_argument("--seed", type=_seed, help="seed of the link impairments (overrides [run])")
+    p.add_argument("--seed", type=seed_arg, help="seed of the link impairments (overrides [run])")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="time mode (overrides [run])")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--deadline", type=float, default=1.0,

@@ -1,7 +1,12 @@
 """PNG plots of runs: voltage, frequency, P and Q of every DG against time.
 
-Relay limits are drawn as dashed lines, islanding (t = 0) and every event as vertical lines. One
-run draws a line per DG; several runs (a comparison) draw each run in its own colour.
+Relay limits are drawn as dashed lines, islanding (t = 0) and every event of the run
+(:func:`swarm.report.run_events`) as a labelled vertical line. Messages dropped and delayed on
+the links are a thin strip of counts per 10 ms under the axes, read from the receivers'
+per-link summaries (``drops`` / ``delays`` events), never one mark per message. A tripped DG's
+samples from its trip on are not drawn, so they never set the y-range. One run draws a line
+per DG; several runs (a comparison, ``gridswarm report A B ...``) draw each run in its own
+colour over the same axes.
 """
 
 from __future__ import annotations
@@ -12,10 +17,12 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 
-from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory
+from bus.intake import WINDOW_S
+from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory, run_events
 
-__all__ = ["PANELS", "plot_runs"]
+__all__ = ["PANELS", "link_counts", "plot_runs"]
 
 PANELS = ("voltage", "frequency", "active_power", "reactive_power")
 """The PNG files written, one per panel, as ``<panel>.png``."""
@@ -46,21 +53,35 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    strips = [link_counts(traj) for _, traj in runs]
+    with_strip = any(s[0].size for s in strips)
     written = []
     for panel in PANELS:
         attr, ylabel = _FIELDS[panel]
-        fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+        if with_strip:
+            fig, (ax, strip) = plt.subplots(
+                2, 1, figsize=(8, 4.6), dpi=100, sharex=True,
+                gridspec_kw={"height_ratios": [6, 1], "hspace": 0.05},
+            )  # fmt: skip
+        else:
+            fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+            strip = None
         for k, (label, traj) in enumerate(runs):
-            values = getattr(traj, attr)
+            values = np.where(traj.alive(), getattr(traj, attr), np.nan)  # tripped: not drawn
             colour = f"C{k}" if len(runs) > 1 else None
             for i in range(traj.n_dg):
                 name = f"DG{i + 1}" if len(runs) == 1 else (label if i == 0 else None)
                 ax.plot(traj.t, values[:, i], lw=1.0, color=colour, label=name)
-        _marks(ax, panel, runs)
-        ax.set_xlabel("t (s) after islanding")
+        _limits(ax, panel, runs[0][1])
+        _events(ax, runs[0][1])
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
+        if strip is not None:
+            _strip(strip, runs, strips)
+            strip.set_xlabel("t (s) after islanding")
+        else:
+            ax.set_xlabel("t (s) after islanding")
         fig.tight_layout()
         path = out / f"{panel}.png"
         fig.savefig(path)
@@ -69,21 +90,74 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
     return written
 
 
-def _marks(ax, panel: str, runs: list[tuple[str, Trajectory]]) -> None:
-    traj = runs[0][1]
-    if panel in ("voltage", "frequency"):
-        ref = traj.v_ref if panel == "voltage" else traj.omega_ref
-        limits = tuple(x * traj.v_ref for x in RELAY_V_PU) if panel == "voltage" else RELAY_OMEGA
-        ax.axhline(ref, ls=":", color="k", lw=0.8)
-        lo, hi = ax.get_ylim()
-        shown = [x for x in limits if lo <= x <= hi]
-        for limit in shown:
-            ax.axhline(limit, ls="--", color="red", lw=0.8)
-        if len(shown) < len(limits):  # keep the curves readable; say where the limits are
-            ax.text(
-                0.01, 0.02, f"relay limits {limits[0]:.1f}-{limits[1]:.1f} (outside the view)",
-                transform=ax.transAxes, fontsize=7, color="red",
-            )
+def link_counts(traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Messages dropped and delayed per 10 ms window, from a run's per-link summaries.
+
+    Returns ``(t, dropped, delayed)``: the end of each window that had any (s, ascending) and
+    the counts summed over the links.
+
+    >>> from bus import messages as bm
+    >>> ev = bm.Event(run="r", tick=20, t=0.02, sender="agent/dg3", kind="drops", link="2->3",
+    ...               value=4.0)
+    >>> x = np.zeros((1, 3))
+    >>> traj = Trajectory(t=np.zeros(1), v_od=x, omega=x, p=x, q=x, mp=np.ones(3), events=(ev,))
+    >>> [a.tolist() for a in link_counts(traj)]
+    [[0.02], [4.0], [0.0]]
+    """
+    drops: dict[float, float] = {}
+    delays: dict[float, float] = {}
+    for ev in traj.events:
+        into = drops if ev.kind == "drops" else delays if ev.kind == "delays" else None
+        if into is not None and ev.value is not None:
+            into[ev.t] = into.get(ev.t, 0.0) + ev.value
+    t = np.array(sorted(drops.keys() | delays.keys()), dtype=float)
+    return (t, np.array([drops.get(x, 0.0) for x in t]),
+            np.array([delays.get(x, 0.0) for x in t]))
+
+
+def _strip(ax, runs: list[tuple[str, Trajectory]], strips: list) -> None:
+    """Counts per 10 ms window as thin bars ending at each window's end."""
+    for k, ((_label, _traj), (t, dropped, delayed)) in enumerate(zip(runs, strips, strict=True)):
+        if not t.size:
+            continue
+        first = k == 0
+        ax.bar(t, dropped, width=-WINDOW_S, align="edge", color="red" if len(runs) == 1
+               else f"C{k}", alpha=0.7, label="dropped" if first else None)
+        ax.bar(t, delayed, width=-WINDOW_S, align="edge", bottom=dropped, color="orange",
+               alpha=0.5, label="delayed" if first else None)
+    ax.set_ylabel("per 10 ms", fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=6, ncol=2)
+
+
+def _limits(ax, panel: str, traj: Trajectory) -> None:
+    if panel not in ("voltage", "frequency"):
+        return
+    ref = traj.v_ref if panel == "voltage" else traj.omega_ref
+    limits = tuple(x * traj.v_ref for x in RELAY_V_PU) if panel == "voltage" else RELAY_OMEGA
+    ax.axhline(ref, ls=":", color="k", lw=0.8)
+    lo, hi = ax.get_ylim()
+    shown = [x for x in limits if lo <= x <= hi]
+    for limit in shown:
+        ax.axhline(limit, ls="--", color="red", lw=0.8)
+    if len(shown) < len(limits):  # keep the curves readable; say where the limits are
+        ax.text(
+            0.01, 0.02, f"relay limits {limits[0]:.1f}-{limits[1]:.1f} (outside the view)",
+            transform=ax.transAxes, fontsize=7, color="red",
+        )
+
+
+def _events(ax, traj: Trajectory) -> None:
+    """Each event of the run as a vertical line labelled at the top of the axes."""
     ax.axvline(0.0, color="grey", lw=0.8)
-    for t, _text in traj.events:
+    labels: dict[float, list[str]] = {}
+    for ev in run_events(traj.events)[1:]:
+        what = ev["kind"] + (f" {ev['link']}" if "link" in ev else
+                             f" DG{ev['dg']}" if "dg" in ev else "")
+        labels.setdefault(ev["t"], []).append(what)
+    for t, what in sorted(labels.items()):
         ax.axvline(t, color="purple", ls="-.", lw=0.8)
+        text = ", ".join(what[:3]) + (f" +{len(what) - 3}" if len(what) > 3 else "")
+        ax.text(t, 1.0, " " + text, transform=ax.get_xaxis_transform(), rotation=90,
+                va="top", ha="left", fontsize=6, color="purple")

@@ -23,16 +23,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bus import messages as bm
+from bus.exceptions import BusError
+from bus.keys import Link, Member
 from swarm.exceptions import RecordingError
 from swarm.mcapio import Recorded, RunMetadata, iter_messages, read_metadata
 
 __all__ = [
+    "EVENT_KINDS",
     "RELAY_OMEGA",
     "RELAY_V_PU",
     "Trajectory",
     "build_report",
+    "event_metrics",
     "event_text",
+    "final_graph",
     "read_trajectory",
+    "reference_lost",
+    "run_events",
     "settling_time",
 ]
 
@@ -41,6 +48,7 @@ RELAY_V_PU = (0.88, 1.1)
 RELAY_OMEGA = (295.3, 317.3)
 """Frequency relay limits, rad/s."""
 _BAND = 0.01
+_PLANT = str(Member("plant", "main"))
 
 
 @dataclass(frozen=True)
@@ -59,8 +67,12 @@ class Trajectory:
         References, V and rad/s.
     tripped : ndarray of bool, shape (K, N), optional
         True where a DG has tripped; those samples are left out of every figure of merit.
-    events : tuple of (float, str)
-        Time and text of each event (for plots and the log).
+    events : tuple of bus.messages.Event
+        The run's event records in time order: the scenario's events as the plant applied them,
+        live link commands, and the receivers' per-link summaries of drops and delays.
+    edges : tuple of (int, int)
+        The communication graph's links ``(j, i)`` (DG j sends to DG i), for
+        ``reference_lost``.
     """
 
     t: np.ndarray
@@ -72,7 +84,8 @@ class Trajectory:
     v_ref: float = 380.0
     omega_ref: float = 2.0 * math.pi * 50.0
     tripped: np.ndarray | None = None
-    events: tuple[tuple[float, str], ...] = field(default=())
+    events: tuple[bm.Event, ...] = field(default=())
+    edges: tuple[tuple[int, int], ...] = field(default=())
 
     @property
     def n_dg(self) -> int:
@@ -91,8 +104,8 @@ class Trajectory:
         """The trajectory held by a recording's State and Event messages.
 
         One row per tick at which every DG's state was recorded (ticks in order), columns DG
-        1..N; ``mp``, ``v_ref`` and ``omega_ref`` come from the run metadata, events from the
-        Event messages (``(t, text)``, see :func:`event_text`). Records of other types are
+        1..N; ``mp``, ``v_ref``, ``omega_ref`` and the graph's edges come from the run
+        metadata, events from the Event messages (in time order). Records of other types are
         ignored.
 
         Raises
@@ -101,12 +114,12 @@ class Trajectory:
             If the records hold no complete tick of states.
         """
         rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
-        events: list[tuple[float, str]] = []
+        events: list[bm.Event] = []
         for rec in records:
             if isinstance(rec.msg, bm.State):
                 rows[rec.msg.tick][rec.msg.dg] = rec.msg
             elif isinstance(rec.msg, bm.Event):
-                events.append((rec.msg.t, event_text(rec.msg)))
+                events.append(rec.msg)
         n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
         ticks = sorted(k for k, row in rows.items() if len(row) == n and n > 0)
         if not ticks:
@@ -129,7 +142,8 @@ class Trajectory:
             t=t, v_od=grid["v_od"], omega=grid["omega"], p=grid["p"], q=grid["q"], mp=mp,
             v_ref=meta.v_ref, omega_ref=meta.omega_ref,
             tripped=tripped if tripped.any() else None,
-            events=tuple(sorted(events, key=lambda e: e[0])),
+            events=tuple(sorted(events, key=lambda e: e.t)),
+            edges=tuple((int(j), int(i)) for j, i in meta.edges),
         )  # fmt: skip
 
 
@@ -197,14 +211,23 @@ def build_report(
 ) -> dict:
     """Compute the report of one run.
 
-    Settling time: the last time after t = 0 that a DG's error exceeds 1% of the largest error
-    of any DG at t = 0 (voltage error ``v_od - V_ref``, frequency error ``omega - omega_ref``);
-    the run's value is the largest over the DGs. Rate: ``ln(100) / t_settle`` (1/s), as the paper
-    computes it. Overshoot: the largest excursion past the reference, opposite in sign to the
-    DG's own error at t = 0, as a fraction of the largest error at t = 0. ``sharing_error``: the
-    spread (max - min) of ``mP_i P_i`` over the running DGs at the end, rad/s.
-    ``relay_violations``: every DG that leaves 0.88-1.1 p.u. voltage or 295.3-317.3 rad/s, with
-    the first and last time outside and the extreme value.
+    Settling time: the last time after t = 0 and before the first event that a DG's error
+    exceeds 1% of the largest error of any DG at t = 0 (voltage error ``v_od - V_ref``,
+    frequency error ``omega - omega_ref``); the run's value is the largest over the DGs. Rate:
+    ``ln(100) / t_settle`` (1/s), as the paper computes it. Overshoot: the largest excursion
+    past the reference, opposite in sign to the DG's own error at t = 0, as a fraction of the
+    largest error at t = 0 (before the first event too). ``sharing_error``: the spread
+    (max - min) of ``mP_i P_i`` over the running DGs at the end, rad/s. ``relay_violations``:
+    every DG that leaves 0.88-1.1 p.u. voltage or 295.3-317.3 rad/s, with the first and last
+    time outside and the extreme value.
+
+    ``events``: the islanding at t = 0 and every event of the run (see :func:`run_events`),
+    each with its own analysis (:func:`event_metrics`) from its time to the next event's.
+    ``reference_lost``: the DGs that no running pinned DG reaches in the communication graph
+    in force at the end (:func:`final_graph`; the selector's reachability);
+    ``reference_error``: each running DG's final ``|v_od - v_ref|`` (V) and
+    ``|omega - omega_ref|`` (rad/s). A DG that has tripped is left out of every figure of merit
+    from its trip on.
 
     Returns
     -------
@@ -214,10 +237,14 @@ def build_report(
     alive = traj.alive()
     e_v = np.where(alive, traj.v_od - traj.v_ref, 0.0)
     e_w = np.where(alive, traj.omega - traj.omega_ref, 0.0)
+    events = run_events(traj.events)
+    k_end = _index_at(traj.t, events[1]["t"]) + 1 if len(events) > 1 else len(traj.t)
+    island = slice(0, k_end)
     scale_v = float(np.max(np.abs(e_v[0]))) if len(traj.t) else 0.0
     scale_w = float(np.max(np.abs(e_w[0]))) if len(traj.t) else 0.0
     names = [f"DG{i + 1}" for i in range(traj.n_dg)]
     per_dg = {}
+    t_island = traj.t[island]
     for i, name in enumerate(names):
         per_dg[name] = {
             "final": {
@@ -227,14 +254,15 @@ def build_report(
                 "Q": float(traj.q[-1, i]),
             },
             "tripped": bool(not alive[-1, i]),
-            "t_settle_v": settling_time(traj.t, e_v[:, i], scale_v),
-            "t_settle_f": settling_time(traj.t, e_w[:, i], scale_w),
-            "overshoot_v": _overshoot(e_v[:, i], scale_v),
-            "overshoot_f": _overshoot(e_w[:, i], scale_w),
+            "t_settle_v": settling_time(t_island, e_v[island, i], scale_v),
+            "t_settle_f": settling_time(t_island, e_w[island, i], scale_w),
+            "overshoot_v": _overshoot(e_v[island, i], scale_v),
+            "overshoot_f": _overshoot(e_w[island, i], scale_w),
         }
     t_v = _worst([d["t_settle_v"] for d in per_dg.values()])
     t_f = _worst([d["t_settle_f"] for d in per_dg.values()])
     t_end = float(traj.t[-1]) if len(traj.t) else 0.0
+    lost = reference_lost(traj, pins)
     report = {
         "run": run,
         "scenario": scenario,
@@ -249,10 +277,134 @@ def build_report(
         "rate_f": _rate(t_f),
         "sharing_error": _sharing(traj, alive),
         "relay_violations": _violations(traj, alive, names),
+        "events": [{**ev, **event_metrics(traj, ev["t"], ev.get("t_next"), ev["kind"])}
+                   for ev in _windows(events, t_end)],
+        "reference_lost": lost,
+        "reference_error": {
+            name: None if not alive[-1, i] else {
+                "v": float(abs(traj.v_od[-1, i] - traj.v_ref)),
+                "f": float(abs(traj.omega[-1, i] - traj.omega_ref)),
+            } for i, name in enumerate(names)
+        },
     }
     if messages is not None:
         report["messages"] = messages
     return report
+
+
+EVENT_KINDS = ("load", "trip", "cut", "restore", "loss", "delay")
+"""Event kinds that are events of the run (the rest are summaries, timing and bookkeeping)."""
+
+
+def run_events(records: Iterable[bm.Event]) -> list[dict]:
+    """The events of a run, in time order, the islanding at t = 0 first.
+
+    The scenario's events as the plant applied them (``load``, ``trip``, ``cut``,
+    ``restore``), a receiver's ``[[link]]`` cut windows and live link commands (``cut``,
+    ``restore``, ``loss``, ``delay``), each once; per-link summaries of drops and delays and
+    the agents' own notes are not events. Each is ``{"t", "kind", ...}`` with the record's
+    ``dg``, ``link``, ``value`` and ``text`` where it has them.
+
+    >>> ev = bm.Event(run="r", tick=4, t=0.4, sender="plant/main", kind="trip", dg=5,
+    ...               text="DG5 tripped")
+    >>> [e["kind"] for e in run_events([ev, ev])]
+    ['islanding', 'trip']
+    """
+    out = [{"t": 0.0, "kind": "islanding", "text": "islanded; secondary control starts"}]
+    seen = set()
+    for ev in sorted(records, key=lambda e: e.t):
+        if ev.kind not in EVENT_KINDS or (ev.kind == "trip" and ev.sender != _PLANT):
+            continue
+        key = (ev.tick, ev.kind, ev.dg, ev.link)
+        if key in seen:
+            continue
+        seen.add(key)
+        entry = {"t": float(ev.t), "kind": ev.kind}
+        for name in ("dg", "link", "value"):
+            if getattr(ev, name) is not None:
+                entry[name] = getattr(ev, name)
+        entry["text"] = ev.text
+        out.append(entry)
+    return out
+
+
+def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "") -> dict:
+    """What followed one event, from ``t0`` to the next event's time ``t1`` (None: the end).
+
+    Per running DG: ``settle_v`` and ``settle_f``, the seconds after ``t0`` until its
+    deviation from the reference stays within 1% of the event's largest deviation (that of
+    every DG over the window; for the islanding, the largest error at t = 0, as the top-level
+    ``t_settle_*``), None if it is still outside at ``t1``; ``max_dev_v`` (V), ``max_dev_f``
+    (rad/s); the rates ``ln(100) / settle`` (1/s). The event's own ``settle_*`` and ``rate_*``
+    are the slowest DG's. DGs that have tripped are left out from their trip on (and a DG
+    tripped over the whole window is left out of it).
+    """
+    k0 = _index_at(traj.t, t0)
+    k1 = len(traj.t) if t1 is None else _index_at(traj.t, t1) + 1
+    window = slice(k0, max(k1, k0 + 1))
+    t = traj.t[window] - traj.t[k0]
+    alive = traj.alive()[window]
+    dev_v = np.where(alive, traj.v_od[window] - traj.v_ref, 0.0)
+    dev_f = np.where(alive, traj.omega[window] - traj.omega_ref, 0.0)
+    if kind == "islanding":
+        scale_v, scale_f = float(np.max(np.abs(dev_v[0]))), float(np.max(np.abs(dev_f[0])))
+    else:
+        scale_v, scale_f = float(np.max(np.abs(dev_v))), float(np.max(np.abs(dev_f)))
+    per_dg = {}
+    for i in np.flatnonzero(alive.any(axis=0)):
+        sv = settling_time(t, dev_v[:, i], scale_v)
+        sf = settling_time(t, dev_f[:, i], scale_f)
+        per_dg[f"DG{i + 1}"] = {
+            "settle_v": sv, "settle_f": sf,
+            "max_dev_v": float(np.max(np.abs(dev_v[:, i]))),
+            "max_dev_f": float(np.max(np.abs(dev_f[:, i]))),
+            "rate_v": _rate(sv), "rate_f": _rate(sf),
+        }  # fmt: skip
+    settle_v = _worst([d["settle_v"] for d in per_dg.values()])
+    settle_f = _worst([d["settle_f"] for d in per_dg.values()])
+    return {"settle_v": settle_v, "settle_f": settle_f, "rate_v": _rate(settle_v),
+            "rate_f": _rate(settle_f), "dg": per_dg}
+
+
+def final_graph(traj: Trajectory) -> tuple[set[tuple[int, int]], set[int]]:
+    """The links in force at the end of a run, and the DGs still running.
+
+    The graph's links less those cut at the end (``cut`` / ``restore`` events in time order:
+    scheduled, ``[[link]]`` windows and live), and less every link from or to a tripped DG.
+    """
+    cut: set[tuple[int, int]] = set()
+    for ev in sorted(traj.events, key=lambda e: e.t):
+        if ev.kind in ("cut", "restore") and ev.link:
+            try:
+                link = tuple(Link.parse(ev.link))
+            except BusError:
+                continue
+            (cut.add if ev.kind == "cut" else cut.discard)(link)
+    running = {int(i) + 1 for i in np.flatnonzero(traj.alive()[-1])} if len(traj.t) else set()
+    links = {(j, i) for j, i in traj.edges
+             if (j, i) not in cut and j in running and i in running}
+    return links, running
+
+
+def reference_lost(traj: Trajectory, pins: Iterable[int]) -> list[int]:
+    """The running DGs that no running pinned DG reaches in the graph in force at the end.
+
+    >>> t = np.zeros(1); x = np.zeros((1, 3))
+    >>> traj = Trajectory(t=t, v_od=x, omega=x, p=x, q=x, mp=np.ones(3),
+    ...                   edges=((1, 2), (2, 3), (3, 1)))
+    >>> reference_lost(traj, [1])
+    []
+    >>> cut = bm.Event(run="r", tick=0, t=0.0, sender="plant/main", kind="cut", link="2->3")
+    >>> from dataclasses import replace
+    >>> reference_lost(replace(traj, events=(cut,)), [1])
+    [3]
+    """
+    from selector.graphs import from_links, reachable_from
+
+    links, running = final_graph(traj)
+    graph = from_links(sorted(links), traj.n_dg)
+    reached = reachable_from(graph, [p for p in pins if p in running])
+    return sorted(running - reached)
 
 
 def _overshoot(err: np.ndarray, scale: float) -> float:
@@ -261,6 +413,22 @@ def _overshoot(err: np.ndarray, scale: float) -> float:
     sign = np.sign(err[0]) or 1.0
     past = np.max(-sign * err)
     return float(max(past, 0.0) / scale)
+
+
+def _windows(events: list[dict], t_end: float) -> list[dict]:
+    """Each event with ``t_next``: the time of the next event after it (None for the last)."""
+    times = sorted({ev["t"] for ev in events})
+    out = []
+    for ev in events:
+        later = [t for t in times if t > ev["t"]]
+        out.append({**ev, "t_next": later[0] if later else None})
+    return out
+
+
+def _index_at(t: np.ndarray, when: float) -> int:
+    """The first sample at or after ``when`` (the last one if none)."""
+    k = int(np.searchsorted(t, when - 1e-12))
+    return min(k, len(t) - 1)
 
 
 def _worst(values: list[float | None]) -> float | None:

@@ -896,11 +896,10 @@ def write_simulation(
             else:
                 down.discard((ev.src, ev.dst))
             cuts.append(LinkCut(float(ev.t), frozenset(down)))
-    events = tuple(
-        RrdEvent(float(t), str(text), "WARN" if "cut" in str(text) or "trip" in str(text)
-                 else "INFO")
-        for t, text in traj.events
-    )  # fmt: skip
+    from swarm.report import event_text
+
+    events = tuple(RrdEvent(float(ev.t), event_text(ev), _event_level(ev.kind))
+                   for ev in traj.events)
     data = RrdInput.from_arrays(
         run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
         v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,

@@ -37,6 +37,7 @@ __all__ = [
     "load_scenario",
     "parse_scenario",
     "resolve",
+    "seed_arg",
 ]
 
 _BIG = 1e12  # an upper bound for every number: msgspec's gt/ge alone let inf through
@@ -293,6 +294,23 @@ def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>"):
         )
     except BusError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+
+
+def seed_arg(text: str) -> int:
+    """The argparse type of ``--seed`` (``run``, ``simulate``): an integer >= 0, as ``[run] seed``.
+
+    >>> seed_arg("3")
+    3
+    """
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
+    return value
 
 
 def _where(message: str) -> str:

@@ -49,7 +49,7 @@ from plant.events import PlantEvent
 from swarm.exceptions import RecordingError
 from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
-from swarm.scenario import Experiment, load_scenario
+from swarm.scenario import Experiment, load_scenario, seed_arg
 
 __all__ = ["SimResult", "main", "register", "simulate"]
 
@@ -137,7 +137,8 @@ def simulate(
         v_od=rows["v_od"], omega=rows["omega"], p=rows["p"], q=rows["q"],
         mp=np.array([s.mp for s in agents.specs]), v_ref=gains.v_ref,
         omega_ref=gains.omega_ref, tripped=tripped if tripped.any() else None,
-        events=tuple((e.t, e.text) for e in sorted(records, key=lambda e: e.tick)),
+        events=tuple(sorted(records, key=lambda e: e.tick)),
+        edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
     )
     messages = agents.stats(n_ticks) if secondary else []
     return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages)
@@ -234,7 +235,7 @@ class _Agents:
         sender = str(Member.agent(i + 1))
         for sm in summaries:
             records.append(Event(**_head(k, self.gains.ts, sender), kind=sm.kind, link=sm.link,
-                                 value=float(sm.value), text=sm.text))
+                                 value=sm.value, text=sm.text))
 
 
 def main(
@@ -243,20 +244,29 @@ def main(
     as_json: bool = False,
     viewer: str | None = None,
     force: bool = False,
+    seed: int | None = None,
 ) -> dict:
     """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
 
-    Returns the report.
+    ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
+    ``gridswarm run --seed`` does. Returns the report; its ``messages`` holds the per-link
+    counts a lockstep swarm run of the same scenario and seed reports (``links``).
     """
+    from swarm.counts import message_table
+
     exp = load_scenario(scenario)
-    run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, exp.scenario.run.seed)
+    seed = exp.scenario.run.seed if seed is None else seed
+    run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
     if out is not None and (Path(out) / "report.json").exists() and not force:
         raise RecordingError(f"{out}: already holds a run; use --force to write over it")
     folder = run_dir(run_id, out)
-    result = _with_progress(exp)
+    result = _with_progress(exp, seed)
+    messages = {"links": message_table(result.stats, n_dg=exp.n_dg)["links"]}
     report = build_report(
-        result.traj, run=run_id, scenario=str(scenario), pins=exp.pins, wall_s=result.wall_s
+        result.traj, run=run_id, scenario=str(scenario), pins=exp.pins, wall_s=result.wall_s,
+        messages=messages,
     )
+    report["seed"] = seed
     (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     from swarm.plots import plot_runs
 
@@ -271,14 +281,15 @@ def main(
     return report
 
 
-def _with_progress(exp: Experiment) -> SimResult:
+def _with_progress(exp: Experiment, seed: int | None = None) -> SimResult:
     if not sys.stderr.isatty():
-        return simulate(exp)
+        return simulate(exp, seed=seed)
     from rich.progress import Progress
 
     with Progress(transient=True) as bar:
         task = bar.add_task("simulating", total=exp.n_ticks)
-        result = simulate(exp, progress=lambda k, total: bar.update(task, completed=k))
+        result = simulate(exp, progress=lambda k, total: bar.update(task, completed=k),
+                          seed=seed)
     return result
 
 
@@ -321,4 +332,8 @@ def register(subparsers) -> None:
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
     )
     p.add_argument("--force", action="store_true", help="write over a run already in --out")
-    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force), 0)[1])
+    p.add_argument("--seed", type=seed_arg, default=None,
+                   help="seed of the link models (default: the scenario's run.seed)")
+    p.set_defaults(
+        func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed), 0)[1])
+

@@ -33,7 +33,7 @@ from swarm.mcapio import (
     read_summary,
 )
 from swarm.recordings import synthetic_messages, write_synthetic
-from swarm.report import read_trajectory
+from swarm.report import event_text, read_trajectory
 
 N_DG, N_TICKS = 3, 200
 
@@ -108,7 +108,7 @@ def test_trajectory_holds_the_published_numbers(recording: Path) -> None:
     np.testing.assert_array_equal(traj.v_od, v)  # JSON floats round-trip exactly
     np.testing.assert_array_equal(traj.t, np.arange(N_TICKS + 1) * 1e-3)
     assert traj.mp.shape == (N_DG,)
-    assert [text for _, text in traj.events] == ["cut 1->2: link 1->2 cut",
+    assert [event_text(ev) for ev in traj.events] == ["cut 1->2: link 1->2 cut",
                                                  "restore 1->2: link 1->2 restore"]  # fmt: skip
 
 

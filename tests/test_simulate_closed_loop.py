@@ -74,7 +74,7 @@ def test_load_step_fires_at_its_time(tmp_path):
     before = traj.p[k_on - 5 : k_on].sum(axis=1)
     after = traj.p[k_on + 200 : k_on + 210].sum(axis=1)
     assert after.mean() - before.mean() == pytest.approx(12000.0, rel=0.15)
-    assert [round(t, 4) for t, _ in traj.events] == [0.6, 1.2]
+    assert [(round(ev.t, 4), ev.kind) for ev in traj.events] == [(0.6, "load"), (1.2, "load")]
     # the step is not felt before it happens
     assert np.ptp(traj.p[k_on - 50 : k_on].sum(axis=1)) < 100.0
 
