@@ -60,11 +60,11 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
         attr, ylabel = _FIELDS[panel]
         if with_strip:
             fig, (ax, strip) = plt.subplots(
-                2, 1, figsize=(8, 4.6), dpi=100, sharex=True,
-                gridspec_kw={"height_ratios": [6, 1], "hspace": 0.05},
+                2, 1, figsize=(8, 4.6), dpi=100, sharex=True, layout="constrained",
+                gridspec_kw={"height_ratios": [6, 1]},
             )  # fmt: skip
         else:
-            fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+            fig, ax = plt.subplots(figsize=(8, 4), dpi=100, layout="constrained")
             strip = None
         for k, (label, traj) in enumerate(runs):
             values = np.where(traj.alive(), getattr(traj, attr), np.nan)  # tripped: not drawn
@@ -82,7 +82,6 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
             strip.set_xlabel("t (s) after islanding")
         else:
             ax.set_xlabel("t (s) after islanding")
-        fig.tight_layout()
         path = out / f"{panel}.png"
         fig.savefig(path)
         plt.close(fig)

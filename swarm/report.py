@@ -237,8 +237,9 @@ def build_report(
     alive = traj.alive()
     e_v = np.where(alive, traj.v_od - traj.v_ref, 0.0)
     e_w = np.where(alive, traj.omega - traj.omega_ref, 0.0)
-    events = run_events(traj.events)
-    k_end = _index_at(traj.t, events[1]["t"]) + 1 if len(events) > 1 else len(traj.t)
+    events = _windows(run_events(traj.events))
+    t_next = events[0]["t_next"]  # the islanding transient lasts until the next event
+    k_end = len(traj.t) if t_next is None else _index_at(traj.t, t_next) + 1
     island = slice(0, k_end)
     scale_v = float(np.max(np.abs(e_v[0]))) if len(traj.t) else 0.0
     scale_w = float(np.max(np.abs(e_w[0]))) if len(traj.t) else 0.0
@@ -278,7 +279,7 @@ def build_report(
         "sharing_error": _sharing(traj, alive),
         "relay_violations": _violations(traj, alive, names),
         "events": [{**ev, **event_metrics(traj, ev["t"], ev.get("t_next"), ev["kind"])}
-                   for ev in _windows(events, t_end)],
+                   for ev in events],
         "reference_lost": lost,
         "reference_error": {
             name: None if not alive[-1, i] else {
@@ -415,7 +416,7 @@ def _overshoot(err: np.ndarray, scale: float) -> float:
     return float(max(past, 0.0) / scale)
 
 
-def _windows(events: list[dict], t_end: float) -> list[dict]:
+def _windows(events: list[dict]) -> list[dict]:
     """Each event with ``t_next``: the time of the next event after it (None for the last)."""
     times = sorted({ev["t"] for ev in events})
     out = []
