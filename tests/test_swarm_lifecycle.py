@@ -199,7 +199,7 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
 
 class _Watch:
     """Join a run's router; set ``ticking`` at the plant's first Clock tick and ``live_cut``
-    at the first message dropped by a live cut."""
+    at the first summary of messages dropped by a live cut."""
 
     def __init__(self, run: str, locator: str, credentials=None) -> None:
         self.run, self.locator, self.credentials = run, locator, credentials
@@ -225,7 +225,7 @@ class _Watch:
 
     def _on_event(self, sample) -> None:
         ev = self.decoder.decode(sample.payload.to_bytes(), bm.Event)
-        if ev is not None and ev.kind == "drop" and "live cut" in ev.text:
+        if ev is not None and ev.kind == "drops" and "live cut" in ev.text:
             self.live_cut.set()
 
 

@@ -105,8 +105,12 @@ def test_no_deadline_missed_and_only_the_cut_link_dropped(lockstep_run):
     assert links["2->3"]["delivered"] == 199  # the last tick's value is never needed
     assert links["3->4"]["delivered"] == 149  # cut at tick 50: ticks 51..100 dropped
     assert links["3->plant"]["received"] == 200
-    events = Counter(r.msg.kind for r in iter_messages(out / "run.mcap", kinds=["event"]))
-    assert events == {"cut": 1, "restore": 1, "drop": 50, "end": 1}  # end: the launcher's
+    records = [r.msg for r in iter_messages(out / "run.mcap", kinds=["event"])]
+    events = Counter(ev.kind for ev in records)
+    # end: the launcher's; the 50 drops are summarised once per 10 ms (ticks 52..101 take
+    # in the values of ticks 51..100: windows 50, 60, ..., 100)
+    assert events == {"cut": 1, "restore": 1, "drops": 6, "end": 1}
+    assert sum(ev.value for ev in records if ev.kind == "drops") == 50
 
 
 def test_report_written_next_to_the_recording(lockstep_run):
