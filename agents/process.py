@@ -434,7 +434,7 @@ class _Agent:
             if late:
                 self._missed(late)
             if state.tripped:
-                self._event("trip", f"DG{self.dg} tripped: its agent stops", dg=self.dg)
+                self._event("stopped", f"DG{self.dg} tripped: its agent stops", dg=self.dg)
                 return "tripped"
             self._take_in(arrivals, state.tick)
             self._compute(state)

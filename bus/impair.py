@@ -4,7 +4,8 @@ A link ``j -> i`` carries DG j's consensus messages to agent i; the link ``plant
 carries DG i's measured state to agent i. Impairments are applied where the receiver takes a
 message in: for every message it receives on a link, the receiver asks that link's
 :class:`LinkModel` for a :class:`Decision` (drop it, or hold it back ``delay_ticks`` ticks /
-``delay_s`` seconds) and publishes an :class:`~bus.messages.Event` for each drop and delay.
+``delay_s`` seconds); :class:`bus.intake.Intake` is what a receiver does around those decisions
+(held values, counters, the event log's summaries).
 
 Reproducible: every random draw is a hash of (seed, link, tick, purpose) (splitmix64), not the
 next number of a stream, so a decision depends only on the seed, the link and the message's
@@ -59,7 +60,7 @@ import msgspec
 
 from bus.exceptions import BusError
 from bus.keys import PLANT, Link
-from bus.messages import Event, LinkCommand
+from bus.messages import LinkCommand
 
 __all__ = [
     "PASS",
@@ -70,7 +71,6 @@ __all__ = [
     "LinkSpec",
     "Links",
     "build_links",
-    "event_for",
     "parse_link_specs",
 ]
 
@@ -395,28 +395,6 @@ def build_links(
         for key in _matches(spec, edge_set, plant, n_dg, where):
             _merge(params[key], spec, where)
     return Links({k: LinkModel(*k, seed=seed, ts=ts, **p) for k, p in params.items()})
-
-
-def event_for(
-    decision: Decision, *, src: int, dst: int, run: str, tick: int, t: float, sender: str
-) -> Event | None:
-    """The event to publish for a decision: ``drop`` or ``delay``, None when it simply passed.
-
-    ``value`` is the delay in seconds for ``delay``; ``text`` the reason for ``drop``.
-
-    >>> event_for(Decision(drop=True, reason="cut"), src=2, dst=3, run="r", tick=5, t=0.005,
-    ...           sender="agent/dg3")  # doctest: +NORMALIZE_WHITESPACE
-    Event(run='r', tick=5, t=0.005, sender='agent/dg3', kind='drop', dg=3, link='2->3',
-          value=None, text='cut')
-    """
-    head = dict(run=run, tick=tick, t=t, sender=sender, dg=dst, link=Link(src, dst).name)
-    if decision.drop:
-        return Event(**head, kind="drop", text=decision.reason)
-    if decision.delay_ticks or decision.delay_s:
-        return Event(
-            **head, kind="delay", value=decision.delay_s, text=f"{decision.delay_ticks} ticks"
-        )
-    return None
 
 
 _M64 = (1 << 64) - 1

@@ -181,9 +181,10 @@ class Event(Message, tag=True, kw_only=True):
     Attributes
     ----------
     kind : str
-        Short word, by convention one of ``drop``, ``delay``, ``cut``, ``restore``, ``loss``,
-        ``late``, ``missed_deadline``, ``trip``, ``load``, ``reject``, ``lost``, ``start``,
-        ``end``.
+        Short word, by convention one of ``drops``, ``delays`` (a receiver's count per link and
+        10 ms, :class:`bus.intake.Summary`), ``delay``, ``cut``, ``restore``, ``loss``,
+        ``late``, ``missed_deadline``, ``trip``, ``stopped``, ``load``, ``reject``, ``lost``,
+        ``start``, ``end``.
     dg : int or None
         The DG concerned, if any.
     link : str or None

@@ -1,7 +1,8 @@
 """``gridswarm report``: the report of one or several runs, from their MCAP files alone.
 
 ``gridswarm report RUN.mcap`` computes what ``report.json`` holds (settling times, rates,
-overshoot, sharing error, relay violations, message counts per link) from the recording:
+overshoot, sharing error, relay violations, the analysis of every event, the DGs cut off from
+the reference, message counts per link) from the recording:
 the trajectory from the plant's State messages (:func:`swarm.report.read_trajectory`), the
 counters from the Stats messages every process published at its end (:mod:`swarm.counts`), the
 run's parameters from the MCAP metadata. ``--json`` prints it as one JSON line; ``--plots DIR``
@@ -41,6 +42,7 @@ COMPARE_ROWS = (
     ("overshoot_f", "overshoot f (max)"),
     ("sharing_error", "sharing error (rad/s)"),
     ("relay_violations", "relay violations"),
+    ("reference_lost", "reference lost (DGs)"),
     ("dropped", "messages dropped"),
     ("late", "messages late"),
     ("wall_s", "wall (s)"),
@@ -162,7 +164,7 @@ def _cell(report: dict, key: str) -> str:
     value = report.get(key)
     if value is None:
         return "-"
-    if key == "pins":
+    if key in ("pins", "reference_lost"):
         return ",".join(str(x) for x in value) or "-"
     if key == "relay_violations":
         return str(len(value))

@@ -909,7 +909,8 @@ def write_simulation(
     return write_rrd(data, path, force=True, viewer=viewer)
 
 
-_WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
+_WARN_KINDS = frozenset(
+    {"drop", "drops", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
 _ERROR_KINDS = frozenset({"trip"})
 
 

@@ -14,12 +14,10 @@ from hypothesis import strategies as st
 from bus.exceptions import BusError
 from bus.impair import (
     Burst,
-    Decision,
     DelayRange,
     LinkModel,
     LinkSpec,
     build_links,
-    event_for,
     parse_link_specs,
 )
 from bus.keys import PLANT, Link
@@ -220,12 +218,3 @@ def test_link_names_parse_back():
     for bad in ["2", "a-b", "2-3-4", "-1-2", "2-0", "", "plant-plant", "3-3"]:
         with pytest.raises(BusError, match="link"):
             Link.parse(bad)
-
-
-def test_events_for_drops_and_delays():
-    head = dict(src=PLANT, dst=4, run="r", tick=3, t=0.003, sender="agent/dg4")
-    assert event_for(Decision(drop=False), **head) is None
-    drop = event_for(Decision(drop=True, reason="burst"), **head)
-    assert (drop.kind, drop.link, drop.dg, drop.text) == ("drop", "plant->4", 4, "burst")
-    delay = event_for(model(delay=0.002).decide(3), **head)
-    assert (delay.kind, delay.value) == ("delay", 0.002)
