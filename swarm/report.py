@@ -49,6 +49,7 @@ RELAY_OMEGA = (295.3, 317.3)
 """Frequency relay limits, rad/s."""
 _BAND = 0.01
 _PLANT = str(Member("plant", "main"))
+_FLOOR = 1e-4
 
 
 @dataclass(frozen=True)
@@ -332,27 +333,33 @@ def run_events(records: Iterable[bm.Event]) -> list[dict]:
 def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "") -> dict:
     """What followed one event, from ``t0`` to the next event's time ``t1`` (None: the end).
 
-    Per running DG: ``settle_v`` and ``settle_f``, the seconds after ``t0`` until its
-    deviation from the reference stays within 1% of the event's largest deviation (that of
-    every DG over the window; for the islanding, the largest error at t = 0, as the top-level
-    ``t_settle_*``), None if it is still outside at ``t1``; ``max_dev_v`` (V), ``max_dev_f``
-    (rad/s); the rates ``ln(100) / settle`` (1/s). The event's own ``settle_*`` and ``rate_*``
-    are the slowest DG's. DGs that have tripped are left out from their trip on (and a DG
-    tripped over the whole window is left out of it).
+    ``per_dg``, for each DG running after the event: ``settle_v`` and ``settle_f``, the
+    seconds after ``t0`` until its deviation from the reference stays within 1% of the event's
+    largest deviation (that of every DG over the window, at least 1e-4 of the islanding
+    transient's, below which a deviation is numerical noise; for the islanding itself the
+    largest error at t = 0, as the top-level ``t_settle_*``), None if it is still outside at
+    ``t1``; ``max_dev_v`` (V), ``max_dev_f`` (rad/s); the rates ``ln(100) / settle`` (1/s).
+    The event's own ``settle_*`` and ``rate_*`` are the slowest DG's. A DG that has tripped is
+    left out from its trip on (and out of ``per_dg`` when it runs for less than two samples of
+    the window, as at its own trip).
     """
     k0 = _index_at(traj.t, t0)
     k1 = len(traj.t) if t1 is None else _index_at(traj.t, t1) + 1
     window = slice(k0, max(k1, k0 + 1))
-    t = traj.t[window] - traj.t[k0]
+    t = np.round(traj.t[window] - traj.t[k0], 12)
     alive = traj.alive()[window]
     dev_v = np.where(alive, traj.v_od[window] - traj.v_ref, 0.0)
     dev_f = np.where(alive, traj.omega[window] - traj.omega_ref, 0.0)
+    first = traj.alive()[0]
+    island_v = float(np.max(np.abs(np.where(first, traj.v_od[0] - traj.v_ref, 0.0))))
+    island_f = float(np.max(np.abs(np.where(first, traj.omega[0] - traj.omega_ref, 0.0))))
     if kind == "islanding":
-        scale_v, scale_f = float(np.max(np.abs(dev_v[0]))), float(np.max(np.abs(dev_f[0])))
-    else:
-        scale_v, scale_f = float(np.max(np.abs(dev_v))), float(np.max(np.abs(dev_f)))
+        scale_v, scale_f = island_v, island_f
+    else:  # a deviation under 1e-4 of the islanding transient's is numerical noise
+        scale_v = max(float(np.max(np.abs(dev_v))), _FLOOR * island_v)
+        scale_f = max(float(np.max(np.abs(dev_f))), _FLOOR * island_f)
     per_dg = {}
-    for i in np.flatnonzero(alive.any(axis=0)):
+    for i in np.flatnonzero(alive.sum(axis=0) >= min(2, len(t))):
         sv = settling_time(t, dev_v[:, i], scale_v)
         sf = settling_time(t, dev_f[:, i], scale_f)
         per_dg[f"DG{i + 1}"] = {
@@ -364,7 +371,7 @@ def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "")
     settle_v = _worst([d["settle_v"] for d in per_dg.values()])
     settle_f = _worst([d["settle_f"] for d in per_dg.values()])
     return {"settle_v": settle_v, "settle_f": settle_f, "rate_v": _rate(settle_v),
-            "rate_f": _rate(settle_f), "dg": per_dg}
+            "rate_f": _rate(settle_f), "per_dg": per_dg}
 
 
 def final_graph(traj: Trajectory) -> tuple[set[tuple[int, int]], set[int]]:

@@ -71,6 +71,7 @@ def test_dg5_loses_the_reference(reports, engine):
 def test_both_engines_agree(reports):
     sim, run = reports["simulate"], reports["run"]
     assert sim["reference_error"] == run["reference_error"]
+    assert sim["events"] == run["events"]
     assert sim["messages"]["links"] == run["messages"]["links"]
     assert run["messages"]["links"]["1->5"]["dropped"] == run["messages"]["links"]["1->5"][
         "received"] > 0
