@@ -51,7 +51,7 @@ from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
 from swarm.scenario import Experiment, load_scenario, seed_arg
 
-__all__ = ["SimResult", "main", "register", "simulate"]
+__all__ = ["SimResult", "main", "register", "sim_report", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -249,11 +249,8 @@ def main(
     """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
 
     ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
-    ``gridswarm run --seed`` does. Returns the report; its ``messages`` holds the per-link
-    counts a lockstep swarm run of the same scenario and seed reports (``links``).
+    ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
     """
-    from swarm.counts import message_table
-
     exp = load_scenario(scenario)
     seed = exp.scenario.run.seed if seed is None else seed
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
@@ -261,12 +258,7 @@ def main(
         raise RecordingError(f"{out}: already holds a run; use --force to write over it")
     folder = run_dir(run_id, out)
     result = _with_progress(exp, seed)
-    messages = {"links": message_table(result.stats, n_dg=exp.n_dg)["links"]}
-    report = build_report(
-        result.traj, run=run_id, scenario=str(scenario), pins=exp.pins, wall_s=result.wall_s,
-        messages=messages,
-    )
-    report["seed"] = seed
+    report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
     (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     from swarm.plots import plot_runs
 
@@ -278,6 +270,21 @@ def main(
         sys.stdout.write(json.dumps(report) + "\n")
     else:
         _summary(report, folder)
+    return report
+
+
+def sim_report(exp: Experiment, result: SimResult, *, run: str, scenario: str,
+               seed: int | None = None) -> dict:
+    """The report of a simulation: :func:`swarm.report.build_report`, the seed, and the
+    per-link ``messages`` counts (``links``) a lockstep swarm run of the same scenario and
+    seed reports.
+    """
+    from swarm.counts import message_table
+
+    messages = {"links": message_table(result.stats, n_dg=exp.n_dg)["links"]}
+    report = build_report(result.traj, run=run, scenario=scenario, pins=exp.pins,
+                          wall_s=result.wall_s, messages=messages)
+    report["seed"] = exp.scenario.run.seed if seed is None else seed
     return report
 
 
