@@ -889,12 +889,8 @@ def write_simulation(
     traj = result.traj
     cuts: list[LinkCut] = []
     down: set[tuple[int, int]] = set()
-    for ev in sorted(exp.scenario.event, key=lambda e: e.t):
-        if ev.kind in ("link_cut", "link_restore"):
-            if ev.kind == "link_cut":
-                down.add((ev.src, ev.dst))
-            else:
-                down.discard((ev.src, ev.dst))
+    for ev in traj.events:  # the same records a swarm run logs: scheduled and [[link]] cuts
+        if _link_change(ev.kind, ev.link, down):
             cuts.append(LinkCut(float(ev.t), frozenset(down)))
     from swarm.report import event_text
 

@@ -252,6 +252,9 @@ def main(
     ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
     """
     exp = load_scenario(scenario)
+    if exp.scenario.run.mode == "realtime":
+        log.warning("%s: simulate runs in lockstep; the realtime mode (wall-clock delays, "
+                    "deadlines) needs gridswarm run", scenario)
     seed = exp.scenario.run.seed if seed is None else seed
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
     if out is not None and (Path(out) / "report.json").exists() and not force:
@@ -322,6 +325,15 @@ def _summary(report: dict, folder: Path) -> None:
         f"relay violations {len(report['relay_violations'])}; "
         f"{report['t_end']:.2f} s simulated in {report['wall_s']:.2f} s -> {folder}"
     )
+    for ev in report["events"]:
+        what = ev.get("link") or (f"DG{ev['dg']}" if "dg" in ev else "")
+        console.print(
+            f"  t = {ev['t']:.3f} s {' '.join(filter(None, (ev['kind'], what)))}: settles v "
+            f"{_fmt(ev['settle_v'])} s, "
+            f"f {_fmt(ev['settle_f'])} s"
+        )
+    if report["reference_lost"]:
+        console.print(f"  reference lost: DG {', '.join(map(str, report['reference_lost']))}")
 
 
 def _fmt(value: float | None) -> str:
