@@ -28,7 +28,7 @@ per-tick traffic) go into FIFO channels that the controller thread reads itself,
 thread is woken (measured about twice as cheap per message as a callback handing over to the
 controller thread). The rare ones (link commands, stop, liveliness) are callbacks; one that
 matters to a wait wakes the controller thread with a session-local sample
-(:class:`bus.session.Waker`), which also enforces the neighbours' deadline.
+(:class:`bus.wake.Waker`), which also enforces the neighbours' deadline.
 
 Start and end: the agent declares its subscribers, waits for the plant and fetches the set
 points in force (its integrators start from them, so the hand-over is continuous), and only
@@ -60,10 +60,13 @@ from agents import control
 from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
+from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.intake import CutStep, Intake
 from bus.keys import Link
-from bus.session import Waker, fetch_json, guarded, publisher, sigterm_as_interrupt
+from bus.session import fetch_json, guarded, publisher
+from bus.signals import sigterm_as_interrupt
+from bus.wake import Waker
 
 __all__ = ["AgentRunConfig", "main", "register", "run_agent"]
 
@@ -592,7 +595,7 @@ class _Agent:
         plant = keys.alive(self.cfg.run, "plant", "main")
         with self.inbox.cond:
             if not self.inbox.cond.wait_for(lambda: plant in self.inbox.present, 60.0):
-                raise TimeoutError(f"the plant of run {self.cfg.run} is not alive after 60 s")
+                raise BusTimeout(f"the plant of run {self.cfg.run} is not alive after 60 s")
         self.in_force = self._in_force_values()
 
     def _in_force_values(self) -> tuple[float, float]:
@@ -611,7 +614,7 @@ class _Agent:
             answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key)
             if answer is not None:
                 return answer
-        raise TimeoutError(f"the plant did not answer {key} with {what}")
+        raise BusTimeout(f"the plant did not answer {key} with {what}")
 
     def _in_force(self) -> control.Setpoint:
         v_n, omega_n = self._in_force_values()

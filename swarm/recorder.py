@@ -31,9 +31,11 @@ Examples
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
+import resource
 import signal
 import threading
 import time
@@ -149,6 +151,8 @@ class RecorderResult:
     stopped_by: str = ""
     wall_s: float = 0.0
     rrd_s: float = 0.0
+    max_rss_kb: int = 0
+    """Peak resident memory of the recorder process, KiB (``getrusage``)."""
 
 
 class TickGaps:
@@ -180,27 +184,16 @@ class TickGaps:
 
 
 def metadata_from_scenario(run: str, path: Path | None, meta: Mapping[str, Any]) -> RunMetadata:
-    """The run metadata from a scenario file (if any) with ``meta`` overriding fields."""
+    """The run metadata from a scenario file (if any) with ``meta`` overriding fields.
+
+    For a recorder started by hand: under ``gridswarm run`` the launcher hands the metadata over
+    (on ``gs/<run>/control/config``) and no file is read.
+    """
     base = RunMetadata(run=run)
     if path is not None:
         from swarm.scenario import load_scenario
 
-        exp = load_scenario(path)
-        sc = exp.scenario
-        base = RunMetadata(
-            run=run,
-            scenario=str(path),
-            seed=sc.run.seed,
-            mode=sc.run.mode,
-            n_dg=exp.n_dg,
-            pins=tuple(exp.pins),
-            edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
-            mp=tuple(float(exp.agent_spec(i).mp) for i in range(1, exp.n_dg + 1)),
-            ts=exp.gains.ts,
-            duration=sc.run.duration,
-            v_ref=exp.gains.v_ref,
-            omega_ref=exp.gains.omega_ref,
-        )
+        base = RunMetadata.from_experiment(load_scenario(path), run, scenario=str(path))
     return base.merged(meta) if meta else base
 
 
@@ -244,6 +237,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
             result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
             result.rrd_s = time.monotonic() - t_rrd
         result.wall_s = time.monotonic() - t0
+    result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
     return result
 
@@ -271,6 +265,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
     p.add_argument("--linger-s", type=float, default=10.0,
                    help="after stop, longest wait for the others' final counters, s")  # fmt: skip
+    p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,
+                   metavar="N", help="samples queued before publishers wait (default "
+                   f"{RecorderConfig.capacity})")  # fmt: skip
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -304,7 +301,7 @@ class _Loop:
     def run(self) -> RecorderResult:
         import zenoh
 
-        from bus.session import AliveWatcher, declare_alive
+        from bus.liveliness import AliveWatcher, declare_alive
 
         cfg = self.cfg
         with (
@@ -438,8 +435,9 @@ def _with_config(
     """Merge the launcher's config (``gs/<run>/control/config``) into the metadata.
 
     Asks until an answer comes or ``config_timeout_s`` passes (the launcher may declare its
-    queryable after starting us). Its ``metadata`` section fills the run metadata (``--meta-json``
-    still wins), its ``scenario_text`` and the whole document become attachments.
+    queryable after starting us). Its ``metadata`` section (a :class:`RunMetadata` record, built
+    once by the launcher) is the run metadata (``--meta-json`` still wins), its ``scenario_text``
+    (the scenario as it was resolved) and the whole document become attachments.
     """
     doc = _fetch_config(session, cfg.run, cfg.config_timeout_s)
     if doc is None:
@@ -447,8 +445,13 @@ def _with_config(
     attachments = [("config.json", json.dumps(doc, indent=1).encode())]
     fields = doc.get("metadata")
     if isinstance(fields, dict):
-        fields = {k: v for k, v in fields.items() if k != "run"}
-        meta = meta.merged({**fields, **dict(cfg.meta)})
+        record = {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in fields.items()}
+        try:
+            meta = RunMetadata.from_record({**record, "run": cfg.run}, keys.config(cfg.run))
+        except RecordingError as exc:
+            log.warning("%s; metadata from the command line only", exc)
+        else:
+            meta = meta.merged(dict(cfg.meta)) if cfg.meta else meta
     text = doc.get("scenario_text")
     if isinstance(text, str) and text and cfg.scenario is None:
         name = Path(str(doc.get("scenario") or "scenario")).stem or "scenario"
@@ -506,6 +509,17 @@ def _say(result: RecorderResult) -> None:
     )  # fmt: skip
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
 def _lower_priority(nice: int) -> None:
     if nice > 0:
         try:
@@ -534,6 +548,7 @@ def _run(args: Any) -> int:
         flush_s=args.flush_s,
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
+        capacity=args.capacity,
     )
     _lower_priority(args.nice)
     stop = threading.Event()
@@ -546,6 +561,7 @@ def _run(args: Any) -> int:
             "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
             "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
             "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
+            "max_rss_kb": result.max_rss_kb,
         }),
         flush=True,
     )  # fmt: skip

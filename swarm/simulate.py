@@ -46,10 +46,10 @@ from bus.keys import PLANT, Link, Member
 from bus.messages import Event, Stats
 from plant import events as plant_events
 from plant.events import PlantEvent
-from swarm.exceptions import RecordingError
+from swarm.options import parse_seed
 from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
-from swarm.scenario import Experiment, load_scenario, seed_arg
+from swarm.scenario import Experiment, load_scenario
 
 __all__ = ["SimResult", "main", "register", "sim_report", "simulate"]
 
@@ -257,9 +257,7 @@ def main(
                     "deadlines) needs gridswarm run", scenario)
     seed = exp.scenario.run.seed if seed is None else seed
     run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
-    if out is not None and (Path(out) / "report.json").exists() and not force:
-        raise RecordingError(f"{out}: already holds a run; use --force to write over it")
-    folder = run_dir(run_id, out)
+    folder = run_dir(run_id, out, force=force)
     result = _with_progress(exp, seed)
     report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
     (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
@@ -351,7 +349,7 @@ def register(subparsers) -> None:
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
     )
     p.add_argument("--force", action="store_true", help="write over a run already in --out")
-    p.add_argument("--seed", type=seed_arg, default=None,
+    p.add_argument("--seed", type=parse_seed, default=None,
                    help="seed of the link models (default: the scenario's run.seed)")
     p.set_defaults(
         func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed), 0)[1])
