@@ -512,7 +512,7 @@ class _Agent:
         now = tick if self.lockstep else time.monotonic()
         for arrived, c in sorted(arrivals, key=lambda a: (a[1].tick, a[1].dg)):
             value = control.Consensus(e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p)
-            intake.consensus(c.dg, c.tick, value, now=tick, arrived=arrived)
+            intake.consensus(c.dg, c.tick, value, now=now, arrived=arrived)
         intake.release(now)
 
     def _summaries(self, summaries: list) -> None:

@@ -29,7 +29,6 @@ Examples
 >>> intake = Intake(2, links, ts=1e-3)
 >>> intake.consensus(1, 0, "a", now=1)   # the link 1->2 loses everything
 >>> intake.consensus(3, 0, "b", now=1)
->>> intake.release(1)
 >>> intake.held
 {3: (0, 'b')}
 >>> dict(intake.dropped), dict(intake.received)
@@ -138,6 +137,7 @@ class Intake(Generic[V]):
         self._w_drops: Counter[str] = Counter()
         self._w_delays: Counter[str] = Counter()
         self._w_why: dict[str, set[str]] = {}
+        self._impaired = {src for (src, _), m in self.links.items() if m.impaired}
         self._windows: dict[int, list[Summary]] = {}  # tick -> cut windows starting / ending
         for (src, _), model in sorted(self.links.items()):
             name = self.name(src)
@@ -150,21 +150,35 @@ class Intake(Generic[V]):
     # ---- taking messages in ---------------------------------------------------------------
     def consensus(self, src: int, tick: int, value: V, now: float,
                   arrived: float | None = None) -> None:  # fmt: skip
-        """Take in sender ``src``'s consensus value sampled at ``tick`` (call :meth:`release`).
+        """Take in sender ``src``'s consensus value sampled at ``tick``.
 
-        ``now`` is the receiver's tick in lockstep (a value older than ``now - 1`` counts as
-        late); ``arrived`` the wall-clock arrival in realtime (default ``now``).
+        ``now`` is the receiver's clock: its tick in lockstep (a value older than ``now - 1``
+        counts as late), wall seconds in realtime, where ``arrived`` is when the message came
+        (default ``now``). A value due by ``now`` is held at once, a delayed one when
+        :meth:`release` reaches its time.
         """
-        link = self.name(src)
+        link = self._names.get(src) or self.name(src)
         self.received[link] += 1
         if self.lockstep and tick < now - 1:
             self.late[link] += 1  # came after the tick that needed it
-        due = self._admit(src, tick, now if arrived is None else arrived, 1)
-        if due is not None:
+        when = now if arrived is None else arrived
+        if self.cuts or src in self._impaired:
+            due = self._admit(src, tick, when, 1)
+            if due is None:
+                return
+        else:  # passes everything (the usual case)
+            due = float(tick + 1) if self.lockstep else when
+        if due > now:
             self._pending.append((due, src, tick, value))
+            return
+        held = self.held.get(src)
+        if held is None or tick > held[0]:
+            self.held[src] = (tick, value)
 
     def release(self, now: float) -> None:
-        """Move the consensus values due at ``now`` into :attr:`held` (newest sample wins)."""
+        """Move the delayed consensus values due at ``now`` into :attr:`held` (newest wins)."""
+        if not self._pending:
+            return
         keep = []
         for due, j, sampled, value in self._pending:
             if due > now:
@@ -180,14 +194,22 @@ class Intake(Generic[V]):
         A dropped or delayed measurement leaves the newest one that is due in use (a sampled
         controller holding its input); None while none has been due yet.
         """
-        self.received[self.name(PLANT)] += 1
-        due = self._admit(PLANT, tick, now if arrived is None else arrived, 0)
+        self.received[self._names.get(PLANT) or self.name(PLANT)] += 1
+        when = now if arrived is None else arrived
+        if self.cuts or PLANT in self._impaired:
+            due = self._admit(PLANT, tick, when, 0)
+        else:
+            due = float(tick) if self.lockstep else when
         if due is not None:
+            if due <= now and not self._meas_pending:  # due now, nothing held back
+                if self._meas is None or tick > self._meas[0]:
+                    self._meas = (tick, value)
+                return self._meas[1]
             self._meas_pending.append((due, tick, value))
         keep = []
-        for when, sampled, v in self._meas_pending:
-            if when > now:
-                keep.append((when, sampled, v))
+        for due, sampled, v in self._meas_pending:
+            if due > now:
+                keep.append((due, sampled, v))
             elif self._meas is None or sampled > self._meas[0]:
                 self._meas = (sampled, v)
         self._meas_pending = keep
@@ -195,7 +217,9 @@ class Intake(Generic[V]):
 
     def apply(self, cmd: LinkCommand) -> list[str]:
         """Apply a live link command to the links into ``dst``; return the names it changed."""
-        return self.links.apply(cmd)
+        changed = self.links.apply(cmd)
+        self._impaired = {src for (src, _), m in self.links.items() if m.impaired}
+        return changed
 
     # ---- summaries ------------------------------------------------------------------------
     def roll(self, tick: int) -> list[Summary]:

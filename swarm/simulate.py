@@ -25,7 +25,6 @@ import json
 import logging
 import sys
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -172,12 +171,12 @@ class _Agents:
         self.stopped = [False] * n
         self.end = [0] * n  # tick at which each agent stopped
         self.shared: dict[int, Consensus] = {}
-        self.sent = [Counter() for _ in range(n)]
+        self.setpoints, self.consensus = [0] * n, [0] * n  # messages each agent sent
 
     def tick(self, k: int, m, w_list: list[float], v_list: list[float],
              records: list[Event]) -> None:  # fmt: skip
         """Tick ``k``: every running agent computes; the set points change in place."""
-        gains, shared = self.gains, {}
+        gains, shared, prev = self.gains, {}, self.shared
         down = m.tripped.tolist()
         v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
         for i, spec in enumerate(self.specs):
@@ -188,13 +187,14 @@ class _Agents:
                 self.stopped[i], self.end[i] = True, k
                 self._summaries(i, intake.flush(k), k, records)
                 continue
-            self._summaries(i, intake.roll(k), k, records)
+            if summaries := intake.roll(k):
+                self._summaries(i, summaries, k, records)
             for j in spec.in_neighbours:
-                if j in self.shared:
-                    intake.consensus(j, k - 1, self.shared[j], now=k)
+                if j in prev:
+                    intake.consensus(j, k - 1, prev[j], now=k)
             intake.release(k)
             meas = intake.measurement(k, Measurement(v_od[i], omega[i], p[i], q[i]), now=k)
-            self.sent[i]["setpoint"] += 1
+            self.setpoints[i] += 1
             if meas is None:  # nothing measured yet: the set points in force are held
                 continue
             if self.states[i] is None:
@@ -203,7 +203,7 @@ class _Agents:
             self.states[i], sp = step(spec, gains, self.states[i], meas, neighbours)
             w_list[i], v_list[i] = sp.omega_n, sp.v_n
             shared[spec.dg] = share(spec, gains, meas)
-            self.sent[i]["consensus"] += 1
+            self.consensus[i] += 1
         self.shared = shared
 
     def finish(self, n_ticks: int, records: list[Event]) -> None:
@@ -221,17 +221,20 @@ class _Agents:
             me = Member.agent(i + 1)
             out.append(Stats(
                 **_head(self.end[i], ts, str(me)), role=me.role, id=me.id,
-                sent=dict(self.sent[i]), received=dict(intake.received),
+                sent={"consensus": self.consensus[i], "setpoint": self.setpoints[i]},
+                received=dict(intake.received),
                 dropped=dict(intake.dropped), delayed=dict(intake.delayed),
                 late=dict(intake.late),
             ))
-            set_points[Link(i + 1, PLANT).name] = self.sent[i]["setpoint"]
+            set_points[Link(i + 1, PLANT).name] = self.setpoints[i]
         n = len(self.specs)
         out.append(Stats(**_head(n_ticks, ts, _PLANT), role="plant", id="main",
                          sent={"state": n * (n_ticks + 1)}, received=set_points))
         return out
 
     def _summaries(self, i: int, summaries: list, k: int, records: list[Event]) -> None:
+        if not summaries:
+            return
         sender = str(Member.agent(i + 1))
         for sm in summaries:
             records.append(Event(**_head(k, self.gains.ts, sender), kind=sm.kind, link=sm.link,
