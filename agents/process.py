@@ -576,8 +576,8 @@ class _Agent:
         controller holding its input); None if there is none yet.
         """
         value = control.Measurement(v_od=state.v_od, omega=state.omega, p=state.p, q=state.q)
-        now = state.tick if self.lockstep else time.monotonic()
-        return self.intake.measurement(state.tick, value, now=now, arrived=time.monotonic())
+        now = state.tick if self.lockstep else time.monotonic()  # arrives now
+        return self.intake.measurement(state.tick, value, now=now)
 
     def _join_now(self) -> None:
         """Rejoin a run under way: start from the plant's current tick (its queryable)."""

@@ -166,3 +166,13 @@ def test_summaries_add_up_to_the_counters(loss, seed, n, delay):
 def test_only_the_links_into_the_receiver_count(dst):
     box = intake(LinkSpec(src="*", dst="*", loss=1.0), dst=dst)
     assert {k[1] for k in box.links} == {dst}
+
+
+def test_realtime_measurements_are_used_when_they_arrive():
+    box = intake(lockstep=False)
+    assert [box.measurement(k, f"m{k}", now=10.0 + k * 1e-3) for k in range(3)] == [
+        "m0", "m1", "m2"]
+    late = intake(LinkSpec(src="plant", dst=2, delay=0.0015), lockstep=False)
+    assert late.measurement(0, "m0", now=1.0) is None
+    assert late.measurement(1, "m1", now=1.001) is None
+    assert late.measurement(2, "m2", now=1.002) == "m0"  # 1.5 ms after it came
