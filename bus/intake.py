@@ -49,7 +49,7 @@ from bus.impair import Links
 from bus.keys import PLANT, Link
 from bus.messages import LinkCommand
 
-__all__ = ["WINDOW_S", "CutStep", "Intake", "Summary"]
+__all__ = ["WINDOW_S", "CutStep", "Intake", "Summary", "Windows"]
 
 WINDOW_S = 0.01
 """Simulated seconds summarised by one :class:`Summary` per link."""
@@ -80,8 +80,9 @@ class CutStep(msgspec.Struct, frozen=True, kw_only=True):
 class Summary(NamedTuple):
     """A line for the event log about one link.
 
-    ``kind`` ``drops`` or ``delays`` (``value``: how many in the window just closed; ``text``
-    names the window in milliseconds of simulated time and, for drops, the reasons), or ``cut``
+    ``kind`` ``drops``, ``delays`` or (the plant's) ``missed`` (``value``: how many in the
+    window just closed; ``text`` names the window in milliseconds of simulated time and, for
+    drops, the reasons; see :class:`Windows`), or ``cut``
     / ``restore`` where a ``[[link]]`` cut window starts or ends (``value`` None).
     """
 
@@ -122,8 +123,7 @@ class Intake(Generic[V]):
         self.links = links.into(dst)
         self.cuts = sorted((c for c in cuts if c.dst == dst), key=lambda c: c.tick)
         self.lockstep = lockstep
-        self.window = max(1, round(WINDOW_S / ts))
-        self.ts = ts
+        self.counts = Windows(ts)
         self.held: dict[int, tuple[int, V]] = {}
         self.received: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
@@ -133,10 +133,6 @@ class Intake(Generic[V]):
         self._pending: list[tuple[float, int, int, V]] = []  # due, sender, tick sampled, value
         self._meas_pending: list[tuple[float, int, V]] = []  # due, tick sampled, value
         self._meas: tuple[int, V] | None = None
-        self._w_start = 0  # first tick of the open window
-        self._w_drops: Counter[str] = Counter()
-        self._w_delays: Counter[str] = Counter()
-        self._w_why: dict[str, set[str]] = {}
         self._impaired = {src for (src, _), m in self.links.items() if m.impaired}
         self._windows: dict[int, list[Summary]] = {}  # tick -> cut windows starting / ending
         for (src, _), model in sorted(self.links.items()):
@@ -230,31 +226,14 @@ class Intake(Generic[V]):
         ``[[link]]`` cut windows that start or end at ``tick`` (for the values sampled from
         then on) follow.
         """
-        out = []
-        if tick >= self._w_start + self.window:
-            out = self.flush(tick)
-            self._w_start = tick - tick % self.window
+        out = self.counts.roll(tick)
         if self._windows:
             out.extend(self._windows.get(tick, ()))
         return out
 
     def flush(self, tick: int) -> list[Summary]:
         """Summarise what the open window holds so far (at the end of a run, or a trip)."""
-        lo, hi = self._w_start * self.ts * 1e3, max(tick, self._w_start + 1) * self.ts * 1e3
-        span = f"{lo:.0f}-{hi:.0f} ms"
-        out = []
-        for link in sorted(self._w_drops.keys() | self._w_delays.keys(), key=_link_order):
-            if n := self._w_drops[link]:
-                why = ", ".join(sorted(self._w_why.get(link, ())))
-                out.append(Summary("drops", link, float(n),
-                                   f"{link}: {n} dropped in {span} ({why})"))
-            if n := self._w_delays[link]:
-                out.append(Summary("delays", link, float(n), f"{link}: {n} delayed in {span}"))
-        self._w_drops.clear()
-        self._w_delays.clear()
-        self._w_why.clear()
-        self._w_start = tick
-        return out
+        return self.counts.flush(tick)
 
     def name(self, src: int) -> str:
         """The name of link ``src -> dst`` (remembered)."""
@@ -278,15 +257,14 @@ class Intake(Generic[V]):
         if not (decision.delay_ticks or decision.delay_s):
             return float(tick + lag) if self.lockstep else arrived
         self.delayed[link] += 1
-        self._w_delays[link] += 1
+        self.counts.add("delays", link)
         if self.lockstep:
             return float(tick + lag + decision.delay_ticks)
         return arrived + decision.delay_s
 
     def _drop(self, link: str, reason: str) -> None:
         self.dropped[link] += 1
-        self._w_drops[link] += 1
-        self._w_why.setdefault(link, set()).add(reason)
+        self.counts.add("drops", link, reason)
         return None
 
     def _cut(self, src: int, tick: int) -> bool:
@@ -302,6 +280,68 @@ class Intake(Generic[V]):
             if step.src == src:
                 state = step.cut
         return state
+
+
+class Windows:
+    """Counts per (kind, link) over windows of :data:`WINDOW_S` simulated seconds, in ticks.
+
+    ``add`` counts one message; ``roll(tick)`` closes the open window once ``tick`` is past
+    it and returns one :class:`Summary` per kind and link that counted anything (kinds in the
+    order first seen, links in number order); ``flush(tick)`` closes it early. The receivers'
+    drops and delays and the plant's missed set points are summarised so.
+
+    >>> w = Windows(1e-3)
+    >>> w.add("missed", "3->plant", "the last one held")
+    >>> w.roll(5), w.roll(10)[0].text
+    ([], '3->plant: 1 set points missed in 0-10 ms (the last one held)')
+    """
+
+    def __init__(self, ts: float) -> None:
+        self.ts = ts
+        self.window = max(1, round(WINDOW_S / ts))
+        self._start = 0  # first tick of the open window
+        self._counts: dict[str, Counter[str]] = {}
+        self._why: dict[tuple[str, str], set[str]] = {}
+
+    def add(self, kind: str, link: str, reason: str = "") -> None:
+        """Count one message of ``kind`` on ``link`` (``reason`` goes into the text)."""
+        counts = self._counts.get(kind)
+        if counts is None:
+            counts = self._counts[kind] = Counter()
+        counts[link] += 1
+        if reason:
+            self._why.setdefault((kind, link), set()).add(reason)
+
+    def roll(self, tick: int) -> list[Summary]:
+        """The summaries of the open window if ``tick`` is past it (else nothing)."""
+        if tick < self._start + self.window:
+            return []
+        out = self.flush(tick)
+        self._start = tick - tick % self.window
+        return out
+
+    def flush(self, tick: int) -> list[Summary]:
+        """Summarise the open window up to ``tick`` and start the next one there."""
+        if not self._counts:
+            self._start = tick
+            return []
+        lo, hi = self._start * self.ts * 1e3, max(tick, self._start + 1) * self.ts * 1e3
+        span = f"{lo:.0f}-{hi:.0f} ms"
+        out = []
+        links = sorted({k for c in self._counts.values() for k in c}, key=_link_order)
+        for link in links:
+            for kind, counts in self._counts.items():
+                if n := counts.get(link):
+                    why = ", ".join(sorted(self._why.get((kind, link), ())))
+                    out.append(Summary(kind, link, float(n), f"{link}: {n} {_WORDS.get(kind, kind)}"
+                                       f" in {span}" + (f" ({why})" if why else "")))
+        self._counts.clear()
+        self._why.clear()
+        self._start = tick
+        return out
+
+
+_WORDS = {"drops": "dropped", "delays": "delayed", "missed": "set points missed"}
 
 
 def _link_order(name: str) -> tuple[int, int]:

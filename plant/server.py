@@ -6,8 +6,8 @@ waits for ``control/start`` and then runs the ticks. Per tick k (lockstep, the d
 
 1. measure every DG at t_k and publish one State per DG (``gs/<run>/plant/dg<i>/state``);
 2. wait for the Setpoint of tick k of every running DG whose agent is alive, up to a wall-clock
-   deadline; a DG whose set point does not come holds its last one (an Event
-   ``missed_deadline`` records it);
+   deadline; a DG whose set point does not come holds its last one (counted, and summarised
+   per DG every 10 ms as one Event ``missed_deadline`` with the count);
 3. apply the set points, then the scenario events due at t_k (first tick with t_k >= t_event);
 4. integrate to t_{k+1}.
 
@@ -47,6 +47,7 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
+from bus.intake import Summary, Windows
 from bus.session import fetch_json, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
@@ -231,6 +232,7 @@ class _Server:
         self.decoder: msg.Decoder | None = None
         self.sent: Counter = Counter()
         self.missed = 0
+        self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
         self.jitter: list[float] = []
         self.overruns = 0
@@ -278,6 +280,7 @@ class _Server:
                 try:
                     why = self._wait_start() or self._loop()
                 finally:
+                    self._missed(self.misses.flush(self.tick))
                     self._clock("end")
                     stats = self._stats()
                     pub_stats.put(msg.encode(stats))
@@ -384,6 +387,7 @@ class _Server:
         t_start = time.perf_counter()
         for k in range(cfg.n_ticks + 1):
             self.tick = self.decoder.now = k  # far-future / far-past ticks: rejected
+            self._missed(self.misses.roll(k))
             if realtime:
                 t_start += self._pace(t_start + k * cfg.ts)
                 if cfg.secondary and k > 0:
@@ -460,8 +464,13 @@ class _Server:
                 self.omega_n[dg - 1], self.v_n[dg - 1] = sp.omega_n, sp.v_n
         for dg in missing:
             self.missed += 1
-            self._event("missed_deadline", f"tick {k}: no set point from DG{dg}; the last "
-                        "one is held", dg=dg)
+            self.misses.add("missed", keys.Link(dg, keys.PLANT).name, "the last one held")
+
+    def _missed(self, summaries: list[Summary]) -> None:
+        """Publish the missed set points of a window: one Event per DG that missed any."""
+        for sm in summaries:
+            dg = keys.Link.parse(sm.link).src
+            self._event("missed_deadline", sm.text, dg=dg, link=sm.link, value=sm.value)
 
     def _pace(self, target: float) -> float:
         """Realtime: sleep until ``target`` (perf_counter seconds); record the lateness.
