@@ -127,6 +127,8 @@ def test_lockstep_run_equals_simulate_with_the_same_seed(runs):
     exp = load_scenario(scenario)
     for name, seed in (("a", 1), ("c", 2)):
         folder, report = runs[name]
+        missed = report["messages"]["missed"]
+        assert not any(missed.values()), f"deadlines missed (an overloaded machine?): {missed}"
         sim = simulate(exp, seed=seed)
         swarm = read_trajectory(folder / "run.mcap")
         for field in ("v_od", "omega", "p", "q"):
