@@ -317,6 +317,8 @@ def run_events(records: Iterable[bm.Event]) -> list[dict]:
     for ev in sorted(records, key=lambda e: e.t):
         if ev.kind not in EVENT_KINDS or (ev.kind == "trip" and ev.sender != _PLANT):
             continue
+        if ev.kind in ("loss", "delay") and "live" not in ev.text:
+            continue  # a recording of before the summaries: one event per delayed message
         key = (ev.tick, ev.kind, ev.dg, ev.link)
         if key in seen:
             continue
