@@ -49,7 +49,7 @@ RELAY_OMEGA = (295.3, 317.3)
 """Frequency relay limits, rad/s."""
 _BAND = 0.01
 _PLANT = str(Member("plant", "main"))
-_FLOOR = 1e-4
+_FLOOR = 1e-2  # an event's scale is at least this part of the islanding's (its band 1e-4)
 
 
 @dataclass(frozen=True)
@@ -337,13 +337,13 @@ def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "")
 
     ``per_dg``, for each DG running after the event: ``settle_v`` and ``settle_f``, the
     seconds after ``t0`` until its deviation from the reference stays within 1% of the event's
-    largest deviation (that of every DG over the window, at least 1e-4 of the islanding
-    transient's, below which a deviation is numerical noise; for the islanding itself the
-    largest error at t = 0, as the top-level ``t_settle_*``), None if it is still outside at
-    ``t1``; ``max_dev_v`` (V), ``max_dev_f`` (rad/s); the rates ``ln(100) / settle`` (1/s).
-    The event's own ``settle_*`` and ``rate_*`` are the slowest DG's. A DG that has tripped is
-    left out from its trip on (and out of ``per_dg`` when it runs for less than two samples of
-    the window, as at its own trip).
+    largest deviation (that of every DG over the window; the band is at least 1e-4 of the
+    islanding transient's largest error, below which a deviation is numerical noise; for the
+    islanding itself the largest error at t = 0, as the top-level ``t_settle_*``), None if
+    it is still outside at ``t1``; ``max_dev_v`` (V), ``max_dev_f`` (rad/s); the rates
+    ``ln(100) / settle`` (1/s). The event's own ``settle_*`` and ``rate_*`` are the slowest
+    DG's. A DG that has tripped is left out from its trip on (and out of ``per_dg`` when it
+    runs for less than two samples of the window, as at its own trip).
     """
     k0 = _index_at(traj.t, t0)
     k1 = len(traj.t) if t1 is None else _index_at(traj.t, t1) + 1
@@ -357,7 +357,7 @@ def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "")
     island_f = float(np.max(np.abs(np.where(first, traj.omega[0] - traj.omega_ref, 0.0))))
     if kind == "islanding":
         scale_v, scale_f = island_v, island_f
-    else:  # a deviation under 1e-4 of the islanding transient's is numerical noise
+    else:  # a band under 1e-4 of the islanding transient's largest error is numerical noise
         scale_v = max(float(np.max(np.abs(dev_v))), _FLOOR * island_v)
         scale_f = max(float(np.max(np.abs(dev_f))), _FLOOR * island_f)
     per_dg = {}
