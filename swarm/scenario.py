@@ -184,11 +184,7 @@ class Experiment:
 
     def links(self, seed: int | None = None) -> Links:
         """Every link's impairment model (``[[link]]``) with ``seed`` (default: the run's)."""
-        from bus.impair import build_links
-
-        sc = self.scenario
-        return build_links(sc.link, self.graph.edges, n_dg=self.n_dg,
-                           seed=sc.run.seed if seed is None else seed, ts=self.gains.ts)
+        return links(self.scenario, self.graph, str(self.path or "<scenario>"), seed=seed)
 
     def agent_spec(self, dg: int) -> AgentSpec:
         """The control law's view of DG ``dg`` (from 1)."""
@@ -275,8 +271,10 @@ def resolve(scenario: Scenario, text: str = "", path: Path | None = None) -> Exp
     return Experiment(scenario, path, text, system, graph, pins, gains)
 
 
-def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>"):
-    """The per-link impairment models of a scenario's ``[[link]]`` entries (checked).
+def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>",
+          seed: int | None = None) -> Links:
+    """The per-link impairment models of a scenario's ``[[link]]`` entries (checked), seeded
+    with ``seed`` (default ``run.seed``).
 
     Raises
     ------
@@ -288,8 +286,8 @@ def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>"):
 
     try:
         return build_links(
-            scenario.link, graph.edges, n_dg=graph.number_of_nodes(), seed=scenario.run.seed,
-            ts=scenario.run.ts,
+            scenario.link, graph.edges, n_dg=graph.number_of_nodes(),
+            seed=scenario.run.seed if seed is None else seed, ts=scenario.run.ts,
         )
     except BusError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
