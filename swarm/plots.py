@@ -18,11 +18,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from bus.intake import WINDOW_S
 from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory, run_events
 
-__all__ = ["PANELS", "link_counts", "plot_runs"]
+__all__ = ["PANELS", "figure", "link_counts", "plot_runs"]
 
 PANELS = ("voltage", "frequency", "active_power", "reactive_power")
 """The PNG files written, one per panel, as ``<panel>.png``."""
@@ -53,40 +54,47 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    strips = [link_counts(traj) for _, traj in runs]
-    with_strip = any(s[0].size for s in strips)
     written = []
     for panel in PANELS:
-        attr, ylabel = _FIELDS[panel]
-        if with_strip:
-            fig, (ax, strip) = plt.subplots(
-                2, 1, figsize=(8, 4.6), dpi=100, sharex=True, layout="constrained",
-                gridspec_kw={"height_ratios": [6, 1]},
-            )  # fmt: skip
-        else:
-            fig, ax = plt.subplots(figsize=(8, 4), dpi=100, layout="constrained")
-            strip = None
-        for k, (label, traj) in enumerate(runs):
-            values = np.where(traj.alive(), getattr(traj, attr), np.nan)  # tripped: not drawn
-            colour = f"C{k}" if len(runs) > 1 else None
-            for i in range(traj.n_dg):
-                name = f"DG{i + 1}" if len(runs) == 1 else (label if i == 0 else None)
-                ax.plot(traj.t, values[:, i], lw=1.0, color=colour, label=name)
-        _limits(ax, panel, runs[0][1])
-        _events(ax, runs[0][1])
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        if strip is not None:
-            _strip(strip, runs, strips)
-            strip.set_xlabel("t (s) after islanding")
-        else:
-            ax.set_xlabel("t (s) after islanding")
+        fig = figure(panel, runs)
         path = out / f"{panel}.png"
         fig.savefig(path)
         plt.close(fig)
         written.append(path)
     return written
+
+
+def figure(panel: str, runs: list[tuple[str, Trajectory]]) -> Figure:
+    """The figure of one panel (one of :data:`PANELS`) for one run or several overlaid.
+
+    Its first axes hold the curves, the relay limits and the events; a second, thin one under
+    them the drop and delay counts per 10 ms, when any run has some.
+    """
+    attr, ylabel = _FIELDS[panel]
+    strips = [link_counts(traj) for _, traj in runs]
+    if any(s[0].size for s in strips):
+        fig, (ax, strip) = plt.subplots(
+            2, 1, figsize=(8, 4.6), dpi=100, sharex=True, layout="constrained",
+            gridspec_kw={"height_ratios": [6, 1]},
+        )  # fmt: skip
+    else:
+        fig, ax = plt.subplots(figsize=(8, 4), dpi=100, layout="constrained")
+        strip = None
+    for k, (label, traj) in enumerate(runs):
+        values = np.where(traj.alive(), getattr(traj, attr), np.nan)  # tripped: not drawn
+        colour = f"C{k}" if len(runs) > 1 else None
+        for i in range(traj.n_dg):
+            name = f"DG{i + 1}" if len(runs) == 1 else (label if i == 0 else None)
+            ax.plot(traj.t, values[:, i], lw=1.0, color=colour, label=name)
+    _limits(ax, panel, runs[0][1])
+    _events(ax, runs[0][1])
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    if strip is not None:
+        _strip(strip, runs, strips)
+    (strip or ax).set_xlabel("t (s) after islanding")
+    return fig
 
 
 def link_counts(traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
