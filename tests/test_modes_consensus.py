@@ -58,10 +58,13 @@ def test_loop_modes_are_the_sampled_iteration(case):
     graph, pins, g, cts, d = case
     z = _loop(graph, pins, g, cts, d)
     it = np.linalg.eigvals(iteration_matrix(graph, pins, g, cts / 1e-3, 1e-3, d))
-    # every mode of the iteration is a mode of the loop, and the loop has no larger one
+    # every mode of the iteration is a mode of the loop, and the loop has no larger one; a
+    # repeated eigenvalue of a defective matrix is computed only to about eps**(1/k) for a
+    # Jordan block of size k (a hypothesis case with g = 1, c ts = 0.5 gave 0.50007 for 0.5)
+    tol = 1e-3
     for w in it[np.abs(it) > 0.05]:
-        assert np.min(np.abs(z - w)) < 1e-6 * max(1.0, abs(w)) + 1e-5
-    assert abs(np.max(np.abs(z)) - sampled_radius(graph, pins, g, cts / 1e-3, 1e-3, d)) < 1e-5
+        assert np.min(np.abs(z - w)) < tol * max(1.0, abs(w))
+    assert abs(np.max(np.abs(z)) - sampled_radius(graph, pins, g, cts / 1e-3, 1e-3, d)) < tol
 
 
 def test_fresh_values_give_i_minus_c_ts_l_plus_gz():
