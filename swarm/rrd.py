@@ -865,8 +865,7 @@ class RrdCollector:
         events = tuple(self._events)
         self._states.clear()
         self._setpoints.clear()
-        self._events.clear()  # a run with loss has an event per dropped message: kept for the
-        # whole run, they grew the recorder's memory with its length
+        self._events.clear()  # kept for the whole run, they grew with its length
         return RrdInput(
             run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
             events=events, cuts=tuple(self._history), v_ref=meta.v_ref,
@@ -896,18 +895,13 @@ def write_simulation(
     traj = result.traj
     cuts: list[LinkCut] = []
     down: set[tuple[int, int]] = set()
-    for ev in sorted(exp.scenario.event, key=lambda e: e.t):
-        if ev.kind in ("link_cut", "link_restore"):
-            if ev.kind == "link_cut":
-                down.add((ev.src, ev.dst))
-            else:
-                down.discard((ev.src, ev.dst))
+    for ev in traj.events:  # the same records a swarm run logs: scheduled and [[link]] cuts
+        if _link_change(ev.kind, ev.link, down):
             cuts.append(LinkCut(float(ev.t), frozenset(down)))
-    events = tuple(
-        RrdEvent(float(t), str(text), "WARN" if "cut" in str(text) or "trip" in str(text)
-                 else "INFO")
-        for t, text in traj.events
-    )  # fmt: skip
+    from swarm.report import event_text
+
+    events = tuple(RrdEvent(float(ev.t), event_text(ev), _event_level(ev.kind))
+                   for ev in traj.events)
     data = RrdInput.from_arrays(
         run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
         v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
@@ -917,7 +911,8 @@ def write_simulation(
     return write_rrd(data, path, force=True, viewer=viewer)
 
 
-_WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
+_WARN_KINDS = frozenset(
+    {"drop", "drops", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
 _ERROR_KINDS = frozenset({"trip"})
 
 
