@@ -34,6 +34,7 @@ _COMMANDS = {
     "recover": "swarm.recover",
     "ls": "swarm.inspect",
     "info": "swarm.inspect",
+    "sweep": "swarm.sweep",
 }
 
 

@@ -1,6 +1,6 @@
 """Errors of the swarm package; each subclasses a built-in so callers may catch broadly."""
 
-__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError"]
+__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError", "StudyError"]
 
 
 class GridswarmError(Exception):
@@ -17,3 +17,7 @@ class RecordingError(GridswarmError, ValueError):
 
 class LaunchError(GridswarmError, OSError):
     """A process of the swarm did not start, or died in a way the run cannot survive."""
+
+
+class StudyError(GridswarmError, ValueError):
+    """A study file (``gridswarm sweep``) is missing, malformed, or varies what cannot be."""

@@ -1,0 +1,372 @@
+"""Study files: a base scenario, what to vary, and every run of the study resolved and checked.
+
+A study is a TOML file::
+
+    name = "loss"                          # study id (default: the file's stem)
+    base = "../scenarios/ring5_pin3.toml"  # relative to the study file
+    repeat = 10                            # seeds per point: run.seed = base seed + 0..9
+    metrics = ["rate_v", "rate_f"]         # what to plot (any scalar column of the results)
+
+    [grid]                                 # every combination of these values is a point
+    "control.pins" = [[3], [1, 3]]
+    "link.*.loss" = [0.0, 0.3, 0.6]
+
+    [[point]]                              # points outside the grid
+    "control.pins" = [2, 4]
+    "link.*.loss" = 0.3
+
+A key path addresses a field of the scenario document: ``"run.ts"``, ``"control.pins"``,
+``"plant.r_n"``; ``"event.0.t"`` is a field of the first ``[[event]]`` (``load`` likewise);
+``"plant.dg.3.mp"`` the ``[[plant.dg]]`` entry of DG 3 (added if missing); ``"link.2-3.delay"``,
+``"link.*.loss"`` (every DG link), ``"link.plant-*.delay"`` (every measurement path) or
+``"link.plant-2.loss"`` a field of a ``[[link]]`` entry that the study appends after the base's
+own entries, so that it wins over them (the link model applies entries in order).
+
+Each override is applied to the raw document (the TOML read as tables) and every resolved run is
+validated by the scenario loader itself (:func:`swarm.scenario.parse_scenario` and
+:func:`swarm.scenario.resolve`) before anything runs; a problem is one
+:class:`~swarm.exceptions.StudyError` line naming the study file, the key path and the value.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import re
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import msgspec
+import tomli_w
+
+from bus.exceptions import BusError
+from bus.keys import PLANT, Link
+from swarm.exceptions import ScenarioError, StudyError
+from swarm.scenario import Experiment, parse_scenario, resolve
+
+__all__ = ["Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key"]
+
+_Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+_NonEmpty = Annotated[list[Any], msgspec.Meta(min_length=1)]
+_KEYED = {("plant", "dg"): "index"}  # arrays of tables addressed by a field, not a position
+
+
+class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """The study file as written (see the module docstring)."""
+
+    base: str
+    name: _Name | None = None
+    repeat: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 1
+    metrics: list[str] = msgspec.field(default_factory=lambda: ["rate_v", "rate_f"])
+    grid: dict[str, _NonEmpty] = msgspec.field(default_factory=dict)
+    point: list[dict[str, Any]] = msgspec.field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a study: a point of the grid (or a ``[[point]]``) with one seed.
+
+    Attributes
+    ----------
+    index : int
+        Position in the study (grid points first, in order, then the ``[[point]]`` entries;
+        the seeds of a point are consecutive).
+    values : dict
+        Key path -> the value this run gives it (every varied key path of the study).
+    seed : int
+        ``run.seed`` of the resolved scenario.
+    text : str
+        The resolved scenario as TOML (what the run is given, and what its folder keeps).
+    key : str
+        Content hash of the resolved scenario (hex): the run's identity for ``--resume``.
+    """
+
+    index: int
+    values: dict[str, Any]
+    seed: int
+    text: str
+    key: str
+
+    @property
+    def folder_name(self) -> str:
+        """``p0007-s3-<key[:10]>``: readable, and unique by content."""
+        return f"p{self.index:04d}-s{self.seed}-{self.key[:10]}"
+
+
+@dataclass(frozen=True)
+class Study:
+    """A study file read, checked and expanded into its runs."""
+
+    path: Path
+    name: str
+    base: Path
+    repeat: int
+    metrics: tuple[str, ...]
+    varied: tuple[str, ...]
+    runs: tuple[Run, ...]
+    experiment: Experiment
+    """The base scenario, resolved (for what the metrics of a report will be)."""
+
+
+def load_study(
+    path: str | Path, metric_columns: Callable[[Experiment], frozenset[str]] | None = None
+) -> Study:
+    """Read a study file, apply every point's overrides and validate every resolved run.
+
+    Parameters
+    ----------
+    path : str or Path
+        The study TOML file.
+    metric_columns : callable, optional
+        The column names a report of the base experiment has; ``metrics`` must be among them.
+
+    Raises
+    ------
+    StudyError
+        One line naming the file, the key path and what is wrong; nothing has run.
+    """
+    path = Path(path)
+    spec = _decode(path)
+    where = str(path)
+    base_path = Path(spec.base) if Path(spec.base).is_absolute() else path.parent / spec.base
+    try:
+        base_text = base_path.read_text()
+        base_doc = tomllib.loads(base_text)
+        base_exp = resolve(parse_scenario(base_text, str(base_path)), base_text, base_path)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyError(f"{where}: base: cannot read {base_path}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{where}: base: {base_path} is not valid TOML: {exc}") from None
+    except ScenarioError as exc:
+        raise StudyError(f"{where}: base: {exc}") from None
+    _absolute_graph(base_doc, base_path)
+    varied = _varied(spec, where)
+    if spec.repeat > 1 and "run.seed" in varied:
+        raise StudyError(f"{where}: repeat: give either repeat > 1 or a varied run.seed, not both")
+    if metric_columns is not None:
+        metrics_known = metric_columns(base_exp)
+        for k, metric in enumerate(spec.metrics):
+            if metric not in metrics_known:
+                raise StudyError(
+                    f"{where}: metrics[{k}]: {metric!r} is not a scalar of the report "
+                    f"(e.g. {', '.join(sorted(metrics_known)[:6])}, ...)"
+                )
+    _check_each_value(spec, base_doc, where)
+    runs = _expand(spec, base_doc, varied, where)
+    return Study(
+        path=path, name=spec.name or _stem(path), base=base_path, repeat=spec.repeat,
+        metrics=tuple(spec.metrics), varied=varied, runs=tuple(runs), experiment=base_exp,
+    )
+
+
+def apply_override(doc: dict, key_path: str, value: Any) -> None:
+    """Set ``key_path`` to ``value`` in a raw scenario document (in place).
+
+    Examples
+    --------
+    >>> doc = {"run": {"ts": 5e-4}, "link": [{"from": 2, "to": 3, "loss": 0.1}]}
+    >>> apply_override(doc, "run.ts", 1e-3)
+    >>> apply_override(doc, "link.*.loss", 0.2)
+    >>> apply_override(doc, "link.*.delay", 0.001)
+    >>> doc["run"]["ts"], doc["link"][1]
+    (0.001, {'from': '*', 'to': '*', 'loss': 0.2, 'delay': 0.001})
+    >>> apply_override(doc, "plant.dg.3.mp", 1e-4)
+    >>> doc["plant"]
+    {'dg': [{'index': 3, 'mp': 0.0001}]}
+    >>> apply_override(doc, "run.ts.x", 1)
+    Traceback (most recent call last):
+    ...
+    ValueError: run.ts: is a value, not a table
+    """
+    parts = key_path.split(".")
+    if any(not p for p in parts):
+        raise ValueError(f"{key_path!r}: an empty part in the key path")
+    if parts[0] == "link":
+        _override_link(doc, parts, value)
+        return
+    node: Any = doc
+    for depth, part in enumerate(parts[:-1]):
+        here = ".".join(parts[: depth + 1])
+        node = _child(node, part, here, tuple(parts[:depth]))
+    last = parts[-1]
+    if isinstance(node, list):
+        raise ValueError(f"{'.'.join(parts[:-1])}: an array of tables; name an entry")
+    if not isinstance(node, dict):
+        raise ValueError(f"{'.'.join(parts[:-1])}: is a value, not a table")
+    node[last] = value
+
+
+def scenario_key(text: str) -> str:
+    """Content hash of a resolved scenario's text: the identity of a run (sha256, hex).
+
+    The text is the canonical TOML :func:`load_study` writes, so the same resolved scenario
+    always has the same key.
+    """
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------- internals
+
+
+def _decode(path: Path) -> StudyFile:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise StudyError(f"{path}: no such study file") from None
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return msgspec.toml.decode(raw, type=StudyFile)
+    except msgspec.ValidationError as exc:
+        problem, sep, at = str(exc).rpartition(" - at `")
+        where = at.rstrip("`").removeprefix("$.") if sep else ""
+        raise StudyError(f"{path}: {where + ': ' if where else ''}{problem or exc}") from None
+    except msgspec.DecodeError as exc:
+        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+
+
+def _stem(path: Path) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem)[:64] or "study"
+
+
+def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
+    names = list(spec.grid)
+    for k, point in enumerate(spec.point):
+        if not point:
+            raise StudyError(f"{where}: point[{k}]: empty; give at least one key path")
+        names += [n for n in point if n not in names]
+    return tuple(names)
+
+
+def _check_each_value(spec: StudyFile, base_doc: dict, where: str) -> None:
+    """Each grid value alone on the base: names the key path and value of the first bad one."""
+    for key_path, values in spec.grid.items():
+        for k, value in enumerate(values):
+            _resolved(base_doc, {key_path: value}, f'{where}: grid."{key_path}"[{k}] = {value!r}')
+    for k, point in enumerate(spec.point):
+        _resolved(base_doc, point, f"{where}: point[{k}]")
+
+
+def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str) -> list[Run]:
+    grid_keys = list(spec.grid)
+    points = [dict(zip(grid_keys, combo, strict=True))
+              for combo in itertools.product(*spec.grid.values())] if grid_keys else []
+    labels = [f"{where}: grid point {p}" for p in points]
+    points += [dict(p) for p in spec.point]
+    labels += [f"{where}: point[{k}]" for k in range(len(spec.point))]
+    base_seed = int(base_doc.get("run", {}).get("seed", 0))
+    runs: list[Run] = []
+    seen: set[str] = set()
+    for index, (label, overrides) in enumerate(zip(labels, points, strict=True)):
+        values = {name: overrides.get(name, _lookup(base_doc, name)) for name in varied}
+        for r in range(spec.repeat):
+            seed = base_seed + r if spec.repeat > 1 else None
+            doc = _resolved(base_doc, overrides, label, seed=seed)
+            text = tomli_w.dumps(doc)
+            key = scenario_key(text)
+            if key in seen:
+                continue  # the same scenario twice (e.g. a [[point]] inside the grid): run once
+            seen.add(key)
+            runs.append(Run(index=index, values=values,
+                            seed=int(doc.get("run", {}).get("seed", 0)), text=text, key=key))
+    return runs
+
+
+def _resolved(base_doc: dict, overrides: dict, label: str, seed: int | None = None) -> dict:
+    """The base document with ``overrides`` (and the seed) applied, checked by the loader."""
+    doc = copy.deepcopy(base_doc)
+    try:
+        for key_path, value in overrides.items():
+            apply_override(doc, key_path, value)
+        if seed is not None:
+            apply_override(doc, "run.seed", seed)
+        text = tomli_w.dumps(doc)
+        resolve(parse_scenario(text, "scenario"), text)
+    except (ValueError, TypeError) as exc:  # ScenarioError is a ValueError
+        message = str(exc).removeprefix("scenario: ")
+        raise StudyError(f"{label}: {message}") from None
+    return doc
+
+
+def _child(node: Any, part: str, here: str, parents: tuple[str, ...]) -> Any:
+    if isinstance(node, dict):
+        return node.setdefault(part, [] if (*parents, part) in _KEYED else {})
+    if isinstance(node, list):
+        field = _KEYED.get(parents)
+        if not part.lstrip("-").isdigit():
+            raise ValueError(f"{here}: an array of tables needs a number here")
+        number = int(part)
+        if field is not None:
+            for entry in node:
+                if isinstance(entry, dict) and entry.get(field) == number:
+                    return entry
+            node.append({field: number})
+            return node[-1]
+        if not 0 <= number < len(node):
+            raise ValueError(f"{here}: the base has {len(node)} entries (from 0)")
+        return node[number]
+    raise ValueError(f"{here.rpartition('.')[0]}: is a value, not a table")
+
+
+def _override_link(doc: dict, parts: list[str], value: Any) -> None:
+    if len(parts) != 3:
+        raise ValueError(f"{'.'.join(parts)}: a link key path is link.FROM-TO.FIELD")
+    src, dst = _link_ends(parts[1])
+    links = doc.setdefault("link", [])
+    if not isinstance(links, list):
+        raise ValueError("link: is not an array of tables")
+    last = links[-1] if links else None
+    if isinstance(last, dict) and last.get("from", "*") == src and last.get("to", "*") == dst:
+        last[parts[2]] = value  # the same as appending: the last entry wins either way
+    else:
+        links.append({"from": src, "to": dst, parts[2]: value})
+
+
+def _link_ends(text: str) -> tuple[int | str, int | str]:
+    """``"2-3"`` -> (2, 3); ``"*"`` -> ("*", "*"); ``"plant-*"`` -> ("plant", "*")."""
+    if text == "*":
+        return "*", "*"
+    src, sep, dst = text.partition("-")
+    if sep and "*" in (src, dst):
+        ends = []
+        for end in (src, dst):
+            ends.append(end if end in ("*", "plant") else _dg_of(end, text))
+        return ends[0], ends[1]
+    try:
+        link = Link.parse(text)
+    except BusError as exc:
+        raise ValueError(str(exc)) from None
+    return ("plant" if link.src == PLANT else link.src), link.dst
+
+
+def _dg_of(end: str, text: str) -> int:
+    if not end.isdigit():
+        raise ValueError(f"link {text!r}: expected FROM-TO with DG numbers, '*' or plant")
+    return int(end)
+
+
+def _absolute_graph(doc: dict, base_path: Path) -> None:
+    """An edge-list file named by the base is made absolute: runs live in other folders."""
+    from selector import graphs
+
+    control = doc.get("control")
+    name = control.get("graph") if isinstance(control, dict) else None
+    if isinstance(name, str) and name not in graphs.BUILTIN and not Path(name).is_absolute():
+        control["graph"] = str((base_path.parent / name).resolve())
+
+
+def _lookup(doc: dict, key_path: str) -> Any:
+    """The base's own value at a key path (None where the base leaves it to the default)."""
+    node: Any = doc
+    for part in key_path.split("."):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+        elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
+            node = node[int(part)]
+        else:
+            return None
+    return node
