@@ -51,7 +51,6 @@ from swarm.scenario import Experiment, parse_scenario, resolve
 __all__ = ["Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key"]
 
 _Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
-_NonEmpty = Annotated[list[Any], msgspec.Meta(min_length=1)]
 _KEYED = {("plant", "dg"): "index"}  # arrays of tables addressed by a field, not a position
 
 
@@ -62,7 +61,7 @@ class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     name: _Name | None = None
     repeat: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 1
     metrics: list[str] = msgspec.field(default_factory=lambda: ["rate_v", "rate_f"])
-    grid: dict[str, _NonEmpty] = msgspec.field(default_factory=dict)
+    grid: dict[str, Any] = msgspec.field(default_factory=dict)
     point: list[dict[str, Any]] = msgspec.field(default_factory=list)
 
 
@@ -153,7 +152,7 @@ def load_study(
             if metric not in metrics_known:
                 raise StudyError(
                     f"{where}: metrics[{k}]: {metric!r} is not a scalar of the report "
-                    f"(e.g. {', '.join(sorted(metrics_known)[:6])}, ...)"
+                    f"(e.g. {', '.join(sorted(metrics_known, key=_depth)[:6])}, ...)"
                 )
     _check_each_value(spec, base_doc, where)
     runs = _expand(spec, base_doc, varied, where)
@@ -235,6 +234,12 @@ def _stem(path: Path) -> str:
 
 def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
     names = list(spec.grid)
+    for name, values in spec.grid.items():
+        if not isinstance(values, list):
+            raise StudyError(f'{where}: grid."{name}": expected a list of values, got '
+                             f"{type(values).__name__}")
+        if not values:
+            raise StudyError(f'{where}: grid."{name}": an empty list (give at least one value)')
     for k, point in enumerate(spec.point):
         if not point:
             raise StudyError(f"{where}: point[{k}]: empty; give at least one key path")
@@ -287,7 +292,7 @@ def _resolved(base_doc: dict, overrides: dict, label: str, seed: int | None = No
         text = tomli_w.dumps(doc)
         resolve(parse_scenario(text, "scenario"), text)
     except (ValueError, TypeError) as exc:  # ScenarioError is a ValueError
-        message = str(exc).removeprefix("scenario: ")
+        message = str(exc).removeprefix("scenario: ").removeprefix("<scenario>: ")
         raise StudyError(f"{label}: {message}") from None
     return doc
 
@@ -347,6 +352,10 @@ def _dg_of(end: str, text: str) -> int:
     if not end.isdigit():
         raise ValueError(f"link {text!r}: expected FROM-TO with DG numbers, '*' or plant")
     return int(end)
+
+
+def _depth(name: str) -> tuple[int, str]:
+    return name.count("."), name
 
 
 def _absolute_graph(doc: dict, base_path: Path) -> None:

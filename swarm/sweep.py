@@ -62,6 +62,7 @@ ENGINES = ("simulate", "swarm")
 
 JOURNAL = "results.jsonl"
 _LOCK = Path(tempfile.gettempdir()) / "gridswarm-swarm-engine.lock"
+_TABLE_LISTS = {"relay_violations", "events"}  # lists of tables: only their count is a column
 _FIXED = ("point", "seed", "engine", "key", "folder", "error")
 
 
@@ -175,14 +176,15 @@ def read_rows(journal: str | Path) -> list[dict]:
 def flatten_report(report: dict) -> dict:
     """Every scalar of a report as one flat row: nested keys joined by dots.
 
-    Lists of scalars (``pins``, ``reference_lost``) become JSON text; lists of tables
-    (``relay_violations``, ``events``) their count as ``n_<name>``.
+    Every list gives its length as ``n_<name>``; lists of values (``pins``, ``reference_lost``)
+    are also a column of JSON text; of lists of tables (``relay_violations``, ``events``) only
+    the count is a column.
 
     Examples
     --------
     >>> flatten_report({"rate_v": 15.2, "pins": [3], "dg": {"DG1": {"t_settle_v": 0.3}},
     ...                 "relay_violations": [{"dg": "DG1"}], "run": "x"})
-    {'rate_v': 15.2, 'pins': '[3]', 'dg.DG1.t_settle_v': 0.3, 'n_relay_violations': 1}
+    {'rate_v': 15.2, 'pins': '[3]', 'n_pins': 1, 'dg.DG1.t_settle_v': 0.3, 'n_relay_violations': 1}
     """
     row: dict = {}
     for key, value in report.items():
@@ -230,10 +232,9 @@ def _flatten_into(row: dict, key: str, value) -> None:
         for k, v in value.items():
             _flatten_into(row, f"{key}.{k}", v)
     elif isinstance(value, list):
-        if all(not isinstance(v, dict | list) for v in value):
+        if key not in _TABLE_LISTS and all(not isinstance(v, dict | list) for v in value):
             row[key] = json.dumps(value)
-        else:
-            row[f"n_{key}"] = len(value)
+        row[f"n_{key}"] = len(value)
     elif value is None or isinstance(value, bool | int | float | str):
         row[key] = value
 
