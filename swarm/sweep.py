@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.exceptions import LaunchError, StudyError
+from swarm.exceptions import LaunchError, StudyError, UsageError
 from swarm.paths import RECORDINGS
 from swarm.scenario import Experiment
 from swarm.study import Run, Study, load_study
@@ -113,11 +113,11 @@ def main(cfg: SweepOptions) -> dict:
         On Ctrl-C, after every finished row is written to the tables.
     """
     if cfg.engine not in ENGINES:
-        raise StudyError(f"--engine {cfg.engine!r}: expected one of {', '.join(ENGINES)}")
+        raise UsageError(f"--engine {cfg.engine!r}: expected one of {', '.join(ENGINES)}")
     if cfg.jobs is not None and cfg.jobs < 1:
-        raise StudyError(f"--jobs {cfg.jobs}: expected at least 1")
+        raise UsageError(f"--jobs {cfg.jobs}: expected at least 1")
     if cfg.scheduler is not None and "://" not in cfg.scheduler:
-        raise StudyError(f"--scheduler {cfg.scheduler!r}: expected an address like tcp://HOST:PORT")
+        raise UsageError(f"--scheduler {cfg.scheduler!r}: expected an address like tcp://HOST:PORT")
     study = load_study(cfg.study, metric_columns=_base_columns)
     out = Path(cfg.out) if cfg.out is not None else RECORDINGS / study.name
     journal = out / JOURNAL
