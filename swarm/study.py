@@ -12,8 +12,12 @@ A study is a TOML file::
     "link.*.loss" = [0.0, 0.3, 0.6]
 
     [[point]]                              # points outside the grid
+    label = "DG2 and DG4"                  # optional: a column of its own
     "control.pins" = [2, 4]
     "link.*.loss" = 0.3
+
+``axes`` (optional) names the varied key paths (or ``"label"``) the plots draw against; by
+default every varied key path.
 
 A key path addresses a field of the scenario document: ``"run.ts"``, ``"control.pins"``,
 ``"plant.r_n"``; ``"event.0.t"`` is a field of the first ``[[event]]`` (``load`` likewise);
@@ -48,9 +52,11 @@ from bus.keys import PLANT, Link
 from swarm.exceptions import ScenarioError, StudyError
 from swarm.scenario import Experiment, parse_scenario, resolve
 
-__all__ = ["Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key"]
+__all__ = ["LABEL", "Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key"]
 
 _Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+LABEL = "label"
+"""A ``[[point]]``'s own name, a column of the results (not a key path)."""
 _KEYED = {("plant", "dg"): "index"}  # arrays of tables addressed by a field, not a position
 
 
@@ -61,6 +67,7 @@ class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     name: _Name | None = None
     repeat: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 1
     metrics: list[str] = msgspec.field(default_factory=lambda: ["rate_v", "rate_f"])
+    axes: list[str] | None = None
     grid: dict[str, Any] = msgspec.field(default_factory=dict)
     point: list[dict[str, Any]] = msgspec.field(default_factory=list)
 
@@ -106,6 +113,7 @@ class Study:
     repeat: int
     metrics: tuple[str, ...]
     varied: tuple[str, ...]
+    axes: tuple[str, ...]
     runs: tuple[Run, ...]
     experiment: Experiment
     """The base scenario, resolved (for what the metrics of a report will be)."""
@@ -154,11 +162,17 @@ def load_study(
                     f"{where}: metrics[{k}]: {metric!r} is not a scalar of the report "
                     f"(e.g. {', '.join(sorted(metrics_known, key=_depth)[:6])}, ...)"
                 )
+    for k, axis in enumerate(spec.axes or ()):
+        if axis not in varied:
+            raise StudyError(f"{where}: axes[{k}]: {axis!r} is not varied by the study "
+                             f"(varied: {', '.join(varied) or 'nothing'})")
     _check_each_value(spec, base_doc, where)
     runs = _expand(spec, base_doc, varied, where)
     return Study(
         path=path, name=spec.name or _stem(path), base=base_path, repeat=spec.repeat,
-        metrics=tuple(spec.metrics), varied=varied, runs=tuple(runs), experiment=base_exp,
+        metrics=tuple(spec.metrics), varied=varied,
+        axes=tuple(spec.axes) if spec.axes is not None else varied, runs=tuple(runs),
+        experiment=base_exp,
     )
 
 
@@ -241,8 +255,10 @@ def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
         if not values:
             raise StudyError(f'{where}: grid."{name}": an empty list (give at least one value)')
     for k, point in enumerate(spec.point):
-        if not point:
+        if not any(n != LABEL for n in point):
             raise StudyError(f"{where}: point[{k}]: empty; give at least one key path")
+        if not isinstance(point.get(LABEL, ""), str):
+            raise StudyError(f"{where}: point[{k}].label: expected a string")
         names += [n for n in point if n not in names]
     return tuple(names)
 
@@ -253,7 +269,7 @@ def _check_each_value(spec: StudyFile, base_doc: dict, where: str) -> None:
         for k, value in enumerate(values):
             _resolved(base_doc, {key_path: value}, f'{where}: grid."{key_path}"[{k}] = {value!r}')
     for k, point in enumerate(spec.point):
-        _resolved(base_doc, point, f"{where}: point[{k}]")
+        _resolved(base_doc, _paths(point), f"{where}: point[{k}]")
 
 
 def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str) -> list[Run]:
@@ -270,7 +286,7 @@ def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str
         values = {name: overrides.get(name, _lookup(base_doc, name)) for name in varied}
         for r in range(spec.repeat):
             seed = base_seed + r if spec.repeat > 1 else None
-            doc = _resolved(base_doc, overrides, label, seed=seed)
+            doc = _resolved(base_doc, _paths(overrides), label, seed=seed)
             text = tomli_w.dumps(doc)
             key = scenario_key(text)
             if key in seen:
@@ -279,6 +295,11 @@ def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str
             runs.append(Run(index=index, values=values,
                             seed=int(doc.get("run", {}).get("seed", 0)), text=text, key=key))
     return runs
+
+
+def _paths(point: dict) -> dict:
+    """A point's key paths (its label left out)."""
+    return {k: v for k, v in point.items() if k != LABEL}
 
 
 def _resolved(base_doc: dict, overrides: dict, label: str, seed: int | None = None) -> dict:

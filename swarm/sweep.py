@@ -240,29 +240,31 @@ def _flatten_into(row: dict, key: str, value) -> None:
 
 
 def _base_columns(exp: Experiment) -> frozenset[str]:
-    """The columns of a report of ``exp``: its report on a two-sample trajectory."""
-    from swarm.report import Trajectory, build_report
+    """The columns of a report of ``exp``: those of its report over two control periods."""
+    import msgspec
 
-    n = exp.n_dg
-    flat = np.zeros((2, n))
-    traj = Trajectory(
-        t=np.array([0.0, exp.gains.ts]), v_od=flat + exp.gains.v_ref,
-        omega=flat + exp.gains.omega_ref, p=flat, q=flat, mp=np.ones(n),
-        v_ref=exp.gains.v_ref, omega_ref=exp.gains.omega_ref,
-    )
-    return report_columns(build_report(traj, run="-", scenario="-", pins=exp.pins, wall_s=1.0))
+    from swarm.scenario import resolve
+
+    run = msgspec.structs.replace(exp.scenario.run, duration=2 * exp.gains.ts, warmup=0.0)
+    short = resolve(msgspec.structs.replace(exp.scenario, run=run, event=[]), exp.text)
+    return report_columns(_report(short, "-", "-"))
 
 
 def _simulate(text: str, folder: str) -> dict:
-    from swarm.report import build_report
     from swarm.scenario import parse_scenario, resolve
-    from swarm.simulate import simulate
 
     exp = resolve(parse_scenario(text, "scenario.toml"), text)
+    return _report(exp, Path(folder).name, str(Path(folder) / "scenario.toml"))
+
+
+def _report(exp: Experiment, run: str, scenario: str) -> dict:
+    """:func:`swarm.simulate.simulate` of ``exp`` and its report, as ``gridswarm simulate``."""
+    from swarm.report import build_report
+    from swarm.simulate import simulate
+
     result = simulate(exp)
-    name = Path(folder).name
-    return build_report(result.traj, run=name, scenario=str(Path(folder) / "scenario.toml"),
-                        pins=exp.pins, wall_s=result.wall_s)
+    return build_report(result.traj, run=run, scenario=scenario, pins=exp.pins,
+                        wall_s=result.wall_s)
 
 
 def _swarm(text: str, folder: Path) -> dict:
@@ -476,7 +478,7 @@ def _plot(study: Study, rows: list[dict], out: Path) -> None:
 
     ok = [row for row in rows if not row.get("error")]
     if ok and study.varied:
-        plot_study(ok, study.varied, study.metrics, out / "plots")
+        plot_study(ok, study.axes, study.metrics, out / "plots")
 
 
 def _write_atomic(path: Path, text: str) -> None:
