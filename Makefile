@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv demo test bench figures lint clean
 
 venv: $(STAMP)
 
@@ -24,6 +24,10 @@ bench: venv
 	$(BIN)/python bench/plant.py
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/record.py
+	$(BIN)/python bench/sweep.py
+
+figures: venv
+	$(BIN)/python studies/figures.py
 
 lint: venv
 	$(BIN)/ruff check .

@@ -12,7 +12,7 @@ A study is a TOML file::
     "link.*.loss" = [0.0, 0.3, 0.6]
 
     [[point]]                              # points outside the grid
-    label = "DG2 and DG4"                  # optional: a column of its own
+    label = "DG2 and DG4"                  # optional: a column of its own (alone: the base)
     "control.pins" = [2, 4]
     "link.*.loss" = 0.3
 
@@ -255,8 +255,8 @@ def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
         if not values:
             raise StudyError(f'{where}: grid."{name}": an empty list (give at least one value)')
     for k, point in enumerate(spec.point):
-        if not any(n != LABEL for n in point):
-            raise StudyError(f"{where}: point[{k}]: empty; give at least one key path")
+        if not point:
+            raise StudyError(f"{where}: point[{k}]: empty; give a key path or a label")
         if not isinstance(point.get(LABEL, ""), str):
             raise StudyError(f"{where}: point[{k}].label: expected a string")
         names += [n for n in point if n not in names]
