@@ -18,6 +18,7 @@ import importlib
 import logging
 import os
 import sys
+from typing import NoReturn
 
 # One BLAS thread: the model's matrices are small, and threaded OpenBLAS on 2 cores made the
 # plant 10-25 times slower (measured); set before anything imports numpy.
@@ -55,7 +56,7 @@ _COMMANDS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse's own code too)
+    def error(self, message: str) -> NoReturn:  # one line, exit 2 (argparse's own code too)
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 
@@ -83,9 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write(f"gridswarm {args.command}: interrupted\n")
-        return 130
+    except KeyboardInterrupt as stop:
+        from bus.signals import Terminated, exit_code
+
+        why = f"stopped by {stop.args[0]}" if isinstance(stop, Terminated) else "interrupted"
+        sys.stderr.write(f"gridswarm {args.command}: {why}\n")
+        return exit_code(stop)
 
 
 def user_errors() -> tuple[type[BaseException], ...]:

@@ -42,14 +42,18 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import msgspec
 import zenoh
 
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
 from bus import keys, security
 from bus import messages as msg
-from bus.session import guarded, open_session, publisher, sigterm_as_interrupt
+from bus.session import guarded, open_session, publisher
+from bus.signals import sigterm_as_interrupt
 from swarm import counts
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
@@ -163,7 +167,7 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
-        self.interrupted = False
+        self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
         self.failure: LaunchError | None = None
@@ -179,19 +183,20 @@ class _Swarm:
             self._spawn_all()
             with self._session() as session:
                 self._serve_and_run(session)
-        except KeyboardInterrupt:  # before the session, or a second Ctrl-C while stopping
-            self.interrupted = True
+        except KeyboardInterrupt as stop:  # before the session, or a second one while stopping
+            self.interrupted = stop
         finally:
             self._stop_everything()
+            (self.folder / ROUTER_FILE).unlink(missing_ok=True)  # the router is gone
             if self.secrets is not None:  # the credentials die with the run
                 shutil.rmtree(self.secrets, ignore_errors=True)
         if not self.started or (self.failure is not None and not self._mcap_ready()):
             if self.failure is not None:
                 raise self.failure
-            raise KeyboardInterrupt  # interrupted before the start: nothing to report
-        report = self._report(self.interrupted or self.failure is not None)
-        if self.interrupted:
-            raise KeyboardInterrupt
+            raise self.interrupted or KeyboardInterrupt()  # before the start: nothing to report
+        report = self._report(self.interrupted is not None or self.failure is not None)
+        if self.interrupted is not None:
+            raise self.interrupted
         if self.failure is not None:
             raise self.failure
         return report
@@ -221,9 +226,9 @@ class _Swarm:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
                 self._finish()
-            except KeyboardInterrupt:
-                self.interrupted = True
-                log.warning("interrupted: stopping every process")
+            except KeyboardInterrupt as stop:
+                self.interrupted = stop
+                log.warning("%s: stopping every process", stop or "interrupted")
                 self._shutdown("interrupted")
             except LaunchError as exc:
                 self.failure = exc
@@ -267,7 +272,7 @@ class _Swarm:
     def _start_router(self) -> None:
         from bus.router import READY
 
-        argv = [sys.executable, "-m", "bus.router"]
+        argv = [sys.executable, "-m", "bus.router", "--run-file", str(self.folder / ROUTER_FILE)]
         for endpoint in self.cfg.listen:
             argv += ["--listen", endpoint]
         if self.secrets is not None:
@@ -285,7 +290,7 @@ class _Swarm:
             raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
         self.locators = line.split()[1:]
         self.locator = self.locators[0]
-        info = {"run": self.run_id, "locator": self.locator, "pid": router.proc.pid,
+        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
                 "launcher_pid": os.getpid()}
         (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
         log.info("router at %s", self.locator)
@@ -296,15 +301,15 @@ class _Swarm:
         rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
-        specs = [("recorder", "recorder", None, rec_args)]
-        specs.append(("plant", "plant", None, []))
-        for dg in sorted(int(k) for k in self.doc["agents"]):
-            if dg not in self.cfg.external:
-                specs.append((f"agent-dg{dg}", "agent", dg, ["--dg", str(dg)]))
+        specs: list[tuple[str, str, int | None, list[str]]] = [
+            ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
+        for n in sorted(int(k) for k in self.doc["agents"]):
+            if n not in self.cfg.external:
+                specs.append((f"agent-dg{n}", "agent", n, ["--dg", str(n)]))
         for name, role, dg, extra in specs:
-            member = f"agent/{keys.agent_id(dg)}" if dg is not None else f"{role}/main"
+            member = keys.Member.agent(dg) if dg is not None else keys.Member(role, "main")
             child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
-                           env=self._env(member))  # fmt: skip
+                          env=self._env(str(member)))  # fmt: skip
             self.children[name] = child
             child.start()
 
@@ -312,7 +317,7 @@ class _Swarm:
         tokens = {f"agent-dg{dg} (external)": keys.alive(self.run_id, "agent", keys.agent_id(dg))
                   for dg in self.cfg.external}  # fmt: skip
         for name, child in self.children.items():
-            if child.role == "agent":
+            if child.role == "agent" and child.dg is not None:
                 tokens[name] = keys.alive(self.run_id, "agent", keys.agent_id(child.dg))
             elif child.role == "plant":
                 tokens[name] = keys.alive(self.run_id, "plant", "main")
@@ -331,7 +336,7 @@ class _Swarm:
             for child in self.children.values():
                 if not child.alive:
                     raise LaunchError(
-                        f"{child.name} exited with code {child.proc.returncode} during start-up: "
+                        f"{child.name} exited with code {child.returncode} during start-up: "
                         f"{child.last_line() or 'no output'} (log: {child.log_path})"
                     )
             if time.monotonic() > deadline:
@@ -366,7 +371,7 @@ class _Swarm:
                 self._check_agents()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
-        code = plant.proc.returncode
+        code = plant.returncode
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
@@ -405,8 +410,9 @@ class _Swarm:
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
                     for dg in self.cfg.external}  # fmt: skip
         while time.monotonic() < deadline:
-            pending = [c for c in agents if c.alive and f"agent/dg{c.dg}" not in self.stats]
-            pending += [dg for dg, token in external.items()
+            pending = [str(c.dg) for c in agents
+                       if c.alive and f"agent/dg{c.dg}" not in self.stats]  # fmt: skip
+            pending += [str(dg) for dg, token in external.items()
                         if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:
                 break
@@ -453,7 +459,8 @@ class _Swarm:
         if self.router is not None:
             self.router.stop(10.0)
 
-    def _control(self, pub: zenoh.Publisher, action: str, text: str) -> None:
+    def _control(self, pub: zenoh.Publisher, action: Literal["start", "stop"], text: str
+                 ) -> None:  # fmt: skip
         pub.put(msg.encode(msg.Control(run=self.run_id, tick=self.tick,
                                        t=self.tick * self.exp.gains.ts,
                                        sender=msg.sender("launcher", "main"),
@@ -547,7 +554,7 @@ class _Progress:
         show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
         self.show = bool(show) and not cfg.as_json
         self.n_ticks, self.ts = n_ticks, ts
-        self.bar = None
+        self.bar: Progress | None = None
 
     def __enter__(self) -> _Progress:
         if self.show:

@@ -31,9 +31,11 @@ Examples
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
+import resource
 import signal
 import threading
 import time
@@ -149,6 +151,8 @@ class RecorderResult:
     stopped_by: str = ""
     wall_s: float = 0.0
     rrd_s: float = 0.0
+    max_rss_kb: int = 0
+    """Peak resident memory of the recorder process, KiB (``getrusage``)."""
 
 
 class TickGaps:
@@ -233,6 +237,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
             result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
             result.rrd_s = time.monotonic() - t_rrd
         result.wall_s = time.monotonic() - t0
+    result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
     return result
 
@@ -260,6 +265,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
     p.add_argument("--linger-s", type=float, default=10.0,
                    help="after stop, longest wait for the others' final counters, s")  # fmt: skip
+    p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,
+                   metavar="N", help="samples queued before publishers wait (default "
+                   f"{RecorderConfig.capacity})")  # fmt: skip
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -293,7 +301,7 @@ class _Loop:
     def run(self) -> RecorderResult:
         import zenoh
 
-        from bus.session import AliveWatcher, declare_alive
+        from bus.liveliness import AliveWatcher, declare_alive
 
         cfg = self.cfg
         with (
@@ -501,6 +509,17 @@ def _say(result: RecorderResult) -> None:
     )  # fmt: skip
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
 def _lower_priority(nice: int) -> None:
     if nice > 0:
         try:
@@ -529,6 +548,7 @@ def _run(args: Any) -> int:
         flush_s=args.flush_s,
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
+        capacity=args.capacity,
     )
     _lower_priority(args.nice)
     stop = threading.Event()
@@ -541,6 +561,7 @@ def _run(args: Any) -> int:
             "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
             "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
             "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
+            "max_rss_kb": result.max_rss_kb,
         }),
         flush=True,
     )  # fmt: skip
