@@ -79,12 +79,14 @@ def delay_section(outs: dict[str, Path]) -> str:
     for what, (out, key) in outs.items():
         rows = rows_of(out)
         stable, first = critical_delay(rows, key)
-        at_zero = [r for r in rows if r[key] == 0.0]
-        body.append([what, _ms(stable), _ms(first), _f(median(at_zero, "rate_v")),
-                     _f(median([r for r in rows if r[key] == stable], "rate_v"))])
-    return markdown(["delayed path", "largest delay inside the relay limits",
-                     "smallest delay that leaves them", "rate v at 0", "rate v at the largest"],
-                    body)
+        settled = [r[key] for r in rows if r.get("rate_v") is not None]
+        duration = rows[0].get("t_end")
+        body.append([what, f"{duration:g} s", _ms(stable), _ms(first),
+                     _ms(max(settled) if settled else None),
+                     _f(median([r for r in rows if r[key] == 0.0], "rate_v"))])
+    return markdown(["delayed path", "run", "largest delay inside the relay limits",
+                     "smallest delay that leaves them", "largest delay that settles",
+                     "rate v without delay"], body)
 
 
 def delay_rows(out: Path, key: str) -> str:
@@ -104,15 +106,19 @@ def cuts_section(outs: dict[str, tuple[Path, object, list[int]]]) -> str:
         table = cut_table(rows_of(out), graph.edges, pins, graph.number_of_nodes())
         agree = sum(t["agree"] for t in table)
         losing = [t for t in table if t["reference_lost"]]
-        worst_other = max((t["max_err_others"] or 0.0) for t in table)
+        quiet = [t["max_err_others"] or 0.0 for t in losing if not t["feeds_reached"]]
+        feeding = [t["max_err_others"] or 0.0 for t in losing if t["feeds_reached"]]
         least_lost = min((t["max_err_lost"] for t in losing if t["max_err_lost"] is not None),
                          default=None)
         body.append([system, f"DG{pins[0]}", len(table), f"{agree}/{len(table)}", len(losing),
-                     _f(least_lost), f"{worst_other:.2g}"])
+                     _f(least_lost),
+                     f"{max(quiet):.2g} ({len(quiet)} sets)" if quiet else "- (0 sets)",
+                     f"{max(feeding):.2g} ({len(feeding)} sets)" if feeding else "- (0 sets)"])
     return markdown(["system", "pin", "cut sets (none, singles, pairs)",
                      "reference_lost = reachability", "sets that lose a DG",
-                     "smallest final error of a lost DG (V)", "largest of any other DG (V)"],
-                    body)
+                     "smallest final error of a lost DG (V)",
+                     "largest error of a reached DG, lost DGs send to none of them (V)",
+                     "the same, lost DGs still send to reached ones (V)"], body)
 
 
 def cut_list(out: Path, graph, pins: list[int]) -> str:

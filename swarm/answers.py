@@ -96,7 +96,8 @@ def cut_table(rows: list[dict], edges: Iterable[tuple[int, int]], pins: Iterable
     The prediction is the selector's reachability on the graph less the cut links
     (:func:`selector.graphs.reachable_from`), computed here from the study's own cut lists;
     the run's ``reference_lost`` comes from its report. Also the largest final voltage error
-    of the DGs that lost the reference and of the others.
+    of the DGs that lost the reference and of the others, and ``feeds_reached``: whether a DG
+    that lost the reference still sends to one that did not (over a link not cut).
     """
     from selector.graphs import from_links, reachable_from
 
@@ -113,8 +114,10 @@ def cut_table(rows: list[dict], edges: Iterable[tuple[int, int]], pins: Iterable
         err = {dg: row.get(f"reference_error.DG{dg}.v") for dg in range(1, n_dg + 1)}
         lost_err = [err[d] for d in lost if err[d] is not None]
         other_err = [e for d, e in err.items() if d not in lost and e is not None]
+        feeds = any(j in lost and i not in lost for j, i in kept)
         out.append({
             "label": row.get("label"),
+            "feeds_reached": feeds,
             "predicted": predicted,
             "reference_lost": lost,
             "agree": predicted == sorted(lost),

@@ -90,9 +90,12 @@ def test_cuts_lose_the_reference_exactly_where_reachability_says(tmp_path):
     assert by_label["2-1"]["reference_lost"] == [1]
     assert by_label["3-2"]["reference_lost"] == [1, 2]
     assert by_label["1-5 4-5"]["reference_lost"] == [5]
-    for t in table:
-        if t["reference_lost"]:
-            assert t["max_err_lost"] > 100 * t["max_err_others"], t
+    # DG5 sends to nobody: cut off, it alone leaves the reference (3.6 V against under 0.01 V)
+    five = by_label["1-5 4-5"]
+    assert five["max_err_lost"] > 100 * five["max_err_others"], five
+    # DG1 still sends to DG2: the DGs that hear it are pulled off the reference as well
+    assert by_label["2-1"]["max_err_others"] > 1.0, by_label["2-1"]
+    assert by_label["none"]["max_err_others"] < 0.01
 
 
 def test_pin_sets_ranked_with_and_without_loss(tmp_path):
