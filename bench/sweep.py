@@ -5,7 +5,8 @@ The study is Bernoulli loss on every consensus link of ``ring5`` (DG3 pinned, th
 every ratio compares the same machine at the same moment:
 
 1. the baseline: the 20 runs one after another in this process (the sweep's own task function,
-   :func:`swarm.sweep.run_one`, so the work per run is the same);
+   :func:`swarm.sweep.run_one`, so the work per run is the same), before and after case 2, and
+   their mean (the load of a shared machine moves between the two);
 2. the same 20 tasks on a ``LocalCluster`` with one worker process per core, the cluster
    already started and its workers warm (the steady rate of a long study);
 3. the whole ``gridswarm sweep`` command in a child process: Python and cluster start, the
@@ -57,14 +58,17 @@ def serial(runs) -> float:
 
 def dask_warm(runs, workers: int) -> tuple[float, float]:
     """(seconds to start the cluster and warm its workers, seconds for the runs)."""
+    import dask
     from dask.distributed import Client, LocalCluster, wait
 
     from swarm.sweep import run_one
 
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      host="127.0.0.1", dashboard_address=":0") as cluster, Client(cluster) as c:
-        c.run(lambda: __import__("swarm.sweep"))  # every worker imports the code once
+    quiet = dask.config.set({"distributed.worker.profile.enabled": False})
+    with quiet, LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                             host="127.0.0.1", dashboard_address=":0") as cluster, \
+            Client(cluster) as c:
+        c.run(run_one, "simulate", runs[0].text, "/nonexistent/warm-up")  # warm every worker
         t_start = time.perf_counter() - t0
         t1 = time.perf_counter()
         futures = [c.submit(run_one, "simulate", r.text, f"/nonexistent/{r.folder_name}",
@@ -98,8 +102,11 @@ def main() -> int:
         study = tmp / "loss.toml"
         study.write_text(study_text(LOSSES))
         runs = load_study(study).runs
-        t_serial = serial(runs)
+        serial(runs[:1])  # imports and first-run caches, as the warm workers have them
+        t_serial0 = serial(runs)
         t_start, t_dask = dask_warm(runs, workers)
+        t_serial1 = serial(runs)
+        t_serial = (t_serial0 + t_serial1) / 2
         t_cli = cli(study, tmp / "cli")
         swarm_study = tmp / "swarm.toml"
         swarm_study.write_text(study_text(LOSSES[: args.swarm_points]))
@@ -107,7 +114,8 @@ def main() -> int:
     load1 = os.getloadavg()
     n = len(runs)
     rows = [
-        ("one process, one run after another (baseline)", n, t_serial),
+        ("one process, one run after another (baseline: mean of before and after)", n,
+         t_serial),
         (f"Dask LocalCluster, {workers} workers, already up", n, t_dask),
         ("`gridswarm sweep` (simulate), whole command", n, t_cli),
         ("`gridswarm sweep --engine swarm`, whole command", args.swarm_points, t_swarm),
@@ -116,6 +124,8 @@ def main() -> int:
     figures = {
         "workers": workers,
         "cluster_start_s": t_start,
+        "serial_before_s": t_serial0,
+        "serial_after_s": t_serial1,
         "load_before": load0,
         "load_after": load1,
         "cases": [{"case": c, "runs": k, "wall_s": t, "runs_per_min": k / t * 60,
@@ -133,7 +143,8 @@ def main() -> int:
         print(f"| {case['case']} | {case['runs']} | {case['wall_s']:.1f} | "
               f"{case['runs_per_min']:.0f} | {case['ratio']:.2f} |")
     print()
-    print(f"starting the LocalCluster and warming its workers: {t_start:.1f} s")
+    print(f"starting the LocalCluster and warming its workers: {t_start:.1f} s; one process "
+          f"took {t_serial0:.1f} s before the Dask case and {t_serial1:.1f} s after it")
     return 0
 
 

@@ -350,6 +350,7 @@ def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int
 
 @contextlib.contextmanager
 def _client(cfg: SweepOptions, n_todo: int):
+    import dask
     from dask.distributed import Client, LocalCluster
 
     quiet = max(logging.WARNING, logging.getLogger().getEffectiveLevel())
@@ -363,6 +364,8 @@ def _client(cfg: SweepOptions, n_todo: int):
         else:
             default = 1 if cfg.engine == "swarm" else os.cpu_count() or 1
             n = max(1, min(cfg.jobs or default, n_todo))
+            # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
+            stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
             cluster = stack.enter_context(LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                 dashboard_address=":0", silence_logs=quiet,
