@@ -89,13 +89,31 @@ def delay_section(outs: dict[str, Path]) -> str:
                      "rate v without delay"], body)
 
 
-def delay_rows(out: Path, key: str) -> str:
+def delay_rows(out: Path, key: str, predict: bool = False) -> str:
+    """One row per delay; with ``predict``, what the pure sampled consensus (no inverter, the
+    selector's :func:`selector.sampled.sampled_rate` with the neighbour values
+    ``1 + round(delay / ts)`` periods old) gives for the same delay."""
+    from selector.graphs import builtin
+    from selector.sampled import sampled_radius, sampled_rate
     from swarm.answers import diverged, markdown, rows_of
+    from swarm.scenario import load_scenario
 
+    exp = load_scenario(ROOT / "scenarios" / "ring5_pin3.toml")
+    g, ts = exp.gains, exp.gains.ts
     rows = sorted(rows_of(out), key=lambda r: r[key])
-    return markdown(["delay", "rate v", "rate f", "diverged"],
-                    [[_ms(r[key]), _f(r["rate_v"]), _f(r["rate_f"]),
-                      "yes" if diverged(r) else "no"] for r in rows])
+    body = []
+    for r in rows:
+        cells = [_ms(r[key]), _f(r["rate_v"]), _f(r["rate_f"]), "yes" if diverged(r) else "no"]
+        if predict:
+            d = 1 + round(r[key] / ts)
+            radius = sampled_radius(builtin("ring5"), exp.pins, g.g, g.c_v, ts, d)
+            cells += [f"{radius:.5f}", _f(sampled_rate(builtin("ring5"), exp.pins, g.g, g.c_v,
+                                                       ts, d))]
+        body.append(cells)
+    header = ["delay", "rate v", "rate f", "diverged"]
+    if predict:
+        header += ["sampled consensus: radius", "its rate"]
+    return markdown(header, body)
 
 
 def cuts_section(outs: dict[str, tuple[Path, object, list[int]]]) -> str:
@@ -196,7 +214,8 @@ def main() -> int:
                                      "link.plant-*.delay")}
         parts.append("### Delay\n\n" + delay_section(outs))
         for what, (out, key) in outs.items():
-            parts.append(f"#### Delay on the {what}\n\n" + delay_rows(out, key))
+            parts.append(f"#### Delay on the {what}\n\n"
+                         + delay_rows(out, key, predict=what == "consensus links"))
     if "cuts" in want:
         outs = {"ring5": (sweep("cuts_ring5", jobs=args.jobs), builtin("ring5"), [3]),
                 "bidram4": (sweep("cuts_bidram4", jobs=args.jobs), builtin("bidram4"), [1])}

@@ -17,6 +17,7 @@ import pytest
 import tomli_w
 
 from selector.graphs import builtin
+from selector.sampled import sampled_radius, sampled_rate
 from swarm.answers import critical_delay, cut_table, loss_table, pin_ranking, rows_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,9 +64,19 @@ def test_loss_slows_convergence_and_two_pins_stay_faster(tmp_path):
         assert table["[1, 3]"][loss]["rate_v"] > table["[3]"][loss]["rate_v"], loss
 
 
-def test_critical_delay_on_the_consensus_links(tmp_path):
-    study = _shortened(tmp_path, "delay_consensus", grid={"link.*.delay": [0.006, 0.008]})
-    assert critical_delay(_sweep(study, tmp_path / "out"), "link.*.delay") == (0.006, 0.008)
+def test_critical_delay_on_the_consensus_links_is_the_inverters_share(tmp_path):
+    study = _shortened(tmp_path, "delay_consensus", grid={"link.*.delay": [0.002, 0.006, 0.008]})
+    rows = _sweep(study, tmp_path / "out")
+    assert critical_delay(rows, "link.*.delay") == (0.006, 0.008)
+    # the pure sampled consensus is still stable at 8 ms, and its rate is the measured one
+    # within 10% where the loop settles
+    graph, ts = builtin("ring5"), 5e-4
+    for row in rows:
+        d = 1 + round(row["link.*.delay"] / ts)
+        assert sampled_radius(graph, [3], 0.2, 400.0, ts, d) < 1.0
+        if row["rate_v"] is not None:
+            predicted = sampled_rate(graph, [3], 0.2, 400.0, ts, d)
+            assert abs(row["rate_v"] - predicted) < 0.1 * row["rate_v"], row["link.*.delay"]
 
 
 def test_critical_delay_on_the_measurement_path(tmp_path):
