@@ -6,8 +6,8 @@ waits for ``control/start`` and then runs the ticks. Per tick k (lockstep, the d
 
 1. measure every DG at t_k and publish one State per DG (``gs/<run>/plant/dg<i>/state``);
 2. wait for the Setpoint of tick k of every running DG whose agent is alive, up to a wall-clock
-   deadline; a DG whose set point does not come holds its last one (an Event
-   ``missed_deadline`` records it);
+   deadline; a DG whose set point does not come holds its last one (counted, and summarised
+   per DG every 10 ms as one Event ``missed_deadline`` with the count);
 3. apply the set points, then the scenario events due at t_k (first tick with t_k >= t_event);
 4. integrate to t_{k+1}.
 
@@ -47,37 +47,20 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
+from bus.intake import Summary, Windows
 from bus.session import fetch_json, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
+from plant import events as plant_events
+from plant.events import PlantEvent
 from plant.exceptions import ModelError
 from plant.params import LoadSpec, PlantConfig
 
-__all__ = ["PlantEvent", "PlantRunConfig", "main", "register", "serve"]
+__all__ = ["PlantRunConfig", "main", "register", "serve"]
 
 log = logging.getLogger(__name__)
 
 _ROLE, _ID = "plant", "main"
-
-
-class PlantEvent(msgspec.Struct, frozen=True, kw_only=True):
-    """A scenario event, with the tick at which the plant applies it.
-
-    ``kind`` is one of ``load_on``, ``load_off``, ``dg_trip``, ``link_cut``, ``link_restore``;
-    link events change nothing in the plant (the receiving agents apply them) but are recorded
-    by the plant as events, like every other.
-    """
-
-    tick: int
-    kind: str
-    bus: int | None = None
-    dg: int | None = None
-    p: float | None = None
-    q: float | None = None
-    r: float | None = None
-    l: float | None = None  # noqa: E741 - the scenario's inductance
-    src: int | None = None
-    dst: int | None = None
 
 
 class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -105,7 +88,7 @@ class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
         Whether the agents send set points (False: primary droop only, nothing is waited for).
     agents : list of int
         The DGs that have an agent process.
-    events : list of PlantEvent
+    events : list of plant.events.PlantEvent
         Scheduled events.
     mode : {"lockstep", "realtime"}
         Time mode.
@@ -249,6 +232,7 @@ class _Server:
         self.decoder: msg.Decoder | None = None
         self.sent: Counter = Counter()
         self.missed = 0
+        self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
         self.jitter: list[float] = []
         self.overruns = 0
@@ -296,6 +280,7 @@ class _Server:
                 try:
                     why = self._wait_start() or self._loop()
                 finally:
+                    self._missed(self.misses.flush(self.tick))
                     self._clock("end")
                     stats = self._stats()
                     pub_stats.put(msg.encode(stats))
@@ -402,6 +387,7 @@ class _Server:
         t_start = time.perf_counter()
         for k in range(cfg.n_ticks + 1):
             self.tick = self.decoder.now = k  # far-future / far-past ticks: rejected
+            self._missed(self.misses.roll(k))
             if realtime:
                 t_start += self._pace(t_start + k * cfg.ts)
                 if cfg.secondary and k > 0:
@@ -478,8 +464,13 @@ class _Server:
                 self.omega_n[dg - 1], self.v_n[dg - 1] = sp.omega_n, sp.v_n
         for dg in missing:
             self.missed += 1
-            self._event("missed_deadline", f"tick {k}: no set point from DG{dg}; the last "
-                        "one is held", dg=dg)
+            self.misses.add("missed", keys.Link(dg, keys.PLANT).name, "the last one held")
+
+    def _missed(self, summaries: list[Summary]) -> None:
+        """Publish the missed set points of a window: one Event per DG that missed any."""
+        for sm in summaries:
+            dg = keys.Link.parse(sm.link).src
+            self._event("missed_deadline", sm.text, dg=dg, link=sm.link, value=sm.value)
 
     def _pace(self, target: float) -> float:
         """Realtime: sleep until ``target`` (perf_counter seconds); record the lateness.
@@ -524,23 +515,11 @@ class _Server:
         return payloads
 
     def _apply(self, ev: PlantEvent) -> None:
-        """Apply one scenario event (as ``gridswarm simulate`` does) and record it."""
-        if ev.kind == "link_cut":
-            self._event("cut", f"link {ev.src}->{ev.dst} cut", link=f"{ev.src}->{ev.dst}")
-            return
-        if ev.kind == "link_restore":
-            self._event("restore", f"link {ev.src}->{ev.dst} restored",
-                        link=f"{ev.src}->{ev.dst}")
-            return
-        if ev.kind == "dg_trip":
-            self.sim.apply_event("dg_trip", dg=ev.dg)
-            self._event("trip", f"DG{ev.dg} tripped", dg=ev.dg)
-            return
-        fields = {k: getattr(ev, k) for k in ("p", "q", "r", "l") if getattr(ev, k) is not None}
-        self.sim.apply_event(ev.kind, bus=ev.bus, **fields)
-        what = ", ".join(f"{k}={v:g}" for k, v in fields.items())
-        self._event("load", f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else ""),
-                    value=fields.get("p"))
+        """Apply one scenario event (:func:`plant.events.apply`, as ``simulate``); publish it."""
+        head = {"run": self.cfg.run, "tick": self.tick, "t": self.tick * self.cfg.ts,
+                "sender": self.me}
+        self.pub_ev.put(msg.encode(plant_events.apply(self.sim, ev, head)))
+        self.sent["event"] += 1
 
     def _event(self, kind: str, text: str, *, dg: int | None = None, link: str | None = None,
                value: float | None = None) -> None:
