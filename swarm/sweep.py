@@ -258,19 +258,10 @@ def _simulate(text: str, folder: str) -> dict:
 
 
 def _report(exp: Experiment, run: str, scenario: str) -> dict:
-    """:func:`swarm.simulate.simulate` of ``exp`` and its report, as ``gridswarm simulate``
-    writes it (with the per-link message counts, when the simulation keeps them)."""
-    from swarm.counts import message_table
-    from swarm.report import build_report
-    from swarm.simulate import simulate
+    """:func:`swarm.simulate.simulate` of ``exp`` and the report ``gridswarm simulate`` writes."""
+    from swarm.simulate import sim_report, simulate
 
-    result = simulate(exp)
-    stats = getattr(result, "stats", None)
-    messages = {"links": message_table(stats, n_dg=exp.n_dg)["links"]} if stats else None
-    report = build_report(result.traj, run=run, scenario=scenario, pins=exp.pins,
-                          wall_s=result.wall_s, messages=messages)
-    report["seed"] = exp.scenario.run.seed
-    return report
+    return sim_report(exp, simulate(exp), run=run, scenario=scenario)
 
 
 def _swarm(text: str, folder: Path) -> dict:
