@@ -33,10 +33,12 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
 from plant.systems import chain  # noqa: E402
 from selector.graphs import read_edgelist  # noqa: E402
-from swarm import modes  # noqa: E402
+from swarm.loop import operating_point  # noqa: E402
+from swarm.modal import analyse  # noqa: E402
 from swarm.scenario import Experiment, load_scenario  # noqa: E402
 from swarm.select import main_loop  # noqa: E402
 from swarm.simulate import simulate  # noqa: E402
+from swarm.stability import limits  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RING5 = ROOT / "scenarios" / "ring5_pin13.toml"
@@ -63,8 +65,8 @@ def _timed(fn):
 def case(exp: Experiment) -> dict:
     """Time the analysis, the analysis with limits, and one simulation of a scenario."""
     t_sim, result = _timed(lambda: simulate(exp))
-    t_ana, ana = _timed(lambda: modes.analyse(exp))
-    t_lim, lim = _timed(lambda: modes.limits(exp, modes.operating_point(exp)))
+    t_ana, ana = _timed(lambda: analyse(exp))
+    t_lim, lim = _timed(lambda: limits(exp, operating_point(exp)))
     return {
         "scenario": exp.path.stem, "n_states": ana.n_states, "simulate_s": t_sim,
         "simulate_plant_s": result.wall_s, "modes_s": t_ana, "limits_s": t_lim,

@@ -3,7 +3,7 @@ by the whole sampled loop (``--model loop``).
 
 ``--model consensus`` is :mod:`selector.cli` unchanged: a communication graph, phi of
 ``L + gZ``. ``--model loop`` takes a scenario file and ranks every pin set of the asked size by
-the voltage and frequency rates the loop's modes predict (:mod:`swarm.modes`), the slower of
+the voltage and frequency rates the loop's modes predict (:mod:`swarm.modal`), the slower of
 the two first; with ``--rate LAMBDA`` it takes the fewest pins whose two rates both reach
 LAMBDA. When no set does, it names the mode that holds the best set back and scans the
 scenario's gains one at a time for values that would reach LAMBDA.
@@ -19,8 +19,9 @@ import math
 import sys
 from dataclasses import dataclass
 
-from swarm import modes as loop_modes
 from swarm.exceptions import ScenarioError
+from swarm.loop import discrete_plant, operating_point
+from swarm.modal import analyse, shifted_point
 from swarm.scenario import Experiment, load_scenario
 
 __all__ = ["LoopChoice", "main_loop", "rank_loop", "register"]
@@ -65,8 +66,7 @@ def rank_loop(exp: Experiment, m: int, gains=None, context=None) -> list[LoopCho
     point, shifted, plant = context or _context(exp, gains.ts)
     out = []
     for pins in itertools.combinations(range(1, n + 1), m):
-        ana = loop_modes.analyse(exp, gains=gains, pins=pins, point=point, shifted=shifted,
-                                 plant=plant)
+        ana = analyse(exp, gains=gains, pins=pins, point=point, shifted=shifted, plant=plant)
         out.append(LoopChoice(pins, ana.rate_v, ana.rate_f, ana.limited_by, ana.stable))
     out.sort(key=lambda c: (-c.score, c.pins))
     return out
@@ -108,8 +108,8 @@ def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = 
 
 
 def _context(exp: Experiment, ts: float):
-    point = loop_modes.operating_point(exp)
-    return point, loop_modes.shifted_point(exp), loop_modes.discrete_plant(point, ts)
+    point = operating_point(exp)
+    return point, shifted_point(exp), discrete_plant(point, ts)
 
 
 def _bottleneck(exp: Experiment, best: LoopChoice, rate: float, ctx) -> dict:
@@ -122,8 +122,8 @@ def _bottleneck(exp: Experiment, best: LoopChoice, rate: float, ctx) -> dict:
         ok = []
         for k in _GAIN_GRID:
             gains = dataclasses.replace(exp.gains, **{name: base * k})
-            ana = loop_modes.analyse(exp, gains=gains, pins=best.pins, point=ctx[0],
-                                     shifted=ctx[1], plant=ctx[2])
+            ana = analyse(exp, gains=gains, pins=best.pins, point=ctx[0], shifted=ctx[1],
+                          plant=ctx[2])
             score = min(ana.rate_v or 0.0, ana.rate_f or 0.0) if ana.stable else 0.0
             if score >= rate:
                 ok.append(base * k)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm import modes
+from swarm.modal import analyse, step_rates
 from swarm.scenario import load_scenario
 
 
@@ -19,8 +19,8 @@ from swarm.scenario import load_scenario
                                       "scenarios/bidram4_pin1_cv100.toml"])
 def test_predicted_rates_match_simulate(scenario):
     exp = load_scenario(scenario)
-    ana = modes.analyse(exp)
+    ana = analyse(exp)
     assert ana.stable
-    rate_v, rate_f = modes.step_rates(exp)
+    rate_v, rate_f = step_rates(exp)
     assert ana.rate_v == pytest.approx(rate_v, rel=0.10)
     assert ana.rate_f == pytest.approx(rate_f, rel=0.10)

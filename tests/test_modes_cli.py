@@ -13,8 +13,8 @@ import json
 
 import pytest
 
-from swarm import modes
 from swarm.cli import main as gridswarm
+from swarm.modal import step_rates
 from swarm.scenario import load_scenario
 from swarm.select import rank_loop
 
@@ -89,7 +89,7 @@ def test_select_loop_bottleneck_is_what_simulate_shows():
     """The best two-pin set's frequency rate, as simulate measures it, is the reported one."""
     exp = load_scenario("scenarios/ring5_pin13.toml")
     best = rank_loop(exp, 2)[0]
-    _, rate_f = modes.step_rates(dataclasses.replace(exp, pins=best.pins))
+    _, rate_f = step_rates(dataclasses.replace(exp, pins=best.pins))
     assert rate_f < 20
     assert best.rate_f == pytest.approx(rate_f, rel=0.10)
 

@@ -22,7 +22,7 @@ from agents.control import ControlGains
 from selector.graphs import adjacency, builtin
 from selector.sampled import iteration_matrix, sampled_radius
 from selector.spectral import pinned_matrix
-from swarm.modes import LoopSpec, closed_loop, consensus_plant
+from swarm.loop import LoopSpec, closed_loop, consensus_plant
 
 
 @st.composite

@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from plant.exceptions import IntegrationError
-from swarm import modes
+from swarm.loop import operating_point
+from swarm.modal import step_experiments
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate
+from swarm.stability import limits, spectral_radius
 
 SCENARIO = "scenarios/ring5_pin13.toml"
 
@@ -26,14 +28,14 @@ SCENARIO = "scenarios/ring5_pin13.toml"
 @pytest.fixture(scope="module")
 def case():
     exp = load_scenario(SCENARIO)
-    point = modes.operating_point(exp)
-    return exp, modes.limits(exp, point)
+    point = operating_point(exp)
+    return exp, limits(exp, point)
 
 
 def _errors(exp, ts: float, duration: float) -> tuple[float, float]:
     """|v_od - V_ref| (V) at islanding and its largest value over the last 0.3 s of a run of
     ``duration`` (inf if the plant blew up)."""
-    base, _ = modes.step_experiments(exp, t_step=duration - 0.1, after=0.1, ts=ts)
+    base, _ = step_experiments(exp, t_step=duration - 0.1, after=0.1, ts=ts)
     try:
         traj = simulate(base).traj
     except IntegrationError:
@@ -55,12 +57,12 @@ def test_below_ts_max_converges_above_diverges(case):
 
 def test_limits_bracket_the_spectral_radius(case):
     exp, lim = case
-    point = modes.operating_point(exp)
+    point = operating_point(exp)
     g = exp.gains
 
     def radius(**kw):
         gains = kw.pop("gains", g)
-        return modes.spectral_radius(exp, point, gains=gains, **kw)
+        return spectral_radius(exp, point, gains=gains, **kw)
 
     assert radius(gains=dataclasses.replace(g, ts=0.999 * lim.ts_max)) < 1.0
     assert radius(gains=dataclasses.replace(g, ts=1.001 * lim.ts_max)) > 1.0

@@ -15,7 +15,7 @@ import dataclasses
 
 import pytest
 
-from swarm import modes
+from swarm.modal import analyse, step_rates
 from swarm.scenario import load_scenario
 
 CASES = {
@@ -37,9 +37,9 @@ def variant(path: str, changes: dict):
 
 
 def check(exp) -> None:
-    ana = modes.analyse(exp)
+    ana = analyse(exp)
     assert ana.stable
-    rate_v, rate_f = modes.step_rates(exp, ts=exp.gains.ts)
+    rate_v, rate_f = step_rates(exp, ts=exp.gains.ts)
     assert ana.rate_v == pytest.approx(rate_v, rel=0.10)
     assert ana.rate_f == pytest.approx(rate_f, rel=0.10)
 
