@@ -52,6 +52,7 @@ _COMMANDS = {
     "recover": "swarm.recover",
     "ls": "swarm.inspect",
     "info": "swarm.inspect",
+    "sweep": "swarm.sweep",
 }
 
 

@@ -1,6 +1,7 @@
 """Errors of the swarm package; each subclasses a built-in so callers may catch broadly."""
 
-__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError", "UsageError"]
+__all__ = ["GridswarmError", "LaunchError", "RecordingError", "ScenarioError", "StudyError",
+           "UsageError"]
 
 
 class GridswarmError(Exception):
@@ -21,3 +22,7 @@ class UsageError(GridswarmError, ValueError):
 
 class LaunchError(GridswarmError, OSError):
     """A process of the swarm did not start, or died in a way the run cannot survive."""
+
+
+class StudyError(GridswarmError, ValueError):
+    """A study file (``gridswarm sweep``) is missing, malformed, or varies what cannot be."""
