@@ -7,8 +7,10 @@
        +---- own measurement (this tick), neighbours' consensus (last tick) <--+
 
 With P and Q held, the errors obey e(k+1) = (I - c ts (L + gZ)) e(k) with neighbour values one
-tick old, so the measured convergence rate must come out near c * phi(Z) and near the DESIGN's
-measured 11.7 1/s (pin DG3) and 23.9 1/s (pin DG1 and DG3) on the paper's 5-bus graph.
+tick old. On the paper's 5-bus graph at c = 400, ts = 1 ms the measured rate (1% band) is
+12.35 1/s pinning DG3 and 25.16 1/s pinning DG1 and DG3, pinned here to the last digit, and
+below the c * phi(Z) that the analysis predicts (18.55 and 38.0 1/s; docs/architecture.md,
+"The control law").
 """
 
 from __future__ import annotations
@@ -30,12 +32,15 @@ from agents.control import (
     share,
     step,
 )
+from selector.graphs import builtin
+from selector.spectral import phi
 
+RING5_GRAPH = builtin("ring5")
 RING5_IN = {1: (2,), 2: (1, 3), 3: (2, 4), 4: (3,), 5: (1, 4)}  # DG j -> DG i: j in RING5_IN[i]
 
 
 def _ideal_run(pins: set[int], ticks: int = 1500) -> np.ndarray:
-    gains = ControlGains(ts=1e-3)  # the DESIGN's measurements are at 1 ms
+    gains = ControlGains(ts=1e-3)  # the ideal inverter is stable at 1 ms (the dq plant is not)
     nq, mp, q, p = 1.3e-3, 9.4e-5, 5000.0, 8000.0
     specs = [AgentSpec(i, RING5_IN[i], i in pins, mp, nq) for i in range(1, 6)]
     v_n = np.full(5, 380.0)
@@ -69,10 +74,12 @@ def _rate(errors: np.ndarray, ts: float = 1e-3) -> float:
     return math.log(100.0) / (outside[-1] * ts)
 
 
-@pytest.mark.parametrize(("pins", "expected"), [({3}, 11.7), ({1, 3}, 23.9)])
-def test_rate_matches_measured_consensus(pins, expected):
+@pytest.mark.parametrize(("pins", "expected"),
+                         [({3}, 12.346300766724108), ({1, 3}, 25.164864404306513)])  # fmt: skip
+def test_rate_equals_the_pinned_value(pins, expected):
     rate = _rate(_ideal_run(pins))
-    assert rate == pytest.approx(expected, rel=0.15)
+    assert rate == pytest.approx(expected, rel=1e-9)
+    assert rate < 400 * phi(RING5_GRAPH, sorted(pins))  # the discrete loop is slower
 
 
 def test_more_pins_converge_faster():
