@@ -58,7 +58,7 @@ class Spectrum:
     def __init__(self, G: nx.DiGraph, g: float) -> None:
         self.n = _size(G)
         self.g = float(g)
-        self.L = laplacian(G, sparse=True)
+        self.L: sp.csr_array = laplacian(G, sparse=True)
         comps = [np.array(sorted(c)) - 1 for c in nx.strongly_connected_components(G)]
         comps.sort(key=lambda c: int(c[0]))
         self.blocks = comps
@@ -177,7 +177,9 @@ class Spectrum:
             z[np.searchsorted(idx, pins)] = self.g
         return (self._base[b] + sp.diags_array(z)).tocsr()
 
-    def _solve(self, b: int, pins: tuple[int, ...], *, vectors: bool):
+    def _solve(
+        self, b: int, pins: tuple[int, ...], *, vectors: bool
+    ) -> tuple[float, np.ndarray, np.ndarray]:
         idx = self.blocks[b]
         if len(idx) == 1:
             return float(self.L[idx[0], idx[0]]) + (self.g if pins else 0.0), _ONE, _ONE
@@ -210,20 +212,23 @@ class Spectrum:
         w = np.clip(solve(e), 0.0, None)
         return w / w.sum()
 
-    def _solve_sparse(self, b: int, pins: tuple[int, ...], *, vectors: bool):
+    def _solve_sparse(
+        self, b: int, pins: tuple[int, ...], *, vectors: bool
+    ) -> tuple[float, np.ndarray, np.ndarray]:
         local = frozenset(np.searchsorted(self.blocks[b], pins).tolist())
         factor = self._factor.get(b)
         solver = factor.solver(local, self.g) if factor is not None else None
-        if solver is None:
+        if factor is None or solver is None:
             factor = _Factor(self._block_matrix(b, pins), local)
             self._factor[b] = factor
-            solver = factor.solver(local, self.g)
+            solver = factor.exact(local)
         tau, v = _perron(solver, factor.v, len(self.blocks[b]))
         if factor.v is None or local == factor.pins:
             factor.v = v
         if not vectors:
             return tau, _ONE, v
-        _, w = _perron(factor.solver(local, self.g, trans=True), factor.w, len(self.blocks[b]))
+        trans = factor.solver(local, self.g, trans=True) or factor.exact(local, trans=True)
+        _, w = _perron(trans, factor.w, len(self.blocks[b]))
         if factor.w is None or local == factor.pins:
             factor.w = w
         return tau, w, v
@@ -247,12 +252,19 @@ class _Factor:
             self.cols[key] = self.lu.solve(e, trans=trans)
         return self.cols[key]
 
+    def exact(self, pins: frozenset[int], *, trans: bool = False) -> _Solve:
+        """``x -> M^{-1} x`` (or ``M^{-T} x``) at the factor's own *pins* (no update needed)."""
+        if pins != self.pins:
+            raise ValueError(f"factor of pins {sorted(self.pins)} asked for {sorted(pins)}")
+        t = "T" if trans else "N"
+        return lambda x: self.lu.solve(x, trans=t)
+
     def solver(self, pins: frozenset[int], g: float, *, trans: bool = False) -> _Solve | None:
         """``x -> M'^{-1} x`` (or ``M'^{-T} x``) for the block with *pins*; None if too far."""
-        t = "T" if trans else "N"
         changed = sorted(pins ^ self.pins)
         if not changed:
-            return lambda x: self.lu.solve(x, trans=t)
+            return self.exact(pins, trans=trans)
+        t = "T" if trans else "N"
         if len(changed) > MAX_UPDATE:
             return None
         U = np.column_stack([self._col(s, t) for s in changed])

@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TextIO
 
@@ -63,7 +64,7 @@ class SelectConfig:
     json: bool = False
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``select`` sub-command to the ``gridswarm`` parser."""
     p = subparsers.add_parser(
         "select",
@@ -129,11 +130,11 @@ def _run(args: argparse.Namespace) -> int:
     return main(cfg)
 
 
-def _dgs(pins) -> str:
+def _dgs(pins: Iterable[int]) -> str:
     return "{" + ", ".join(f"DG{p}" for p in pins) + "}"
 
 
-def _fmt(value: float) -> str:
+def _fmt(value: float | None) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.6g}"
 
 
@@ -164,16 +165,16 @@ def _bounds_table(sel: Selection) -> Table:
     t.add_row(
         "as printed",
         _fmt(b["lower"]),
-        yes[b["lower_holds"]],
+        yes[bool(b["lower_holds"])],
         _fmt(b["upper"]),
-        yes[b["upper_holds"]],
+        yes[bool(b["upper_holds"])],
     )
     t.add_row(
         "corrected",
         _fmt(b["corrected_lower"]),
-        yes[b["corrected_lower_holds"]],
+        yes[bool(b["corrected_lower_holds"])],
         _fmt(b["corrected_upper"]),
-        yes[b["corrected_upper_holds"]],
+        yes[bool(b["corrected_upper_holds"])],
     )
     if not b["undirected"]:
         t.caption = "the graph has one-way links: the Appendix bounds are stated for two-way links"

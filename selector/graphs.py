@@ -17,6 +17,7 @@ import logging
 import os
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Literal, overload
 
 import networkx as nx
 import numpy as np
@@ -245,6 +246,12 @@ def load_graph(spec: str | os.PathLike[str] | nx.DiGraph) -> nx.DiGraph:
     return read_edgelist(file)
 
 
+@overload
+def adjacency(G: nx.DiGraph, *, sparse: Literal[False] = ...) -> np.ndarray: ...
+@overload
+def adjacency(G: nx.DiGraph, *, sparse: Literal[True]) -> sp.csr_array: ...
+@overload
+def adjacency(G: nx.DiGraph, *, sparse: bool) -> np.ndarray | sp.csr_array: ...
 def adjacency(G: nx.DiGraph, *, sparse: bool = False) -> np.ndarray | sp.csr_array:
     """Adjacency matrix A with ``A[i-1, j-1] = 1`` when DG *j* sends to DG *i*.
 
@@ -279,6 +286,12 @@ def adjacency(G: nx.DiGraph, *, sparse: bool = False) -> np.ndarray | sp.csr_arr
     return A if sparse else A.toarray()
 
 
+@overload
+def laplacian(G: nx.DiGraph, *, sparse: Literal[False] = ...) -> np.ndarray: ...
+@overload
+def laplacian(G: nx.DiGraph, *, sparse: Literal[True]) -> sp.csr_array: ...
+@overload
+def laplacian(G: nx.DiGraph, *, sparse: bool) -> np.ndarray | sp.csr_array: ...
 def laplacian(G: nx.DiGraph, *, sparse: bool = False) -> np.ndarray | sp.csr_array:
     """Graph Laplacian L of eq. (Laplacian): ``l_ij = -a_ij`` (i != j), ``l_ii = sum_j a_ij``.
 

@@ -158,7 +158,8 @@ def exact(G: nx.DiGraph, m: int, g: float = 0.2, *, spectrum: Spectrum | None = 
             f"{limit}; use method 'best' (or 'greedy')"
         )
     sp = spectrum or Spectrum(G, g)
-    best_val, tied, per_dg = -1.0, [], np.full(n, -1.0)
+    tied: list[tuple[int, ...]] = []
+    best_val, per_dg = -1.0, np.full(n, -1.0)
     combos = itertools.combinations(range(n), m)
     while chunk := list(itertools.islice(combos, 4096)):
         arr = np.asarray(chunk, dtype=int)
@@ -334,7 +335,9 @@ def _with_first(pins: tuple[int, ...], ties: list[tuple[int, ...]]) -> tuple[tup
     return (pins, *rest)[:MAX_TIES]
 
 
-def _memo(fn: Callable[[tuple[int, ...]], dict[int, float]]):
+def _memo(
+    fn: Callable[[tuple[int, ...]], dict[int, float]],
+) -> Callable[[tuple[int, ...]], dict[int, float]]:
     cache: dict[tuple[int, ...], dict[int, float]] = {}
 
     def wrapped(pins: tuple[int, ...]) -> dict[int, float]:

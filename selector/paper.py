@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
+import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from selector._engine import Spectrum
@@ -380,7 +381,7 @@ def _distances_from(G: nx.DiGraph, sources: Sequence[int]) -> np.ndarray:
     return np.atleast_2d(dist).min(axis=0)
 
 
-def _sender_rows(G: nx.DiGraph):
+def _sender_rows(G: nx.DiGraph) -> sp.csr_array:
     """Matrix with entry [j, i] = 1 when DG j+1 sends to DG i+1 (csgraph follows rows)."""
     return adjacency(G, sparse=True).T.tocsr()
 

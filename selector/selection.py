@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -197,6 +198,7 @@ def select(
         check_reachable(graph, m)
         choice = fn(graph, m, g, spectrum=sp)
     else:
+        assert rate is not None  # exactly one of m and rate, checked above
         target = float(rate)
         mu = check_rate(target, g, c)
         if method == "paper":
@@ -239,7 +241,9 @@ def select(
 # --------------------------------------------------------------------------------------------
 
 
-def _paper_rate(G: nx.DiGraph, rate: float, g: float, c: float, sp: Spectrum):
+def _paper_rate(
+    G: nx.DiGraph, rate: float, g: float, c: float, sp: Spectrum
+) -> tuple[Choice, int]:
     n = _size(G)
     mu = rate / c
     result, m0 = algorithm2(G, rate, g=g, c=c)
@@ -258,7 +262,9 @@ def _paper_rate(G: nx.DiGraph, rate: float, g: float, c: float, sp: Spectrum):
     return choice, m0
 
 
-def _grow(G: nx.DiGraph, fn, mu: float, g: float, sp: Spectrum) -> Choice:
+def _grow(
+    G: nx.DiGraph, fn: Callable[..., Choice], mu: float, g: float, sp: Spectrum
+) -> Choice:
     n = _size(G)
     start = max(1, len(root_groups(G)))
     for k in range(start, n + 1):
@@ -270,7 +276,7 @@ def _grow(G: nx.DiGraph, fn, mu: float, g: float, sp: Spectrum) -> Choice:
     )
 
 
-def _num(value):
+def _num(value: float | bool | None) -> float | bool | None:
     if isinstance(value, bool) or value is None:
         return value
     value = float(value)
