@@ -216,7 +216,10 @@ def die_with_parent() -> None:  # pragma: no cover - runs in the child before ex
 def _readline(proc: subprocess.Popen[str], timeout: float) -> str:
     """Read one stdout line of ``proc`` within ``timeout`` s ('' on timeout or end)."""
     box: list[str] = []
-    reader = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)
+    stdout = proc.stdout
+    if stdout is None:
+        raise ValueError("_readline needs a child started with stdout=PIPE")
+    reader = threading.Thread(target=lambda: box.append(stdout.readline()), daemon=True)
     reader.start()
     reader.join(timeout)
     if not box:

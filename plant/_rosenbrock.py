@@ -80,7 +80,7 @@ class Ros2:
         self.jac_every = max(1, int(jac_every))
         self._age = self.jac_every
         self._solvers: dict[float, np.ndarray] = {}  # W^-1 per step length
-        self._jac: np.ndarray | None = None
+        self._jac = np.zeros((0, 0))  # set at the first chunk (_age starts at jac_every)
         self._tmp = self._y1 = np.zeros(0)
 
     def advance(self, y: np.ndarray, dt: float) -> np.ndarray:

@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -126,6 +127,10 @@ class Simulator:
     ref_tol : float
         Tolerance of the Radau reference.
     """
+
+    _omega_n: np.ndarray  # the set points in force, from the first set_setpoints on
+    _v_n: np.ndarray
+    _loads: list[tuple[LoadParams, bool]]  # (load, switched on by an event)
 
     def __init__(
         self, system: System, model: str | None = None, *, rtol: float = 1e-4,
@@ -222,7 +227,7 @@ class Simulator:
         n = round(duration / dt)
         if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
             raise ModelError(f"run: duration {duration} is not a whole number of dt = {dt}")
-        if self.model == "dq" and self._engine.integrator == "radau":
+        if isinstance(self._engine, _DQEngine) and self._engine.integrator == "radau":
             states = self._engine.radau_sampled(dt, n)
             out = []
             for _k, yf in enumerate(states, start=1):
@@ -277,7 +282,7 @@ class Simulator:
         self._active = np.ones(self.n_dg, dtype=bool)
         self._any_tripped = False
         self._mp = np.array([d.mp for d in self.system.dgs], dtype=float)
-        self._loads: list[tuple[LoadParams, bool]] = [(ld, False) for ld in self.system.loads]
+        self._loads = [(ld, False) for ld in self.system.loads]
         self._engine.rebuild(self.loads(), self._active, keep=None)
 
     def _bus(self, fields: dict, kind: str) -> int:
@@ -329,8 +334,8 @@ class Simulator:
         self._engine.set_setpoints(self._omega_n, self._v_n)
 
 
-class _Engine:
-    """What a model behind :class:`Simulator` provides."""
+class _Engine(Protocol):
+    """What a model behind :class:`Simulator` provides (the dq and the phasor engines)."""
 
     def rebuild(self, loads, active, keep) -> None:  # pragma: no cover - interface
         raise NotImplementedError
@@ -364,13 +369,15 @@ class _DQEngine(_Engine):
         self.rtol, self.chunk, self.jac_every = rtol, chunk, jac_every
         self.warmup_rtol = warmup_rtol
         self.integrator, self.ref_tol = integrator, ref_tol
-        self.model: DQModel | None = None
-        self.yf = np.zeros(0)
-        self._sp = None
+        self.model: DQModel  # built by the first rebuild (Simulator's constructor calls it)
+        self.yf = np.zeros(0)  # empty until the first rebuild
+        self._loads: tuple[LoadParams, ...] = ()
+        self._sp: tuple[np.ndarray, np.ndarray] | None = None
         self.level = 0
 
     def rebuild(self, loads, active, keep) -> None:
-        old_model, old_y = self.model, self.yf
+        old_model = self.model if self.yf.size else None
+        old_y = self.yf
         model = DQModel(self.system, loads, active)
         yf = np.zeros(model.n_full)
         if old_model is not None and keep is not None:
@@ -379,9 +386,9 @@ class _DQEngine(_Engine):
             old_rl = _rl_positions(self._loads)
             new_rl = _rl_positions(loads)
             for new_k, old_k in enumerate(keep):
-                if old_k is None or new_rl[new_k] is None or old_rl[old_k] is None:
+                i, j = new_rl[new_k], None if old_k is None else old_rl[old_k]
+                if i is None or j is None:
                     continue
-                i, j = new_rl[new_k], old_rl[old_k]
                 yf[model.o_load + i] = old_y[old_model.o_load + j]
                 yf[model.o_load + model.nd + i] = old_y[old_model.o_load + old_model.nd + j]
             x = yf[: NS * model.n].reshape(NS, model.n)
@@ -410,6 +417,8 @@ class _DQEngine(_Engine):
     def reset_steady(self) -> None:
         from plant.phasor import dq_steady_state
 
+        if self._sp is None:
+            raise ModelError("dq engine: the steady state needs set points first")
         self.yf = dq_steady_state(self.model, self.system, self._loads, *self._sp)
         self.level = 0
         self._make_integrator()
@@ -472,7 +481,8 @@ class _DQEngine(_Engine):
 
 def _rl_positions(loads) -> list[int | None]:
     """Index of each load among the loads that carry states (``l > 0``), else None."""
-    out, k = [], 0
+    out: list[int | None] = []
+    k = 0
     for ld in loads:
         if ld.l > 0.0:
             out.append(k)

@@ -194,8 +194,8 @@ def build_system(
             _check_dg_value(f"{key}.{field_}", field_, value)
         dgs[ov.index - 1] = dataclasses.replace(dgs[ov.index - 1], **changes)
     lines = list(system.lines)
-    for k, ov in enumerate(config.line, start=1):
-        lines = _override_line(lines, ov, f"plant.line[{k}]", name)
+    for k, line_ov in enumerate(config.line, start=1):
+        lines = _override_line(lines, line_ov, f"plant.line[{k}]", name)
     new_loads = system.loads
     if loads:
         new_loads = tuple(
