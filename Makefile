@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv demo test test-fast bench lint clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,9 @@ demo: venv
 test: venv
 	$(BIN)/python -m pytest tests selector agents bus plant swarm
 
+test-fast: venv
+	$(BIN)/python -m pytest tests selector agents bus plant swarm -m "not processes"
+
 bench: venv
 	$(BIN)/python bench/selector.py
 	$(BIN)/python bench/plant.py
@@ -27,6 +30,7 @@ bench: venv
 
 lint: venv
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) build *.egg-info

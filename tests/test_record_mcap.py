@@ -92,6 +92,7 @@ def test_metadata_and_finish_record(recording: Path) -> None:
     assert int(records[RECORDER_METADATA_NAME]["messages"]) == read_summary(recording).message_count
 
 
+@pytest.mark.processes  # the rerun CLI reads the file
 def test_rerun_reads_the_mcap(recording: Path) -> None:
     done = subprocess.run([_rerun(), "mcap", "info", str(recording)], capture_output=True,
                           text=True, timeout=60)  # fmt: skip

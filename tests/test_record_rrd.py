@@ -90,6 +90,7 @@ def test_blueprint_graph_and_events_are_in_the_file(files) -> None:
     assert texts == ["cut 1->2: link 1->2 cut", "restore 1->2: link 1->2 restore"]
 
 
+@pytest.mark.processes  # the rerun CLI reads the file
 def test_rerun_verifies_the_file(files) -> None:
     _, rrd = files
     done = subprocess.run([_rerun(), "rrd", "verify", str(rrd)], capture_output=True, text=True,
@@ -112,6 +113,7 @@ def test_from_arrays_writes_what_it_is_given(tmp_path: Path) -> None:
         write_rrd(data, path)
 
 
+@pytest.mark.processes  # the rerun CLI reads the file
 def test_repair_keeps_the_whole_chunks_of_a_cut_file(files, tmp_path: Path) -> None:
     _, rrd = files
     data = rrd.read_bytes()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from agents.process import AgentRunConfig
@@ -90,6 +90,7 @@ def test_message_table_adds_up_per_link():
 @given(st.sampled_from(["loss", "delay"]), st.integers(0, 50), st.integers(1, 50),
        st.floats(0.0, 1.0, allow_nan=False))
 def test_parse_command_round_trips(action, src, dst, value):
+    assume(src != dst)  # a DG has no link to itself (a ValueError, as below)
     text = f"{'plant' if src == 0 else src}-{dst}={value!r}"
     assert parse_command(action, text) == Command(action, src, dst, value)
 
@@ -100,6 +101,7 @@ def test_parse_command_round_trips(action, src, dst, value):
     ("delay", "2-3=-1", ">= 0"),
     ("cut", "2:3", "FROM-TO"),
     ("loss", "2-3=x", "not a number"),
+    ("cut", "2-2", "FROM-TO"),
 ])
 def test_parse_command_errors_name_the_option(action, text, problem):
     with pytest.raises(ValueError, match=problem):
