@@ -1,12 +1,15 @@
 """Messages on the wire: exact round trips, schemas that match, and a decoder that never raises.
 
 Struct --encode--> JSON bytes --Decoder.decode--> the same Struct, or None (counted, logged)
+                       |
+                       +--jsonschema (an independent validator)--> valid against schema(type)
 """
 
 import json
 import logging
 import math
 
+import jsonschema
 import msgspec
 import pytest
 from hypothesis import given
@@ -113,6 +116,8 @@ def test_every_type_has_a_strategy_and_a_schema():
         assert schema(tp)["title"] == name
         assert schema_name(tp) == f"gridswarm.{name}"
         assert json.loads(schema_json(tp)) == schema(tp)
+        assert jsonschema.validators.validator_for(schema(tp)) is jsonschema.Draft202012Validator
+        jsonschema.Draft202012Validator.check_schema(schema(tp))
 
 
 @given(msg=any_message)
@@ -147,7 +152,7 @@ def test_schema_refuses_what_the_decoder_refuses():
         {k: v for k, v in good.items() if k != "omega"},
         {**good, "tick": -1},
     ):
-        with pytest.raises(AssertionError):
+        with pytest.raises(jsonschema.ValidationError):
             _validate(bad, s)
 
 
@@ -210,6 +215,18 @@ BAD = {
     "no such DG": [_raw(dg=N_DG + 1)],
     "tick out of window": [_raw(tick=10**9)],
 }
+
+
+# the bad messages that are JSON; 1e999 reads back as inf, which JSON Schema's "number"
+# allows: only the decoder refuses it
+SCHEMA_BAD = [d for d in BAD["invalid field"] + BAD["wrong type"]
+              if d != b"[1,2" and b"1e999" not in d]  # fmt: skip
+
+
+@pytest.mark.parametrize("data", SCHEMA_BAD)
+def test_schema_refuses_what_the_decoder_finds_invalid(data):
+    with pytest.raises(jsonschema.ValidationError):
+        _validate(json.loads(data), schema(State))
 
 
 @pytest.mark.parametrize("reason", sorted(BAD))
@@ -318,44 +335,6 @@ def test_decoder_never_raises_on_replaced_known_fields(msg, which):
     assert out is None or isinstance(out, type(msg))
 
 
-# -- a small JSON Schema check, enough for the subset msgspec generates ---------------------
-_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-
-
 def _validate(value, s):
-    """Assert that ``value`` satisfies schema ``s`` (the keywords msgspec emits)."""
-    if "anyOf" in s:
-        errors = 0
-        for sub in s["anyOf"]:
-            try:
-                _validate(value, sub)
-            except AssertionError:
-                errors += 1
-        assert errors < len(s["anyOf"]), f"{value!r} matches none of {s['anyOf']}"
-    if "enum" in s:
-        assert value in s["enum"], f"{value!r} not in {s['enum']}"
-    kind = s.get("type")
-    if kind == "integer":
-        assert isinstance(value, int) and not isinstance(value, bool), f"{value!r} not integer"
-    elif kind == "number":
-        assert isinstance(value, int | float) and not isinstance(value, bool), value
-    elif kind is not None:
-        assert isinstance(value, _TYPES[kind]), f"{value!r} is not {kind}"
-    if "minimum" in s:
-        assert value >= s["minimum"], f"{value!r} < {s['minimum']}"
-    if kind == "object":
-        _validate_object(value, s)
-
-
-def _validate_object(value, s):
-    for name in s.get("required", []):
-        assert name in value, f"missing {name}"
-    props = s.get("properties", {})
-    extra = s.get("additionalProperties", True)
-    for name, v in value.items():
-        if name in props:
-            _validate(v, props[name])
-        elif extra is False:
-            raise AssertionError(f"unknown field {name}")
-        elif isinstance(extra, dict):
-            _validate(v, extra)
+    """Validate ``value`` against schema ``s`` with jsonschema, for the draft ``s`` declares."""
+    jsonschema.validators.validator_for(s)(s).validate(value)
