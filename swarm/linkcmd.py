@@ -77,8 +77,8 @@ def parse_command(action: str, text: str) -> Command:
 
     src, dst = Link.parse(link)
     if dst == PLANT:
-        raise ValueError(f"link {link!r}: only consensus links and the measurement path "
-                         "(plant-i) can be impaired")
+        raise ValueError(f"link {link!r}: a set-point link; only consensus links and the "
+                         "measurement path (plant-i) can be impaired")
     return Command(action, src, dst, value)
 
 
@@ -90,8 +90,7 @@ def router_of(run: str, folder: str | Path | None = None) -> str:
     FileNotFoundError / ValueError
         No such file, or not one ``gridswarm run`` wrote.
     """
-    from swarm.launcher import ROUTER_FILE
-    from swarm.paths import RECORDINGS
+    from swarm.paths import RECORDINGS, ROUTER_FILE
 
     path = Path(folder if folder is not None else RECORDINGS / run) / ROUTER_FILE
     try:
