@@ -1,35 +1,84 @@
-"""Shared fixtures. Fixtures that start anything yield it and always tear it down."""
+"""Shared fixtures. Fixtures that start anything yield it and always tear it down.
+
+::
+
+    launch         SwarmRun(scenario, out, *flags): ``gridswarm run`` as a child, ended on exit
+    run_swarm      run_swarm(scenario, out, *flags) -> Finished: one whole run, to its end
+    fast_ring5     fast_ring5(path, duration=...) -> path: the quick 5-bus scenario file
+    run_processes  the processes of a run (from /proc), and an end to any a failed test left
+    locator        a fresh router (bus.router) as a child; yields where to connect
+    wait_for_line  wait_for_line(proc, text, timeout): read a child's stderr up to a line
+"""
 
 import os
 
 # small matrices: threaded OpenBLAS only costs here (see swarm/cli.py)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import contextlib
+import json
 import selectors
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
+FAST_RING5 = """
+[run]
+system = "ring5"
+duration = {duration}
+warmup = {warmup}
+initial = "steady"
+ts = 1e-3
+security = {security}
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+"""The paper's 5-bus ring, DG3 pinned, at gains (c = 40) that converge at ts = 1 ms from the
+droop steady state: few integrator steps, so a swarm run of it is quick."""
+
+
+def _fast_ring5(path: Path, *, duration: float = 0.1, warmup: float = 0.0,
+                security: bool = False, extra: str = "") -> Path:  # fmt: skip
+    path.write_text(FAST_RING5.format(duration=duration, warmup=warmup,
+                                      security=str(security).lower()) + extra)  # fmt: skip
+    return path
+
+
+@pytest.fixture(scope="session")
+def fast_ring5():
+    """``fast_ring5(path, duration=0.1, warmup=0.0, security=False, extra="")``: write
+    :data:`FAST_RING5` (plus ``extra`` TOML) to ``path``; returns the path."""
+    return _fast_ring5
+
 
 class SwarmRun:
-    """``gridswarm run SCENARIO --out OUT --json`` as a child process; always ended on exit.
+    """``gridswarm [FLAGS] run SCENARIO --out OUT --json`` as a child process; always ended.
 
-    ``with SwarmRun(scenario, out, "--seed", "2") as proc: stdout, stderr = proc.communicate()``
+    ``with SwarmRun(scenario, out, "--seed", "2") as proc: stdout, stderr = proc.communicate()``;
+    ``flags`` go before ``run`` (e.g. ``("-v",)``), ``text=False`` gives bytes.
     """
 
-    def __init__(self, scenario: Path, out: Path, *extra: str) -> None:
-        self.argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
-                     "--json", "--no-progress", *extra]
+    def __init__(self, scenario: Path, out: Path, *extra: str, flags: tuple[str, ...] = (),
+                 text: bool = True) -> None:  # fmt: skip
+        self.argv = [sys.executable, "-m", "swarm.cli", *flags, "run", str(scenario), "--out",
+                     str(out), "--json", "--no-progress", *extra]  # fmt: skip
+        self.text = text
 
     def __enter__(self) -> subprocess.Popen:
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, cwd=ROOT,
+                                     text=self.text, cwd=ROOT,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"})
         return self.proc
 
@@ -47,6 +96,98 @@ class SwarmRun:
 def launch():
     """The :class:`SwarmRun` context manager, for tests that start whole swarm runs."""
     return SwarmRun
+
+
+@dataclass(frozen=True)
+class Finished:
+    """A ``gridswarm run`` that has ended: its exit code, output and run folder."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    out: Path
+
+    @property
+    def report(self) -> dict:
+        """The report the run printed (``--json``: its last line)."""
+        assert self.returncode == 0, self.stderr
+        return json.loads(self.stdout.splitlines()[-1])
+
+
+class RunProcesses:
+    """The OS processes of a run, found through ``/proc`` by the run id on their command line."""
+
+    @staticmethod
+    def of(run: str) -> list[int]:
+        """Pids whose command line names the run (the run's children), zombies left out."""
+        found = []
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                cmd = (entry / "cmdline").read_bytes().split(b"\0")
+                status = (entry / "stat").read_text().split()[2]
+            except OSError:
+                continue
+            if run.encode() in cmd and status != "Z":
+                found.append(int(entry.name))
+        return found
+
+    @staticmethod
+    def running(pid: int) -> bool:
+        """True while ``pid`` exists and is not a zombie."""
+        try:
+            return (Path("/proc") / str(pid) / "stat").read_text().split()[2] != "Z"
+        except OSError:
+            return False
+
+    @classmethod
+    def end_leftovers(cls, out: Path) -> None:
+        """Teardown: end every process of the run in ``out`` that is still there (a failed
+        test's), by the pids of its children and of its router (``router.json``)."""
+        try:
+            info = json.loads((out / "router.json").read_text())
+        except (OSError, ValueError):
+            return
+        pids = cls.of(info["run"]) + ([info["pid"]] if cls.running(info["pid"]) else [])
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.fixture(scope="session")
+def run_processes() -> type[RunProcesses]:
+    """:class:`RunProcesses`: ``of(run)``, ``running(pid)``, ``end_leftovers(out)``."""
+    return RunProcesses
+
+
+@pytest.fixture(scope="session")
+def run_swarm() -> Iterator:
+    """``run_swarm(scenario, out, *flags, timeout=240) -> Finished``: one run to its end.
+
+    The child is ended if the wait times out, and at the end of the session anything a run
+    left behind is ended too.
+    """
+    started: list[Path] = []
+
+    def run(scenario: Path, out: Path, *extra: str, timeout: float = 240.0) -> Finished:
+        started.append(Path(out))
+        with SwarmRun(scenario, out, *extra) as proc:
+            stdout, stderr = proc.communicate(timeout=timeout)
+        return Finished(proc.returncode, stdout, stderr, Path(out))
+
+    yield run
+    for out in started:
+        RunProcesses.end_leftovers(out)
+
+
+@pytest.fixture
+def locator() -> Iterator[str]:
+    """A fresh embedded router (``python -m bus.router``) on a free port; yields its locator."""
+    from bus.router import RouterProcess
+
+    with RouterProcess() as router:
+        yield router.locator
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str | bytes, timeout: float) -> str | bytes:

@@ -18,7 +18,6 @@ import pytest
 
 from bus import keys
 from bus import messages as bm
-from bus.router import RouterProcess
 from bus.session import open_session, publisher
 from swarm.mcapio import check_mcap, iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
@@ -30,9 +29,10 @@ FAST = ["--no-rrd", "--config-timeout-s", "0", "--linger-s", "2"]
 
 
 @pytest.fixture
-def bus():
-    with RouterProcess() as router, open_session(router.locator, mode="client") as session:
-        yield router.locator, session
+def bus(locator):
+    """A client session on a fresh router; yields (locator, session)."""
+    with open_session(locator, mode="client") as session:
+        yield locator, session
 
 
 def _stop(session, run: str) -> None:

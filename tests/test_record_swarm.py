@@ -26,20 +26,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def swarm_run(tmp_path_factory) -> Path:
+def swarm_run(tmp_path_factory, run_swarm) -> Path:
+    """The paper's Case 1 (gains and period as shipped), cut to 0.1 s, run through the swarm."""
     folder = tmp_path_factory.mktemp("swarm")
     text = (ROOT / "scenarios" / "ring5_pin3.toml").read_text()
     scenario = folder / "short.toml"
     scenario.write_text(text.replace("duration = 1.5", "duration = 0.1"))
     assert "duration = 0.1" in scenario.read_text()
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder / "run"),
-         "--json"],
-        capture_output=True, text=True, timeout=300, cwd=folder,
-    )  # fmt: skip
-    if done.returncode != 0:
-        pytest.fail(f"gridswarm run failed: {done.stderr[-2000:]}")
-    return folder / "run"
+    done = run_swarm(scenario, folder / "run", timeout=300)
+    assert done.returncode == 0, f"gridswarm run failed: {done.stderr[-2000:]}"
+    return done.out
 
 
 def test_report_from_the_mcap_equals_report_json(swarm_run: Path) -> None:

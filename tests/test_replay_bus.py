@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bus.router import RouterProcess
 from bus.session import open_session
 from swarm.mcapio import iter_messages
 from swarm.recordings import write_synthetic
@@ -30,12 +29,6 @@ def recording(tmp_path_factory) -> Path:
     """A 1 s recording (1001 ticks of 2 DGs at 1 ms)."""
     return write_synthetic(tmp_path_factory.mktemp("replay") / "run.mcap", "r1", n_dg=2,
                            n_ticks=1000)  # fmt: skip
-
-
-@pytest.fixture
-def router():
-    with RouterProcess() as r:
-        yield r.locator
 
 
 def _collect(session, key_expr: str, n: int, run) -> list[tuple[str, bytes]]:
@@ -54,29 +47,29 @@ def _collect(session, key_expr: str, n: int, run) -> list[tuple[str, bytes]]:
     return list(got), result
 
 
-def test_speed_0_delivers_every_message_in_order(recording: Path, router: str) -> None:
+def test_speed_0_delivers_every_message_in_order(recording: Path, locator: str) -> None:
     expected = [(r.key, r.data) for r in iter_messages(recording, decode=False)]
-    with open_session(router, mode="client") as session:
+    with open_session(locator, mode="client") as session:
         got, result = _collect(session, "gs/r1/**", len(expected), lambda: main(
-            ReplayConfig(recording, speed=0, connect=(router,), wait_s=10)))  # fmt: skip
+            ReplayConfig(recording, speed=0, connect=(locator,), wait_s=10)))  # fmt: skip
     assert result.sent == len(expected)
     assert got == expected
 
 
-def test_new_prefix(recording: Path, router: str) -> None:
+def test_new_prefix(recording: Path, locator: str) -> None:
     expected = [(r.key.replace("gs/r1", "gs/again"), r.data)
                 for r in iter_messages(recording, decode=False)]  # fmt: skip
-    with open_session(router, mode="client") as session:
+    with open_session(locator, mode="client") as session:
         got, _ = _collect(session, "gs/again/**", len(expected), lambda: main(
-            ReplayConfig(recording, speed=0, prefix="gs/again", connect=(router,), wait_s=10)))
+            ReplayConfig(recording, speed=0, prefix="gs/again", connect=(locator,), wait_s=10)))
     assert got == expected
 
 
-def test_speed_1_takes_about_the_recorded_time(recording: Path, router: str) -> None:
-    with open_session(router, mode="client") as session:
+def test_speed_1_takes_about_the_recorded_time(recording: Path, locator: str) -> None:
+    with open_session(locator, mode="client") as session:
         n = sum(1 for _ in iter_messages(recording, decode=False))
         got, result = _collect(session, "gs/r1/**", n, lambda: main(
-            ReplayConfig(recording, speed=1, connect=(router,), wait_s=10)))  # fmt: skip
+            ReplayConfig(recording, speed=1, connect=(locator,), wait_s=10)))  # fmt: skip
     assert len(got) == n
     assert result.recorded_s == pytest.approx(1.0, abs=0.01)
     assert 0.8 <= result.wall_s <= 3.0

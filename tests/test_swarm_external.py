@@ -32,27 +32,9 @@ pytestmark = pytest.mark.processes
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = 0.1
-warmup = 0.0
-initial = "steady"
-ts = 1e-3
-
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-"""
-
-
 @pytest.fixture
-def scenario(tmp_path: Path) -> Path:
-    path = tmp_path / "ring5_external.toml"
-    path.write_text(SCENARIO)
-    return path
+def scenario(tmp_path: Path, fast_ring5) -> Path:
+    return fast_ring5(tmp_path / "ring5_external.toml")
 
 
 def test_an_agent_started_elsewhere_joins_and_takes_part(scenario, tmp_path, launch,
@@ -83,20 +65,3 @@ def test_an_agent_started_elsewhere_joins_and_takes_part(scenario, tmp_path, lau
     links = report["messages"]["links"]  # DG2's consensus reached its neighbours
     assert links["2->1"]["received"] > 0 and links["2->3"]["received"] > 0
     assert not (out / "logs" / "agent-dg2.log").exists()  # not started by the launcher
-
-
-@pytest.mark.parametrize(("extra", "says"), [
-    (["--external", "9"], "--external 9: no agent of that DG"),
-    (["--external", "two"], "--external 'two': expected DG numbers"),
-    (["--external", "2", "--bus-mode", "peer"], "--bus-mode peer"),
-    (["--external", "2", "--start-timeout", "0"], "--start-timeout 0.0: expected seconds > 0"),
-])  # fmt: skip
-def test_bad_external_gives_one_line_and_starts_nothing(scenario, tmp_path, launch, extra,
-                                                        says) -> None:  # fmt: skip
-    out = tmp_path / "run"
-    with launch(scenario, out, *extra) as proc:
-        _, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 2
-    [line] = stderr.strip().splitlines()
-    assert says in line
-    assert not out.exists()

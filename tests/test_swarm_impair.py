@@ -13,7 +13,6 @@ file's.
 
 from __future__ import annotations
 
-import json
 import re
 from collections import Counter
 from pathlib import Path
@@ -24,20 +23,7 @@ from swarm.mcapio import iter_messages, read_summary
 
 pytestmark = pytest.mark.processes
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = 0.2
-warmup = 0.05
-initial = "steady"
-ts = 1e-3
-
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-
+LINKS = """
 [[link]]
 from = 2
 to = 3
@@ -56,18 +42,14 @@ loss = 0.05
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, launch):
+def runs(tmp_path_factory, run_swarm, fast_ring5):
     """Three runs of the impaired scenario: seeds 1, 1 and 2; yields {name: (folder, report)}."""
     root = tmp_path_factory.mktemp("impair")
-    scenario = root / "ring5_lossy.toml"
-    scenario.write_text(SCENARIO)
+    scenario = fast_ring5(root / "ring5_lossy.toml", duration=0.2, warmup=0.05, extra=LINKS)
     out = {}
     for name, seed in (("a", 1), ("b", 1), ("c", 2)):
-        folder = root / name
-        with launch(scenario, folder, "--seed", str(seed)) as proc:
-            stdout, stderr = proc.communicate(timeout=240)
-        assert proc.returncode == 0, stderr
-        out[name] = (folder, json.loads(stdout.splitlines()[-1]))
+        done = run_swarm(scenario, root / name, "--seed", str(seed))
+        out[name] = (done.out, done.report)
     yield out
 
 

@@ -15,7 +15,6 @@ with one line naming it, and nothing of the run is left running.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shlex
@@ -36,50 +35,30 @@ pytestmark = pytest.mark.processes
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = {duration}
-warmup = 0.05
-initial = "steady"
-ts = 1e-3
-security = {security}
-
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-"""
-
 
 @pytest.fixture(params=[30.0])
-def launcher(tmp_path, request):
+def launcher(tmp_path, request, launch, fast_ring5, run_processes):
     """Start ``gridswarm -v run`` of a long scenario; yields (process, out folder).
 
     The param is a duration, or a tuple (duration, *flags); a flag "secured" sets
-    ``[run] security = true`` instead of being passed on.
+    ``[run] security = true`` instead of being passed on. The process's output is bytes.
     """
     duration, *extra = request.param if isinstance(request.param, tuple) else (request.param,)
     secured = "secured" in extra
     extra = [e for e in extra if e != "secured"]
-    scenario = tmp_path / "long.toml"
-    scenario.write_text(SCENARIO.format(duration=duration, security=str(secured).lower()))
+    scenario = fast_ring5(tmp_path / "long.toml", duration=duration, warmup=0.05,
+                          security=secured)  # fmt: skip
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out", str(out),
-            "--json", "--no-progress", *extra]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        yield proc, out
+        with launch(scenario, out, *extra, flags=("-v",), text=False) as proc:
+            yield proc, out
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.communicate(timeout=60)
-        _kill_leftovers(out)
+        run_processes.end_leftovers(out)
 
 
-def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launcher, wait_for_line):
+def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(
+    launcher, wait_for_line, run_processes
+):
     proc, out = launcher
     wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
@@ -93,8 +72,8 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=120)
     assert proc.returncode == 130
-    assert _processes_of(info["run"]) == []
-    assert not _running(info["pid"])  # the router
+    assert run_processes.of(info["run"]) == []
+    assert not run_processes.running(info["pid"])  # the router
     check_mcap(out / "run.mcap")
     kinds = {rec.key.rsplit("/", 1)[-1] for rec in iter_messages(out / "run.mcap")}
     assert {"state", "setpoint", "consensus", "link", "stop"} <= kinds
@@ -103,7 +82,9 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(launch
 
 
 @pytest.mark.parametrize("launcher", [(30.0, "secured")], indirect=True)
-def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_for_line):
+def test_secured_run_takes_live_commands_from_the_operator_only(
+    launcher, wait_for_line, run_processes
+):
     """The operator's credentials (named by the launcher) cut a link; SIGHUP stops the run, and
     the credentials are gone, and never were in the run's folder."""
     proc, out = launcher
@@ -121,7 +102,7 @@ def test_secured_run_takes_live_commands_from_the_operator_only(launcher, wait_f
     proc.send_signal(signal.SIGHUP)  # the terminal went away: stops like Ctrl-C
     proc.wait(timeout=120)
     assert proc.returncode == 130
-    assert _processes_of(info["run"]) == []
+    assert run_processes.of(info["run"]) == []
     assert not env_file.parent.exists()
     password = operator[security.ENV_PASSWORD].encode()
     assert not [p for p in out.rglob("*") if p.is_file() and password in p.read_bytes()]
@@ -142,7 +123,7 @@ def _operator(proc, wait_for_line) -> tuple[Path, dict[str, str], security.Crede
 # rejoin queries to the plant pass the router's access list
 @pytest.mark.parametrize("launcher", [(6.0, "--restart"), (6.0, "--restart", "secured")],
                          indirect=True, ids=["open", "secured"])  # fmt: skip
-def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line):
+def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line, run_processes):
     proc, out = launcher
     secured = b"security = true" in (out.parent / "long.toml").read_bytes()
     who = _operator(proc, wait_for_line)[2] if secured else None
@@ -150,7 +131,7 @@ def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line):
     info = json.loads((out / "router.json").read_text())
     with _Watch(info["run"], info["locator"], who) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
-    [pid] = [p for p in _processes_of(info["run"]) if _is_agent(p, 2)]
+    [pid] = [p for p in run_processes.of(info["run"]) if _is_agent(p, 2)]
     os.kill(pid, signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=240)
     assert proc.returncode == 0, stderr
@@ -159,42 +140,33 @@ def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line):
     assert report["t_end"] == pytest.approx(6.0)
     assert report["messages"]["missed"]["plant/main"] > 0  # held while DG2 was away
     assert "rejoins at tick" in (out / "logs" / "agent-dg2.log").read_text()
-    assert _processes_of(info["run"]) == []
+    assert run_processes.of(info["run"]) == []
 
 
-def test_bad_scenario_exits_2_with_one_line_and_starts_nothing(tmp_path):
+def test_bad_scenario_exits_2_with_one_line_and_starts_nothing(tmp_path, run_swarm):
     bad = tmp_path / "bad.toml"
     bad.write_text("[run]\nts = -1\n")
     out = tmp_path / "run"
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(bad), "--out", str(out)],
-        capture_output=True, text=True, cwd=ROOT, timeout=120,
-    )
+    done = run_swarm(bad, out, timeout=120)
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "run.ts" in lines[0] and "Traceback" not in done.stderr
     assert not out.exists()
 
 
-def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path):
-    scenario = tmp_path / "short.toml"
-    scenario.write_text(SCENARIO.format(duration=0.1, security="false"))
+def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path, run_swarm,
+                                                                  fast_ring5, run_processes):
+    scenario = fast_ring5(tmp_path / "short.toml", warmup=0.05)
     out = tmp_path / "run"
     out.mkdir()
     (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out)],
-        capture_output=True, text=True, cwd=ROOT, timeout=180,
-    )
-    try:
-        assert done.returncode == 2, done.stderr
-        lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and "recorder" in lines[0], done.stderr
-        info = json.loads((out / "router.json").read_text())
-        assert _processes_of(info["run"]) == []
-        assert not _running(info["pid"])
-    finally:
-        _kill_leftovers(out)
+    done = run_swarm(scenario, out, timeout=180)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "recorder" in lines[0], done.stderr
+    info = json.loads((out / "router.json").read_text())
+    assert run_processes.of(info["run"]) == []
+    assert not run_processes.running(info["pid"])
 
 
 class _Watch:
@@ -229,44 +201,9 @@ class _Watch:
             self.live_cut.set()
 
 
-def _processes_of(run: str) -> list[int]:
-    """Pids whose command line names the run (the run's children)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            status = (entry / "stat").read_text().split()[2]
-        except OSError:
-            continue
-        if run.encode() in cmd and status != "Z":
-            found.append(int(entry.name))
-    return found
-
-
 def _is_agent(pid: int, dg: int) -> bool:
     try:
         cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes().split(b"\0")
     except OSError:
         return False
     return b"agent" in cmd and b"--dg" in cmd and cmd[cmd.index(b"--dg") + 1] == str(dg).encode()
-
-
-def _running(pid: int) -> bool:
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
-
-
-def _kill_leftovers(out: Path) -> None:
-    """Teardown: end any process of the run that is still there (a failed test's)."""
-    try:
-        info = json.loads((out / "router.json").read_text())
-    except (OSError, ValueError):
-        return
-    pids = _processes_of(info["run"]) + ([info["pid"]] if _running(info["pid"]) else [])
-    for pid in pids:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)

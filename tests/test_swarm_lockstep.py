@@ -27,21 +27,7 @@ from swarm.simulate import simulate
 
 pytestmark = pytest.mark.processes
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = 0.2
-warmup = 0.05
-initial = "steady"
-ts = 1e-3
-seed = 3
-
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-
+EVENTS = """
 [[event]]
 t = 0.05
 kind = "link_cut"
@@ -57,16 +43,12 @@ to = 4
 
 
 @pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory, launch):
+def lockstep_run(tmp_path_factory, run_swarm, fast_ring5):
     """One lockstep run of the 5-bus swarm; yields (scenario path, run folder, report)."""
     root = tmp_path_factory.mktemp("lockstep")
-    scenario = root / "ring5_short.toml"
-    scenario.write_text(SCENARIO)
-    out = root / "run"
-    with launch(scenario, out) as proc:
-        stdout, stderr = proc.communicate(timeout=240)
-    assert proc.returncode == 0, stderr
-    yield scenario, out, json.loads(stdout.splitlines()[-1])
+    scenario = fast_ring5(root / "ring5_short.toml", duration=0.2, warmup=0.05, extra=EVENTS)
+    done = run_swarm(scenario, root / "run", "--seed", "3")
+    yield scenario, done.out, done.report
 
 
 def test_trajectories_equal_simulate_to_the_last_digit(lockstep_run):

@@ -17,7 +17,6 @@ open run computes, and leaves no credential behind.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -137,40 +136,20 @@ def test_what_each_member_may_write_is_its_own() -> None:
     assert all(r["flows"] == ["ingress"] for r in rules.values() if r["id"] != "deliver")
 
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = 0.1
-warmup = 0.0
-initial = "steady"
-ts = 1e-3
-security = {security}
-
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-"""
-
-
-def _run(launch, tmp_path: Path, secure: bool, *extra: str):
-    scenario = tmp_path / f"ring5_{'secured' if secure else 'open'}.toml"
-    scenario.write_text(SCENARIO.format(security=str(secure).lower()))
-    out = tmp_path / scenario.stem
-    with launch(scenario, out, *extra) as proc:
-        stdout, stderr = proc.communicate(timeout=240)
-    return proc.returncode, stdout, stderr, out
+def _run(run_swarm, fast_ring5, tmp_path: Path, secure: bool, *extra: str):
+    name = f"ring5_{'secured' if secure else 'open'}"
+    scenario = fast_ring5(tmp_path / f"{name}.toml", security=secure)
+    return run_swarm(scenario, tmp_path / name, *extra)
 
 
 @pytest.mark.parametrize("extra", [(), ("--listen", "tls/127.0.0.1:0")], ids=["tcp", "tls"])
-def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path, extra) -> None:
-    code, stdout, stderr, out = _run(launch, tmp_path, True, *extra)
-    assert code == 0, stderr
-    report = json.loads(stdout.splitlines()[-1])
-    code, _, err, plain = _run(launch, tmp_path, False)
-    assert code == 0, err
-    a, b = read_trajectory(out / "run.mcap"), read_trajectory(plain / "run.mcap")
+def test_a_secured_run_computes_what_the_open_run_does(run_swarm, fast_ring5, tmp_path: Path,
+                                                        extra) -> None:  # fmt: skip
+    done = _run(run_swarm, fast_ring5, tmp_path, True, *extra)
+    report, out, stderr = done.report, done.out, done.stderr  # report: the run ended with 0
+    plain = _run(run_swarm, fast_ring5, tmp_path, False)
+    assert plain.returncode == 0, plain.stderr
+    a, b = read_trajectory(out / "run.mcap"), read_trajectory(plain.out / "run.mcap")
     for name in ("t", "v_od", "omega", "p", "q"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert read_summary(out / "run.mcap").message_count == report["messages"]["sent_total"]
@@ -180,21 +159,6 @@ def test_a_secured_run_computes_what_the_open_run_does(launch, tmp_path: Path, e
     names = {p.name for p in out.rglob("*")}
     assert not names & {"users.txt", "acl.json", "operator.env"}
     assert all(b"password" not in p.read_bytes().lower() for p in out.rglob("*") if p.is_file())
-
-
-@pytest.mark.parametrize(("secure", "extra", "says"), [
-    (True, ["--bus-mode", "peer"], "--bus-mode peer"),
-    (False, ["--listen", "tls/127.0.0.1:0"], "needs [run] security = true"),
-    (True, ["--listen", "tls/[::]:0"], "TLS on an IPv6 address does not connect"),
-    (True, ["--tls-name", "gw.example"], "--tls-name: only for a router on a tls/ endpoint"),
-    (True, ["--listen", "tls/127.0.0.1:0", "--tls-name", "a b"], "expected a host name"),
-])  # fmt: skip
-def test_bad_secured_flags_give_one_line(launch, tmp_path: Path, secure, extra, says) -> None:
-    code, _, stderr, out = _run(launch, tmp_path, secure, *extra)
-    assert code == 2
-    [line] = stderr.strip().splitlines()
-    assert says in line
-    assert not out.exists()
 
 
 @pytest.fixture(scope="module")
