@@ -43,7 +43,7 @@ _RunId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 
 _GAINS = ControlGains()  # the control defaults are declared once, in the control law
 
-# communication graph of each built-in system (the paper's, as reconstructed in DESIGN.md)
+# communication graph of each built-in system (the paper's; see selector.graphs.BUILTIN)
 _SYSTEM_GRAPHS = {"ring5": "ring5", "bidram4": "bidram4"}
 
 

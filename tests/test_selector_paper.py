@@ -84,7 +84,8 @@ def test_case1_rate20_steps(ring5):
 
 
 def test_case1_predicted_rates(ring5):
-    # DESIGN.md: c*phi predicts 18.55 with DG3 pinned and 38.0 with DG1 and DG3 pinned
+    # c*phi predicts 18.55 with DG3 pinned and 38.0 with DG1 and DG3 pinned
+    # (docs/architecture.md, "The control law")
     assert 400 * phi(ring5, [3]) == pytest.approx(18.55, abs=0.005)
     assert 400 * phi(ring5, [1, 3]) == pytest.approx(38.0, abs=0.005)
     assert phi(ring5, [2]) == pytest.approx(phi(ring5, [3]), rel=1e-12)  # symmetry
