@@ -3,7 +3,7 @@
 ::
 
     argv --argparse--> RunOptions --check_options(cfg, secured)--> RunOptions (bus mode settled)
-                                    \\--> ValueError naming the flag --cli--> one line, exit 2
+                                    \\--> UsageError naming the flag --cli--> one line, exit 2
 
 Every check runs in this process: a bad option is refused before a router, a child or the run
 folder exists, so nothing here starts anything. One case runs ``gridswarm run`` as a child, for
@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from swarm.cli import main as cli
+from swarm.exceptions import UsageError
 from swarm.options import RunOptions, check_options, parse_dgs, parse_seed
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
     (True, {"listen": ("tls/127.0.0.1:0",), "tls_names": ("a b",)}, "expected a host name"),
 ])  # fmt: skip
 def test_a_bad_option_is_refused_naming_its_flag(secured, options, says) -> None:
-    with pytest.raises(ValueError) as err:
+    with pytest.raises(UsageError) as err:  # a user error: one line, exit 2 at the CLI
         check_options(RunOptions(scenario="s.toml", **options), secured)
     assert says in str(err.value)
     assert "\n" not in str(err.value)
@@ -80,7 +81,7 @@ def test_external_dgs_parse(text, dgs) -> None:
     ("3,3", "distinct DG numbers >= 1"),
 ])  # fmt: skip
 def test_bad_external_dgs_are_refused(text, says) -> None:
-    with pytest.raises(ValueError, match=says):
+    with pytest.raises(UsageError, match=says):
         parse_dgs(text)
 
 
