@@ -17,6 +17,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import contextlib
 import json
+import select
 import selectors
 import signal
 import subprocess
@@ -142,14 +143,37 @@ class RunProcesses:
             return False
 
     @classmethod
+    def wait_gone(cls, run: str, router_pid: int, timeout: float) -> None:
+        """Wait until every process of the run has ended (through a pidfd each: they are not
+        our children, so they cannot be waited for, but their pidfds become readable when they
+        end); fail if one is still running at the deadline."""
+        deadline = time.monotonic() + timeout
+        for pid in [*cls.of(run), router_pid]:
+            try:
+                fd = os.pidfd_open(pid)
+            except ProcessLookupError:
+                continue  # gone already
+            try:
+                left = max(0.0, deadline - time.monotonic())
+                ready, _, _ = select.select([fd], [], [], left)
+                assert ready or not cls.running(pid), f"process {pid} of run {run} still running"
+            finally:
+                os.close(fd)
+
+    @classmethod
     def end_leftovers(cls, out: Path) -> None:
-        """Teardown: end every process of the run in ``out`` that is still there (a failed
-        test's), by the pids of its children and of its router (``router.json``)."""
-        try:
-            info = json.loads((out / "router.json").read_text())
-        except (OSError, ValueError):
-            return
-        pids = cls.of(info["run"]) + ([info["pid"]] if cls.running(info["pid"]) else [])
+        """Teardown: end any process of the run in ``out`` that is still there (a failed
+        test's).
+
+        The router and the recorder name the run's folder on their command lines; the recorder
+        also names the run, which every other process of it does.
+        """
+        pids = set(cls.of(str(out)))
+        for pid in list(pids):
+            with contextlib.suppress(OSError, ValueError):
+                cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes().decode().split("\0")
+                if "--run" in cmd:
+                    pids |= set(cls.of(cmd[cmd.index("--run") + 1]))
         for pid in pids:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
@@ -157,7 +181,8 @@ class RunProcesses:
 
 @pytest.fixture(scope="session")
 def run_processes() -> type[RunProcesses]:
-    """:class:`RunProcesses`: ``of(run)``, ``running(pid)``, ``end_leftovers(out)``."""
+    """:class:`RunProcesses`: ``of(run)``, ``running(pid)``, ``wait_gone(run, router_pid,
+    timeout)``, ``end_leftovers(out)``."""
     return RunProcesses
 
 

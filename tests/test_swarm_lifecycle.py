@@ -1,16 +1,20 @@
-"""Starting and stopping a swarm: Ctrl-C, a bad scenario, a child that cannot start.
+"""Starting and stopping a swarm: Ctrl-C, signals, a bad scenario, a child that cannot start.
 
 ::
 
     gridswarm run --SIGINT-->  launcher --SIGTERM--> plant, agents (Stats published)
                                         --stop-----> recorder (run.mcap finished)
-                                        --SIGTERM--> router
-    => exit 130, no process of the run left, the MCAP readable
+                                        --SIGTERM--> router (router.json removed)
+    => exit 130 (SIGTERM: 143, SIGHUP: 129), no process of the run left, the MCAP readable
+
+    gridswarm run --SIGKILL--> launcher gone; every child gets SIGTERM from the kernel
+    => no process of the run left, no router.json claiming a live run
 
 With ``--restart`` a killed agent is restarted and rejoins from the plant's current tick while
 the plant holds its last set point. A bad scenario exits 2 with one line before anything
-starts; a child that fails to start (here the recorder, whose file already exists) exits 2
-with one line naming it, and nothing of the run is left running.
+starts, and so does ``--out`` naming a folder that holds a run (whose files stay as they were);
+a child that fails to start (here the router, whose port is taken) exits 2 with one line
+naming it, and nothing of the run is left running.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import json
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -101,7 +106,7 @@ def test_secured_run_takes_live_commands_from_the_operator_only(
         assert watch.live_cut.wait(60), "the agent did not apply the live cut"
     proc.send_signal(signal.SIGHUP)  # the terminal went away: stops like Ctrl-C
     proc.wait(timeout=120)
-    assert proc.returncode == 130
+    assert proc.returncode == 128 + signal.SIGHUP
     assert run_processes.of(info["run"]) == []
     assert not env_file.parent.exists()
     password = operator[security.ENV_PASSWORD].encode()
@@ -123,7 +128,9 @@ def _operator(proc, wait_for_line) -> tuple[Path, dict[str, str], security.Crede
 # rejoin queries to the plant pass the router's access list
 @pytest.mark.parametrize("launcher", [(6.0, "--restart"), (6.0, "--restart", "secured")],
                          indirect=True, ids=["open", "secured"])  # fmt: skip
-def test_killed_agent_is_restarted_and_rejoins(launcher, wait_for_line, run_processes):
+def test_killed_agent_is_restarted_and_rejoins(
+    launcher, wait_for_line, run_processes
+):
     proc, out = launcher
     secured = b"security = true" in (out.parent / "long.toml").read_bytes()
     who = _operator(proc, wait_for_line)[2] if secured else None
@@ -158,15 +165,51 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path, run
                                                                   fast_ring5, run_processes):
     scenario = fast_ring5(tmp_path / "short.toml", warmup=0.05)
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "run.mcap").write_bytes(b"not ours")  # the recorder refuses to overwrite it
-    done = run_swarm(scenario, out, timeout=180)
+    with socket.socket() as taken:  # the router cannot listen on a port already in use
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = run_swarm(scenario, out, "--listen", f"tcp/127.0.0.1:{port}", timeout=180)
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and "recorder" in lines[0], done.stderr
+    assert len(lines) == 1 and "router did not start" in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+    assert run_processes.of(str(out)) == [] and not (out / "router.json").exists()
+
+
+def test_out_on_a_folder_holding_a_run_changes_nothing_in_it(tmp_path, run_swarm, fast_ring5):
+    scenario = fast_ring5(tmp_path / "short.toml", warmup=0.05)
+    out = tmp_path / "run"
+    (out / "logs").mkdir(parents=True)
+    files = {"run.mcap": b"an earlier run", "router.json": b'{"run": "old"}',
+             "logs/plant.log": b"what the plant said", "report.json": b"{}"}  # fmt: skip
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    done = run_swarm(scenario, out, timeout=120)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "already holds a run" in lines[0], done.stderr
+    assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == set(files)
+    assert all((out / name).read_bytes() == data for name, data in files.items())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["term", "kill"])
+def test_a_stopped_launcher_leaves_no_process_and_no_router_file(
+    launcher, wait_for_line, run_processes, sig
+):
+    proc, out = launcher
+    wait_for_line(proc, b"router at", timeout=60)
     info = json.loads((out / "router.json").read_text())
-    assert run_processes.of(info["run"]) == []
-    assert not run_processes.running(info["pid"])
+    with _Watch(info["run"], info["locator"]) as watch:
+        assert watch.ticking.wait(120), "the run did not start ticking"
+    proc.send_signal(sig)
+    proc.wait(timeout=120)
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    # after a SIGKILL the kernel tells the children (they asked for a signal at their parent's end)
+    run_processes.wait_gone(info["run"], info["pid"], timeout=60)
+    assert not (out / "router.json").exists()
+    if sig == signal.SIGTERM:
+        check_mcap(out / "run.mcap")
 
 
 class _Watch:
