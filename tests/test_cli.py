@@ -41,6 +41,7 @@ def test_every_root_is_a_builtin_error_the_cli_knows():
         assert root in cli.user_errors() and issubclass(root, Exception)
 
 
+@pytest.mark.processes  # a fresh interpreter, to see what it imports
 def test_a_child_role_imports_only_its_own_command():
     code = ("import sys; from swarm import cli; cli.build_parser('plant'); "
             "print(' '.join(m for m in ('selector', 'swarm.launcher', 'swarm.recorder', "
