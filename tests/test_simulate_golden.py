@@ -54,18 +54,20 @@ def golden_report(scenario: Path) -> dict:
 
 
 def flatten(value: object, path: str = "") -> dict[str, object]:
-    """``{"a": {"b": [1, 2]}}`` -> ``{"a.b.0": 1, "a.b.1": 2}`` (leaves keep their types).
+    """``{"a": {"b": [1, 2]}}`` -> ``{"a.b.len": 2, "a.b.0": 1, "a.b.1": 2}`` (leaves keep their
+    types; a list's length is a leaf too, so an entry more or less is a difference).
 
-    >>> flatten({"a": {"b": [1, None]}, "c": "x"})
-    {'a.b.0': 1, 'a.b.1': None, 'c': 'x'}
+    >>> flatten({"a": {"b": [1, None]}, "c": "x", "d": []})
+    {'a.b.len': 2, 'a.b.0': 1, 'a.b.1': None, 'c': 'x', 'd.len': 0}
     """
+    flat: dict[str, object] = {}
     if isinstance(value, dict):
         items = value.items()
     elif isinstance(value, list):
         items = ((str(i), v) for i, v in enumerate(value))
+        flat[f"{path}.len" if path else "len"] = len(value)
     else:
         return {path: value}
-    flat: dict[str, object] = {}
     for key, item in items:
         flat.update(flatten(item, f"{path}.{key}" if path else str(key)))
     return flat
