@@ -39,8 +39,9 @@ _FILE_ERRORS = (FileNotFoundError, FileExistsError, PermissionError, IsADirector
 
 # sub-command name -> module that registers it
 _COMMANDS = {
-    "select": "selector.cli",
+    "select": "swarm.select",
     "simulate": "swarm.simulate",
+    "modes": "swarm.modes",
     "run": "swarm.launcher",
     "plant": "plant.server",
     "agent": "agents.process",
