@@ -108,20 +108,12 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
     recorder writes as is); ``scenario`` (name) and ``scenario_text`` (the text that was resolved,
     which the recorder attaches: the file may change on disk while the run goes on).
     """
-    from agents.process import AgentRunConfig, CutStep
-    from plant.server import PlantEvent, PlantRunConfig
-    from swarm.simulate import event_ticks
+    from agents.process import AgentRunConfig
+    from plant.server import PlantRunConfig
 
     sc = exp.scenario
     ts, n_ticks, n = exp.gains.ts, exp.n_ticks, exp.n_dg
-    events, cuts = [], []
-    for tick, evs in sorted(event_ticks(exp).items()):
-        for ev in evs:
-            events.append(PlantEvent(tick=tick, kind=ev.kind, bus=ev.bus, dg=ev.dg, p=ev.p,
-                                     q=ev.q, r=ev.r, l=ev.l, src=ev.src, dst=ev.dst))
-            if ev.kind in ("link_cut", "link_restore"):
-                cuts.append(CutStep(tick=tick, src=ev.src, dst=ev.dst,
-                                    cut=ev.kind == "link_cut"))
+    events, cuts = exp.plant_events(), exp.cut_steps()
     edges = sorted((int(j), int(i)) for j, i in exp.graph.edges)
     secondary = sc.control.secondary
     agents = {}
