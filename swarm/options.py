@@ -150,7 +150,10 @@ def parse_seed(text: str) -> int:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value <= MAX_SEED:
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are integers in "
+                                         f"0..{MAX_SEED}")
+    if value > MAX_SEED:
         raise argparse.ArgumentTypeError(f"{value}: seeds are integers in 0..{MAX_SEED}")
     return value
 
