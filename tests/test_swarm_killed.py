@@ -74,7 +74,7 @@ def run(tmp_path, wait_for_line):
 
 def test_a_killed_recorder_is_replaced_and_the_segments_joined(run, wait_for_line) -> None:
     proc, out, run_id, locator = run
-    _wait_for_tick(locator, run_id, 500)
+    _wait_for_tick(locator, run_id, 1500)  # past its first flush (1 s): run.0.mcap holds data
     os.kill(_pid_of(run_id, b"recorder"), signal.SIGKILL)
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
