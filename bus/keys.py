@@ -443,8 +443,9 @@ def _dg_of(part: str) -> int | None:
 
 
 def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
-    if tuple(rest) in _SIMPLE:
-        return _SIMPLE[tuple(rest)], None
+    simple = _SIMPLE.get((rest[0], rest[1])) if len(rest) == 2 else None
+    if simple is not None:
+        return simple, None
     if len(rest) == 2 and rest[0] == "control" and rest[1] in CONTROL_NAMES:
         return f"control/{rest[1]}", None
     if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
