@@ -3,14 +3,17 @@
     ring5, pins DG1, DG3:   ts = 0.9 ts_max  ->  converges
                             ts = 1.1 ts_max  ->  diverges (error grows past islanding's)
 
-ts_max comes from bisection on the spectral radius of the sampled loop (``gridswarm modes``).
-The delay limits are checked through the pure-consensus identity (test_modes_consensus.py):
-``simulate`` holds no fixed link delay.
+                            delay = 0.9 delay_max on every consensus link -> converges
+                            delay = 1.1 delay_max                         -> diverges
+
+ts_max and delay_max come from bisection on the spectral radius of the sampled loop
+(``gridswarm modes``); ``simulate`` applies the delay with the swarm's own link model.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +25,7 @@ from swarm.scenario import load_scenario
 from swarm.simulate import simulate
 from swarm.stability import limits, spectral_radius
 
+ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "scenarios/ring5_pin13.toml"
 
 
@@ -74,3 +78,34 @@ def test_limits_bracket_the_spectral_radius(case):
         assert c_max is not None and c_max > getattr(g, name)
         assert radius(gains=dataclasses.replace(g, **{name: 0.999 * c_max})) < 1.0
         assert radius(gains=dataclasses.replace(g, **{name: 1.001 * c_max})) > 1.0
+
+
+def _delayed(tmp_path, delay: float, duration: float):
+    """ring5_pin13 with every consensus link ``delay`` s late, run for ``duration`` s."""
+    text = (ROOT / SCENARIO).read_text().replace("duration = 1.5", f"duration = {duration}")
+    text += f'\n[[link]]\nfrom = "*"\nto = "*"\ndelay = {delay!r}\n'
+    path = tmp_path / f"delay{delay:.6f}.toml"
+    path.write_text(text)
+    return load_scenario(path)
+
+
+def _late_error(exp) -> tuple[float, float]:
+    """|v_od - V_ref| (V) at islanding and its largest value over the last 0.2 s."""
+    try:
+        traj = simulate(exp).traj
+    except IntegrationError:
+        return np.nan, np.inf
+    err = np.abs(traj.v_od - traj.v_ref).max(axis=1)
+    late = err[traj.t >= traj.t[-1] - 0.2]
+    return float(err[0]), float(late.max()) if np.all(np.isfinite(late)) else np.inf
+
+
+@pytest.mark.slow
+def test_below_delay_max_converges_above_diverges(case, tmp_path):
+    """The same for a uniform delay on every consensus link, now that simulate applies it."""
+    _, lim = case
+    assert lim.delay_max is not None
+    first, late = _late_error(_delayed(tmp_path, 0.9 * lim.delay_max, 1.5))
+    assert late < 0.05 * first  # close to the limit it settles slowly: 0.08 V of 7.9 V here
+    first, late = _late_error(_delayed(tmp_path, 1.1 * lim.delay_max, 0.6))
+    assert not late < first
