@@ -2,10 +2,19 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+CHECK := viewers/check
+CHECK_STAMP := $(CHECK)/node_modules/.installed
 
-.PHONY: venv demo test bench lint clean
+.PHONY: venv foxglove-check demo test bench lint clean
 
 venv: $(STAMP)
+
+# Foxglove Studio's own channel parser, run by tests on recordings (node and npm needed)
+foxglove-check: $(CHECK_STAMP)
+
+$(CHECK_STAMP): $(CHECK)/package.json $(CHECK)/package-lock.json
+	cd $(CHECK) && npm ci --no-audit --no-fund --loglevel=error
+	touch $(CHECK_STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,7 +25,7 @@ $(STAMP): pyproject.toml
 demo: venv
 	$(BIN)/gridswarm run scenarios/ring5_pin3.toml
 
-test: venv
+test: venv foxglove-check
 	$(BIN)/python -m pytest tests selector agents bus plant swarm
 
 bench: venv
@@ -29,4 +38,4 @@ lint: venv
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info $(CHECK)/node_modules

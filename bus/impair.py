@@ -58,7 +58,7 @@ from typing import Literal
 import msgspec
 
 from bus.exceptions import BusError
-from bus.keys import PLANT, Link
+from bus.keys import ANY, PLANT, Link
 from bus.messages import Event, LinkCommand
 
 __all__ = [
@@ -270,10 +270,10 @@ class LinkModel:
         ``cut`` drops everything until ``restore``; ``loss`` replaces the Bernoulli loss
         probability; ``delay`` replaces the delay (seconds); ``restore`` undoes all three.
         """
-        if cmd.src not in ("*", self.src) or cmd.dst not in ("*", self.dst):
+        if cmd.src not in (ANY, self.src) or cmd.dst not in (ANY, self.dst):
             return False
-        if cmd.src == "*" and self.src == PLANT:
-            return False  # "*" means DG links, as in scenarios
+        if cmd.src == ANY and self.src == PLANT:
+            return False  # every DG means DG links, as in scenarios
         if cmd.action == "cut":
             self.live_cut = True
         elif cmd.action == "restore":

@@ -39,6 +39,7 @@ from typing import NamedTuple
 from bus.exceptions import BusError
 
 __all__ = [
+    "ANY",
     "CONTROL_NAMES",
     "KINDS",
     "PLANT",
@@ -97,6 +98,10 @@ KINDS = (
 PLANT = 0
 """The plant's end of a link: ``Link(PLANT, i)`` is DG i's measurement, ``Link(i, PLANT)`` its
 set point."""
+
+
+ANY = -1
+"""A link command's end that stands for every DG (``gridswarm link --cut '*-*'``)."""
 
 
 class Link(NamedTuple):

@@ -66,6 +66,9 @@ M = TypeVar("M", bound="Message")
 DG = Annotated[int, msgspec.Meta(ge=1, description="DG number, 1-based")]
 Tick = Annotated[int, msgspec.Meta(ge=0, description="tick index k of the plant clock")]
 Seconds = Annotated[float, msgspec.Meta(ge=0.0, description="simulated time [s]")]
+LinkEnd = Annotated[
+    int, msgspec.Meta(ge=keys.ANY, description="DG number; 0 is the plant, -1 every DG")
+]
 
 
 class Message(
@@ -175,8 +178,11 @@ class Clock(Message, tag=True, kw_only=True):
     phase: Literal["start", "tick", "end"] = "tick"
 
 
-class Event(Message, tag=True, kw_only=True):
+class Event(Message, tag=True, kw_only=True, omit_defaults=True):
     """Something that happened (key :func:`bus.keys.event`); recorded and shown on timelines.
+
+    A field left at its default is not written (an absent ``dg`` reads back as None), so that
+    the schema gives every field one JSON type.
 
     Attributes
     ----------
@@ -201,7 +207,7 @@ class Event(Message, tag=True, kw_only=True):
     text: str = ""
 
 
-class LinkCommand(Message, tag=True, kw_only=True):
+class LinkCommand(Message, tag=True, kw_only=True, omit_defaults=True):
     """A live fault command on link ``src -> dst`` (key :func:`bus.keys.link`).
 
     Attributes
@@ -210,15 +216,16 @@ class LinkCommand(Message, tag=True, kw_only=True):
         ``cut`` drops everything until ``restore``; ``restore`` undoes cut, loss and delay
         commands (back to the scenario's model); ``loss`` sets a Bernoulli loss probability
         ``value``; ``delay`` sets a fixed delay ``value`` (ticks in lockstep, s in realtime).
-    src, dst : int or "*"
-        DG numbers; 0 is the plant (the measurement path plant -> DG dst); ``"*"`` is every one.
+    src, dst : int
+        DG numbers; :data:`bus.keys.PLANT` (0) is the plant (the measurement path plant -> DG
+        dst); :data:`bus.keys.ANY` (-1) is every DG.
     value : float or None
-        Needed by ``loss`` and ``delay``.
+        Needed by ``loss`` and ``delay``; not written when None.
     """
 
     action: Literal["cut", "restore", "loss", "delay"]
-    src: int | Literal["*"]
-    dst: int | Literal["*"]
+    src: LinkEnd
+    dst: LinkEnd
     value: float | None = None
 
 
@@ -322,12 +329,23 @@ def schema_name(tp: type[Message]) -> str:
 def schema(tp: type[Message]) -> dict[str, Any]:
     """JSON Schema (draft 2020-12) of a message type, self-contained (no ``$ref``).
 
+    Generated from the struct, in the form Foxglove's JSON Schema reader takes: every property
+    has one ``"type"`` (string enums are ``{"type": "string", "enum": [...]}``), an optional
+    field is a plain typed property left out of ``required`` (the struct omits it when unset),
+    and a counter map is an object with its value type declared.
+
     >>> sorted(schema(Setpoint)["required"])
     ['dg', 'omega_n', 'run', 'sender', 't', 'tick', 'type', 'v_n']
+    >>> schema(Clock)["properties"]["phase"]["type"], schema(Event)["properties"]["dg"]["type"]
+    ('string', 'integer')
     """
     _check_type(tp)
     generated = msgspec.json.schema(tp)
     body = dict(generated["$defs"][tp.__name__])
+    omits = tp.__struct_config__.omit_defaults
+    body["properties"] = {
+        name: _single_type(tp, name, prop, omits) for name, prop in body["properties"].items()
+    }
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": schema_name(tp),
@@ -452,7 +470,7 @@ class Decoder:
             return "no such DG"
         if isinstance(msg, LinkCommand):
             for end in (msg.src, msg.dst):
-                if end != "*" and not 0 <= end <= self.n_dg:
+                if end != keys.ANY and not 0 <= end <= self.n_dg:
                     return "no such DG"
         return None
 
@@ -491,6 +509,26 @@ _KIND_TYPES: dict[str, type[Message]] = {
 def _check_type(tp: Any) -> None:
     if not (isinstance(tp, type) and issubclass(tp, Message) and tp is not Message):
         raise BusError(f"message type {tp!r}: not one of {', '.join(TYPES)}")
+
+
+def _single_type(tp: type[Message], name: str, prop: dict[str, Any], omits: bool) -> dict[str, Any]:
+    """One property of :func:`schema` with exactly one JSON ``type`` (BusError if it cannot)."""
+    prop = dict(prop)
+    alternatives = prop.pop("anyOf", None)
+    if alternatives is not None:
+        kept = [a for a in alternatives if a != {"type": "null"}]
+        if len(kept) != 1 or prop.get("default", ...) is not None or not omits:
+            raise BusError(f"{tp.__name__}.{name}: a union the schema cannot give one type")
+        del prop["default"]  # None is never written: the field is absent instead
+        prop = {**kept[0], **prop}
+    enum = prop.get("enum")
+    if enum is not None and "type" not in prop and all(isinstance(v, str) for v in enum):
+        prop["type"] = "string"
+    if prop.get("type") == "object" and "properties" not in prop:
+        prop["properties"] = {}  # a map: its keys are data, its values' type is declared
+    if not isinstance(prop.get("type"), str):
+        raise BusError(f"{tp.__name__}.{name}: no single JSON type in {prop}")
+    return prop
 
 
 def _classify(exc: msgspec.DecodeError) -> str:

@@ -33,11 +33,11 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Command:
-    """One live command: ``action`` on link ``src -> dst`` (0 = plant, "*" = every DG)."""
+    """One live command: ``action`` on link ``src -> dst`` (0 = plant, -1 = every DG)."""
 
     action: str
-    src: int | str
-    dst: int | str
+    src: int
+    dst: int
     value: float | None = None
 
 
@@ -49,7 +49,7 @@ def parse_command(action: str, text: str) -> Command:
     >>> parse_command("loss", "2-3=0.3")
     Command(action='loss', src=2, dst=3, value=0.3)
     >>> parse_command("cut", "*-*")
-    Command(action='cut', src='*', dst='*', value=None)
+    Command(action='cut', src=-1, dst=-1, value=None)
     >>> parse_command("delay", "2-3")
     Traceback (most recent call last):
     ...
@@ -72,7 +72,7 @@ def parse_command(action: str, text: str) -> Command:
         if action == "delay" and not value >= 0.0:
             raise ValueError(f"--delay {text}: a delay is >= 0 s")
     if link.replace(" ", "") in ("*-*", "*->*"):
-        return Command(action, "*", "*", value)
+        return Command(action, keys.ANY, keys.ANY, value)
     from bus.keys import PLANT, Link
 
     src, dst = Link.parse(link)

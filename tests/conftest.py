@@ -77,3 +77,31 @@ def _wait_for_line(proc: subprocess.Popen, text: str | bytes, timeout: float) ->
 def wait_for_line():
     """``wait_for_line(proc, text, timeout)``: read a child's stderr up to a line with text."""
     return _wait_for_line
+
+
+CHECK = ROOT / "viewers" / "check"
+
+
+def _foxglove_check(path: Path) -> dict:
+    """Foxglove Studio's channel parser on ``path`` (``viewers/check/check.mjs``): its report."""
+    import json
+
+    done = subprocess.run(["node", str(CHECK / "check.mjs"), str(path)], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode in (0, 1), f"check.mjs failed: {done.stderr[-2000:]}"
+    return json.loads(done.stdout)
+
+
+@pytest.fixture(scope="session")
+def foxglove_check():
+    """``foxglove_check(mcap_path)``: the Foxglove-side report of every channel of a recording.
+
+    Installs the checker's locked npm packages first if ``make foxglove-check`` has not.
+    """
+    stamp = CHECK / "node_modules" / ".installed"
+    lock = CHECK / "package-lock.json"
+    if not stamp.exists() or stamp.stat().st_mtime < lock.stat().st_mtime:
+        subprocess.run(["npm", "ci", "--no-audit", "--no-fund", "--loglevel=error"], cwd=CHECK,
+                       check=True, capture_output=True, timeout=600)  # fmt: skip
+        stamp.touch()
+    return _foxglove_check

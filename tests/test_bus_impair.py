@@ -22,7 +22,7 @@ from bus.impair import (
     event_for,
     parse_link_specs,
 )
-from bus.keys import PLANT, Link
+from bus.keys import ANY, PLANT, Link
 from bus.messages import LinkCommand
 
 TS = 1e-3
@@ -141,14 +141,14 @@ def test_live_commands():
     assert links.apply(_cmd("cut", 2, 3)) == ["2->3"]
     assert links.admit(2, 3, 10).reason == "live cut"
     assert not links.admit(1, 2, 10).drop
-    assert links.apply(_cmd("loss", "*", 3, 1.0)) == ["2->3"]
+    assert links.apply(_cmd("loss", ANY, 3, 1.0)) == ["2->3"]
     assert links.apply(_cmd("restore", 2, 3)) == ["2->3"]
     assert not links.admit(2, 3, 10).drop
-    assert sorted(links.apply(_cmd("delay", "*", "*", 0.002))) == sorted(
+    assert sorted(links.apply(_cmd("delay", ANY, ANY, 0.002))) == sorted(
         Link(j, i).name for j, i in RING
     )
     assert links.admit(4, 5, 1).delay_ticks == 2
-    assert not links.admit(PLANT, 5, 1).delay_ticks  # "*" leaves the plant paths alone
+    assert not links.admit(PLANT, 5, 1).delay_ticks  # every DG leaves the plant paths alone
     assert links.apply(_cmd("loss", PLANT, 1, 1.0)) == ["plant->1"]
     assert links.admit(PLANT, 1, 1).reason == "live loss"
     with pytest.raises(BusError, match="probability"):

@@ -81,8 +81,8 @@ STRATEGIES = {
         LinkCommand,
         **header(
             action=st.sampled_from(["cut", "restore", "loss", "delay"]),
-            src=st.just("*") | st.integers(0, N_DG),
-            dst=st.just("*") | dg,
+            src=st.just(keys.ANY) | st.integers(0, N_DG),
+            dst=st.just(keys.ANY) | dg,
             value=st.none() | st.floats(0, 1),
         ),
     ),
@@ -271,7 +271,8 @@ def test_link_command_ends_are_checked():
     dec = Decoder(RUN, n_dg=3)
     cmd = dict(run=RUN, tick=0, t=0.0, sender="cli/link", action="cut")
     assert dec.decode(encode(LinkCommand(**cmd, src=0, dst=3)), LinkCommand) is not None
-    assert dec.decode(encode(LinkCommand(**cmd, src="*", dst="*")), LinkCommand) is not None
+    every = LinkCommand(**cmd, src=keys.ANY, dst=keys.ANY)
+    assert dec.decode(encode(every), LinkCommand) is not None
     assert dec.decode(encode(LinkCommand(**cmd, src=4, dst=1)), LinkCommand) is None
 
 
