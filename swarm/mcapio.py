@@ -822,11 +822,18 @@ class RrdCollector:
         self._events: list[Any] = []
         self._cut: set[tuple[int, int]] = set()
         self._history: list[Any] = []
+        self._trips: dict[int, Any] = {}
         self._marks: dict[tuple[str, int], int] = {}
 
     def feed(self, log_time: int, msg: bm.Message | None) -> None:
-        """Take one decoded message (others are ignored)."""
+        """Take one decoded message (others are ignored).
+
+        A tripped DG's states end its series: the first one marks the trip.
+        """
         if isinstance(msg, bm.State):
+            if msg.tripped:
+                self._trip(msg.dg, msg.t, log_time)
+                return
             cols = self._states.get(msg.dg)
             if cols is None:
                 cols = self._states[msg.dg] = [[] for _ in range(6)]
@@ -845,9 +852,18 @@ class RrdCollector:
             self._events.append(
                 RrdEvent(msg.t, _event_text(msg), _event_level(msg.kind), log_time)
             )
+            if msg.kind == "trip" and msg.dg is not None:
+                self._trip(msg.dg, msg.t, log_time)
             change = _link_change(msg, self._cut)
             if change is not None:
-                self._history.append(LinkCut(msg.t, frozenset(change)))
+                self._history.append(LinkCut(msg.t, frozenset(change), log_time))
+
+    def _trip(self, dg: int, t: float, log_time: int) -> None:
+        """DG ``dg`` tripped at ``t``: its first report (a trip event or a tripped state) counts."""
+        from swarm.rrd import Trip
+
+        if dg not in self._trips or t < self._trips[dg].t:
+            self._trips[dg] = Trip(dg, t, log_time)
 
     def new_points(self, meta: RunMetadata) -> Any:
         """An :class:`swarm.rrd.RrdInput` of the points fed since the previous call (live view)."""
@@ -877,9 +893,6 @@ class RrdCollector:
             w, t, vn, wn = cut("setpoint", dg, self._setpoints[dg])
             setpoints.append(SetpointSeries(dg, np.array(t), np.array(vn), np.array(wn),
                                             np.array(w, dtype=np.int64)))  # fmt: skip
-        start = meta.created_ns
-        if states and len(states[0].t):
-            start = int(states[0].wall_ns[0] - round(states[0].t[0] * 1e9))
         return RrdInput(
             run=meta.run,
             states=tuple(states),
@@ -888,9 +901,9 @@ class RrdCollector:
             pins=meta.pins,
             events=tuple(self._events),
             cuts=tuple(self._history),
+            trips=tuple(self._trips.values()),
             v_ref=meta.v_ref,
             omega_ref=meta.omega_ref,
-            start_wall_ns=start,
         )
 
 

@@ -7,14 +7,20 @@ A run's ``.rrd`` is derived data (the MCAP is the record) laid out for a person 
   ``voltage/limits`` and ``frequency/limits`` (0.88-1.1 p.u. of 380 V; 295.3-317.3 rad/s);
 - ``power/P/dg<i>``, ``power/Q/dg<i>``: filtered active and reactive power (W, var);
 - ``setpoint/V_n/dg<i>``, ``setpoint/omega_n/dg<i>``: the secondary control's droop set points;
-- ``graph``: the communication graph (an edge j -> i when DG j sends to DG i), pinned DGs drawn
-  red, the links in service updated whenever a cut starts or ends (``graph/cut`` holds the cut
-  ones);
-- ``events``: load steps, cuts, drops, missed deadlines, restarts, as text entries.
+- ``graph/nodes``, ``graph/links``, ``graph/cut``: the communication graph drawn in 2D (an arrow
+  j -> i when DG j sends to DG i, in DG j's colour), pinned DGs drawn larger, redrawn whenever a
+  link is cut or restored (a cut link is a grey dashed line) or a DG trips (grey, with its links);
+- ``events``: the run's events (load steps, cuts, restores, trips, restarts ...) in time order,
+  each once.
 
-Every series is logged in batches with ``send_columns`` on two timelines, ``sim_time`` (simulated
-seconds since islanding) and ``wall_time`` (when it happened). A blueprint stored in the file
-opens it laid out: voltage, frequency, power (and set points), the graph and the event log.
+A DG keeps one colour in every view; the relay limits are red, which no DG uses, and grey means
+out of service. A DG's series end where it trips (the plant's zeros after a trip are not drawn).
+
+Series are logged in batches with ``send_columns`` on two timelines: ``sim_time`` (simulated
+seconds since islanding) and ``wall_time`` (when it happened, for data that has a real wall
+time: a message's receive time; never start + sim_time). The reference lines and relay limits
+are on ``sim_time`` only. A blueprint stored in the file opens it laid out, on ``sim_time``:
+voltage and frequency, P and Q, V_n and omega_n in separate views, the graph and the event log.
 
 The one entry point is :func:`write_rrd`, fed an :class:`RrdInput` either from in-memory arrays
 (``gridswarm simulate``, see :meth:`RrdInput.from_arrays`) or from an MCAP file
@@ -61,6 +67,7 @@ __all__ = [
     "RrdEvent",
     "RrdInput",
     "SetpointSeries",
+    "Trip",
     "has_display",
     "preload",
     "repair_rrd",
@@ -73,6 +80,8 @@ log = logging.getLogger(__name__)
 
 APPLICATION_ID = "gridswarm"
 """Rerun application id of every file written here (the recording id is the run id)."""
+TIMELINE = "sim_time"
+"""The timeline a file opens on (simulated time since islanding); the other is ``wall_time``."""
 
 
 @dataclass(frozen=True)
@@ -124,8 +133,8 @@ class DgSeries:
         d-axis output voltage (V), angular frequency (rad/s), filtered active (W) and reactive
         (var) power, shape (K,) each.
     wall_ns : numpy.ndarray or None
-        Wall-clock time of each sample, integer ns since the Unix epoch, shape (K,); None lets
-        :func:`write_rrd` place the samples at ``RrdInput.start_wall_ns + t``.
+        Wall-clock time of each sample, integer ns since the Unix epoch, shape (K,); None for
+        samples that have none (``gridswarm simulate``): they go on ``sim_time`` only.
     """
 
     dg: int
@@ -166,10 +175,21 @@ class LinkCut:
     """From simulated time ``t`` (s) on, the directed links in ``cut`` (pairs ``(j, i)``) are down.
 
     A sequence of these describes the graph's history: each replaces the previous set.
+    ``wall_ns`` is when it happened (integer ns since the epoch), if known.
     """
 
     t: float
     cut: frozenset[tuple[int, int]]
+    wall_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class Trip:
+    """DG ``dg`` tripped at simulated time ``t`` (s) (``wall_ns``: when, if known)."""
+
+    dg: int
+    t: float
+    wall_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -192,12 +212,12 @@ class RrdInput:
         Event log entries.
     cuts : tuple of LinkCut
         Link state changes, in time order.
+    trips : tuple of Trip
+        DGs that tripped (their series end there).
     v_ref, omega_ref : float
         References drawn as lines, V and rad/s.
     limits : RelayLimits
         Relay limits drawn as lines.
-    start_wall_ns : int
-        Wall-clock time of ``t = 0`` for series without their own ``wall_ns``.
     """
 
     run: str
@@ -207,10 +227,10 @@ class RrdInput:
     pins: tuple[int, ...] = ()
     events: tuple[RrdEvent, ...] = ()
     cuts: tuple[LinkCut, ...] = ()
+    trips: tuple[Trip, ...] = ()
     v_ref: float = 380.0
     omega_ref: float = 2.0 * math.pi * 50.0
     limits: RelayLimits = field(default_factory=RelayLimits)
-    start_wall_ns: int = 0
 
     @property
     def dgs(self) -> tuple[int, ...]:
@@ -235,13 +255,15 @@ class RrdInput:
         pins: Sequence[int] = (),
         events: Iterable[RrdEvent] = (),
         cuts: Iterable[LinkCut] = (),
+        tripped: np.ndarray | None = None,
         v_ref: float = 380.0,
         omega_ref: float = 2.0 * math.pi * 50.0,
-        start_wall_ns: int = 0,
     ) -> RrdInput:
         """Build the input from aligned arrays: ``t`` of shape (K,), the rest (K, N).
 
         Column ``i - 1`` belongs to DG ``i``. ``edges`` may be a ``networkx.DiGraph``'s edges.
+        ``tripped`` (K, N) marks the samples after a DG's trip: its series end at its first.
+        The series have no wall-clock times (``sim_time`` only).
         """
         t = np.asarray(t, dtype=float)
         arrays = [np.asarray(a, dtype=float) for a in (v_od, omega, p, q)]
@@ -249,13 +271,24 @@ class RrdInput:
             if a.ndim != 2 or a.shape[0] != t.shape[0]:
                 raise RecordingError(f"{name}: expected shape ({t.shape[0]}, N), got {a.shape}")
         n = arrays[0].shape[1]
+        ends = [len(t)] * n
+        trips = []
+        if tripped is not None:
+            for i in range(n):
+                hit = np.flatnonzero(np.asarray(tripped)[:, i])
+                if len(hit):
+                    ends[i] = int(hit[0])
+                    trips.append(Trip(i + 1, float(t[ends[i]])))
         states = tuple(
-            DgSeries(i + 1, t, *(a[:, i] for a in arrays)) for i in range(n)
+            DgSeries(i + 1, t[: ends[i]], *(a[: ends[i], i] for a in arrays)) for i in range(n)
         )
         setpoints: tuple[SetpointSeries, ...] = ()
         if v_n is not None and omega_n is not None:
             vn, wn = np.asarray(v_n, dtype=float), np.asarray(omega_n, dtype=float)
-            setpoints = tuple(SetpointSeries(i + 1, t, vn[:, i], wn[:, i]) for i in range(n))
+            setpoints = tuple(
+                SetpointSeries(i + 1, t[: ends[i]], vn[: ends[i], i], wn[: ends[i], i])
+                for i in range(n)
+            )
         return cls(
             run=run,
             states=states,
@@ -264,9 +297,9 @@ class RrdInput:
             pins=tuple(int(x) for x in pins),
             events=tuple(events),
             cuts=tuple(cuts),
+            trips=tuple(trips),
             v_ref=v_ref,
             omega_ref=omega_ref,
-            start_wall_ns=int(start_wall_ns),
         )
 
 
@@ -315,26 +348,39 @@ def write_rrd(
 
 
 def blueprint() -> Any:
-    """The layout stored in every file: voltage, frequency; power/set points, graph, events."""
+    """The layout stored in every file, opening on ``sim_time``.
+
+    Left: voltage | frequency, P | Q, V_n | omega_n (one quantity and unit per view); right:
+    the communication graph above the event log and the processes' log records.
+    """
     import rerun.blueprint as rrb
 
+    def series(origin: str, name: str) -> Any:
+        return rrb.TimeSeriesView(origin=origin, name=name)
+
     return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(
-                rrb.TimeSeriesView(origin="/voltage", name="Voltage v_od (V)"),
-                rrb.TimeSeriesView(origin="/frequency", name="Frequency omega (rad/s)"),
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Horizontal(series("/voltage", "Voltage v_od (V)"),
+                               series("/frequency", "Frequency omega (rad/s)")),
+                rrb.Horizontal(series("/power/P", "Active power P (W)"),
+                               series("/power/Q", "Reactive power Q (var)")),
+                rrb.Horizontal(series("/setpoint/V_n", "Set point V_n (V)"),
+                               series("/setpoint/omega_n", "Set point omega_n (rad/s)")),
             ),
-            rrb.Horizontal(
-                rrb.Tabs(
-                    rrb.TimeSeriesView(origin="/power", name="Power P (W), Q (var)"),
-                    rrb.TimeSeriesView(origin="/setpoint", name="Set points"),
+            rrb.Vertical(
+                rrb.Spatial2DView(
+                    origin="/graph", name="Communication graph",
+                    visual_bounds=rrb.VisualBounds2D(x_range=[-280, 280], y_range=[-280, 280]),
                 ),
-                rrb.GraphView(origin="/graph", name="Communication graph"),
-                rrb.TextLogView(origin="/events", name="Events"),
+                rrb.Tabs(rrb.TextLogView(origin="/events", name="Events"),
+                         rrb.TextLogView(origin="/logs", name="Process logs")),
             ),
+            column_shares=[3, 1.4],
         ),
+        rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
-    )
+    )  # fmt: skip
 
 
 def has_display() -> bool:
@@ -525,24 +571,26 @@ def _viewer_url(addr: str) -> str:
     return f"rerun+http://{addr}/proxy"
 
 
-def _time_columns(t: np.ndarray, wall_ns: np.ndarray | None, start_wall_ns: int) -> list[Any]:
+def _time_columns(t: np.ndarray, wall_ns: np.ndarray | None) -> list[Any]:
+    """``sim_time`` always; ``wall_time`` only for samples that have real wall times."""
     import rerun as rr
 
     t_ns = np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
-    if wall_ns is None:
-        wall = t_ns + np.int64(start_wall_ns)
-    else:
+    out = [rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]"))]
+    if wall_ns is not None:
         wall = np.asarray(wall_ns, dtype=np.int64)
-    return [
-        rr.TimeColumn("sim_time", duration=t_ns.astype("timedelta64[ns]")),
-        rr.TimeColumn("wall_time", timestamp=wall.astype("datetime64[ns]")),
-    ]
+        out.append(rr.TimeColumn("wall_time", timestamp=wall.astype("datetime64[ns]")))
+    return out
 
 
 _PALETTE = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75),
+    (227, 119, 194), (188, 189, 34), (23, 190, 207), (0, 0, 128), (128, 128, 0),
 )  # fmt: skip
+"""One colour per DG (cycled); no red (the relay limits) and no grey (out of service)."""
+LIMIT_COLOR = (230, 0, 0)
+REFERENCE_COLOR = (30, 30, 30)
+OFF_COLOR = (185, 185, 185)
 
 
 def _color(dg: int) -> tuple[int, int, int]:
@@ -569,16 +617,16 @@ def _log_series(rec: Any, data: RrdInput, styled: set[str] | None = None) -> tup
     """Send every state and set point series; return the simulated time range covered."""
     t_lo, t_hi = math.inf, -math.inf
     for s in data.states:
-        times = _time_columns(s.t, s.wall_ns, data.start_wall_ns)
+        times = _time_columns(s.t, s.wall_ns)
         c, d = _color(s.dg), s.dg
         _send_series(rec, f"voltage/dg{d}", f"DG{d} v_od", c, times, s.v_od, styled=styled)
         _send_series(rec, f"frequency/dg{d}", f"DG{d} omega", c, times, s.omega, styled=styled)
         _send_series(rec, f"power/P/dg{d}", f"DG{d} P", c, times, s.p, styled=styled)
-        _send_series(rec, f"power/Q/dg{d}", f"DG{d} Q", c, times, s.q, 1.0, styled=styled)
+        _send_series(rec, f"power/Q/dg{d}", f"DG{d} Q", c, times, s.q, styled=styled)
         if len(s.t):
             t_lo, t_hi = min(t_lo, float(s.t[0])), max(t_hi, float(s.t[-1]))
     for s in data.setpoints:
-        times = _time_columns(s.t, s.wall_ns, data.start_wall_ns)
+        times = _time_columns(s.t, s.wall_ns)
         c, d = _color(s.dg), s.dg
         _send_series(rec, f"setpoint/V_n/dg{d}", f"DG{d} V_n", c, times, s.v_n, styled=styled)
         _send_series(rec, f"setpoint/omega_n/dg{d}", f"DG{d} omega_n", c, times, s.omega_n,
@@ -595,9 +643,9 @@ def _log_all(rec: Any, data: RrdInput) -> None:
 
 
 def _log_references(rec: Any, data: RrdInput, t_lo: float, t_hi: float) -> None:
-    times = _time_columns(np.array([t_lo, t_hi]), None, data.start_wall_ns)
+    times = _time_columns(np.array([t_lo, t_hi]), None)  # sim_time only: no wall time is real
     lim = data.limits
-    red, grey = (200, 30, 30), (90, 90, 90)
+    red, grey = LIMIT_COLOR, REFERENCE_COLOR
     lines = (
         ("voltage/limits/low", f"relay low {lim.v_low_pu:g} p.u.", red, lim.v_low),
         ("voltage/limits/high", f"relay high {lim.v_high_pu:g} p.u.", red, lim.v_high),
@@ -610,12 +658,61 @@ def _log_references(rec: Any, data: RrdInput, t_lo: float, t_hi: float) -> None:
         _send_series(rec, entity, name, color, times, np.array([value, value]), width=1.0)
 
 
-def _node_positions(dgs: Sequence[int]) -> list[tuple[float, float]]:
+def _node_positions(dgs: Sequence[int]) -> dict[int, np.ndarray]:
     n = max(len(dgs), 1)
-    return [
-        (200.0 * math.sin(2 * math.pi * k / n), -200.0 * math.cos(2 * math.pi * k / n))
-        for k in range(len(dgs))
-    ]
+    return {
+        d: np.array([200.0 * math.sin(2 * math.pi * k / n), -200.0 * math.cos(2 * math.pi * k / n)])
+        for k, d in enumerate(dgs)
+    }
+
+
+def _graph_history(data: RrdInput) -> list[tuple[float, int | None, frozenset, frozenset]]:
+    """``(t, wall_ns, cut links, tripped DGs)`` at the start and at every change, in time order.
+
+    The first state is at the earliest sample (its wall time is that sample's, when it has one).
+    """
+    t0, wall0 = 0.0, None
+    firsts = [(float(s.t[0]), s.wall_ns) for s in data.states if len(s.t)]
+    if firsts:
+        t0, w = min(firsts, key=lambda x: x[0])
+        wall0 = int(w[0]) if w is not None else None
+    changes = sorted(
+        [(c.t, 0, c.wall_ns, c) for c in data.cuts]
+        + [(tr.t, 1, tr.wall_ns, tr) for tr in data.trips],
+        key=lambda x: (x[0], x[1]),
+    )
+    cut: frozenset = frozenset()
+    tripped: frozenset = frozenset()
+    out = [(min(t0, changes[0][0]) if changes else t0, wall0, cut, tripped)]
+    for t, _, wall, change in changes:
+        if isinstance(change, LinkCut):
+            cut = change.cut
+        else:
+            tripped = tripped | {change.dg}
+        if out and out[-1][0] == t:
+            out.pop()
+        out.append((t, wall, cut, tripped))
+    return out
+
+
+def _arrow(a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Origin and vector of an arrow from node a to node b, off the node discs, shifted right.
+
+    The shift keeps the two directions of a two-way link apart.
+    """
+    d = b - a
+    u = d / max(float(np.hypot(*d)), 1e-9)
+    shift = np.array([-u[1], u[0]]) * 6.0
+    start, end = a + u * r + shift, b - u * (r + 3.0) + shift
+    return start, end - start
+
+
+def _dashes(a: np.ndarray, b: np.ndarray, dash: float = 10.0) -> list[list[list[float]]]:
+    """Line strips that draw a dashed line from a to b."""
+    length = float(np.hypot(*(b - a)))
+    n = max(int(length // (2 * dash)), 1)
+    u = (b - a) / max(length, 1e-9)
+    return [[list(a + u * 2 * dash * k), list(a + u * (2 * dash * k + dash))] for k in range(n)]
 
 
 def _log_graph(rec: Any, data: RrdInput) -> None:
@@ -625,51 +722,80 @@ def _log_graph(rec: Any, data: RrdInput) -> None:
     if not dgs:
         return
     pins = set(data.pins)
-    ids = [f"dg{d}" for d in dgs]
-    labels = [f"DG{d} (pinned)" if d in pins else f"DG{d}" for d in dgs]
-    colors = [(214, 39, 40) if d in pins else (31, 119, 180) for d in dgs]
-    radii = [18.0 if d in pins else 12.0 for d in dgs]
     pos = _node_positions(dgs)
-    rec.log(
-        "graph",
-        rr.GraphNodes(ids, positions=pos, labels=labels, colors=colors, radii=radii,
-                      show_labels=True),
-        static=True,
-    )  # fmt: skip
-    rec.log(
-        "graph/cut",
-        rr.GraphNodes(ids, positions=pos, colors=[(170, 170, 170)] * len(ids), radii=4.0,
-                      show_labels=False),
-        static=True,
-    )  # fmt: skip
-    edges = list(data.edges)
-    history = [LinkCut(0.0, frozenset())] if not data.cuts or data.cuts[0].t > 0 else []
-    history += list(data.cuts)
-    t = np.array([h.t for h in history])
-    times = _time_columns(t, None, data.start_wall_ns)
-    up = [[(f"dg{j}", f"dg{i}") for j, i in edges if (j, i) not in h.cut] for h in history]
-    down = [[(f"dg{j}", f"dg{i}") for j, i in sorted(h.cut)] for h in history]
-    for entity, batches in (("graph", up), ("graph/cut", down)):
-        flat = [e for b in batches for e in b]
-        cols = rr.GraphEdges.columns(edges=flat, graph_type=["directed"] * len(flat)).partition(
-            [len(b) for b in batches]
-        )
-        rec.send_columns(entity, indexes=times, columns=cols)
+    r_pin, r_node = 22.0, 15.0
+    history = _graph_history(data)
+    nodes, links, cuts = [], [], []
+    for _t, _wall, cut, tripped in history:
+        nodes.append([
+            (pos[d], r_pin if d in pins else r_node, OFF_COLOR if d in tripped else _color(d),
+             f"DG{d}" + (" tripped" if d in tripped else " pinned" if d in pins else ""))
+            for d in dgs
+        ])  # fmt: skip
+        row, dashed = [], []
+        for j, i in data.edges:
+            if (j, i) in cut:
+                dashed += _dashes(pos[j], pos[i])
+                continue
+            o, v = _arrow(pos[j], pos[i], r_pin if j in pins or i in pins else r_node)
+            row.append((o, v, OFF_COLOR if j in tripped or i in tripped else _color(j)))
+        links.append(row)
+        cuts.append(dashed)
+    for timed in (True, False):
+        rows = [k for k, h in enumerate(history) if (h[1] is not None) == timed]
+        if not rows:
+            continue
+        t = np.array([history[k][0] for k in rows])
+        wall = np.array([history[k][1] for k in rows], dtype=np.int64) if timed else None
+        times = _time_columns(t, wall)
+        flat = [n for k in rows for n in nodes[k]]
+        rec.send_columns("graph/nodes", indexes=times, columns=rr.Points2D.columns(
+            positions=[n[0] for n in flat], radii=[n[1] for n in flat],
+            colors=[n[2] for n in flat], labels=[n[3] for n in flat],
+            show_labels=[True] * len(flat),
+        ).partition([len(nodes[k]) for k in rows]))  # fmt: skip
+        flat = [e for k in rows for e in links[k]]
+        rec.send_columns("graph/links", indexes=times, columns=rr.Arrows2D.columns(
+            origins=[e[0] for e in flat], vectors=[e[1] for e in flat],
+            colors=[e[2] for e in flat], radii=[1.5] * len(flat),
+        ).partition([len(links[k]) for k in rows]))  # fmt: skip
+        flat = [d for k in rows for d in cuts[k]]
+        rec.send_columns("graph/cut", indexes=times, columns=rr.LineStrips2D.columns(
+            strips=flat, colors=[OFF_COLOR] * len(flat), radii=[1.5] * len(flat),
+        ).partition([len(cuts[k]) for k in rows]))  # fmt: skip
 
 
 def _log_events(rec: Any, data: RrdInput) -> None:
     import rerun as rr
 
-    if not data.events:
-        return
-    events = sorted(data.events, key=lambda e: e.t)
-    t = np.array([e.t for e in events], dtype=float)
-    wall = None
-    if all(e.wall_ns is not None for e in events):
-        wall = np.array([e.wall_ns for e in events], dtype=np.int64)
-    times = _time_columns(t, wall, data.start_wall_ns)
-    cols = rr.TextLog.columns(text=[e.text for e in events], level=[e.level for e in events])
-    rec.send_columns("events", indexes=times, columns=cols)
+    events = _event_log(data.events)
+    for timed in (True, False):
+        part = [e for e in events if (e.wall_ns is not None) == timed]
+        if not part:
+            continue
+        t = np.array([e.t for e in part], dtype=float)
+        wall = np.array([e.wall_ns for e in part], dtype=np.int64) if timed else None
+        cols = rr.TextLog.columns(text=[e.text for e in part], level=[e.level for e in part])
+        rec.send_columns("events", indexes=_time_columns(t, wall), columns=cols)
+
+
+def _event_log(events: Iterable[RrdEvent]) -> list[RrdEvent]:
+    """The events in time order, each once: a repeat of the same text at the same time, and a
+    second report of a DG's trip (its agent's, after the plant's), are left out.
+
+    >>> e = [RrdEvent(0.2, "trip DG5: tripped"), RrdEvent(0.1, "cut 2->3"),
+    ...      RrdEvent(0.2005, "trip DG5: its agent stops"), RrdEvent(0.1, "cut 2->3")]
+    >>> [x.text for x in _event_log(e)]
+    ['cut 2->3', 'trip DG5: tripped']
+    """
+    out, seen = [], set()
+    for e in sorted(events, key=lambda e: e.t):
+        head = e.text.split(":", 1)[0]
+        key = head if head.startswith("trip ") else (round(e.t * 1e9), e.text)
+        if key not in seen:
+            seen.add(key)
+            out.append(e)
+    return out
 
 
 class LiveView:
@@ -777,7 +903,7 @@ def write_simulation(
     data = RrdInput.from_arrays(
         run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
         v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
-        events=events, cuts=cuts, v_ref=traj.v_ref, omega_ref=traj.omega_ref,
-        start_wall_ns=time.time_ns(),
+        events=events, cuts=cuts, tripped=traj.tripped, v_ref=traj.v_ref,
+        omega_ref=traj.omega_ref,
     )  # fmt: skip
     return write_rrd(data, path, force=True, viewer=viewer)

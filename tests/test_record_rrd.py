@@ -81,7 +81,7 @@ def test_blueprint_graph_and_events_are_in_the_file(files) -> None:
     assert [r.recording_id for r in reader.recordings()] == ["r1"]
     assert len(reader.blueprints()) == 1
     entities = {c.entity_path for c in reader.stream()}
-    assert {"/graph", "/graph/cut", "/events"} <= entities
+    assert {"/graph/nodes", "/graph/links", "/graph/cut", "/events"} <= entities
     texts = []
     for chunk in reader.stream():
         batch = chunk.to_record_batch()

@@ -1,0 +1,225 @@
+"""A swarm run with a cut and a trip, opened as the viewers open it (Rerun, Foxglove).
+
+    ring5, pin DG3          DG2 -> DG3 cut at 0.05 s, restored at 0.15 s; DG5 trips at 0.2 s
+
+        1 --- 2                 run.rrd --RrdReader--> opens on sim_time; the cut drawn exactly
+        |      \\ (cut)                                 over [0.05, 0.15); DG5's series end at its
+        5       3*                                     trip, its node and links greyed; one
+         \\     /                                       colour per DG in every view
+          4 --                  run.mcap --Studio's parseChannel--> every channel opens
+                                         --jsonschema--> every message valid
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rerun.chunk import RrdReader
+
+from swarm import rrd
+from swarm.mcapio import iter_messages, read_metadata
+
+pytestmark = [pytest.mark.processes, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[1]
+T_CUT, T_RESTORE, T_TRIP, TRIPPED = 0.05, 0.15, 0.2, 5
+SCENARIO = f"""
+[run]
+system = "ring5"
+duration = 0.3
+warmup = 1.0
+
+[control]
+pins = [3]
+
+[[event]]
+t = {T_CUT}
+kind = "link_cut"
+from = 2
+to = 3
+
+[[event]]
+t = {T_RESTORE}
+kind = "link_restore"
+from = 2
+to = 3
+
+[[event]]
+t = {T_TRIP}
+kind = "dg_trip"
+dg = {TRIPPED}
+"""
+N_SCENARIO_EVENTS = 3
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("cut_trip")
+    scenario = folder / "cut_trip.toml"
+    scenario.write_text(SCENARIO)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder / "run"),
+         "--json", "--no-progress"],
+        capture_output=True, text=True, timeout=300, cwd=folder,
+    )  # fmt: skip
+    if done.returncode != 0:
+        pytest.fail(f"gridswarm run failed: {done.stderr[-2000:]}")
+    return folder / "run"
+
+
+def _rows(path: Path, entity: str, column: str, timeline: str = "sim_time") -> list:
+    """``(time, value)`` of every row of ``entity``'s ``column`` on ``timeline``, in time order."""
+    out = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if column not in batch.schema.names or timeline not in batch.schema.names:
+            continue
+        t = batch.column(timeline).cast("int64").to_pylist()
+        out += list(zip(t, batch.column(column).to_pylist(), strict=True))
+    return sorted(out, key=lambda r: r[0])
+
+
+def _static(path: Path, entity: str, column: str) -> list:
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and chunk.is_static:
+            batch = chunk.to_record_batch()
+            if column in batch.schema.names:
+                return batch.column(column).to_pylist()[0]
+    raise AssertionError(f"no static {column} on {entity}")
+
+
+def _blueprint(path: Path) -> dict[str, list]:
+    """Every blueprint component's values, by ``entity:column``."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    out: dict[str, list] = {}
+    for chunk in reader.stream(store=store):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:
+                out.setdefault(f"{chunk.entity_path}|{name}", []).extend(
+                    batch.column(name).to_pylist())
+    return out
+
+
+def _rgb(packed: int) -> tuple[int, int, int]:
+    return packed >> 24 & 255, packed >> 16 & 255, packed >> 8 & 255
+
+
+def test_rrd_opens_on_sim_time_with_one_view_per_quantity(run: Path) -> None:
+    bp = _blueprint(run / "run.rrd")
+    assert bp["/time_panel|TimePanelBlueprint:timeline"] == [[rrd.TIMELINE]] == [["sim_time"]]
+    origins = {v[0] for k, vals in bp.items() if k.endswith("ViewBlueprint:space_origin")
+               for v in vals}  # fmt: skip
+    assert {"/voltage", "/frequency", "/power/P", "/power/Q", "/setpoint/V_n",
+            "/setpoint/omega_n", "/graph", "/events"} <= origins  # fmt: skip
+    assert not origins & {"/power", "/setpoint"}  # P with Q, V_n with omega_n: never one view
+
+
+def test_the_cut_is_drawn_exactly_over_the_cut_interval(run: Path) -> None:
+    rows = _rows(run / "run.rrd", "/graph/cut", "LineStrips2D:strips")
+    shown = [(t, bool(v)) for t, v in rows]
+    assert shown == [(0, False), (round(T_CUT * 1e9), True), (round(T_RESTORE * 1e9), False),
+                     (round(T_TRIP * 1e9), False)]  # fmt: skip
+    # the arrow 2 -> 3 is gone exactly while the dashed line is there
+    links = dict(_rows(run / "run.rrd", "/graph/links", "Arrows2D:origins"))
+    n_edges = len(links[0])
+    assert len(links[round(T_CUT * 1e9)]) == n_edges - 1
+    assert len(links[round(T_RESTORE * 1e9)]) == n_edges
+    # on wall_time the cut happens when the plant's cut event was received, within the run
+    wall_cut = [t for t, v in _rows(run / "run.rrd", "/graph/cut", "LineStrips2D:strips",
+                                    "wall_time") if v]  # fmt: skip
+    event_walls = [r.log_time for r in iter_messages(run / "run.mcap", kinds=("event",))
+                   if r.msg is not None and r.msg.kind == "cut"]  # fmt: skip
+    assert wall_cut == event_walls[:1]
+
+
+def test_the_tripped_dg_ends_at_its_trip_and_is_greyed(run: Path) -> None:
+    path = run / "run.rrd"
+    trip_ns = round(T_TRIP * 1e9)
+    for entity in (f"/voltage/dg{TRIPPED}", f"/frequency/dg{TRIPPED}", f"/power/P/dg{TRIPPED}"):
+        rows = _rows(path, entity, "Scalars:scalars")
+        assert rows and max(t for t, _ in rows) <= trip_ns, entity
+    volts = [v[0] for _, v in _rows(path, f"/voltage/dg{TRIPPED}", "Scalars:scalars")]
+    assert min(volts) > 0.5 * 380.0  # no zeros after the trip
+    others = _rows(path, "/voltage/dg1", "Scalars:scalars")
+    assert max(t for t, _ in others) > trip_ns
+    nodes = dict(_rows(path, "/graph/nodes", "Points2D:colors"))
+    labels = dict(_rows(path, "/graph/nodes", "Points2D:labels"))
+    assert _rgb(nodes[trip_ns][TRIPPED - 1]) == rrd.OFF_COLOR
+    assert labels[trip_ns][TRIPPED - 1] == f"DG{TRIPPED} tripped"
+    assert _rgb(nodes[0][TRIPPED - 1]) != rrd.OFF_COLOR
+    links = dict(_rows(path, "/graph/links", "Arrows2D:colors"))
+    greyed = sum(_rgb(c) == rrd.OFF_COLOR for c in links[trip_ns])
+    touching = [e for e in read_metadata(run / "run.mcap").edges if TRIPPED in e]
+    assert greyed == len(touching) > 0
+    assert not any(_rgb(c) == rrd.OFF_COLOR for c in links[0])
+
+
+def test_one_colour_per_dg_and_limits_in_none_of_them(run: Path) -> None:
+    path = run / "run.rrd"
+    node_colors = dict(_rows(path, "/graph/nodes", "Points2D:colors"))[0]
+    dg_colors = set()
+    for dg in range(1, 6):
+        colors = {_rgb(_static(path, f"/{view}/dg{dg}", "SeriesLines:colors")[0])
+                  for view in ("voltage", "frequency", "power/P", "power/Q", "setpoint/V_n",
+                               "setpoint/omega_n")}  # fmt: skip
+        assert colors == {_rgb(node_colors[dg - 1])}, dg
+        dg_colors |= colors
+    assert len(dg_colors) == 5
+    limit = _rgb(_static(path, "/voltage/limits/low", "SeriesLines:colors")[0])
+    assert limit not in dg_colors and limit != rrd.OFF_COLOR
+
+
+def test_limits_and_references_carry_no_wall_time(run: Path) -> None:
+    path = run / "run.rrd"
+    for entity in ("/voltage/limits/low", "/voltage/limits/ref", "/frequency/limits/high"):
+        assert _rows(path, entity, "Scalars:scalars")
+        assert not _rows(path, entity, "Scalars:scalars", "wall_time"), entity
+    # measured series carry the receive times of their messages
+    walls = [t for t, _ in _rows(path, "/voltage/dg1", "Scalars:scalars", "wall_time")]
+    logs = sorted(r.log_time for r in iter_messages(run / "run.mcap", kinds=("state",))
+                  if r.msg is not None and r.msg.dg == 1)  # fmt: skip
+    assert walls == logs
+
+
+def test_event_log_holds_each_event_once_in_time_order(run: Path) -> None:
+    rows = _rows(run / "run.rrd", "/events", "TextLog:text")
+    texts = [v[0] for _, v in rows]
+    assert [t for t, _ in rows] == sorted(t for t, _ in rows)
+    assert sum(x.startswith(f"trip DG{TRIPPED}") for x in texts) == 1
+    assert any(x.startswith("cut 2->3") for x in texts)
+    assert any(x.startswith("restore 2->3") for x in texts)
+    impaired_links = 1  # 2->3: at most a start and an end of its loss
+    lifecycle = sum(x.split()[0] in ("start", "end") for x in texts)
+    assert len(texts) <= N_SCENARIO_EVENTS + 2 * impaired_links + lifecycle, texts
+
+
+def test_every_channel_opens_in_foxglove_and_every_message_is_valid(run: Path,
+                                                                    foxglove_check) -> None:
+    report = foxglove_check(run / "run.mcap")
+    assert report["channels"]
+    for c in report["channels"]:
+        assert c["ok"], f"{c['topic']}: {c['error']}"
+        assert c["failed"] == 0 and c["undeclared"] == {}, c
+    n = 0
+    validators: dict[int, jsonschema.Draft202012Validator] = {}
+    with (run / "run.mcap").open("rb") as f:
+        for schema, _channel, message in make_reader(f).iter_messages():
+            v = validators.get(schema.id)
+            if v is None:
+                v = validators[schema.id] = jsonschema.Draft202012Validator(
+                    json.loads(schema.data))
+            v.validate(json.loads(message.data))
+            n += 1
+    assert n == sum(c["messages"] for c in report["channels"])
+    assert np.isfinite(n) and n > 1000
