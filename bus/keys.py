@@ -71,6 +71,8 @@ __all__ = [
     "stats",
     "stats_all",
     "stop",
+    "topic",
+    "topic_key",
 ]
 
 PREFIX = "gs"
@@ -346,6 +348,36 @@ def parse(key: str) -> Key:
     if found is None:
         raise BusError(f"key {key!r}: not a gridswarm key")
     return Key(run, *found)
+
+
+def topic(key: str) -> str:
+    """The recording topic of a key: the key without its ``gs/<run>/`` prefix.
+
+    Recordings name channels this way so that two runs have the same topics (a viewer layout
+    saved for one shows the next); the run id is in the recording's metadata. A key that is not
+    ours is kept whole.
+
+    >>> topic("gs/r1/plant/dg1/state"), topic("elsewhere/x")
+    ('plant/dg1/state', 'elsewhere/x')
+    """
+    parts = str(key).split("/", 2)
+    if len(parts) == 3 and parts[0] == PREFIX and _SAFE.fullmatch(parts[1]):
+        return parts[2]
+    return str(key)
+
+
+def topic_key(run: str, topic: str) -> str:
+    """The key of run ``run`` that a recording topic stands for (inverse of :func:`topic`).
+
+    A topic that already is a whole key of ours (a recording made before topics lost the run
+    id) is kept.
+
+    >>> topic_key("r2", "agent/dg2/consensus"), topic_key("r2", "gs/r1/event")
+    ('gs/r2/agent/dg2/consensus', 'gs/r1/event')
+    """
+    if str(topic).startswith(f"{PREFIX}/"):
+        return str(topic)
+    return f"{_run(run)}/{topic}"
 
 
 def member(key: str) -> Member:

@@ -3,8 +3,9 @@
 ``gridswarm ls [recordings/]`` lists every run folder (one with a ``run.mcap``): scenario, pins,
 simulated duration, settling times (from its ``report.json`` when there is one), size on disk,
 and whether the MCAP was finished. ``gridswarm info RUN.mcap`` prints the channels with their
-message counts and schemas, the time range, the attachments and the run metadata; ``--json``
-for both gives the same as JSON.
+message counts, schemas and receive lag (``log_time - publish_time``: from the publisher's
+Zenoh timestamp to the recorder's subscriber callback, median and 99th percentile), the time
+range, the attachments and the run metadata; ``--json`` for both gives the same as JSON.
 """
 
 from __future__ import annotations
@@ -12,13 +13,22 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from swarm.exceptions import RecordingError
-from swarm.mcapio import RecordingSummary, check_mcap, read_metadata, read_summary
+import numpy as np
 
-__all__ = ["info_dict", "list_runs", "register"]
+from swarm.exceptions import RecordingError
+from swarm.mcapio import (
+    RecordingSummary,
+    check_mcap,
+    iter_messages,
+    read_metadata,
+    read_summary,
+)
+
+__all__ = ["info_dict", "list_runs", "receive_lags", "register"]
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +50,27 @@ def list_runs(root: str | Path = "recordings") -> list[dict[str, Any]]:
     return [_entry(folder) for folder in folders]
 
 
-def info_dict(summary: RecordingSummary) -> dict[str, Any]:
-    """``gridswarm info`` as a JSON-ready dict."""
+def receive_lags(path: str | Path) -> dict[str, dict[str, float]]:
+    """Per channel topic, ``log_time - publish_time`` of its messages: ``p50_us``, ``p99_us``.
+
+    The time from the publisher's Zenoh timestamp to the recorder's subscriber callback.
+    """
+    from bus import keys
+
+    lags: dict[str, list[int]] = defaultdict(list)
+    for rec in iter_messages(path, decode=False):
+        lags[keys.topic(rec.key)].append(rec.log_time - rec.publish_time)
+    out = {}
+    for topic, values in sorted(lags.items()):
+        p50, p99 = np.percentile(np.array(values, dtype=np.float64), [50, 99]) / 1e3
+        out[topic] = {"p50_us": round(float(p50), 1), "p99_us": round(float(p99), 1)}
+    return out
+
+
+def info_dict(summary: RecordingSummary,
+              lags: dict[str, dict[str, float]] | None = None) -> dict[str, Any]:
+    """``gridswarm info`` as a JSON-ready dict (``lags``: :func:`receive_lags`)."""
+    lags = lags or {}
     meta = summary.metadata
     return {
         "path": str(summary.path),
@@ -53,7 +82,8 @@ def info_dict(summary: RecordingSummary) -> dict[str, Any]:
         "end_ns": summary.end_ns,
         "duration_s": summary.duration_s,
         "channels": {
-            topic: {"messages": n, "schema": summary.schemas.get(topic, "")}
+            topic: {"messages": n, "schema": summary.schemas.get(topic, ""),
+                    **({"lag_us": lags[_short(topic)]} if _short(topic) in lags else {})}
             for topic, n in summary.channels.items()
         },
         "attachments": list(summary.attachments),
@@ -76,6 +106,13 @@ def register(subparsers: Any) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+def _short(topic: str) -> str:
+    """A channel's topic as :func:`receive_lags` names it (older files have whole keys)."""
+    from bus import keys
+
+    return keys.topic(topic)
 
 
 def _size(folder: Path) -> int:
@@ -154,7 +191,8 @@ def _run_ls(args: Any) -> int:
 def _run_info(args: Any) -> int:
     path = args.mcap / "run.mcap" if args.mcap.is_dir() else args.mcap
     summary = read_summary(path)
-    doc = info_dict(summary)
+    lags = receive_lags(path)
+    doc = info_dict(summary, lags)
     if args.json:
         sys.stdout.write(json.dumps(doc) + "\n")
         return 0
@@ -163,10 +201,14 @@ def _run_info(args: Any) -> int:
               f"{'finished' if summary.finished else 'NOT finished (recovered?)'}\n")  # fmt: skip
     out.write(f"messages {summary.message_count} in {summary.chunk_count} chunks, "
               f"{summary.duration_s:.3f} s from {summary.start_ns} ns\n")  # fmt: skip
-    out.write("channels:\n")
+    out.write(f"run {summary.metadata.run}; channels (receive lag log_time - publish_time, "
+              "p50 / p99):\n")  # fmt: skip
     width = max((len(t) for t in summary.channels), default=10)
     for topic, n in summary.channels.items():
-        out.write(f"  {topic:<{width}}  {n:>8}  {summary.schemas.get(topic, '(no schema)')}\n")
+        lag = lags.get(_short(topic))
+        text = f"{lag['p50_us'] / 1e3:8.3f} / {lag['p99_us'] / 1e3:8.3f} ms" if lag else ""
+        out.write(f"  {topic:<{width}}  {n:>8}  "
+                  f"{summary.schemas.get(topic, '(no schema)'):<22}  {text}\n")  # fmt: skip
     if summary.attachments:
         out.write("attachments: " + ", ".join(summary.attachments) + "\n")
     out.write("metadata:\n")

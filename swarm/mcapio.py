@@ -5,12 +5,16 @@ from it, by the modules that own those (:mod:`swarm.report`, :mod:`swarm.rrd`,
 :mod:`swarm.counts`), through :func:`iter_messages` and :func:`read_metadata`. Layout of a file
 written by :class:`McapRecording`:
 
-- one channel per Zenoh key (``gs/<run>/plant/dg3/state`` ...), message encoding ``json``, with
+- one channel per Zenoh key, its topic the key without the run's prefix (``plant/dg3/state``
+  for ``gs/<run>/plant/dg3/state``, :func:`bus.keys.topic`), so two runs have the same topics
+  and a viewer layout fits every run; the readers here give back the whole key
+  (:func:`bus.keys.topic_key`, the run id from the metadata). Message encoding ``json``, with
   the ``jsonschema`` schema of the key's message type (``gridswarm.State`` ...), the pairing
   Foxglove reads; a payload that does not decode as its key's type is still kept, on a second
   channel of the same topic without a schema (channel metadata ``invalid = true``);
-- ``log_time`` = when the recorder received the sample, ``publish_time`` = the sample's Zenoh
-  timestamp, both integer nanoseconds since the Unix epoch; ``sequence`` counts per channel;
+- ``log_time`` = when the recorder received the sample (read in its subscriber callback),
+  ``publish_time`` = the sample's Zenoh timestamp, both integer nanoseconds since the Unix
+  epoch; ``sequence`` counts per channel;
 - a metadata record ``gridswarm`` with the run (:class:`RunMetadata`: scenario, seed, pins,
   graph, droop coefficients, package versions ...), and at a clean finish a second one,
   ``gridswarm.recorder``, with the writer's counters (so a file without it was not finished);
@@ -493,10 +497,11 @@ class McapRecording:
         except ValueError:
             kind = "other"
         if tp is None:
-            cid = self._writer.register_channel(key, MESSAGE_ENCODING, 0)
+            cid = self._writer.register_channel(keys.topic(key), MESSAGE_ENCODING, 0)
             entry: tuple[int, Any, str] = (cid, None, kind)
         else:
-            cid = self._writer.register_channel(key, MESSAGE_ENCODING, self._schema_id(tp))
+            cid = self._writer.register_channel(keys.topic(key), MESSAGE_ENCODING,
+                                                self._schema_id(tp))
             entry = (cid, msgspec.json.Decoder(tp), kind)
         self._channels[key] = entry
         return entry
@@ -505,7 +510,7 @@ class McapRecording:
         cid = self._invalid_channels.get(key)
         if cid is None:
             cid = self._writer.register_channel(
-                key, MESSAGE_ENCODING, 0, metadata={"invalid": "true"}
+                keys.topic(key), MESSAGE_ENCODING, 0, metadata={"invalid": "true"}
             )
             self._invalid_channels[key] = cid
         return cid
@@ -653,7 +658,8 @@ def iter_messages(
 ) -> Iterator[Recorded]:
     """Every message of a recording in file order, decoded as its key's type.
 
-    File order is the order the recorder received them in (``log_time`` order).
+    File order is the order the recorder received them in (``log_time`` order). ``key`` is the
+    whole key the message was published on (the channel's topic under the run's prefix).
 
     Parameters
     ----------
@@ -665,6 +671,7 @@ def iter_messages(
         Decode payloads (``Recorded.msg``; None for a payload that is not its type).
     """
     p = check_mcap(path)
+    run = _run_metadata(p).run
     want = set(kinds) if kinds is not None else None
     decoders: dict[type[bm.Message], msgspec.json.Decoder[Any]] = {}
     per_channel: dict[int, tuple[str, Any]] = {}
@@ -682,18 +689,19 @@ def iter_messages(
             entry = per_channel.get(channel.id)
             if entry is None:
                 dec = None
-                tp = bm.type_for_key(channel.topic)
+                key = keys.topic_key(run, channel.topic)
+                tp = bm.type_for_key(key)
                 if decode and tp is not None and not channel.metadata.get("invalid"):
                     dec = decoders.get(tp) or decoders.setdefault(tp, msgspec.json.Decoder(tp))
-                entry = per_channel[channel.id] = (channel.topic, dec)
-            topic, dec = entry
+                entry = per_channel[channel.id] = (key, dec)
+            key, dec = entry
             msg = None
             if dec is not None:
                 try:
                     msg = dec.decode(message.data)
                 except msgspec.DecodeError:
                     msg = None
-            yield Recorded(topic, message.log_time, message.publish_time, message.data, msg)
+            yield Recorded(key, message.log_time, message.publish_time, message.data, msg)
 
 
 def read_summary(path: str | os.PathLike[str]) -> RecordingSummary:
@@ -767,9 +775,10 @@ def _media_type(name: str) -> str:
     return types.get(suffix, "application/octet-stream")
 
 
-def _kind(key: str) -> str:
+def _kind(topic: str) -> str:
+    """The key kind of a key or a recording topic (``"other"`` if it is not one of ours)."""
     try:
-        return keys.parse(key).kind
+        return keys.parse(keys.topic_key("any", topic)).kind
     except ValueError:
         return "other"
 

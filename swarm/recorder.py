@@ -1,11 +1,13 @@
 """``gridswarm recorder``: the process that writes every message of a run to MCAP (and ``.rrd``).
 
-It joins the run's router, subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
+It joins the run's router and subscribes to ``gs/<run>/**`` with a callback that runs on the
+Zenoh thread that takes the sample in: it reads the clock there (the sample's ``log_time``, its
+receive time whatever the backlog behind it) and puts the sample in a bounded queue (a full
 queue blocks the Zenoh thread, so with publishers on ``CongestionControl.BLOCK`` a slow recorder
-slows the run down instead of losing messages), writes the samples to ``<out>/run.mcap`` in
-batches (everything queued, then a short sleep: a wake-up per sample would cost more than the
-sample; see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents
-are a tick's critical path), and only then declares its liveliness token
+slows the run down instead of losing messages). The main thread writes the samples to
+``<out>/run.mcap`` in batches (everything queued, then a short sleep: a wake-up per sample would
+cost more than the sample; see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the
+plant and the agents are a tick's critical path), and only then declares its liveliness token
 ``gs/<run>/alive/recorder/main``: that token is its readiness.
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
@@ -34,8 +36,10 @@ from __future__ import annotations
 import json
 import logging
 import os
+import queue
 import resource
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -287,6 +291,7 @@ class _Loop:
         self.max_lag_ns = 0
         self.stop_key = keys.stop(cfg.run)
         self.stopped_by = ""
+        self.stats_from: set[keys.Member] = set()
         self.stream = stream
         self.collector = None
         if stream.active:
@@ -300,10 +305,11 @@ class _Loop:
         from bus.liveliness import AliveWatcher, declare_alive
 
         cfg = self.cfg
+        sub = _Inbox(cfg.capacity)
         with (
             self.session.declare_subscriber(
-                keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
-            ) as sub,
+                keys.all(cfg.run), zenoh.handlers.Callback(sub, indirect=False)
+            ),
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
             declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
         ):
@@ -330,13 +336,23 @@ class _Loop:
         return bool(self.stopped_by)
 
     def _others(self, watcher: Any) -> Callable[[], bool]:
-        """A predicate: True once no process but the launcher and recorders is alive."""
+        """A predicate: True once no process but the launcher and recorders is alive and the
+        final Stats of each that went are in (or :data:`_STATS_GRACE_S` passed without them:
+        a process that was killed publishes none)."""
         mine = tuple(f"/alive/{role}/" for role in ("recorder", "launcher"))
+        since: list[float] = []
 
         def gone() -> bool:
             if self.stop.is_set():
                 return True
-            return all(any(part in key for part in mine) for key in list(watcher.present))
+            if not all(any(part in key for part in mine) for key in list(watcher.present)):
+                return False
+            owed = {keys.member(k) for k in list(watcher.lost)
+                    if not any(part in k for part in mine)} - self.stats_from  # fmt: skip
+            if not owed:
+                return True
+            since.append(time.monotonic())
+            return since[-1] - since[0] > _STATS_GRACE_S
 
         return gone
 
@@ -349,7 +365,7 @@ class _Loop:
         channel collects the next batch (waking per sample costs far more than the sample:
         about a tick of a lockstep run's CPU for every few messages). The channel holds
         :attr:`RecorderConfig.capacity` samples and a full one makes the publishers wait
-        (``BLOCK``), so nothing is lost; the receive time is when a batch is taken in.
+        (``BLOCK``), so nothing is lost; each sample's receive time was read as it came in.
         """
         write, try_recv = self._write, sub.try_recv
         while True:
@@ -387,15 +403,15 @@ class _Loop:
         quiet_until = time.monotonic() + self.cfg.quiet_s
         hard_end = time.monotonic() + max(self.cfg.linger_s, self.cfg.quiet_s)
         while time.monotonic() < min(quiet_until, hard_end):
-            sample = sub.try_recv()
-            if sample is None:
+            item = sub.try_recv()
+            if item is None:
                 time.sleep(_IDLE_MIN)
                 continue
-            self._write(sample)
+            self._write(item)
             quiet_until = time.monotonic() + self.cfg.quiet_s
 
-    def _write(self, sample: Any) -> None:
-        now = time.time_ns()
+    def _write(self, item: tuple[int, Any]) -> None:
+        now, sample = item
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         ts = sample.timestamp
@@ -406,6 +422,8 @@ class _Loop:
         msg = self.rec.write(key, data, log_time=now, publish_time=pub)
         if key == self.stop_key and not self.stopped_by:
             self.stopped_by = "stop command"
+        if isinstance(msg, bm.Stats):
+            self.stats_from.add(keys.Member(msg.role, msg.id))
         if isinstance(msg, bm.State | bm.Setpoint):
             self.gaps.see(key, msg.tick)
         if self.collector is not None and msg is not None:
@@ -419,9 +437,37 @@ class _Loop:
         }
 
 
+class _Inbox:
+    """Samples stamped with their receive time on the Zenoh thread, queued for the main thread.
+
+    Called by Zenoh for each sample (``Callback(inbox, indirect=False)``): the clock is read
+    before anything else; ``put`` blocks while ``capacity`` samples wait, which holds the
+    publishers back (``BLOCK``) instead of losing samples.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self._queue: queue.Queue[tuple[int, Any]] = queue.Queue(capacity)
+        self._put = self._queue.put
+
+    def __call__(self, sample: Any) -> None:
+        self._put((time.time_ns(), sample))
+
+    def try_recv(self) -> tuple[int, Any] | None:
+        """The oldest waiting ``(receive time ns, sample)``, or None."""
+        try:
+            return self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+
 _IDLE = 0.01
 """Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
+_SWITCH_S = 2e-4
+"""The interpreter's thread switch interval in the recorder [s] (Python's default is 5 ms):
+how long the Zenoh thread may wait for the main thread to let it read the clock."""
 _IDLE_MIN = 2e-4
+_STATS_GRACE_S = 2.0
+"""After the others have gone, how long to wait for Stats still owed by one of them [s]."""
 _BATCH_MAX = 4096
 
 
@@ -535,6 +581,7 @@ def _run(args: Any) -> int:
         config_timeout_s=args.config_timeout_s,
     )
     _lower_priority(args.nice)
+    sys.setswitchinterval(_SWITCH_S)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -84,10 +84,13 @@ def test_info_shows_channels_counts_metadata(runs, capsys) -> None:
     a, _ = runs
     assert main(["info", str(a), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["channels"]["gs/a/plant/dg1/state"] == {"messages": 401, "schema": "gridswarm.State"}
+    state = doc["channels"]["plant/dg1/state"]
+    assert (state["messages"], state["schema"]) == (401, "gridswarm.State")
+    assert state["lag_us"]["p50_us"] <= state["lag_us"]["p99_us"]
     assert doc["metadata"]["run"] == "a" and doc["finished"] is True
     assert main(["info", str(a)]) == 0
-    assert "gs/a/plant/dg1/state" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "plant/dg1/state" in out and "gs/a/" not in out and "p50 / p99" in out
 
 
 def test_recover_cut_file_then_report(runs, tmp_path: Path, capsys) -> None:

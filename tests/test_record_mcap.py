@@ -78,9 +78,10 @@ def test_one_channel_per_key_with_the_key_type_schema(recording: Path) -> None:
         summary = make_reader(f).get_summary()
     topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert len(topics) == len(summary.channels)
-    assert topics[keys.state("r1", 2)] == "gridswarm.State"
-    assert topics[keys.setpoint("r1", 1)] == "gridswarm.Setpoint"
-    assert topics[keys.clock("r1")] == "gridswarm.Clock"
+    assert topics["plant/dg2/state"] == "gridswarm.State"  # the key without the run's prefix
+    assert topics[keys.topic(keys.setpoint("r1", 1))] == "gridswarm.Setpoint"
+    assert topics["plant/clock"] == "gridswarm.Clock"
+    assert not [t for t in topics if "r1" in t]
 
 
 def test_metadata_and_finish_record(recording: Path) -> None:
@@ -96,7 +97,7 @@ def test_rerun_reads_the_mcap(recording: Path) -> None:
     done = subprocess.run([_rerun(), "mcap", "info", str(recording)], capture_output=True,
                           text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert "gs/r1/plant/dg1/state" in done.stdout
+    assert "plant/dg1/state" in done.stdout
 
 
 def test_trajectory_holds_the_published_numbers(recording: Path) -> None:

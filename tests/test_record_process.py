@@ -201,3 +201,36 @@ def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> N
             server.wait()
     assert rows == recorded == _viewer_rows(saved)
     assert not (tmp_path / "out" / "run.rrd").exists()  # --no-rrd: the viewer only
+
+
+def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
+    """The recorder's subscriber callback stamps samples while its writer is not taking them."""
+    import zenoh
+
+    from swarm.recorder import _Inbox
+
+    _, session = bus
+    inbox = _Inbox(1024)
+    spacing_ns, n = 5_000_000, 20
+    with open_session(bus[0], mode="client") as listener, \
+            listener.declare_subscriber("gs/lag/**",
+                                        zenoh.handlers.Callback(inbox, indirect=False)), \
+            publisher(session, keys.event("lag")) as pub:  # fmt: skip
+        for k in range(n):
+            pub.put(bm.encode(bm.Event(run="lag", tick=k, t=0.0, sender="test/pub",
+                                       kind="start")))  # fmt: skip
+            time.sleep(spacing_ns / 1e9)  # paces the publisher (noqa: sleep-ok)
+        deadline = time.monotonic() + 10
+        got = []
+        while len(got) < n and time.monotonic() < deadline:
+            item = inbox.try_recv()  # taken only now, long after the first arrived
+            if item is None:
+                time.sleep(0.001)  # the last samples have no signal (noqa: sleep-ok)
+                continue
+            got.append(item)
+    assert len(got) == n
+    stamps = [t for t, _ in got]
+    pubs = [s.timestamp.get_time_as_ntp64().as_nanos() for _, s in got]
+    assert all(t >= p for t, p in zip(stamps, pubs, strict=True))
+    # stamped at arrival: spread like the publishing, not bunched at the moment of taking
+    assert stamps[-1] - stamps[0] > 0.5 * (n - 1) * spacing_ns

@@ -8,11 +8,13 @@
          \\     /                                       colour per DG in every view
           4 --                  run.mcap --Studio's parseChannel--> every channel opens
                                          --jsonschema--> every message valid
+                 topics: no run id, the same in a second run; log_time >= publish_time
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -59,23 +61,55 @@ dg = {TRIPPED}
 N_SCENARIO_EVENTS = 3
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("cut_trip")
+def _swarm(folder: Path, name: str, *extra: str) -> Path:
     scenario = folder / "cut_trip.toml"
     scenario.write_text(SCENARIO)
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder / "run"),
-         "--json", "--no-progress"],
+        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder / name),
+         "--json", "--no-progress", *extra],
         capture_output=True, text=True, timeout=300, cwd=folder,
     )  # fmt: skip
     if done.returncode != 0:
         pytest.fail(f"gridswarm run failed: {done.stderr[-2000:]}")
-    return folder / "run"
+    return folder / name
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    return _swarm(tmp_path_factory.mktemp("cut_trip"), "run")
+
+
+def _topics(mcap: Path) -> list[str]:
+    with mcap.open("rb") as f:
+        return sorted(c.topic for c in make_reader(f).get_summary().channels.values())
+
+
+def test_topics_carry_no_run_id_and_match_a_second_run(run: Path, tmp_path: Path) -> None:
+    first = _topics(run / "run.mcap")
+    meta = read_metadata(run / "run.mcap")
+    assert "plant/dg1/state" in first and "agent/dg2/consensus" in first
+    assert not [t for t in first if meta.run in t or t.startswith("gs/")]
+    again = _swarm(tmp_path, "again", "--seed", "1")
+    other = read_metadata(again / "run.mcap").run
+    assert other != meta.run
+    assert _topics(again / "run.mcap") == first
+
+
+def test_log_time_is_the_receive_time(run: Path) -> None:
+    lags = np.array([r.log_time - r.publish_time for r in iter_messages(run / "run.mcap",
+                                                                       decode=False)])
+    assert len(lags) > 1000
+    assert (lags >= 0).all()  # received after it was published, every one
+    within = float((lags <= 1_000_000).mean())
+    load = os.getloadavg()[0] / (os.cpu_count() or 1)
+    if load > 0.5:
+        pytest.skip(f"machine busy (load {load:.1f} per core): {within:.0%} within 1 ms")
+    assert within >= 0.9
 
 
 def _rows(path: Path, entity: str, column: str, timeline: str = "sim_time") -> list:
-    """``(time, value)`` of every row of ``entity``'s ``column`` on ``timeline``, in time order."""
+    """``(time, value)`` of every row of ``entity``'s ``column`` on ``timeline``, in time order
+    (rows at one time in the order written, so the last is the one a viewer shows)."""
     out = []
     for chunk in RrdReader(path).stream():
         if chunk.entity_path != entity or chunk.is_static:
@@ -126,8 +160,8 @@ def test_rrd_opens_on_sim_time_with_one_view_per_quantity(run: Path) -> None:
 
 
 def test_the_cut_is_drawn_exactly_over_the_cut_interval(run: Path) -> None:
-    rows = _rows(run / "run.rrd", "/graph/cut", "LineStrips2D:strips")
-    shown = [(t, bool(v)) for t, v in rows]
+    rows = dict(_rows(run / "run.rrd", "/graph/cut", "LineStrips2D:strips"))  # last row wins
+    shown = [(t, bool(v)) for t, v in sorted(rows.items())]
     assert shown == [(0, False), (round(T_CUT * 1e9), True), (round(T_RESTORE * 1e9), False),
                      (round(T_TRIP * 1e9), False)]  # fmt: skip
     # the arrow 2 -> 3 is gone exactly while the dashed line is there

@@ -1,0 +1,100 @@
+// Screenshot a web page in headless Chromium once it has drawn (DevTools protocol, no packages).
+//
+//   node --experimental-websocket screenshot.mjs URL OUT.png [WAIT_S] [WIDTHxHEIGHT]
+//
+// Starts chromium with a fresh profile and a free DevTools port, opens URL, waits WAIT_S seconds
+// (default 20) of real time for the page to load its data and draw, saves the PNG, ends chromium.
+
+import { spawn } from "node:child_process";
+import { mkdtempSync, rmSync, writeFileSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
+
+const [url, out, waitArg = "20", size = "1600x1000"] = process.argv.slice(2);
+if (!url || !out) {
+  process.stderr.write("usage: screenshot.mjs URL OUT.png [WAIT_S] [WIDTHxHEIGHT]\n");
+  process.exit(2);
+}
+const [width, height] = size.split("x").map(Number);
+const profile = mkdtempSync(join(tmpdir(), "gridswarm-chromium-"));
+const browser = spawn(
+  process.env.CHROMIUM ?? "chromium",
+  [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--use-angle=swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    `--user-data-dir=${profile}`,
+    "--remote-debugging-port=0",
+    `--window-size=${width},${height}`,
+    "about:blank",
+  ],
+  { stdio: ["ignore", "ignore", "pipe"] },
+);
+
+function devtoolsUrl() {
+  return new Promise((resolve, reject) => {
+    let buf = "";
+    browser.stderr.on("data", (d) => {
+      buf += d;
+      const m = buf.match(/DevTools listening on (ws:\/\/\S+)/);
+      if (m) resolve(m[1]);
+    });
+    browser.on("exit", (code) => reject(new Error(`chromium exited (${code}): ${buf.slice(-500)}`)));
+  });
+}
+
+function client(ws) {
+  let id = 0;
+  const pending = new Map();
+  ws.addEventListener("message", (ev) => {
+    const msg = JSON.parse(ev.data);
+    const p = pending.get(msg.id);
+    if (p) {
+      pending.delete(msg.id);
+      if (msg.error) p.reject(new Error(JSON.stringify(msg.error)));
+      else p.resolve(msg.result);
+    }
+  });
+  return (method, params = {}, sessionId = undefined) =>
+    new Promise((resolve, reject) => {
+      id += 1;
+      pending.set(id, { resolve, reject });
+      ws.send(JSON.stringify({ id, method, params, sessionId }));
+    });
+}
+
+async function main() {
+  const ws = new WebSocket(await devtoolsUrl());
+  await new Promise((resolve) => ws.addEventListener("open", resolve));
+  const send = client(ws);
+  const { targetId } = await send("Target.createTarget", { url: "about:blank" });
+  const { sessionId } = await send("Target.attachToTarget", { targetId, flatten: true });
+  await send("Emulation.setDeviceMetricsOverride",
+    { width, height, deviceScaleFactor: 1, mobile: false }, sessionId);
+  await send("Page.enable", {}, sessionId);
+  await send("Page.navigate", { url }, sessionId);
+  await new Promise((resolve) => setTimeout(resolve, Number(waitArg) * 1000));
+  const { data } = await send("Page.captureScreenshot", { format: "png" }, sessionId);
+  writeFileSync(out, Buffer.from(data, "base64"));
+  ws.close();
+}
+
+main()
+  .then(() => 0, (err) => {
+    process.stderr.write(`screenshot.mjs: ${err.message}\n`);
+    return 1;
+  })
+  .then((code) => {
+    browser.once("exit", () => {
+      rmSync(profile, { recursive: true, force: true });
+      process.exit(code);
+    });
+    browser.kill();
+  });
