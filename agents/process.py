@@ -155,10 +155,12 @@ def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool 
     rejoin : bool
         Join a run under way (see :func:`run_agent`).
     """
+    from bus.buslog import log_to_bus
     from bus.session import DEFAULT_MODE, open_session
 
     keys.check_run(run)
-    with open_session(connect, mode=mode or DEFAULT_MODE) as session:
+    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
+          log_to_bus(session, run, "agent", keys.agent_id(dg))):  # fmt: skip
         doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
         agents = doc.get("agents", {})
         if str(dg) not in agents:

@@ -11,6 +11,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/control/start|stop       Control    launcher -> everyone
     gs/<run>/control/link             LinkCommand  live fault commands
     gs/<run>/stats/<role>/<id>        Stats      final counters of each process
+    gs/<run>/log/<role>/<id>          Log        each process's log records (foxglove.Log)
     gs/<run>/alive/<role>/<id>        liveliness token of each process
 
 Roles are short words (``agent``, ``plant``, ``recorder``, ``launcher``, ...); an agent's id is
@@ -61,6 +62,8 @@ __all__ = [
     "control_all",
     "event",
     "link",
+    "log",
+    "log_all",
     "member",
     "parse",
     "setpoint",
@@ -92,6 +95,7 @@ KINDS = (
     "control/stop",
     "control/link",
     "stats",
+    "log",
     "alive",
 )
 """Every ``kind`` that :func:`parse` returns."""
@@ -308,6 +312,20 @@ def stats_all(run: str) -> str:
     return f"{_run(run)}/stats/**"
 
 
+def log(run: str, role: str, id: str) -> str:
+    """Key of the log records that process ``role``/``id`` publishes.
+
+    >>> log("r1", "agent", "dg3")
+    'gs/r1/log/agent/dg3'
+    """
+    return f"{_run(run)}/log/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def log_all(run: str) -> str:
+    """Key expression matching every process's log records."""
+    return f"{_run(run)}/log/**"
+
+
 def alive(run: str, role: str, id: str) -> str:
     """Liveliness token key of process ``role``/``id`` (agents: ``id = agent_id(dg)``)."""
     return f"{_run(run)}/alive/{check_part(role, 'role')}/{check_part(id, 'id')}"
@@ -381,13 +399,13 @@ def topic_key(run: str, topic: str) -> str:
 
 
 def member(key: str) -> Member:
-    """The member (role and id) of a ``stats`` or ``alive`` key.
+    """The member (role and id) of a ``stats``, ``log`` or ``alive`` key.
 
     >>> member("gs/r/alive/agent/dg2")
     Member(role='agent', id='dg2')
     """
     kind = parse(key).kind
-    if kind not in ("stats", "alive"):
+    if kind not in _MEMBER_KINDS:
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
     parts = key.split("/")
     return Member(parts[3], parts[4])
@@ -396,6 +414,7 @@ def member(key: str) -> Member:
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
 _SIMPLE = {("plant", "clock"): "clock", ("event",): "event"}
+_MEMBER_KINDS = ("stats", "log", "alive")
 _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 
@@ -435,7 +454,7 @@ def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
     if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
         dg = _dg_of(rest[1])
         return (rest[2], dg) if dg is not None else None
-    if len(rest) == 3 and rest[0] in ("stats", "alive"):
+    if len(rest) == 3 and rest[0] in _MEMBER_KINDS:
         if not (_SAFE.fullmatch(rest[1]) and _SAFE.fullmatch(rest[2])):
             return None
         return rest[0], _dg_of(rest[2]) if rest[1] == "agent" else None

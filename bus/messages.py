@@ -47,6 +47,8 @@ __all__ = [
     "Decoder",
     "Event",
     "LinkCommand",
+    "Log",
+    "LogTime",
     "Message",
     "Setpoint",
     "State",
@@ -282,8 +284,48 @@ class Stats(Message, tag=True, kw_only=True):
     missed: int = 0
 
 
+class LogTime(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A wall-clock time as Foxglove's ``time``: seconds and nanoseconds since the Unix epoch."""
+
+    sec: Annotated[int, msgspec.Meta(ge=0)]
+    nsec: Annotated[int, msgspec.Meta(ge=0, le=999_999_999)]
+
+
+class Log(Message, tag=True, kw_only=True):
+    """One log record of a process (key :func:`bus.keys.log`), in Foxglove's ``foxglove.Log``
+    form, so that a Log panel shows it beside the plots (schema name ``foxglove.Log``).
+
+    ``tick`` and ``t`` are the sender's simulated time when it logged if it gives its clock
+    (:func:`bus.buslog.log_to_bus`), else 0; the ``.rrd`` places a record in simulated time by
+    when the recorder received it.
+
+    Attributes
+    ----------
+    timestamp : LogTime
+        Wall-clock time of the record.
+    level : int
+        1 debug, 2 info, 3 warning, 4 error, 5 fatal (``foxglove.LogLevel``).
+    message : str
+        The formatted message.
+    name : str
+        The logger's name (``agents.process`` ...).
+    file : str
+        Source file of the call.
+    line : int
+        Line number in it.
+    """
+
+    timestamp: LogTime
+    level: Annotated[int, msgspec.Meta(ge=1, le=5)]
+    message: str
+    name: str
+    file: str = ""
+    line: Annotated[int, msgspec.Meta(ge=0)] = 0
+
+
 TYPES: dict[str, type[Message]] = {
-    t.__name__: t for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats)
+    t.__name__: t
+    for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats, Log)
 }
 """Every message type by name (the ``type`` tag on the wire)."""
 
@@ -321,8 +363,16 @@ def type_for_key(key: str) -> type[Message] | None:
 
 
 def schema_name(tp: type[Message]) -> str:
-    """Name of a type's schema, e.g. ``"gridswarm.State"`` (for MCAP schema records)."""
+    """Name of a type's schema, e.g. ``"gridswarm.State"`` (for MCAP schema records).
+
+    :class:`Log` is ``"foxglove.Log"``: the name a Foxglove Log panel looks for.
+
+    >>> schema_name(Log)
+    'foxglove.Log'
+    """
     _check_type(tp)
+    if tp is Log:
+        return "foxglove.Log"
     return f"gridswarm.{tp.__name__}"
 
 
@@ -341,10 +391,12 @@ def schema(tp: type[Message]) -> dict[str, Any]:
     """
     _check_type(tp)
     generated = msgspec.json.schema(tp)
-    body = dict(generated["$defs"][tp.__name__])
+    defs = generated["$defs"]
+    body = dict(defs[tp.__name__])
     omits = tp.__struct_config__.omit_defaults
     body["properties"] = {
-        name: _single_type(tp, name, prop, omits) for name, prop in body["properties"].items()
+        name: _single_type(tp, name, _inline(prop, defs), omits)
+        for name, prop in body["properties"].items()
     }
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -503,12 +555,21 @@ _KIND_TYPES: dict[str, type[Message]] = {
     "control/start": Control,
     "control/stop": Control,
     "stats": Stats,
+    "log": Log,
 }
 
 
 def _check_type(tp: Any) -> None:
     if not (isinstance(tp, type) and issubclass(tp, Message) and tp is not Message):
         raise BusError(f"message type {tp!r}: not one of {', '.join(TYPES)}")
+
+
+def _inline(prop: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any]:
+    """A property with a nested struct's ``$ref`` replaced by the struct's own schema."""
+    ref = prop.get("$ref")
+    if ref is None:
+        return prop
+    return {**dict(defs[ref.rsplit("/", 1)[-1]]), **{k: v for k, v in prop.items() if k != "$ref"}}
 
 
 def _single_type(tp: type[Message], name: str, prop: dict[str, Any], omits: bool) -> dict[str, Any]:
@@ -560,6 +621,8 @@ def _check_key(msg: Message, key: str) -> str | None:
     if dg is not None and getattr(msg, "dg", dg) != dg:
         return "key mismatch"
     if isinstance(msg, Stats) and keys.member(key) != (msg.role, msg.id):
+        return "key mismatch"
+    if isinstance(msg, Log) and str(keys.member(key)) != msg.sender:
         return "key mismatch"
     return None
 

@@ -10,6 +10,8 @@ not allow. Each process may read the whole run, and may write only its own keys:
                    its states and on the set points in force (gs/<run>/agent/*/setpoint)
     recorder/main  nothing but its liveliness token (it only reads)
     launcher/main  gs/<run>/control/** (start, stop, the config queryable), events
+
+and each of these four its own log records, ``gs/<run>/log/<role>/<id>``.
     operator       gs/<run>/control/link (``gridswarm link`` on a secured run)
 
 A process without credentials, or with a wrong password, cannot join; one with an agent's
@@ -351,21 +353,22 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
     """What one member may send: ``(message kinds, key expressions)`` pairs."""
     token = (["liveliness_token"], [keys.alive(run, role, ident)])
     put = ["put", "delete"]
+    if role == "operator":
+        return [(put, [keys.link(run)])]
+    logs = keys.log(run, role, ident)
     if role == "agent":
         dg = keys.Member(role, ident).dg
         assert dg is not None, ident
         own = f"{keys.setpoint(run, dg).rsplit('/', 1)[0]}/**"
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident)])]
+        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident), logs])]
     if role == "plant":
         own = f"{keys.clock(run).rsplit('/', 1)[0]}/**"
         answers = [own, keys.setpoint_all(run)]  # its queryables: states, set points in force
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident)]),
+        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident), logs]),
                 (["declare_queryable", "reply"], answers)]  # fmt: skip
     if role == "recorder":
-        return [token]
+        return [token, (put, [logs])]
     if role == "launcher":
-        return [token, (put, [keys.control_all(run), keys.event(run)]),
+        return [token, (put, [keys.control_all(run), keys.event(run), logs]),
                 (["declare_queryable", "reply"], [keys.config(run)])]  # fmt: skip
-    if role == "operator":
-        return [(put, [keys.link(run)])]
     return []

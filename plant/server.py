@@ -143,10 +143,12 @@ def main(run: str, connect: str, mode: str | None = None) -> int:
     mode : {"peer", "client"}, optional
         How to join the router (default :data:`bus.session.DEFAULT_MODE`).
     """
+    from bus.buslog import log_to_bus
     from bus.session import DEFAULT_MODE, open_session
 
     keys.check_run(run)
-    with open_session(connect, mode=mode or DEFAULT_MODE) as session:
+    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
+          log_to_bus(session, run, "plant", "main")):  # fmt: skip
         doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
         if "plant" not in doc:
             raise ModelError(f"{keys.config(run)}: no plant section in the configuration")

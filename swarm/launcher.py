@@ -52,6 +52,7 @@ if TYPE_CHECKING:
 
 from bus import keys, security
 from bus import messages as msg
+from bus.buslog import log_to_bus
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from swarm import counts
@@ -181,7 +182,8 @@ class _Swarm:
             self._secure()
             self._start_router()
             self._spawn_all()
-            with self._session() as session:
+            with (self._session() as session,
+                  log_to_bus(session, self.run_id, "launcher", "main")):  # fmt: skip
                 self._serve_and_run(session)
         except KeyboardInterrupt:  # before the session, or a second Ctrl-C while stopping
             self.interrupted = True

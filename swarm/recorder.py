@@ -226,7 +226,10 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
 
         rrd.preload()
     t0 = time.monotonic()
-    with open_session(list(cfg.connect), mode=mode) as session:  # type: ignore[arg-type]
+    from bus.buslog import log_to_bus
+
+    with (open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
+          log_to_bus(session, cfg.run, "recorder", "main")):  # fmt: skip
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
         with McapRecording(

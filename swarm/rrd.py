@@ -11,7 +11,10 @@ A run's ``.rrd`` is derived data (the MCAP is the record) laid out for a person 
   j -> i when DG j sends to DG i, in DG j's colour), pinned DGs drawn larger, redrawn whenever a
   link is cut or restored (a cut link is a grey dashed line) or a DG trips (grey, with its links);
 - ``events``: the run's events (load steps, cuts, restores, trips, restarts ...) in time order,
-  each once.
+  each once;
+- ``logs/<role>/<id>``: every process's log records (:class:`bus.messages.Log`), on
+  ``wall_time`` when the recorder received them and on ``sim_time`` at the plant's simulated
+  time of that moment (the last state received before).
 
 A DG keeps one colour in every view; the relay limits are red, which no DG uses, and grey means
 out of service. A DG's series end where it trips (the plant's zeros after a trip are not drawn).
@@ -64,6 +67,7 @@ __all__ = [
     "LIMITS",
     "DgSeries",
     "LinkCut",
+    "LogLine",
     "RelayLimits",
     "RrdCollector",
     "RrdEvent",
@@ -188,6 +192,20 @@ class LinkCut:
 
 
 @dataclass(frozen=True)
+class LogLine:
+    """One log record of process ``member`` (``"agent/dg3"``) at simulated time ``t`` (s).
+
+    ``level`` is a Rerun text-log level; ``wall_ns`` is when it was received.
+    """
+
+    member: str
+    t: float
+    text: str
+    level: str = "INFO"
+    wall_ns: int | None = None
+
+
+@dataclass(frozen=True)
 class Trip:
     """DG ``dg`` tripped at simulated time ``t`` (s) (``wall_ns``: when, if known)."""
 
@@ -221,6 +239,8 @@ class RrdInput:
     first_wall_ns : int or None
         Wall-clock time of the run's first sample, when it has one: the graph's first drawing
         is placed there on ``wall_time``.
+    logs : tuple of LogLine
+        Processes' log records (sent with the series, batch by batch).
     v_ref, omega_ref : float
         References drawn as lines, V and rad/s.
     limits : RelayLimits
@@ -239,6 +259,7 @@ class RrdInput:
     omega_ref: float = 2.0 * math.pi * 50.0
     limits: RelayLimits = field(default_factory=RelayLimits)
     first_wall_ns: int | None = None
+    logs: tuple[LogLine, ...] = ()
 
     @property
     def dgs(self) -> tuple[int, ...]:
@@ -355,7 +376,8 @@ def rrd_from_mcap(
     meta = read_metadata(mcap)
     collector = RrdCollector()
     with RrdStream(meta.run, path, edges=meta.edges, pins=meta.pins, force=force) as stream:
-        for n, rec in enumerate(iter_messages(mcap, kinds=("state", "setpoint", "event")), 1):
+        kinds = ("state", "setpoint", "event", "log")
+        for n, rec in enumerate(iter_messages(mcap, kinds=kinds), 1):
             collector.feed(rec.log_time, rec.msg)
             if n % batch == 0:
                 stream.push(collector.drain(meta))
@@ -798,6 +820,20 @@ def _log_events(rec: Any, data: RrdInput) -> None:
         rec.send_columns("events", indexes=_time_columns(t, wall), columns=cols)
 
 
+def _log_lines(rec: Any, lines: Sequence[LogLine]) -> None:
+    """Send log records as text logs under ``logs/<role>/<id>``, on both timelines."""
+    import rerun as rr
+
+    by_member: dict[tuple[str, bool], list[LogLine]] = {}
+    for line in lines:
+        by_member.setdefault((line.member, line.wall_ns is not None), []).append(line)
+    for (member, timed), part in sorted(by_member.items()):
+        t = np.array([x.t for x in part], dtype=float)
+        wall = np.array([x.wall_ns for x in part], dtype=np.int64) if timed else None
+        cols = rr.TextLog.columns(text=[x.text for x in part], level=[x.level for x in part])
+        rec.send_columns(f"logs/{member}", indexes=_time_columns(t, wall), columns=cols)
+
+
 def _event_log(events: Iterable[RrdEvent]) -> list[RrdEvent]:
     """The events in time order, each once: a repeat of the same text at the same time, and a
     second report of a DG's trip (its agent's, after the plant's), are left out.
@@ -894,6 +930,7 @@ class RrdStream:
             return
         self._next = time.monotonic() + self.every_s
         lo, hi = _log_series(self._rec, batch, self._styled)
+        _log_lines(self._rec, batch.logs)
         self._span = (min(self._span[0], lo), max(self._span[1], hi))
 
     def finish(self, final: RrdInput) -> None:
@@ -947,9 +984,11 @@ class RrdCollector:
         self._history: list[LinkCut] = []
         self._trips: dict[int, Trip] = {}
         self._first_ns: int | None = None
+        self._logs: list[LogLine] = []
+        self._now_t = 0.0
 
     def feed(self, log_time: int, msg: object) -> None:
-        """Take one decoded message (anything but a State, Setpoint or Event is ignored).
+        """Take one decoded message (anything but a State, Setpoint, Event or Log is ignored).
 
         A tripped DG's states are not drawn: the first one (or the trip event, if earlier)
         marks its trip.
@@ -957,23 +996,16 @@ class RrdCollector:
         from bus import messages as bm
 
         if isinstance(msg, bm.State):
-            if msg.tripped:
-                self._trip(msg.dg, msg.t, log_time)
-                return
-            cols = self._states.get(msg.dg)
-            if cols is None:
-                cols = self._states[msg.dg] = [[] for _ in range(6)]
-            if self._first_ns is None:
-                self._first_ns = int(log_time)
-            for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
-                                  strict=True):  # fmt: skip
-                col.append(value)
+            self._state(log_time, msg)
         elif isinstance(msg, bm.Setpoint):
             cols = self._setpoints.get(msg.dg)
             if cols is None:
                 cols = self._setpoints[msg.dg] = [[] for _ in range(4)]
             for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
                 col.append(value)
+        elif isinstance(msg, bm.Log):
+            self._logs.append(LogLine(msg.sender, self._now_t, f"{msg.name}: {msg.message}",
+                                      _LOG_LEVELS.get(msg.level, "INFO"), log_time))  # fmt: skip
         elif isinstance(msg, bm.Event):
             from swarm.report import event_text
 
@@ -983,6 +1015,20 @@ class RrdCollector:
                 self._trip(msg.dg, msg.t, log_time)
             if _link_change(msg.kind, msg.link, self._cut):
                 self._history.append(LinkCut(msg.t, frozenset(self._cut), log_time))
+
+    def _state(self, log_time: int, msg: Any) -> None:
+        self._now_t = max(self._now_t, msg.t)
+        if msg.tripped:
+            self._trip(msg.dg, msg.t, log_time)
+            return
+        cols = self._states.get(msg.dg)
+        if cols is None:
+            cols = self._states[msg.dg] = [[] for _ in range(6)]
+        if self._first_ns is None:
+            self._first_ns = int(log_time)
+        for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
+                              strict=True):  # fmt: skip
+            col.append(value)
 
     def _trip(self, dg: int, t: float, log_time: int) -> None:
         if dg not in self._trips or t < self._trips[dg].t:
@@ -1003,13 +1049,15 @@ class RrdCollector:
                            np.array(w, dtype=np.int64))
             for dg, (w, t, vn, wn) in sorted(self._setpoints.items())
         )  # fmt: skip
+        logs = tuple(self._logs)
         self._states.clear()
         self._setpoints.clear()
+        self._logs.clear()
         return RrdInput(
             run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
             events=tuple(self._events), cuts=tuple(self._history),
             trips=tuple(self._trips.values()), v_ref=meta.v_ref, omega_ref=meta.omega_ref,
-            first_wall_ns=self._first_ns,
+            first_wall_ns=self._first_ns, logs=logs,
         )  # fmt: skip
 
 
@@ -1055,6 +1103,8 @@ def write_simulation(
     return write_rrd(data, path, force=True, viewer=viewer)
 
 
+_LOG_LEVELS = {1: "DEBUG", 2: "INFO", 3: "WARN", 4: "ERROR", 5: "CRITICAL"}
+"""Rerun text-log level of each ``foxglove.LogLevel``."""
 _WARN_KINDS = frozenset({"drop", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
 _ERROR_KINDS = frozenset({"trip"})
 

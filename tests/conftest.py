@@ -105,3 +105,16 @@ def foxglove_check():
                        check=True, capture_output=True, timeout=600)  # fmt: skip
         stamp.touch()
     return _foxglove_check
+
+
+@pytest.fixture(scope="session")
+def foxglove_schema(foxglove_check):
+    """``foxglove_schema("foxglove.Log")``: that schema as Foxglove publishes it (npm)."""
+    import json
+
+    def get(name: str) -> dict:
+        done = subprocess.run(["node", str(CHECK / "schema.mjs"), name], capture_output=True,
+                              text=True, timeout=60, check=True)  # fmt: skip
+        return json.loads(done.stdout)
+
+    return get

@@ -21,6 +21,8 @@ from bus.messages import (
     Decoder,
     Event,
     LinkCommand,
+    Log,
+    LogTime,
     Setpoint,
     State,
     Stats,
@@ -104,6 +106,17 @@ STRATEGIES = {
         ),
     ),
 }
+STRATEGIES[Log] = st.builds(
+    Log,
+    **header(
+        timestamp=st.builds(LogTime, sec=small, nsec=st.integers(0, 999_999_999)),
+        level=st.integers(1, 5),
+        message=st.text(max_size=30),
+        name=st.text(max_size=10),
+        file=st.text(max_size=10),
+        line=small,
+    ),
+)
 any_message = st.one_of(*STRATEGIES.values())
 
 
@@ -111,7 +124,7 @@ def test_every_type_has_a_strategy_and_a_schema():
     assert set(STRATEGIES) == set(TYPES.values())
     for name, tp in TYPES.items():
         assert schema(tp)["title"] == name
-        assert schema_name(tp) == f"gridswarm.{name}"
+        assert schema_name(tp) == ("foxglove.Log" if tp is Log else f"gridswarm.{name}")
         assert json.loads(schema_json(tp)) == schema(tp)
 
 

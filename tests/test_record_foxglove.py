@@ -45,6 +45,10 @@ def _every_type() -> list[tuple[str, bm.Message]]:
         (keys.stats(RUN, "agent", "dg2"), bm.Stats(**HEAD, sender=agent, role="agent", id="dg2",
                                                    sent={"setpoint": 4}, dropped={"1->2": 2},
                                                    missed=1)),
+        (keys.log(RUN, "agent", "dg2"), bm.Log(**HEAD, sender=agent,
+                                               timestamp=bm.LogTime(sec=1_800_000_000, nsec=5),
+                                               level=3, message="late", name="agents.process",
+                                               file="process.py", line=7)),
     ]  # fmt: skip
 
 
@@ -64,7 +68,7 @@ def test_every_channel_opens_in_foxglove(every_type: Path, foxglove_check) -> No
     for topic, c in channels.items():
         assert c["ok"], f"{topic}: {c['error']}"
         assert c["failed"] == 0 and c["undeclared"] == {}, (topic, c)
-        tp = bm.type_for_key(topic)
+        tp = bm.type_for_key(keys.topic_key(RUN, topic))
         assert set(c["fields"]) == set(bm.schema(tp)["properties"]), topic
 
 
@@ -76,7 +80,8 @@ def test_every_message_is_valid_against_its_channel_schema(every_type: Path) -> 
             jsonschema.Draft202012Validator.check_schema(body)
             jsonschema.validate(json.loads(message.data), body,
                                 cls=jsonschema.Draft202012Validator)  # fmt: skip
-            assert schema.name == bm.schema_name(bm.type_for_key(channel.topic))
+            tp = bm.type_for_key(keys.topic_key(RUN, channel.topic))
+            assert schema.name == bm.schema_name(tp)
             n += 1
     assert n == len(_every_type())
 

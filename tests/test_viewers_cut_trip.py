@@ -9,6 +9,8 @@
           4 --                  run.mcap --Studio's parseChannel--> every channel opens
                                          --jsonschema--> every message valid
                  topics: no run id, the same in a second run; log_time >= publish_time
+                 log/<role>/<id>: each process's log records (gridswarm -v run), valid against
+                                  Foxglove's own foxglove.Log schema; in the .rrd on both timelines
 """
 
 from __future__ import annotations
@@ -65,8 +67,8 @@ def _swarm(folder: Path, name: str, *extra: str) -> Path:
     scenario = folder / "cut_trip.toml"
     scenario.write_text(SCENARIO)
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder / name),
-         "--json", "--no-progress", *extra],
+        [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out",
+         str(folder / name), "--json", "--no-progress", *extra],
         capture_output=True, text=True, timeout=300, cwd=folder,
     )  # fmt: skip
     if done.returncode != 0:
@@ -257,3 +259,23 @@ def test_every_channel_opens_in_foxglove_and_every_message_is_valid(run: Path,
             n += 1
     assert n == sum(c["messages"] for c in report["channels"])
     assert np.isfinite(n) and n > 1000
+
+
+def test_each_process_logs_on_its_own_channel_as_foxglove_log(run: Path,
+                                                              foxglove_schema) -> None:
+    official = jsonschema.Draft202012Validator(foxglove_schema("foxglove.Log"))
+    per_topic: dict[str, int] = {}
+    with (run / "run.mcap").open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if not channel.topic.startswith("log/"):
+                continue
+            assert schema.name == "foxglove.Log"
+            body = json.loads(message.data)
+            official.validate(body)
+            assert f"log/{body['sender']}" == channel.topic  # one channel per process
+            per_topic[channel.topic] = per_topic.get(channel.topic, 0) + 1
+    children = {"log/plant/main", "log/recorder/main"} | {f"log/agent/dg{i}" for i in range(1, 6)}
+    assert children <= set(per_topic) <= children | {"log/launcher/main"}  # -v reached each
+    texts = {x[0] for _, x in _rows(run / "run.rrd", "/logs/agent/dg3", "TextLog:text")}
+    walls = _rows(run / "run.rrd", "/logs/agent/dg3", "TextLog:text", "wall_time")
+    assert texts and len(walls) == per_topic["log/agent/dg3"]
