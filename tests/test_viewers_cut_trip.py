@@ -235,9 +235,12 @@ def test_event_log_holds_each_event_once_in_time_order(run: Path) -> None:
     assert sum(x.startswith(f"trip DG{TRIPPED}") for x in texts) == 1
     assert any(x.startswith("cut 2->3") for x in texts)
     assert any(x.startswith("restore 2->3") for x in texts)
-    impaired_links = 1  # 2->3: at most a start and an end of its loss
-    lifecycle = sum(x.split()[0] in ("start", "end") for x in texts)
-    assert len(texts) <= N_SCENARIO_EVENTS + 2 * impaired_links + lifecycle, texts
+    kinds = [x.split()[0] for x in texts]
+    lifecycle = sum(k in ("start", "end") for k in kinds)
+    summaries = sum(k in ("drops", "delays") for k in kinds)  # per link, one per 10 ms window
+    impaired_links, windows = 1, round((T_RESTORE - T_CUT) / 0.01) + 1  # 2->3 over the cut
+    assert summaries <= impaired_links * windows, texts
+    assert len(texts) <= N_SCENARIO_EVENTS + lifecycle + summaries, texts
 
 
 def test_every_channel_opens_in_foxglove_and_every_message_is_valid(run: Path,
@@ -279,3 +282,32 @@ def test_each_process_logs_on_its_own_channel_as_foxglove_log(run: Path,
     texts = {x[0] for _, x in _rows(run / "run.rrd", "/logs/agent/dg3", "TextLog:text")}
     walls = _rows(run / "run.rrd", "/logs/agent/dg3", "TextLog:text", "wall_time")
     assert texts and len(walls) == per_topic["log/agent/dg3"]
+
+
+def _leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_foxglove_layout_addresses_what_the_recording_holds(run: Path, foxglove_check) -> None:
+    layout = json.loads((ROOT / "viewers" / "foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    shown = set(_leaves(layout["layout"]))
+    shown |= {t["layout"] for p in panels.values() for t in p.get("tabs", [])}
+    assert shown == set(panels)  # every panel placed, nothing placed that is not configured
+    channels = {c["topic"]: set(c["fields"]) for c in foxglove_check(run / "run.mcap")["channels"]}
+    paths = [p["value"] for c in panels.values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in panels.values() if "topicPath" in c]
+    assert len(paths) > 30
+    for path in paths:
+        topic, _, field = path.partition(".")
+        assert topic in channels, path
+        assert not field or field in channels[topic], path
+    logs = {c["topicToRender"] for c in panels.values() if "topicToRender" in c}
+    assert {t for t in channels if t.startswith("log/")} <= logs
+    for cfg in panels.values():  # the DGs' colours are the .rrd's
+        for p in cfg.get("paths", []):
+            if "color" in p:
+                dg = int(p["label"].removeprefix("DG"))
+                assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrd._color(dg)), p
