@@ -14,6 +14,9 @@ set points, about 3N messages per tick):
 5. the recorder writing ``run.rrd`` at its end from the series it collected while recording;
 6. recorder MCAP + .rrd together: messages / (recording span + .rrd time);
 7. for reference, rebuilding the ``.rrd`` from the MCAP alone (``replay --to-rrd``).
+8. the receive lag ``log_time - publish_time`` (the recorder reads the clock in its subscriber
+   callback) of the flat-out run and of a run paced at :data:`PACED_RATE` messages per second:
+   p50, p99 and the share within 1 ms.
 
 Ratios are against the baseline. The 100-DG swarm at 1 kHz would send about 300k messages/s.
 """
@@ -30,15 +33,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np
+
 from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapio import McapRecording, read_summary
+from swarm.mcapio import McapRecording, iter_messages, read_summary
 from swarm.recordings import RecorderProcess, synthetic_messages, synthetic_metadata
 from swarm.replay import to_rrd
 
 SWARM_RATE = 300_000
+PACED_N, PACED_RATE = 4000, 2000.0
+"""The paced run: this many messages at this rate (msg/s), for the receive lag of a quiet bus."""
 """Messages per second of a 100-DG swarm at 1 kHz."""
 
 
@@ -73,8 +80,12 @@ def _cpu_children() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def recorder(folder: Path, router: str, run: str, msgs: list[tuple[str, bytes]]) -> dict:
-    """Publish ``msgs`` through the router to a recorder process; return its numbers."""
+def recorder(folder: Path, router: str, run: str, msgs: list[tuple[str, bytes]],
+             rate: float = 0.0) -> dict:
+    """Publish ``msgs`` through the router to a recorder process; return its numbers.
+
+    ``rate`` > 0 paces the publisher at that many messages per second (else as fast as it can).
+    """
     with open_session(router, mode="peer") as session:
         cpu0 = _cpu_children()
         args = ["--config-timeout-s", "0", "--linger-s", "2", "--mode", "peer"]
@@ -82,10 +93,14 @@ def recorder(folder: Path, router: str, run: str, msgs: list[tuple[str, bytes]])
             pubs = {}
             t0 = time.perf_counter()
             try:
-                for key, data in msgs:
+                for i, (key, data) in enumerate(msgs):
                     pub = pubs.get(key)
                     if pub is None:
                         pub = pubs[key] = publisher(session, key)
+                    if rate > 0:
+                        ahead = t0 + i / rate - time.perf_counter()
+                        if ahead > 0:
+                            time.sleep(ahead)
                     pub.put(data)
             finally:
                 for pub in pubs.values():
@@ -100,6 +115,8 @@ def recorder(folder: Path, router: str, run: str, msgs: list[tuple[str, bytes]])
         raise SystemExit(f"recorder failed: {err}")
     summary = read_summary(folder / "run.mcap")
     rec_meta = summary.recorder
+    lags = np.array([r.log_time - r.publish_time
+                     for r in iter_messages(folder / "run.mcap", decode=False)], dtype=float)
     span = (int(rec_meta["last_log_ns"]) - int(rec_meta["first_log_ns"])) / 1e9
     return {
         "sent": len(msgs),
@@ -109,6 +126,10 @@ def recorder(folder: Path, router: str, run: str, msgs: list[tuple[str, bytes]])
         "cpu_s": cpu,
         "max_lag_s": float(rec_meta.get("max_lag_s", 0.0)),
         "rrd_s": json.loads(out.strip().splitlines()[-1])["rrd_s"],
+        "lag_p50_us": float(np.percentile(lags, 50) / 1e3) if len(lags) else 0.0,
+        "lag_p99_us": float(np.percentile(lags, 99) / 1e3) if len(lags) else 0.0,
+        "within_1ms": float((lags <= 1e6).mean()) if len(lags) else 0.0,
+        "negative": int((lags < 0).sum()),
     }
 
 
@@ -127,6 +148,8 @@ def main() -> int:
         t_ours = ours(folder / "ours.mcap", msgs, run, args.dgs)
         idle = recorder(folder / "idle", router.locator, "idle", [])
         full = recorder(folder / "full", router.locator, run, msgs)
+        paced = recorder(folder / "paced", router.locator, "paced", [
+            (k.replace("gs/bench/", "gs/paced/"), d) for k, d in msgs[:PACED_N]], PACED_RATE)
         t0 = time.perf_counter()
         to_rrd(folder / "full" / "run.mcap", folder / "again.rrd")
         t_convert = time.perf_counter() - t0
@@ -160,7 +183,14 @@ def main() -> int:
     verdict = "ok" if together / base >= 0.3 and lost == 0 else "BELOW TARGET"
     print(f"target: MCAP + .rrd >= 0.3 of plain, zero loss -> "
           f"{together / base:.2f}, lost {lost}: {verdict}")  # fmt: skip
-    print(json.dumps({"plain_rate": base, "together_rate": together, "lost": lost}))
+    print("receive lag log_time - publish_time (taken in the subscriber callback):")
+    for label, r in ((f"paced at {PACED_RATE:.0f} msg/s", paced), ("flat out (above)", full)):
+        print(f"  {label:<24} p50 {r['lag_p50_us']:9.1f} us  p99 {r['lag_p99_us']:10.1f} us  "
+              f"within 1 ms {r['within_1ms']:6.1%}  before publish {r['negative']}")
+    print(json.dumps({"plain_rate": base, "together_rate": together, "lost": lost,
+                      "paced_within_1ms": paced["within_1ms"],
+                      "paced_lag_p50_us": paced["lag_p50_us"],
+                      "paced_lag_p99_us": paced["lag_p99_us"]}))
     return 0
 
 
