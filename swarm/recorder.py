@@ -1,13 +1,14 @@
 """``gridswarm recorder``: the process that writes every message of a run to MCAP (and ``.rrd``).
 
-It joins the run's router and subscribes to ``gs/<run>/**`` with a callback that runs on the
-Zenoh thread that takes the sample in: it reads the clock there (the sample's ``log_time``, its
-receive time whatever the backlog behind it) and puts the sample in a bounded queue (a full
+It joins the run's router and subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
 queue blocks the Zenoh thread, so with publishers on ``CongestionControl.BLOCK`` a slow recorder
-slows the run down instead of losing messages). The main thread writes the samples to
-``<out>/run.mcap`` in batches (everything queued, then a short sleep: a wake-up per sample would
-cost more than the sample; see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the
-plant and the agents are a tick's critical path), and only then declares its liveliness token
+slows the run down instead of losing messages). A thread of its own takes each sample from it as
+it comes (it waits without holding the interpreter) and reads the clock at once: the sample's
+``log_time``, its receive time whatever the main thread's backlog; it hands the sample on in a
+second bounded queue. The main thread writes the samples to ``<out>/run.mcap`` in batches
+(everything queued, then a short sleep: a wake-up per sample would cost more than the sample;
+see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents are
+a tick's critical path), and only then declares its liveliness token
 ``gs/<run>/alive/recorder/main``: that token is its readiness.
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
@@ -312,11 +313,11 @@ class _Loop:
         from bus.liveliness import AliveWatcher, declare_alive
 
         cfg = self.cfg
-        sub = _Inbox(cfg.capacity)
         with (
             self.session.declare_subscriber(
-                keys.all(cfg.run), zenoh.handlers.Callback(sub, indirect=False)
-            ),
+                keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
+            ) as subscriber,
+            _Inbox(subscriber, cfg.capacity) as sub,
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
             declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
         ):
@@ -445,19 +446,37 @@ class _Loop:
 
 
 class _Inbox:
-    """Samples stamped with their receive time on the Zenoh thread, queued for the main thread.
+    """Samples stamped with their receive time as they leave the subscriber's FIFO.
 
-    Called by Zenoh for each sample (``Callback(inbox, indirect=False)``): the clock is read
-    before anything else; ``put`` blocks while ``capacity`` samples wait, which holds the
-    publishers back (``BLOCK``) instead of losing samples.
+    A daemon thread blocks on the FIFO (Zenoh's ``recv`` lets go of the interpreter while it
+    waits), reads the clock as soon as a sample is there, and puts ``(ns, sample)`` in a queue of
+    ``capacity`` that the main thread empties in batches (:meth:`try_recv`). When the main thread
+    falls behind, that queue fills, the thread waits, the FIFO fills and the publishers wait
+    (``BLOCK``): nothing is lost, and nothing piles up in Zenoh's network buffers, where a
+    publisher that closes its session would lose what it had not sent. The thread ends when the
+    subscriber is undeclared (its FIFO closes).
     """
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, subscriber: Any, capacity: int) -> None:
         self._queue: queue.Queue[tuple[int, Any]] = queue.Queue(capacity)
-        self._put = self._queue.put
+        self._thread = threading.Thread(target=self._pump, args=(subscriber.handler,),
+                                        name="recorder-inbox", daemon=True)  # fmt: skip
+        self._thread.start()
 
-    def __call__(self, sample: Any) -> None:
-        self._put((time.time_ns(), sample))
+    def __enter__(self) -> _Inbox:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass  # the thread ends with the subscriber (left after this, in the same with block)
+
+    def _pump(self, fifo: Any) -> None:
+        put, clock = self._queue.put, time.time_ns
+        try:
+            while True:
+                sample = fifo.recv()
+                put((clock(), sample))
+        except Exception:  # zenoh.ZError: channel closed, the subscriber was undeclared
+            return
 
     def try_recv(self) -> tuple[int, Any] | None:
         """The oldest waiting ``(receive time ns, sample)``, or None."""
@@ -471,7 +490,7 @@ _IDLE = 0.01
 """Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
 _SWITCH_S = 2e-4
 """The interpreter's thread switch interval in the recorder [s] (Python's default is 5 ms):
-how long the Zenoh thread may wait for the main thread to let it read the clock."""
+how long the inbox thread may wait for the main thread to let it read the clock."""
 _IDLE_MIN = 2e-4
 _STATS_GRACE_S = 2.0
 """After the others have gone, how long to wait for Stats still owed by one of them [s]."""

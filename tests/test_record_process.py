@@ -204,18 +204,16 @@ def test_live_viewer_gets_the_run_while_it_is_recorded(bus, tmp_path: Path) -> N
 
 
 def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
-    """The recorder's subscriber callback stamps samples while its writer is not taking them."""
+    """The recorder's inbox stamps samples as they come while its writer is not taking them."""
     import zenoh
 
     from swarm.recorder import _Inbox
 
-    _, session = bus
-    inbox = _Inbox(1024)
+    locator, session = bus
     spacing_ns, n = 5_000_000, 20
-    with open_session(bus[0], mode="client") as listener, \
-            listener.declare_subscriber("gs/lag/**",
-                                        zenoh.handlers.Callback(inbox, indirect=False)), \
-            publisher(session, keys.event("lag")) as pub:  # fmt: skip
+    with open_session(locator, mode="client") as listener, \
+            listener.declare_subscriber("gs/lag/**", zenoh.handlers.FifoChannel(64)) as sub, \
+            _Inbox(sub, 1024) as inbox, publisher(session, keys.event("lag")) as pub:  # fmt: skip
         for k in range(n):
             pub.put(bm.encode(bm.Event(run="lag", tick=k, t=0.0, sender="test/pub",
                                        kind="start")))  # fmt: skip
