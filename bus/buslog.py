@@ -5,7 +5,9 @@ record that passes the process's log level (``-v`` on the command line) goes to
 ``gs/<run>/log/<role>/<id>`` (:func:`bus.keys.log`), where the recorder files it on a channel of
 its own with the ``foxglove.Log`` schema, beside the plots, and the ``.rrd`` shows it as a text
 log. A record logged while one is being published (Zenoh logging about the put itself) is left
-out rather than published in a loop; a put that fails is counted, never raised.
+out rather than published in a loop; a put that fails is counted, never raised. The publisher
+drops rather than waits when the bus is congested (``CongestionControl.DROP``): a log record
+must never hold up a process, least of all one shutting down with its router gone.
 
 Examples
 --------
@@ -81,7 +83,7 @@ def log_to_bus(session: zenoh.Session, run: str, role: str, ident: str,
     from bus.session import publisher
 
     member = keys.Member(role, ident)
-    with publisher(session, keys.log(run, role, ident)) as pub:
+    with publisher(session, keys.log(run, role, ident), block=False) as pub:
         handler = BusLogHandler(pub, run, member, now)
         root = logging.getLogger()
         root.addHandler(handler)

@@ -317,7 +317,7 @@ class _Loop:
             self.session.declare_subscriber(
                 keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
             ) as subscriber,
-            _Inbox(subscriber, cfg.capacity) as sub,
+            _Inbox(subscriber, min(cfg.capacity, 2 * _BATCH_MAX)) as sub,
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
             declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
         ):
@@ -450,7 +450,8 @@ class _Inbox:
 
     A daemon thread blocks on the FIFO (Zenoh's ``recv`` lets go of the interpreter while it
     waits), reads the clock as soon as a sample is there, and puts ``(ns, sample)`` in a queue of
-    ``capacity`` that the main thread empties in batches (:meth:`try_recv`). When the main thread
+    ``capacity`` (a couple of the main thread's batches: the FIFO holds the rest) that the main
+    thread empties in batches (:meth:`try_recv`). When the main thread
     falls behind, that queue fills, the thread waits, the FIFO fills and the publishers wait
     (``BLOCK``): nothing is lost, and nothing piles up in Zenoh's network buffers, where a
     publisher that closes its session would lose what it had not sent. The thread ends when the

@@ -124,14 +124,16 @@ def test_the_operator_commands_links_and_nothing_else(secured, reader) -> None:
 
 
 def test_what_each_member_may_write_is_its_own() -> None:
-    """The list itself: the recorder only declares its token; nobody writes another's keys."""
+    """The list itself: the recorder only declares its token and logs; nobody writes another's
+    keys."""
     creds = security.generate(4)
     acl = security.access_control(RUN, creds)
     rules = {r["id"]: r for r in acl["rules"]}
     by_subject = {p["subjects"][0]: [rules[r] for r in p["rules"]] for p in acl["policies"]}
     recorder = by_subject["recorder/main"]
     assert [(r["messages"], r["key_exprs"]) for r in recorder] == [
-        (["liveliness_token"], [keys.alive(RUN, "recorder", "main")])]  # fmt: skip
+        (["liveliness_token"], [keys.alive(RUN, "recorder", "main")]),
+        (["put", "delete"], [keys.log(RUN, "recorder", "main")])]  # fmt: skip
     for i in range(1, 5):
         written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
         assert all(f"/dg{i}" in k or k in (keys.event(RUN),) for k in written), written
