@@ -244,11 +244,11 @@ def test_event_log_holds_each_event_once_in_time_order(run: Path) -> None:
     kinds = [x.split()[0] for x in texts]
     if "drop" in kinds:  # one event per dropped message: the senders' summaries are not here yet
         pytest.skip(f"{kinds.count('drop')} per-message drop events: no per-link summaries yet")
-    lifecycle = sum(k in ("start", "end") for k in kinds)
+    lifecycle = sum(k in ("start", "end", "stopped") for k in kinds)  # the run's, a process's
     summaries = sum(k in ("drops", "delays") for k in kinds)  # per link, one per 10 ms window
     impaired_links, windows = 1, round((T_RESTORE - T_CUT) / 0.01) + 1  # 2->3 over the cut
     assert summaries <= impaired_links * windows, texts
-    assert len(texts) <= N_SCENARIO_EVENTS + lifecycle + summaries, texts
+    assert len(texts) <= N_SCENARIO_EVENTS + lifecycle + summaries, " ".join(kinds)
 
 
 def test_every_channel_opens_in_foxglove_and_every_message_is_valid(run: Path,
