@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 CHECK := viewers/check
 CHECK_STAMP := $(CHECK)/node_modules/.installed
 
-.PHONY: venv foxglove-check demo test bench lint clean
+.PHONY: venv foxglove-check demo test bench figures lint clean
 
 venv: $(STAMP)
 
@@ -34,6 +34,10 @@ bench: venv
 	$(BIN)/python bench/bus.py
 	$(BIN)/python bench/record.py
 	$(BIN)/python bench/modes.py
+	$(BIN)/python bench/sweep.py
+
+figures: venv
+	$(BIN)/python studies/figures.py
 
 lint: venv
 	$(BIN)/ruff check .
