@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 CHECK := viewers/check
 CHECK_STAMP := $(CHECK)/node_modules/.installed
 
-.PHONY: venv foxglove-check demo test bench figures lint clean
+.PHONY: venv foxglove-check demo test test-fast bench figures lint clean
 
 venv: $(STAMP)
 
@@ -28,6 +28,9 @@ demo: venv
 test: venv foxglove-check
 	$(BIN)/python -m pytest tests selector agents bus plant swarm
 
+test-fast: venv
+	$(BIN)/python -m pytest tests selector agents bus plant swarm -m "not processes"
+
 bench: venv
 	$(BIN)/python bench/selector.py
 	$(BIN)/python bench/plant.py
@@ -41,6 +44,7 @@ figures: venv
 
 lint: venv
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) build *.egg-info $(CHECK)/node_modules
