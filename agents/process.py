@@ -305,7 +305,8 @@ class _Agent:
         self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
         self.lockstep = cfg.mode == "lockstep"
         self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
-        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg)
+        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
+                                   now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
         links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed, ts=cfg.gains.ts)
         self.intake: Intake[control.Consensus] = Intake(
@@ -328,7 +329,7 @@ class _Agent:
         with (
             publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
             publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
-            publisher(s, keys.event(run)) as self.pub_ev,
+            publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
             publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
             s.declare_subscriber(self.state_key, _fifo()) as self.sub_state,
             _Fifos(s, self.c_keys) as self.sub_c,
@@ -353,7 +354,7 @@ class _Agent:
                 self._summaries(self.intake.flush(self.tick))
                 stats = self._stats()
                 pub_stats.put(msg.encode(stats))
-                log.info("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
+                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
                          self.tick, time.process_time())
         return stats
 
@@ -412,10 +413,22 @@ class _Agent:
         gone = sample.kind == zenoh.SampleKind.DELETE
         self.inbox.set_present(str(sample.key_expr), not gone)
         if who.role == "plant" and gone:
-            self.inbox.stop("the plant is gone")
-            self._wake()
+            if self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more to compute
+                self.inbox.stop("the plant is gone")
+                self._wake()
+            else:  # a lease that ran out on a busy machine looks the same: give it time
+                timer = threading.Timer(_PLANT_GRACE_S, self._plant_still_gone)
+                timer.daemon = True
+                timer.start()
         elif (j := who.dg) is not None and j in self.spec.in_neighbours:
             self.inbox.set_silent(j, gone)
+            self._wake()
+
+    def _plant_still_gone(self) -> None:
+        if keys.alive(self.cfg.run, "plant", "main") not in self.inbox.present:
+            log.warning("agent %d: the plant's token has been gone for %g s at tick %d",
+                        self.dg, _PLANT_GRACE_S, self.tick)
+            self.inbox.stop("the plant is gone")
             self._wake()
 
     # ---- the loop (controller thread) -----------------------------------------------------
@@ -433,7 +446,7 @@ class _Agent:
                 commands, inbox.commands = inbox.commands, []
             if state.tick >= self.cfg.n_ticks:
                 break  # realtime: the plant's last state needs no set point
-            self.tick = self.decoder.now = state.tick  # far-future / far-past ticks: rejected
+            self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
             for cmd in commands:
                 self._command(cmd)
             if late:
@@ -613,7 +626,8 @@ class _Agent:
         for reply in self.session.get(key, timeout=10.0):
             if reply.ok is None:
                 continue
-            answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key)
+            answer = self.decoder.decode(reply.ok.payload.to_bytes(), tp, key=key,
+                                         owner=keys.PLANT_MEMBER)
             if answer is not None:
                 return answer
         raise BusTimeout(f"the plant did not answer {key} with {what}")
@@ -675,6 +689,14 @@ class _Fifos:
         for sub in self._subs.values():
             sub.undeclare()
 
+
+_PLANT_GRACE_S = 10.0
+"""How long an agent goes on after the plant's liveliness token vanished before the last tick.
+
+A token also vanishes when its lease (2 s) runs out on a machine too busy to send keep-alives;
+an agent that quit on such a blip would leave the plant holding its set point to the end (one
+explanation, not reproduced here, of a long realtime run in which every agent quit at once).
+When the plant really ends early, the launcher stops the agents anyway."""
 
 _FIFO_CAPACITY = 1 << 12
 """Samples a per-tick FIFO channel holds (a full one makes the sender's link wait)."""

@@ -6,7 +6,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/plant/clock              Clock      plant  -> everyone (tick / end)
     gs/<run>/agent/dg<i>/consensus    Consensus  agent i -> its out-neighbours
     gs/<run>/agent/dg<i>/setpoint     Setpoint   agent i -> plant
-    gs/<run>/event                    Event      anyone -> recorder
+    gs/<run>/event/<role>/<id>        Event      each member's own -> recorder, launcher
     gs/<run>/control/config           queryable served by the launcher (parameters of the run)
     gs/<run>/control/start|stop       Control    launcher -> everyone
     gs/<run>/control/link             LinkCommand  live fault commands
@@ -43,7 +43,9 @@ __all__ = [
     "ANY",
     "CONTROL_NAMES",
     "KINDS",
+    "LAUNCHER",
     "PLANT",
+    "PLANT_MEMBER",
     "PREFIX",
     "Key",
     "Link",
@@ -61,10 +63,12 @@ __all__ = [
     "control",
     "control_all",
     "event",
+    "event_all",
     "link",
     "log",
     "log_all",
     "member",
+    "owner",
     "parse",
     "setpoint",
     "setpoint_all",
@@ -189,6 +193,13 @@ class Member(NamedTuple):
         return f"{self.role}/{self.id}"
 
 
+PLANT_MEMBER = Member("plant", "main")
+"""The plant process: the sender of every state and clock message."""
+
+LAUNCHER = Member("launcher", "main")
+"""The launcher: the sender of the run's start and stop commands."""
+
+
 class Key(NamedTuple):
     """A parsed key: the run, its kind (one of :data:`KINDS`) and the DG it is about, if any."""
 
@@ -265,9 +276,21 @@ def setpoint_all(run: str) -> str:
     return f"{_run(run)}/agent/*/setpoint"
 
 
-def event(run: str) -> str:
-    """Key of events (drops, delays, cuts, trips, missed deadlines, ...)."""
-    return f"{_run(run)}/event"
+def event(run: str, role: str, id: str) -> str:
+    """Key of the events (drops, delays, cuts, trips, missed deadlines ...) of ``role``/``id``.
+
+    Each member writes its own key, so on a secured run the router's access list pins every
+    event to its sender, and on any run the decoder checks the ``sender`` against the key.
+
+    >>> event("r1", "agent", "dg3")
+    'gs/r1/event/agent/dg3'
+    """
+    return f"{_run(run)}/event/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def event_all(run: str) -> str:
+    """Key expression matching every member's events."""
+    return f"{_run(run)}/event/**"
 
 
 def control(run: str, name: str) -> str:
@@ -399,22 +422,51 @@ def topic_key(run: str, topic: str) -> str:
 
 
 def member(key: str) -> Member:
-    """The member (role and id) of a ``stats``, ``log`` or ``alive`` key.
+    """The member (role and id) of a ``stats``, ``log``, ``alive`` or per-member ``event`` key.
 
-    >>> member("gs/r/alive/agent/dg2")
-    Member(role='agent', id='dg2')
+    >>> member("gs/r/alive/agent/dg2"), member("gs/r/event/plant/main")
+    (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
     """
     kind = parse(key).kind
+    parts = key.split("/")
     if kind not in _MEMBER_KINDS:
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
-    parts = key.split("/")
     return Member(parts[3], parts[4])
+
+
+def owner(key: str) -> Member | None:
+    """The one member whose messages ``key`` carries, or None where any member may write.
+
+    States and the clock are the plant's, an agent's consensus and set points its own, a
+    ``stats``, ``log``, ``alive`` or ``event`` key names its member, start, stop and config are
+    the launcher's; ``control/link`` (an operator's) has no single owner. A
+    message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
+    raises BusError.
+
+    >>> owner("gs/r/agent/dg2/setpoint"), owner("gs/r/plant/dg1/state")
+    (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
+    >>> owner("gs/r/control/stop"), owner("gs/r/event/agent/dg1")
+    (Member(role='launcher', id='main'), Member(role='agent', id='dg1'))
+    >>> owner("gs/r/control/link") is None  # an operator's
+    True
+    """
+    parsed = parse(key)
+    kind = parsed.kind
+    if kind in ("state", "clock"):
+        return PLANT_MEMBER
+    if kind in ("consensus", "setpoint"):
+        return Member.agent(parsed.dg)  # type: ignore[arg-type]
+    if kind in _MEMBER_KINDS:
+        return member(key)
+    if kind in ("control/start", "control/stop", "control/config"):
+        return LAUNCHER
+    return None
 
 
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
-_SIMPLE = {("plant", "clock"): "clock", ("event",): "event"}
-_MEMBER_KINDS = ("stats", "log", "alive")
+_SIMPLE = {("plant", "clock"): "clock"}
+_MEMBER_KINDS = ("stats", "log", "alive", "event")
 _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 
@@ -447,8 +499,9 @@ def _dg_of(part: str) -> int | None:
 
 
 def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
-    if tuple(rest) in _SIMPLE:
-        return _SIMPLE[tuple(rest)], None
+    simple = _SIMPLE.get((rest[0], rest[1])) if len(rest) == 2 else None
+    if simple is not None:
+        return simple, None
     if len(rest) == 2 and rest[0] == "control" and rest[1] in CONTROL_NAMES:
         return f"control/{rest[1]}", None
     if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
@@ -457,5 +510,7 @@ def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
     if len(rest) == 3 and rest[0] in _MEMBER_KINDS:
         if not (_SAFE.fullmatch(rest[1]) and _SAFE.fullmatch(rest[2])):
             return None
+        if rest[0] == "event":
+            return "event", None  # an Event's own dg is the DG it is about, not its sender
         return rest[0], _dg_of(rest[2]) if rest[1] == "agent" else None
     return None

@@ -5,14 +5,16 @@ With ``security = true`` in a scenario, every process of the run joins the route
 a password generated for this run only, and the router denies everything the list below does
 not allow. Each process may read the whole run, and may write only its own keys::
 
-    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, the event log, its liveliness token
+    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, its events, its liveliness token
     plant/main     gs/<run>/plant/** (states, clock), Stats, events; answers queries on
                    its states and on the set points in force (gs/<run>/agent/*/setpoint)
     recorder/main  nothing but its liveliness token (it only reads)
     launcher/main  gs/<run>/control/** (start, stop, the config queryable), events
-
-and each of these four its own log records, ``gs/<run>/log/<role>/<id>``.
     operator       gs/<run>/control/link (``gridswarm link`` on a secured run)
+
+Each member's events go on its own key ``gs/<run>/event/<role>/<id>``, so no member can write
+an event in another's name, and each of the first four its own log records,
+``gs/<run>/log/<role>/<id>``.
 
 A process without credentials, or with a wrong password, cannot join; one with an agent's
 credentials cannot publish another agent's set point (the router drops it). A process reads
@@ -360,15 +362,18 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
         dg = keys.Member(role, ident).dg
         assert dg is not None, ident
         own = f"{keys.setpoint(run, dg).rsplit('/', 1)[0]}/**"
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident), logs])]
+        return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident),
+                              logs])]  # fmt: skip
     if role == "plant":
         own = f"{keys.clock(run).rsplit('/', 1)[0]}/**"
         answers = [own, keys.setpoint_all(run)]  # its queryables: states, set points in force
-        return [token, (put, [own, keys.event(run), keys.stats(run, role, ident), logs]),
+        return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident),
+                              logs]),
                 (["declare_queryable", "reply"], answers)]  # fmt: skip
-    if role == "recorder":
-        return [token, (put, [logs])]
+    if role == "recorder":  # a recorder started in its place has its own token, segment<n>
+        every = f"{logs.rsplit('/', 1)[0]}/*"  # and its own log key
+        return [(["liveliness_token"], [keys.alive_all(run, "recorder")]), (put, [every])]
     if role == "launcher":
-        return [token, (put, [keys.control_all(run), keys.event(run), logs]),
+        return [token, (put, [keys.control_all(run), keys.event(run, role, ident), logs]),
                 (["declare_queryable", "reply"], [keys.config(run)])]  # fmt: skip
     return []

@@ -236,7 +236,10 @@ class _Server:
         self.missed = 0
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
-        self.jitter: list[float] = []
+        # tick start lateness [s], one slot per tick, allocated once: a list grew with the run
+        # (7 MB over a 10-minute realtime soak)
+        self.jitter = np.empty(cfg.n_ticks + 1)
+        self.n_jitter = 0
         self.overruns = 0
         self.slip = 0.0
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
@@ -251,7 +254,7 @@ class _Server:
         cfg, s = self.cfg, self.session
         system = build_system(cfg.system, cfg.plant, cfg.load)
         self.n = len(system.dgs)
-        self.decoder = msg.Decoder(cfg.run, n_dg=self.n)
+        self.decoder = msg.Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0, last=cfg.n_ticks)
         self.sim = Simulator(system, model=cfg.plant.model)
         self.sim.initialise(initial=cfg.initial, warmup=cfg.warmup)
         omega_n, v_n = self.sim.nominal_setpoints()
@@ -264,7 +267,7 @@ class _Server:
         try:
             with (
                 publisher(s, keys.clock(run)) as self.pub_clock,
-                publisher(s, keys.event(run)) as self.pub_ev,
+                publisher(s, keys.event(run, _ROLE, _ID)) as self.pub_ev,
                 publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
                 s.declare_subscriber(keys.setpoint_all(run),
                                      zenoh.handlers.FifoChannel(_FIFO_CAPACITY)) as self.sub_sp,
@@ -286,7 +289,7 @@ class _Server:
                     self._clock("end")
                     stats = self._stats()
                     pub_stats.put(msg.encode(stats))
-                    log.info("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
+                    log.warning("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
                              time.process_time())
         finally:
             for pub in self.pubs:
@@ -490,7 +493,9 @@ class _Server:
             self.overruns += 1
             self.slip += late
             return late
-        self.jitter.append(late)
+        if self.n_jitter < len(self.jitter):
+            self.jitter[self.n_jitter] = late
+            self.n_jitter += 1
         return 0.0
 
     def _publish_states(self, k: int, m: Any, tripped: np.ndarray) -> None:
@@ -539,10 +544,10 @@ class _Server:
         self.sent["clock"] += 1
 
     def _stats(self) -> msg.Stats:
-        if self.jitter or self.overruns:
-            j = np.array(self.jitter or [0.0])
+        if self.n_jitter or self.overruns:
+            j = self.jitter[: self.n_jitter] if self.n_jitter else np.zeros(1)
             p50, p99, worst = np.percentile(j, 50), np.percentile(j, 99), j.max()
-            n = len(self.jitter) + self.overruns
+            n = self.n_jitter + self.overruns
             self._event("timing", f"tick start lateness p50 {p50 * 1e6:.0f} us, p99 "
                         f"{p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us; {self.overruns} of {n} "
                         f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "

@@ -19,7 +19,7 @@ This module is the orchestration only: the options and the configuration documen
    ``run.mcap``, wait for every child and stop the router;
 6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
    ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
-   rejected per sender) from the Stats (:func:`swarm.counts.message_table`).
+   rejected per key owner) from the Stats (:func:`swarm.counts.message_table`).
 
 Ctrl-C or SIGTERM stops every child by its handle (plant and agents first, so their last
 messages are recorded, then the recorder, then the router) and leaves a readable MCAP. A child
@@ -65,6 +65,9 @@ __all__ = ["main", "register"]
 
 log = logging.getLogger(__name__)
 
+_MAX_RESTARTS = 5
+"""How often the supervisor starts a recorder or the router again before it gives up."""
+
 
 
 def main(cfg: RunOptions) -> dict:
@@ -82,7 +85,7 @@ def main(cfg: RunOptions) -> dict:
     from swarm.paths import new_run_id, run_dir
     from swarm.scenario import load_scenario
 
-    exp = load_scenario(cfg.scenario)
+    exp = load_scenario(cfg.scenario, force=cfg.force)
     cfg = check_options(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
@@ -111,6 +114,8 @@ def register(subparsers) -> None:
     p.add_argument("--deadline", type=float, default=1.0,
                    help="lockstep: wall seconds to wait for a tick's messages (default 1)")
     p.add_argument("--restart", action="store_true", help="restart agents that die")
+    p.add_argument("--force", action="store_true",
+                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -142,7 +147,7 @@ def _run(args) -> int:
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
         listen=tuple(args.listen), external=parse_dgs(args.external),
         tls_names=tuple(args.tls_name),
-        start_timeout_s=args.start_timeout,
+        start_timeout_s=args.start_timeout, force=args.force,
     )
     main(cfg)
     return 0
@@ -162,12 +167,16 @@ class _Swarm:
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stats: dict[str, msg.Stats] = {}
         self.alive: set[str] = set()
-        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg)
+        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg, ts=exp.gains.ts, now=0,
+                                   last=exp.n_ticks)
         self.sent = 0
         self.tick = 0
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
+        self.gap: tuple[int, int, int | None, float] | None = None  # a recorder restarting
+        self.router_restarts = 0
+        self.lost: list[str] = []  # children that ended without a clean stop, not brought back
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
         self.t_start: float | None = None
@@ -210,24 +219,28 @@ class _Swarm:
             session.declare_subscriber(keys.stats_all(run), guarded(self._on_stats, log)),
             session.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
             _maybe(self._progress_shown(), lambda: session.declare_subscriber(
-                keys.event(run), guarded(self._on_event, log))),
+                keys.event_all(run), guarded(self._on_event, log))),
             session.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True),
             publisher(session, keys.start(run)) as self.pub_start,
             publisher(session, keys.stop(run)) as self.pub_stop,
-            publisher(session, keys.event(run)) as self.pub_event,
+            publisher(session, keys.event(run, "launcher", "main")) as self.pub_event,
         ):
             try:
                 self._wait_ready()
                 self.t_start = time.perf_counter()
                 self._control(self.pub_start, "start", "all processes alive")
                 self.started = True
+                log.info("run %s started: every process is alive", run)
                 try:
                     self._supervise()
                 finally:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
                 self._finish()
+                if self.lost:  # the run went on without them: reported, but not a clean run
+                    self.failure = LaunchError("; ".join(self.lost) + " (--restart brings an "
+                                               "agent back)")
             except KeyboardInterrupt as stop:
                 self.interrupted = stop
                 log.warning("%s: stopping every process", stop or "interrupted")
@@ -371,9 +384,14 @@ class _Swarm:
                 self._next_event(0.25)
                 bar.update(self.tick, self.n_events)
                 self._check_agents()
+                self._check_infrastructure()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
+        if not self._plant_done() and code == 0 and self.router_restarts:
+            log.warning("the plant ended cleanly (exit 0), but its final counters did not reach "
+                        "the launcher while the router was down; the report is the recording's")
+            return
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
@@ -386,6 +404,73 @@ class _Swarm:
         fails, from an earlier tick)."""
         st = self.stats.get("plant/main")
         return st is not None and st.tick >= self.exp.n_ticks
+
+    def _check_infrastructure(self) -> None:
+        """A recorder or router that ended during the run is started again, and said so.
+
+        The recorder goes on in a new segment (``run.<n>.mcap``; the segments are joined at
+        the end) and the gap is recorded as a ``lost`` event once the new one is alive; the
+        router comes back on the same port, where the processes' sessions find it again.
+        """
+        if self.router is not None and not self.router.alive:
+            self._restart_router()
+        rec = self.children.get("recorder")
+        if rec is not None and not rec.alive and self.gap is None:
+            code = rec.returncode
+            if rec.restarts >= _MAX_RESTARTS:
+                raise LaunchError(f"the recorder exited with code {code} {rec.restarts + 1} "
+                                  f"times: {rec.last_line() or 'no output'} (log: {rec.log_path})")
+            rec.restarts += 1
+            self.gap = (rec.restarts, self.tick, code, time.monotonic())
+            log.warning("the recorder exited with code %s at about tick %d; recording on into "
+                        "run.%d.mcap", code, self.tick, rec.restarts)
+            rec.argv = self._argv("recorder", "--out", str(self.folder), "--segment",
+                                  str(rec.restarts))
+            if "--mode" not in rec.argv:  # a late peer was seen to get nothing from the peers
+                rec.argv += ["--mode", "client"]  # that had met its predecessor: via the router
+            rec.argv += ["--nice", "0"]  # at a lowered priority it took seconds to start
+            rec.start()
+        elif self.gap is not None:
+            self._gap_event()
+
+    def _gap_event(self, force: bool = False) -> None:
+        """Once the new recorder is alive (or 10 s later): the gap as an event it records."""
+        n, died, code, since = self.gap  # type: ignore[misc]
+        token = keys.alive(self.run_id, "recorder", f"segment{n}")
+        if not force and token not in self.alive and time.monotonic() - since < 10.0:
+            return
+        self.gap = None
+        ts = self.exp.gains.ts
+        text = (f"the recorder exited with code {code} at about tick {died}; run.{n}.mcap "
+                f"records from about tick {self.tick} on")
+        self.pub_event.put(msg.encode(msg.Event(
+            run=self.run_id, tick=self.tick, t=self.tick * ts,
+            sender=str(keys.LAUNCHER), kind="lost", value=(self.tick - died) * ts, text=text)))
+        self.sent += 1
+        log.warning("%s", text)
+
+    def _restart_router(self) -> None:
+        from bus.router import READY
+
+        router = self.router
+        assert router is not None
+        code = router.returncode
+        if self.router_restarts >= _MAX_RESTARTS:
+            raise LaunchError(f"the router exited with code {code} "
+                              f"{self.router_restarts + 1} times (log: {router.log_path})")
+        self.router_restarts += 1
+        log.warning("the router exited with code %s at about tick %d; starting it again on %s",
+                    code, self.tick, " ".join(self.locators))
+        if not self.cfg.listen:  # it chose a free port: the same one, for the sessions' sake
+            router.argv = [*router.argv, *(a for ep in self.locators for a in ("--listen", ep))]
+        router.start(stdout_pipe=True)
+        line = read_line(router.proc, 20.0)
+        if not line.startswith(READY + " "):
+            raise LaunchError(f"the router did not start again: "
+                              f"{line.strip() or router.last_line()}")
+        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
+                "launcher_pid": os.getpid()}
+        (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
 
     def _check_agents(self) -> None:
         for child in self.children.values():
@@ -404,9 +489,14 @@ class _Swarm:
                 log.warning("%s died (code %s); the plant holds its last set point",
                             child.name, code)
                 child.restarts = -1  # reported once
+                self.lost.append(f"{child.name} exited with code {code} at about tick "
+                                 f"{self.tick} ({child.last_line() or 'no output'}; log: "
+                                 f"{child.log_path})")
 
     def _finish(self) -> None:
         """After the plant's end: wait for the agents' Stats, then stop the recorder."""
+        if self.gap is not None:
+            self._gap_event(force=True)
         deadline = time.monotonic() + max(10.0, 3 * self.cfg.deadline_s)
         agents = [c for c in self.children.values() if c.role == "agent"]
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
@@ -528,11 +618,33 @@ class _Swarm:
     def _mcap_ready(self) -> bool:
         return (self.folder / "run.mcap").exists()
 
+    def _join_segments(self, path: Path) -> list[str]:
+        """After a recorder was replaced: its segments joined into ``run.mcap`` (the first one
+        kept as ``run.0.mcap``), and ``run.rrd`` rebuilt from it. Returns the segment files."""
+        later = sorted(self.folder.glob("run.[0-9]*.mcap"), key=lambda p: int(p.name.split(".")[1]))
+        if not later or not path.exists():
+            return []
+        from swarm.recover import join_segments
+        from swarm.rrd import rrd_from_mcap
+
+        first = path.with_name("run.0.mcap")
+        os.replace(path, first)
+        segments = [first, *later]
+        joined = join_segments(segments, path)
+        log.warning("the recording is in %d segments (%s); joined into %s: %d messages",
+                    len(segments), ", ".join(p.name for p in segments), path, joined.messages)
+        try:
+            rrd_from_mcap(path, self.folder / "run.rrd", force=True)
+        except (OSError, ValueError) as exc:
+            log.warning("run.rrd not rebuilt from the joined recording: %s", exc)
+        return [p.name for p in segments]
+
     def _report(self, partial: bool) -> dict:
         """``report.json``: the same function ``gridswarm report RUN.mcap`` uses, on the file."""
         from swarm.reportcmd import report_from_mcap
 
         path = self.folder / "run.mcap"
+        segments = self._join_segments(path)
         try:
             report = report_from_mcap(path, scenario=str(self.cfg.scenario), wall_s=self.wall_s)
         except (OSError, ValueError) as exc:
@@ -544,6 +656,8 @@ class _Swarm:
             return {"run": self.run_id, "messages": messages, "partial": True}
         if partial:
             report["partial"] = True
+        if segments:
+            report["recording"]["segments"] = segments
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         return report
 

@@ -74,6 +74,9 @@ class RunOptions:
     tls_names : tuple of str
         Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
         DNS name that the devices use); only with a ``tls/`` listen endpoint.
+    force : bool
+        Accept a scenario beyond the limits that protect the user
+        (:data:`swarm.scenario.MAX_TICKS`, :data:`swarm.scenario.MIN_TS`).
     external : tuple of int
         DGs whose agents the launcher does not start: it waits for them to join (on another
         machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
@@ -96,6 +99,7 @@ class RunOptions:
     listen: tuple[str, ...] = ()
     tls_names: tuple[str, ...] = ()
     external: tuple[int, ...] = ()
+    force: bool = False
 
 
 def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
@@ -139,13 +143,18 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
 
 
 def parse_seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0, as ``[run] seed``."""
+    """argparse type of ``--seed``: an integer in 0..2^63-1, as ``[run] seed``."""
+    from swarm.scenario import MAX_SEED
+
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are >= 0")
+        raise argparse.ArgumentTypeError(f"{value} is negative; seeds are integers in "
+                                         f"0..{MAX_SEED}")
+    if value > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{value}: seeds are integers in 0..{MAX_SEED}")
     return value
 
 

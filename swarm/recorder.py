@@ -19,8 +19,12 @@ writes ``<out>/run.rrd`` as it records (a :class:`swarm.rrd.RrdStream` fed every
 with the points received since, which are then forgotten, so its memory does not grow with the
 run), the same as converting the MCAP afterwards, without reading it again.
 
-It never drops a message silently: it counts what it wrote per key kind, the payloads that did
-not decode as their key's type, and the ticks missing per key (a message lost before it
+It records every message it gets, hostile ones included (they are evidence), but only messages
+that pass the checks every process makes (:class:`bus.messages.Decoder`: key, owner, run,
+ranges, tick) count: stop the recording, feed the ``.rrd`` and the tick gaps; the rest are
+counted per owner of their key (metadata ``rejected``). It never drops a message silently: it
+counts what it wrote per key kind, the payloads that did not decode as their key's type, and
+the ticks missing per key (a message lost before it
 reached the recorder, e.g. by a publisher on ``DROP``) and the largest lag between a sample's
 Zenoh timestamp and its arrival; all of it goes into the file (metadata ``gridswarm.recorder``)
 and into a warning when something is missing or it fell behind.
@@ -52,7 +56,7 @@ from typing import Any
 from bus import keys
 from bus import messages as bm
 from swarm.exceptions import RecordingError
-from swarm.mcapio import McapRecording, RunMetadata
+from swarm.mcapio import McapRecording, RunMetadata, file_decoder
 
 __all__ = [
     "LAG_WARN_S",
@@ -114,6 +118,10 @@ class RecorderConfig:
         After they have gone, how long the queue must stay empty before finishing, s.
     config_timeout_s : float
         How long to keep asking the launcher's config queryable, s (0: do not ask).
+    segment : int
+        0 for the run's recorder (``run.mcap``); n > 0 for one started in its place during the
+        run (``run.<n>.mcap``, no ``.rrd``: that is rebuilt from the segments at the end),
+        which takes the current tick from the first message it accepts.
     """
 
     run: str
@@ -130,11 +138,12 @@ class RecorderConfig:
     linger_s: float = 10.0
     quiet_s: float = 0.2
     config_timeout_s: float = 10.0
+    segment: int = 0
 
     @property
     def mcap_path(self) -> Path:
-        """``<out>/run.mcap``."""
-        return Path(self.out) / "run.mcap"
+        """``<out>/run.mcap``, or ``<out>/run.<segment>.mcap``."""
+        return Path(self.out) / ("run.mcap" if not self.segment else f"run.{self.segment}.mcap")
 
     @property
     def rrd_path(self) -> Path:
@@ -152,6 +161,7 @@ class RecorderResult:
     invalid: int = 0
     per_kind: dict[str, int] = field(default_factory=dict)
     gaps: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
     max_lag_s: float = 0.0
     stopped_by: str = ""
     wall_s: float = 0.0
@@ -276,6 +286,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,
                    metavar="N", help="samples queued before publishers wait (default "
                    f"{RecorderConfig.capacity})")  # fmt: skip
+    p.add_argument("--segment", type=int, default=0, metavar="N",
+                   help="record into run.N.mcap, in place of a recorder that died (no .rrd)")
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -301,6 +313,13 @@ class _Loop:
         self.stopped_by = ""
         self.stats_from: set[keys.Member] = set()
         self.stream = stream
+        meta = rec.metadata
+        # realtime agents compute on the newest state only, so their set points skip ticks
+        # when they fall behind: only the plant's states come every tick there
+        self.every_tick = bm.State if meta.mode == "realtime" else (bm.State, bm.Setpoint)
+        last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
+        self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
+                                  now=None if cfg.segment else 0)
         self.collector = None
         if stream.active:
             from swarm.rrd import RrdCollector
@@ -319,7 +338,7 @@ class _Loop:
             ) as subscriber,
             _Inbox(subscriber, min(cfg.capacity, 2 * _BATCH_MAX)) as sub,
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
-            declare_alive(self.session, keys.alive(cfg.run, "recorder", "main")),
+            declare_alive(self.session, keys.alive(cfg.run, "recorder", _member_id(cfg))),
         ):
             log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
             self._receive(sub, until=self._stop_requested)
@@ -334,6 +353,7 @@ class _Loop:
             invalid=self.rec.invalid,
             per_kind=dict(self.rec.per_kind),
             gaps=dict(self.gaps.missing),
+            rejected=dict(self.decoder.rejected),
             max_lag_s=self.max_lag_ns / 1e9,
             stopped_by=self.stopped_by,
         )
@@ -426,19 +446,33 @@ class _Loop:
         pub = ts.get_time_as_ntp64().as_nanos() if ts is not None else now
         lag = now - pub
         if lag > self.max_lag_ns:
+            if lag > LAG_WARN_S * 1e9 >= self.max_lag_ns:  # said at once, not only at the end
+                log.warning("the recorder is falling behind: a message arrived %.2f s after it "
+                            "was sent (the rest of the run waits for it: publishers block)",
+                            lag / 1e9)
             self.max_lag_ns = lag
-        msg = self.rec.write(key, data, log_time=now, publish_time=pub)
-        if key == self.stop_key and not self.stopped_by:
+        msg = self.rec.write(key, data, log_time=now, publish_time=pub)  # evidence, all of it
+        if msg is not None:  # only what passes every process's checks counts for the run
+            msg = self.decoder.check(msg, key=key, data=data)
+        else:
+            self.decoder.decode_key(data, key)  # not its key's type, or no key of ours: counted
+            return
+        if msg is None:
+            return
+        stop = isinstance(msg, bm.Control) and msg.action == "stop" and key == self.stop_key
+        if stop and not self.stopped_by:
             self.stopped_by = "stop command"
         if isinstance(msg, bm.Stats):
             self.stats_from.add(keys.Member(msg.role, msg.id))
-        if isinstance(msg, bm.State | bm.Setpoint):
+        if isinstance(msg, self.every_tick):
             self.gaps.see(key, msg.tick)
-        if self.collector is not None and msg is not None:
+        if self.collector is not None:
             self.collector.feed(now, msg)
 
     def _final_extra(self) -> dict[str, str]:
         return {
+            "rejected": json.dumps(dict(sorted(self.decoder.rejected.items()))),
+            "reject_reasons": json.dumps(dict(sorted(self.decoder.reasons.items()))),
             "gaps": json.dumps(self.gaps.missing),
             "max_lag_s": f"{self.max_lag_ns / 1e9:.6f}",
             "stopped_by": self.stopped_by or "end",
@@ -572,6 +606,9 @@ def _say(result: RecorderResult) -> None:
         log.warning("recorder fell behind: largest lag %.2f s", result.max_lag_s)
     if result.invalid:
         log.warning("%d payloads did not decode as their key's type (kept as is)", result.invalid)
+    if result.rejected:
+        log.warning("%d messages failed the checks (recorded, left out of the .rrd): %s",
+                    sum(result.rejected.values()), result.rejected)
     log.info(
         "recorded %d messages in %.2f s (%s) -> %s",
         result.messages, result.wall_s, result.stopped_by or "end", result.mcap,
@@ -587,6 +624,12 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
     return value
+
+
+def _member_id(cfg: RecorderConfig) -> str:
+    """The id in the liveliness token: ``main``, or ``segment<n>`` for a later segment (so the
+    launcher tells the new recorder's token from the old one's, which outlives it by a lease)."""
+    return "main" if not cfg.segment else f"segment{cfg.segment}"
 
 
 def _lower_priority(nice: int) -> None:
@@ -611,13 +654,14 @@ def _run(args: Any) -> int:
         scenario=args.scenario,
         meta=meta,
         mode=args.mode,
-        rrd=not args.no_rrd,
+        rrd=not args.no_rrd and not args.segment,
         viewer=args.viewer,
         force=args.force,
         flush_s=args.flush_s,
         linger_s=args.linger_s,
         config_timeout_s=args.config_timeout_s,
         capacity=args.capacity,
+        segment=args.segment,
     )
     _lower_priority(args.nice)
     sys.setswitchinterval(_SWITCH_S)
@@ -629,6 +673,7 @@ def _run(args: Any) -> int:
         json.dumps({
             "mcap": str(result.mcap), "rrd": str(result.rrd) if result.rrd else None,
             "messages": result.messages, "invalid": result.invalid, "gaps": result.gaps,
+            "rejected": result.rejected,
             "max_lag_s": result.max_lag_s, "stopped_by": result.stopped_by,
             "wall_s": round(result.wall_s, 6), "rrd_s": round(result.rrd_s, 6),
             "max_rss_kb": result.max_rss_kb,

@@ -26,7 +26,7 @@ from bus import messages as bm
 from bus.exceptions import BusError
 from bus.keys import Link, Member
 from swarm.exceptions import RecordingError
-from swarm.mcapio import Recorded, RunMetadata, iter_messages, read_metadata
+from swarm.mcapio import Damage, Recorded, RunMetadata, iter_messages, read_metadata
 
 __all__ = [
     "EVENT_KINDS",
@@ -117,8 +117,8 @@ class Trajectory:
         rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
         events: list[bm.Event] = []
         for rec in records:
-            if isinstance(rec.msg, bm.State):
-                rows[rec.msg.tick][rec.msg.dg] = rec.msg
+            if isinstance(rec.msg, bm.State):  # the first of a tick counts, not a later copy
+                rows[rec.msg.tick].setdefault(rec.msg.dg, rec.msg)
             elif isinstance(rec.msg, bm.Event):
                 events.append(rec.msg)
         n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
@@ -148,8 +148,11 @@ class Trajectory:
         )  # fmt: skip
 
 
-def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
+def read_trajectory(path: str | os.PathLike[str], *, damage: Damage | None = None) -> Trajectory:
     """The :class:`Trajectory` of a recorded run (``run.mcap``), from the file alone.
+
+    Only messages that pass the checks of :func:`swarm.mcapio.iter_messages` count; damaged
+    chunks go into ``damage``.
 
     Raises
     ------
@@ -157,8 +160,8 @@ def read_trajectory(path: str | os.PathLike[str]) -> Trajectory:
         Not a finished recording of ours, or no complete tick of states in it.
     """
     meta = read_metadata(path)
-    return Trajectory.from_records(iter_messages(path, kinds=("state", "event")), meta,
-                                   str(path))
+    records = iter_messages(path, kinds=("state", "event"), damage=damage)
+    return Trajectory.from_records(records, meta, str(path))
 
 
 def event_text(ev: bm.Event) -> str:

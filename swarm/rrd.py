@@ -884,8 +884,6 @@ class RrdStream:
         edges: Sequence[tuple[int, int]] = (), pins: Sequence[int] = (), force: bool = False,
         every_s: float = 0.0,
     ) -> None:  # fmt: skip
-        import rerun as rr
-
         self.path = Path(path) if path is not None else None
         self.every_s = every_s
         self._next = 0.0
@@ -893,6 +891,10 @@ class RrdStream:
         self._span = (math.inf, -math.inf)
         self._rec: Any = None
         self._tmp: Path | None = None
+        if self.path is None and not viewer:
+            return  # nothing to feed: not even the import (seconds on a busy machine)
+        import rerun as rr
+
         sinks: list[Any] = []
         if self.path is not None:
             if self.path.exists() and not force:
@@ -925,23 +927,24 @@ class RrdStream:
         return self._rec is not None and time.monotonic() >= self._next
 
     def push(self, batch: RrdInput) -> None:
-        """Send the series of ``batch`` (points not sent before)."""
+        """Send the series and events of ``batch`` (points and events not sent before)."""
         if self._rec is None:
             return
         self._next = time.monotonic() + self.every_s
         lo, hi = _log_series(self._rec, batch, self._styled)
         _log_lines(self._rec, batch.logs)
         self._span = (min(self._span[0], lo), max(self._span[1], hi))
+        _log_events(self._rec, batch)
 
     def finish(self, final: RrdInput) -> None:
-        """Send what is drawn over the whole run: reference lines, link history, events."""
+        """Send what is drawn over the whole run: reference lines, link history (the events
+        went with the batches, :meth:`push` the last one first)."""
         if self._rec is None:
             return
         lo, hi = self._span
         if lo <= hi:
             _log_references(self._rec, final, lo, hi)
         _log_graph(self._rec, final)
-        _log_events(self._rec, final)
 
     def close(self) -> None:
         """Flush, disconnect and put the file in place (idempotent)."""
@@ -1035,7 +1038,8 @@ class RrdCollector:
             self._trips[dg] = Trip(dg, t, log_time)
 
     def drain(self, meta: Any) -> RrdInput:
-        """The :class:`RrdInput` of the points fed since the previous call, then forget them.
+        """The :class:`RrdInput` of the points and events fed since the previous call, then
+        forget them (the link history is kept whole: :meth:`RrdStream.finish` draws it).
 
         ``meta`` is the run's :class:`swarm.mcapio.RunMetadata` (graph, pins, references).
         """
@@ -1049,13 +1053,14 @@ class RrdCollector:
                            np.array(w, dtype=np.int64))
             for dg, (w, t, vn, wn) in sorted(self._setpoints.items())
         )  # fmt: skip
-        logs = tuple(self._logs)
+        events, logs = tuple(self._events), tuple(self._logs)
         self._states.clear()
         self._setpoints.clear()
+        self._events.clear()  # kept for the whole run, they grew with its length
         self._logs.clear()
         return RrdInput(
             run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
-            events=tuple(self._events), cuts=tuple(self._history),
+            events=events, cuts=tuple(self._history),
             trips=tuple(self._trips.values()), v_ref=meta.v_ref, omega_ref=meta.omega_ref,
             first_wall_ns=self._first_ns, logs=logs,
         )  # fmt: skip

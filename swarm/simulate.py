@@ -254,7 +254,7 @@ def main(
     ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
     ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
     """
-    exp = load_scenario(scenario)
+    exp = load_scenario(scenario, force=force)
     if exp.scenario.run.mode == "realtime":
         log.warning("%s: simulate runs in lockstep; the realtime mode (wall-clock delays, "
                     "deadlines) needs gridswarm run", scenario)
@@ -351,7 +351,9 @@ def register(subparsers) -> None:
         "--viewer", nargs="?", const="spawn", metavar="ADDR",
         help="also stream to a Rerun viewer at ADDR (alone: spawn a local one)",
     )
-    p.add_argument("--force", action="store_true", help="write over a run already in --out")
+    p.add_argument("--force", action="store_true",
+                   help="write over a run already in --out; accept more than 1e8 ticks or a ts "
+                        "below 1 us")  # fmt: skip
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="seed of the link models (default: the scenario's run.seed)")
     p.set_defaults(

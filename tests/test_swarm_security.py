@@ -131,11 +131,11 @@ def test_what_each_member_may_write_is_its_own() -> None:
     by_subject = {p["subjects"][0]: [rules[r] for r in p["rules"]] for p in acl["policies"]}
     recorder = by_subject["recorder/main"]
     assert [(r["messages"], r["key_exprs"]) for r in recorder] == [
-        (["liveliness_token"], [keys.alive(RUN, "recorder", "main")]),
-        (["put", "delete"], [keys.log(RUN, "recorder", "main")])]  # fmt: skip
+        (["liveliness_token"], [keys.alive_all(RUN, "recorder")]),  # main, or segment<n>
+        (["put", "delete"], [f"{keys.log(RUN, 'recorder', 'main').rsplit('/', 1)[0]}/*"])]
     for i in range(1, 5):
         written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
-        assert all(f"/dg{i}" in k or k in (keys.event(RUN),) for k in written), written
+        assert all(f"/dg{i}" in k for k in written), written  # its events too: event/agent/dg<i>
     assert acl["default_permission"] == "deny"
     assert all(r["flows"] == ["ingress"] for r in rules.values() if r["id"] != "deliver")
 
