@@ -7,7 +7,9 @@ its own with the ``foxglove.Log`` schema, beside the plots, and the ``.rrd`` sho
 log. A record logged while one is being published (Zenoh logging about the put itself) is left
 out rather than published in a loop; a put that fails is counted, never raised. The publisher
 drops rather than waits when the bus is congested (``CongestionControl.DROP``): a log record
-must never hold up a process, least of all one shutting down with its router gone.
+must never hold up a process, least of all one shutting down with its router gone. Records go
+to other processes only, never to the process's own subscribers: the recorder's own records are
+therefore not in its recording (they are in its log file).
 
 Examples
 --------
@@ -83,7 +85,11 @@ def log_to_bus(session: zenoh.Session, run: str, role: str, ident: str,
     from bus.session import publisher
 
     member = keys.Member(role, ident)
-    with publisher(session, keys.log(run, role, ident), block=False) as pub:
+    # remote only: the recorder subscribes to the whole run on a queue only its main thread
+    # empties; its own records in that queue made it wait on itself when the queue was full
+    # (seen: a recorder that logged "fell behind" hung), so a recorder's records stay out of
+    # its recording (they are in its log file)
+    with publisher(session, keys.log(run, role, ident), block=False, remote_only=True) as pub:
         handler = BusLogHandler(pub, run, member, now)
         root = logging.getLogger()
         root.addHandler(handler)

@@ -262,15 +262,18 @@ def router_locators(session: zenoh.Session, timeout: float = 5.0) -> list[str]:
     raise BusTimeout(f"router {session.zid()} did not report its locators in {timeout} s")
 
 
-def publisher(session: zenoh.Session, key: str, *, block: bool = True) -> zenoh.Publisher:
+def publisher(session: zenoh.Session, key: str, *, block: bool = True,
+              remote_only: bool = False) -> zenoh.Publisher:
     """Declare a JSON publisher on ``key``; congestion control BLOCK unless ``block=False``.
 
     BLOCK makes a publisher wait rather than drop when a receiver (the recorder) lags, so every
-    message sent is recorded; use it for everything the recorder must keep. Use the result in a
-    ``with`` block.
+    message sent is recorded; use it for everything the recorder must keep. ``remote_only``
+    keeps the samples from this session's own subscribers. Use the result in a ``with`` block.
     """
     cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-    return session.declare_publisher(key, encoding=JSON, congestion_control=cc)
+    where = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+    return session.declare_publisher(key, encoding=JSON, congestion_control=cc,
+                                     allowed_destination=where)
 
 
 def fetch_json(
