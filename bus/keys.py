@@ -11,6 +11,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/control/start|stop       Control    launcher -> everyone
     gs/<run>/control/link             LinkCommand  live fault commands
     gs/<run>/stats/<role>/<id>        Stats      final counters of each process
+    gs/<run>/log/<role>/<id>          Log        each process's log records (foxglove.Log)
     gs/<run>/alive/<role>/<id>        liveliness token of each process
 
 Roles are short words (``agent``, ``plant``, ``recorder``, ``launcher``, ...); an agent's id is
@@ -39,6 +40,7 @@ from typing import NamedTuple
 from bus.exceptions import BusError
 
 __all__ = [
+    "ANY",
     "CONTROL_NAMES",
     "KINDS",
     "LAUNCHER",
@@ -63,6 +65,8 @@ __all__ = [
     "event",
     "event_all",
     "link",
+    "log",
+    "log_all",
     "member",
     "owner",
     "parse",
@@ -74,6 +78,8 @@ __all__ = [
     "stats",
     "stats_all",
     "stop",
+    "topic",
+    "topic_key",
 ]
 
 PREFIX = "gs"
@@ -93,6 +99,7 @@ KINDS = (
     "control/stop",
     "control/link",
     "stats",
+    "log",
     "alive",
 )
 """Every ``kind`` that :func:`parse` returns."""
@@ -101,6 +108,10 @@ KINDS = (
 PLANT = 0
 """The plant's end of a link: ``Link(PLANT, i)`` is DG i's measurement, ``Link(i, PLANT)`` its
 set point."""
+
+
+ANY = -1
+"""A link command's end that stands for every DG (``gridswarm link --cut '*-*'``)."""
 
 
 class Link(NamedTuple):
@@ -324,6 +335,20 @@ def stats_all(run: str) -> str:
     return f"{_run(run)}/stats/**"
 
 
+def log(run: str, role: str, id: str) -> str:
+    """Key of the log records that process ``role``/``id`` publishes.
+
+    >>> log("r1", "agent", "dg3")
+    'gs/r1/log/agent/dg3'
+    """
+    return f"{_run(run)}/log/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def log_all(run: str) -> str:
+    """Key expression matching every process's log records."""
+    return f"{_run(run)}/log/**"
+
+
 def alive(run: str, role: str, id: str) -> str:
     """Liveliness token key of process ``role``/``id`` (agents: ``id = agent_id(dg)``)."""
     return f"{_run(run)}/alive/{check_part(role, 'role')}/{check_part(id, 'id')}"
@@ -366,15 +391,45 @@ def parse(key: str) -> Key:
     return Key(run, *found)
 
 
+def topic(key: str) -> str:
+    """The recording topic of a key: the key without its ``gs/<run>/`` prefix.
+
+    Recordings name channels this way so that two runs have the same topics (a viewer layout
+    saved for one shows the next); the run id is in the recording's metadata. A key that is not
+    ours is kept whole.
+
+    >>> topic("gs/r1/plant/dg1/state"), topic("elsewhere/x")
+    ('plant/dg1/state', 'elsewhere/x')
+    """
+    parts = str(key).split("/", 2)
+    if len(parts) == 3 and parts[0] == PREFIX and _SAFE.fullmatch(parts[1]):
+        return parts[2]
+    return str(key)
+
+
+def topic_key(run: str, topic: str) -> str:
+    """The key of run ``run`` that a recording topic stands for (inverse of :func:`topic`).
+
+    A topic that already is a whole key of ours (a recording made before topics lost the run
+    id) is kept.
+
+    >>> topic_key("r2", "agent/dg2/consensus"), topic_key("r2", "gs/r1/event")
+    ('gs/r2/agent/dg2/consensus', 'gs/r1/event')
+    """
+    if str(topic).startswith(f"{PREFIX}/"):
+        return str(topic)
+    return f"{_run(run)}/{topic}"
+
+
 def member(key: str) -> Member:
-    """The member (role and id) of a ``stats``, ``alive`` or per-member ``event`` key.
+    """The member (role and id) of a ``stats``, ``log``, ``alive`` or per-member ``event`` key.
 
     >>> member("gs/r/alive/agent/dg2"), member("gs/r/event/plant/main")
     (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
     """
     kind = parse(key).kind
     parts = key.split("/")
-    if kind not in ("stats", "alive", "event"):
+    if kind not in _MEMBER_KINDS:
         raise BusError(f"key {key!r}: a {kind} key has no role/id")
     return Member(parts[3], parts[4])
 
@@ -383,8 +438,8 @@ def owner(key: str) -> Member | None:
     """The one member whose messages ``key`` carries, or None where any member may write.
 
     States and the clock are the plant's, an agent's consensus and set points its own, a
-    ``stats`` or ``alive`` key names its member, start, stop and config are the launcher's;
-    ``control/link`` (an operator's) has no single owner. A
+    ``stats``, ``log``, ``alive`` or ``event`` key names its member, start, stop and config are
+    the launcher's; ``control/link`` (an operator's) has no single owner. A
     message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
     raises BusError.
 
@@ -401,7 +456,7 @@ def owner(key: str) -> Member | None:
         return PLANT_MEMBER
     if kind in ("consensus", "setpoint"):
         return Member.agent(parsed.dg)  # type: ignore[arg-type]
-    if kind in ("stats", "alive", "event"):
+    if kind in _MEMBER_KINDS:
         return member(key)
     if kind in ("control/start", "control/stop", "control/config"):
         return LAUNCHER
@@ -411,6 +466,7 @@ def owner(key: str) -> Member | None:
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
 _SIMPLE = {("plant", "clock"): "clock"}
+_MEMBER_KINDS = ("stats", "log", "alive", "event")
 _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 
@@ -451,7 +507,7 @@ def _parse_rest(rest: list[str]) -> tuple[str, int | None] | None:
     if len(rest) == 3 and rest[0] in _PER_DG and rest[2] in _PER_DG[rest[0]]:
         dg = _dg_of(rest[1])
         return (rest[2], dg) if dg is not None else None
-    if len(rest) == 3 and rest[0] in ("stats", "alive", "event"):
+    if len(rest) == 3 and rest[0] in _MEMBER_KINDS:
         if not (_SAFE.fullmatch(rest[1]) and _SAFE.fullmatch(rest[2])):
             return None
         if rest[0] == "event":

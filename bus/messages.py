@@ -50,6 +50,8 @@ __all__ = [
     "Decoder",
     "Event",
     "LinkCommand",
+    "Log",
+    "LogTime",
     "Message",
     "Setpoint",
     "State",
@@ -69,6 +71,9 @@ M = TypeVar("M", bound="Message")
 DG = Annotated[int, msgspec.Meta(ge=1, description="DG number, 1-based")]
 Tick = Annotated[int, msgspec.Meta(ge=0, description="tick index k of the plant clock")]
 Seconds = Annotated[float, msgspec.Meta(ge=0.0, description="simulated time [s]")]
+LinkEnd = Annotated[
+    int, msgspec.Meta(ge=keys.ANY, description="DG number; 0 is the plant, -1 every DG")
+]
 
 # Physical ranges, declared once here: a value outside its range is no measurement or set
 # point of a low-voltage microgrid (380 V, 50 Hz, DGs of tens of kW) but an attack or a
@@ -196,8 +201,11 @@ class Clock(Message, tag=True, kw_only=True):
     phase: Literal["start", "tick", "end"] = "tick"
 
 
-class Event(Message, tag=True, kw_only=True):
+class Event(Message, tag=True, kw_only=True, omit_defaults=True):
     """Something that happened (key :func:`bus.keys.event`); recorded and shown on timelines.
+
+    A field left at its default is not written (an absent ``dg`` reads back as None), so that
+    the schema gives every field one JSON type.
 
     Attributes
     ----------
@@ -223,7 +231,7 @@ class Event(Message, tag=True, kw_only=True):
     text: str = ""
 
 
-class LinkCommand(Message, tag=True, kw_only=True):
+class LinkCommand(Message, tag=True, kw_only=True, omit_defaults=True):
     """A live fault command on link ``src -> dst`` (key :func:`bus.keys.link`).
 
     Attributes
@@ -232,15 +240,16 @@ class LinkCommand(Message, tag=True, kw_only=True):
         ``cut`` drops everything until ``restore``; ``restore`` undoes cut, loss and delay
         commands (back to the scenario's model); ``loss`` sets a Bernoulli loss probability
         ``value``; ``delay`` sets a fixed delay ``value`` (ticks in lockstep, s in realtime).
-    src, dst : int or "*"
-        DG numbers; 0 is the plant (the measurement path plant -> DG dst); ``"*"`` is every one.
+    src, dst : int
+        DG numbers; :data:`bus.keys.PLANT` (0) is the plant (the measurement path plant -> DG
+        dst); :data:`bus.keys.ANY` (-1) is every DG.
     value : float or None
-        Needed by ``loss`` and ``delay``.
+        Needed by ``loss`` and ``delay``; not written when None.
     """
 
     action: Literal["cut", "restore", "loss", "delay"]
-    src: int | Literal["*"]
-    dst: int | Literal["*"]
+    src: LinkEnd
+    dst: LinkEnd
     value: float | None = None
 
 
@@ -297,8 +306,48 @@ class Stats(Message, tag=True, kw_only=True):
     missed: int = 0
 
 
+class LogTime(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A wall-clock time as Foxglove's ``time``: seconds and nanoseconds since the Unix epoch."""
+
+    sec: Annotated[int, msgspec.Meta(ge=0)]
+    nsec: Annotated[int, msgspec.Meta(ge=0, le=999_999_999)]
+
+
+class Log(Message, tag=True, kw_only=True):
+    """One log record of a process (key :func:`bus.keys.log`), in Foxglove's ``foxglove.Log``
+    form, so that a Log panel shows it beside the plots (schema name ``foxglove.Log``).
+
+    ``tick`` and ``t`` are the sender's simulated time when it logged if it gives its clock
+    (:func:`bus.buslog.log_to_bus`), else 0; the ``.rrd`` places a record in simulated time by
+    when the recorder received it.
+
+    Attributes
+    ----------
+    timestamp : LogTime
+        Wall-clock time of the record.
+    level : int
+        1 debug, 2 info, 3 warning, 4 error, 5 fatal (``foxglove.LogLevel``).
+    message : str
+        The formatted message.
+    name : str
+        The logger's name (``agents.process`` ...).
+    file : str
+        Source file of the call.
+    line : int
+        Line number in it.
+    """
+
+    timestamp: LogTime
+    level: Annotated[int, msgspec.Meta(ge=1, le=5)]
+    message: str
+    name: str
+    file: str = ""
+    line: Annotated[int, msgspec.Meta(ge=0)] = 0
+
+
 TYPES: dict[str, type[Message]] = {
-    t.__name__: t for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats)
+    t.__name__: t
+    for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats, Log)
 }
 """Every message type by name (the ``type`` tag on the wire)."""
 
@@ -336,20 +385,41 @@ def type_for_key(key: str) -> type[Message] | None:
 
 
 def schema_name(tp: type[Message]) -> str:
-    """Name of a type's schema, e.g. ``"gridswarm.State"`` (for MCAP schema records)."""
+    """Name of a type's schema, e.g. ``"gridswarm.State"`` (for MCAP schema records).
+
+    :class:`Log` is ``"foxglove.Log"``: the name a Foxglove Log panel looks for.
+
+    >>> schema_name(Log)
+    'foxglove.Log'
+    """
     _check_type(tp)
+    if tp is Log:
+        return "foxglove.Log"
     return f"gridswarm.{tp.__name__}"
 
 
 def schema(tp: type[Message]) -> dict[str, Any]:
     """JSON Schema (draft 2020-12) of a message type, self-contained (no ``$ref``).
 
+    Generated from the struct, in the form Foxglove's JSON Schema reader takes: every property
+    has one ``"type"`` (string enums are ``{"type": "string", "enum": [...]}``), an optional
+    field is a plain typed property left out of ``required`` (the struct omits it when unset),
+    and a counter map is an object with its value type declared.
+
     >>> sorted(schema(Setpoint)["required"])
     ['dg', 'omega_n', 'run', 'sender', 't', 'tick', 'type', 'v_n']
+    >>> schema(Clock)["properties"]["phase"]["type"], schema(Event)["properties"]["dg"]["type"]
+    ('string', 'integer')
     """
     _check_type(tp)
     generated = msgspec.json.schema(tp)
-    body = dict(generated["$defs"][tp.__name__])
+    defs = generated["$defs"]
+    body = dict(defs[tp.__name__])
+    omits = tp.__struct_config__.omit_defaults
+    body["properties"] = {
+        name: _single_type(tp, name, _inline(prop, defs), omits)
+        for name, prop in body["properties"].items()
+    }
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": schema_name(tp),
@@ -558,7 +628,7 @@ class Decoder:
             return "no such DG"
         if isinstance(msg, LinkCommand):
             for end in (msg.src, msg.dst):
-                if end != "*" and not 0 <= end <= self.n_dg:
+                if end != keys.ANY and not 0 <= end <= self.n_dg:
                     return "no such DG"
         return None
 
@@ -617,12 +687,41 @@ _KIND_TYPES: dict[str, type[Message]] = {
     "control/start": Control,
     "control/stop": Control,
     "stats": Stats,
+    "log": Log,
 }
 
 
 def _check_type(tp: Any) -> None:
     if not (isinstance(tp, type) and issubclass(tp, Message) and tp is not Message):
         raise BusError(f"message type {tp!r}: not one of {', '.join(TYPES)}")
+
+
+def _inline(prop: dict[str, Any], defs: dict[str, Any]) -> dict[str, Any]:
+    """A property with a nested struct's ``$ref`` replaced by the struct's own schema."""
+    ref = prop.get("$ref")
+    if ref is None:
+        return prop
+    return {**dict(defs[ref.rsplit("/", 1)[-1]]), **{k: v for k, v in prop.items() if k != "$ref"}}
+
+
+def _single_type(tp: type[Message], name: str, prop: dict[str, Any], omits: bool) -> dict[str, Any]:
+    """One property of :func:`schema` with exactly one JSON ``type`` (BusError if it cannot)."""
+    prop = dict(prop)
+    alternatives = prop.pop("anyOf", None)
+    if alternatives is not None:
+        kept = [a for a in alternatives if a != {"type": "null"}]
+        if len(kept) != 1 or prop.get("default", ...) is not None or not omits:
+            raise BusError(f"{tp.__name__}.{name}: a union the schema cannot give one type")
+        del prop["default"]  # None is never written: the field is absent instead
+        prop = {**kept[0], **prop}
+    enum = prop.get("enum")
+    if enum is not None and "type" not in prop and all(isinstance(v, str) for v in enum):
+        prop["type"] = "string"
+    if prop.get("type") == "object" and "properties" not in prop:
+        prop["properties"] = {}  # a map: its keys are data, its values' type is declared
+    if not isinstance(prop.get("type"), str):
+        raise BusError(f"{tp.__name__}.{name}: no single JSON type in {prop}")
+    return prop
 
 
 def _classify(exc: msgspec.DecodeError) -> str:

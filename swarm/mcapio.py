@@ -5,12 +5,16 @@ from it, by the modules that own those (:mod:`swarm.report`, :mod:`swarm.rrd`,
 :mod:`swarm.counts`), through :func:`iter_messages` and :func:`read_metadata`. Layout of a file
 written by :class:`McapRecording`:
 
-- one channel per Zenoh key (``gs/<run>/plant/dg3/state`` ...), message encoding ``json``, with
+- one channel per Zenoh key, its topic the key without the run's prefix (``plant/dg3/state``
+  for ``gs/<run>/plant/dg3/state``, :func:`bus.keys.topic`), so two runs have the same topics
+  and a viewer layout fits every run; the readers here give back the whole key
+  (:func:`bus.keys.topic_key`, the run id from the metadata). Message encoding ``json``, with
   the ``jsonschema`` schema of the key's message type (``gridswarm.State`` ...), the pairing
   Foxglove reads; a payload that does not decode as its key's type is still kept, on a second
   channel of the same topic without a schema (channel metadata ``invalid = true``);
-- ``log_time`` = when the recorder received the sample, ``publish_time`` = the sample's Zenoh
-  timestamp, both integer nanoseconds since the Unix epoch; ``sequence`` counts per channel;
+- ``log_time`` = when the recorder received the sample (read in its subscriber callback),
+  ``publish_time`` = the sample's Zenoh timestamp, both integer nanoseconds since the Unix
+  epoch; ``sequence`` counts per channel;
 - a metadata record ``gridswarm`` with the run (:class:`RunMetadata`: scenario, seed, pins,
   graph, droop coefficients, package versions ...), and at a clean finish a second one,
   ``gridswarm.recorder``, with the writer's counters (so a file without it was not finished);
@@ -497,10 +501,11 @@ class McapRecording:
         except ValueError:
             kind = "other"
         if tp is None:
-            cid = self._writer.register_channel(key, MESSAGE_ENCODING, 0)
+            cid = self._writer.register_channel(keys.topic(key), MESSAGE_ENCODING, 0)
             entry: tuple[int, Any, str] = (cid, None, kind)
         else:
-            cid = self._writer.register_channel(key, MESSAGE_ENCODING, self._schema_id(tp))
+            cid = self._writer.register_channel(keys.topic(key), MESSAGE_ENCODING,
+                                                self._schema_id(tp))
             entry = (cid, msgspec.json.Decoder(tp), kind)
         self._channels[key] = entry
         return entry
@@ -509,7 +514,7 @@ class McapRecording:
         cid = self._invalid_channels.get(key)
         if cid is None:
             cid = self._writer.register_channel(
-                key, MESSAGE_ENCODING, 0, metadata={"invalid": "true"}
+                keys.topic(key), MESSAGE_ENCODING, 0, metadata={"invalid": "true"}
             )
             self._invalid_channels[key] = cid
         return cid
@@ -662,12 +667,14 @@ def iter_messages(
 ) -> Iterator[Recorded]:
     """Every message of a recording in file order, decoded and checked as its key's type.
 
-    File order is the order the recorder received them in (``log_time`` order). A message is
-    decoded by the same checks every process of a run makes (:class:`bus.messages.Decoder`:
-    run, key owner, DG, ranges, a tick within the run); the recorder keeps what fails them as
-    evidence, and here its ``Recorded.msg`` is None, so nothing derived from a recording (the
-    report, the ``.rrd``) uses a forged or broken message. A damaged chunk (bad CRC, cut short)
-    is skipped and noted in ``damage`` (logged when no ``damage`` is given); the rest is read.
+    File order is the order the recorder received them in (``log_time`` order). ``key`` is the
+    whole key the message was published on (the channel's topic under the run's prefix). A
+    message is decoded by the same checks every process of a run makes
+    (:class:`bus.messages.Decoder`: run, key owner, DG, ranges, a tick within the run); the
+    recorder keeps what fails them as evidence, and here its ``Recorded.msg`` is None, so nothing
+    derived from a recording (the report, the ``.rrd``) uses a forged or broken message. A
+    damaged chunk (bad CRC, cut short) is skipped and noted in ``damage`` (logged when no
+    ``damage`` is given); the rest is read.
 
     Parameters
     ----------
@@ -684,23 +691,26 @@ def iter_messages(
         Collects the damaged chunks.
     """
     p = check_mcap(path)
+    meta = _run_metadata(p)
+    run = meta.run
     if decode and decoder is None:
-        decoder = file_decoder(_run_metadata(p))
+        decoder = file_decoder(meta)
     want = set(kinds) if kinds is not None else None
     per_channel: dict[int, tuple[str, Any]] = {}
     for channel, message in iter_chunk_messages(p, want, damage):
         entry = per_channel.get(channel.id)
         if entry is None:
-            tp = bm.type_for_key(channel.topic) if decode else None
-            entry = per_channel[channel.id] = (channel.topic, tp)
-        topic, tp = entry
+            key = keys.topic_key(run, channel.topic)
+            tp = bm.type_for_key(key) if decode else None
+            entry = per_channel[channel.id] = (key, tp)
+        key, tp = entry
         msg = None
         if decode:
             if tp is None or channel.metadata.get("invalid"):
-                decoder.decode_key(message.data, topic)  # type: ignore[union-attr]  # counted
+                decoder.decode_key(message.data, key)  # type: ignore[union-attr]  # counted
             else:
-                msg = decoder.decode(message.data, tp, key=topic)  # type: ignore[union-attr]
-        yield Recorded(topic, message.log_time, message.publish_time, message.data, msg)
+                msg = decoder.decode(message.data, tp, key=key)  # type: ignore[union-attr]
+        yield Recorded(key, message.log_time, message.publish_time, message.data, msg)
 
 
 def file_decoder(meta: RunMetadata) -> bm.Decoder:
@@ -911,9 +921,10 @@ def _media_type(name: str) -> str:
     return types.get(suffix, "application/octet-stream")
 
 
-def _kind(key: str) -> str:
+def _kind(topic: str) -> str:
+    """The key kind of a key or a recording topic (``"other"`` if it is not one of ours)."""
     try:
-        return keys.parse(key).kind
+        return keys.parse(keys.topic_key("any", topic)).kind
     except ValueError:
         return "other"
 

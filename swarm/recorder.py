@@ -1,11 +1,14 @@
 """``gridswarm recorder``: the process that writes every message of a run to MCAP (and ``.rrd``).
 
-It joins the run's router, subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
+It joins the run's router and subscribes to ``gs/<run>/**`` through a large FIFO handler (a full
 queue blocks the Zenoh thread, so with publishers on ``CongestionControl.BLOCK`` a slow recorder
-slows the run down instead of losing messages), writes the samples to ``<out>/run.mcap`` in
-batches (everything queued, then a short sleep: a wake-up per sample would cost more than the
-sample; see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents
-are a tick's critical path), and only then declares its liveliness token
+slows the run down instead of losing messages). A thread of its own takes each sample from it as
+it comes (it waits without holding the interpreter) and reads the clock at once: the sample's
+``log_time``, its receive time whatever the main thread's backlog; it hands the sample on in a
+second bounded queue. The main thread writes the samples to ``<out>/run.mcap`` in batches
+(everything queued, then a short sleep: a wake-up per sample would cost more than the sample;
+see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents are
+a tick's critical path), and only then declares its liveliness token
 ``gs/<run>/alive/recorder/main``: that token is its readiness.
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
@@ -39,8 +42,10 @@ import argparse
 import json
 import logging
 import os
+import queue
 import resource
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -233,7 +238,10 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
 
         rrd.preload()
     t0 = time.monotonic()
-    with open_session(list(cfg.connect), mode=mode) as session:  # type: ignore[arg-type]
+    from bus.buslog import log_to_bus
+
+    with (open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
+          log_to_bus(session, cfg.run, "recorder", "main")):  # fmt: skip
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
         with McapRecording(
@@ -303,6 +311,7 @@ class _Loop:
         self.max_lag_ns = 0
         self.stop_key = keys.stop(cfg.run)
         self.stopped_by = ""
+        self.stats_from: set[keys.Member] = set()
         self.stream = stream
         meta = rec.metadata
         # realtime agents compute on the newest state only, so their set points skip ticks
@@ -326,7 +335,8 @@ class _Loop:
         with (
             self.session.declare_subscriber(
                 keys.all(cfg.run), zenoh.handlers.FifoChannel(cfg.capacity)
-            ) as sub,
+            ) as subscriber,
+            _Inbox(subscriber, min(cfg.capacity, 2 * _BATCH_MAX)) as sub,
             AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
             declare_alive(self.session, keys.alive(cfg.run, "recorder", _member_id(cfg))),
         ):
@@ -354,13 +364,23 @@ class _Loop:
         return bool(self.stopped_by)
 
     def _others(self, watcher: Any) -> Callable[[], bool]:
-        """A predicate: True once no process but the launcher and recorders is alive."""
+        """A predicate: True once no process but the launcher and recorders is alive and the
+        final Stats of each that went are in (or :data:`_STATS_GRACE_S` passed without them:
+        a process that was killed publishes none)."""
         mine = tuple(f"/alive/{role}/" for role in ("recorder", "launcher"))
+        since: list[float] = []
 
         def gone() -> bool:
             if self.stop.is_set():
                 return True
-            return all(any(part in key for part in mine) for key in list(watcher.present))
+            if not all(any(part in key for part in mine) for key in list(watcher.present)):
+                return False
+            owed = {keys.member(k) for k in list(watcher.lost)
+                    if not any(part in k for part in mine)} - self.stats_from  # fmt: skip
+            if not owed:
+                return True
+            since.append(time.monotonic())
+            return since[-1] - since[0] > _STATS_GRACE_S
 
         return gone
 
@@ -373,7 +393,7 @@ class _Loop:
         channel collects the next batch (waking per sample costs far more than the sample:
         about a tick of a lockstep run's CPU for every few messages). The channel holds
         :attr:`RecorderConfig.capacity` samples and a full one makes the publishers wait
-        (``BLOCK``), so nothing is lost; the receive time is when a batch is taken in.
+        (``BLOCK``), so nothing is lost; each sample's receive time was read as it came in.
         """
         write, try_recv = self._write, sub.try_recv
         while True:
@@ -411,15 +431,15 @@ class _Loop:
         quiet_until = time.monotonic() + self.cfg.quiet_s
         hard_end = time.monotonic() + max(self.cfg.linger_s, self.cfg.quiet_s)
         while time.monotonic() < min(quiet_until, hard_end):
-            sample = sub.try_recv()
-            if sample is None:
+            item = sub.try_recv()
+            if item is None:
                 time.sleep(_IDLE_MIN)
                 continue
-            self._write(sample)
+            self._write(item)
             quiet_until = time.monotonic() + self.cfg.quiet_s
 
-    def _write(self, sample: Any) -> None:
-        now = time.time_ns()
+    def _write(self, item: tuple[int, Any]) -> None:
+        now, sample = item
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         ts = sample.timestamp
@@ -442,6 +462,8 @@ class _Loop:
         stop = isinstance(msg, bm.Control) and msg.action == "stop" and key == self.stop_key
         if stop and not self.stopped_by:
             self.stopped_by = "stop command"
+        if isinstance(msg, bm.Stats):
+            self.stats_from.add(keys.Member(msg.role, msg.id))
         if isinstance(msg, self.every_tick):
             self.gaps.see(key, msg.tick)
         if self.collector is not None:
@@ -457,9 +479,56 @@ class _Loop:
         }
 
 
+class _Inbox:
+    """Samples stamped with their receive time as they leave the subscriber's FIFO.
+
+    A daemon thread blocks on the FIFO (Zenoh's ``recv`` lets go of the interpreter while it
+    waits), reads the clock as soon as a sample is there, and puts ``(ns, sample)`` in a queue of
+    ``capacity`` (a couple of the main thread's batches: the FIFO holds the rest) that the main
+    thread empties in batches (:meth:`try_recv`). When the main thread
+    falls behind, that queue fills, the thread waits, the FIFO fills and the publishers wait
+    (``BLOCK``): nothing is lost, and nothing piles up in Zenoh's network buffers, where a
+    publisher that closes its session would lose what it had not sent. The thread ends when the
+    subscriber is undeclared (its FIFO closes).
+    """
+
+    def __init__(self, subscriber: Any, capacity: int) -> None:
+        self._queue: queue.Queue[tuple[int, Any]] = queue.Queue(capacity)
+        self._thread = threading.Thread(target=self._pump, args=(subscriber.handler,),
+                                        name="recorder-inbox", daemon=True)  # fmt: skip
+        self._thread.start()
+
+    def __enter__(self) -> _Inbox:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass  # the thread ends with the subscriber (left after this, in the same with block)
+
+    def _pump(self, fifo: Any) -> None:
+        put, clock = self._queue.put, time.time_ns
+        try:
+            while True:
+                sample = fifo.recv()
+                put((clock(), sample))
+        except Exception:  # zenoh.ZError: channel closed, the subscriber was undeclared
+            return
+
+    def try_recv(self) -> tuple[int, Any] | None:
+        """The oldest waiting ``(receive time ns, sample)``, or None."""
+        try:
+            return self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+
 _IDLE = 0.01
 """Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
+_SWITCH_S = 2e-4
+"""The interpreter's thread switch interval in the recorder [s] (Python's default is 5 ms):
+how long the inbox thread may wait for the main thread to let it read the clock."""
 _IDLE_MIN = 2e-4
+_STATS_GRACE_S = 2.0
+"""After the others have gone, how long to wait for Stats still owed by one of them [s]."""
 _BATCH_MAX = 4096
 
 
@@ -595,6 +664,7 @@ def _run(args: Any) -> int:
         segment=args.segment,
     )
     _lower_priority(args.nice)
+    sys.setswitchinterval(_SWITCH_S)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -28,6 +28,8 @@ from bus.messages import (
     Decoder,
     Event,
     LinkCommand,
+    Log,
+    LogTime,
     Setpoint,
     State,
     Stats,
@@ -90,8 +92,8 @@ STRATEGIES = {
         LinkCommand,
         **header(
             action=st.sampled_from(["cut", "restore", "loss", "delay"]),
-            src=st.just("*") | st.integers(0, N_DG),
-            dst=st.just("*") | dg,
+            src=st.just(keys.ANY) | st.integers(0, N_DG),
+            dst=st.just(keys.ANY) | dg,
             value=st.floats(0, 1),  # loss and delay need one
         ),
     ),
@@ -113,6 +115,17 @@ STRATEGIES = {
         ),
     ),
 }
+STRATEGIES[Log] = st.builds(
+    Log,
+    **header(
+        timestamp=st.builds(LogTime, sec=small, nsec=st.integers(0, 999_999_999)),
+        level=st.integers(1, 5),
+        message=st.text(max_size=30),
+        name=st.text(max_size=10),
+        file=st.text(max_size=10),
+        line=small,
+    ),
+)
 any_message = st.one_of(*STRATEGIES.values())
 
 
@@ -120,7 +133,7 @@ def test_every_type_has_a_strategy_and_a_schema():
     assert set(STRATEGIES) == set(TYPES.values())
     for name, tp in TYPES.items():
         assert schema(tp)["title"] == name
-        assert schema_name(tp) == f"gridswarm.{name}"
+        assert schema_name(tp) == ("foxglove.Log" if tp is Log else f"gridswarm.{name}")
         assert json.loads(schema_json(tp)) == schema(tp)
         assert jsonschema.validators.validator_for(schema(tp)) is jsonschema.Draft202012Validator
         jsonschema.Draft202012Validator.check_schema(schema(tp))
@@ -349,7 +362,8 @@ def test_link_command_ends_and_values_are_checked():
     dec = Decoder(RUN, n_dg=3)
     cmd = dict(run=RUN, tick=0, t=0.0, sender="cli/link")
     assert dec.decode(encode(LinkCommand(**cmd, action="cut", src=0, dst=3)), LinkCommand)
-    assert dec.decode(encode(LinkCommand(**cmd, action="cut", src="*", dst="*")), LinkCommand)
+    every = LinkCommand(**cmd, action="cut", src=keys.ANY, dst=keys.ANY)
+    assert dec.decode(encode(every), LinkCommand)
     assert dec.decode(encode(LinkCommand(**cmd, action="cut", src=4, dst=1)), LinkCommand) is None
     for action, value in (("loss", 5.0), ("loss", None), ("delay", -1.0), ("delay", 1e300)):
         bad = LinkCommand(**cmd, action=action, src=1, dst=2, value=value)
