@@ -90,7 +90,9 @@ def recorded_stats(
     source: str | os.PathLike[str] | Iterable[Recorded],
 ) -> tuple[list[bm.Stats], int]:
     """The final Stats of every process but the recorders in a recording, and how many messages
-    the launcher sent (its control messages are in ``sent_total``).
+    outside the Stats are in it: the launcher's, and every process's log records (published
+    on ``DROP``, so the file, not a sender's counter, says how many there are). Both go into
+    ``sent_total``.
 
     ``source`` is a recording (``run.mcap``) or its records. The last Stats of each process
     counts.
@@ -102,7 +104,7 @@ def recorded_stats(
         msg = rec.msg
         if msg is None:
             continue
-        if msg.sender.startswith("launcher/"):
+        if msg.sender.startswith("launcher/") or isinstance(msg, bm.Log):
             launcher_sent += 1
         if isinstance(msg, bm.Stats) and msg.role != "recorder":
             stats[f"{msg.role}/{msg.id}"] = msg

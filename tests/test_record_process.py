@@ -211,9 +211,10 @@ def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
 
     locator, session = bus
     spacing_ns, n = 5_000_000, 20
+    key = keys.event("lag", "test", "pub")
     with open_session(locator, mode="client") as listener, \
             listener.declare_subscriber("gs/lag/**", zenoh.handlers.FifoChannel(64)) as sub, \
-            _Inbox(sub, 1024) as inbox, publisher(session, keys.event("lag")) as pub:  # fmt: skip
+            _Inbox(sub, 1024) as inbox, publisher(session, key) as pub:  # fmt: skip
         for k in range(n):
             pub.put(bm.encode(bm.Event(run="lag", tick=k, t=0.0, sender="test/pub",
                                        kind="start")))  # fmt: skip

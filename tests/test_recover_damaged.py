@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from bus import keys
 from swarm.cli import main
 from swarm.mcapio import check_mcap, iter_messages
 from swarm.recordings import write_synthetic
@@ -37,8 +38,8 @@ def original(tmp_path_factory) -> tuple[Path, list, list]:
         summary = make_reader(f).get_summary()
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
     data = path.read_bytes()
-    per_chunk = [[(summary.channels[m.channel_id].topic, m.data, m.log_time)
-                  for m in _chunk_messages(data, c)] for c in chunks]  # fmt: skip
+    per_chunk = [[(keys.topic_key("flip", summary.channels[m.channel_id].topic), m.data,
+                   m.log_time) for m in _chunk_messages(data, c)] for c in chunks]  # fmt: skip
     assert [m for ms in per_chunk for m in ms] == [
         (r.key, r.data, r.log_time) for r in iter_messages(path, decode=False)]
     return path, chunks, per_chunk
