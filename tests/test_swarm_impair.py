@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bus import keys
 from swarm.counts import message_table
 from swarm.mcapio import iter_messages, read_summary
 from swarm.report import read_trajectory
@@ -143,13 +144,15 @@ def _records(events) -> list:
 def _contents(folder: Path, report: dict) -> Counter:
     """Every recorded (key, payload) with the run id blanked out, as a multiset.
 
-    The launcher's closing event carries the run's wall time, the one thing a rerun cannot
-    repeat; it is left out.
+    The launcher's closing event carries the run's wall time, and the processes' log records
+    their wall-clock times and CPU figures: what a rerun cannot repeat is left out.
     """
     run = re.escape(report["run"])
     found: Counter = Counter()
     for rec in iter_messages(folder / "run.mcap", decode=False):
         if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
+            continue
+        if keys.parse(rec.key).kind == "log":
             continue
         key = re.sub(run, "RUN", rec.key)
         found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
