@@ -99,16 +99,16 @@ def recorded_stats(
     """
     records = iter_messages(source) if isinstance(source, str | os.PathLike) else source
     stats: dict[str, bm.Stats] = {}
-    launcher_sent = 0
+    outside = 0  # messages that no process's Stats counts
     for rec in records:
         msg = rec.msg
         if msg is None:
             continue
         if msg.sender.startswith("launcher/") or isinstance(msg, bm.Log):
-            launcher_sent += 1
+            outside += 1
         if isinstance(msg, bm.Stats) and msg.role != "recorder":
             stats[f"{msg.role}/{msg.id}"] = msg
-    return list(stats.values()), launcher_sent
+    return list(stats.values()), outside
 
 
 def _end(who: keys.Member) -> int | None:

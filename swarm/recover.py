@@ -112,13 +112,12 @@ def recover_mcap(
     from mcap.writer import CompressionType, Writer
 
     src = Path(path)
-    head = _head(src)
-    if head != _MAGIC:
+    if _head(src) != _MAGIC:
         raise RecordingError(f"{src}: not an MCAP file")
     dst = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
-    salvage = _indexed(src) or _salvage(src)
+    salvage = _read(src)
     if METADATA_NAME not in {m.name for m in salvage.metadata}:
         raise RecordingError(f"{src}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
     tmp = dst.with_name(dst.name + ".part")
@@ -176,11 +175,7 @@ def join_segments(
     dst = Path(out)
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
-    parts = []
-    for src in segments:
-        if _head(src) != _MAGIC:
-            raise RecordingError(f"{src}: not an MCAP file")
-        parts.append(_indexed(src) or _salvage(src))
+    parts = [_read(src) for src in segments]
     first = parts[0]
     if METADATA_NAME not in {m.name for m in first.metadata}:
         raise RecordingError(f"{segments[0]}: not a gridswarm recording")
@@ -283,6 +278,13 @@ class _Salvage:
     def __post_init__(self) -> None:
         for name in ("schemas", "channels", "metadata", "attachments", "messages", "damaged"):
             setattr(self, name, [])
+
+
+def _read(src: Path) -> _Salvage:
+    """Every whole record of an MCAP: through its index when it has one, else by a scan."""
+    if _head(src) != _MAGIC:
+        raise RecordingError(f"{src}: not an MCAP file")
+    return _indexed(src) or _salvage(src)
 
 
 def _head(src: Path) -> bytes:
