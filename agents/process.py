@@ -64,6 +64,7 @@ from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.intake import CutStep, Intake
 from bus.keys import Link
+from bus.liveliness import wait_recorded
 from bus.session import fetch_json, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
@@ -354,8 +355,9 @@ class _Agent:
                 self._summaries(self.intake.flush(self.tick))
                 stats = self._stats()
                 pub_stats.put(msg.encode(stats))
-                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
-                         self.tick, time.process_time())
+                recorded = wait_recorded(s, run, keys.Member(_ROLE, me))
+                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU; final counters "
+                            "%s", self.dg, why, self.tick, time.process_time(), recorded)
         return stats
 
     # ---- the per-tick messages (controller thread, from FIFO channels) ---------------------

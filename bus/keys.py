@@ -13,6 +13,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/stats/<role>/<id>        Stats      final counters of each process
     gs/<run>/log/<role>/<id>          Log        each process's log records (foxglove.Log)
     gs/<run>/alive/<role>/<id>        liveliness token of each process
+    gs/<run>/recorded/<role>/<id>     liveliness token: the recorder has that process's Stats
 
 Roles are short words (``agent``, ``plant``, ``recorder``, ``launcher``, ...); an agent's id is
 ``dg<i>`` (see :func:`agent_id`). Every part is checked against a safe charset, so no part can
@@ -70,6 +71,8 @@ __all__ = [
     "member",
     "owner",
     "parse",
+    "recorded",
+    "recorded_all",
     "setpoint",
     "setpoint_all",
     "start",
@@ -359,6 +362,21 @@ def alive_all(run: str, role: str | None = None) -> str:
     if role is None:
         return f"{_run(run)}/alive/**"
     return f"{_run(run)}/alive/{check_part(role, 'role')}/*"
+
+
+def recorded(run: str, role: str, id: str) -> str:
+    """Liveliness token the recorder declares once it has written the final Stats of
+    ``role``/``id`` (the process waits for it before it closes its session).
+
+    >>> recorded("r1", "plant", "main")
+    'gs/r1/recorded/plant/main'
+    """
+    return f"{_run(run)}/recorded/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def recorded_all(run: str) -> str:
+    """Key expression matching every :func:`recorded` token of a run."""
+    return f"{_run(run)}/recorded/**"
 
 
 def all(run: str) -> str:

@@ -12,9 +12,13 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
+from bus import keys
 from bus.exceptions import BusTimeout
 
-__all__ = ["AliveWatcher", "declare_alive", "wait_alive"]
+__all__ = ["RECORDED_TIMEOUT_S", "AliveWatcher", "declare_alive", "wait_alive", "wait_recorded"]
+
+RECORDED_TIMEOUT_S = 10.0
+"""How long a process waits at its end for the recorder to confirm its final Stats [s]."""
 
 
 def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
@@ -126,3 +130,46 @@ def wait_alive(
     """
     with AliveWatcher(session, key_expr) as watcher:
         watcher.wait(expected, timeout)
+
+
+def wait_recorded(
+    session: zenoh.Session, run: str, member: keys.Member, timeout: float = RECORDED_TIMEOUT_S
+) -> str:
+    """After publishing its final Stats: wait until the recorder has written them.
+
+    The recorder declares :func:`bus.keys.recorded` for each Stats it writes. A process that
+    closed its session at once could lose its last messages in the session's buffers while the
+    recorder lags behind (the publishers wait for it), so it waits for that token, for as long
+    as some recorder is alive, at most ``timeout`` s. Returns what happened, for the process's
+    last log line: ``"recorded"``, ``"no recorder"`` or ``"not confirmed in <timeout> s"``.
+    """
+    try:
+        return _wait_recorded(session, run, member, timeout)
+    except zenoh.ZError as exc:  # the session is closing: nothing to wait on
+        return f"not confirmed ({exc})"
+
+
+def _wait_recorded(session: zenoh.Session, run: str, member: keys.Member, timeout: float) -> str:
+    done = threading.Event()
+    ack = keys.recorded(run, member.role, member.id)
+    recorders = keys.alive_all(run, "recorder")
+
+    def changed(key: str, present: bool) -> None:
+        done.set()
+
+    with AliveWatcher(session, ack, changed) as acks, \
+            AliveWatcher(session, recorders, changed) as alive:  # fmt: skip
+        deadline = time.monotonic() + timeout
+        seen = False
+        for reply in session.liveliness().get(recorders, timeout=min(timeout, 2.0)):
+            seen = seen or reply.ok is not None
+        while True:
+            if ack in acks.present:
+                return "recorded"
+            if not alive.present and (alive.lost or not seen):
+                return "no recorder"
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return f"not confirmed in {timeout:g} s"
+            done.wait(left)
+            done.clear()

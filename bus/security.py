@@ -8,7 +8,7 @@ not allow. Each process may read the whole run, and may write only its own keys:
     agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, its events, its liveliness token
     plant/main     gs/<run>/plant/** (states, clock), Stats, events; answers queries on
                    its states and on the set points in force (gs/<run>/agent/*/setpoint)
-    recorder/main  nothing but its liveliness token (it only reads)
+    recorder/main  nothing but its liveliness tokens (its own, and one per Stats it recorded)
     launcher/main  gs/<run>/control/** (start, stop, the config queryable), events
     operator       gs/<run>/control/link (``gridswarm link`` on a secured run)
 
@@ -372,7 +372,8 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
                 (["declare_queryable", "reply"], answers)]  # fmt: skip
     if role == "recorder":  # a recorder started in its place has its own token, segment<n>
         every = f"{logs.rsplit('/', 1)[0]}/*"  # and its own log key
-        return [(["liveliness_token"], [keys.alive_all(run, "recorder")]), (put, [every])]
+        tokens = [keys.alive_all(run, "recorder"), keys.recorded_all(run)]
+        return [(["liveliness_token"], tokens), (put, [every])]
     if role == "launcher":
         return [token, (put, [keys.control_all(run), keys.event(run, role, ident), logs]),
                 (["declare_queryable", "reply"], [keys.config(run)])]  # fmt: skip

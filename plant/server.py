@@ -48,6 +48,7 @@ import zenoh
 from bus import keys
 from bus import messages as msg
 from bus.intake import Summary, Windows
+from bus.liveliness import wait_recorded
 from bus.session import fetch_json, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
@@ -289,8 +290,9 @@ class _Server:
                     self._clock("end")
                     stats = self._stats()
                     pub_stats.put(msg.encode(stats))
-                    log.warning("plant done (%s) at tick %d, %.2f s of CPU", why, self.tick,
-                             time.process_time())
+                    recorded = wait_recorded(s, run, keys.Member(_ROLE, _ID))
+                    log.warning("plant done (%s) at tick %d, %.2f s of CPU; final counters %s",
+                                why, self.tick, time.process_time(), recorded)
         finally:
             for pub in self.pubs:
                 pub.undeclare()

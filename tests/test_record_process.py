@@ -207,7 +207,7 @@ def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
     """The recorder's inbox stamps samples as they come while its writer is not taking them."""
     import zenoh
 
-    from swarm.recorder import _Inbox
+    from swarm.recorder_loop import Inbox as _Inbox
 
     locator, session = bus
     spacing_ns, n = 5_000_000, 20
@@ -228,8 +228,8 @@ def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
                 continue
             got.append(item)
     assert len(got) == n
-    stamps = [t for t, _ in got]
-    pubs = [s.timestamp.get_time_as_ntp64().as_nanos() for _, s in got]
+    stamps = [t for t, _, _, _ in got]
+    pubs = [p for _, _, _, p in got]
     assert all(t >= p for t, p in zip(stamps, pubs, strict=True))
     # stamped at arrival: spread like the publishing, not bunched at the moment of taking
     assert stamps[-1] - stamps[0] > 0.5 * (n - 1) * spacing_ns
