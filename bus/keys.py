@@ -347,9 +347,15 @@ def log(run: str, role: str, id: str) -> str:
     return f"{_run(run)}/log/{check_part(role, 'role')}/{check_part(id, 'id')}"
 
 
-def log_all(run: str) -> str:
-    """Key expression matching every process's log records."""
-    return f"{_run(run)}/log/**"
+def log_all(run: str, role: str | None = None) -> str:
+    """Key expression matching every process's log records (of one role if given).
+
+    >>> log_all("r1", "recorder")
+    'gs/r1/log/recorder/*'
+    """
+    if role is None:
+        return f"{_run(run)}/log/**"
+    return f"{_run(run)}/log/{check_part(role, 'role')}/*"
 
 
 def alive(run: str, role: str, id: str) -> str:

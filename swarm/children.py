@@ -2,22 +2,33 @@
 
 A :class:`Child` is one OS process of a run (router, recorder, plant, an agent) with its log file
 under ``logs/``; it runs in its own session (so a Ctrl-C reaches the launcher only, which stops
-the children in order) and, unless told otherwise, dies with the launcher.
+the children in order) and, unless told otherwise, dies with the launcher. :meth:`Child.watch`
+calls back as soon as it ends (a thread waiting on its pidfd), so the supervisor need not poll.
+Each child finds the wall time it was started at in ``GRIDSWARM_SPAWNED_NS`` (:data:`SPAWNED_ENV`),
+for its start-up timings.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import select
 import selectors
 import signal
 import subprocess
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from bus.router import die_with_parent
 
-__all__ = ["Child", "read_line"]
+__all__ = ["SPAWNED_ENV", "Child", "read_line"]
+
+SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
+"""Environment variable holding the wall time (ns since the epoch) a child was started at."""
 
 log = logging.getLogger(__name__)
 
@@ -43,15 +54,43 @@ class Child:
         """
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         logf = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the child's life
+        env = {**(os.environ if self.env is None else self.env),
+               SPAWNED_ENV: str(time.time_ns())}  # fmt: skip
         try:
             self.proc = subprocess.Popen(
                 self.argv, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
-                start_new_session=True, env=self.env,
+                start_new_session=True, env=env,
                 preexec_fn=die_with_parent if orphan_guard else None,
             )
         finally:
             logf.close()
+
+    def watch(self, on_exit: Callable[[Child], None]) -> None:
+        """Call ``on_exit(self)`` from a daemon thread as soon as the process ends.
+
+        The thread waits on the process's pidfd (Linux 5.3 and later), which leaves the reaping
+        to :meth:`alive` and :meth:`wait`; without pidfds it does nothing (the supervisor's
+        loop still sees the end, at its next turn).
+        """
+        proc = self.proc
+        if proc is None or not hasattr(os, "pidfd_open"):
+            return
+        try:
+            fd = os.pidfd_open(proc.pid)
+        except OSError:  # already reaped, or not allowed
+            on_exit(self)
+            return
+
+        def wait() -> None:
+            try:
+                select.select([fd], [], [])
+            finally:
+                os.close(fd)
+            if self.proc is proc:  # not started again meanwhile
+                on_exit(self)
+
+        threading.Thread(target=wait, name=f"watch-{self.name}", daemon=True).start()
 
     @property
     def alive(self) -> bool:

@@ -42,32 +42,28 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import msgspec
 import zenoh
 
-if TYPE_CHECKING:
-    from rich.progress import Progress
-
 from bus import keys, security
 from bus import messages as msg
 from bus.buslog import log_to_bus
+from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from swarm import counts
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
+from swarm.failover import Failover, join_segments, write_router_file
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
+from swarm.runview import Progress, maybe, print_report
 
 __all__ = ["main", "register"]
 
 log = logging.getLogger(__name__)
-
-_MAX_RESTARTS = 5
-"""How often the supervisor starts a recorder or the router again before it gives up."""
-
 
 
 def main(cfg: RunOptions) -> dict:
@@ -99,7 +95,7 @@ def main(cfg: RunOptions) -> dict:
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
         report = swarm.run()
-    _print(report, folder, cfg.as_json)
+    print_report(report, folder, cfg.as_json)
     return report
 
 
@@ -114,6 +110,8 @@ def register(subparsers) -> None:
     p.add_argument("--deadline", type=float, default=1.0,
                    help="lockstep: wall seconds to wait for a tick's messages (default 1)")
     p.add_argument("--restart", action="store_true", help="restart agents that die")
+    p.add_argument("--no-standby", action="store_true",
+                   help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
                    help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
     p.add_argument("--bus-mode", choices=("peer", "client"),
@@ -147,7 +145,7 @@ def _run(args) -> int:
         verbose=getattr(args, "verbose", 0), viewer=args.viewer,
         listen=tuple(args.listen), external=parse_dgs(args.external),
         tls_names=tuple(args.tls_name),
-        start_timeout_s=args.start_timeout, force=args.force,
+        start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
     )
     main(cfg)
     return 0
@@ -174,8 +172,7 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
-        self.gap: tuple[int, int, int | None, float] | None = None  # a recorder restarting
-        self.router_restarts = 0
+        self.failover = Failover(self, standby=cfg.standby)
         self.lost: list[str] = []  # children that ended without a clean stop, not brought back
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
         self.started = False
@@ -218,7 +215,9 @@ class _Swarm:
             session.declare_queryable(keys.config(run), guarded(self._on_config_query, log)),
             session.declare_subscriber(keys.stats_all(run), guarded(self._on_stats, log)),
             session.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
-            _maybe(self._progress_shown(), lambda: session.declare_subscriber(
+            session.declare_subscriber(keys.log_all(run, "recorder"),
+                                       guarded(self._on_recorder_log, log)),
+            maybe(self._progress_shown(), lambda: session.declare_subscriber(
                 keys.event_all(run), guarded(self._on_event, log))),
             session.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True),
@@ -231,6 +230,7 @@ class _Swarm:
                 self.t_start = time.perf_counter()
                 self._control(self.pub_start, "start", "all processes alive")
                 self.started = True
+                self.failover.start_standby()
                 log.info("run %s started: every process is alive", run)
                 try:
                     self._supervise()
@@ -303,11 +303,10 @@ class _Swarm:
         line = read_line(router.proc, 20.0)
         if not line.startswith(READY + " "):
             raise LaunchError(f"the router did not start: {line.strip() or router.last_line()}")
+        router.watch(self.on_exit)
         self.locators = line.split()[1:]
         self.locator = self.locators[0]
-        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
-                "launcher_pid": os.getpid()}
-        (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        write_router_file(self.folder, self.run_id, self.locator, router.pid)
         log.info("router at %s", self.locator)
 
     def _spawn_all(self) -> None:
@@ -327,6 +326,7 @@ class _Swarm:
                           env=self._env(str(member)))  # fmt: skip
             self.children[name] = child
             child.start()
+            child.watch(self.on_exit)
 
     def _expected_tokens(self) -> dict[str, str]:
         tokens = {f"agent-dg{dg} (external)": keys.alive(self.run_id, "agent", keys.agent_id(dg))
@@ -379,16 +379,16 @@ class _Swarm:
         """Until the plant has ended: progress, restarts, failures."""
         plant = self.children["plant"]
         per_tick = self.exp.n_dg + 2 * len(self.doc["agents"])  # states, set points, consensus
-        with _Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick) as bar:
+        with Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick) as bar:
             while plant.alive and not self._plant_done():
                 self._next_event(0.25)
                 bar.update(self.tick, self.n_events)
                 self._check_agents()
-                self._check_infrastructure()
+                self.failover.check()
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
-        if not self._plant_done() and code == 0 and self.router_restarts:
+        if not self._plant_done() and code == 0 and self.failover.router_restarts:
             log.warning("the plant ended cleanly (exit 0), but its final counters did not reach "
                         "the launcher while the router was down; the report is the recording's")
             return
@@ -397,80 +397,13 @@ class _Swarm:
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
 
     def _progress_shown(self) -> bool:
-        return _Progress(self.cfg, 0, 0.0).show
+        return Progress(self.cfg, 0, 0.0).show
 
     def _plant_done(self) -> bool:
         """The plant sent its final counters after its last tick (it also sends them when it
         fails, from an earlier tick)."""
         st = self.stats.get("plant/main")
         return st is not None and st.tick >= self.exp.n_ticks
-
-    def _check_infrastructure(self) -> None:
-        """A recorder or router that ended during the run is started again, and said so.
-
-        The recorder goes on in a new segment (``run.<n>.mcap``; the segments are joined at
-        the end) and the gap is recorded as a ``lost`` event once the new one is alive; the
-        router comes back on the same port, where the processes' sessions find it again.
-        """
-        if self.router is not None and not self.router.alive:
-            self._restart_router()
-        rec = self.children.get("recorder")
-        if rec is not None and not rec.alive and self.gap is None:
-            code = rec.returncode
-            if rec.restarts >= _MAX_RESTARTS:
-                raise LaunchError(f"the recorder exited with code {code} {rec.restarts + 1} "
-                                  f"times: {rec.last_line() or 'no output'} (log: {rec.log_path})")
-            rec.restarts += 1
-            self.gap = (rec.restarts, self.tick, code, time.monotonic())
-            log.warning("the recorder exited with code %s at about tick %d; recording on into "
-                        "run.%d.mcap", code, self.tick, rec.restarts)
-            rec.argv = self._argv("recorder", "--out", str(self.folder), "--segment",
-                                  str(rec.restarts))
-            if "--mode" not in rec.argv:  # a late peer was seen to get nothing from the peers
-                rec.argv += ["--mode", "client"]  # that had met its predecessor: via the router
-            rec.argv += ["--nice", "0"]  # at a lowered priority it took seconds to start
-            rec.start()
-        elif self.gap is not None:
-            self._gap_event()
-
-    def _gap_event(self, force: bool = False) -> None:
-        """Once the new recorder is alive (or 10 s later): the gap as an event it records."""
-        n, died, code, since = self.gap  # type: ignore[misc]
-        token = keys.alive(self.run_id, "recorder", f"segment{n}")
-        if not force and token not in self.alive and time.monotonic() - since < 10.0:
-            return
-        self.gap = None
-        ts = self.exp.gains.ts
-        text = (f"the recorder exited with code {code} at about tick {died}; run.{n}.mcap "
-                f"records from about tick {self.tick} on")
-        self.pub_event.put(msg.encode(msg.Event(
-            run=self.run_id, tick=self.tick, t=self.tick * ts,
-            sender=str(keys.LAUNCHER), kind="lost", value=(self.tick - died) * ts, text=text)))
-        self.sent += 1
-        log.warning("%s", text)
-
-    def _restart_router(self) -> None:
-        from bus.router import READY
-
-        router = self.router
-        assert router is not None
-        code = router.returncode
-        if self.router_restarts >= _MAX_RESTARTS:
-            raise LaunchError(f"the router exited with code {code} "
-                              f"{self.router_restarts + 1} times (log: {router.log_path})")
-        self.router_restarts += 1
-        log.warning("the router exited with code %s at about tick %d; starting it again on %s",
-                    code, self.tick, " ".join(self.locators))
-        if not self.cfg.listen:  # it chose a free port: the same one, for the sessions' sake
-            router.argv = [*router.argv, *(a for ep in self.locators for a in ("--listen", ep))]
-        router.start(stdout_pipe=True)
-        line = read_line(router.proc, 20.0)
-        if not line.startswith(READY + " "):
-            raise LaunchError(f"the router did not start again: "
-                              f"{line.strip() or router.last_line()}")
-        info = {"run": self.run_id, "locator": self.locator, "pid": router.pid,
-                "launcher_pid": os.getpid()}
-        (self.folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
 
     def _check_agents(self) -> None:
         for child in self.children.values():
@@ -495,8 +428,7 @@ class _Swarm:
 
     def _finish(self) -> None:
         """After the plant's end: wait for the agents' Stats, then stop the recorder."""
-        if self.gap is not None:
-            self._gap_event(force=True)
+        self.failover.gap_event(force=True)
         deadline = time.monotonic() + max(10.0, 3 * self.cfg.deadline_s)
         agents = [c for c in self.children.values() if c.role == "agent"]
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
@@ -509,6 +441,7 @@ class _Swarm:
             if not pending:
                 break
             self._next_event(0.2)
+        deadline += RECORDED_TIMEOUT_S  # each waits for the recorder to confirm its Stats
         for child in agents:
             if not child.wait(max(0.0, deadline - time.monotonic())):
                 child.stop(2.0)
@@ -524,6 +457,7 @@ class _Swarm:
         self._stop_recorder(why)
 
     def _stop_recorder(self, why: str) -> None:
+        self.failover.stop_standby()
         recorder = self.children.get("recorder")
         self._drain()
         if recorder is not None and not any("/alive/recorder/" in k for k in self.alive):
@@ -542,6 +476,7 @@ class _Swarm:
 
     def _stop_everything(self) -> None:
         """Every child by its handle: workers, recorder, router; always reaped."""
+        self.failover.stop_standby()
         order = [c for c in self.children.values() if c.role in ("plant", "agent")]
         order += [c for c in self.children.values() if c.role == "recorder"]
         for child in order:
@@ -576,6 +511,16 @@ class _Swarm:
         c = self.decoder.decode(sample.payload.to_bytes(), msg.Clock, key=str(sample.key_expr))
         if c is not None:
             self.events.put(("clock", c))
+
+    def on_exit(self, child: Child) -> None:
+        """A child ended (called from its watcher thread): the supervisor looks at once."""
+        self.events.put(("exited", child.name))
+
+    def _on_recorder_log(self, sample: zenoh.Sample) -> None:
+        """The recorder's warnings (it falls behind, it lacks a Stats), said here at once."""
+        rec = self.decoder.decode(sample.payload.to_bytes(), msg.Log, key=str(sample.key_expr))
+        if rec is not None and rec.level >= 3:
+            log.warning("recorder: %s", rec.message[:300])
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         self.events.put(("event", None))
@@ -618,33 +563,12 @@ class _Swarm:
     def _mcap_ready(self) -> bool:
         return (self.folder / "run.mcap").exists()
 
-    def _join_segments(self, path: Path) -> list[str]:
-        """After a recorder was replaced: its segments joined into ``run.mcap`` (the first one
-        kept as ``run.0.mcap``), and ``run.rrd`` rebuilt from it. Returns the segment files."""
-        later = sorted(self.folder.glob("run.[0-9]*.mcap"), key=lambda p: int(p.name.split(".")[1]))
-        if not later or not path.exists():
-            return []
-        from swarm.recover import join_segments
-        from swarm.rrd import rrd_from_mcap
-
-        first = path.with_name("run.0.mcap")
-        os.replace(path, first)
-        segments = [first, *later]
-        joined = join_segments(segments, path)
-        log.warning("the recording is in %d segments (%s); joined into %s: %d messages",
-                    len(segments), ", ".join(p.name for p in segments), path, joined.messages)
-        try:
-            rrd_from_mcap(path, self.folder / "run.rrd", force=True)
-        except (OSError, ValueError) as exc:
-            log.warning("run.rrd not rebuilt from the joined recording: %s", exc)
-        return [p.name for p in segments]
-
     def _report(self, partial: bool) -> dict:
         """``report.json``: the same function ``gridswarm report RUN.mcap`` uses, on the file."""
         from swarm.reportcmd import report_from_mcap
 
         path = self.folder / "run.mcap"
-        segments = self._join_segments(path)
+        segments = join_segments(self.folder)
         try:
             report = report_from_mcap(path, scenario=str(self.cfg.scenario), wall_s=self.wall_s)
         except (OSError, ValueError) as exc:
@@ -660,79 +584,3 @@ class _Swarm:
             report["recording"]["segments"] = segments
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         return report
-
-
-class _Progress:
-    """A rich progress bar of simulated time and events, only on a terminal."""
-
-    def __init__(self, cfg: RunOptions, n_ticks: int, ts: float, per_tick: int = 0) -> None:
-        self.per_tick = per_tick
-        show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
-        self.show = bool(show) and not cfg.as_json
-        self.n_ticks, self.ts = n_ticks, ts
-        self.bar: Progress | None = None
-
-    def __enter__(self) -> _Progress:
-        if self.show:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.bar = Progress(
-                TextColumn("[bold]swarm"), BarColumn(),
-                TextColumn("{task.fields[sim]:.3f} s simulated"),
-                TextColumn("~{task.fields[msgs]} messages"),
-                TextColumn("{task.fields[events]} events"), TimeElapsedColumn(),
-                transient=True,
-            )
-            self.bar.__enter__()
-            self.task = self.bar.add_task("run", total=self.n_ticks, sim=0.0, msgs=0, events=0)
-        return self
-
-    def update(self, tick: int, events: int) -> None:
-        """Show ``tick``; messages are estimated as the tick's share of the run's total."""
-        if self.bar is not None:
-            self.bar.update(self.task, completed=tick, sim=tick * self.ts,
-                            msgs=tick * self.per_tick, events=events)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-
-
-class _maybe:
-    """``with _maybe(flag, make)``: enter ``make()`` only when ``flag`` is true."""
-
-    def __init__(self, flag: bool, make) -> None:
-        self.obj = make() if flag else None
-
-    def __enter__(self):
-        return self.obj.__enter__() if self.obj is not None else None
-
-    def __exit__(self, *exc: object) -> None:
-        if self.obj is not None:
-            self.obj.__exit__(*exc)
-
-
-def _print(report: dict, folder: Path, as_json: bool) -> None:
-    if as_json:
-        sys.stdout.write(json.dumps(report) + "\n")
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    console = Console()
-    if "dg" in report:
-        table = Table(title=f"{report['run']}  pins {report['pins']}  ({report.get('mode')})")
-        for col in ("DG", "v_od (V)", "omega (rad/s)", "P (W)", "Q (var)"):
-            table.add_column(col, justify="right")
-        for name, d in report["dg"].items():
-            f = d["final"]
-            table.add_row(name, f"{f['v_od']:.2f}", f"{f['omega']:.3f}", f"{f['P']:.0f}",
-                          f"{f['Q']:.0f}")
-        console.print(table)
-    m = report["messages"]
-    dropped = sum(row["dropped"] for row in m["links"].values())
-    console.print(
-        f"{m['sent_total']} messages, {dropped} dropped, "
-        f"{sum(m['missed'].values())} deadlines missed; "
-        f"{report.get('t_end', 0):.3f} s simulated in {report.get('wall_s', 0):.2f} s -> {folder}"
-    )

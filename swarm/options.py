@@ -81,6 +81,8 @@ class RunOptions:
         DGs whose agents the launcher does not start: it waits for them to join (on another
         machine, ``gridswarm agent --run RUN --dg I --connect ... --bus-mode client``). Every
         process then joins as a client, since the others' loopback peers are out of reach.
+    standby : bool
+        Keep a standby recorder ready to take over from one that dies (default True).
     """
 
     scenario: str | Path
@@ -100,6 +102,7 @@ class RunOptions:
     tls_names: tuple[str, ...] = ()
     external: tuple[int, ...] = ()
     force: bool = False
+    standby: bool = True
 
 
 def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from bus import keys
+from swarm.children import SPAWNED_ENV
 from swarm.exceptions import RecordingError
 from swarm.mcapio import McapRecording, RunMetadata
 from swarm.recorder_loop import LAG_WARN_S, RecordLoop
@@ -115,6 +116,8 @@ class RecorderConfig:
         0 for the run's recorder (``run.mcap``); n > 0 for one started in its place during the
         run (``run.<n>.mcap``, no ``.rrd``: that is rebuilt from the segments at the end),
         which takes the current tick from the first message it accepts.
+    standby : bool
+        Get ready (session open, config fetched), then wait until told to record (``go``).
     """
 
     run: str
@@ -132,6 +135,7 @@ class RecorderConfig:
     quiet_s: float = 0.2
     config_timeout_s: float = 10.0
     segment: int = 0
+    standby: bool = False
 
     @property
     def mcap_path(self) -> Path:
@@ -181,7 +185,8 @@ def metadata_from_scenario(run: str, path: Path | None, meta: Mapping[str, Any])
     return base.merged(meta) if meta else base
 
 
-def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderResult:
+def main(cfg: RecorderConfig, stop: threading.Event | None = None,
+         go: threading.Event | None = None) -> RecorderResult:  # fmt: skip
     """Record one run until stopped; always finish the MCAP. Returns the counts.
 
     Parameters
@@ -190,17 +195,22 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
         What to record and where.
     stop : threading.Event, optional
         Set it to stop like SIGTERM does (for embedding; the CLI wires signals to it).
+    go : threading.Event, optional
+        With ``cfg.standby``: set it to start recording (the CLI wires SIGUSR1 to it).
     """
     from bus.session import DEFAULT_MODE, open_session
 
+    startup = {"main": time.time_ns()}
+    spawned = os.environ.get(SPAWNED_ENV, "")
+    if spawned.isdigit():
+        startup["spawned"] = int(spawned)
     keys.check_run(cfg.run)
     stop = stop or threading.Event()
     meta = metadata_from_scenario(cfg.run, cfg.scenario, cfg.meta)
     attachments = []
     if cfg.scenario is not None:
         attachments.append((Path(cfg.scenario).name, Path(cfg.scenario).read_bytes()))
-    if cfg.mcap_path.exists() and not cfg.force:
-        raise RecordingError(f"{cfg.mcap_path}: already exists (use --force to overwrite)")
+    _check_free(cfg)
     mode = cfg.mode or DEFAULT_MODE
     if cfg.rrd:
         from swarm import rrd
@@ -211,13 +221,20 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
 
     with (open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
           log_to_bus(session, cfg.run, "recorder", "main")):  # fmt: skip
+        startup["session"] = time.time_ns()
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
+        startup["config"] = time.time_ns()
+        if cfg.standby:
+            if not _stand_by(go or threading.Event(), stop):
+                return RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
+            startup["activated"] = time.time_ns()
+            _check_free(cfg)
         with McapRecording(
             cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
         ) as rec:
             with _rrd_stream(cfg, rec.metadata) as stream:
-                loop = RecordLoop(session, cfg, rec, stop, stream)
+                loop = RecordLoop(session, cfg, rec, stop, stream, startup)
                 result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
                 t_rrd = time.monotonic()
                 loop.finish_rrd()
@@ -227,6 +244,22 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None) -> RecorderRe
     result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
     return result
+
+
+def _check_free(cfg: RecorderConfig) -> None:
+    if cfg.mcap_path.exists() and not cfg.force:
+        raise RecordingError(f"{cfg.mcap_path}: already exists (use --force to overwrite)")
+
+
+def _stand_by(go: threading.Event, stop: threading.Event) -> bool:
+    """Wait, ready, until told to record (True) or to stop (False)."""
+    log.info("standing by: recording once told to (SIGUSR1)")
+    while not go.is_set():
+        if stop.is_set():
+            log.info("standby recorder stopped before it was needed")
+            return False
+        go.wait(0.5)  # a signal's handler sets it: the wait ends at once
+    return True
 
 
 def register(subparsers: Any) -> None:
@@ -257,6 +290,8 @@ def register(subparsers: Any) -> None:
                    f"{RecorderConfig.capacity})")  # fmt: skip
     p.add_argument("--segment", type=int, default=0, metavar="N",
                    help="record into run.N.mcap, in place of a recorder that died (no .rrd)")
+    p.add_argument("--standby", action="store_true",
+                   help="get ready (session, config), then wait for SIGUSR1 to start recording")
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
                    help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
@@ -395,13 +430,15 @@ def _run(args: Any) -> int:
         config_timeout_s=args.config_timeout_s,
         capacity=args.capacity,
         segment=args.segment,
+        standby=args.standby,
     )
     _lower_priority(args.nice)
     sys.setswitchinterval(_SWITCH_S)
-    stop = threading.Event()
+    stop, go = threading.Event(), threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    result = main(cfg, stop)
+    signal.signal(signal.SIGUSR1, lambda *_: go.set())
+    result = main(cfg, stop, go)
     print(
         json.dumps({
             "mcap": str(result.mcap), "rrd": str(result.rrd) if result.rrd else None,

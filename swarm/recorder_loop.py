@@ -177,10 +177,14 @@ class RecordLoop:
         Set by a signal.
     stream : swarm.rrd.RrdStream
         The ``.rrd`` written while recording.
+    startup : dict, optional
+        Wall times (ns) of the process's start-up steps; ``ready`` is added once it records,
+        and the whole goes into the file (metadata ``startup``).
     """
 
     def __init__(self, session: Any, cfg: Any, rec: McapRecording, stop: threading.Event,
-                 stream: Any) -> None:  # fmt: skip
+                 stream: Any, startup: dict[str, int] | None = None) -> None:  # fmt: skip
+        self.startup = dict(startup or {})
         self.session = session
         self.cfg = cfg
         self.rec = rec
@@ -228,6 +232,7 @@ class RecordLoop:
                 AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
                 declare_alive(self.session, keys.alive(cfg.run, "recorder", self.ident)),
             ):
+                self.startup["ready"] = time.time_ns()
                 log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
                 self.sub = sub
                 self._receive(sub, until=self._stop_requested)
@@ -255,9 +260,15 @@ class RecordLoop:
     def _others(self, watcher: Any) -> Callable[[], bool]:
         """A predicate for after the stop command: True once no process but the launcher and
         recorders is alive and the final Stats of every member seen are written; or, for Stats
-        still owed then, :data:`_STATS_GRACE_S` after the queue was last seen empty (a process
+        still owed then, :data:`_STATS_GRACE_S` after the queue was first seen empty (a process
         that was killed publishes none); or ``linger_s`` after the stop, extended while the
-        recorder is still catching up (up to :data:`_LINGER_MAX` times ``linger_s``)."""
+        recorder is still catching up or a member is still there (up to :data:`_LINGER_MAX`
+        times ``linger_s``).
+
+        No wall-clock judgment decides that a member's Stats will not come while that member
+        is alive: it holds its token until the Stats is confirmed (:func:`keys.recorded`). A
+        quiet spell of the queue was such a judgment, and a recorder starved of CPU (niced, on
+        a loaded machine) could see one while the Stats still waited in its subscriber."""
         mine = tuple(f"/alive/{role}/" for role in ("recorder", "launcher"))
         t_stop = time.monotonic()
         linger = self.cfg.linger_s
@@ -277,7 +288,9 @@ class RecordLoop:
             catching_up = self._spell is not None or self.sub.pending() > 0
             if not catching_up:
                 idle_since.append(now)
-            over = now - t_stop > (linger if not catching_up else linger * _LINGER_MAX)
+            # a member still there waits for its Stats to be confirmed: give it time
+            longer = catching_up or bool(present)
+            over = now - t_stop > (linger * _LINGER_MAX if longer else linger)
             waited = not present and bool(idle_since) and now - idle_since[0] > _STATS_GRACE_S
             if over or waited:
                 self.stats_missing = sorted(map(str, owed))
@@ -431,6 +444,7 @@ class RecordLoop:
             "behind": json.dumps(self.behind),
             "blocked_s": f"{self.sub.blocked_ns / 1e9:.6f}",
             "stats_missing": json.dumps(self.stats_missing),
+            "startup": json.dumps(self.startup),
         }
 
 
