@@ -10,7 +10,9 @@ new recorder's own start-up times (metadata ``startup`` of ``run.1.mcap``, wall 
   (``activated``, a standby);
 - ``python``, ``session``, ``config``: the new process's interpreter and imports, opening its
   session, fetching the run's config (a standby has done these before the kill);
-- ``ready``: to its subscriber and token declared; ``first``: to the first state it wrote;
+- ``open``: to its MCAP open (header, schemas, metadata); ``subscribe``: to its subscriber
+  declared; ``ready``: to its token declared; ``first``: from the subscriber to the first state
+  it wrote;
 - ``gap``: the longest wall-clock gap between recorded states (what the issue bounds at ~1 s).
 
 Usage: ``.venv/bin/python bench/failover.py [--repeat 2] [--no-standby] [--json]``; the
@@ -31,7 +33,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -53,7 +54,8 @@ c_w = 40.0
 c_p = 40.0
 """
 KILL_AT = 1500
-PHASES = ("unflushed", "detect", "python", "session", "config", "ready", "first", "gap")
+PHASES = ("unflushed", "detect", "python", "session", "config", "open", "subscribe", "ready",
+          "first", "gap")
 
 
 def failover(standby: bool = True, out: Path | None = None) -> dict:
@@ -65,12 +67,14 @@ def failover(standby: bool = True, out: Path | None = None) -> dict:
     folder = work / "run"
     argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder),
             "--json", "--no-progress", *([] if standby else ["--no-standby"])]
+    from swarm.recordings import run_pids, wait_for_tick
+
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
         info = _router_info(folder, proc)
-        _wait_for_tick(info["locator"], info["run"], KILL_AT)
-        pid = _recorder_pid(info["run"])
+        wait_for_tick(info["locator"], info["run"], KILL_AT, timeout=300.0)
+        pid = run_pids(info["run"])["recorder"]
         t_kill = time.time_ns()
         os.kill(pid, signal.SIGKILL)
         _, stderr = proc.communicate(timeout=600)
@@ -133,10 +137,12 @@ def _phases(folder: Path, t_kill: int) -> dict:
         out["python"] = (startup["main"] - startup["spawned"]) * s
         out["session"] = (startup["session"] - startup["main"]) * s
         out["config"] = (startup["config"] - startup["session"]) * s
-    if "ready" in startup:
-        out["ready"] = (startup["ready"] - (startup.get("activated") or startup["config"])) * s
+    if "subscribed" in startup:
+        out["open"] = (startup["opened"] - (startup.get("activated") or startup["config"])) * s
+        out["subscribe"] = (startup["subscribed"] - startup["opened"]) * s
+        out["ready"] = (startup["ready"] - startup["subscribed"]) * s
         if after:
-            out["first"] = (after[0] - startup["ready"]) * s
+            out["first"] = (after[0] - startup["subscribed"]) * s
     return {k: (round(v, 3) if v is not None else None) for k, v in out.items()}
 
 
@@ -148,42 +154,6 @@ def _router_info(folder: Path, proc: subprocess.Popen) -> dict:
         except (OSError, ValueError):
             time.sleep(0.05)
     raise RuntimeError("the run did not start (no router.json)")
-
-
-def _wait_for_tick(locator: str, run: str, tick: int, timeout: float = 300.0) -> None:
-    from bus import keys
-    from bus import messages as bm
-    from bus.session import open_session
-
-    reached = threading.Event()
-    dec = bm.Decoder(run)
-
-    def on_clock(sample) -> None:
-        c = dec.decode(sample.payload.to_bytes(), bm.Clock, key=str(sample.key_expr))
-        if c is not None and c.tick >= tick:
-            reached.set()
-
-    with open_session(locator, mode="client") as session:
-        sub = session.declare_subscriber(keys.clock(run), on_clock)
-        try:
-            if not reached.wait(timeout):
-                raise RuntimeError(f"the run did not reach tick {tick}")
-        finally:
-            sub.undeclare()
-
-
-def _recorder_pid(run: str) -> int:
-    """The recording recorder (not a standby) of ``run``."""
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"recorder" in cmd and run.encode() in cmd and b"--standby" not in cmd:
-            return int(entry.name)
-    raise RuntimeError(f"no recorder process of run {run}")
 
 
 if __name__ == "__main__":

@@ -64,14 +64,15 @@ loss = {loss}
 
 
 def soak(minutes: float, rate: float = 200.0, loss: float = 0.2, kill_every: float = 60.0,
-         out: Path | None = None, seed: int = 0) -> dict:
+         out: Path | None = None, seed: int = 0, verbose: bool = False) -> dict:
     """Run the soak; return its figures (see the module docstring)."""
     work = Path(tempfile.mkdtemp(prefix="gs-soak-")) if out is None else out
     work.mkdir(parents=True, exist_ok=True)
     scenario = work / "soak.toml"
     scenario.write_text(SCENARIO.format(duration=minutes * 60.0, ts=1.0 / rate, loss=loss))
     folder = work / "run"
-    argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder),
+    argv = [sys.executable, "-m", "swarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
+            "--out", str(folder),
             "--json", "--no-progress", "--restart"]
     rng = random.Random(seed)
     t0 = time.monotonic()
@@ -116,9 +117,11 @@ def main() -> int:
     p.add_argument("--loss", type=float, default=0.2)
     p.add_argument("--kill-every", type=float, default=60.0, help="s between agent kills")
     p.add_argument("--out", type=Path, help="folder to keep the run in (default: a temp one)")
+    p.add_argument("--verbose", action="store_true", help="children log at INFO (gridswarm -v)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    fig = soak(args.minutes, args.rate, args.loss, args.kill_every, args.out)
+    fig = soak(args.minutes, args.rate, args.loss, args.kill_every, args.out,
+               verbose=args.verbose)
     if args.json:
         print(json.dumps(fig))
     else:
@@ -149,33 +152,11 @@ def _started(folder: Path, t0: float) -> float:
     return t0
 
 
-def _processes(run_id: str, launcher: int, folder: Path | None = None) -> dict[str, int]:
-    """The run's processes by name: children by the run id on their command line, the router
-    by the run's folder on its own (its --run-file)."""
-    found = {"launcher": launcher}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"bus.router" in cmd and folder is not None and any(str(folder).encode() in c
-                                                               for c in cmd):
-            found["router"] = int(entry.name)
-        if run_id.encode() not in cmd:
-            continue
-        for role in (b"plant", b"recorder"):
-            if role in cmd and run_id.encode() in cmd:
-                found[role.decode()] = int(entry.name)
-        if b"agent" in cmd and b"--dg" in cmd:
-            found[f"agent-dg{cmd[cmd.index(b'--dg') + 1].decode()}"] = int(entry.name)
-    return found
-
-
 def _rss(run_id: str, launcher: int, folder: Path) -> dict[str, int]:
     out = {}
-    for name, pid in _processes(run_id, launcher, folder).items():
+    from swarm.recordings import run_pids
+
+    for name, pid in {"launcher": launcher, **run_pids(run_id, folder)}.items():
         try:
             for line in (Path("/proc") / str(pid) / "status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
@@ -186,7 +167,9 @@ def _rss(run_id: str, launcher: int, folder: Path) -> dict[str, int]:
 
 
 def _agent_pid(run_id: str, dg: int) -> int | None:
-    return _processes(run_id, 0).get(f"agent-dg{dg}")
+    from swarm.recordings import run_pids
+
+    return run_pids(run_id).get(f"agent-dg{dg}")
 
 
 def _figures(folder: Path, code: int, stdout: str, stderr: str, killed: list[int],

@@ -100,8 +100,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "the router ends, however it is stopped")  # fmt: skip
     args = parser.parse_args(argv)
     stop = threading.Event()
+    why: list[str] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        why.append(signal.Signals(signum).name)
+        stop.set()
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     try:
         serve(args.listen or [LOOPBACK_ANY], stop, users=args.users, acl=args.acl,
               tls=args.tls)
@@ -111,6 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if args.run_file:  # nobody may find a router that is gone
             Path(args.run_file).unlink(missing_ok=True)
+    print(f"router stopped ({why[0] if why else 'end'})", file=sys.stderr, flush=True)
     return 0
 
 

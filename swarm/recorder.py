@@ -233,6 +233,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
         with McapRecording(
             cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
         ) as rec:
+            startup["opened"] = time.time_ns()
             with _rrd_stream(cfg, rec.metadata) as stream:
                 loop = RecordLoop(session, cfg, rec, stop, stream, startup)
                 result = RecorderResult(mcap=cfg.mcap_path, **loop.run())

@@ -27,12 +27,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from bus import keys
@@ -200,6 +201,7 @@ class RecordLoop:
         self.behind: list[dict[str, float]] = []  # spells of lagging: start, s, largest lag
         self._spell: dict[str, float] | None = None
         self._last_lag = 0
+        self._next_gauge = 0.0
         self._full_seen = 0
         self._acks: dict[keys.Member, Any] = {}  # liveliness tokens: Stats recorded
         self.stats_missing: list[str] = []
@@ -228,6 +230,7 @@ class RecordLoop:
                 self.session.declare_subscriber(
                     keys.all(cfg.run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)
                 ) as subscriber,
+                _stamp(self.startup, "subscribed"),
                 Inbox(subscriber, cfg.capacity) as sub,
                 AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
                 declare_alive(self.session, keys.alive(cfg.run, "recorder", self.ident)),
@@ -322,10 +325,26 @@ class RecordLoop:
             if until():
                 return
             self._push_rrd()
+            self.rec.poll()  # also while behind: what is written reaches the OS every flush_s
+            if time.monotonic() >= self._next_gauge:
+                self._gauge(sub)
             if n >= _BATCH_MAX:
                 continue
-            self.rec.poll()
             time.sleep(_IDLE)
+
+    def _gauge(self, sub: Inbox) -> None:
+        """Log (INFO) how much it holds, every :data:`_GAUGE_S`: resident memory, Python's
+        allocated blocks, items waiting, messages written."""
+        import sys
+
+        self._next_gauge = time.monotonic() + _GAUGE_S
+        rss = 0
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            for line in open("/proc/self/status").read().splitlines():  # noqa: SIM115
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+        log.info("gauge: rss %d KiB, %d Python blocks, %d waiting, %d written", rss,
+                 sys.getallocatedblocks(), sub.pending(), self.rec.count)
 
     def _watch_backlog(self, sub: Inbox, n: int) -> None:
         """Say at once when the queue was full; end a spell of lagging once it is empty."""
@@ -448,6 +467,13 @@ class RecordLoop:
         }
 
 
+@contextlib.contextmanager
+def _stamp(times: dict[str, int], name: str) -> Iterator[None]:
+    """Note the wall time (ns) as ``times[name]``, inside a ``with`` list."""
+    times[name] = time.time_ns()
+    yield
+
+
 _LAG_WARN_NS = int(LAG_WARN_S * 1e9)
 _IDLE = 0.01
 """Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
@@ -457,3 +483,5 @@ by one of them [s] (a member waits for its Stats to be confirmed before it goes)
 _LINGER_MAX = 3
 """After a stop, how many times ``linger_s`` the recorder waits while it is catching up."""
 _BATCH_MAX = 4096
+_GAUGE_S = 30.0
+"""How often the recorder logs its gauge (INFO) [s]."""

@@ -4,7 +4,9 @@
 agent: per tick the plant's clock and every DG's State, every agent's Consensus and Setpoint,
 with voltages and frequencies relaxing exponentially to their references, plus a couple of
 events. It is realistic in size and shape (what the recorder, the replayer and the converters
-see), so tests and ``bench/record.py`` can exercise them without starting a swarm.
+see), so tests and ``bench/record.py`` can exercise them without starting a swarm. For tests
+and benches of whole runs: :func:`wait_for_tick` (until a live run's plant reaches a tick) and
+:func:`run_pids` (a live run's processes by name, read from ``/proc``).
 
 Examples
 --------
@@ -37,8 +39,10 @@ __all__ = [
     "RRD_NAME",
     "RecorderProcess",
     "publish_all",
+    "run_pids",
     "synthetic_messages",
     "synthetic_metadata",
+    "wait_for_tick",
     "write_synthetic",
 ]
 
@@ -212,3 +216,54 @@ def publish_all(session: Any, messages: Iterable[tuple[str, bm.Message]]) -> int
             pub.put(bm.encode(msg))
             n += 1
     return n
+
+
+def wait_for_tick(locator: str, run: str, tick: int, timeout: float = 120.0) -> None:
+    """Block until the plant's Clock of ``run`` reaches ``tick`` (through the router at
+    ``locator``); TimeoutError if it does not within ``timeout`` s."""
+    import threading
+
+    from bus.session import open_session
+
+    reached = threading.Event()
+    dec = bm.Decoder(run)
+
+    def on_clock(sample: Any) -> None:
+        c = dec.decode(sample.payload.to_bytes(), bm.Clock, key=str(sample.key_expr))
+        if c is not None and c.tick >= tick:
+            reached.set()
+
+    with open_session(locator, mode="client") as session:
+        sub = session.declare_subscriber(keys.clock(run), on_clock)
+        try:
+            if not reached.wait(timeout):
+                raise TimeoutError(f"run {run} did not reach tick {tick} in {timeout:g} s")
+        finally:
+            sub.undeclare()
+
+
+def run_pids(run: str, folder: str | os.PathLike[str] | None = None) -> dict[str, int]:
+    """The processes of a live run by name (``plant``, ``recorder``, ``recorder-standby``,
+    ``agent-dg<i>``, and ``router`` when ``folder``, the run's folder, is given: it is named
+    on the router's command line), from ``/proc``."""
+    found: dict[str, int] = {}
+    tag = run.encode()
+    where = str(folder).encode() if folder is not None else None
+    for entry in sorted(Path("/proc").iterdir(), key=lambda e: (len(e.name), e.name)):
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if where is not None and b"bus.router" in cmd and any(where in c for c in cmd):
+            found["router"] = int(entry.name)
+        if tag not in cmd:
+            continue
+        if b"agent" in cmd and b"--dg" in cmd:
+            found[f"agent-dg{cmd[cmd.index(b'--dg') + 1].decode()}"] = int(entry.name)
+        elif b"recorder" in cmd:
+            found["recorder-standby" if b"--standby" in cmd else "recorder"] = int(entry.name)
+        elif b"plant" in cmd:
+            found["plant"] = int(entry.name)
+    return found

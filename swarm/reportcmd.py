@@ -111,15 +111,16 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
 
 def _recorder_said(p: Path) -> dict[str, Any]:
     """The recorder's own account: ticks missing per key before they reached it, its largest
-    lag behind the publishers (s)."""
+    lag behind the publishers (s), the spells it fell behind, how long its queue was full (s)
+    and the members whose final Stats it finished without."""
     from swarm.mcapio import read_summary
 
     rec = read_summary(p).recorder
     out: dict[str, Any] = {}
-    with contextlib.suppress(ValueError, KeyError):
-        out["gaps"] = json.loads(rec["gaps"])
-    with contextlib.suppress(ValueError, KeyError):
-        out["max_lag_s"] = float(rec["max_lag_s"])
+    for name, parse in (("gaps", json.loads), ("max_lag_s", float), ("behind", json.loads),
+                        ("blocked_s", float), ("stats_missing", json.loads)):  # fmt: skip
+        with contextlib.suppress(ValueError, KeyError):
+            out[name] = parse(rec[name])
     return out
 
 

@@ -2,9 +2,9 @@
 
 ::
 
-    recorder --SIGKILL--> supervisor starts another: run.1.mcap; at the end run.mcap + run.1.mcap
-                          (run.mcap kept as run.0.mcap) are joined into a finished run.mcap
-                          with a "lost" event for the gap
+    recorder --SIGKILL--> its standby (started ahead) records on into run.1.mcap; at the end
+                          run.mcap + run.1.mcap (run.mcap kept as run.0.mcap) are joined into
+                          a finished run.mcap with a "lost" event for the gap
     router   --SIGKILL--> supervisor starts it again on the same port; the peers' direct links
                           carried the data meanwhile => the run is complete, exit 0
     agent    --SIGKILL--> (no --restart) the plant holds its set point to the end; then exit 2
@@ -23,15 +23,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
 
-from bus import keys
-from bus import messages as bm
-from bus.session import open_session
 from swarm.mcapio import iter_messages, read_summary
+from swarm.recordings import run_pids, wait_for_tick
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -74,11 +71,11 @@ def run(tmp_path, wait_for_line):
 
 def test_a_killed_recorder_is_replaced_and_the_segments_joined(run, wait_for_line) -> None:
     proc, out, run_id, locator = run
-    _wait_for_tick(locator, run_id, 1500)  # past its first flush (1 s): run.0.mcap holds data
-    os.kill(_pid_of(run_id, b"recorder"), signal.SIGKILL)
+    wait_for_tick(locator, run_id, 1500)  # past its first flush (1 s): run.0.mcap holds data
+    os.kill(run_pids(run_id)["recorder"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
-    assert "recording on into run.1.mcap" in stderr
+    assert "recording on into run.1.mcap (its standby takes over)" in stderr
     report = json.loads((out / "report.json").read_text())
     assert report["recording"]["segments"] == ["run.0.mcap", "run.1.mcap"]
     assert "partial" not in report
@@ -101,7 +98,7 @@ def test_a_killed_recorder_is_replaced_and_the_segments_joined(run, wait_for_lin
 
 def test_a_killed_router_is_restarted_and_the_run_is_complete(run, wait_for_line) -> None:
     proc, out, run_id, locator = run
-    _wait_for_tick(locator, run_id, 500)
+    wait_for_tick(locator, run_id, 500)
     info = json.loads((out / "router.json").read_text())
     os.kill(info["pid"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=600)
@@ -117,8 +114,8 @@ def test_a_killed_router_is_restarted_and_the_run_is_complete(run, wait_for_line
 
 def test_an_agent_that_dies_without_restart_fails_the_run_naming_it(run) -> None:
     proc, out, run_id, locator = run
-    _wait_for_tick(locator, run_id, 500)
-    os.kill(_pid_of(run_id, b"agent", b"2"), signal.SIGKILL)
+    wait_for_tick(locator, run_id, 500)
+    os.kill(run_pids(run_id)["agent-dg2"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 2, stderr[-3000:]
     last = stderr.strip().splitlines()[-1]
@@ -131,35 +128,3 @@ def _gap_s(states) -> float:
     """The longest wall-clock gap between consecutive recorded states."""
     times = sorted(r.log_time for r in states)
     return max(b - a for a, b in itertools.pairwise(times)) / 1e9
-
-
-def _wait_for_tick(locator: str, run: str, tick: int, timeout: float = 120.0) -> None:
-    """Block until the plant's Clock reaches ``tick`` (subscribed through the router)."""
-    reached = threading.Event()
-    dec = bm.Decoder(run)
-
-    def on_clock(sample) -> None:
-        c = dec.decode(sample.payload.to_bytes(), bm.Clock, key=str(sample.key_expr))
-        if c is not None and c.tick >= tick:
-            reached.set()
-
-    with open_session(locator, mode="client") as session:
-        sub = session.declare_subscriber(keys.clock(run), on_clock)
-        try:
-            assert reached.wait(timeout), f"the run did not reach tick {tick}"
-        finally:
-            sub.undeclare()
-
-
-def _pid_of(run: str, role: bytes, dg: bytes | None = None) -> int:
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        own_dg = dg is None or (b"--dg" in cmd and cmd[cmd.index(b"--dg") + 1] == dg)
-        if role in cmd and run.encode() in cmd and own_dg:
-            return int(entry.name)
-    raise AssertionError(f"no {role.decode()} process of run {run}")
