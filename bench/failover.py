@@ -8,11 +8,11 @@ new recorder's own start-up times (metadata ``startup`` of ``run.1.mcap``, wall 
   its open chunk, up to its flush period);
 - ``detect``: from the kill to the replacement started (``spawned``) or told to record
   (``activated``, a standby);
-- ``python``, ``session``, ``config``: the new process's interpreter and imports, opening its
-  session, fetching the run's config (a standby has done these before the kill);
-- ``open``: to its MCAP open (header, schemas, metadata); ``subscribe``: to its subscriber
-  declared; ``ready``: to its token declared; ``first``: from the subscriber to the first state
-  it wrote;
+- ``python``, ``session``, ``config``, ``open``: the new process's interpreter and imports,
+  opening its session, fetching the run's config, opening its MCAP (a standby has done these
+  before the kill: ``-``);
+- ``subscribe``: from then (or from a standby's activation) to its subscriber declared;
+  ``ready``: to its token declared; ``first``: from the subscriber to the first state it wrote;
 - ``gap``: the longest wall-clock gap between recorded states (what the issue bounds at ~1 s).
 
 Usage: ``.venv/bin/python bench/failover.py [--repeat 2] [--no-standby] [--json]``; the
@@ -133,13 +133,14 @@ def _phases(folder: Path, t_kill: int) -> dict:
     begun = startup.get("activated") or startup.get("spawned")
     if begun:
         out["detect"] = (begun - t_kill) * s
-    if "activated" not in startup and "spawned" in startup:
+    if "activated" not in startup and "spawned" in startup:  # a standby did these ahead
         out["python"] = (startup["main"] - startup["spawned"]) * s
         out["session"] = (startup["session"] - startup["main"]) * s
         out["config"] = (startup["config"] - startup["session"]) * s
+        out["open"] = (startup["opened"] - startup["config"]) * s
     if "subscribed" in startup:
-        out["open"] = (startup["opened"] - (startup.get("activated") or startup["config"])) * s
-        out["subscribe"] = (startup["subscribed"] - startup["opened"]) * s
+        out["subscribe"] = (startup["subscribed"] - (startup.get("activated")
+                                                     or startup["opened"])) * s  # fmt: skip
         out["ready"] = (startup["ready"] - startup["subscribed"]) * s
         if after:
             out["first"] = (after[0] - startup["subscribed"]) * s

@@ -102,7 +102,8 @@ class RecorderConfig:
     force : bool
         Overwrite existing files.
     flush_s : float
-        Longest time between MCAP flushes, s (default 1).
+        Longest time between MCAP flushes, s (default 0.25): what a recorder killed without
+        warning loses, at most.
     capacity : int
         Messages waiting for the writer before the publishers wait (default 16384; each one a
         copy of its key and payload, so about 8 MB when full).
@@ -129,7 +130,7 @@ class RecorderConfig:
     rrd: bool = True
     viewer: str | None = None
     force: bool = False
-    flush_s: float = 1.0
+    flush_s: float = 0.25
     capacity: int = 1 << 14
     linger_s: float = 10.0
     quiet_s: float = 0.2
@@ -225,22 +226,26 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
         startup["config"] = time.time_ns()
-        if cfg.standby:
-            if not _stand_by(go or threading.Event(), stop):
-                return RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
-            startup["activated"] = time.time_ns()
-            _check_free(cfg)
+        needed = True
         with McapRecording(
             cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
         ) as rec:
             startup["opened"] = time.time_ns()
             with _rrd_stream(cfg, rec.metadata) as stream:
                 loop = RecordLoop(session, cfg, rec, stop, stream, startup)
-                result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
+                if cfg.standby:  # all set but the subscriber: wait until told
+                    needed = _stand_by(go or threading.Event(), stop)
+                    startup["activated"] = time.time_ns()
+                if not needed:
+                    result = RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
+                else:
+                    result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
                 t_rrd = time.monotonic()
                 loop.finish_rrd()
             result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
             result.rrd_s = time.monotonic() - t_rrd
+        if not needed:  # a standby that was not needed leaves no segment behind
+            cfg.mcap_path.unlink(missing_ok=True)
         result.wall_s = time.monotonic() - t0
     result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
@@ -283,7 +288,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing files")
     p.add_argument("--config-timeout-s", type=float, default=10.0,
                    help="how long to ask the launcher for its config, s (0: never)")  # fmt: skip
-    p.add_argument("--flush-s", type=float, default=1.0, help="longest time between flushes, s")
+    p.add_argument("--flush-s", type=float, default=RecorderConfig.flush_s,
+                   help="longest time between flushes, s (default %(default)s)")
     p.add_argument("--linger-s", type=float, default=10.0,
                    help="after stop, longest wait for the others' final counters, s")  # fmt: skip
     p.add_argument("--capacity", type=_positive_int, default=RecorderConfig.capacity,

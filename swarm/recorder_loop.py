@@ -185,7 +185,7 @@ class RecordLoop:
 
     def __init__(self, session: Any, cfg: Any, rec: McapRecording, stop: threading.Event,
                  stream: Any, startup: dict[str, int] | None = None) -> None:  # fmt: skip
-        self.startup = dict(startup or {})
+        self.startup = startup if startup is not None else {}
         self.session = session
         self.cfg = cfg
         self.rec = rec

@@ -5,7 +5,8 @@ cut in half at its end. :func:`recover_mcap` reads it record by record, keeps ev
 channel, metadata record, attachment and every message of every chunk that is whole (its CRC
 checked) and writes them, in their order, to a new finished file with full indexes, plus a
 metadata record ``gridswarm.recovered`` saying where it came from and what was lost. Since the
-recorder flushes its chunks at least every second, the loss is the last second or so of the run.
+recorder flushes its chunks at least every 0.25 s, the loss is the last quarter second or so of
+the run.
 
 A finished file (with its index) is read chunk by chunk at the indexed offsets, each checked
 against its CRC, so a damaged chunk costs only its own messages, which the index counts; every

@@ -71,7 +71,7 @@ def run(tmp_path, wait_for_line):
 
 def test_a_killed_recorder_is_replaced_and_the_segments_joined(run, wait_for_line) -> None:
     proc, out, run_id, locator = run
-    wait_for_tick(locator, run_id, 1500)  # past its first flush (1 s): run.0.mcap holds data
+    wait_for_tick(locator, run_id, 1500)  # past its first flushes: run.0.mcap holds data
     os.kill(run_pids(run_id)["recorder"], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=600)
     assert proc.returncode == 0, stderr[-3000:]
@@ -93,7 +93,7 @@ def test_a_killed_recorder_is_replaced_and_the_segments_joined(run, wait_for_lin
     print(f"\nrecorder killed: {len(lost)} of {N_TICKS + 1} ticks not recorded "
           f"({gap_s:.2f} s of wall time)")
     assert lost == list(range(lost[0], lost[-1] + 1))  # one gap, and nothing else missing
-    assert gap_s < 4.0  # up to flush_s (1 s) unflushed + the new recorder's start (~0.7 s)
+    assert gap_s < 4.0  # up to flush_s (0.25 s) unflushed + detection and the standby's start
 
 
 def test_a_killed_router_is_restarted_and_the_run_is_complete(run, wait_for_line) -> None:
