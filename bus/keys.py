@@ -67,6 +67,7 @@ __all__ = [
     "link",
     "log",
     "log_all",
+    "logs",
     "member",
     "owner",
     "parse",
@@ -347,6 +348,19 @@ def log(run: str, role: str, id: str) -> str:
 def log_all(run: str) -> str:
     """Key expression matching every process's log records."""
     return f"{_run(run)}/log/**"
+
+
+def logs(run: str, n_dg: int) -> list[str]:
+    """The log keys whose records reach a recording of a run with ``n_dg`` agents.
+
+    The launcher's, the plant's and every agent's; the recorder's own records stay out of its
+    recording (:mod:`bus.buslog`).
+
+    >>> logs("r1", 2)[1:]
+    ['gs/r1/log/plant/main', 'gs/r1/log/agent/dg1', 'gs/r1/log/agent/dg2']
+    """
+    members = [LAUNCHER, PLANT_MEMBER, *(Member.agent(i) for i in range(1, n_dg + 1))]
+    return [log(run, m.role, m.id) for m in members]
 
 
 def alive(run: str, role: str, id: str) -> str:

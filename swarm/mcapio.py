@@ -466,6 +466,13 @@ class McapRecording:
             self.flush()
         return msg
 
+    def declare(self, key: str) -> None:
+        """Register ``key``'s channel now, before (or without) its first message."""
+        if self._writer is None:
+            raise RecordingError(f"{self.path}: recording is not open")
+        if key not in self._channels:
+            self._new_channel(key)
+
     def write_message(self, key: str, msg: bm.Message, *, log_time: int, publish_time: int) -> None:
         """Encode ``msg`` and :meth:`write` it."""
         self.write(key, bm.encode(msg), log_time=log_time, publish_time=publish_time)

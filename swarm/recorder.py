@@ -8,8 +8,10 @@ it comes (it waits without holding the interpreter) and reads the clock at once:
 second bounded queue. The main thread writes the samples to ``<out>/run.mcap`` in batches
 (everything queued, then a short sleep: a wake-up per sample would cost more than the sample;
 see :mod:`swarm.mcapio`) at a lowered CPU priority (:data:`NICE`: the plant and the agents are
-a tick's critical path), and only then declares its liveliness token
-``gs/<run>/alive/recorder/main``: that token is its readiness.
+a tick's critical path; only the writing thread's, so the stamps are not late by it), and only
+then declares its liveliness token ``gs/<run>/alive/recorder/main``: that token is its
+readiness. The log channel of every process of the run is declared at the start, so two runs of
+a scenario have the same channels whether a process logged anything or not.
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
 recording until every other process of the run (except the launcher) has gone (their tokens
@@ -75,11 +77,13 @@ LAG_WARN_S = 1.0
 """A sample that arrives later than this after its Zenoh timestamp means the recorder lags."""
 
 NICE = 10
-"""How much ``gridswarm recorder`` lowers its CPU priority by default.
+"""How much ``gridswarm recorder`` lowers its writing thread's CPU priority by default.
 
 The recorder only has to keep up on average (a large queue, publishers on ``BLOCK``), while the
 plant and the agents are a lockstep tick's critical path: on a machine with fewer cores than
-processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``).
+processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``). Only the
+writing thread: with the whole process lowered, the thread that stamps each sample's receive
+time waited for the CPU too (``bench/lag.py``).
 """
 
 
@@ -122,6 +126,10 @@ class RecorderConfig:
         0 for the run's recorder (``run.mcap``); n > 0 for one started in its place during the
         run (``run.<n>.mcap``, no ``.rrd``: that is rebuilt from the segments at the end),
         which takes the current tick from the first message it accepts.
+    nice : int
+        How much the writing thread lowers its CPU priority once the session and the receiving
+        thread are up (0: keep; on Linux a thread's own, so Zenoh's threads and the one that
+        stamps each sample keep the normal priority).
     """
 
     run: str
@@ -139,6 +147,7 @@ class RecorderConfig:
     quiet_s: float = 0.2
     config_timeout_s: float = 10.0
     segment: int = 0
+    nice: int = 0
 
     @property
     def mcap_path(self) -> Path:
@@ -317,6 +326,8 @@ class _Loop:
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
         self.every_tick = bm.State if meta.mode == "realtime" else (bm.State, bm.Setpoint)
+        for key in keys.logs(cfg.run, meta.n_dg) if meta.n_dg else ():  # the same in every run
+            rec.declare(key)
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
         self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
@@ -341,6 +352,7 @@ class _Loop:
             declare_alive(self.session, keys.alive(cfg.run, "recorder", _member_id(cfg))),
         ):
             log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
+            _lower_priority(cfg.nice)  # this thread's: the inbox and Zenoh's threads keep theirs
             self._receive(sub, until=self._stop_requested)
             if self.stopped_by == "stop command":
                 others = self._others(watcher)
@@ -633,6 +645,7 @@ def _member_id(cfg: RecorderConfig) -> str:
 
 
 def _lower_priority(nice: int) -> None:
+    """Lower the calling thread's priority by ``nice`` (Linux: that thread's only)."""
     if nice > 0:
         try:
             os.nice(nice)
@@ -662,8 +675,8 @@ def _run(args: Any) -> int:
         config_timeout_s=args.config_timeout_s,
         capacity=args.capacity,
         segment=args.segment,
+        nice=args.nice,
     )
-    _lower_priority(args.nice)
     sys.setswitchinterval(_SWITCH_S)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -62,11 +62,12 @@ dg = {TRIPPED}
 N_SCENARIO_EVENTS = 3
 
 
-def _swarm(folder: Path, name: str, *extra: str) -> Path:
+def _swarm(folder: Path, name: str, *extra: str, verbose: bool = True) -> Path:
     scenario = folder / "cut_trip.toml"
     scenario.write_text(SCENARIO)
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out",
+        [sys.executable, "-m", "swarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
+         "--out",
          str(folder / name), "--json", "--no-progress", *extra],
         capture_output=True, text=True, timeout=300, cwd=folder,
     )  # fmt: skip
@@ -90,16 +91,15 @@ def test_topics_carry_no_run_id_and_match_a_second_run(run: Path, tmp_path: Path
     meta = read_metadata(run / "run.mcap")
     assert "plant/dg1/state" in first and "agent/dg2/consensus" in first
     assert not [t for t in first if meta.run in t or t.startswith("gs/")]
-    again = _swarm(tmp_path, "again", "--seed", "1")
+    # without -v most processes log nothing at all: their channels are there all the same
+    again = _swarm(tmp_path, "again", "--seed", "1", verbose=False)
     other = read_metadata(again / "run.mcap").run
     assert other != meta.run
     second = _topics(again / "run.mcap")
-    # a process's log channel is there once it has logged something the recorder took in
-    assert [t for t in second if not t.startswith("log/")] == [
-        t for t in first if not t.startswith("log/")]
+    assert second == first  # log channels included: each process's is declared at the start
     members = {"plant/main", "launcher/main"} | {f"agent/dg{i}" for i in
                                                                  range(1, 6)}  # fmt: skip
-    assert {t for t in first + second if t.startswith("log/")} <= {f"log/{m}" for m in members}
+    assert {t for t in first if t.startswith("log/")} == {f"log/{m}" for m in members}
 
 
 def test_log_time_is_the_receive_time(run: Path) -> None:
