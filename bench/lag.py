@@ -1,0 +1,223 @@
+"""Receive lag of a recording, ``log_time - publish_time``, against an idle subscriber's.
+
+Run as ``.venv/bin/python bench/lag.py [--repeat 3] [--json]``. Each case is one real
+``gridswarm run`` (router, recorder, plant, five agents) of a short scenario; beside it this
+script starts a **probe**: one more process with a Zenoh session that subscribes to the whole
+run and does nothing but read the clock in its subscriber callback. The probe is the baseline
+measured in the same run: its lag is what the bus and the machine give any subscriber that is
+never busy (the publisher's Zenoh threads, the kernel, the receiving Zenoh thread and the
+interpreter, on the same loaded cores), so the recorder cannot do better than it. For every
+message both saw (matched by key and Zenoh timestamp) the table gives p50 / p90 / p99 of the
+recorder's lag and of the probe's, the share within 1 ms, the recorder's lag beyond the probe's
+(p90), and the ratio of the two shares within 1 ms.
+
+Cases:
+
+- ``lockstep``: the 5-DG ring with a cut and a trip, 0.3 s (600 ticks as fast as the swarm
+  goes: the run itself keeps both cores busy);
+- ``lockstep -v``: the same with every process logging at INFO (its records on the bus too);
+- ``realtime 200 Hz``: a cheap plant (gains 40) at ts = 5 ms for 1 s in realtime mode, so the
+  machine idles between ticks.
+
+The load average at the start of each run is printed: on a machine shared with other work the
+absolute figures move a lot from run to run, the ratio to the probe much less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+WITHIN_NS = 1_000_000
+"""The issue's bound: within 1 ms of publish_time."""
+
+CUT_TRIP = """
+[run]
+system = "ring5"
+duration = 0.3
+warmup = 1.0
+
+[control]
+pins = [3]
+
+[[event]]
+t = 0.05
+kind = "link_cut"
+from = 2
+to = 3
+
+[[event]]
+t = 0.15
+kind = "link_restore"
+from = 2
+to = 3
+
+[[event]]
+t = 0.2
+kind = "dg_trip"
+dg = 5
+"""
+
+REALTIME = """
+[run]
+system = "ring5"
+duration = 1.0
+warmup = 1.0
+initial = "steady"
+ts = 5e-3
+mode = "realtime"
+
+[control]
+pins = [3]
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+
+CASES = (
+    ("lockstep", CUT_TRIP, ()),
+    ("lockstep -v", CUT_TRIP, ("-v",)),
+    ("realtime 200 Hz", REALTIME, ()),
+)
+
+
+def probe(folder: Path, out: Path) -> int:
+    """The probe process: wait for the run's ``router.json``, stamp every sample until SIGTERM."""
+    from bus import keys
+    from bus.session import open_session
+
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    info_path = folder / "router.json"
+    info = None
+    while info is None and not done.is_set():
+        try:
+            info = json.loads(info_path.read_text())
+        except (OSError, ValueError):  # not there yet, or half written
+            time.sleep(0.002)
+    if info is None:
+        return 1
+    rows: list[tuple[int, int, str]] = []
+    clock = time.time_ns
+
+    def stamp(sample) -> None:
+        now = clock()
+        ts = sample.timestamp
+        rows.append((now, ts.get_time_as_ntp64().as_nanos() if ts is not None else 0,
+                     str(sample.key_expr)))  # fmt: skip
+
+    with open_session(info["locator"]) as session, \
+            session.declare_subscriber(keys.all(info["run"]), stamp):  # fmt: skip
+        done.wait()
+    out.write_text(json.dumps(rows))
+    return 0
+
+
+def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) -> dict:
+    """One ``gridswarm run`` with a probe beside it; the two lag distributions."""
+    from swarm.mcapio import iter_messages
+
+    work = tmp / name.replace(" ", "_")
+    work.mkdir()
+    scenario = work / "scenario.toml"
+    scenario.write_text(scenario_text)
+    out, rows_path = work / "run", work / "probe.json"
+    load = os.getloadavg()[0]
+    with subprocess.Popen([sys.executable, __file__, "--probe", str(out), str(rows_path)],
+                          cwd=ROOT) as prober:  # fmt: skip
+        try:
+            done = subprocess.run(
+                [sys.executable, "-m", "swarm.cli", *flags, "run", str(scenario), "--out",
+                 str(out), "--json", "--no-progress"],
+                capture_output=True, text=True, cwd=ROOT, check=False,
+            )  # fmt: skip
+        finally:
+            prober.send_signal(signal.SIGTERM)
+            prober.wait(30)
+    if done.returncode != 0:
+        raise SystemExit(f"gridswarm run failed: {done.stderr.strip()[-400:]}")
+    seen = {(key, pub): now for now, pub, key in json.loads(rows_path.read_text())}
+    rec, base, lost = [], [], 0
+    for r in iter_messages(out / "run.mcap", decode=False):
+        now = seen.get((r.key, r.publish_time))
+        if now is None:
+            lost += 1  # published before the probe had subscribed
+            continue
+        rec.append(r.log_time - r.publish_time)
+        base.append(now - r.publish_time)
+    return {"case": name, "load": load, "matched": len(rec), "unmatched": lost,
+            "recorder": np.array(rec, dtype=np.int64), "probe": np.array(base, dtype=np.int64)}
+
+
+def figures(lags: np.ndarray) -> dict[str, float]:
+    """p50 / p90 / p99 in microseconds and the share within 1 ms."""
+    p50, p90, p99 = np.percentile(lags, [50, 90, 99]) / 1e3
+    return {"p50_us": round(float(p50), 1), "p90_us": round(float(p90), 1),
+            "p99_us": round(float(p99), 1),
+            "within_1ms": round(float((lags <= WITHIN_NS).mean()), 4),
+            "negative": int((lags < 0).sum())}  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3, help="runs per case (default 3)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--probe", nargs=2, type=Path, metavar=("RUN_DIR", "OUT"),
+                        help=argparse.SUPPRESS)  # fmt: skip
+    args = parser.parse_args()
+    if args.probe:
+        return probe(*args.probe)
+    results = []
+    with tempfile.TemporaryDirectory(prefix="gs-lag-") as tmp:
+        for k in range(args.repeat):
+            for name, text, flags in CASES:
+                r = measure(Path(tmp), f"{name} {k + 1}", text, flags)
+                rec, base = figures(r["recorder"]), figures(r["probe"])
+                beyond = figures(r["recorder"] - r["probe"])
+                results.append({"case": name, "run": k + 1, "load": round(r["load"], 1),
+                                "matched": r["matched"], "recorder": rec, "probe": base,
+                                "beyond_probe_p90_us": beyond["p90_us"],
+                                "ratio_within_1ms": round(rec["within_1ms"]
+                                                          / max(base["within_1ms"], 1e-9), 3)})
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return 0
+    print("log_time - publish_time, us: the recorder against an idle probe subscriber in the "
+          "same run")  # fmt: skip
+    head = (f"{'case':<16} {'run':>3} {'load':>5} {'msgs':>6} | {'rec p50':>8} {'p90':>7} "
+            f"{'p99':>8} {'<=1ms':>6} | {'probe p50':>9} {'p90':>7} {'p99':>8} {'<=1ms':>6} | "
+            f"{'beyond p90':>10} {'ratio':>6}")  # fmt: skip
+    print(head)
+    for r in results:
+        a, b = r["recorder"], r["probe"]
+        print(f"{r['case']:<16} {r['run']:>3} {r['load']:>5.1f} {r['matched']:>6} | "
+              f"{a['p50_us']:>8.0f} {a['p90_us']:>7.0f} {a['p99_us']:>8.0f} "
+              f"{a['within_1ms']:>6.1%} | {b['p50_us']:>9.0f} {b['p90_us']:>7.0f} "
+              f"{b['p99_us']:>8.0f} {b['within_1ms']:>6.1%} | "
+              f"{r['beyond_probe_p90_us']:>10.0f} {r['ratio_within_1ms']:>6.2f}")
+    for name, _, _ in CASES:
+        mine = [r for r in results if r["case"] == name]
+        share = np.median([r["recorder"]["within_1ms"] for r in mine])
+        floor = np.median([r["probe"]["within_1ms"] for r in mine])
+        neg = sum(r["recorder"]["negative"] for r in mine)
+        print(f"{name}: median share within 1 ms {share:.1%} (probe {floor:.1%}); target 90% "
+              f"-> {'ok' if share >= 0.9 else 'not reached'}; log_time before publish_time: "
+              f"{neg}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
