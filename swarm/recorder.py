@@ -6,10 +6,13 @@ line. The loop that takes the samples in and writes them is :mod:`swarm.recorder
 
 It joins the run's router, subscribes to ``gs/<run>/**`` and writes every sample to
 ``<out>/run.mcap`` at a lowered CPU priority (:data:`NICE`: the plant and the agents are a
-tick's critical path), and only then declares its liveliness token
-``gs/<run>/alive/recorder/main``: that token is its readiness. What waits for the writer is
-bounded (``--capacity`` messages); when that is full the publishers (on ``BLOCK``) wait, and the
-recorder says at once that it cannot keep up (a warning, and a ``behind`` event in the file).
+tick's critical path; only the writing thread's, so the receive stamps are not late by it), and
+only then declares its liveliness token ``gs/<run>/alive/recorder/main``: that token is its
+readiness. The log channel of every process of the run is declared at the start, so two runs
+of a scenario have the same channels whether a process logged anything or not. What waits for
+the writer is bounded (``--capacity`` messages); when that is full the publishers (on
+``BLOCK``) wait, and the recorder says at once that it cannot keep up (a warning, and a
+``behind`` event in the file).
 
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
 recording until every other process of the run (except the launcher) has gone and their final
@@ -68,11 +71,13 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 NICE = 10
-"""How much ``gridswarm recorder`` lowers its CPU priority by default.
+"""How much ``gridswarm recorder`` lowers its writing thread's CPU priority by default.
 
 The recorder only has to keep up on average (a queue, publishers on ``BLOCK``), while the
 plant and the agents are a lockstep tick's critical path: on a machine with fewer cores than
-processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``).
+processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``). Only the
+writing thread: with the whole process lowered, the thread that stamps each sample's receive
+time waited for the CPU too (``bench/lag.py``).
 """
 
 
@@ -119,6 +124,10 @@ class RecorderConfig:
         which takes the current tick from the first message it accepts.
     standby : bool
         Get ready (session open, config fetched), then wait until told to record (``go``).
+    nice : int
+        How much the writing thread lowers its CPU priority once the session and the receiving
+        thread are up (0: keep; on Linux a thread's own, so Zenoh's threads and the one that
+        stamps each sample keep the normal priority).
     """
 
     run: str
@@ -137,6 +146,7 @@ class RecorderConfig:
     config_timeout_s: float = 10.0
     segment: int = 0
     standby: bool = False
+    nice: int = 0
 
     @property
     def mcap_path(self) -> Path:
@@ -407,14 +417,6 @@ _SWITCH_S = 2e-4
 how long the inbox thread may wait for the main thread to let it read the clock."""
 
 
-def _lower_priority(nice: int) -> None:
-    if nice > 0:
-        try:
-            os.nice(nice)
-        except OSError as exc:  # not allowed here: record at the normal priority
-            log.info("could not lower the priority (%s)", exc)
-
-
 def _run(args: Any) -> int:
     try:
         meta = json.loads(args.meta_json)
@@ -438,8 +440,8 @@ def _run(args: Any) -> int:
         capacity=args.capacity,
         segment=args.segment,
         standby=args.standby,
+        nice=args.nice,
     )
-    _lower_priority(args.nice)
     sys.setswitchinterval(_SWITCH_S)
     stop, go = threading.Event(), threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -209,6 +210,8 @@ class RecordLoop:
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
         self.every_tick = bm.State if meta.mode == "realtime" else (bm.State, bm.Setpoint)
+        for key in keys.logs(cfg.run, meta.n_dg) if meta.n_dg else ():  # the same in every run
+            rec.declare(key)
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
         self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
@@ -237,6 +240,7 @@ class RecordLoop:
             ):
                 self.startup["ready"] = time.time_ns()
                 log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
+                _lower_priority(cfg.nice)  # this thread's: the inbox's and Zenoh's keep theirs
                 self.sub = sub
                 self._receive(sub, until=self._stop_requested)
                 if self.stopped_by == "stop command":
@@ -465,6 +469,15 @@ class RecordLoop:
             "stats_missing": json.dumps(self.stats_missing),
             "startup": json.dumps(self.startup),
         }
+
+
+def _lower_priority(nice: int) -> None:
+    """Lower the calling thread's priority by ``nice`` (Linux: that thread's only)."""
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError as exc:  # not allowed here: record at the normal priority
+            log.info("could not lower the priority (%s)", exc)
 
 
 @contextlib.contextmanager
