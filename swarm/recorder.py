@@ -40,6 +40,7 @@ Examples
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -231,7 +232,13 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
     from bus.buslog import log_to_bus
 
     with (open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
-          log_to_bus(session, cfg.run, "recorder", "main")):  # fmt: skip
+          contextlib.ExitStack() as stack):  # fmt: skip
+
+        def to_bus() -> None:
+            stack.enter_context(log_to_bus(session, cfg.run, "recorder", "main"))
+
+        if not cfg.standby:  # a standby's records would land in the recorder it stands by for
+            to_bus()
         startup["session"] = time.time_ns()
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
@@ -246,6 +253,8 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
                 if cfg.standby:  # all set but the subscriber: wait until told
                     needed = _stand_by(go or threading.Event(), stop)
                     startup["activated"] = time.time_ns()
+                    if needed:
+                        to_bus()
                 if not needed:
                     result = RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
                 else:

@@ -44,7 +44,9 @@ def test_one_minute_realtime_soak_loses_nothing(soaked) -> None:
     assert fig["killed"], "no agent was killed"
     assert fig["missing"] and fig["missing_total"] == 0, fig["missing"]
     assert fig["recorder_gaps"] == {}  # every state of the plant is in the file
-    # the recorder's memory is left out: it still grows in realtime runs (+131% from minute 1 to
-    # 10 of the ten-minute soak, see README), which half a minute here cannot tell reliably
+    assert "recorder-standby" in fig["rss_kb_end"]  # a standby recorder was ready throughout
+    # the recorder's memory is left out: it still grows in realtime runs (+41% from minute 1 to
+    # 10 of the ten-minute soak: native memory, most of it the .rrd written while recording; see
+    # README), which half a minute here cannot tell reliably
     growth = {k: v for k, v in fig["rss_growth_pct"].items() if k != "recorder"}
     assert growth and max(growth.values()) < 10.0, fig["rss_growth_pct"]
