@@ -1,8 +1,9 @@
 """Recorder failover: where the time goes when the recorder is SIGKILLed in a lockstep run.
 
-``gridswarm run`` of the 5-bus case (lockstep, 1 ms, 4 s simulated); at tick 1500 the recorder
-is SIGKILLed and the supervisor replaces it (``run.1.mcap``). From the joined recording and the
-new recorder's own start-up times (metadata ``startup`` of ``run.1.mcap``, wall clock):
+``gridswarm run scenarios/ring5_pin3.toml`` (lockstep, 0.5 ms, 1.5 s after a 1 s warm-up); at
+tick 1500 the recorder is SIGKILLed and the supervisor replaces it (``run.1.mcap``). From the
+joined recording and the new recorder's own start-up times (metadata ``startup`` of
+``run.1.mcap``, wall clock):
 
 - ``unflushed``: from the last state the dead recorder had written to the kill (what it lost:
   its open chunk, up to its flush period);
@@ -21,13 +22,10 @@ baseline ``--no-standby`` starts the replacement only once the recorder has died
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import argparse
 import itertools
 import json
+import os
 import signal
 import statistics
 import subprocess
@@ -40,19 +38,8 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 ROOT = Path(_HERE).parent
 
-SCENARIO = """
-[run]
-system = "ring5"
-duration = 4.0
-warmup = 0.05
-initial = "steady"
-ts = 1e-3
-[control]
-pins = [3]
-c_v = 40.0
-c_w = 40.0
-c_p = 40.0
-"""
+SCENARIO = ROOT / "scenarios" / "ring5_pin3.toml"
+"""The paper's Case 1 (3000 ticks of 0.5 ms after islanding): the run that is recorded."""
 KILL_AT = 1500
 PHASES = ("unflushed", "detect", "python", "session", "config", "open", "subscribe", "ready",
           "first", "gap")
@@ -62,10 +49,8 @@ def failover(standby: bool = True, out: Path | None = None) -> dict:
     """One run with the recorder killed at :data:`KILL_AT`; its phases in seconds."""
     work = Path(tempfile.mkdtemp(prefix="gs-failover-")) if out is None else out
     work.mkdir(parents=True, exist_ok=True)
-    scenario = work / "failover.toml"
-    scenario.write_text(SCENARIO)
     folder = work / "run"
-    argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder),
+    argv = [sys.executable, "-m", "swarm.cli", "run", str(SCENARIO), "--out", str(folder),
             "--json", "--no-progress", *([] if standby else ["--no-standby"])]
     from swarm.recordings import run_pids, wait_for_tick
 
