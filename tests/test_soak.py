@@ -44,7 +44,8 @@ def test_one_minute_realtime_soak_loses_nothing(soaked) -> None:
     assert fig["killed"], "no agent was killed"
     assert fig["missing"] and fig["missing_total"] == 0, fig["missing"]
     assert fig["recorder_gaps"] == {}  # every state of the plant is in the file
-    assert "recorder-standby" in fig["rss_kb_end"]  # a standby recorder was ready throughout
+    # a standby recorder was ready to take over until the end
+    assert any(name.startswith("recorder-standby:") for name in fig["rss_kb_end"])
     # the recorder's memory is left out: it still grows in realtime runs (+41% from minute 1 to
     # 10 of the ten-minute soak: native memory, most of it the .rrd written while recording; see
     # README), which half a minute here cannot tell reliably
