@@ -123,7 +123,7 @@ def test_the_operator_commands_links_and_nothing_else(secured, reader) -> None:
 
 
 def test_what_each_member_may_write_is_its_own() -> None:
-    """The list itself: the recorder only declares its token and logs; nobody writes another's
+    """The list itself: the recorder only declares its tokens and logs; nobody writes another's
     keys."""
     creds = security.generate(4)
     acl = security.access_control(RUN, creds)
@@ -131,7 +131,8 @@ def test_what_each_member_may_write_is_its_own() -> None:
     by_subject = {p["subjects"][0]: [rules[r] for r in p["rules"]] for p in acl["policies"]}
     recorder = by_subject["recorder/main"]
     assert [(r["messages"], r["key_exprs"]) for r in recorder] == [
-        (["liveliness_token"], [keys.alive_all(RUN, "recorder")]),  # main, or segment<n>
+        # main or segment<n>, and one per Stats it has written (its member waits for it)
+        (["liveliness_token"], [keys.alive_all(RUN, "recorder"), keys.recorded_all(RUN)]),
         (["put", "delete"], [f"{keys.log(RUN, 'recorder', 'main').rsplit('/', 1)[0]}/*"])]
     for i in range(1, 5):
         written = {k for r in by_subject[f"agent/dg{i}"] for k in r["key_exprs"]}
