@@ -60,6 +60,7 @@ from agents import control
 from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
+from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.intake import CutStep, Intake
@@ -305,7 +306,7 @@ class _Agent:
         self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
         self.lockstep = cfg.mode == "lockstep"
         self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
-        self.decoder = msg.Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
+        self.decoder = Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
                                    now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
         links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed, ts=cfg.gains.ts)

@@ -47,6 +47,7 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
+from bus.decoder import Decoder
 from bus.intake import Summary, Windows
 from bus.session import fetch_json, guarded, publisher
 from bus.signals import sigterm_as_interrupt
@@ -231,7 +232,7 @@ class _Server:
         self.me = msg.sender(_ROLE, _ID)
         self.stop_event = stop
         self.inbox = _Inbox()
-        self.decoder: msg.Decoder | None = None
+        self.decoder: Decoder | None = None
         self.sent: Counter = Counter()
         self.missed = 0
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
@@ -254,7 +255,7 @@ class _Server:
         cfg, s = self.cfg, self.session
         system = build_system(cfg.system, cfg.plant, cfg.load)
         self.n = len(system.dgs)
-        self.decoder = msg.Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0, last=cfg.n_ticks)
+        self.decoder = Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0, last=cfg.n_ticks)
         self.sim = Simulator(system, model=cfg.plant.model)
         self.sim.initialise(initial=cfg.initial, warmup=cfg.warmup)
         omega_n, v_n = self.sim.nominal_setpoints()

@@ -61,6 +61,7 @@ import msgspec
 
 from bus import keys
 from bus import messages as bm
+from bus.decoder import Decoder
 from swarm.exceptions import RecordingError
 
 if TYPE_CHECKING:
@@ -662,7 +663,7 @@ def iter_messages(
     *,
     kinds: Iterable[str] | None = None,
     decode: bool = True,
-    decoder: bm.Decoder | None = None,
+    decoder: Decoder | None = None,
     damage: Damage | None = None,
 ) -> Iterator[Recorded]:
     """Every message of a recording in file order, decoded and checked as its key's type.
@@ -670,7 +671,7 @@ def iter_messages(
     File order is the order the recorder received them in (``log_time`` order). ``key`` is the
     whole key the message was published on (the channel's topic under the run's prefix). A
     message is decoded by the same checks every process of a run makes
-    (:class:`bus.messages.Decoder`: run, key owner, DG, ranges, a tick within the run); the
+    (:class:`bus.decoder.Decoder`: run, key owner, DG, ranges, a tick within the run); the
     recorder keeps what fails them as evidence, and here its ``Recorded.msg`` is None, so nothing
     derived from a recording (the report, the ``.rrd``) uses a forged or broken message. A
     damaged chunk (bad CRC, cut short) is skipped and noted in ``damage`` (logged when no
@@ -684,7 +685,7 @@ def iter_messages(
         Only keys of these kinds (``"state"``, ``"event"`` ... see :data:`bus.keys.KINDS`).
     decode : bool
         Decode payloads (``Recorded.msg``; None for a payload that fails the checks).
-    decoder : bus.messages.Decoder, optional
+    decoder : bus.decoder.Decoder, optional
         The decoder to use (its counters then tell what was rejected); default
         :func:`file_decoder` of the file's metadata.
     damage : Damage, optional
@@ -713,7 +714,7 @@ def iter_messages(
         yield Recorded(key, message.log_time, message.publish_time, message.data, msg)
 
 
-def file_decoder(meta: RunMetadata) -> bm.Decoder:
+def file_decoder(meta: RunMetadata) -> Decoder:
     """The decoder that reads a recording as the run's processes read the bus.
 
     No tick window (a file is read in one go, and may have gaps, e.g. where a recorder was
@@ -723,7 +724,7 @@ def file_decoder(meta: RunMetadata) -> bm.Decoder:
     last = None
     if meta.ts and meta.duration is not None:
         last = round(meta.duration / meta.ts)
-    return bm.Decoder(meta.run, n_dg=meta.n_dg, ts=meta.ts, last=last, ahead=_NO_WINDOW,
+    return Decoder(meta.run, n_dg=meta.n_dg, ts=meta.ts, last=last, ahead=_NO_WINDOW,
                       behind=_NO_WINDOW)
 
 

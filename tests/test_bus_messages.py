@@ -16,6 +16,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from bus import keys
+from bus.decoder import Decoder
 from bus.messages import (
     I_MAX,
     P_MAX,
@@ -25,7 +26,6 @@ from bus.messages import (
     Clock,
     Consensus,
     Control,
-    Decoder,
     Event,
     LinkCommand,
     Log,

@@ -12,9 +12,10 @@ import pytest
 import zenoh
 
 from bus import keys
+from bus.decoder import Decoder
 from bus.exceptions import BusError, BusTimeout
 from bus.liveliness import AliveWatcher, declare_alive, wait_alive
-from bus.messages import Decoder, Setpoint, encode
+from bus.messages import Setpoint, encode
 from bus.router import RouterProcess
 from bus.session import free_port, open_session, publisher, session_config
 

@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 
 from bus import keys
 from bus import messages as bm
+from bus.decoder import Decoder
 from swarm.mcapio import McapRecording, RunMetadata
 
 RUN = "fox-1"
@@ -110,7 +111,7 @@ def test_the_check_refuses_a_schema_foxglove_drops(tmp_path: Path, foxglove_chec
 def test_optional_fields_are_left_out_not_null() -> None:
     ev = bm.Event(**HEAD, sender="plant/main", kind="end")
     assert json.loads(bm.encode(ev)).keys() == {"type", "run", "tick", "t", "sender", "kind"}
-    assert bm.Decoder(RUN).decode(bm.encode(ev), bm.Event) == ev
+    assert Decoder(RUN).decode(bm.encode(ev), bm.Event) == ev
     for tp in bm.TYPES.values():
         for name, prop in bm.schema(tp)["properties"].items():
             assert isinstance(prop.get("type"), str), (tp.__name__, name)

@@ -30,6 +30,7 @@ import pytest
 
 from bus import keys
 from bus import messages as bm
+from bus.decoder import Decoder
 from bus.session import open_session
 from swarm.mcapio import iter_messages, read_summary
 
@@ -136,7 +137,7 @@ def _gap_s(states) -> float:
 def _wait_for_tick(locator: str, run: str, tick: int, timeout: float = 120.0) -> None:
     """Block until the plant's Clock reaches ``tick`` (subscribed through the router)."""
     reached = threading.Event()
-    dec = bm.Decoder(run)
+    dec = Decoder(run)
 
     def on_clock(sample) -> None:
         c = dec.decode(sample.payload.to_bytes(), bm.Clock, key=str(sample.key_expr))

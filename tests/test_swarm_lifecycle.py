@@ -33,6 +33,7 @@ import pytest
 
 from bus import keys, security
 from bus import messages as bm
+from bus.decoder import Decoder
 from bus.session import open_session
 from swarm.mcapio import check_mcap, iter_messages
 
@@ -219,7 +220,7 @@ class _Watch:
     def __init__(self, run: str, locator: str, credentials=None) -> None:
         self.run, self.locator, self.credentials = run, locator, credentials
         self.ticking, self.live_cut = threading.Event(), threading.Event()
-        self.decoder = bm.Decoder(run)
+        self.decoder = Decoder(run)
 
     def __enter__(self) -> _Watch:
         self._session = open_session(self.locator, mode="client", credentials=self.credentials)
