@@ -383,7 +383,7 @@ def _phases(mcap: Path) -> dict[str, list[float]]:
     """Per-tick wall times from the MCAP's publish times (Zenoh timestamps) [s]."""
     import numpy as np
 
-    from swarm.mcapio import iter_messages
+    from swarm.mcapread import iter_messages
 
     stamps: dict[str, dict[int, dict[int, int]]] = {"state": {}, "setpoint": {}}
     for r in iter_messages(mcap, kinds=["state", "setpoint"]):
@@ -403,7 +403,7 @@ def _phases(mcap: Path) -> dict[str, list[float]]:
 
 
 def _timing_event(mcap: Path) -> str:
-    from swarm.mcapio import iter_messages
+    from swarm.mcapread import iter_messages
 
     texts = [
         r.msg.text

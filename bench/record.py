@@ -39,7 +39,8 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapio import McapRecording, iter_messages, read_summary
+from swarm.mcapio import McapRecording
+from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import RecorderProcess, synthetic_messages, synthetic_metadata
 from swarm.replay import to_rrd
 

@@ -192,7 +192,7 @@ def _agent_pid(run_id: str, dg: int) -> int | None:
 def _figures(folder: Path, code: int, stdout: str, stderr: str, killed: list[int],
              rss_1: dict[str, int], rss_end: dict[str, int], wall: float, minutes: float,
              rate: float) -> dict:
-    from swarm.mcapio import iter_messages, read_summary
+    from swarm.mcapread import iter_messages, read_summary
 
     fig: dict = {"minutes": minutes, "rate_hz": rate, "exit_code": code, "wall_s": round(wall, 1),
                  "killed": killed, "last_lines": stderr.strip().splitlines()[-3:]}

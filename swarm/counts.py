@@ -15,7 +15,7 @@ from collections.abc import Iterable
 from bus import keys
 from bus import messages as bm
 from bus.exceptions import BusError
-from swarm.mcapio import Recorded, iter_messages
+from swarm.mcapread import Recorded, iter_messages
 
 __all__ = ["message_table", "recorded_stats"]
 

@@ -20,13 +20,7 @@ from typing import Any
 import numpy as np
 
 from swarm.exceptions import RecordingError
-from swarm.mcapio import (
-    RecordingSummary,
-    check_mcap,
-    iter_messages,
-    read_metadata,
-    read_summary,
-)
+from swarm.mcapread import RecordingSummary, check_mcap, iter_messages, read_metadata, read_summary
 
 __all__ = ["info_dict", "list_runs", "receive_lags", "register"]
 

@@ -306,7 +306,7 @@ def _indexed(src: Path) -> _Salvage | None:
     """
     from mcap.reader import make_reader
 
-    from swarm.mcapio import Damage, iter_chunk_messages
+    from swarm.mcapread import Damage, iter_chunk_messages
 
     out = _Salvage(finished=True)
     try:

@@ -29,7 +29,7 @@ from typing import Any
 
 from bus import keys
 from swarm.exceptions import RecordingError
-from swarm.mcapio import check_mcap, iter_messages, read_metadata
+from swarm.mcapread import check_mcap, iter_messages, read_metadata
 
 __all__ = ["ReplayConfig", "ReplayResult", "main", "register", "rewrite_key", "to_rrd"]
 

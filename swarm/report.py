@@ -26,7 +26,8 @@ from bus import messages as bm
 from bus.exceptions import BusError
 from bus.keys import Link, Member
 from swarm.exceptions import RecordingError
-from swarm.mcapio import Damage, Recorded, RunMetadata, iter_messages, read_metadata
+from swarm.mcapio import RunMetadata
+from swarm.mcapread import Damage, Recorded, iter_messages, read_metadata
 
 __all__ = [
     "EVENT_KINDS",
@@ -151,7 +152,7 @@ class Trajectory:
 def read_trajectory(path: str | os.PathLike[str], *, damage: Damage | None = None) -> Trajectory:
     """The :class:`Trajectory` of a recorded run (``run.mcap``), from the file alone.
 
-    Only messages that pass the checks of :func:`swarm.mcapio.iter_messages` count; damaged
+    Only messages that pass the checks of :func:`swarm.mcapread.iter_messages` count; damaged
     chunks go into ``damage``.
 
     Raises

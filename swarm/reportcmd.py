@@ -24,7 +24,8 @@ from typing import Any
 
 from bus import messages as bm
 from swarm.counts import message_table, recorded_stats
-from swarm.mcapio import Damage, file_decoder, iter_messages, read_metadata
+from swarm.mcapio import file_decoder
+from swarm.mcapread import Damage, iter_messages, read_metadata
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
            "run_wall_s"]  # fmt: skip
@@ -112,7 +113,7 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
 def _recorder_said(p: Path) -> dict[str, Any]:
     """The recorder's own account: ticks missing per key before they reached it, its largest
     lag behind the publishers (s)."""
-    from swarm.mcapio import read_summary
+    from swarm.mcapread import read_summary
 
     rec = read_summary(p).recorder
     out: dict[str, Any] = {}

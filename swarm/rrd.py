@@ -371,7 +371,7 @@ def rrd_from_mcap(
 
     Memory stays bounded by the batch, whatever the length of the run.
     """
-    from swarm.mcapio import iter_messages, read_metadata
+    from swarm.mcapread import iter_messages, read_metadata
 
     meta = read_metadata(mcap)
     collector = RrdCollector()

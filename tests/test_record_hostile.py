@@ -21,7 +21,7 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
 from swarm.reportcmd import report_from_mcap
 

@@ -24,14 +24,8 @@ from mcap.reader import make_reader
 
 from bus import keys
 from bus import messages as bm
-from swarm.mcapio import (
-    METADATA_NAME,
-    RECORDER_METADATA_NAME,
-    McapRecording,
-    RunMetadata,
-    iter_messages,
-    read_summary,
-)
+from swarm.mcapio import METADATA_NAME, RECORDER_METADATA_NAME, McapRecording, RunMetadata
+from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import synthetic_messages, write_synthetic
 from swarm.report import event_text, read_trajectory
 

@@ -22,7 +22,7 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapio import read_summary
+from swarm.mcapread import read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]

@@ -19,7 +19,7 @@ import pytest
 from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
-from swarm.mcapio import check_mcap, iter_messages, read_summary
+from swarm.mcapread import check_mcap, iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
 from swarm.recover import recover_mcap
 

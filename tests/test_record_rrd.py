@@ -15,7 +15,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bus import messages as bm
-from swarm.mcapio import iter_messages
+from swarm.mcapread import iter_messages
 from swarm.recordings import write_synthetic
 from swarm.replay import to_rrd
 from swarm.rrd import LinkCut, RrdEvent, RrdInput, repair_rrd, write_rrd

@@ -18,7 +18,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bus import messages as bm
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 
 pytestmark = pytest.mark.processes
 

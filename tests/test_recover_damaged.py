@@ -23,7 +23,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from bus import keys
 from swarm.cli import main
-from swarm.mcapio import check_mcap, iter_messages
+from swarm.mcapread import check_mcap, iter_messages
 from swarm.recordings import write_synthetic
 
 CHUNK = 8192

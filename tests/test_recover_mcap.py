@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from swarm.mcapio import check_mcap, iter_messages, read_metadata
+from swarm.mcapread import check_mcap, iter_messages, read_metadata
 from swarm.recordings import write_synthetic
 from swarm.recover import RECOVERED_METADATA_NAME, recover_mcap
 

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from bus.session import open_session
-from swarm.mcapio import iter_messages
+from swarm.mcapread import iter_messages
 from swarm.recordings import write_synthetic
 from swarm.replay import ReplayConfig, main
 

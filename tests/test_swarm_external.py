@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.mcapio import read_summary
+from swarm.mcapread import read_summary
 from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate

@@ -30,7 +30,7 @@ from msgspec.structs import replace
 from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate

@@ -26,7 +26,7 @@ import pytest
 
 from bus import keys
 from swarm.counts import message_table
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import main, simulate

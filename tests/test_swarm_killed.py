@@ -32,7 +32,7 @@ from bus import keys
 from bus import messages as bm
 from bus.decoder import Decoder
 from bus.session import open_session
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 

@@ -35,7 +35,7 @@ from bus import keys, security
 from bus import messages as bm
 from bus.decoder import Decoder
 from bus.session import open_session
-from swarm.mcapio import check_mcap, iter_messages
+from swarm.mcapread import check_mcap, iter_messages
 
 pytestmark = pytest.mark.processes
 

@@ -20,7 +20,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 from swarm.report import read_trajectory
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate

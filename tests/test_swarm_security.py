@@ -29,7 +29,7 @@ from bus.liveliness import AliveWatcher, declare_alive
 from bus.router import RouterProcess
 from bus.session import open_session
 from bus.wake import Waker
-from swarm.mcapio import read_summary
+from swarm.mcapread import read_summary
 from swarm.report import read_trajectory
 
 pytestmark = pytest.mark.processes

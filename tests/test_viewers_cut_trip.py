@@ -27,7 +27,7 @@ from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
 from swarm import rrd
-from swarm.mcapio import iter_messages, read_metadata
+from swarm.mcapread import iter_messages, read_metadata
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
