@@ -16,8 +16,10 @@ A run's ``.rrd`` is derived data (the MCAP is the record) laid out for a person 
   ``wall_time`` when the recorder received them and on ``sim_time`` at the plant's simulated
   time of that moment (the last state received before).
 
-A DG keeps one colour in every view; the relay limits are red, which no DG uses, and grey means
-out of service. A DG's series end where it trips (the plant's zeros after a trip are not drawn).
+What is drawn is gathered by :mod:`swarm.rrddata` and how it looks (one colour per DG, the
+relay limits in red, grey for out of service, the graph's drawing, the event log's order) is
+decided by :mod:`swarm.rrdlayout`; this module sends it, and is the only one that calls the
+Rerun SDK. A DG's series end where it trips (the plant's zeros after a trip are not drawn).
 
 Series are logged in batches with ``send_columns`` on two timelines: ``sim_time`` (simulated
 seconds since islanding) and ``wall_time`` (when it happened, for data that has a real wall
@@ -26,10 +28,11 @@ are on ``sim_time`` only. A blueprint stored in the file opens it laid out, on `
 voltage and frequency, P and Q, V_n and omega_n in separate views, the graph and the event log.
 
 Files are written by an :class:`RrdStream`, fed batches of points: the recorder drains an
-:class:`RrdCollector` into one as messages arrive (to the file and to a live viewer), and
-:func:`rrd_from_mcap` rebuilds a file from an MCAP the same way, so neither holds a whole run in
-memory. :func:`write_rrd` writes one in-memory :class:`RrdInput` (``gridswarm simulate``, see
-:meth:`RrdInput.from_arrays`). :func:`repair_rrd` salvages a truncated file.
+:class:`swarm.rrddata.RrdCollector` (also importable from here) into one as messages arrive
+(to the file and to a live viewer), and :func:`rrd_from_mcap` rebuilds a file from an MCAP the
+same way, so neither holds a whole run in memory. :func:`write_rrd` writes one in-memory
+:class:`swarm.rrddata.RrdInput` (``gridswarm simulate``: :func:`write_simulation`).
+:func:`repair_rrd` salvages a truncated file.
 
 References
 ----------
@@ -38,12 +41,14 @@ Section V (the relay limits quoted in the case studies).
 
 Examples
 --------
+>>> import tempfile, pathlib
 >>> import numpy as np
+>>> from swarm.rrddata import RrdInput
 >>> data = RrdInput.from_arrays("demo", np.arange(3) * 1e-3, v_od=np.full((3, 2), 380.0),
 ...     omega=np.full((3, 2), 314.16), p=np.zeros((3, 2)), q=np.zeros((3, 2)),
 ...     edges=((1, 2), (2, 1)), pins=(1,))
->>> [s.dg for s in data.states], data.pins
-([1, 2], (1,))
+>>> path = write_rrd(data, pathlib.Path(tempfile.mkdtemp()) / "demo.rrd")
+>>> verify_rrd(path)  # opens as a Rerun recording: no error
 """
 
 from __future__ import annotations
@@ -53,28 +58,30 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from swarm.exceptions import RecordingError
+from swarm.rrddata import LogLine, RrdCollector, RrdInput, simulation_input
+from swarm.rrdlayout import OFF_COLOR, RGB, color, event_log, graph_frames, reference_lines
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
+    from rerun.sinks import LogSinkLike
+
+    from swarm.scenario import Experiment
+    from swarm.simulate import SimResult
 
 __all__ = [
     "APPLICATION_ID",
-    "LIMITS",
-    "DgSeries",
-    "LinkCut",
-    "LogLine",
-    "RelayLimits",
+    "TIMELINE",
     "RrdCollector",
-    "RrdEvent",
-    "RrdInput",
     "RrdStream",
-    "SetpointSeries",
-    "Trip",
+    "blueprint",
     "has_display",
     "preload",
     "repair_rrd",
@@ -90,246 +97,6 @@ APPLICATION_ID = "gridswarm"
 """Rerun application id of every file written here (the recording id is the run id)."""
 TIMELINE = "sim_time"
 """The timeline a file opens on (simulated time since islanding); the other is ``wall_time``."""
-
-
-@dataclass(frozen=True)
-class RelayLimits:
-    """Protective relay limits drawn as reference lines.
-
-    Attributes
-    ----------
-    v_nominal : float
-        Nominal voltage, V (default 380).
-    v_low_pu, v_high_pu : float
-        Voltage band in per unit of ``v_nominal`` (default 0.88-1.1).
-    omega_low, omega_high : float
-        Angular frequency band, rad/s (default 295.3-317.3).
-    """
-
-    v_nominal: float = 380.0
-    v_low_pu: float = 0.88
-    v_high_pu: float = 1.1
-    omega_low: float = 295.3
-    omega_high: float = 317.3
-
-    @property
-    def v_low(self) -> float:
-        """Lower voltage limit, V."""
-        return self.v_low_pu * self.v_nominal
-
-    @property
-    def v_high(self) -> float:
-        """Upper voltage limit, V."""
-        return self.v_high_pu * self.v_nominal
-
-
-LIMITS = RelayLimits()
-"""The relay limits of the paper's case studies."""
-
-
-@dataclass(frozen=True)
-class DgSeries:
-    """One DG's measured state over time (one entry per plant State message or sample).
-
-    Attributes
-    ----------
-    dg : int
-        DG number, 1-based.
-    t : numpy.ndarray
-        Simulated time, s, shape (K,).
-    v_od, omega, p, q : numpy.ndarray
-        d-axis output voltage (V), angular frequency (rad/s), filtered active (W) and reactive
-        (var) power, shape (K,) each.
-    wall_ns : numpy.ndarray or None
-        Wall-clock time of each sample, integer ns since the Unix epoch, shape (K,); None for
-        samples that have none (``gridswarm simulate``): they go on ``sim_time`` only.
-    """
-
-    dg: int
-    t: np.ndarray
-    v_od: np.ndarray
-    omega: np.ndarray
-    p: np.ndarray
-    q: np.ndarray
-    wall_ns: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class SetpointSeries:
-    """One agent's set points over time: V_n (V) and omega_n (rad/s), shape (K,) each."""
-
-    dg: int
-    t: np.ndarray
-    v_n: np.ndarray
-    omega_n: np.ndarray
-    wall_ns: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class RrdEvent:
-    """A text entry of the event log at simulated time ``t`` (s).
-
-    ``level`` is a Rerun text-log level (``"INFO"``, ``"WARN"``, ``"ERROR"``, ``"DEBUG"``).
-    """
-
-    t: float
-    text: str
-    level: str = "INFO"
-    wall_ns: int | None = None
-
-
-@dataclass(frozen=True)
-class LinkCut:
-    """From simulated time ``t`` (s) on, the directed links in ``cut`` (pairs ``(j, i)``) are down.
-
-    A sequence of these describes the graph's history: each replaces the previous set.
-    ``wall_ns`` is when it happened (integer ns since the epoch), if known.
-    """
-
-    t: float
-    cut: frozenset[tuple[int, int]]
-    wall_ns: int | None = None
-
-
-@dataclass(frozen=True)
-class LogLine:
-    """One log record of process ``member`` (``"agent/dg3"``) at simulated time ``t`` (s).
-
-    ``level`` is a Rerun text-log level; ``wall_ns`` is when it was received.
-    """
-
-    member: str
-    t: float
-    text: str
-    level: str = "INFO"
-    wall_ns: int | None = None
-
-
-@dataclass(frozen=True)
-class Trip:
-    """DG ``dg`` tripped at simulated time ``t`` (s) (``wall_ns``: when, if known)."""
-
-    dg: int
-    t: float
-    wall_ns: int | None = None
-
-
-@dataclass(frozen=True)
-class RrdInput:
-    """Everything :func:`write_rrd` draws.
-
-    Attributes
-    ----------
-    run : str
-        Run id; becomes the Rerun recording id.
-    states : tuple of DgSeries
-        Measured state per DG.
-    setpoints : tuple of SetpointSeries
-        Set points per agent (may be empty).
-    edges : tuple of (int, int)
-        Communication links ``(j, i)``: DG j sends to DG i.
-    pins : tuple of int
-        Pinned DGs, 1-based.
-    events : tuple of RrdEvent
-        Event log entries.
-    cuts : tuple of LinkCut
-        Link state changes, in time order.
-    trips : tuple of Trip
-        DGs that tripped (their series end there).
-    first_wall_ns : int or None
-        Wall-clock time of the run's first sample, when it has one: the graph's first drawing
-        is placed there on ``wall_time``.
-    logs : tuple of LogLine
-        Processes' log records (sent with the series, batch by batch).
-    v_ref, omega_ref : float
-        References drawn as lines, V and rad/s.
-    limits : RelayLimits
-        Relay limits drawn as lines.
-    """
-
-    run: str
-    states: tuple[DgSeries, ...]
-    setpoints: tuple[SetpointSeries, ...] = ()
-    edges: tuple[tuple[int, int], ...] = ()
-    pins: tuple[int, ...] = ()
-    events: tuple[RrdEvent, ...] = ()
-    cuts: tuple[LinkCut, ...] = ()
-    trips: tuple[Trip, ...] = ()
-    v_ref: float = 380.0
-    omega_ref: float = 2.0 * math.pi * 50.0
-    limits: RelayLimits = field(default_factory=RelayLimits)
-    first_wall_ns: int | None = None
-    logs: tuple[LogLine, ...] = ()
-
-    @property
-    def dgs(self) -> tuple[int, ...]:
-        """Every DG number that appears in a series, an edge or the pins, sorted."""
-        found = {s.dg for s in self.states} | {s.dg for s in self.setpoints} | set(self.pins)
-        found |= {n for e in self.edges for n in e}
-        return tuple(sorted(found))
-
-    @classmethod
-    def from_arrays(
-        cls,
-        run: str,
-        t: np.ndarray,
-        *,
-        v_od: np.ndarray,
-        omega: np.ndarray,
-        p: np.ndarray,
-        q: np.ndarray,
-        v_n: np.ndarray | None = None,
-        omega_n: np.ndarray | None = None,
-        edges: Iterable[tuple[int, int]] = (),
-        pins: Sequence[int] = (),
-        events: Iterable[RrdEvent] = (),
-        cuts: Iterable[LinkCut] = (),
-        tripped: np.ndarray | None = None,
-        v_ref: float = 380.0,
-        omega_ref: float = 2.0 * math.pi * 50.0,
-    ) -> RrdInput:
-        """Build the input from aligned arrays: ``t`` of shape (K,), the rest (K, N).
-
-        Column ``i - 1`` belongs to DG ``i``. ``edges`` may be a ``networkx.DiGraph``'s edges.
-        ``tripped`` (K, N) marks the samples after a DG's trip: its series end at its first.
-        The series have no wall-clock times (``sim_time`` only).
-        """
-        t = np.asarray(t, dtype=float)
-        arrays = [np.asarray(a, dtype=float) for a in (v_od, omega, p, q)]
-        for name, a in zip(("v_od", "omega", "p", "q"), arrays, strict=True):
-            if a.ndim != 2 or a.shape[0] != t.shape[0]:
-                raise RecordingError(f"{name}: expected shape ({t.shape[0]}, N), got {a.shape}")
-        n = arrays[0].shape[1]
-        ends = [len(t)] * n
-        trips = []
-        if tripped is not None:
-            for i in range(n):
-                hit = np.flatnonzero(np.asarray(tripped)[:, i])
-                if len(hit):
-                    ends[i] = int(hit[0])
-                    trips.append(Trip(i + 1, float(t[ends[i]])))
-        states = tuple(
-            DgSeries(i + 1, t[: ends[i]], *(a[: ends[i], i] for a in arrays)) for i in range(n)
-        )
-        setpoints: tuple[SetpointSeries, ...] = ()
-        if v_n is not None and omega_n is not None:
-            vn, wn = np.asarray(v_n, dtype=float), np.asarray(omega_n, dtype=float)
-            setpoints = tuple(
-                SetpointSeries(i + 1, t[: ends[i]], vn[: ends[i], i], wn[: ends[i], i])
-                for i in range(n)
-            )
-        return cls(
-            run=run,
-            states=states,
-            setpoints=setpoints,
-            edges=tuple((int(j), int(i)) for j, i in edges),
-            pins=tuple(int(x) for x in pins),
-            events=tuple(events),
-            cuts=tuple(cuts),
-            trips=tuple(trips),
-            v_ref=v_ref,
-            omega_ref=omega_ref,
-        )
 
 
 def write_rrd(
@@ -387,7 +154,7 @@ def rrd_from_mcap(
     return stream.path
 
 
-def blueprint() -> Any:
+def blueprint() -> rrb.Blueprint:
     """The layout stored in every file, opening on ``sim_time``.
 
     Left: voltage | frequency, P | Q, V_n | omega_n (one quantity and unit per view); right:
@@ -395,7 +162,7 @@ def blueprint() -> Any:
     """
     import rerun.blueprint as rrb
 
-    def series(origin: str, name: str) -> Any:
+    def series(origin: str, name: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(origin=origin, name=name)
 
     return rrb.Blueprint(
@@ -584,7 +351,7 @@ def _check_input(p: Path) -> None:
         raise RecordingError(f"{p}: empty file")
 
 
-def _viewer_sinks(viewer: str | None) -> list[Any]:
+def _viewer_sinks(viewer: str | None) -> list[LogSinkLike]:
     import rerun as rr
 
     if viewer is None:
@@ -611,7 +378,7 @@ def _viewer_url(addr: str) -> str:
     return f"rerun+http://{addr}/proxy"
 
 
-def _time_columns(t: np.ndarray, wall_ns: np.ndarray | None) -> list[Any]:
+def _time_columns(t: np.ndarray, wall_ns: np.ndarray | None) -> list[rr.TimeColumn]:
     """``sim_time`` always; ``wall_time`` only for samples that have real wall times."""
     import rerun as rr
 
@@ -623,28 +390,14 @@ def _time_columns(t: np.ndarray, wall_ns: np.ndarray | None) -> list[Any]:
     return out
 
 
-_PALETTE = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75),
-    (227, 119, 194), (188, 189, 34), (23, 190, 207), (0, 0, 128), (128, 128, 0),
-)  # fmt: skip
-"""One colour per DG (cycled); no red (the relay limits) and no grey (out of service)."""
-LIMIT_COLOR = (230, 0, 0)
-REFERENCE_COLOR = (30, 30, 30)
-OFF_COLOR = (185, 185, 185)
-
-
-def _color(dg: int) -> tuple[int, int, int]:
-    return _PALETTE[(dg - 1) % len(_PALETTE)]
-
-
 def _send_series(
-    rec: Any, entity: str, name: str, color: tuple[int, ...], times: list[Any], values: np.ndarray,
-    width: float = 1.5, styled: set[str] | None = None,
+    rec: rr.RecordingStream, entity: str, name: str, rgb: RGB, times: list[rr.TimeColumn],
+    values: np.ndarray, width: float = 1.5, styled: set[str] | None = None,
 ) -> None:
     import rerun as rr
 
     if styled is None or entity not in styled:
-        rec.log(entity, rr.SeriesLines(names=name, colors=[color], widths=width), static=True)
+        rec.log(entity, rr.SeriesLines(names=name, colors=[rgb], widths=width), static=True)
         if styled is not None:
             styled.add(entity)
     if len(values):
@@ -653,163 +406,67 @@ def _send_series(
         )
 
 
-def _log_series(rec: Any, data: RrdInput, styled: set[str] | None = None) -> tuple[float, float]:
+def _log_series(
+    rec: rr.RecordingStream, data: RrdInput, styled: set[str] | None = None
+) -> tuple[float, float]:
     """Send every state and set point series; return the simulated time range covered."""
     t_lo, t_hi = math.inf, -math.inf
     for s in data.states:
         times = _time_columns(s.t, s.wall_ns)
-        c, d = _color(s.dg), s.dg
+        c, d = color(s.dg), s.dg
         _send_series(rec, f"voltage/dg{d}", f"DG{d} v_od", c, times, s.v_od, styled=styled)
         _send_series(rec, f"frequency/dg{d}", f"DG{d} omega", c, times, s.omega, styled=styled)
         _send_series(rec, f"power/P/dg{d}", f"DG{d} P", c, times, s.p, styled=styled)
         _send_series(rec, f"power/Q/dg{d}", f"DG{d} Q", c, times, s.q, styled=styled)
         if len(s.t):
             t_lo, t_hi = min(t_lo, float(s.t[0])), max(t_hi, float(s.t[-1]))
-    for s in data.setpoints:
-        times = _time_columns(s.t, s.wall_ns)
-        c, d = _color(s.dg), s.dg
-        _send_series(rec, f"setpoint/V_n/dg{d}", f"DG{d} V_n", c, times, s.v_n, styled=styled)
-        _send_series(rec, f"setpoint/omega_n/dg{d}", f"DG{d} omega_n", c, times, s.omega_n,
+    for sp in data.setpoints:
+        times = _time_columns(sp.t, sp.wall_ns)
+        c, d = color(sp.dg), sp.dg
+        _send_series(rec, f"setpoint/V_n/dg{d}", f"DG{d} V_n", c, times, sp.v_n, styled=styled)
+        _send_series(rec, f"setpoint/omega_n/dg{d}", f"DG{d} omega_n", c, times, sp.omega_n,
                      styled=styled)  # fmt: skip
     return t_lo, t_hi
 
 
-def _log_all(rec: Any, data: RrdInput) -> None:
-    t_lo, t_hi = _log_series(rec, data)
-    if t_lo <= t_hi:
-        _log_references(rec, data, t_lo, t_hi)
-    _log_graph(rec, data)
-    _log_events(rec, data)
-
-
-def _log_references(rec: Any, data: RrdInput, t_lo: float, t_hi: float) -> None:
+def _log_references(rec: rr.RecordingStream, data: RrdInput, t_lo: float, t_hi: float) -> None:
     times = _time_columns(np.array([t_lo, t_hi]), None)  # sim_time only: no wall time is real
-    lim = data.limits
-    red, grey = LIMIT_COLOR, REFERENCE_COLOR
-    lines = (
-        ("voltage/limits/low", f"relay low {lim.v_low_pu:g} p.u.", red, lim.v_low),
-        ("voltage/limits/high", f"relay high {lim.v_high_pu:g} p.u.", red, lim.v_high),
-        ("voltage/limits/ref", "V_ref", grey, data.v_ref),
-        ("frequency/limits/low", f"relay low {lim.omega_low:g} rad/s", red, lim.omega_low),
-        ("frequency/limits/high", f"relay high {lim.omega_high:g} rad/s", red, lim.omega_high),
-        ("frequency/limits/ref", "omega_ref", grey, data.omega_ref),
-    )
-    for entity, name, color, value in lines:
-        _send_series(rec, entity, name, color, times, np.array([value, value]), width=1.0)
+    for entity, name, rgb, value in reference_lines(data):
+        _send_series(rec, entity, name, rgb, times, np.array([value, value]), width=1.0)
 
 
-def _node_positions(dgs: Sequence[int]) -> dict[int, np.ndarray]:
-    n = max(len(dgs), 1)
-    return {
-        d: np.array([200.0 * math.sin(2 * math.pi * k / n), -200.0 * math.cos(2 * math.pi * k / n)])
-        for k, d in enumerate(dgs)
-    }
-
-
-def _graph_history(data: RrdInput) -> list[tuple[float, int | None, frozenset, frozenset]]:
-    """``(t, wall_ns, cut links, tripped DGs)`` at the start and at every change, in time order.
-
-    The first state is at the earliest sample (its wall time is that sample's, when it has one).
-    """
-    t0, wall0 = 0.0, data.first_wall_ns
-    firsts = [(float(s.t[0]), s.wall_ns) for s in data.states if len(s.t)]
-    if firsts:
-        t0, w = min(firsts, key=lambda x: x[0])
-        if wall0 is None and w is not None:
-            wall0 = int(w[0])
-    changes = sorted(
-        [(c.t, 0, c.wall_ns, c) for c in data.cuts]
-        + [(tr.t, 1, tr.wall_ns, tr) for tr in data.trips],
-        key=lambda x: (x[0], x[1]),
-    )
-    cut: frozenset = frozenset()
-    tripped: frozenset = frozenset()
-    out = [(min(t0, changes[0][0]) if changes else t0, wall0, cut, tripped)]
-    for t, _, wall, change in changes:
-        if isinstance(change, LinkCut):
-            cut = change.cut
-        else:
-            tripped = tripped | {change.dg}
-        if out and out[-1][0] == t:
-            out.pop()
-        out.append((t, wall, cut, tripped))
-    return out
-
-
-def _arrow(a: np.ndarray, b: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Origin and vector of an arrow from node a to node b, off the node discs, shifted right.
-
-    The shift keeps the two directions of a two-way link apart.
-    """
-    d = b - a
-    u = d / max(float(np.hypot(*d)), 1e-9)
-    shift = np.array([-u[1], u[0]]) * 6.0
-    start, end = a + u * r + shift, b - u * (r + 3.0) + shift
-    return start, end - start
-
-
-def _dashes(a: np.ndarray, b: np.ndarray, dash: float = 10.0) -> list[list[list[float]]]:
-    """Line strips that draw a dashed line from a to b."""
-    length = float(np.hypot(*(b - a)))
-    n = max(int(length // (2 * dash)), 1)
-    u = (b - a) / max(length, 1e-9)
-    return [[list(a + u * 2 * dash * k), list(a + u * (2 * dash * k + dash))] for k in range(n)]
-
-
-def _log_graph(rec: Any, data: RrdInput) -> None:
+def _log_graph(rec: rr.RecordingStream, data: RrdInput) -> None:
     import rerun as rr
 
-    dgs = data.dgs
-    if not dgs:
-        return
-    pins = set(data.pins)
-    pos = _node_positions(dgs)
-    r_pin, r_node = 22.0, 15.0
-    history = _graph_history(data)
-    nodes, links, cuts = [], [], []
-    for _t, _wall, cut, tripped in history:
-        nodes.append([
-            (pos[d], r_pin if d in pins else r_node, OFF_COLOR if d in tripped else _color(d),
-             f"DG{d}" + (" tripped" if d in tripped else " pinned" if d in pins else ""))
-            for d in dgs
-        ])  # fmt: skip
-        row, dashed = [], []
-        for j, i in data.edges:
-            if (j, i) in cut:
-                dashed += _dashes(pos[j], pos[i])
-                continue
-            o, v = _arrow(pos[j], pos[i], r_pin if j in pins or i in pins else r_node)
-            row.append((o, v, OFF_COLOR if j in tripped or i in tripped else _color(j)))
-        links.append(row)
-        cuts.append(dashed)
+    frames = graph_frames(data)
     for timed in (True, False):
-        rows = [k for k, h in enumerate(history) if (h[1] is not None) == timed]
+        rows = [f for f in frames if (f.wall_ns is not None) == timed]
         if not rows:
             continue
-        t = np.array([history[k][0] for k in rows])
-        wall = np.array([history[k][1] for k in rows], dtype=np.int64) if timed else None
+        t = np.array([f.t for f in rows])
+        wall = np.array([f.wall_ns for f in rows], dtype=np.int64) if timed else None
         times = _time_columns(t, wall)
-        flat = [n for k in rows for n in nodes[k]]
+        nodes = [n for f in rows for n in f.nodes]
         rec.send_columns("graph/nodes", indexes=times, columns=rr.Points2D.columns(
-            positions=[n[0] for n in flat], radii=[n[1] for n in flat],
-            colors=[n[2] for n in flat], labels=[n[3] for n in flat],
-            show_labels=[True] * len(flat),
-        ).partition([len(nodes[k]) for k in rows]))  # fmt: skip
-        flat = [e for k in rows for e in links[k]]
+            positions=[n.position for n in nodes], radii=[n.radius for n in nodes],
+            colors=[n.color for n in nodes], labels=[n.label for n in nodes],
+            show_labels=[True] * len(nodes),
+        ).partition([len(f.nodes) for f in rows]))  # fmt: skip
+        links = [a for f in rows for a in f.links]
         rec.send_columns("graph/links", indexes=times, columns=rr.Arrows2D.columns(
-            origins=[e[0] for e in flat], vectors=[e[1] for e in flat],
-            colors=[e[2] for e in flat], radii=[1.5] * len(flat),
-        ).partition([len(links[k]) for k in rows]))  # fmt: skip
-        flat = [d for k in rows for d in cuts[k]]
+            origins=[a.origin for a in links], vectors=[a.vector for a in links],
+            colors=[a.color for a in links], radii=[1.5] * len(links),
+        ).partition([len(f.links) for f in rows]))  # fmt: skip
+        dashes = [d for f in rows for d in f.dashes]
         rec.send_columns("graph/cut", indexes=times, columns=rr.LineStrips2D.columns(
-            strips=flat, colors=[OFF_COLOR] * len(flat), radii=[1.5] * len(flat),
-        ).partition([len(cuts[k]) for k in rows]))  # fmt: skip
+            strips=dashes, colors=[OFF_COLOR] * len(dashes), radii=[1.5] * len(dashes),
+        ).partition([len(f.dashes) for f in rows]))  # fmt: skip
 
 
-def _log_events(rec: Any, data: RrdInput) -> None:
+def _log_events(rec: rr.RecordingStream, data: RrdInput) -> None:
     import rerun as rr
 
-    events = _event_log(data.events)
+    events = event_log(data.events)
     for timed in (True, False):
         part = [e for e in events if (e.wall_ns is not None) == timed]
         if not part:
@@ -820,7 +477,7 @@ def _log_events(rec: Any, data: RrdInput) -> None:
         rec.send_columns("events", indexes=_time_columns(t, wall), columns=cols)
 
 
-def _log_lines(rec: Any, lines: Sequence[LogLine]) -> None:
+def _log_lines(rec: rr.RecordingStream, lines: Sequence[LogLine]) -> None:
     """Send log records as text logs under ``logs/<role>/<id>``, on both timelines."""
     import rerun as rr
 
@@ -832,25 +489,6 @@ def _log_lines(rec: Any, lines: Sequence[LogLine]) -> None:
         wall = np.array([x.wall_ns for x in part], dtype=np.int64) if timed else None
         cols = rr.TextLog.columns(text=[x.text for x in part], level=[x.level for x in part])
         rec.send_columns(f"logs/{member}", indexes=_time_columns(t, wall), columns=cols)
-
-
-def _event_log(events: Iterable[RrdEvent]) -> list[RrdEvent]:
-    """The events in time order, each once: a repeat of the same text at the same time, and a
-    second report of a DG's trip (its agent's, after the plant's), are left out.
-
-    >>> e = [RrdEvent(0.2, "trip DG5: tripped"), RrdEvent(0.1, "cut 2->3"),
-    ...      RrdEvent(0.2005, "trip DG5: its agent stops"), RrdEvent(0.1, "cut 2->3")]
-    >>> [x.text for x in _event_log(e)]
-    ['cut 2->3', 'trip DG5: tripped']
-    """
-    out, seen = [], set()
-    for e in sorted(events, key=lambda e: e.t):
-        head = e.text.split(":", 1)[0]
-        key = head if head.startswith("trip ") else (round(e.t * 1e9), e.text)
-        if key not in seen:
-            seen.add(key)
-            out.append(e)
-    return out
 
 
 class RrdStream:
@@ -889,13 +527,13 @@ class RrdStream:
         self._next = 0.0
         self._styled: set[str] = set()
         self._span = (math.inf, -math.inf)
-        self._rec: Any = None
+        self._rec: rr.RecordingStream | None = None
         self._tmp: Path | None = None
         if self.path is None and not viewer:
             return  # nothing to feed: not even the import (seconds on a busy machine)
         import rerun as rr
 
-        sinks: list[Any] = []
+        sinks: list[LogSinkLike] = []
         if self.path is not None:
             if self.path.exists() and not force:
                 raise RecordingError(f"{self.path}: already exists (use --force to overwrite)")
@@ -959,115 +597,9 @@ class RrdStream:
             os.replace(self._tmp, self.path)
 
 
-class RrdCollector:
-    """Gather what the ``.rrd`` draws from recorded messages, batch by batch.
-
-    The series are kept only until :meth:`drain` hands them out, so a recorder that drains
-    every so often holds a bounded amount whatever the run's length; events and the link
-    history (a few per run) are kept for :meth:`RrdStream.finish`.
-
-    Examples
-    --------
-    >>> from bus import messages as bm
-    >>> from swarm.mcapio import RunMetadata
-    >>> c = RrdCollector()
-    >>> c.feed(5, bm.Setpoint(run="r", tick=0, t=0.0, sender="agent/dg1", dg=1, omega_n=314.0,
-    ...                       v_n=381.0))
-    >>> c.drain(RunMetadata(run="r")).setpoints[0].v_n.tolist()
-    [381.0]
-    >>> c.drain(RunMetadata(run="r")).setpoints
-    ()
-    """
-
-    def __init__(self) -> None:
-        self._states: dict[int, list[list[float]]] = {}
-        self._setpoints: dict[int, list[list[float]]] = {}
-        self._events: list[RrdEvent] = []
-        self._cut: set[tuple[int, int]] = set()
-        self._history: list[LinkCut] = []
-        self._trips: dict[int, Trip] = {}
-        self._first_ns: int | None = None
-        self._logs: list[LogLine] = []
-        self._now_t = 0.0
-
-    def feed(self, log_time: int, msg: object) -> None:
-        """Take one decoded message (anything but a State, Setpoint, Event or Log is ignored).
-
-        A tripped DG's states are not drawn: the first one (or the trip event, if earlier)
-        marks its trip.
-        """
-        from bus import messages as bm
-
-        if isinstance(msg, bm.State):
-            self._state(log_time, msg)
-        elif isinstance(msg, bm.Setpoint):
-            cols = self._setpoints.get(msg.dg)
-            if cols is None:
-                cols = self._setpoints[msg.dg] = [[] for _ in range(4)]
-            for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
-                col.append(value)
-        elif isinstance(msg, bm.Log):
-            self._logs.append(LogLine(msg.sender, self._now_t, f"{msg.name}: {msg.message}",
-                                      _LOG_LEVELS.get(msg.level, "INFO"), log_time))  # fmt: skip
-        elif isinstance(msg, bm.Event):
-            from swarm.report import event_text
-
-            self._events.append(RrdEvent(msg.t, event_text(msg), _event_level(msg.kind),
-                                         log_time))  # fmt: skip
-            if msg.kind == "trip" and msg.dg is not None:
-                self._trip(msg.dg, msg.t, log_time)
-            if _link_change(msg.kind, msg.link, self._cut):
-                self._history.append(LinkCut(msg.t, frozenset(self._cut), log_time))
-
-    def _state(self, log_time: int, msg: Any) -> None:
-        self._now_t = max(self._now_t, msg.t)
-        if msg.tripped:
-            self._trip(msg.dg, msg.t, log_time)
-            return
-        cols = self._states.get(msg.dg)
-        if cols is None:
-            cols = self._states[msg.dg] = [[] for _ in range(6)]
-        if self._first_ns is None:
-            self._first_ns = int(log_time)
-        for col, value in zip(cols, (log_time, msg.t, msg.v_od, msg.omega, msg.p, msg.q),
-                              strict=True):  # fmt: skip
-            col.append(value)
-
-    def _trip(self, dg: int, t: float, log_time: int) -> None:
-        if dg not in self._trips or t < self._trips[dg].t:
-            self._trips[dg] = Trip(dg, t, log_time)
-
-    def drain(self, meta: Any) -> RrdInput:
-        """The :class:`RrdInput` of the points and events fed since the previous call, then
-        forget them (the link history is kept whole: :meth:`RrdStream.finish` draws it).
-
-        ``meta`` is the run's :class:`swarm.mcapio.RunMetadata` (graph, pins, references).
-        """
-        states = tuple(
-            DgSeries(dg, np.array(t), np.array(v), np.array(om), np.array(p), np.array(q),
-                     np.array(w, dtype=np.int64))
-            for dg, (w, t, v, om, p, q) in sorted(self._states.items())
-        )  # fmt: skip
-        setpoints = tuple(
-            SetpointSeries(dg, np.array(t), np.array(vn), np.array(wn),
-                           np.array(w, dtype=np.int64))
-            for dg, (w, t, vn, wn) in sorted(self._setpoints.items())
-        )  # fmt: skip
-        events, logs = tuple(self._events), tuple(self._logs)
-        self._states.clear()
-        self._setpoints.clear()
-        self._events.clear()  # kept for the whole run, they grew with its length
-        self._logs.clear()
-        return RrdInput(
-            run=meta.run, states=states, setpoints=setpoints, edges=meta.edges, pins=meta.pins,
-            events=events, cuts=tuple(self._history),
-            trips=tuple(self._trips.values()), v_ref=meta.v_ref, omega_ref=meta.omega_ref,
-            first_wall_ns=self._first_ns, logs=logs,
-        )  # fmt: skip
-
-
 def write_simulation(
-    exp: Any, result: Any, path: str | os.PathLike[str], run_id: str, viewer: str | None = None
+    exp: Experiment, result: SimResult, path: str | os.PathLike[str], run_id: str,
+    viewer: str | None = None,
 ) -> Path:
     """Write the ``.rrd`` of ``gridswarm simulate`` from its in-memory result.
 
@@ -1084,56 +616,5 @@ def write_simulation(
     viewer : str or None
         Also stream to a Rerun viewer (``--viewer``: ``"spawn"`` or an address).
     """
-    traj = result.traj
-    cuts: list[LinkCut] = []
-    down: set[tuple[int, int]] = set()
-    for ev in traj.events:  # the same records a swarm run logs: scheduled and [[link]] cuts
-        if _link_change(ev.kind, ev.link, down):
-            cuts.append(LinkCut(float(ev.t), frozenset(down)))
-    from swarm.report import event_text
-
-    events = tuple(RrdEvent(float(ev.t), event_text(ev), _event_level(ev.kind))
-                   for ev in traj.events)
-    data = RrdInput.from_arrays(
-        run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
-        v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
-        events=events, cuts=cuts, tripped=traj.tripped, v_ref=traj.v_ref,
-        omega_ref=traj.omega_ref,
-    )  # fmt: skip
+    data = simulation_input(exp, result, run_id)
     return write_rrd(data, path, force=True, viewer=viewer)
-
-
-_LOG_LEVELS = {1: "DEBUG", 2: "INFO", 3: "WARN", 4: "ERROR", 5: "CRITICAL"}
-"""Rerun text-log level of each ``foxglove.LogLevel``."""
-_WARN_KINDS = frozenset(
-    {"drop", "drops", "cut", "late", "missed_deadline", "loss", "reject", "lost"})
-_ERROR_KINDS = frozenset({"trip"})
-
-
-def _event_level(kind: str) -> str:
-    if kind in _ERROR_KINDS:
-        return "ERROR"
-    if kind in _WARN_KINDS:
-        return "WARN"
-    return "INFO"
-
-
-def _link_change(kind: str, link: str | None, cut: set[tuple[int, int]]) -> bool:
-    """Update the set of cut consensus links from a cut/restore event; True if it changed."""
-    from bus.exceptions import BusError
-    from bus.keys import PLANT, Link
-
-    if kind not in ("cut", "restore") or not link:
-        return False
-    try:
-        src, dst = Link.parse(link)
-    except BusError:
-        return False
-    if PLANT in (src, dst):
-        return False
-    before = len(cut)
-    if kind == "cut":
-        cut.add((src, dst))
-    else:
-        cut.discard((src, dst))
-    return len(cut) != before

@@ -18,7 +18,8 @@ from bus import messages as bm
 from swarm.mcapread import iter_messages
 from swarm.recordings import write_synthetic
 from swarm.replay import to_rrd
-from swarm.rrd import LinkCut, RrdEvent, RrdInput, repair_rrd, write_rrd
+from swarm.rrd import repair_rrd, write_rrd
+from swarm.rrddata import LinkCut, RrdEvent, RrdInput
 
 N_DG, N_TICKS = 4, 300
 

@@ -26,7 +26,7 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from swarm import rrd
+from swarm import rrd, rrdlayout
 from swarm.mcapread import iter_messages, read_metadata
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
@@ -198,14 +198,14 @@ def test_the_tripped_dg_ends_at_its_trip_and_is_greyed(run: Path) -> None:
     assert max(t for t, _ in others) > trip_ns
     nodes = dict(_rows(path, "/graph/nodes", "Points2D:colors"))
     labels = dict(_rows(path, "/graph/nodes", "Points2D:labels"))
-    assert _rgb(nodes[trip_ns][TRIPPED - 1]) == rrd.OFF_COLOR
+    assert _rgb(nodes[trip_ns][TRIPPED - 1]) == rrdlayout.OFF_COLOR
     assert labels[trip_ns][TRIPPED - 1] == f"DG{TRIPPED} tripped"
-    assert _rgb(nodes[0][TRIPPED - 1]) != rrd.OFF_COLOR
+    assert _rgb(nodes[0][TRIPPED - 1]) != rrdlayout.OFF_COLOR
     links = dict(_rows(path, "/graph/links", "Arrows2D:colors"))
-    greyed = sum(_rgb(c) == rrd.OFF_COLOR for c in links[trip_ns])
+    greyed = sum(_rgb(c) == rrdlayout.OFF_COLOR for c in links[trip_ns])
     touching = [e for e in read_metadata(run / "run.mcap").edges if TRIPPED in e]
     assert greyed == len(touching) > 0
-    assert not any(_rgb(c) == rrd.OFF_COLOR for c in links[0])
+    assert not any(_rgb(c) == rrdlayout.OFF_COLOR for c in links[0])
 
 
 def test_one_colour_per_dg_and_limits_in_none_of_them(run: Path) -> None:
@@ -220,7 +220,7 @@ def test_one_colour_per_dg_and_limits_in_none_of_them(run: Path) -> None:
         dg_colors |= colors
     assert len(dg_colors) == 5
     limit = _rgb(_static(path, "/voltage/limits/low", "SeriesLines:colors")[0])
-    assert limit not in dg_colors and limit != rrd.OFF_COLOR
+    assert limit not in dg_colors and limit != rrdlayout.OFF_COLOR
 
 
 def test_limits_and_references_carry_no_wall_time(run: Path) -> None:
@@ -325,4 +325,4 @@ def test_foxglove_layout_addresses_what_the_recording_holds(run: Path, foxglove_
         for p in cfg.get("paths", []):
             if "color" in p:
                 dg = int(p["label"].removeprefix("DG"))
-                assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrd._color(dg)), p
+                assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrdlayout.color(dg)), p
