@@ -419,8 +419,9 @@ def _check_prob(value: object, field: str) -> float:
 
 
 def _check_delay(value: object, field: str) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not ok or not (math.isfinite(value) and value >= 0):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+        math.isfinite(value) and value >= 0
+    ):
         raise BusError(f"{field} {value!r}: expected a delay >= 0 in seconds")
     return float(value)
 

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
-from typing import Generic, NamedTuple, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import msgspec
 
@@ -55,6 +55,7 @@ WINDOW_S = 0.01
 """Simulated seconds summarised by one :class:`Summary` per link."""
 
 V = TypeVar("V")
+W = TypeVar("W")
 
 
 class CutStep(msgspec.Struct, frozen=True, kw_only=True):
@@ -131,8 +132,9 @@ class Intake(Generic[V]):
         self.late: Counter[str] = Counter()
         self._names: dict[int, str] = {}
         self._pending: list[tuple[float, int, int, V]] = []  # due, sender, tick sampled, value
-        self._meas_pending: list[tuple[float, int, V]] = []  # due, tick sampled, value
-        self._meas: tuple[int, V] | None = None
+        # due, tick sampled, value: measurements, of the one type measurement() is given
+        self._meas_pending: list[tuple[float, int, Any]] = []
+        self._meas: tuple[int, Any] | None = None
         self._impaired = {src for (src, _), m in self.links.items() if m.impaired}
         self._windows: dict[int, list[Summary]] = {}  # tick -> cut windows starting / ending
         for (src, _), model in sorted(self.links.items()):
@@ -183,9 +185,12 @@ class Intake(Generic[V]):
                 self.held[j] = (sampled, value)
         self._pending = keep
 
-    def measurement(self, tick: int, value: V, now: float,
-                    arrived: float | None = None) -> V | None:  # fmt: skip
+    def measurement(self, tick: int, value: W, now: float,
+                    arrived: float | None = None) -> W | None:  # fmt: skip
         """Take in the own measurement of ``tick``; return the newest one due at ``now``.
+
+        The measurements are of one type per intake (the consensus values' type ``V`` is
+        another).
 
         A dropped or delayed measurement leaves the newest one that is due in use (a sampled
         controller holding its input); None while none has been due yet.
@@ -247,13 +252,15 @@ class Intake(Generic[V]):
         """The fate of one message on ``src -> dst``: None if dropped, else when it is due."""
         link = self.name(src)
         if self.cuts and self._cut(src, tick):
-            return self._drop(link, "cut")
+            self._drop(link, "cut")
+            return None
         model = self.links.get((src, self.dst))
         if model is None or not model.impaired:  # passes everything (the usual case)
             return float(tick + lag) if self.lockstep else arrived
         decision = model.admit(tick)
         if decision.drop:
-            return self._drop(link, decision.reason)
+            self._drop(link, decision.reason)
+            return None
         if not (decision.delay_ticks or decision.delay_s):
             return float(tick + lag) if self.lockstep else arrived
         self.delayed[link] += 1
@@ -265,7 +272,6 @@ class Intake(Generic[V]):
     def _drop(self, link: str, reason: str) -> None:
         self.dropped[link] += 1
         self.counts.add("drops", link, reason)
-        return None
 
     def _cut(self, src: int, tick: int) -> bool:
         """Whether a scheduled cut holds for link ``src -> dst`` at sample ``tick``.
@@ -345,4 +351,5 @@ _WORDS = {"drops": "dropped", "delays": "delayed", "missed": "set points missed"
 
 
 def _link_order(name: str) -> tuple[int, int]:
-    return tuple(Link.parse(name))
+    link = Link.parse(name)
+    return link.src, link.dst

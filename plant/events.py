@@ -27,6 +27,7 @@ import msgspec
 
 from bus.keys import Link
 from bus.messages import Event
+from plant.exceptions import ModelError
 
 __all__ = ["PlantEvent", "apply"]
 
@@ -71,6 +72,8 @@ def apply(sim: _Plant | None, ev: PlantEvent, head: dict) -> Event:
         Kind ``cut``, ``restore``, ``trip`` or ``load`` (``value``: the load's P, if given).
     """
     if ev.kind in ("link_cut", "link_restore"):
+        if ev.src is None or ev.dst is None:
+            raise ModelError(f"{ev.kind} at tick {ev.tick}: a link event needs src and dst")
         name = Link(ev.src, ev.dst).name
         cut = ev.kind == "link_cut"
         return Event(**head, kind="cut" if cut else "restore", link=name,
