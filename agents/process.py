@@ -23,11 +23,12 @@ Lockstep protocol (the default time mode; the plant is the clock). For tick k:
 
 Only the messages the agent needs wake it: its own state, its in-neighbours' consensus, link
 commands, the stop command and liveliness changes. The state and the consensus messages (the
-per-tick traffic) go into FIFO channels that the controller thread reads itself, blocked in
-``recv()`` on the one it waits for: no Python runs on Zenoh's threads for them and no second
-thread is woken (measured about twice as cheap per message as a callback handing over to the
-controller thread). The rare ones (link commands, stop, liveliness) are callbacks; one that
-matters to a wait wakes the controller thread with a session-local sample
+per-tick traffic) go into FIFO channels that the controller thread reads itself
+(:class:`bus.inbox.Feed`, into the :class:`agents.inbox.AgentInbox` that says when a tick can be
+computed), blocked in ``recv()`` on the one it waits for: no Python runs on Zenoh's threads for
+them and no second thread is woken (measured about twice as cheap per message as a callback
+handing over to the controller thread). The rare ones (link commands, stop, liveliness) are
+callbacks; one that matters to a wait wakes the controller thread with a session-local sample
 (:class:`bus.wake.Waker`), which also enforces the neighbours' deadline.
 
 Start and end: the agent declares its subscribers, waits for the plant and fetches the set
@@ -45,35 +46,37 @@ delays are then in seconds of wall time.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, TypeVar
 
 import msgspec
 import zenoh
 
 from agents import control
 from agents.exceptions import AgentError
+from agents.inbox import AgentInbox
 from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
-from bus.intake import CutStep, Intake
+from bus.inbox import Feed, stop_reason
+from bus.intake import CutStep, Intake, Summary
 from bus.keys import Link
-from bus.session import fetch_json, guarded, publisher
+from bus.session import Mode, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 
 __all__ = ["AgentRunConfig", "main", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
-
-_DELETE = zenoh.SampleKind.DELETE
 
 _ROLE = "agent"
 
@@ -123,7 +126,7 @@ class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
     cuts: list[CutStep] = msgspec.field(default_factory=list)
 
 
-def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool = False) -> int:
+def main(run: str, dg: int, connect: str, mode: Mode | None = None, rejoin: bool = False) -> int:
     """Join the run ``run`` as DG ``dg``'s agent, via the router at ``connect``; return 0.
 
     Parameters
@@ -139,15 +142,9 @@ def main(run: str, dg: int, connect: str, mode: str | None = None, rejoin: bool 
     rejoin : bool
         Join a run under way (see :func:`run_agent`).
     """
-    from bus.buslog import log_to_bus
-    from bus.session import DEFAULT_MODE, open_session
-
-    keys.check_run(run)
-    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
-          log_to_bus(session, run, "agent", keys.agent_id(dg))):  # fmt: skip
-        doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
-        agents = doc.get("agents", {})
-        if str(dg) not in agents:
+    with join_run(run, connect, mode, _ROLE, keys.agent_id(dg)) as (session, doc):
+        agents = doc.get("agents")
+        if not isinstance(agents, dict) or str(dg) not in agents:
             raise AgentError(f"{keys.config(run)}: no agent for DG {dg} in this run")
         cfg = msgspec.convert(agents[str(dg)], AgentRunConfig)
         run_agent(session, cfg, rejoin=rejoin)
@@ -166,14 +163,11 @@ def run_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event
     return agent.run()
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``gridswarm agent``."""
     p = subparsers.add_parser("agent", help="one DG's secondary controller on the bus")
     p.add_argument("--dg", type=int, required=True, help="DG number (from 1)")
-    p.add_argument("--run", required=True, help="run id")
-    p.add_argument("--connect", required=True, help="router endpoint, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--bus-mode", choices=("peer", "client"), default=None,
-                   help="join the router as a peer (direct links) or a client")
+    add_join_arguments(p)
     p.add_argument("--rejoin", action="store_true",
                    help="join a run under way (after a crash), from the plant's current tick")
     p.set_defaults(func=_run)
@@ -182,7 +176,7 @@ def register(subparsers) -> None:
 # --------------------------------------------------------------------------------- internals
 
 
-def _run(args) -> int:
+def _run(args: argparse.Namespace) -> int:
     with sigterm_as_interrupt():
         return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
 
@@ -191,113 +185,16 @@ def _run(args) -> int:
 class _Counters:
     """Counters of one process, published as Stats at the end."""
 
-    sent: Counter = field(default_factory=Counter)
-    late: Counter = field(default_factory=Counter)  # neighbours missed by the deadline
+    sent: Counter[str] = field(default_factory=Counter)
+    late: Counter[str] = field(default_factory=Counter)  # neighbours missed by the deadline
     missed: int = 0
-
-
-class _Inbox:
-    """What arrived for the agent; the controller thread waits on it for one tick's inputs.
-
-    States and consensus messages are put in by the controller thread itself (it reads their
-    FIFO channels); liveliness, link commands and the stop are put in by Zenoh callbacks under
-    ``cond``. :meth:`ready`: the state of tick k and the consensus of tick k - 1 from every live,
-    running in-neighbour are in (lockstep), or a new state is in (realtime), or the run stops.
-    """
-
-    def __init__(self, in_neighbours: tuple[int, ...], lockstep: bool) -> None:
-        self.cond = threading.Condition()
-        self.lockstep = lockstep
-        self.states: dict[int, msg.State] = {}
-        self.arrivals: list[tuple[float, msg.Consensus]] = []
-        self.newest: dict[int, int] = {}  # neighbour -> newest tick arrived
-        self.silent: set[int] = set()  # neighbours not alive (or done)
-        self.present: set[str] = set()  # liveliness tokens seen
-        self.commands: list[msg.LinkCommand] = []
-        self.stopped = ""
-        self.want = 0  # tick waited for
-        self.in_neighbours = in_neighbours
-
-    def ready(self) -> bool:
-        """Whether tick ``want`` can be computed (called with the lock held)."""
-        if self.stopped:
-            return True
-        if not self.has_state():
-            return False
-        if not self.lockstep:
-            return True
-        need = self.want - 1
-        return need < 0 or all(
-            self.newest.get(j, -1) >= need or j in self.silent for j in self.in_neighbours
-        )
-
-    def has_state(self) -> bool:
-        """Lockstep: the state of tick ``want`` is here; realtime: any new state is."""
-        return self.want in self.states if self.lockstep else bool(self.states)
-
-    def pop_state(self) -> msg.State:
-        """Lockstep: the state of tick ``want``; realtime: the newest (older ones are skipped)."""
-        if self.lockstep:
-            return self.states.pop(self.want)
-        state = self.states[max(self.states)]
-        self.states.clear()
-        return state
-
-    def put_state(self, state: msg.State) -> None:
-        """Take in a state (controller thread)."""
-        if not self.lockstep and state.tick < self.want:
-            return  # realtime: older than what was computed already
-        self.states[state.tick] = state
-
-    def put_consensus(self, c: msg.Consensus) -> None:
-        """Take in a neighbour's consensus message (controller thread)."""
-        self.arrivals.append((time.monotonic(), c))
-        if c.tick > self.newest.get(c.dg, -1):
-            self.newest[c.dg] = c.tick
-
-    def take_arrivals(self, tick: int) -> list[tuple[float, msg.Consensus]]:
-        """Remove and return the consensus messages to take in at ``tick`` (lock held).
-
-        Lockstep: those sampled before ``tick`` (a neighbour that is already one tick ahead
-        keeps its newer message for the next tick, so what is taken in never depends on
-        timing); realtime: all.
-        """
-        if not self.lockstep:
-            out, self.arrivals = self.arrivals, []
-            return out
-        out = [a for a in self.arrivals if a[1].tick < tick]
-        self.arrivals = [a for a in self.arrivals if a[1].tick >= tick]
-        return out
-
-    def put_command(self, cmd: msg.LinkCommand) -> None:
-        with self.cond:
-            self.commands.append(cmd)
-
-    def set_present(self, key: str, here: bool) -> None:
-        with self.cond:
-            (self.present.add if here else self.present.discard)(key)
-            self.cond.notify()
-
-    def set_silent(self, j: int, silent: bool) -> None:
-        with self.cond:
-            if silent:
-                self.silent.add(j)
-            else:
-                self.silent.discard(j)
-            if self.ready():
-                self.cond.notify()
-
-    def stop(self, why: str) -> None:
-        with self.cond:
-            self.stopped = self.stopped or why
-            self.cond.notify()
 
 
 class _Agent:
     """The agent's state and loop (one per process)."""
 
     def __init__(self, session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event,
-                 rejoin: bool = False):
+                 rejoin: bool = False) -> None:
         self.session = session
         self.cfg = cfg
         self.spec = cfg.spec
@@ -305,7 +202,7 @@ class _Agent:
         self.dg = cfg.spec.dg
         self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
         self.lockstep = cfg.mode == "lockstep"
-        self.inbox = _Inbox(cfg.spec.in_neighbours, self.lockstep)
+        self.inbox = AgentInbox(cfg.spec.in_neighbours, self.lockstep)
         self.decoder = Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
                                    now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
@@ -318,11 +215,13 @@ class _Agent:
         self.rejoin = rejoin
         self.receivers_seen = False
         self.in_force: tuple[float, float] | None = None
-        self.waker: Waker | None = None
-        self.sub_state: zenoh.Subscriber | None = None
-        self.sub_c: dict[int, zenoh.Subscriber] = {}
-        self.state_key = keys.state(cfg.run, self.dg)
-        self.c_keys = {j: keys.consensus(cfg.run, j) for j in cfg.spec.in_neighbours}
+        # declared in run(), in the order a receiver needs (subscribers before the token)
+        self.waker: Waker
+        self.feed_state: Feed[msg.State]
+        self.feed_c: dict[int, Feed[msg.Consensus]]
+        self.pub_sp: zenoh.Publisher
+        self.pub_c: zenoh.Publisher
+        self.pub_ev: zenoh.Publisher
 
     # ---- set-up ---------------------------------------------------------------------------
     def run(self) -> msg.Stats:
@@ -332,8 +231,10 @@ class _Agent:
             publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
             publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
             publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
-            s.declare_subscriber(self.state_key, _fifo()) as self.sub_state,
-            _Fifos(s, self.c_keys) as self.sub_c,
+            Feed(s, keys.state(run, self.dg), msg.State, self.decoder, self.inbox.put_state,
+                 capacity=_FIFO_CAPACITY) as self.feed_state,
+            _Feeds(s, run, self.spec.in_neighbours, self.decoder, self.inbox.put_consensus)
+            as self.feed_c,
             Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event)
             as self.waker,
             s.declare_subscriber(keys.link(run), guarded(self._on_link, log)),
@@ -359,40 +260,15 @@ class _Agent:
                          self.tick, time.process_time())
         return stats
 
-    # ---- the per-tick messages (controller thread, from FIFO channels) ---------------------
-    def _take(self, sample: zenoh.Sample, tp: type[msg.State] | type[msg.Consensus],
-              key: str) -> None:  # fmt: skip
-        """Decode one sample of a FIFO channel on ``key`` into the inbox (a DELETE: a wake-up).
-
-        Each channel subscribes to one exact key, so that is the sample's key too.
-        """
-        if sample.kind == _DELETE:
-            return
-        m = self.decoder.decode(sample.payload.to_bytes(), tp, key=key)
-        if m is None:
-            return
-        if tp is msg.State:
-            self.inbox.put_state(m)
-        else:
-            self.inbox.put_consensus(m)
-
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
     def _drain(self) -> None:
         """Take in everything already queued on the state and consensus channels (no wait)."""
-        for sample in iter(self.sub_state.try_recv, None):
-            self._take(sample, msg.State, self.state_key)
-        for j, sub in self.sub_c.items():
-            for sample in iter(sub.try_recv, None):
-                self._take(sample, msg.Consensus, self.c_keys[j])
+        self.feed_state.drain()
+        for feed in self.feed_c.values():
+            feed.drain()
 
-    def _recv(self, sub: zenoh.Subscriber, tp: type[msg.State] | type[msg.Consensus],
-              key: str) -> None:  # fmt: skip
-        """Block until one sample (or a wake-up) comes on ``sub`` (on ``key``); take it in."""
-        self._take(sub.recv(), tp, key)
-
-    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
     def _wake(self) -> None:
-        if self.waker is not None:
-            self.waker.wake()
+        self.waker.wake()
 
     def _on_link(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
@@ -401,9 +277,10 @@ class _Agent:
             self.inbox.put_command(m)
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
-        m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
-        if m is not None and m.action == "stop":
-            self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+        why = stop_reason(self.decoder.decode(sample.payload.to_bytes(), msg.Control,
+                                              key=str(sample.key_expr)))  # fmt: skip
+        if why:
+            self.inbox.stop(why)
             self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -443,8 +320,7 @@ class _Agent:
                 return inbox.stopped
             state = inbox.pop_state()
             arrivals = inbox.take_arrivals(state.tick)
-            with inbox.cond:
-                commands, inbox.commands = inbox.commands, []
+            commands = inbox.take_commands()
             if state.tick >= self.cfg.n_ticks:
                 break  # realtime: the plant's last state needs no set point
             self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
@@ -469,7 +345,7 @@ class _Agent:
         with self.inbox.cond:
             self.inbox.cond.wait_for(lambda: bool(self.inbox.stopped), timeout)
 
-    def _wait(self, inbox: _Inbox) -> list[int]:
+    def _wait(self, inbox: AgentInbox) -> list[int]:
         """Wait until tick ``want`` can be computed; return the late neighbours.
 
         The state itself is waited for without a deadline (the plant is the clock, and the
@@ -480,30 +356,20 @@ class _Agent:
         """
         waker = self.waker
         self._drain()
+
+        def has_state() -> bool:
+            return bool(inbox.stopped) or inbox.has_state()
+
         try:
-            while not (inbox.stopped or inbox.has_state()):
-                waker.block(self.state_key)
-                if waker.stopped:
-                    inbox.stop("stopped")
-                if inbox.stopped or inbox.has_state():
-                    break
-                self._recv(self.sub_state, msg.State, self.state_key)
+            while not has_state():
+                inbox.wait_one(waker, self.feed_state, has_state)
             if not self.lockstep or inbox.stopped:
                 return []
             due = time.monotonic() + self.cfg.deadline_s
             while not inbox.ready():
-                j = next(j for j in self.spec.in_neighbours
-                         if inbox.newest.get(j, -1) < inbox.want - 1 and j not in inbox.silent)
-                waker.block(self.c_keys[j], due)
-                if waker.stopped:
-                    inbox.stop("stopped")
-                if inbox.ready():
-                    break
-                if waker.overdue():
-                    return [j for j in self.spec.in_neighbours
-                            if inbox.newest.get(j, -1) < inbox.want - 1
-                            and j not in inbox.silent]
-                self._recv(self.sub_c[j], msg.Consensus, self.c_keys[j])
+                j = inbox.missing()[0]
+                if not inbox.wait_one(waker, self.feed_c[j], inbox.ready, due):
+                    return inbox.missing()
             return []
         finally:
             waker.unblock()
@@ -531,7 +397,7 @@ class _Agent:
             intake.consensus(c.dg, c.tick, value, now=now, arrived=arrived)
         intake.release(now)
 
-    def _summaries(self, summaries: list) -> None:
+    def _summaries(self, summaries: list[Summary]) -> None:
         """Publish the intake's summaries (drops, delays, cut windows) as Events."""
         for sm in summaries:
             self._event(sm.kind, sm.text, link=sm.link, value=sm.value)
@@ -576,13 +442,13 @@ class _Agent:
             neighbours = control.fresh(self.intake.held, k, self.cfg.max_age)
             self.state, sp = control.step(self.spec, self.gains, self.state, meas, neighbours)
             c = control.share(self.spec, self.gains, meas)
-        head = {"run": self.cfg.run, "tick": k, "t": state.t, "sender": self.me}
-        self.pub_sp.put(msg.encode(msg.Setpoint(**head, dg=self.dg, omega_n=sp.omega_n,
-                                                v_n=sp.v_n)))
+        run, t, me = self.cfg.run, state.t, self.me
+        self.pub_sp.put(msg.encode(msg.Setpoint(run=run, tick=k, t=t, sender=me, dg=self.dg,
+                                                omega_n=sp.omega_n, v_n=sp.v_n)))
         self.count.sent["setpoint"] += 1
         if c is not None:
-            self.pub_c.put(msg.encode(msg.Consensus(**head, dg=self.dg, e_v=c.e_v, e_w=c.e_w,
-                                                    mp_p=c.mp_p)))
+            self.pub_c.put(msg.encode(msg.Consensus(run=run, tick=k, t=t, sender=me, dg=self.dg,
+                                                    e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p)))
             self.count.sent["consensus"] += 1
 
     def _measurement(self, state: msg.State) -> control.Measurement | None:
@@ -622,7 +488,7 @@ class _Agent:
         sp = self._ask_plant(key, msg.Setpoint, "the set points in force")
         return sp.v_n, sp.omega_n
 
-    def _ask_plant(self, key: str, tp: type, what: str):
+    def _ask_plant(self, key: str, tp: type[_Answer], what: str) -> _Answer:
         """The first valid ``tp`` the plant's queryable on ``key`` answers with."""
         for reply in self.session.get(key, timeout=10.0):
             if reply.ok is None:
@@ -667,7 +533,7 @@ class _Agent:
 class _Later:
     """A context manager that calls ``fn`` on entry (to order a step inside a ``with``)."""
 
-    def __init__(self, fn) -> None:
+    def __init__(self, fn: Callable[[], None]) -> None:
         self.fn = fn
 
     def __enter__(self) -> None:
@@ -677,18 +543,23 @@ class _Later:
         return None
 
 
-class _Fifos:
-    """FIFO subscribers by DG number, declared and undeclared together (``with`` gives the dict)."""
+class _Feeds:
+    """The in-neighbours' consensus feeds by DG number, declared and undeclared together."""
 
-    def __init__(self, session: zenoh.Session, key_of: dict[int, str]) -> None:
-        self._subs = {j: session.declare_subscriber(k, _fifo()) for j, k in key_of.items()}
+    def __init__(self, session: zenoh.Session, run: str, dgs: tuple[int, ...], decoder: Decoder,
+                 put: Callable[[msg.Consensus], None]) -> None:  # fmt: skip
+        self._feeds = {j: Feed(session, keys.consensus(run, j), msg.Consensus, decoder, put,
+                               capacity=_FIFO_CAPACITY) for j in dgs}  # fmt: skip
 
-    def __enter__(self) -> dict[int, zenoh.Subscriber]:
-        return self._subs
+    def __enter__(self) -> dict[int, Feed[msg.Consensus]]:
+        return self._feeds
 
     def __exit__(self, *exc: object) -> None:
-        for sub in self._subs.values():
-            sub.undeclare()
+        for feed in self._feeds.values():
+            feed.close()
+
+
+_Answer = TypeVar("_Answer", msg.State, msg.Setpoint)
 
 
 _PLANT_GRACE_S = 10.0
@@ -701,7 +572,3 @@ When the plant really ends early, the launcher stops the agents anyway."""
 
 _FIFO_CAPACITY = 1 << 12
 """Samples a per-tick FIFO channel holds (a full one makes the sender's link wait)."""
-
-
-def _fifo() -> zenoh.handlers.FifoChannel:
-    return zenoh.handlers.FifoChannel(_FIFO_CAPACITY)

@@ -32,21 +32,9 @@ from typing import Any, TypeVar
 import msgspec
 
 from bus import keys
+from bus import messages as bm
 from bus.exceptions import BusError
-from bus.messages import (
-    DELAY_MAX,
-    Clock,
-    Consensus,
-    Control,
-    LinkCommand,
-    Message,
-    Setpoint,
-    State,
-    Stats,
-    check_type,
-    type_for_key,
-    type_for_kind,
-)
+from bus.messages import DELAY_MAX, Message, check_type, type_for_key, type_for_kind
 
 __all__ = ["AHEAD", "BEHIND", "MAX_NAMES", "MAX_PAYLOAD", "Decoder"]
 
@@ -243,7 +231,7 @@ class Decoder:
                 who = info[3] if info is not None else None
                 if who is not None and who.dg is not None and who.dg > self.n_dg:
                     problem = "no such DG"  # the Stats or events of an agent of DG 9
-        if problem is None and isinstance(msg, LinkCommand):
+        if problem is None and isinstance(msg, bm.LinkCommand):
             problem = _check_command(msg)
         return problem
 
@@ -253,7 +241,7 @@ class Decoder:
         dg = getattr(msg, "dg", None)
         if dg is not None and not 1 <= dg <= self.n_dg:
             return "no such DG"
-        if isinstance(msg, LinkCommand):
+        if isinstance(msg, bm.LinkCommand):
             for end in (msg.src, msg.dst):
                 if end != keys.ANY and not 0 <= end <= self.n_dg:
                     return "no such DG"
@@ -338,19 +326,19 @@ def _check_key(msg: Message, key: str, owner: keys.Member | None) -> str | None:
     run, tp, dg, key_owner, kind = info
     if run != msg.run or tp is not type(msg):
         return "key mismatch"
-    if isinstance(msg, Control) and kind != f"control/{msg.action}":
+    if isinstance(msg, bm.Control) and kind != f"control/{msg.action}":
         return "key mismatch"  # a stop on the start key, or the other way round
     if dg is not None and getattr(msg, "dg", dg) != dg:
         return "wrong DG"
     who = owner or key_owner
     if who is not None and msg.sender != str(who):
         return "wrong sender"
-    if isinstance(msg, Stats) and key_owner != (msg.role, msg.id):
+    if isinstance(msg, bm.Stats) and key_owner != (msg.role, msg.id):
         return "wrong sender"
     return None
 
 
-def _check_command(cmd: LinkCommand) -> str | None:
+def _check_command(cmd: bm.LinkCommand) -> str | None:
     """A live link command's value: a probability for ``loss``, a delay for ``delay``."""
     value = cmd.value
     if cmd.action == "loss" and (value is None or not 0.0 <= value <= 1.0):
@@ -381,9 +369,9 @@ def _key_info(key: str) -> _KeyInfo | None:
     return info
 
 
-_PER_TICK = (State, Consensus, Setpoint, Clock)
+_PER_TICK = (bm.State, bm.Consensus, bm.Setpoint, bm.Clock)
 """Types whose tick moves :attr:`Decoder.now` (every tick's data, from the plant's clock)."""
-_OWN_CLOCK = (LinkCommand, Control, Stats)
+_OWN_CLOCK = (bm.LinkCommand, bm.Control, bm.Stats)
 """Types whose tick is the sender's own view (an operator's command says tick 0): no window."""
 _KEY_CACHE_MAX = 4096
 _KeyInfo = tuple[str, "type[Message] | None", "int | None", "keys.Member | None", str]

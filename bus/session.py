@@ -21,7 +21,8 @@ Settings common to every session:
 Close everything you declare: use ``with`` for sessions, publishers, subscribers and tokens
 (a callback subscriber that is never undeclared keeps the interpreter from exiting). Liveliness
 tokens are :mod:`bus.liveliness`, waking a thread blocked on a FIFO channel is :mod:`bus.wake`,
-and turning SIGTERM into KeyboardInterrupt is :mod:`bus.signals`.
+and turning SIGTERM into KeyboardInterrupt is :mod:`bus.signals`. A process of a run joins it
+with :func:`join_run`, from the command-line arguments of :func:`add_join_arguments`.
 
 Examples
 --------
@@ -36,6 +37,7 @@ True
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import logging
@@ -44,7 +46,7 @@ import secrets
 import socket
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, TypeVar, overload
 
 import msgspec
 import zenoh
@@ -59,10 +61,12 @@ __all__ = [
     "LEASE_MS",
     "LOOPBACK_ANY",
     "Mode",
+    "add_join_arguments",
     "client_config",
     "fetch_json",
     "free_port",
     "guarded",
+    "join_run",
     "open_session",
     "peer_config",
     "publisher",
@@ -276,6 +280,19 @@ def publisher(session: zenoh.Session, key: str, *, block: bool = True,
                                      allowed_destination=where)
 
 
+@overload
+def fetch_json(
+    session: zenoh.Session, key: str, timeout: float = ..., *, required: Literal[True] = ...,
+    hint: str = ...,
+) -> dict[str, object]: ...
+
+
+@overload
+def fetch_json(
+    session: zenoh.Session, key: str, timeout: float = ..., *, required: bool, hint: str = ...
+) -> dict[str, object] | None: ...
+
+
 def fetch_json(
     session: zenoh.Session,
     key: str,
@@ -283,7 +300,7 @@ def fetch_json(
     *,
     required: bool = True,
     hint: str = "",
-) -> dict | None:
+) -> dict[str, object] | None:
     """Ask the queryable on ``key`` for one JSON object, retrying until ``timeout`` seconds pass.
 
     Used for the launcher's ``gs/<run>/control/config`` (:func:`bus.keys.config`), which may be
@@ -357,6 +374,41 @@ def guarded(
             out.exception("error handling %s", getattr(item, "key_expr", "?"))
 
     return zenoh.handlers.Callback(_guarded, indirect=False)
+
+
+@contextlib.contextmanager
+def join_run(
+    run: str, connect: str, mode: Mode | None, role: str, ident: str, *, timeout: float = 15.0
+) -> Iterator[tuple[zenoh.Session, dict[str, object]]]:
+    """Join run ``run`` as process ``role/ident``: its session and the launcher's config.
+
+    Opens a session to the router at ``connect`` (``mode`` default :data:`DEFAULT_MODE`), sends
+    the process's log records to the bus as well (:func:`bus.buslog.log_to_bus`) and fetches
+    ``gs/<run>/control/config`` (:func:`fetch_json`, for ``timeout`` s); both are closed when
+    the ``with`` block ends.
+    """
+    from bus import keys
+    from bus.buslog import log_to_bus
+
+    keys.check_run(run)
+    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
+          log_to_bus(session, run, role, ident)):  # fmt: skip
+        yield session, fetch_json(session, keys.config(run), timeout, hint="is the launcher up?")
+
+
+def add_join_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--run``, ``--connect`` and ``--bus-mode``: how a process of a run joins its router.
+
+    >>> p = argparse.ArgumentParser()
+    >>> add_join_arguments(p)
+    >>> vars(p.parse_args(["--run", "r1", "--connect", "tcp/127.0.0.1:7447"]))
+    {'run': 'r1', 'connect': 'tcp/127.0.0.1:7447', 'bus_mode': None}
+    """
+    parser.add_argument("--run", required=True, help="run id")
+    parser.add_argument("--connect", required=True,
+                        help="router endpoint, e.g. tcp/127.0.0.1:7447")  # fmt: skip
+    parser.add_argument("--bus-mode", choices=("peer", "client"), default=None,
+                        help="join the router as a peer (direct links) or a client")  # fmt: skip
 
 
 def free_port(host: str = "127.0.0.1") -> int:

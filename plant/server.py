@@ -25,7 +25,8 @@ takes its integrators from it, so the hand-over is continuous).
 
 At the end it publishes Clock ``end`` and its Stats, then exits.
 
-The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself:
+The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself
+(a :class:`bus.inbox.Feed`):
 no Python runs on Zenoh's threads for them, and the loop is woken by the channel only while it
 waits. The rare messages (start, stop, liveliness) are callbacks; one that matters to a wait
 wakes the loop with a session-local sample (:class:`bus.wake.Waker`), which also enforces
@@ -34,12 +35,13 @@ the deadline.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import math
 import threading
 import time
 from collections import Counter
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Literal
 
 import msgspec
 import numpy as np
@@ -48,14 +50,18 @@ import zenoh
 from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
+from bus.inbox import Feed, Inbox, stop_reason
 from bus.intake import Summary, Windows
-from bus.session import fetch_json, guarded, publisher
+from bus.session import Mode, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 from plant import events as plant_events
 from plant.events import PlantEvent
 from plant.exceptions import ModelError
 from plant.params import LoadSpec, PlantConfig
+
+if TYPE_CHECKING:
+    from plant.model import Measurement
 
 __all__ = ["PlantRunConfig", "main", "register", "serve"]
 
@@ -65,7 +71,7 @@ _ROLE, _ID = "plant", "main"
 
 
 class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """Everything the plant server needs, as served on ``gs/<run>/control/config``.
+    """The plant server's parameters: its section of the launcher's ``gs/<run>/control/config``.
 
     Attributes
     ----------
@@ -115,7 +121,7 @@ class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
     clock_every: int = 10
 
 
-def main(run: str, connect: str, mode: str | None = None) -> int:
+def main(run: str, connect: str, mode: Mode | None = None) -> int:
     """Serve the plant of run ``run`` via the router at ``connect``; return 0 at the end.
 
     Parameters
@@ -127,13 +133,7 @@ def main(run: str, connect: str, mode: str | None = None) -> int:
     mode : {"peer", "client"}, optional
         How to join the router (default :data:`bus.session.DEFAULT_MODE`).
     """
-    from bus.buslog import log_to_bus
-    from bus.session import DEFAULT_MODE, open_session
-
-    keys.check_run(run)
-    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
-          log_to_bus(session, run, "plant", "main")):  # fmt: skip
-        doc = fetch_json(session, keys.config(run), 15.0, hint="is the launcher up?")
+    with join_run(run, connect, mode, _ROLE, _ID) as (session, doc):
         if "plant" not in doc:
             raise ModelError(f"{keys.config(run)}: no plant section in the configuration")
         cfg = msgspec.convert(doc["plant"], PlantRunConfig)
@@ -151,25 +151,22 @@ def serve(session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event | N
     return server.run()
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``gridswarm plant``."""
     p = subparsers.add_parser("plant", help="the plant simulator on the bus (the run's clock)")
-    p.add_argument("--run", required=True, help="run id")
-    p.add_argument("--connect", required=True, help="router endpoint, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--bus-mode", choices=("peer", "client"), default=None,
-                   help="join the router as a peer (direct links) or a client")
+    add_join_arguments(p)
     p.set_defaults(func=_run)
 
 
 # --------------------------------------------------------------------------------- internals
 
 
-def _run(args) -> int:
+def _run(args: argparse.Namespace) -> int:
     with sigterm_as_interrupt():
         return main(args.run, args.connect, args.bus_mode)
 
 
-class _Inbox:
+class _Inbox(Inbox):
     """Set points of the tick waited for, put in by the loop from its FIFO channel.
 
     The loop waits until every expected set point of tick ``want`` is in, a stop, or a change
@@ -178,19 +175,19 @@ class _Inbox:
     """
 
     def __init__(self) -> None:
-        self.cond = threading.Condition()
+        super().__init__()
         self.want = -1
         self.expected: set[int] = set()
         self.got: dict[int, msg.Setpoint] = {}
-        self.late: Counter = Counter()
-        self.received: Counter = Counter()
+        self.late: Counter[int] = Counter()
+        self.received: Counter[int] = Counter()
         self.newest: dict[int, msg.Setpoint] = {}
         self.started = False
-        self.stopped = ""
         self.alive: set[int] = set()
         self.recorders: set[str] = set()
 
     def complete(self) -> bool:
+        """Whether the wait for tick ``want``'s set points is over (called with the lock held)."""
         return bool(self.stopped) or self.expected <= (self.got.keys() | (self.expected
                                                                          - self.alive))
 
@@ -207,33 +204,36 @@ class _Inbox:
         # a set point from the future cannot be: the tick's state has not been sent
 
     def set_alive(self, dg: int, alive: bool) -> None:
+        """Note DG ``dg``'s agent as alive or gone (a callback)."""
         with self.cond:
             (self.alive.add if alive else self.alive.discard)(dg)
             if self.complete():
                 self.cond.notify()
 
-    def start(self) -> None:
+    def set_recorder(self, key: str, here: bool) -> None:
+        """Note a recorder's token that came or went (a callback)."""
         with self.cond:
-            self.started = True
+            (self.recorders.add if here else self.recorders.discard)(key)
             self.cond.notify()
 
-    def stop(self, why: str) -> None:
+    def start(self) -> None:
+        """The start command came (a callback)."""
         with self.cond:
-            self.stopped = self.stopped or why
+            self.started = True
             self.cond.notify()
 
 
 class _Server:
     """The plant process's state and loop."""
 
-    def __init__(self, session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event):
+    def __init__(self, session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event
+                 ) -> None:  # fmt: skip
         self.session = session
         self.cfg = cfg
         self.me = msg.sender(_ROLE, _ID)
         self.stop_event = stop
         self.inbox = _Inbox()
-        self.decoder: Decoder | None = None
-        self.sent: Counter = Counter()
+        self.sent: Counter[str] = Counter()
         self.missed = 0
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
@@ -245,8 +245,12 @@ class _Server:
         self.slip = 0.0
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
         self.lock = threading.Lock()
-        self.waker: Waker | None = None
-        self.sub_sp: zenoh.Subscriber | None = None
+        self.decoder = Decoder(cfg.run, ts=cfg.ts, now=0, last=cfg.n_ticks)  # n_dg: in run()
+        # declared in run(), in the order a receiver needs (subscribers before the token)
+        self.waker: Waker
+        self.feed_sp: Feed[msg.Setpoint]
+        self.pub_clock: zenoh.Publisher
+        self.pub_ev: zenoh.Publisher
 
     def run(self) -> msg.Stats:
         from plant.model import Simulator
@@ -255,7 +259,7 @@ class _Server:
         cfg, s = self.cfg, self.session
         system = build_system(cfg.system, cfg.plant, cfg.load)
         self.n = len(system.dgs)
-        self.decoder = Decoder(cfg.run, n_dg=self.n, ts=cfg.ts, now=0, last=cfg.n_ticks)
+        self.decoder.n_dg = self.n
         self.sim = Simulator(system, model=cfg.plant.model)
         self.sim.initialise(initial=cfg.initial, warmup=cfg.warmup)
         omega_n, v_n = self.sim.nominal_setpoints()
@@ -263,15 +267,14 @@ class _Server:
         self.v_n = np.array(v_n, dtype=float)
         self._remember_states(self.sim.measure(), np.asarray(self.sim.tripped, dtype=bool))
         run = cfg.run
-        self._wake_key = keys.setpoint(run, 1)  # any key of the set point subscriber
         self.pubs = [publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
         try:
             with (
                 publisher(s, keys.clock(run)) as self.pub_clock,
                 publisher(s, keys.event(run, _ROLE, _ID)) as self.pub_ev,
                 publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
-                s.declare_subscriber(keys.setpoint_all(run),
-                                     zenoh.handlers.FifoChannel(_FIFO_CAPACITY)) as self.sub_sp,
+                Feed(s, keys.setpoint_all(run), msg.Setpoint, self.decoder, self.inbox.put,
+                     capacity=_FIFO_CAPACITY, wake_key=keys.setpoint(run, 1)) as self.feed_sp,
                 Waker(s, period=min(0.05, cfg.deadline_s / 5), stop=self.stop_event)
                 as self.waker,
                 s.declare_subscriber(keys.start(run), guarded(self._on_start, log)) as _b,
@@ -297,25 +300,9 @@ class _Server:
                 pub.undeclare()
         return stats
 
-    # ---- set points (the loop's thread, from the FIFO channel) ------------------------------
-    def _take(self, sample: zenoh.Sample) -> None:
-        """Decode one set point into the inbox (a DELETE sample is only a wake-up)."""
-        if sample.kind == zenoh.SampleKind.DELETE:
-            return
-        sp = self.decoder.decode(sample.payload.to_bytes(), msg.Setpoint,
-                                 key=str(sample.key_expr))
-        if sp is not None:
-            self.inbox.put(sp)
-
-    def _drain(self) -> None:
-        """Take in every set point already queued (no wait)."""
-        for sample in iter(self.sub_sp.try_recv, None):
-            self._take(sample)
-
     # ---- callbacks (Zenoh thread) ---------------------------------------------------------
     def _wake(self) -> None:
-        if self.waker is not None:
-            self.waker.wake()
+        self.waker.wake()
 
     def _on_start(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
@@ -323,9 +310,10 @@ class _Server:
             self.inbox.start()
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
-        m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
-        if m is not None and m.action == "stop":
-            self.inbox.stop(f"stop command ({m.text})" if m.text else "stop command")
+        why = stop_reason(self.decoder.decode(sample.payload.to_bytes(), msg.Control,
+                                              key=str(sample.key_expr)))  # fmt: skip
+        if why:
+            self.inbox.stop(why)
             self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -337,9 +325,7 @@ class _Server:
             self.inbox.set_alive(parsed.dg, here)
             self._wake()
         elif role == "recorder":
-            with self.inbox.cond:
-                (self.inbox.recorders.add if here else self.inbox.recorders.discard)(key)
-                self.inbox.cond.notify()
+            self.inbox.set_recorder(key, here)
 
     def _on_state_query(self, query: zenoh.Query) -> None:
         with self.lock:
@@ -429,15 +415,11 @@ class _Server:
         """Lockstep: wait for tick k's set points (up to the deadline), hold the missing."""
         inbox, waker = self.inbox, self.waker
         due = time.monotonic() + self.cfg.deadline_s
-        self._drain()
+        self.feed_sp.drain()
         try:
             while not inbox.complete():
-                waker.block(self._wake_key, due)
-                if waker.stopped:
-                    inbox.stop("stopped")
-                if inbox.complete() or waker.overdue():
+                if not inbox.wait_one(waker, self.feed_sp, inbox.complete, due):
                     break
-                self._take(self.sub_sp.recv())
         finally:
             waker.unblock()
         if inbox.stopped:
@@ -455,7 +437,7 @@ class _Server:
         of actuation delay, as on a real controller); a DG whose newest is older missed it.
         """
         inbox = self.inbox
-        self._drain()
+        self.feed_sp.drain()
         with inbox.cond:
             expected = set(inbox.expected)
             newest = dict(inbox.newest)
@@ -499,13 +481,13 @@ class _Server:
             self.n_jitter += 1
         return 0.0
 
-    def _publish_states(self, k: int, m: Any, tripped: np.ndarray) -> None:
+    def _publish_states(self, k: int, m: Measurement, tripped: np.ndarray) -> None:
         payloads = self._remember_states(m, tripped, k)
         for pub, payload in zip(self.pubs, payloads, strict=True):
             pub.put(payload)
         self.sent["state"] += self.n
 
-    def _remember_states(self, m: Any, tripped: np.ndarray, k: int = 0) -> list[bytes]:
+    def _remember_states(self, m: Measurement, tripped: np.ndarray, k: int = 0) -> list[bytes]:
         t = k * self.cfg.ts
         run, me, state, encode = self.cfg.run, self.me, msg.State, msg.encode
         columns = zip(  # Python floats and bools, one call per column (not per element)
@@ -538,7 +520,7 @@ class _Server:
         self.pub_ev.put(msg.encode(ev))
         self.sent["event"] += 1
 
-    def _clock(self, phase: str) -> None:
+    def _clock(self, phase: Literal["start", "tick", "end"]) -> None:
         c = msg.Clock(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
                       sender=self.me, phase=phase)
         self.pub_clock.put(msg.encode(c))
@@ -561,12 +543,12 @@ class _Server:
             run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts, sender=self.me,
             role=_ROLE, id=_ID, sent=dict(self.sent),
             received=by_link(self.inbox.received), late=by_link(self.inbox.late),
-            rejected=dict(self.decoder.rejected) if self.decoder else {},
+            rejected=dict(self.decoder.rejected),
             missed=self.missed,
         )
 
 
-def _floats(values: Any) -> list[float]:
+def _floats(values: np.ndarray) -> list[float]:
     """A column of the measurement as Python floats (the same doubles as ``float(v[i])``)."""
     return np.asarray(values, dtype=float).tolist()
 

@@ -490,8 +490,7 @@ class _FastMessages:
         self.writer, self.builder, self.stats = writer, builder, stats
         self.chunk_size = chunk_size
         self._counts: Counter[int] = Counter()
-        self._n = 0
-        self._first = self._last = 0
+        self._n = 0  # messages since the last sync: those of the open chunk
 
     @classmethod
     def attach(cls, writer: Any, chunk_size: int) -> _FastMessages | None:
@@ -521,27 +520,25 @@ class _FastMessages:
         buf.write(self._HEAD.pack(0x05, 22 + len(data), channel_id, seq, log_time, publish_time))
         buf.write(data)
         self._counts[channel_id] += 1
-        if self._n == 0:
-            self._first = self._last = log_time
-        elif log_time > self._last:
-            self._last = log_time
-        elif log_time < self._first:
-            self._first = log_time
         self._n += 1
         if buf.tell() > self.chunk_size:
             self.sync()
             self.writer.flush()
 
     def sync(self) -> None:
-        """Add the messages written since the last call to the writer's statistics."""
+        """Add the messages written since the last call to the writer's statistics.
+
+        Called before every close of a chunk, so those are the open chunk's messages and their
+        time range is the chunk builder's.
+        """
         if not self._n:
             return
-        st = self.stats
+        st, b = self.stats, self.builder
         if st.message_count == 0:
-            st.message_start_time, st.message_end_time = self._first, self._last
+            st.message_start_time, st.message_end_time = b.message_start_time, b.message_end_time
         else:
-            st.message_start_time = min(st.message_start_time, self._first)
-            st.message_end_time = max(st.message_end_time, self._last)
+            st.message_start_time = min(st.message_start_time, b.message_start_time)
+            st.message_end_time = max(st.message_end_time, b.message_end_time)
         for cid, n in self._counts.items():
             st.channel_message_counts[cid] += n
         st.message_count += self._n

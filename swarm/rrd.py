@@ -34,11 +34,6 @@ same way, so neither holds a whole run in memory. :func:`write_rrd` writes one i
 :class:`swarm.rrddata.RrdInput` (``gridswarm simulate``: :func:`write_simulation`).
 :func:`repair_rrd` salvages a truncated file.
 
-References
-----------
-Talebi, Manaffam, Jain, Behal, arXiv:1608.08465, Section II (the quantities plotted) and
-Section V (the relay limits quoted in the case studies).
-
 Examples
 --------
 >>> import tempfile, pathlib
@@ -601,20 +596,10 @@ def write_simulation(
     exp: Experiment, result: SimResult, path: str | os.PathLike[str], run_id: str,
     viewer: str | None = None,
 ) -> Path:
-    """Write the ``.rrd`` of ``gridswarm simulate`` from its in-memory result.
+    """Write the ``.rrd`` of ``gridswarm simulate`` (:func:`swarm.rrddata.simulation_input`).
 
-    Parameters
-    ----------
-    exp : swarm.scenario.Experiment
-        The resolved scenario (graph, pins, events).
-    result : swarm.simulate.SimResult
-        ``traj`` (a ``swarm.report.Trajectory``) and the set points ``omega_n``, ``v_n``.
-    path : path-like
-        The ``.rrd`` to write (overwritten: it belongs to this fresh run folder).
-    run_id : str
-        The run id (the Rerun recording id).
-    viewer : str or None
-        Also stream to a Rerun viewer (``--viewer``: ``"spawn"`` or an address).
+    The file at ``path`` is overwritten (it belongs to this fresh run folder); ``viewer`` also
+    streams to a Rerun viewer (``--viewer``: ``"spawn"`` or an address).
     """
     data = simulation_input(exp, result, run_id)
     return write_rrd(data, path, force=True, viewer=viewer)

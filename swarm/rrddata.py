@@ -51,6 +51,7 @@ __all__ = [
     "RrdCollector",
     "RrdEvent",
     "RrdInput",
+    "Series",
     "SetpointSeries",
     "Trip",
     "event_level",
@@ -95,8 +96,8 @@ LIMITS = RelayLimits()
 
 
 @dataclass(frozen=True)
-class DgSeries:
-    """One DG's measured state over time (one entry per plant State message or sample).
+class Series:
+    """What every series has: the DG and the simulated time of each sample.
 
     Attributes
     ----------
@@ -104,6 +105,18 @@ class DgSeries:
         DG number, 1-based.
     t : numpy.ndarray
         Simulated time, s, shape (K,).
+    """
+
+    dg: int
+    t: np.ndarray
+
+
+@dataclass(frozen=True)
+class DgSeries(Series):
+    """One DG's measured state over time (one entry per plant State message or sample).
+
+    Attributes
+    ----------
     v_od, omega, p, q : numpy.ndarray
         d-axis output voltage (V), angular frequency (rad/s), filtered active (W) and reactive
         (var) power, shape (K,) each.
@@ -112,8 +125,6 @@ class DgSeries:
         samples that have none (``gridswarm simulate``): they go on ``sim_time`` only.
     """
 
-    dg: int
-    t: np.ndarray
     v_od: np.ndarray
     omega: np.ndarray
     p: np.ndarray
@@ -122,11 +133,10 @@ class DgSeries:
 
 
 @dataclass(frozen=True)
-class SetpointSeries:
-    """One agent's set points over time: V_n (V) and omega_n (rad/s), shape (K,) each."""
+class SetpointSeries(Series):
+    """One agent's set points over time: V_n (V) and omega_n (rad/s), shape (K,) each, and the
+    wall-clock time of each (as :attr:`DgSeries.wall_ns`)."""
 
-    dg: int
-    t: np.ndarray
     v_n: np.ndarray
     omega_n: np.ndarray
     wall_ns: np.ndarray | None = None
@@ -159,17 +169,11 @@ class LinkCut:
 
 
 @dataclass(frozen=True)
-class LogLine:
-    """One log record of process ``member`` (``"agent/dg3"``) at simulated time ``t`` (s).
+class LogLine(RrdEvent):
+    """One log record of process ``member`` (``"agent/dg3"``): a text entry as an event's is,
+    at simulated time ``t`` (s); ``wall_ns`` is when it was received."""
 
-    ``level`` is a Rerun text-log level; ``wall_ns`` is when it was received.
-    """
-
-    member: str
-    t: float
-    text: str
-    level: str = "INFO"
-    wall_ns: int | None = None
+    member: str = ""
 
 
 @dataclass(frozen=True)
@@ -374,8 +378,9 @@ class RrdCollector:
             for col, value in zip(cols, (log_time, msg.t, msg.v_n, msg.omega_n), strict=True):
                 col.append(value)
         elif isinstance(msg, bm.Log):
-            self._logs.append(LogLine(msg.sender, self._now_t, f"{msg.name}: {msg.message}",
-                                      _LOG_LEVELS.get(msg.level, "INFO"), log_time))  # fmt: skip
+            self._logs.append(LogLine(self._now_t, f"{msg.name}: {msg.message}",
+                                      _LOG_LEVELS.get(msg.level, "INFO"), log_time,
+                                      member=msg.sender))  # fmt: skip
         elif isinstance(msg, bm.Event):
             from swarm.report import event_text
 
