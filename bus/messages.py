@@ -452,7 +452,7 @@ _KIND_TYPES: dict[str, type[Message]] = {
 }
 
 
-def check_type(tp: Any) -> None:
+def check_type(tp: object) -> None:
     """Raise BusError unless ``tp`` is one of the message types (:data:`TYPES`)."""
     if not (isinstance(tp, type) and issubclass(tp, Message) and tp is not Message):
         raise BusError(f"message type {tp!r}: not one of {', '.join(TYPES)}")

@@ -34,13 +34,16 @@ from collections import Counter, defaultdict
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from bus import keys
 from bus import messages as bm
 from bus.decoder import Decoder
 from swarm.exceptions import RecordingError
 from swarm.mcapio import METADATA_NAME, RECORDER_METADATA_NAME, RunMetadata, file_decoder
+
+if TYPE_CHECKING:
+    from mcap.records import Channel, Message
 
 __all__ = [
     "Damage",
@@ -171,7 +174,7 @@ def iter_messages(
     p = check_mcap(path)
     meta = _run_metadata(p)
     run = meta.run
-    if decode and decoder is None:
+    if decoder is None:
         decoder = file_decoder(meta)
     want = set(kinds) if kinds is not None else None
     per_channel: dict[int, tuple[str, Any]] = {}
@@ -185,9 +188,9 @@ def iter_messages(
         msg = None
         if decode:
             if tp is None or channel.metadata.get("invalid"):
-                decoder.decode_key(message.data, key)  # type: ignore[union-attr]  # counted
+                decoder.decode_key(message.data, key)  # rejected, counted
             else:
-                msg = decoder.decode(message.data, tp, key=key)  # type: ignore[union-attr]
+                msg = decoder.decode(message.data, tp, key=key)
         yield Recorded(key, message.log_time, message.publish_time, message.data, msg)
 
 
@@ -244,7 +247,7 @@ class Damage:
 
 def iter_chunk_messages(
     path: str | os.PathLike[str], kinds: set[str] | None = None, damage: Damage | None = None
-) -> Iterator[tuple[Any, Any]]:
+) -> Iterator[tuple[Channel, Message]]:
     """``(channel, message)`` records of a finished MCAP in file order, chunk by chunk.
 
     Each chunk is read at its indexed offset and checked against its CRC; a damaged one is
