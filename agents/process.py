@@ -204,7 +204,7 @@ class _Agent:
         self.lockstep = cfg.mode == "lockstep"
         self.inbox = AgentInbox(cfg.spec.in_neighbours, self.lockstep)
         self.decoder = Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
-                                   now=None if rejoin else 0)  # a rejoin learns it
+                               now=None if rejoin else 0)  # a rejoin learns it
         self.count = _Counters()
         links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed, ts=cfg.gains.ts)
         self.intake: Intake[control.Consensus] = Intake(
@@ -260,13 +260,14 @@ class _Agent:
                          self.tick, time.process_time())
         return stats
 
-    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
+    # ---- the per-tick messages (controller thread, from the FIFO feeds) --------------------
     def _drain(self) -> None:
         """Take in everything already queued on the state and consensus channels (no wait)."""
         self.feed_state.drain()
         for feed in self.feed_c.values():
             feed.drain()
 
+    # ---- callbacks (Zenoh thread) ---------------------------------------------------------
     def _wake(self) -> None:
         self.waker.wake()
 
