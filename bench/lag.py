@@ -128,7 +128,7 @@ def probe(folder: Path, out: Path) -> int:
 
 def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) -> dict:
     """One ``gridswarm run`` with a probe beside it; the two lag distributions."""
-    from swarm.mcapio import iter_messages
+    from swarm.mcapread import iter_messages
 
     work = tmp / name.replace(" ", "_")
     work.mkdir()

@@ -180,13 +180,13 @@ def test_fast_message_path_writes_what_the_mcap_writer_writes() -> None:
 
     from mcap.writer import Writer
 
-    from swarm.mcapio import _FastMessages
+    from swarm.mcapfast import FastMessages
 
     def build(fast: bool) -> bytes:
         out = io.BytesIO()
         w = Writer(out, chunk_size=20_000)
         w.start()
-        path = _FastMessages.attach(w, 20_000) if fast else None
+        path = FastMessages.attach(w, 20_000) if fast else None
         assert path is not None or not fast
         channels: dict[str, int] = {}
         for k, (key, msg) in enumerate(synthetic_messages("r", n_dg=3, n_ticks=150)):
