@@ -54,7 +54,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 import msgspec
 import zenoh
@@ -67,10 +67,10 @@ from bus import messages as msg
 from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
-from bus.inbox import Feed, stop_reason
+from bus.inbox import Feed
 from bus.intake import CutStep, Intake, Summary
 from bus.keys import Link
-from bus.session import Mode, add_join_arguments, guarded, join_run, publisher
+from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 
@@ -81,27 +81,22 @@ log = logging.getLogger(__name__)
 _ROLE = "agent"
 
 
-class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """Everything one agent needs, as served on ``gs/<run>/control/config``.
+class AgentRunConfig(RunConfig, frozen=True, kw_only=True):
+    """Everything one agent needs: its entry in the launcher's ``gs/<run>/control/config``.
+
+    Besides the fields every process has (:class:`bus.session.RunConfig`: ``run``, ``mode``,
+    ``n_ticks``, ``deadline_s``, the wait for its in-neighbours):
 
     Attributes
     ----------
-    run : str
-        Run id.
     n_dg : int
         Number of DGs in the system.
     spec : agents.control.AgentSpec
         The DG: number, in-neighbours, pinned or not, droop gains.
     gains : agents.control.ControlGains
         Shared gains, references and control period ``ts`` [s].
-    mode : {"lockstep", "realtime"}
-        Time mode.
-    n_ticks : int
-        Control periods in the run; the agent computes ticks 0 .. n_ticks - 1.
     max_age : int
         A neighbour value older than this many ticks is stale and left out (default 50).
-    deadline_s : float
-        Wall-clock seconds the agent waits for a live in-neighbour's message in lockstep.
     seed : int
         Seed of the link models.
     edges : list of (int, int)
@@ -112,14 +107,10 @@ class AgentRunConfig(msgspec.Struct, frozen=True, kw_only=True):
         Scheduled cuts and restores (the scenario's ``link_cut`` / ``link_restore`` events).
     """
 
-    run: str
     n_dg: int
     spec: control.AgentSpec
     gains: control.ControlGains
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    n_ticks: int
     max_age: int = 50
-    deadline_s: float = 1.0
     seed: int = 0
     edges: list[tuple[int, int]] = msgspec.field(default_factory=list)
     links: list[LinkSpec] = msgspec.field(default_factory=list)
@@ -278,10 +269,7 @@ class _Agent:
             self.inbox.put_command(m)
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
-        why = stop_reason(self.decoder.decode(sample.payload.to_bytes(), msg.Control,
-                                              key=str(sample.key_expr)))  # fmt: skip
-        if why:
-            self.inbox.stop(why)
+        if self.inbox.stop_on(sample, self.decoder):
             self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:

@@ -138,6 +138,14 @@ class Inbox:
             self.stopped = self.stopped or why
             self.cond.notify()
 
+    def stop_on(self, sample: zenoh.Sample, decoder: Decoder) -> bool:
+        """Stop if ``sample`` (on the stop key) is a valid stop command; whether it was."""
+        why = stop_reason(decoder.decode(sample.payload.to_bytes(), Control,
+                                         key=str(sample.key_expr)))  # fmt: skip
+        if why:
+            self.stop(why)
+        return bool(why)
+
     def set_present(self, key: str, here: bool) -> None:
         """Note a liveliness token ``key`` that came (``here``) or went (any thread)."""
         with self.cond:

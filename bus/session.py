@@ -61,6 +61,7 @@ __all__ = [
     "LEASE_MS",
     "LOOPBACK_ANY",
     "Mode",
+    "RunConfig",
     "add_join_arguments",
     "client_config",
     "fetch_json",
@@ -374,6 +375,31 @@ def guarded(
             out.exception("error handling %s", getattr(item, "key_expr", "?"))
 
     return zenoh.handlers.Callback(_guarded, indirect=False)
+
+
+class RunConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """What every process of a run finds in its section of ``gs/<run>/control/config``.
+
+    Each process's own configuration (the plant's, an agent's) extends it.
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    mode : {"lockstep", "realtime"}
+        Time mode.
+    n_ticks : int
+        Control periods after islanding: set points are computed for ticks 0 .. n_ticks - 1,
+        states published for ticks 0 .. n_ticks.
+    deadline_s : float
+        Lockstep: wall-clock seconds a process waits for a live sender's message of a tick
+        (default 1 s; the plant waits for set points, an agent for its in-neighbours).
+    """
+
+    run: str
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    n_ticks: int
+    deadline_s: float = 1.0
 
 
 @contextlib.contextmanager

@@ -50,9 +50,9 @@ import zenoh
 from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
-from bus.inbox import Feed, Inbox, stop_reason
+from bus.inbox import Feed, Inbox
 from bus.intake import Summary, Windows
-from bus.session import Mode, add_join_arguments, guarded, join_run, publisher
+from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 from plant import events as plant_events
@@ -70,13 +70,14 @@ log = logging.getLogger(__name__)
 _ROLE, _ID = "plant", "main"
 
 
-class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
+class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
     """The plant server's parameters: its section of the launcher's ``gs/<run>/control/config``.
+
+    Besides the fields every process has (:class:`bus.session.RunConfig`: ``run``, ``mode``,
+    ``n_ticks``, ``deadline_s``, the wait for the set points of a tick):
 
     Attributes
     ----------
-    run : str
-        Run id.
     system : str
         Built-in system name (``plant.systems.SYSTEMS``).
     plant : PlantConfig
@@ -89,35 +90,25 @@ class PlantRunConfig(msgspec.Struct, frozen=True, kw_only=True):
         Warm-up before islanding [s].
     ts : float
         Control period [s].
-    n_ticks : int
-        Control periods after islanding; states are published for ticks 0..n_ticks.
     secondary : bool
         Whether the agents send set points (False: primary droop only, nothing is waited for).
     agents : list of int
         The DGs that have an agent process.
     events : list of plant.events.PlantEvent
         Scheduled events.
-    mode : {"lockstep", "realtime"}
-        Time mode.
-    deadline_s : float
-        Lockstep: wall-clock seconds to wait for the set points of a tick (default 1 s).
     clock_every : int
         Publish a Clock ``tick`` message every this many ticks (default 10; 0 = never).
     """
 
-    run: str
     system: str
     plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
     load: list[LoadSpec] | None = None
     initial: Literal["rest", "steady"] = "rest"
     warmup: float = 1.0
     ts: float = 1e-3
-    n_ticks: int
     secondary: bool = True
     agents: list[int] = msgspec.field(default_factory=list)
     events: list[PlantEvent] = msgspec.field(default_factory=list)
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    deadline_s: float = 1.0
     clock_every: int = 10
 
 
@@ -310,10 +301,7 @@ class _Server:
             self.inbox.start()
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
-        why = stop_reason(self.decoder.decode(sample.payload.to_bytes(), msg.Control,
-                                              key=str(sample.key_expr)))  # fmt: skip
-        if why:
-            self.inbox.stop(why)
+        if self.inbox.stop_on(sample, self.decoder):
             self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
