@@ -92,7 +92,7 @@ class Decoder:
 
     Examples
     --------
-    >>> from bus.messages import encode
+    >>> from bus.messages import Consensus, Setpoint, State, encode
     >>> dec = Decoder("r1", n_dg=3, ts=1e-3, now=100)
     >>> ok = encode(Setpoint(run="r1", tick=100, t=0.1, sender="agent/dg1", dg=1,
     ...                      omega_n=314.0, v_n=380.0))
