@@ -9,7 +9,8 @@ CHECK_STAMP := $(CHECK)/node_modules/.installed
 
 venv: $(STAMP)
 
-# Foxglove Studio's own channel parser, run by tests on recordings (node and npm needed)
+# Foxglove Studio's own channel parser, run by tests on recordings, and its web app for
+# viewers/studio (node and npm needed)
 foxglove-check: $(CHECK_STAMP)
 
 $(CHECK_STAMP): $(CHECK)/package.json $(CHECK)/package-lock.json

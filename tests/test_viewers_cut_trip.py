@@ -8,6 +8,8 @@
          \\     /                                       colour per DG in every view
           4 --                  run.mcap --Studio's parseChannel--> every channel opens
                                          --jsonschema--> every message valid
+                                         --Studio's app + layout (Chromium)--> every Plot
+                                           panel's CSV export holds every sample
                  topics: no run id, the same in a second run; log_time >= publish_time
                  log/<role>/<id>: each process's log records (gridswarm -v run), valid against
                                   Foxglove's own foxglove.Log schema; in the .rrd on both timelines
@@ -16,6 +18,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -326,3 +329,47 @@ def test_foxglove_layout_addresses_what_the_recording_holds(run: Path, foxglove_
             if "color" in p:
                 dg = int(p["label"].removeprefix("DG"))
                 assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrd._color(dg)), p
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs the chromium package")
+def test_foxglove_studio_plots_every_sample_with_the_layout(run: Path, foxglove_check,
+                                                             tmp_path: Path) -> None:
+    """Foxglove Studio's own app (the web bundle of ``@foxglove/studio-base``, mounted by
+    ``viewers/studio``) opens the MCAP with the shipped layout in headless Chromium; every Plot
+    panel's own CSV export holds, per DG, exactly the values the recording has on its path."""
+    layout = json.loads((ROOT / "viewers" / "foxglove-layout.json").read_text())
+    plots = {name: cfg["paths"] for name, cfg in layout["configById"].items()
+             if name.startswith("Plot!")}  # fmt: skip
+    values: dict[str, list[float]] = {}
+    for r in iter_messages(run / "run.mcap"):
+        for paths in plots.values():
+            for p in paths:
+                topic, _, field = p["value"].partition(".")
+                if r.key.endswith("/" + topic) and r.msg is not None:
+                    values.setdefault(p["value"], []).append(float(getattr(r.msg, field)))
+    out = tmp_path / "plots.json"
+    with subprocess.Popen([sys.executable, str(ROOT / "viewers" / "studio" / "serve.py"),
+                           str(run / "run.mcap")], stdout=subprocess.PIPE, text=True) as server:
+        try:
+            url = server.stdout.readline().strip()  # printed once it listens
+            done = subprocess.run(
+                ["node", "--no-warnings", "--experimental-websocket",
+                 str(ROOT / "viewers" / "screenshot.mjs"), url, str(tmp_path / "studio.png"),
+                 "240", "1600x1000", str(out)],
+                capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
+        finally:
+            server.terminate()
+            server.wait(10)
+    assert done.returncode == 0, done.stderr[-2000:]
+    exported = []
+    for text in json.loads(out.read_text()):
+        series: dict[str, list[float]] = {}
+        for line in (text or "").splitlines()[1:]:
+            label, value = line.split(",")[3:5]
+            series.setdefault(label, []).append(float(value))
+        exported.append(series)
+    assert len(exported) == len(plots)
+    for name, paths in plots.items():  # one panel shows each configured plot, every sample
+        want = {p["label"]: sorted(values[p["value"]]) for p in paths}
+        assert any({k: sorted(v) for k, v in got.items()} == want for got in exported), name
