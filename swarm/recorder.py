@@ -298,7 +298,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--segment", type=int, default=0, metavar="N",
                    help="record into run.N.mcap, in place of a recorder that died (no .rrd)")
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
-                   help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
+                   help=f"lower the writing thread's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
 
 
