@@ -104,7 +104,7 @@ def _cell(value: float | None) -> str:
 
 
 def _phases(folder: Path, t_kill: int) -> dict:
-    from swarm.mcapio import iter_messages, read_summary
+    from swarm.mcapread import iter_messages, read_summary
 
     startup = json.loads(read_summary(folder / "run.1.mcap").recorder.get("startup", "{}"))
     times = sorted(r.log_time for r in iter_messages(folder / "run.mcap", kinds=["state"])

@@ -22,7 +22,7 @@ every half second with the points received since, which are then forgotten), the
 converting the MCAP afterwards, without reading it again.
 
 It records every message it gets, hostile ones included (they are evidence), but only messages
-that pass the checks every process makes (:class:`bus.messages.Decoder`: key, owner, run,
+that pass the checks every process makes (:class:`bus.decoder.Decoder`: key, owner, run,
 ranges, tick) count: stop the recording, feed the ``.rrd`` and the tick gaps; the rest are
 counted per owner of their key (metadata ``rejected``). It never drops a message silently: it
 counts what it wrote per key kind, the payloads that did not decode as their key's type, the
@@ -319,7 +319,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--standby", action="store_true",
                    help="get ready (session, config), then wait for SIGUSR1 to start recording")
     p.add_argument("--nice", type=int, default=NICE, metavar="N",
-                   help=f"lower this process's CPU priority by N (default {NICE}; 0: keep)")
+                   help=f"lower the writing thread's CPU priority by N (default {NICE}; 0: keep)")
     p.set_defaults(func=_run)
 
 

@@ -10,7 +10,7 @@
   (:data:`FIFO_SAMPLES`), so the memory of what waits is bounded whatever the run's length.
 - :class:`RecordLoop`: the main thread's loop. It writes the queue to the MCAP in batches
   (everything queued, then a short sleep: a wake-up per sample would cost more than the
-  sample), checks each message as every process does (:class:`bus.messages.Decoder`), feeds the
+  sample), checks each message as every process does (:class:`bus.decoder.Decoder`), feeds the
   ``.rrd``, counts tick gaps (:class:`TickGaps`), and says at once when it falls behind: when a
   sample arrives more than :data:`LAG_WARN_S` after it was sent, or its queue is full (the
   publishers, on ``BLOCK``, then wait for it: nothing is lost, the run is slowed), it logs a
@@ -39,6 +39,7 @@ from typing import Any
 
 from bus import keys
 from bus import messages as bm
+from bus.decoder import Decoder
 from swarm.mcapio import McapRecording, file_decoder
 
 __all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Inbox", "Item", "RecordLoop", "TickGaps"]
@@ -213,7 +214,7 @@ class RecordLoop:
         for key in keys.logs(cfg.run, meta.n_dg) if meta.n_dg else ():  # the same in every run
             rec.declare(key)
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
-        self.decoder = bm.Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
+        self.decoder = Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
         self.collector = None
         if stream.active:

@@ -31,6 +31,7 @@ from typing import Any
 
 from bus import keys
 from bus import messages as bm
+from bus.decoder import Decoder
 from swarm.mcapio import McapRecording, RunMetadata
 
 __all__ = [
@@ -226,7 +227,7 @@ def wait_for_tick(locator: str, run: str, tick: int, timeout: float = 120.0) -> 
     from bus.session import open_session
 
     reached = threading.Event()
-    dec = bm.Decoder(run)
+    dec = Decoder(run)
 
     def on_clock(sample: Any) -> None:
         c = dec.decode(sample.payload.to_bytes(), bm.Clock, key=str(sample.key_expr))

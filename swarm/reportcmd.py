@@ -24,7 +24,8 @@ from typing import Any
 
 from bus import messages as bm
 from swarm.counts import message_table, recorded_stats
-from swarm.mcapio import Damage, file_decoder, iter_messages, read_metadata
+from swarm.mcapio import file_decoder
+from swarm.mcapread import Damage, iter_messages, read_metadata
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
            "run_wall_s"]  # fmt: skip
@@ -113,7 +114,7 @@ def _recorder_said(p: Path) -> dict[str, Any]:
     """The recorder's own account: ticks missing per key before they reached it, its largest
     lag behind the publishers (s), the spells it fell behind, how long its queue was full (s)
     and the members whose final Stats it finished without."""
-    from swarm.mcapio import read_summary
+    from swarm.mcapread import read_summary
 
     rec = read_summary(p).recorder
     out: dict[str, Any] = {}

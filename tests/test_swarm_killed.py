@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.mcapio import iter_messages, read_summary
+from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import run_pids, wait_for_tick
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
