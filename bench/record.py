@@ -14,9 +14,9 @@ set points, about 3N messages per tick):
 5. the recorder writing ``run.rrd`` at its end from the series it collected while recording;
 6. recorder MCAP + .rrd together: messages / (recording span + .rrd time);
 7. for reference, rebuilding the ``.rrd`` from the MCAP alone (``replay --to-rrd``).
-8. the receive lag ``log_time - publish_time`` (the recorder reads the clock in its subscriber
-   callback) of the flat-out run and of a run paced at :data:`PACED_RATE` messages per second:
-   p50, p99 and the share within 1 ms.
+8. the receive lag ``log_time - publish_time`` (the recorder reads the clock as each sample
+   leaves its subscriber's queue) of the flat-out run and of a run paced at
+   :data:`PACED_RATE` messages per second: p50, p99 and the share within 1 ms.
 
 Ratios are against the baseline. The 100-DG swarm at 1 kHz would send about 300k messages/s.
 """
@@ -184,7 +184,8 @@ def main() -> int:
     verdict = "ok" if together / base >= 0.3 and lost == 0 else "BELOW TARGET"
     print(f"target: MCAP + .rrd >= 0.3 of plain, zero loss -> "
           f"{together / base:.2f}, lost {lost}: {verdict}")  # fmt: skip
-    print("receive lag log_time - publish_time (taken in the subscriber callback):")
+    print("receive lag log_time - publish_time (read as each sample leaves the queue; "
+          "bench/lag.py: against an idle subscriber):")  # fmt: skip
     for label, r in ((f"paced at {PACED_RATE:.0f} msg/s", paced), ("flat out (above)", full)):
         print(f"  {label:<24} p50 {r['lag_p50_us']:9.1f} us  p99 {r['lag_p99_us']:10.1f} us  "
               f"within 1 ms {r['within_1ms']:6.1%}  before publish {r['negative']}")

@@ -4,8 +4,8 @@
 simulated duration, settling times (from its ``report.json`` when there is one), size on disk,
 and whether the MCAP was finished. ``gridswarm info RUN.mcap`` prints the channels with their
 message counts, schemas and receive lag (``log_time - publish_time``: from the publisher's
-Zenoh timestamp to the recorder's subscriber callback, median and 99th percentile), the time
-range, the attachments and the run metadata; ``--json`` for both gives the same as JSON.
+Zenoh timestamp to the moment the recorder took the sample in, median and 99th percentile), the
+time range, the attachments and the run metadata; ``--json`` for both gives the same as JSON.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def list_runs(root: str | Path = "recordings") -> list[dict[str, Any]]:
 def receive_lags(path: str | Path) -> dict[str, dict[str, float]]:
     """Per channel topic, ``log_time - publish_time`` of its messages: ``p50_us``, ``p99_us``.
 
-    The time from the publisher's Zenoh timestamp to the recorder's subscriber callback.
+    The time from the publisher's Zenoh timestamp to the moment the recorder took the sample in.
     """
     from bus import keys
 

@@ -12,7 +12,7 @@ from it, by the modules that own those (:mod:`swarm.report`, :mod:`swarm.rrd`,
   the ``jsonschema`` schema of the key's message type (``gridswarm.State`` ...), the pairing
   Foxglove reads; a payload that does not decode as its key's type is still kept, on a second
   channel of the same topic without a schema (channel metadata ``invalid = true``);
-- ``log_time`` = when the recorder received the sample (read in its subscriber callback),
+- ``log_time`` = when the recorder received the sample (read as it leaves its subscriber's queue),
   ``publish_time`` = the sample's Zenoh timestamp, both integer nanoseconds since the Unix
   epoch; ``sequence`` counts per channel;
 - a metadata record ``gridswarm`` with the run (:class:`RunMetadata`: scenario, seed, pins,
