@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 CHECK := viewers/check
 CHECK_STAMP := $(CHECK)/node_modules/.installed
 
-.PHONY: venv foxglove-check demo test test-fast bench figures lint clean
+.PHONY: venv foxglove-check chromium demo test test-fast bench figures lint clean
 
 venv: $(STAMP)
 
@@ -17,6 +17,12 @@ $(CHECK_STAMP): $(CHECK)/package.json $(CHECK)/package-lock.json
 	cd $(CHECK) && npm ci --no-audit --no-fund --loglevel=error
 	touch $(CHECK_STAMP)
 
+# the browser the Foxglove Studio test drives headless (Debian's package; installed when missing
+# and this is root, else that one test is skipped)
+chromium:
+	@command -v chromium >/dev/null || [ "$$(id -u)" != 0 ] || \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -26,7 +32,7 @@ $(STAMP): pyproject.toml
 demo: venv
 	$(BIN)/gridswarm run scenarios/ring5_pin3.toml
 
-test: venv foxglove-check
+test: venv foxglove-check chromium
 	$(BIN)/python -m pytest tests selector agents bus plant swarm
 
 test-fast: venv
