@@ -378,11 +378,12 @@ def _rrd_stream(cfg: RecorderConfig, meta: RunMetadata) -> Any:
 
     try:
         return RrdStream(cfg.run, cfg.rrd_path if cfg.rrd else None, viewer=cfg.viewer,
-                         edges=meta.edges, pins=meta.pins, force=cfg.force, every_s=_RRD_EVERY_S)
+                         edges=meta.edges, pins=meta.pins, force=cfg.force, every_s=_RRD_EVERY_S,
+                         footer=False)
     except RecordingError as exc:
         log.warning("run.rrd not written: %s", exc)
         return RrdStream(cfg.run, None, viewer=cfg.viewer, edges=meta.edges, pins=meta.pins,
-                         every_s=_RRD_EVERY_S)
+                         every_s=_RRD_EVERY_S, footer=False)
 
 
 _RRD_EVERY_S = 0.5

@@ -14,6 +14,8 @@ samples waiting for the recorder is bounded by ``--capacity``.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,6 +26,7 @@ from bus.router import RouterProcess
 from bus.session import open_session, publisher
 from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
+from swarm.rrd import verify_rrd
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -61,6 +64,67 @@ def test_peak_memory_does_not_grow_with_the_run(bus, tmp_path: Path) -> None:
     long = _record(bus, tmp_path / "long", "mem-long", 14_000)
     growth = long["max_rss_kb"] - short["max_rss_kb"]
     assert growth < GROWTH_BOUND_KB, (short["max_rss_kb"], long["max_rss_kb"])
+
+
+STREAM_MINUTES = 6
+STREAM_GROWTH_BOUND_KB = 12_000
+"""Allowed growth of the stream's process from minute 1 to minute 6 (with the footer's index
+kept in memory: about 33 000 KiB, measured)."""
+
+_STREAM_DRIVER = """
+import json, sys
+from pathlib import Path
+from swarm.mcapio import RunMetadata
+from swarm.recorder import RecorderConfig, _rrd_stream
+from swarm.recordings import synthetic_messages
+from swarm.rrd import RrdCollector, preload
+
+def rss_kb():
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+
+out, minutes = Path(sys.argv[1]), float(sys.argv[2])
+edges = ((1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3), (4, 5), (5, 4))
+meta = RunMetadata(run="mem-stream", n_dg=5, pins=(1,), edges=edges, ts=5e-3)
+preload()
+collector, samples = RrdCollector(), {}
+with _rrd_stream(RecorderConfig(run=meta.run, connect=(), out=out), meta) as stream:
+    ticks = int(minutes * 60 * 200)
+    for n, (_, msg) in enumerate(synthetic_messages(meta.run, n_ticks=ticks, ts=5e-3)):
+        collector.feed(n, msg)
+        k = getattr(msg, "tick", 0)
+        if type(msg).__name__ == "Clock" and k and k % 100 == 0:  # every simulated half second
+            stream.push(collector.drain(meta))
+            stream._rec.flush()  # as a recorder that keeps up: nothing waits in the sink
+            if k % 12_000 == 0:
+                samples[k // 12_000] = rss_kb()
+    stream.push(collector.drain(meta))
+    stream.finish(collector.drain(meta))
+print(json.dumps(samples))
+"""
+
+
+def test_the_rrd_stream_of_a_long_run_does_not_grow(tmp_path: Path) -> None:
+    """The recorder's ``.rrd`` stream fed six simulated minutes of a 200 Hz run, in a fresh process.
+
+    ::
+
+        synthetic run, 5 DGs, 72 000 ticks --RrdCollector--> recorder's RrdStream --> run.rrd
+        a batch every simulated half second (as the recorder every half second of wall time)
+        resident memory at the end of minute 1 and of minute 6
+
+    The Rerun SDK keeps an index entry of every chunk it wrote until the file is closed, for the
+    footer (about 30 chunks a batch here): the stream of a run as long as the run must not.
+    """
+    proc = subprocess.run([sys.executable, "-c", _STREAM_DRIVER, str(tmp_path), str(STREAM_MINUTES)],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "WARN" not in proc.stderr, proc.stderr  # no warning of the missing footer
+    rss = {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
+    growth = rss[STREAM_MINUTES] - rss[1]
+    assert growth < STREAM_GROWTH_BOUND_KB, rss
+    verify_rrd(tmp_path / "run.rrd")
 
 
 def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) -> None:
