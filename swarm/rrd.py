@@ -214,9 +214,9 @@ def preload() -> None:
 
 def verify_rrd(path: str | os.PathLike[str]) -> None:
     """Check that ``path`` opens as a Rerun recording; raise RecordingError naming the problem."""
-    from rerun.chunk import RrdReader
-
     import warnings
+
+    from rerun.chunk import RrdReader
 
     p = Path(path)
     _check_input(p)

@@ -117,8 +117,8 @@ def test_the_rrd_stream_of_a_long_run_does_not_grow(tmp_path: Path) -> None:
     The Rerun SDK keeps an index entry of every chunk it wrote until the file is closed, for the
     footer (about 30 chunks a batch here): the stream of a run as long as the run must not.
     """
-    proc = subprocess.run([sys.executable, "-c", _STREAM_DRIVER, str(tmp_path), str(STREAM_MINUTES)],
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    args = [sys.executable, "-c", _STREAM_DRIVER, str(tmp_path), str(STREAM_MINUTES)]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "WARN" not in proc.stderr, proc.stderr  # no warning of the missing footer
     rss = {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
