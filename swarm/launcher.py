@@ -471,7 +471,8 @@ class _Swarm:
             )))
             self.sent += 1
         self._control(self.pub_stop, "stop", why)
-        if recorder is not None and not recorder.wait(30.0):
+        grace = _recorder_grace_s(self.exp.n_ticks, self.exp.n_dg)
+        if recorder is not None and not recorder.wait(grace):
             recorder.stop(10.0)
 
     def _stop_everything(self) -> None:
@@ -584,3 +585,16 @@ class _Swarm:
             report["recording"]["segments"] = segments
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         return report
+
+
+def _recorder_grace_s(n_ticks: int, n_dg: int) -> float:
+    """How long the recorder may take to finish after the stop, s: 30 s and its ``run.rrd``.
+
+    The recorder writes ``run.rrd`` from the MCAP once the recording ends, at about 80 000
+    messages a second (a state and a set point a tick per DG); a loaded machine is given five
+    times that.
+
+    >>> _recorder_grace_s(120_000, 5)
+    105.0
+    """
+    return 30.0 + 5 * n_ticks * 2 * n_dg / 80_000

@@ -17,9 +17,10 @@ the writer is bounded (``--capacity`` messages); when that is full the publisher
 It stops on ``gs/<run>/control/stop`` or on SIGTERM/SIGINT. After a stop command it keeps
 recording until every other process of the run (except the launcher) has gone and their final
 Stats are in, or ``linger_s`` passes; then it drains its queue and finishes the MCAP. Unless
-told not to, it writes ``<out>/run.rrd`` as it records (a :class:`swarm.rrd.RrdStream` fed
-every half second with the points received since, which are then forgotten), the same as
-converting the MCAP afterwards, without reading it again.
+told not to, it then writes ``<out>/run.rrd`` from the finished MCAP, in batches
+(:func:`swarm.rrd.rrd_from_mcap`, as after a failover), so its memory does not grow with the
+run; with a viewer it also streams to it as it records (a :class:`swarm.rrd.RrdStream` fed every
+half second with the points received since, which are then forgotten).
 
 It records every message it gets, hostile ones included (they are evidence), but only messages
 that pass the checks every process makes (:class:`bus.decoder.Decoder`: key, owner, run,
@@ -101,7 +102,7 @@ class RecorderConfig:
     mode : str
         How to join the router: ``"peer"`` or ``"client"`` (default: the bus's default).
     rrd : bool
-        Write ``run.rrd`` while recording (default True).
+        Write ``run.rrd`` from the MCAP when the recording ends (default True).
     viewer : str or None
         Also stream to a Rerun viewer while recording (``"spawn"`` or an address, see
         :class:`swarm.rrd.RrdStream`).
@@ -259,12 +260,13 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
                     result = RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
                 else:
                     result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
-                t_rrd = time.monotonic()
                 loop.finish_rrd()
-            result.rrd = stream.path if stream.path is not None and stream.path.exists() else None
-            result.rrd_s = time.monotonic() - t_rrd
         if not needed:  # a standby that was not needed leaves no segment behind
             cfg.mcap_path.unlink(missing_ok=True)
+        elif cfg.rrd:
+            t_rrd = time.monotonic()
+            result.rrd = _rrd_from_recording(cfg)
+            result.rrd_s = time.monotonic() - t_rrd
         result.wall_s = time.monotonic() - t0
     result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
@@ -373,21 +375,32 @@ def _fetch_config(session: Any, run: str, timeout: float) -> dict | None:
 
 
 def _rrd_stream(cfg: RecorderConfig, meta: RunMetadata) -> Any:
-    """The ``.rrd`` written while recording: ``run.rrd`` unless ``--no-rrd``, and the viewer."""
+    """What is streamed while recording: to the viewer, if one was asked for (else nothing).
+
+    ``run.rrd`` is not written here: the Rerun SDK keeps an index entry of every chunk a file
+    sink writes until the file closes (for the file's footer), about 1.6 KB a chunk, two chunks
+    a second per series when fed every half second, which grew the recorder with the run
+    (57 MB over ten minutes at 200 Hz). :func:`_rrd_from_recording` writes it at the end.
+    """
     from swarm.rrd import RrdStream
 
+    return RrdStream(cfg.run, None, viewer=cfg.viewer, edges=meta.edges, pins=meta.pins,
+                     every_s=_RRD_EVERY_S)  # fmt: skip
+
+
+def _rrd_from_recording(cfg: RecorderConfig) -> Path | None:
+    """Write ``run.rrd`` from the finished MCAP, in batches (the failover's rebuild, too)."""
+    from swarm.rrd import rrd_from_mcap
+
     try:
-        return RrdStream(cfg.run, cfg.rrd_path if cfg.rrd else None, viewer=cfg.viewer,
-                         edges=meta.edges, pins=meta.pins, force=cfg.force, every_s=_RRD_EVERY_S,
-                         footer=False)
+        return rrd_from_mcap(cfg.mcap_path, cfg.rrd_path, force=cfg.force)
     except RecordingError as exc:
         log.warning("run.rrd not written: %s", exc)
-        return RrdStream(cfg.run, None, viewer=cfg.viewer, edges=meta.edges, pins=meta.pins,
-                         every_s=_RRD_EVERY_S, footer=False)
+        return None
 
 
 _RRD_EVERY_S = 0.5
-"""How often the recorder hands its points to the ``.rrd`` stream [s] (bounds its memory)."""
+"""How often the recorder hands its points to a live viewer [s] (bounds its memory)."""
 
 
 def _say(result: RecorderResult) -> None:

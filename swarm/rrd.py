@@ -199,35 +199,27 @@ def has_display() -> bool:
 def preload() -> None:
     """Import the Rerun SDK now (about half a second), not when a run ends and its file is due.
 
-    Its log filter is set first so that it does not warn of a stream without a footer (see
-    :class:`RrdStream`), the recorder's.
-
     Examples
     --------
     >>> preload()
     >>> "rerun" in sys.modules
     True
     """
-    _quiet_footer_warning()
     import rerun  # noqa: F401
 
 
 def verify_rrd(path: str | os.PathLike[str]) -> None:
     """Check that ``path`` opens as a Rerun recording; raise RecordingError naming the problem."""
-    import warnings
-
     from rerun.chunk import RrdReader
 
     p = Path(path)
     _check_input(p)
     try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", "RRD file has no footer")  # a recorder's stream
-            reader = RrdReader(p)
-            if not reader.recordings():
-                raise RecordingError(f"{p}: no recording in this .rrd")
-            for _ in reader.stream():
-                pass
+        reader = RrdReader(p)
+        if not reader.recordings():
+            raise RecordingError(f"{p}: no recording in this .rrd")
+        for _ in reader.stream():
+            pass
     except RecordingError:
         raise
     except Exception as exc:  # the reader raises its own types for every kind of damage
@@ -307,16 +299,6 @@ def repair_rrd(
 
 
 # --------------------------------------------------------------------------------------------
-
-
-def _quiet_footer_warning() -> None:
-    """Keep the SDK from logging a warning of its own for every file written without a footer.
-
-    The SDK reads its log filter (``RUST_LOG``) once, when it is first imported; one the user
-    set is left alone.
-    """
-    if "rerun" not in sys.modules:
-        os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
 
 
 def _first_line(exc: BaseException) -> str:
@@ -528,18 +510,12 @@ class RrdStream:
         Overwrite an existing file.
     every_s : float
         Shortest time between two sends of :meth:`push` with ``force=False``, s.
-    footer : bool
-        End the file with Rerun's footer, an index of every chunk. The SDK keeps that index in
-        memory until the file is closed, about 1.6 KB a chunk (measured: 57 MB over ten minutes
-        of a five-DG run at 200 Hz sent every half second), so a stream that lasts as long as
-        a run passes False: the file is still a whole ``.rrd`` that every reader opens, read
-        front to back rather than by the index (readers warn of the missing manifest).
     """
 
     def __init__(
         self, run: str, path: str | os.PathLike[str] | None = None, *, viewer: str | None = None,
         edges: Sequence[tuple[int, int]] = (), pins: Sequence[int] = (), force: bool = False,
-        every_s: float = 0.0, footer: bool = True,
+        every_s: float = 0.0,
     ) -> None:  # fmt: skip
         self.path = Path(path) if path is not None else None
         self.every_s = every_s
@@ -550,8 +526,6 @@ class RrdStream:
         self._tmp: Path | None = None
         if self.path is None and not viewer:
             return  # nothing to feed: not even the import (seconds on a busy machine)
-        if not footer:
-            _quiet_footer_warning()
         import rerun as rr
 
         sinks: list[LogSinkLike] = []
@@ -560,7 +534,7 @@ class RrdStream:
                 raise RecordingError(f"{self.path}: already exists (use --force to overwrite)")
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp = self.path.with_name(self.path.name + ".part")
-            sinks.append(rr.FileSink(str(self._tmp), write_footer=footer))
+            sinks.append(rr.FileSink(str(self._tmp)))
         if viewer:
             sinks += _viewer_sinks(viewer)
         if not sinks:

@@ -26,7 +26,6 @@ from bus.router import RouterProcess
 from bus.session import open_session, publisher
 from swarm.mcapread import iter_messages, read_summary
 from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
-from swarm.rrd import verify_rrd
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -68,8 +67,10 @@ def test_peak_memory_does_not_grow_with_the_run(bus, tmp_path: Path) -> None:
 
 STREAM_MINUTES = 6
 STREAM_GROWTH_BOUND_KB = 12_000
-"""Allowed growth of the stream's process from minute 1 to minute 6 (with the footer's index
-kept in memory: about 33 000 KiB, measured)."""
+"""Allowed growth of the recorder's ``.rrd`` side from minute 1 to minute 6 (when it streamed
+``run.rrd`` as it recorded, the Rerun SDK's index of every chunk written: 34 000 KiB, measured)."""
+BUILD_GROWTH_BOUND_KB = 12_000
+"""Allowed growth of the peak of ``run.rrd`` written from the MCAP, 2 000 ticks to 24 000."""
 
 _STREAM_DRIVER = """
 import json, sys
@@ -96,7 +97,8 @@ with _rrd_stream(RecorderConfig(run=meta.run, connect=(), out=out), meta) as str
         k = getattr(msg, "tick", 0)
         if type(msg).__name__ == "Clock" and k and k % 100 == 0:  # every simulated half second
             stream.push(collector.drain(meta))
-            stream._rec.flush()  # as a recorder that keeps up: nothing waits in the sink
+            if stream.active:
+                stream._rec.flush()  # as a recorder that keeps up: nothing waits in the sink
             if k % 12_000 == 0:
                 samples[k // 12_000] = rss_kb()
     stream.push(collector.drain(meta))
@@ -104,27 +106,55 @@ with _rrd_stream(RecorderConfig(run=meta.run, connect=(), out=out), meta) as str
 print(json.dumps(samples))
 """
 
+_BUILD_DRIVER = """
+import resource, sys
+from pathlib import Path
+from swarm.recordings import write_synthetic
+from swarm.rrd import preload, rrd_from_mcap, verify_rrd
+out, n = Path(sys.argv[1]), int(sys.argv[2])
+preload()
+write_synthetic(out / "run.mcap", n_ticks=n, ts=5e-3)
+verify_rrd(rrd_from_mcap(out / "run.mcap", out / "run.rrd"))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
 
-def test_the_rrd_stream_of_a_long_run_does_not_grow(tmp_path: Path) -> None:
-    """The recorder's ``.rrd`` stream fed six simulated minutes of a 200 Hz run, in a fresh process.
+
+def _driver(script: str, *args: object) -> str:
+    proc = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True,
+                          text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip().splitlines()[-1]
+
+
+def test_what_the_recorder_sends_to_rerun_while_recording_does_not_grow(tmp_path: Path) -> None:
+    """The recorder's ``.rrd`` side fed six simulated minutes of a 200 Hz run, in a fresh process.
 
     ::
 
-        synthetic run, 5 DGs, 72 000 ticks --RrdCollector--> recorder's RrdStream --> run.rrd
-        a batch every simulated half second (as the recorder every half second of wall time)
+        synthetic run, 5 DGs, 72 000 ticks --RrdCollector--> the recorder's RrdStream (no viewer)
+        a batch every simulated half second (as the recorder, every half second of wall time)
         resident memory at the end of minute 1 and of minute 6
 
-    The Rerun SDK keeps an index entry of every chunk it wrote until the file is closed, for the
-    footer (about 30 chunks a batch here): the stream of a run as long as the run must not.
+    The Rerun SDK keeps an index entry of every chunk a file sink writes until the file closes
+    (about 30 chunks a batch here); the recorder used to write
+    ``run.rrd`` that way while it recorded.
     """
-    args = [sys.executable, "-c", _STREAM_DRIVER, str(tmp_path), str(STREAM_MINUTES)]
-    proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
-    assert "WARN" not in proc.stderr, proc.stderr  # no warning of the missing footer
-    rss = {int(k): v for k, v in json.loads(proc.stdout.strip().splitlines()[-1]).items()}
-    growth = rss[STREAM_MINUTES] - rss[1]
-    assert growth < STREAM_GROWTH_BOUND_KB, rss
-    verify_rrd(tmp_path / "run.rrd")
+    samples = json.loads(_driver(_STREAM_DRIVER, tmp_path, STREAM_MINUTES))
+    rss = {int(k): v for k, v in samples.items()}
+    assert rss[STREAM_MINUTES] - rss[1] < STREAM_GROWTH_BOUND_KB, rss
+
+
+def test_run_rrd_written_from_the_mcap_streams_in_batches(tmp_path: Path) -> None:
+    """``run.rrd`` from a finished MCAP: the peak does not follow the length of the run.
+
+    ::
+
+        synthetic MCAP, 5 DGs, 2 000 | 24 000 ticks --rrd_from_mcap--> run.rrd, peak RSS of each
+    """
+    (tmp_path / "short").mkdir(), (tmp_path / "long").mkdir()
+    short = int(_driver(_BUILD_DRIVER, tmp_path / "short", 2_000))
+    long = int(_driver(_BUILD_DRIVER, tmp_path / "long", 24_000))
+    assert long - short < BUILD_GROWTH_BOUND_KB, (short, long)
 
 
 def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) -> None:
