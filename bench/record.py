@@ -11,7 +11,7 @@ set points, about 3N messages per tick):
    as ``CongestionControl.BLOCK`` lets it, the recorder writing ``run.mcap``; rate over the span
    of receive times; loss = sent - recorded;
 4. the recorder's CPU cost per message (its CPU seconds minus those of an idle recorder run);
-5. the recorder writing ``run.rrd`` at its end from the series it collected while recording;
+5. the recorder writing ``run.rrd`` at its end, from its finished MCAP;
 6. recorder MCAP + .rrd together: messages / (recording span + .rrd time);
 7. for reference, rebuilding the ``.rrd`` from the MCAP alone (``replay --to-rrd``).
 8. the receive lag ``log_time - publish_time`` (the recorder reads the clock as each sample

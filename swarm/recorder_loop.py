@@ -179,7 +179,7 @@ class RecordLoop:
     stop : threading.Event
         Set by a signal.
     stream : swarm.rrd.RrdStream
-        The ``.rrd`` written while recording.
+        What is fed while recording: a live viewer, if any (``run.rrd`` is written at the end).
     startup : dict, optional
         Wall times (ns) of the process's start-up steps; ``ready`` is added once it records,
         and the whole goes into the file (metadata ``startup``).
