@@ -54,7 +54,8 @@ __all__ = ["WINDOW_S", "CutStep", "Intake", "Summary", "Windows"]
 WINDOW_S = 0.01
 """Simulated seconds summarised by one :class:`Summary` per link."""
 
-V = TypeVar("V")
+V = TypeVar("V")  # a consensus value
+M = TypeVar("M")  # a measurement
 
 
 class CutStep(msgspec.Struct, frozen=True, kw_only=True):
@@ -92,7 +93,7 @@ class Summary(NamedTuple):
     text: str
 
 
-class Intake(Generic[V]):
+class Intake(Generic[V, M]):
     """The messages into DG ``dst``, through their links (see the module docstring).
 
     Parameters
@@ -131,8 +132,8 @@ class Intake(Generic[V]):
         self.late: Counter[str] = Counter()
         self._names: dict[int, str] = {}
         self._pending: list[tuple[float, int, int, V]] = []  # due, sender, tick sampled, value
-        self._meas_pending: list[tuple[float, int, V]] = []  # due, tick sampled, value
-        self._meas: tuple[int, V] | None = None
+        self._meas_pending: list[tuple[float, int, M]] = []  # due, tick sampled, value
+        self._meas: tuple[int, M] | None = None
         self._impaired = {src for (src, _), m in self.links.items() if m.impaired}
         self._windows: dict[int, list[Summary]] = {}  # tick -> cut windows starting / ending
         for (src, _), model in sorted(self.links.items()):
@@ -183,8 +184,8 @@ class Intake(Generic[V]):
                 self.held[j] = (sampled, value)
         self._pending = keep
 
-    def measurement(self, tick: int, value: V, now: float,
-                    arrived: float | None = None) -> V | None:  # fmt: skip
+    def measurement(self, tick: int, value: M, now: float,
+                    arrived: float | None = None) -> M | None:  # fmt: skip
         """Take in the own measurement of ``tick``; return the newest one due at ``now``.
 
         A dropped or delayed measurement leaves the newest one that is due in use (a sampled

@@ -112,7 +112,7 @@ def cut_table(rows: list[dict], edges: Iterable[tuple[int, int]], pins: Iterable
         predicted = sorted(set(range(1, n_dg + 1)) - reachable_from(from_links(kept, n_dg), pins))
         lost = json.loads(row["reference_lost"]) if row.get("reference_lost") else []
         err = {dg: row.get(f"reference_error.DG{dg}.v") for dg in range(1, n_dg + 1)}
-        lost_err = [err[d] for d in lost if err[d] is not None]
+        lost_err = [e for d in lost if (e := err[d]) is not None]
         other_err = [e for d, e in err.items() if d not in lost and e is not None]
         feeds = any(j in lost and i not in lost for j, i in kept)
         out.append({
@@ -140,7 +140,7 @@ def pin_ranking(rows: list[dict], metric: str, graph, g: float = 0.2) -> list[di
     for loss in losses:
         values = {s: median([r for r in rows if r["control.pins"] == s
                              and r["link.*.loss"] == loss], metric) for s in sets}
-        order = sorted(sets, key=lambda s: -(values[s] if values[s] is not None else -1.0))
+        order = sorted(sets, key=lambda s: -(v if (v := values[s]) is not None else -1.0))
         for rank, s in enumerate(order, start=1):
             table[s][f"{metric}@{loss:g}"] = values[s]
             table[s][f"rank@{loss:g}"] = rank

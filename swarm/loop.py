@@ -28,7 +28,7 @@ Talebi et al., arXiv:1608.08465, Section II-B (eqs. 3-7: the control law).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -162,7 +162,7 @@ def operating_point(exp: Experiment, system: System | None = None) -> Linearisat
     ScenarioError
         The plant model is not ``dq``, or Newton's method does not converge.
     """
-    system = cast("System", exp.system) if system is None else system
+    system = exp.system if system is None else system
     if system.model != "dq":
         raise ScenarioError(f"{_src(exp)}: plant.model: modes need the dq model, not "
                             f"{system.model!r}")

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import scipy.linalg
@@ -33,9 +32,6 @@ from agents.control import ControlGains
 from plant.linear import Linearisation
 from swarm.loop import MARGINAL, DiscretePlant, Loop, discrete_plant, loop_spec, operating_point
 from swarm.scenario import Experiment
-
-if TYPE_CHECKING:
-    from plant.systems import System
 
 __all__ = [
     "BAND",
@@ -156,7 +152,7 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
 
 def shifted_point(exp: Experiment) -> Linearisation:
     """The operating point once every load has stepped up 1% (impedance divided by 1.01)."""
-    system = cast("System", exp.system)
+    system = exp.system
     loads = tuple(dataclasses.replace(ld, r=ld.r / (1 + _LOAD_STEP), l=ld.l / (1 + _LOAD_STEP))
                   for ld in system.loads)
     return operating_point(exp, dataclasses.replace(system, loads=loads))
@@ -204,7 +200,7 @@ def step_experiments(exp: Experiment, *, t_step: float, after: float,
                                   ts=sc.run.ts if ts is None else ts)
     base = msgspec.structs.replace(sc, run=run, event=[], link=[])
     ev = [EventSpec(t=t_step, kind="load_on", bus=ld.bus, r=ld.r / _LOAD_STEP,
-                    l=ld.l / _LOAD_STEP) for ld in cast("System", exp.system).loads]
+                    l=ld.l / _LOAD_STEP) for ld in exp.system.loads]
     step = msgspec.structs.replace(base, event=ev)
     gains = dataclasses.replace(exp.gains, ts=run.ts)
     a, b = (dataclasses.replace(resolve(s, exp.text, exp.path), system=exp.system, pins=exp.pins,

@@ -250,7 +250,11 @@ def build_report(
     names = [f"DG{i + 1}" for i in range(traj.n_dg)]
     per_dg = {}
     t_island = traj.t[island]
+    settle_v: list[float | None] = []
+    settle_f: list[float | None] = []
     for i, name in enumerate(names):
+        settle_v.append(settling_time(t_island, e_v[island, i], scale_v))
+        settle_f.append(settling_time(t_island, e_w[island, i], scale_w))
         per_dg[name] = {
             "final": {
                 "v_od": float(traj.v_od[-1, i]),
@@ -259,13 +263,13 @@ def build_report(
                 "Q": float(traj.q[-1, i]),
             },
             "tripped": bool(not alive[-1, i]),
-            "t_settle_v": settling_time(t_island, e_v[island, i], scale_v),
-            "t_settle_f": settling_time(t_island, e_w[island, i], scale_w),
+            "t_settle_v": settle_v[-1],
+            "t_settle_f": settle_f[-1],
             "overshoot_v": _overshoot(e_v[island, i], scale_v),
             "overshoot_f": _overshoot(e_w[island, i], scale_w),
         }
-    t_v = _worst([d["t_settle_v"] for d in per_dg.values()])
-    t_f = _worst([d["t_settle_f"] for d in per_dg.values()])
+    t_v = _worst(settle_v)
+    t_f = _worst(settle_f)
     t_end = float(traj.t[-1]) if len(traj.t) else 0.0
     lost = reference_lost(traj, pins)
     report = {
@@ -389,7 +393,7 @@ def final_graph(traj: Trajectory) -> tuple[set[tuple[int, int]], set[int]]:
     for ev in sorted(traj.events, key=lambda e: e.t):
         if ev.kind in ("cut", "restore") and ev.link:
             try:
-                link = tuple(Link.parse(ev.link))
+                link = Link.parse(ev.link)
             except BusError:
                 continue
             (cut.add if ev.kind == "cut" else cut.discard)(link)
@@ -445,9 +449,10 @@ def _index_at(t: np.ndarray, when: float) -> int:
 
 
 def _worst(values: list[float | None]) -> float | None:
-    if any(v is None for v in values):
+    known = [v for v in values if v is not None]
+    if len(known) < len(values):
         return None
-    return max(values) if values else None
+    return max(known) if known else None
 
 
 def _rate(t_settle: float | None) -> float | None:

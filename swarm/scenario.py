@@ -14,7 +14,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import msgspec
 import networkx as nx
@@ -25,6 +25,9 @@ from bus.intake import CutStep
 from plant.events import PlantEvent
 from plant.params import LoadSpec, PlantConfig
 from swarm.exceptions import ScenarioError
+
+if TYPE_CHECKING:
+    from plant.systems import System
 
 __all__ = [
     "MAX_SEED",
@@ -157,7 +160,7 @@ class Experiment:
     scenario: Scenario
     path: Path | None
     text: str
-    system: object
+    system: System
     graph: nx.DiGraph
     pins: tuple[int, ...]
     gains: ControlGains
@@ -193,7 +196,9 @@ class Experiment:
     def cut_steps(self) -> list[CutStep]:
         """The link events (``link_cut``, ``link_restore``) as the receivers apply them."""
         return [CutStep(tick=ev.tick, src=ev.src, dst=ev.dst, cut=ev.kind == "link_cut")
-                for ev in self.plant_events() if ev.kind in ("link_cut", "link_restore")]
+                for ev in self.plant_events()
+                if ev.kind in ("link_cut", "link_restore")
+                and ev.src is not None and ev.dst is not None]
 
     def links(self, seed: int | None = None) -> Links:
         """Every link's impairment model (``[[link]]``) with ``seed`` (default: the run's)."""
@@ -354,7 +359,7 @@ def _where(message: str) -> str:
     return f"{where.rstrip('`').removeprefix('$.')}: {problem}"
 
 
-def _graph(scenario: Scenario, system, path: Path | None, source: str) -> nx.DiGraph:
+def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -> nx.DiGraph:
     from selector import graphs
     from selector.exceptions import SelectorError
 
@@ -415,7 +420,7 @@ def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]
     return tuple(chosen.pins)
 
 
-def _check_events(scenario, system, graph: nx.DiGraph, source: str) -> None:
+def _check_events(scenario: Scenario, system: System, graph: nx.DiGraph, source: str) -> None:
     duration, n, n_bus = scenario.run.duration, len(system.dgs), system.n_bus
     if scenario.run.ts > duration:
         raise ScenarioError(

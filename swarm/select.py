@@ -18,8 +18,9 @@ import json
 import math
 import sys
 from dataclasses import dataclass
+from typing import TextIO
 
-from swarm.exceptions import ScenarioError
+from swarm.exceptions import ScenarioError, UsageError
 from swarm.loop import discrete_plant, operating_point
 from swarm.modal import analyse, shifted_point
 from swarm.scenario import Experiment, load_scenario
@@ -73,7 +74,7 @@ def rank_loop(exp: Experiment, m: int, gains=None, context=None) -> list[LoopCho
 
 
 def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = False,
-              out=None) -> dict:
+              out: TextIO | None = None) -> dict:
     """``select --model loop``: rank pin sets of a scenario by the loop's predicted rates."""
     stream = out if out is not None else sys.stdout
     exp = load_scenario(scenario)
@@ -83,6 +84,8 @@ def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = 
     result: dict = {"scenario": scenario, "model": "loop", "target_rate": rate}
     if m is not None:
         ranked = rank_loop(exp, m, context=ctx)
+    elif rate is None:
+        raise UsageError("select --model loop: give --m M or --rate LAMBDA")
     else:
         ranked, last = [], -1.0
         for size in range(1, exp.n_dg + 1):  # the fewest pins; stop once more pins stop helping

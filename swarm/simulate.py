@@ -165,8 +165,8 @@ class _Agents:
         self.gains, self.max_age = exp.gains, exp.max_age
         self.specs = [exp.agent_spec(i + 1) for i in range(n)]
         links, cuts = exp.links(seed), exp.cut_steps()
-        self.intakes: list[Intake[Consensus]] = [Intake(i + 1, links, cuts, ts=ts)
-                                                 for i in range(n)]
+        self.intakes: list[Intake[Consensus, Measurement]] = [
+            Intake(i + 1, links, cuts, ts=ts) for i in range(n)]
         self.states: list[ControlState | None] = [None] * n
         self.stopped = [False] * n
         self.end = [0] * n  # tick at which each agent stopped
@@ -197,10 +197,11 @@ class _Agents:
             self.setpoints[i] += 1
             if meas is None:  # nothing measured yet: the set points in force are held
                 continue
-            if self.states[i] is None:
-                self.states[i] = initial_state(spec, meas, v_list[i], w_list[i])
+            state = self.states[i]
+            if state is None:
+                state = initial_state(spec, meas, v_list[i], w_list[i])
             neighbours = fresh(intake.held, k, self.max_age)
-            self.states[i], sp = step(spec, gains, self.states[i], meas, neighbours)
+            self.states[i], sp = step(spec, gains, state, meas, neighbours)
             w_list[i], v_list[i] = sp.omega_n, sp.v_n
             shared[spec.dg] = share(spec, gains, meas)
             self.consensus[i] += 1

@@ -42,7 +42,7 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import msgspec
 import tomli_w
@@ -52,12 +52,17 @@ from bus.keys import PLANT, Link
 from swarm.exceptions import ScenarioError, StudyError
 from swarm.scenario import Experiment, parse_scenario, resolve
 
-__all__ = ["LABEL", "Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key"]
+__all__ = [
+    "LABEL", "Doc", "Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key",
+]
 
 _Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 LABEL = "label"
 """A ``[[point]]``'s own name, a column of the results (not a key path)."""
-_KEYED = {("plant", "dg"): "index"}  # arrays of tables addressed by a field, not a position
+# arrays of tables addressed by a field, not a position
+_KEYED: dict[tuple[str, ...], str] = {("plant", "dg"): "index"}
+Doc = dict[str, object]
+"""A scenario document as TOML reads it: tables of values, arrays and tables."""
 
 
 class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -68,8 +73,8 @@ class StudyFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     repeat: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 1
     metrics: list[str] = msgspec.field(default_factory=lambda: ["rate_v", "rate_f"])
     axes: list[str] | None = None
-    grid: dict[str, Any] = msgspec.field(default_factory=dict)
-    point: list[dict[str, Any]] = msgspec.field(default_factory=list)
+    grid: dict[str, object] = msgspec.field(default_factory=dict)
+    point: list[dict[str, object]] = msgspec.field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -92,7 +97,7 @@ class Run:
     """
 
     index: int
-    values: dict[str, Any]
+    values: dict[str, object]
     seed: int
     text: str
     key: str
@@ -176,7 +181,7 @@ def load_study(
     )
 
 
-def apply_override(doc: dict, key_path: str, value: Any) -> None:
+def apply_override(doc: Doc, key_path: str, value: object) -> None:
     """Set ``key_path`` to ``value`` in a raw scenario document (in place).
 
     Examples
@@ -201,7 +206,7 @@ def apply_override(doc: dict, key_path: str, value: Any) -> None:
     if parts[0] == "link":
         _override_link(doc, parts, value)
         return
-    node: Any = doc
+    node: object = doc
     for depth, part in enumerate(parts[:-1]):
         here = ".".join(parts[: depth + 1])
         node = _child(node, part, here, tuple(parts[:depth]))
@@ -265,7 +270,7 @@ def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
 
 def _check_each_value(spec: StudyFile, base_doc: dict, where: str) -> None:
     """Each grid value alone on the base: names the key path and value of the first bad one."""
-    for key_path, values in spec.grid.items():
+    for key_path, values in _grid(spec).items():
         for k, value in enumerate(values):
             _resolved(base_doc, {key_path: value}, f'{where}: grid."{key_path}"[{k}] = {value!r}')
     for k, point in enumerate(spec.point):
@@ -273,9 +278,10 @@ def _check_each_value(spec: StudyFile, base_doc: dict, where: str) -> None:
 
 
 def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str) -> list[Run]:
-    grid_keys = list(spec.grid)
+    grid = _grid(spec)
+    grid_keys = list(grid)
     points = [dict(zip(grid_keys, combo, strict=True))
-              for combo in itertools.product(*spec.grid.values())] if grid_keys else []
+              for combo in itertools.product(*grid.values())] if grid_keys else []
     labels = [f"{where}: grid point {p}" for p in points]
     points += [dict(p) for p in spec.point]
     labels += [f"{where}: point[{k}]" for k in range(len(spec.point))]
@@ -295,6 +301,11 @@ def _expand(spec: StudyFile, base_doc: dict, varied: tuple[str, ...], where: str
             runs.append(Run(index=index, values=values,
                             seed=int(doc.get("run", {}).get("seed", 0)), text=text, key=key))
     return runs
+
+
+def _grid(spec: StudyFile) -> dict[str, list[object]]:
+    """The grid's value lists (:func:`_varied` has refused any entry that is not a list)."""
+    return {name: values for name, values in spec.grid.items() if isinstance(values, list)}
 
 
 def _paths(point: dict) -> dict:
@@ -318,7 +329,7 @@ def _resolved(base_doc: dict, overrides: dict, label: str, seed: int | None = No
     return doc
 
 
-def _child(node: Any, part: str, here: str, parents: tuple[str, ...]) -> Any:
+def _child(node: object, part: str, here: str, parents: tuple[str, ...]) -> object:
     if isinstance(node, dict):
         return node.setdefault(part, [] if (*parents, part) in _KEYED else {})
     if isinstance(node, list):
@@ -338,7 +349,7 @@ def _child(node: Any, part: str, here: str, parents: tuple[str, ...]) -> Any:
     raise ValueError(f"{here.rpartition('.')[0]}: is a value, not a table")
 
 
-def _override_link(doc: dict, parts: list[str], value: Any) -> None:
+def _override_link(doc: Doc, parts: list[str], value: object) -> None:
     if len(parts) != 3:
         raise ValueError(f"{'.'.join(parts)}: a link key path is link.FROM-TO.FIELD")
     src, dst = _link_ends(parts[1])
@@ -384,14 +395,16 @@ def _absolute_graph(doc: dict, base_path: Path) -> None:
     from selector import graphs
 
     control = doc.get("control")
-    name = control.get("graph") if isinstance(control, dict) else None
+    if not isinstance(control, dict):
+        return
+    name = control.get("graph")
     if isinstance(name, str) and name not in graphs.BUILTIN and not Path(name).is_absolute():
         control["graph"] = str((base_path.parent / name).resolve())
 
 
-def _lookup(doc: dict, key_path: str) -> Any:
+def _lookup(doc: Doc, key_path: str) -> object:
     """The base's own value at a key path (None where the base leaves it to the default)."""
-    node: Any = doc
+    node: object = doc
     for part in key_path.split("."):
         if isinstance(node, dict) and part in node:
             node = node[part]

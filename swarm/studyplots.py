@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from pathlib import Path
 
 import matplotlib
@@ -54,10 +55,15 @@ def plot_study(rows: list[dict], varied: tuple[str, ...], metrics: tuple[str, ..
     return written
 
 
-def _number(value) -> float | None:
+def _number(value: object) -> float | None:
     if isinstance(value, bool) or not isinstance(value, int | float):
         return None
     return float(value)
+
+
+def _numbers(rows: Iterable[dict], metric: str) -> list[float]:
+    """The values of ``metric`` in ``rows`` that are numbers (missing ones left out)."""
+    return [v for r in rows if (v := _number(r.get(metric))) is not None]
 
 
 def _axis(rows: list[dict], key: str) -> tuple[list, bool]:
@@ -76,8 +82,7 @@ def _lines(rows, key: str, others: tuple[str, ...], metric: str, out: Path) -> P
     for label, group in groups.items():
         pos, med, lo, hi = [], [], [], []
         for k, x in enumerate(xs):
-            vals = [_number(r.get(metric)) for r in group if r.get(key) == x]
-            vals = [v for v in vals if v is not None]
+            vals = _numbers((r for r in group if r.get(key) == x), metric)
             if vals:
                 pos.append(float(x) if numeric else k)
                 med.append(float(np.median(vals)))
@@ -109,8 +114,7 @@ def _heatmap(rows, varied: tuple[str, ...], metric: str, out: Path) -> Path:
     grid = np.full((len(ys), len(xs)), np.nan)
     for i, y in enumerate(ys):
         for j, x in enumerate(xs):
-            vals = [_number(r.get(metric)) for r in rows if r.get(kx) == x and r.get(ky) == y]
-            vals = [v for v in vals if v is not None]
+            vals = _numbers((r for r in rows if r.get(kx) == x and r.get(ky) == y), metric)
             if vals:
                 grid[i, j] = np.median(vals)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=90)

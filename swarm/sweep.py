@@ -504,7 +504,7 @@ def _print(summary: dict, study: Study, rows: list[dict], as_json: bool) -> None
     for group in by_point.values():
         medians = []
         for metric in study.metrics:
-            vals = [r.get(metric) for r in group if isinstance(r.get(metric), int | float)]
+            vals = [v for r in group if isinstance(v := r.get(metric), int | float)]
             medians.append(f"{np.median(vals):.4g}" if vals else "-")
         table.add_row(*(str(group[0].get(v)) for v in study.varied), str(len(group)), *medians)
     console = Console()
