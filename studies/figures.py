@@ -19,6 +19,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,7 +49,12 @@ def sweep(name: str, engine: str = "simulate", jobs: int | None = None) -> Path:
         argv.append("--resume")
     if jobs:
         argv += ["--jobs", str(jobs)]
-    subprocess.run(argv, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, check=True, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(f"{out.name}: {summary['ran']} runs made, {summary['skipped']} already done, "
+          f"{summary['failed']} failed, {time.perf_counter() - t0:.0f} s", file=sys.stderr,
+          flush=True)
     return out
 
 
