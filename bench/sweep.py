@@ -85,8 +85,8 @@ DESIGNS = {d.name: d for d in (
     Design("3workers", "3 workers x 1 thread (one more than the cores)", workers=3),
     Design("threads", "1 worker x 2 threads (the GIL)", workers=1, threads=2),
 )}
-DEFAULT_DESIGNS = ("tasks", "batch5", "batch10", "small", "queued", "longest", "pinned",
-                   "3workers")
+DEFAULT_DESIGNS = ("tasks", "batch5", "queued", "small", "longest", "pinned", "3workers",
+                   "batch10")
 
 
 def study_text(losses: list[float]) -> str:
@@ -245,8 +245,7 @@ def rounds(texts: list[str], designs: list[Design], n_rounds: int,
                 m["busy"] = m["task_wall"] / (m["slots"] * m["wall"])
                 m["stretch"] = m["task_wall"] / m["baseline"]
             cases[name].append(m)
-            note(f"round {r + 1}/{n_rounds} {name}: {m['ratio']:.2f} (baselines "
-                 f"{base[-2]:.1f} / {base[-1]:.1f} s, case {m['wall']:.1f} s)")
+            note(json.dumps({"round": r + 1, "case": name, "baselines": base[-2:], **m}))
     return {"baseline_s": base, "per_run_s": per_run, "spin_n": spin_n, "cases": cases}
 
 
