@@ -165,8 +165,8 @@ class _Agents:
         self.gains, self.max_age = exp.gains, exp.max_age
         self.specs = [exp.agent_spec(i + 1) for i in range(n)]
         links, cuts = exp.links(seed), exp.cut_steps()
-        self.intakes: list[Intake[Consensus, Measurement]] = [
-            Intake(i + 1, links, cuts, ts=ts) for i in range(n)]
+        self.intakes: list[Intake[Consensus]] = [Intake(i + 1, links, cuts, ts=ts)
+                                                 for i in range(n)]
         self.states: list[ControlState | None] = [None] * n
         self.stopped = [False] * n
         self.end = [0] * n  # tick at which each agent stopped

@@ -8,6 +8,8 @@
          \\     /                                       colour per DG in every view
           4 --                  run.mcap --Studio's parseChannel--> every channel opens
                                          --jsonschema--> every message valid
+                                         --Studio's app + layout (Chromium)--> every Plot
+                                           panel's CSV export holds every sample
                  topics: no run id, the same in a second run; log_time >= publish_time
                  log/<role>/<id>: each process's log records (gridswarm -v run), valid against
                                   Foxglove's own foxglove.Log schema; in the .rrd on both timelines
@@ -16,6 +18,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -26,8 +29,8 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from swarm import rrd
-from swarm.mcapio import iter_messages, read_metadata
+from swarm import rrd, rrdlayout
+from swarm.mcapread import iter_messages, read_metadata
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -62,11 +65,12 @@ dg = {TRIPPED}
 N_SCENARIO_EVENTS = 3
 
 
-def _swarm(folder: Path, name: str, *extra: str) -> Path:
+def _swarm(folder: Path, name: str, *extra: str, verbose: bool = True) -> Path:
     scenario = folder / "cut_trip.toml"
     scenario.write_text(SCENARIO)
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out",
+        [sys.executable, "-m", "swarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
+         "--out",
          str(folder / name), "--json", "--no-progress", *extra],
         capture_output=True, text=True, timeout=300, cwd=folder,
     )  # fmt: skip
@@ -90,16 +94,15 @@ def test_topics_carry_no_run_id_and_match_a_second_run(run: Path, tmp_path: Path
     meta = read_metadata(run / "run.mcap")
     assert "plant/dg1/state" in first and "agent/dg2/consensus" in first
     assert not [t for t in first if meta.run in t or t.startswith("gs/")]
-    again = _swarm(tmp_path, "again", "--seed", "1")
+    # without -v most processes log nothing at all: their channels are there all the same
+    again = _swarm(tmp_path, "again", "--seed", "1", verbose=False)
     other = read_metadata(again / "run.mcap").run
     assert other != meta.run
     second = _topics(again / "run.mcap")
-    # a process's log channel is there once it has logged something the recorder took in
-    assert [t for t in second if not t.startswith("log/")] == [
-        t for t in first if not t.startswith("log/")]
+    assert second == first  # log channels included: each process's is declared at the start
     members = {"plant/main", "launcher/main"} | {f"agent/dg{i}" for i in
                                                                  range(1, 6)}  # fmt: skip
-    assert {t for t in first + second if t.startswith("log/")} <= {f"log/{m}" for m in members}
+    assert {t for t in first if t.startswith("log/")} == {f"log/{m}" for m in members}
 
 
 def test_log_time_is_the_receive_time(run: Path) -> None:
@@ -110,10 +113,9 @@ def test_log_time_is_the_receive_time(run: Path) -> None:
     within = float((lags <= 1_000_000).mean())
     p50 = float(np.percentile(lags, 50))
     print(f"log_time - publish_time: p50 {p50 / 1e6:.3f} ms, {within:.0%} within 1 ms")
-    # the issue asks 90% within 1 ms on an idle machine; measured here with the run itself
-    # keeping both cores busy: 63% (see README). What holds: the median is the receive time,
-    # not a batch's dequeue time (that was 7-8.5 ms)
-    assert p50 <= 1_000_000, (p50, within)
+    # how close: a timing figure of the machine as much as of the recorder, so it lives in
+    # bench/lag.py (beside an idle subscriber of the same run); that each sample is stamped as
+    # it arrives, not when the writer takes it, is tests/test_record_process.py's
 
 
 def _rows(path: Path, entity: str, column: str, timeline: str = "sim_time") -> list:
@@ -198,14 +200,14 @@ def test_the_tripped_dg_ends_at_its_trip_and_is_greyed(run: Path) -> None:
     assert max(t for t, _ in others) > trip_ns
     nodes = dict(_rows(path, "/graph/nodes", "Points2D:colors"))
     labels = dict(_rows(path, "/graph/nodes", "Points2D:labels"))
-    assert _rgb(nodes[trip_ns][TRIPPED - 1]) == rrd.OFF_COLOR
+    assert _rgb(nodes[trip_ns][TRIPPED - 1]) == rrdlayout.OFF_COLOR
     assert labels[trip_ns][TRIPPED - 1] == f"DG{TRIPPED} tripped"
-    assert _rgb(nodes[0][TRIPPED - 1]) != rrd.OFF_COLOR
+    assert _rgb(nodes[0][TRIPPED - 1]) != rrdlayout.OFF_COLOR
     links = dict(_rows(path, "/graph/links", "Arrows2D:colors"))
-    greyed = sum(_rgb(c) == rrd.OFF_COLOR for c in links[trip_ns])
+    greyed = sum(_rgb(c) == rrdlayout.OFF_COLOR for c in links[trip_ns])
     touching = [e for e in read_metadata(run / "run.mcap").edges if TRIPPED in e]
     assert greyed == len(touching) > 0
-    assert not any(_rgb(c) == rrd.OFF_COLOR for c in links[0])
+    assert not any(_rgb(c) == rrdlayout.OFF_COLOR for c in links[0])
 
 
 def test_one_colour_per_dg_and_limits_in_none_of_them(run: Path) -> None:
@@ -220,7 +222,7 @@ def test_one_colour_per_dg_and_limits_in_none_of_them(run: Path) -> None:
         dg_colors |= colors
     assert len(dg_colors) == 5
     limit = _rgb(_static(path, "/voltage/limits/low", "SeriesLines:colors")[0])
-    assert limit not in dg_colors and limit != rrd.OFF_COLOR
+    assert limit not in dg_colors and limit != rrdlayout.OFF_COLOR
 
 
 def test_limits_and_references_carry_no_wall_time(run: Path) -> None:
@@ -325,4 +327,48 @@ def test_foxglove_layout_addresses_what_the_recording_holds(run: Path, foxglove_
         for p in cfg.get("paths", []):
             if "color" in p:
                 dg = int(p["label"].removeprefix("DG"))
-                assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrd._color(dg)), p
+                assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrdlayout.color(dg)), p
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs the chromium package")
+def test_foxglove_studio_plots_every_sample_with_the_layout(run: Path, foxglove_check,
+                                                             tmp_path: Path) -> None:
+    """Foxglove Studio's own app (the web bundle of ``@foxglove/studio-base``, mounted by
+    ``viewers/studio``) opens the MCAP with the shipped layout in headless Chromium; every Plot
+    panel's own CSV export holds, per DG, exactly the values the recording has on its path."""
+    layout = json.loads((ROOT / "viewers" / "foxglove-layout.json").read_text())
+    plots = {name: cfg["paths"] for name, cfg in layout["configById"].items()
+             if name.startswith("Plot!")}  # fmt: skip
+    values: dict[str, list[float]] = {}
+    for r in iter_messages(run / "run.mcap"):
+        for paths in plots.values():
+            for p in paths:
+                topic, _, field = p["value"].partition(".")
+                if r.key.endswith("/" + topic) and r.msg is not None:
+                    values.setdefault(p["value"], []).append(float(getattr(r.msg, field)))
+    out = tmp_path / "plots.json"
+    with subprocess.Popen([sys.executable, str(ROOT / "viewers" / "studio" / "serve.py"),
+                           str(run / "run.mcap")], stdout=subprocess.PIPE, text=True) as server:
+        try:
+            url = server.stdout.readline().strip()  # printed once it listens
+            done = subprocess.run(
+                ["node", "--no-warnings", "--experimental-websocket",
+                 str(ROOT / "viewers" / "screenshot.mjs"), url, str(tmp_path / "studio.png"),
+                 "240", "1600x1000", str(out)],
+                capture_output=True, text=True, timeout=300,
+            )  # fmt: skip
+        finally:
+            server.terminate()
+            server.wait(10)
+    assert done.returncode == 0, done.stderr[-2000:]
+    exported = []
+    for text in json.loads(out.read_text()):
+        series: dict[str, list[float]] = {}
+        for line in (text or "").splitlines()[1:]:
+            label, value = line.split(",")[3:5]
+            series.setdefault(label, []).append(float(value))
+        exported.append(series)
+    assert len(exported) == len(plots)
+    for name, paths in plots.items():  # one panel shows each configured plot, every sample
+        want = {p["label"]: sorted(values[p["value"]]) for p in paths}
+        assert any({k: sorted(v) for k, v in got.items()} == want for got in exported), name
