@@ -70,6 +70,7 @@ from bus.impair import LinkSpec, build_links
 from bus.inbox import Feed
 from bus.intake import CutStep, Intake, Summary
 from bus.keys import Link
+from bus.liveliness import wait_recorded
 from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
@@ -247,8 +248,9 @@ class _Agent:
                 self._summaries(self.intake.flush(self.tick))
                 stats = self._stats()
                 pub_stats.put(msg.encode(stats))
-                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU", self.dg, why,
-                         self.tick, time.process_time())
+                recorded = wait_recorded(s, run, keys.Member(_ROLE, me))
+                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU; final counters "
+                            "%s", self.dg, why, self.tick, time.process_time(), recorded)
         return stats
 
     # ---- the per-tick messages (controller thread, from the FIFO feeds) --------------------

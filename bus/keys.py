@@ -13,6 +13,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/stats/<role>/<id>        Stats      final counters of each process
     gs/<run>/log/<role>/<id>          Log        each process's log records (foxglove.Log)
     gs/<run>/alive/<role>/<id>        liveliness token of each process
+    gs/<run>/recorded/<role>/<id>     liveliness token: the recorder has that process's Stats
 
 Roles are short words (``agent``, ``plant``, ``recorder``, ``launcher``, ...); an agent's id is
 ``dg<i>`` (see :func:`agent_id`). Every part is checked against a safe charset, so no part can
@@ -71,6 +72,8 @@ __all__ = [
     "member",
     "owner",
     "parse",
+    "recorded",
+    "recorded_all",
     "setpoint",
     "setpoint_all",
     "start",
@@ -345,9 +348,15 @@ def log(run: str, role: str, id: str) -> str:
     return f"{_run(run)}/log/{check_part(role, 'role')}/{check_part(id, 'id')}"
 
 
-def log_all(run: str) -> str:
-    """Key expression matching every process's log records."""
-    return f"{_run(run)}/log/**"
+def log_all(run: str, role: str | None = None) -> str:
+    """Key expression matching every process's log records (of one role if given).
+
+    >>> log_all("r1", "recorder")
+    'gs/r1/log/recorder/*'
+    """
+    if role is None:
+        return f"{_run(run)}/log/**"
+    return f"{_run(run)}/log/{check_part(role, 'role')}/*"
 
 
 def logs(run: str, n_dg: int) -> list[str]:
@@ -373,6 +382,21 @@ def alive_all(run: str, role: str | None = None) -> str:
     if role is None:
         return f"{_run(run)}/alive/**"
     return f"{_run(run)}/alive/{check_part(role, 'role')}/*"
+
+
+def recorded(run: str, role: str, id: str) -> str:
+    """Liveliness token the recorder declares once it has written the final Stats of
+    ``role``/``id`` (the process waits for it before it closes its session).
+
+    >>> recorded("r1", "plant", "main")
+    'gs/r1/recorded/plant/main'
+    """
+    return f"{_run(run)}/recorded/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def recorded_all(run: str) -> str:
+    """Key expression matching every :func:`recorded` token of a run."""
+    return f"{_run(run)}/recorded/**"
 
 
 def all(run: str) -> str:
