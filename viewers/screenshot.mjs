@@ -135,7 +135,8 @@ main()
   })
   .then((code) => {
     browser.once("exit", () => {
-      rmSync(profile, { recursive: true, force: true });
+      // Chromium's helpers may still be writing into the profile as the main process exits
+      rmSync(profile, { recursive: true, force: true, maxRetries: 10, retryDelay: 100 });
       process.exit(code);
     });
     browser.kill();
