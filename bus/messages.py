@@ -25,7 +25,7 @@ True
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -484,17 +484,3 @@ def _single_type(tp: type[Message], name: str, prop: dict[str, Any], omits: bool
     if not isinstance(prop.get("type"), str):
         raise BusError(f"{tp.__name__}.{name}: no single JSON type in {prop}")
     return prop
-
-
-if TYPE_CHECKING:
-    from bus.decoder import Decoder  # noqa: F401  (re-exported, see below)
-else:
-
-    def __getattr__(name: str) -> object:
-        # The decoder has its own module (bus.decoder); ``bus.messages.Decoder`` still resolves
-        # for the modules that import it from here. Imported on use: bus.decoder imports this.
-        if name == "Decoder":
-            from bus.decoder import Decoder
-
-            return Decoder
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

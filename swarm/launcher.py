@@ -50,6 +50,7 @@ import zenoh
 from bus import keys, security
 from bus import messages as msg
 from bus.buslog import log_to_bus
+from bus.decoder import Decoder
 from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
@@ -165,7 +166,7 @@ class _Swarm:
         self.events: queue.SimpleQueue = queue.SimpleQueue()
         self.stats: dict[str, msg.Stats] = {}
         self.alive: set[str] = set()
-        self.decoder = msg.Decoder(run_id, n_dg=exp.n_dg, ts=exp.gains.ts, now=0,
+        self.decoder = Decoder(run_id, n_dg=exp.n_dg, ts=exp.gains.ts, now=0,
                                    last=exp.n_ticks)
         self.sent = 0
         self.tick = 0

@@ -218,7 +218,7 @@ class RecordLoop:
                                   now=None if cfg.segment else 0)
         self.collector = None
         if stream.active:
-            from swarm.rrd import RrdCollector
+            from swarm.rrddata import RrdCollector
 
             self.collector = RrdCollector()
 

@@ -28,7 +28,7 @@ are on ``sim_time`` only. A blueprint stored in the file opens it laid out, on `
 voltage and frequency, P and Q, V_n and omega_n in separate views, the graph and the event log.
 
 Files are written by an :class:`RrdStream`, fed batches of points: the recorder drains an
-:class:`swarm.rrddata.RrdCollector` (also importable from here) into one as messages arrive
+:class:`swarm.rrddata.RrdCollector` into one as messages arrive
 (to the file and to a live viewer), and :func:`rrd_from_mcap` rebuilds a file from an MCAP the
 same way, so neither holds a whole run in memory. :func:`write_rrd` writes one in-memory
 :class:`swarm.rrddata.RrdInput` (``gridswarm simulate``: :func:`write_simulation`).
@@ -74,7 +74,6 @@ if TYPE_CHECKING:
 __all__ = [
     "APPLICATION_ID",
     "TIMELINE",
-    "RrdCollector",
     "RrdStream",
     "blueprint",
     "has_display",
