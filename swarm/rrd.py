@@ -27,11 +27,12 @@ time: a message's receive time; never start + sim_time). The reference lines and
 are on ``sim_time`` only. A blueprint stored in the file opens it laid out, on ``sim_time``:
 voltage and frequency, P and Q, V_n and omega_n in separate views, the graph and the event log.
 
-Files are written by an :class:`RrdStream`, fed batches of points: the recorder drains an
-:class:`swarm.rrddata.RrdCollector` into one as messages arrive
-(to the file and to a live viewer), and :func:`rrd_from_mcap` rebuilds a file from an MCAP the
-same way, so neither holds a whole run in memory. :func:`write_rrd` writes one in-memory
-:class:`swarm.rrddata.RrdInput` (``gridswarm simulate``: :func:`write_simulation`).
+Files are written by an :class:`RrdStream`, fed batches of points: :func:`rrd_from_mcap`
+writes a run's file from its MCAP in batches (the recorder, when its recording ends, and after
+a failover), and the recorder drains an :class:`swarm.rrddata.RrdCollector` into one fed to a
+live viewer as messages arrive, so neither holds a whole run in memory. :func:`write_rrd`
+writes one in-memory :class:`swarm.rrddata.RrdInput` (``gridswarm simulate``:
+:func:`write_simulation`).
 :func:`repair_rrd` salvages a truncated file.
 
 Examples

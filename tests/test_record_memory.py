@@ -78,7 +78,8 @@ from pathlib import Path
 from swarm.mcapio import RunMetadata
 from swarm.recorder import RecorderConfig, _rrd_stream
 from swarm.recordings import synthetic_messages
-from swarm.rrd import RrdCollector, preload
+from swarm.rrd import preload
+from swarm.rrddata import RrdCollector
 
 def rss_kb():
     for line in Path("/proc/self/status").read_text().splitlines():
