@@ -21,7 +21,8 @@ $(CHECK_STAMP): $(CHECK)/package.json $(CHECK)/package-lock.json
 # and this is root, else that one test is skipped)
 chromium:
 	@command -v chromium >/dev/null || [ "$$(id -u)" != 0 ] || \
-		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
+		echo "chromium could not be installed: the Foxglove Studio test will be skipped" >&2
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
