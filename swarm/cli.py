@@ -7,8 +7,9 @@ started as ``python -m swarm.cli <role>``, and pay for nothing else); ``gridswar
 them all to list them.
 
 Errors that are the user's (bad input, a missing file, an unreachable router) are the packages'
-user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; anything
-else is a bug and shows its traceback.
+user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; an
+operating-system error (a full or read-only disk) is one line naming the path and the cause,
+exit code 2 too; anything else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -84,6 +85,14 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
+        return 2
+    except BrokenPipeError:  # the reader of our output went away (``| head``): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as exc:  # a full or read-only disk, a device that refuses: one line, exit 2
+        from swarm.files import os_error_line
+
+        sys.stderr.write(f"gridswarm {args.command}: error: {os_error_line(exc)}\n")
         return 2
     except KeyboardInterrupt as stop:
         from bus.signals import Terminated, exit_code
