@@ -9,7 +9,11 @@ The predicted voltage (frequency) rate is that of the slowest mode the voltages 
 show in the paper's 1% settling band: the response of the loop to a small load step (every load
 1% up), summed mode by mode, and the decay of its envelope (the largest ``|v_od|`` or
 ``|omega|`` deviation of any DG from then on) from 1% to 0.1% of its peak. Near-equal modes
-whose shares cancel are thus counted as the sum they make, not one by one.
+whose shares cancel are thus counted as the sum they make, not one by one. The response is
+followed for a time in seconds, long enough for the slowest decaying mode to fall to 1e-5 of its
+size, whatever the control period (at most :data:`HORIZON_S` and :data:`HORIZON_TICKS`, and
+the analysis says so in its ``notes`` when either bound cuts it short). An unstable loop
+predicts no rate.
 :func:`step_rates` measures the same on ``gridswarm simulate``'s response to the same step.
 
 References
@@ -35,10 +39,13 @@ from swarm.scenario import Experiment
 
 __all__ = [
     "BAND",
+    "HORIZON_S",
+    "HORIZON_TICKS",
     "Analysis",
     "Mode",
     "analyse",
     "envelope_rate",
+    "horizon",
     "modes",
     "shifted_point",
     "step_experiments",
@@ -47,6 +54,11 @@ __all__ = [
 
 BAND = 0.01  # a mode counts for a rate when it exceeds this share of the response's peak
 _LOAD_STEP = 0.01  # the small disturbance: every load 1% up (impedance / 1.01)
+HORIZON_S = 600.0
+"""Longest modal response followed (s): a mode slower than ~0.025 1/s has no rate here."""
+HORIZON_TICKS = 10**8
+"""... and in control periods (the response is sampled at ~6000 ticks whatever its length)."""
+_FALL = 1e-5  # the response is followed until its slowest decaying mode falls to this share
 
 
 @dataclass(frozen=True)
@@ -72,7 +84,11 @@ class Mode:
 
 @dataclass(frozen=True)
 class Analysis:
-    """The modes of one loop and what they predict."""
+    """The modes of one loop and what they predict.
+
+    ``rate_v`` / ``rate_f`` are None when the loop is unstable or the output's response does not
+    fall through the band within the horizon; ``notes`` says why, one line each.
+    """
 
     ts: float
     stable: bool
@@ -83,6 +99,7 @@ class Analysis:
     limited_by_f: list[str]
     modes: list[Mode]
     n_states: int
+    notes: tuple[str, ...] = ()
 
     @property
     def limited_by(self) -> list[str]:
@@ -144,10 +161,17 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
     n = exp.n_dg
     ms, resp = _modes(f, names, gains.ts, {"v": mo[:n], "f": mo[n : 2 * n]}, dist)
     radius = max(abs(m.z) for m in ms)
-    rate_v, by_v = _predicted(ms, resp["v"], gains.ts, "obs_v")
-    rate_f, by_f = _predicted(ms, resp["f"], gains.ts, "obs_f")
-    return Analysis(gains.ts, bool(radius < 1.0 + MARGINAL), radius, rate_v, rate_f, by_v, by_f,
-                    ms, f.shape[0])
+    stable = bool(radius < 1.0 + MARGINAL)
+    notes = list(dict.fromkeys(r[2] for r in resp.values() if r[2]))
+    if not stable:  # a growing response has no rate; name the mode that grows
+        top = max(ms, key=lambda m: abs(m.z))
+        notes.append(f"unstable: the mode at |z| = {abs(top.z):.6g} grows; no rate predicted")
+        by = list(top.participation)
+        return Analysis(gains.ts, False, radius, None, None, by, by, ms, f.shape[0], tuple(notes))
+    rate_v, by_v = _predicted(ms, resp["v"][:2], gains.ts, "obs_v")
+    rate_f, by_f = _predicted(ms, resp["f"][:2], gains.ts, "obs_f")
+    return Analysis(gains.ts, True, radius, rate_v, rate_f, by_v, by_f, ms, f.shape[0],
+                    tuple(notes))
 
 
 def shifted_point(exp: Experiment) -> Linearisation:
@@ -243,7 +267,7 @@ def _modes(f, names, ts, outputs, disturbance):
         coef = (vl.conj().T @ disturbance) / denom
         for key, c_out in outputs.items():
             amp = np.abs(c_out @ vr) * np.abs(coef)  # per DG, per mode
-            resp[key] = _response(c_out, vr, coef, w)
+            resp[key] = _response(c_out, vr, coef, w, ts)
             peak = float(np.max(np.abs(resp[key][1])))
             obs[key] = np.max(amp, axis=0) / peak if peak > 0 else amp.max(axis=0) * 0.0
     out = []
@@ -271,24 +295,56 @@ def _disturbance(point: Linearisation, new: Linearisation, loop: Loop) -> np.nda
     return state(point) - state(new)
 
 
-def _response(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
+def _response(c_out: np.ndarray, vr: np.ndarray, coef: np.ndarray, w: np.ndarray, ts: float
+              ) -> tuple[np.ndarray, np.ndarray, str]:
     """The modal response ``sum_k C r_k coef_k z_k^t``: the ticks ``t`` (every one at first,
-    then spaced out) and the outputs there (ticks x outputs), until it has fallen to 1e-5 of
-    its peak (at most 40 000 ticks; 50 for an unstable loop)."""
+    then spaced out) and the outputs there (ticks x outputs), over :func:`horizon`; and the
+    note that horizon makes ("" when none)."""
     amp = (c_out @ vr) * coef
     size = np.max(np.abs(amp), axis=0)
     live = (np.abs(w) > 1e-6) & (size > 1e-6 * max(float(size.max()), 1e-300))
     amp, zl = amp[:, live], w[live]
-    slow = float(np.max(np.abs(zl))) if zl.size else 0.0
-    if slow >= 1.0:
-        horizon = 50
-    else:
-        horizon = int(min(40000, max(200, 1.3 * math.log(1e5) / max(-math.log(slow), 1e-9))))
-    t = _grid(horizon)
+    ticks, note = horizon(np.abs(zl), ts)
+    t = _grid(ticks)
     with np.errstate(over="ignore", invalid="ignore"):
         powers = np.exp(np.log(zl)[:, None] * t[None, :])  # z^t, cheaper than a complex power
-        return t, (amp @ powers).real.T
+        return t, (amp @ powers).real.T, note
+
+
+def horizon(size: np.ndarray, ts: float, *, max_s: float = HORIZON_S,
+            max_ticks: int = HORIZON_TICKS) -> tuple[int, str]:
+    """Ticks to follow a response whose modes have ``|z| = size``, and a note if a bound binds.
+
+    Long enough (1.3 times) for the slowest decaying mode to fall to 1e-5 of its size, a time
+    in seconds whatever ``ts``; at least 200 ticks; at most ``max_s`` seconds and ``max_ticks``
+    ticks. Neutral modes (``|z|`` within :data:`~swarm.loop.MARGINAL` of 1) neither decay nor
+    set it; a growing one gives 50 ticks (enough to see it grow, there is no rate to find).
+
+    Examples
+    --------
+    The same mode (rate 10 1/s) at three periods: the same time, about 1.5 s.
+
+    >>> [round(horizon(np.array([np.exp(-10.0 * ts)]), ts)[0] * ts, 3) for ts in (1e-4, 1e-6)]
+    [1.497, 1.497]
+    >>> print(horizon(np.array([np.exp(-1e-3 * 1e-4)]), 1e-4)[1])  # doctest: +ELLIPSIS
+    response horizon cut at 600 s (6e+06 ticks, the time bound): the slowest mode (rate ...
+    """
+    if size.size and float(size.max()) >= 1.0 + MARGINAL:
+        return 50, ""
+    decaying = size[size < 1.0 - MARGINAL]
+    slow = float(decaying.max()) if decaying.size else 0.0
+    if slow <= 0.0:
+        return 200, ""
+    rate = -math.log(slow) / ts
+    need = 1.3 * math.log(1.0 / _FALL) / rate  # seconds
+    cap_s = min(max_s, max_ticks * ts)
+    if need <= cap_s:
+        return max(200, math.ceil(need / ts)), ""
+    ticks = max(200, int(cap_s / ts))
+    bound = "time" if max_s <= max_ticks * ts else "tick"
+    return ticks, (f"response horizon cut at {ticks * ts:g} s ({ticks:.3g} ticks, the {bound} "
+                   f"bound): the slowest mode (rate {rate:.3g} 1/s) needs {need:.3g} s; a rate "
+                   f"it sets is not found")
 
 
 def _grid(horizon: int, dense: int = 2000, points: int = 4000) -> np.ndarray:

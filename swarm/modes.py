@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.files import atomic_file
 from swarm.loop import operating_point
 from swarm.modal import BAND, Analysis, analyse
 from swarm.scenario import Experiment, load_scenario
@@ -82,11 +83,12 @@ def to_dict(exp: Experiment, ana: Analysis, lim: Limits | None) -> dict:
         "limited_by_f": ana.limited_by_f, "n_states": ana.n_states,
         "ts_max": None, "delay_max": None, "delay_max_plant": None, "gain_max": None,
         "modes": [m.to_dict() for m in ana.modes if m.rate < 1e4 or m.obs_v >= BAND],
+        "notes": list(ana.notes),
     }
     if lim is not None:
         out.update(ts_max=lim.ts_max, delay_max=lim.delay_max,
                    delay_max_plant=lim.delay_max_plant, gain_max=lim.gain_max,
-                   searched=lim.searched)
+                   searched=lim.searched, limit_notes=lim.notes)
     return out
 
 
@@ -117,8 +119,10 @@ def _render(exp: Experiment, ana: Analysis, lim: Limits | None, stream, all_mode
                   f"{m.obs_v:.2g}", f"{m.obs_f:.2g}",
                   ", ".join(f"{k} {v:.2f}" for k, v in list(m.participation.items())[:4]))
     console.print(t)
-    console.print(f"stable: {'yes' if ana.stable else 'NO'} (spectral radius {ana.radius:.6f}); "
-                  f"predicted rate v {_f(ana.rate_v)} 1/s, f {_f(ana.rate_f)} 1/s")
+    rates = (f"predicted rate v {_f(ana.rate_v)} 1/s, f {_f(ana.rate_f)} 1/s" if ana.stable
+             else "no rate (the response grows)")
+    console.print(f"stable: {'yes' if ana.stable else 'NO'} (spectral radius {ana.radius:.6g}); "
+                  f"{rates}")
     console.print(f"voltage limited by: {', '.join(ana.limited_by_v[:4]) or '-'}")
     console.print(f"frequency limited by: {', '.join(ana.limited_by_f[:4]) or '-'}")
     if lim is not None:
@@ -126,6 +130,10 @@ def _render(exp: Experiment, ana: Analysis, lim: Limits | None, stream, all_mode
             f"limits: ts_max {_ms(lim.ts_max)}, delay_max {_ms(lim.delay_max)} (consensus "
             f"links), delay_max_plant {_ms(lim.delay_max_plant)} (measurement path); "
             + ", ".join(f"{k} <= {_f(v)}" for k, v in lim.gain_max.items()))
+        for key, why in lim.notes.items():
+            console.print(f"{key} limit not found: {why}", soft_wrap=True)
+    for note in ana.notes:
+        console.print(f"note: {note}", soft_wrap=True)
 
 
 def _f(x: float | None) -> str:
@@ -160,8 +168,11 @@ def _plot(ana: Analysis, folder: Path) -> None:
     ax2.set_ylabel("frequency (Hz)")
     ax2.set_title("slow modes (colour: observed share)")
     fig.tight_layout()
-    fig.savefig(folder / "modes.png", dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_file(folder / "modes.png") as fh:  # a full disk leaves no partial image
+            fig.savefig(fh, format="png", dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def _run(args: argparse.Namespace) -> int:
