@@ -44,6 +44,7 @@ __all__ = [
     "algorithm1",
     "algorithm2",
     "check_gains",
+    "check_positive_rate",
     "check_rate",
     "deg",
     "path",
@@ -343,14 +344,26 @@ def check_rate(rate: float, g: float, c: float) -> float:
 phi = g = 0.2, i.e. rate c*g = 80 1/s at most
     """
     check_gains(g, c)
-    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
-        raise ParameterError(f"rate must be a positive number of 1/s, got {rate!r}")
+    check_positive_rate(rate)
     if rate > c * g * (1 + 1e-12):
         raise ParameterError(
             f"rate {rate:g} 1/s is out of reach: pinning every DG gives phi = g = {g:g}, "
             f"i.e. rate c*g = {c * g:g} 1/s at most"
         )
     return rate / c
+
+
+def check_positive_rate(rate: float) -> float:
+    """``rate`` if it is a finite number of 1/s above 0; else :class:`ParameterError`.
+
+    >>> check_positive_rate(float("nan"))
+    Traceback (most recent call last):
+    ...
+    selector.exceptions.ParameterError: rate must be a positive number of 1/s, got nan
+    """
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        raise ParameterError(f"rate must be a positive number of 1/s, got {rate!r}")
+    return rate
 
 
 def check_gains(g: float, c: float) -> None:

@@ -115,8 +115,9 @@ def sampled_radius(G: nx.DiGraph, pins: Iterable[int], g: float, c: float, ts: f
 
 
 def sampled_rate(G: nx.DiGraph, pins: Iterable[int], g: float, c: float, ts: float,
-                 d: int = 0) -> float:
-    """Equivalent continuous rate of the slowest mode, ``-ln(radius) / ts`` (1/s).
+                 d: int = 0) -> float | None:
+    """Equivalent continuous rate of the slowest mode, ``-ln(radius) / ts`` (1/s); None when
+    the iteration is not stable (radius >= 1: nothing converges, there is no rate).
 
     Tends to the paper's ``c phi`` as ``ts -> 0`` for a real slowest eigenvalue.
 
@@ -131,5 +132,8 @@ def sampled_rate(G: nx.DiGraph, pins: Iterable[int], g: float, c: float, ts: flo
     >>> G = builtin("bidram4")
     >>> round(400 * phi(G, [1], 0.2), 2), round(sampled_rate(G, [1], 0.2, 400.0, 1e-6, d=1), 2)
     (38.0, 37.99)
+    >>> sampled_rate(G, [1], 0.2, 400.0, 1e-2, d=1) is None   # too slow a period: unstable
+    True
     """
-    return float(-np.log(sampled_radius(G, pins, g, c, ts, d)) / ts)
+    radius = sampled_radius(G, pins, g, c, ts, d)
+    return float(-np.log(radius) / ts) if radius < 1.0 else None

@@ -7,6 +7,10 @@ the voltage and frequency rates the loop's modes predict (:mod:`swarm.modal`), t
 the two first; with ``--rate LAMBDA`` it takes the fewest pins whose two rates both reach
 LAMBDA. When no set does, it names the mode that holds the best set back and scans the
 scenario's gains one at a time for values that would reach LAMBDA.
+
+LAMBDA must be a positive, finite number of 1/s (as for ``--model consensus``). When no pin set
+tried gives a stable loop there is no answer: the command says so in one line (``"pins":
+null`` with ``--json``) and exits with code 1 (:data:`NO_ANSWER`), bad input being 2.
 """
 
 from __future__ import annotations
@@ -25,7 +29,10 @@ from swarm.loop import discrete_plant, operating_point
 from swarm.modal import analyse, shifted_point
 from swarm.scenario import Experiment, load_scenario
 
-__all__ = ["LoopChoice", "main_loop", "rank_loop", "register"]
+__all__ = ["NO_ANSWER", "LoopChoice", "main_loop", "rank_loop", "register"]
+
+NO_ANSWER = 1
+"""Exit code of ``select --model loop`` when no pin set tried makes the loop stable."""
 
 #: gain multipliers tried when no pin set reaches the asked rate
 _GAIN_GRID = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.25, 1.5, 2.0, 3.0, 4.0)
@@ -75,32 +82,36 @@ def rank_loop(exp: Experiment, m: int, gains=None, context=None) -> list[LoopCho
 
 def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = False,
               out: TextIO | None = None) -> dict:
-    """``select --model loop``: rank pin sets of a scenario by the loop's predicted rates."""
+    """``select --model loop``: rank pin sets of a scenario by the loop's predicted rates.
+
+    ``"pins"`` is None in the result when no set tried is stable (see :data:`NO_ANSWER`).
+    """
+    from selector.paper import check_positive_rate
+
     stream = out if out is not None else sys.stdout
+    if rate is not None:
+        check_positive_rate(rate)
+    elif m is None:
+        raise UsageError("select --model loop: give --m M or --rate LAMBDA")
     exp = load_scenario(scenario)
     if not exp.scenario.control.secondary:
         raise ScenarioError(f"{scenario}: control.secondary is false: nothing to pin")
     ctx = _context(exp, exp.gains.ts)
     result: dict = {"scenario": scenario, "model": "loop", "target_rate": rate}
-    if m is not None:
-        ranked = rank_loop(exp, m, context=ctx)
-    elif rate is None:
-        raise UsageError("select --model loop: give --m M or --rate LAMBDA")
-    else:
-        ranked, last = [], -1.0
-        for size in range(1, exp.n_dg + 1):  # the fewest pins; stop once more pins stop helping
-            if math.comb(exp.n_dg, size) > _EXACT_MAX:
-                break
-            ranked = rank_loop(exp, size, context=ctx)
-            if ranked[0].score >= rate or ranked[0].score <= 1.02 * last:
-                break
-            last = ranked[0].score
+    ranked = rank_loop(exp, m, context=ctx) if m is not None else _fewest(exp, rate or 0.0, ctx)
     best = ranked[0]
     result.update(pins=list(best.pins), loop=best.to_dict(),
                   ranking=[c.to_dict() for c in ranked])
+    if not best.stable:  # no answer: say so, never name an unstable set as the choice
+        k = len(best.pins)
+        result.update(pins=None, text=(
+            f"no set of {k} pin(s) makes the loop stable (all {len(ranked)} analysed)"
+            if m is not None else
+            f"no set of 1 to {k} pin(s) makes the loop stable (every such set analysed)"))
     if rate is not None and best.score < rate:
         result["reached"] = False
-        result["bottleneck"] = _bottleneck(exp, best, rate, ctx)
+        if best.stable:
+            result["bottleneck"] = _bottleneck(exp, best, rate, ctx)
     elif rate is not None:
         result["reached"] = True
     if as_json:
@@ -108,6 +119,21 @@ def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = 
     else:
         _render(result, stream)
     return result
+
+
+def _fewest(exp: Experiment, rate: float, ctx) -> list[LoopChoice]:
+    """The ranking of the fewest pins whose best set reaches ``rate``; or of the size where more
+    pins stop helping (the best score grows less than 2%)."""
+    ranked: list[LoopChoice] = []
+    last = -1.0
+    for size in range(1, exp.n_dg + 1):
+        if math.comb(exp.n_dg, size) > _EXACT_MAX:
+            break
+        ranked = rank_loop(exp, size, context=ctx)
+        if ranked[0].score >= rate or ranked[0].score <= 1.02 * last:
+            break
+        last = ranked[0].score
+    return ranked
 
 
 def _context(exp: Experiment, ts: float):
@@ -119,6 +145,7 @@ def _bottleneck(exp: Experiment, best: LoopChoice, rate: float, ctx) -> dict:
     """Which loop holds the best set back, and single-gain changes that reach ``rate``."""
     which = "frequency" if (best.rate_f or 0.0) < (best.rate_v or 0.0) else "voltage"
     slow = best.rate_f if which == "frequency" else best.rate_v
+    slow_text = "no rate found" if slow is None else f"{slow:.3g} 1/s"
     lifts = {}
     for name in ("c_v", "c_w", "c_p"):
         base = getattr(exp.gains, name)
@@ -131,7 +158,7 @@ def _bottleneck(exp: Experiment, best: LoopChoice, rate: float, ctx) -> dict:
             if score >= rate:
                 ok.append(base * k)
         lifts[name] = [min(ok), max(ok)] if ok else None
-    text = (f"{which} limited to {slow:.3g} 1/s for the best set "
+    text = (f"{which} limited to {slow_text} for the best set "
             f"{{{', '.join(f'DG{p}' for p in best.pins)}}}, mode of "
             f"{', '.join(best.limited_by[:3])}")
     found = [f"{k} in [{v[0]:g}, {v[1]:g}]" for k, v in lifts.items() if v]
@@ -155,6 +182,9 @@ def _render(result: dict, stream) -> None:
         t.add_row(", ".join(f"DG{p}" for p in c["pins"]), _f(c["rate_v"]), _f(c["rate_f"]),
                   ", ".join(c["limited_by"][:3]) if c["stable"] else "UNSTABLE")
     console.print(t)
+    if result["pins"] is None:
+        console.print(f"no answer: {result['text']}", soft_wrap=True)
+        return
     console.print(f"chosen: {', '.join(f'DG{p}' for p in result['pins'])}")
     if "bottleneck" in result:
         console.print(f"target {result['target_rate']:g} 1/s not reached: "
@@ -181,6 +211,6 @@ def register(subparsers) -> None:
 def _run(args: argparse.Namespace, consensus) -> int:
     if args.model == "consensus":
         return consensus(args)
-    main_loop(args.graph, args.m, args.rate, args.json)
-    return 0
+    result = main_loop(args.graph, args.m, args.rate, args.json)
+    return NO_ANSWER if result["pins"] is None else 0
 
