@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "os_error_line", "read_input",
-           "write_atomic"]
+__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "distinct_output", "os_error_line",
+           "read_input", "write_atomic", "write_failure"]
 
 INPUT_LIMIT = 16 * 1024 * 1024
 """Largest text input read (bytes): scenario, study and graph files are a few kB."""
@@ -67,7 +68,9 @@ def read_input(path: str | Path, *, limit: int = INPUT_LIMIT, what: str = "file"
 @contextmanager
 def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
     """A binary file open for writing at ``<path>.part``, renamed to ``path`` when the block ends
-    without an error (flushed and synced first); on any error the part file is removed."""
+    without an error (flushed and synced first); on any error the part file is removed, and an
+    operating-system error that names no file (a ``write`` on a full disk) is raised naming
+    ``path``."""
     dst = Path(path)
     tmp = dst.with_name(dst.name + ".part")
     try:
@@ -76,6 +79,11 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, dst)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename is None and exc.errno:  # a write says ENOSPC, not where: name the file
+            raise OSError(exc.errno, exc.strerror, str(dst)) from exc
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -104,3 +112,50 @@ def os_error_line(exc: OSError) -> str:
     cause = (exc.strerror or str(exc)).rstrip(".").lower()
     where = f"{exc.filename}: " if exc.filename else ""
     return f"{where}{cause}" + (f" ({name})" if name else "")
+
+
+def distinct_output(out: str | Path, *inputs: str | Path) -> Path:
+    """``out`` as a :class:`~pathlib.Path` if it is none of ``inputs`` (by resolved path, or the
+    same file under another name); else :class:`swarm.exceptions.UsageError`, before anything
+    is written (an output over its own input destroys it).
+
+    >>> distinct_output("a/../run.mcap", "run.mcap")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.UsageError: a/../run.mcap: is the input run.mcap; write the output to an...
+    """
+    from swarm.exceptions import UsageError
+
+    dst = Path(out)
+    for src in map(Path, inputs):
+        same = dst.resolve() == src.resolve()
+        if not same and dst.exists() and src.exists():
+            same = os.path.samefile(dst, src)
+        if same:
+            raise UsageError(f"{dst}: is the input {src}; write the output to another file")
+    return dst
+
+
+def write_failure(path: str | Path, detail: str = "") -> OSError:
+    """The :class:`OSError` of a write to ``path`` that failed without an error number (a
+    library's writer thread that stopped): the number in ``detail`` if it gives one ("os error
+    28"), else read-only or full as the file system of ``path`` says, else ``EIO`` with
+    ``detail``. Call it before removing what was written (the space it holds is the evidence).
+
+    >>> write_failure("/x/run.rrd", "Failed to create file: No space left (os error 28)")
+    OSError(28, 'No space left on device')
+    """
+    if match := re.search(r"os error (\d+)", detail):
+        code = int(match.group(1))
+    else:
+        code = errno.EIO
+        try:
+            st = os.statvfs(Path(path).parent)
+            if st.f_flag & os.ST_RDONLY:
+                code = errno.EROFS
+            elif st.f_bavail * st.f_frsize < 1024 * 1024:  # under 1 MiB left: full
+                code = errno.ENOSPC
+        except OSError as exc:
+            code = exc.errno or code
+    why = os.strerror(code) + (f" ({detail})" if code == errno.EIO and detail else "")
+    return OSError(code, why, str(path))

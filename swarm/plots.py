@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from bus.intake import WINDOW_S
+from swarm.files import atomic_file
 from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory, run_events
 
 __all__ = ["PANELS", "figure", "link_counts", "plot_runs"]
@@ -50,17 +51,25 @@ def plot_runs(runs: list[tuple[str, Trajectory]], out_dir: str | Path) -> list[P
     Returns
     -------
     list of Path
-        The files written.
+        The files written: every panel, or none (an error removes those already written).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for panel in PANELS:
-        fig = figure(panel, runs)
-        path = out / f"{panel}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+    written: list[Path] = []
+    try:
+        for panel in PANELS:
+            fig = figure(panel, runs)
+            path = out / f"{panel}.png"
+            try:
+                with atomic_file(path) as fh:  # a full disk leaves no half image under the name
+                    fig.savefig(fh, format="png")
+            finally:
+                plt.close(fig)
+            written.append(path)
+    except BaseException:  # all the panels or none
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
     return written
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.exceptions import RecordingError
+from swarm.files import atomic_file, distinct_output
 from swarm.mcapio import METADATA_NAME
 
 __all__ = ["RECOVERED_METADATA_NAME", "SEGMENTS_METADATA_NAME", "Recovery", "join_segments",
@@ -115,14 +116,14 @@ def recover_mcap(
     src = Path(path)
     if _head(src) != _MAGIC:
         raise RecordingError(f"{src}: not an MCAP file")
-    dst = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
+    dst = distinct_output(out if out is not None else src.with_name(src.stem + ".recovered.mcap"),
+                          src)
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
     salvage = _read(src)
     if METADATA_NAME not in {m.name for m in salvage.metadata}:
         raise RecordingError(f"{src}: not a gridswarm recording (no '{METADATA_NAME}' metadata)")
-    tmp = dst.with_name(dst.name + ".part")
-    with open(tmp, "wb") as f:
+    with atomic_file(dst) as f:  # whole or not at all: a full disk leaves no .part behind
         writer = Writer(f, compression=CompressionType.ZSTD)
         writer.start(profile=salvage.profile, library=salvage.library)
         schema_ids = {
@@ -154,7 +155,6 @@ def recover_mcap(
             "damaged": json.dumps(salvage.damaged),
         })  # fmt: skip
         writer.finish()
-    os.replace(tmp, dst)
     return Recovery(dst, kept, salvage.bad_chunks, salvage.lost_bytes, salvage.finished,
                     salvage.expected, tuple(salvage.damaged))
 
@@ -173,15 +173,14 @@ def join_segments(
     """
     from mcap.writer import CompressionType, Writer
 
-    dst = Path(out)
+    dst = distinct_output(out, *segments)
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
     parts = [_read(src) for src in segments]
     first = parts[0]
     if METADATA_NAME not in {m.name for m in first.metadata}:
         raise RecordingError(f"{segments[0]}: not a gridswarm recording")
-    tmp = dst.with_name(dst.name + ".part")
-    with open(tmp, "wb") as f:
+    with atomic_file(dst) as f:
         writer = Writer(f, compression=CompressionType.ZSTD)
         writer.start(profile=first.profile, library=first.library)
         for a in first.attachments:
@@ -194,7 +193,6 @@ def join_segments(
             joiner.add(n, src, part, last=n == len(parts) - 1)
         writer.add_metadata(SEGMENTS_METADATA_NAME, {"segments": json.dumps(joiner.report)})
         writer.finish()
-    os.replace(tmp, dst)
     return Recovery(dst, joiner.kept, sum(p.bad_chunks for p in parts),
                     sum(p.lost_bytes for p in parts), all(p.finished for p in parts), None,
                     tuple(d for p in parts for d in p.damaged))  # fmt: skip

@@ -49,6 +49,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -61,6 +62,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from swarm.exceptions import RecordingError
+from swarm.files import distinct_output, write_failure
+
+# Rerun's file writer logs its own failure (a full disk) to stderr, in two or three lines, before
+# it reaches us: we raise it as one line naming the file and the cause, so those stay quiet
+# (read once, when Rerun is first imported; a RUST_LOG of the user's own is kept)
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
 from swarm.rrddata import LogLine, RrdCollector, RrdInput, simulation_input
 from swarm.rrdlayout import OFF_COLOR, RGB, color, event_log, graph_frames, reference_lines
 
@@ -135,6 +142,7 @@ def rrd_from_mcap(
     """
     from swarm.mcapread import iter_messages, read_metadata
 
+    distinct_output(path, mcap)  # never over the recording it is made from
     meta = read_metadata(mcap)
     collector = RrdCollector()
     with RrdStream(meta.run, path, edges=meta.edges, pins=meta.pins, force=force) as stream:
@@ -253,7 +261,8 @@ def repair_rrd(
 
     src = Path(path)
     _check_input(src)
-    dst = Path(out) if out is not None else src.with_name(src.stem + ".recovered.rrd")
+    dst = distinct_output(out if out is not None else src.with_name(src.stem + ".recovered.rrd"),
+                          src)
     if dst.exists() and not force:
         raise RecordingError(f"{dst}: already exists (use --force to overwrite)")
     data = src.read_bytes()
@@ -261,9 +270,9 @@ def repair_rrd(
         raise RecordingError(f"{src}: not an .rrd file")
     whole = _complete_prefix(data)
     tmp_in = dst.with_name(dst.name + ".in")
-    tmp_in.write_bytes(data[:whole])
     tmp = dst.with_name(dst.name + ".part")
     try:
+        tmp_in.write_bytes(data[:whole])
         import warnings
 
         with warnings.catch_warnings():
@@ -281,14 +290,16 @@ def repair_rrd(
         rec = rr.RecordingStream(
             store.application_id, recording_id=store.recording_id, send_properties=False
         )
-        rec.save(str(tmp), default_blueprint=blueprint())
         try:
+            rec.save(str(tmp), default_blueprint=blueprint())
             rec.send_chunks(chunks)
             rec.flush()
+        except RuntimeError as exc:  # the file writer could not write: the disk's cause
+            raise write_failure(dst, str(exc)) from None
         finally:
             rec.disconnect()
         os.replace(tmp, dst)
-    except RecordingError:
+    except (RecordingError, OSError):  # ours, or the disk's (full, read-only): as they are
         raise
     except Exception as exc:  # the reader's own error types
         raise RecordingError(f"{src}: cannot salvage ({_first_line(exc)})") from exc
@@ -540,15 +551,23 @@ class RrdStream:
         if not sinks:
             return
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=run, send_properties=False)
-        self._rec.set_sinks(*sinks, default_blueprint=blueprint())
+        try:
+            self._rec.set_sinks(*sinks, default_blueprint=blueprint())
+        except RuntimeError as exc:  # the file sink could not create its file
+            self._rec.disconnect()
+            self._rec = None
+            raise write_failure(self.path or "", str(exc)) from None
         self._rec.send_recording_name(f"gridswarm {run}")
         _log_graph(self._rec, RrdInput(run=run, states=(), edges=tuple(edges), pins=tuple(pins)))
 
     def __enter__(self) -> RrdStream:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # an error while feeding it: the file is not complete, it does not take its name
+            self._abort()
 
     @property
     def active(self) -> bool:
@@ -585,11 +604,25 @@ class RrdStream:
             return
         try:
             self._rec.flush()
+        except RuntimeError as exc:  # the file writer stopped (a full disk): no file, the cause
+            failure = write_failure(self.path or "", str(exc))
+            self._abort()
+            raise failure from None
         finally:
-            self._rec.disconnect()
-            self._rec = None
+            if self._rec is not None:
+                self._rec.disconnect()
+                self._rec = None
         if self._tmp is not None and self.path is not None and self._tmp.exists():
             os.replace(self._tmp, self.path)
+
+    def _abort(self) -> None:
+        """Disconnect and remove the part file (nothing takes the file's name)."""
+        if self._rec is not None:
+            with contextlib.suppress(RuntimeError):
+                self._rec.disconnect()
+            self._rec = None
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
 
 
 def write_simulation(

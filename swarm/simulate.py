@@ -264,18 +264,33 @@ def main(
     folder = run_dir(run_id, out, force=force)
     result = _with_progress(exp, seed)
     report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
-    (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    from swarm.plots import plot_runs
-
-    plot_runs([(run_id, result.traj)], folder)
-    from swarm import rrd
-
-    rrd.write_simulation(exp, result, folder / "run.rrd", run_id, viewer=viewer)
+    _write_run(folder, exp, result, report, viewer)
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
         _summary(report, folder)
     return report
+
+
+def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
+               viewer: str | None) -> None:
+    """Plots, ``run.rrd``, then ``report.json`` (what marks a folder as holding a run), each
+    written whole or not at all; on an error (a full or read-only disk) the files this call
+    wrote are removed again, so the folder never looks like a finished run."""
+    from swarm import rrd
+    from swarm.files import write_atomic
+    from swarm.plots import plot_runs
+
+    written: list[Path] = []
+    try:
+        written += plot_runs([(report["run"], result.traj)], folder)
+        written.append(rrd.write_simulation(exp, result, folder / "run.rrd", report["run"],
+                                            viewer=viewer))
+        write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
 
 
 def sim_report(exp: Experiment, result: SimResult, *, run: str, scenario: str,
