@@ -28,6 +28,7 @@ from bus import keys
 from bus import messages as msg
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError
+from swarm.files import disk_trouble, os_error_line, write_atomic
 from swarm.paths import ROUTER_FILE
 
 __all__ = ["MAX_RESTARTS", "Failover", "join_segments"]
@@ -75,6 +76,11 @@ class Failover:
     def _replace(self, rec: Child) -> None:
         sw = self.swarm
         code = rec.returncode
+        segment = sw.folder / ("run.mcap" if rec.restarts <= 0 else f"run.{rec.restarts}.mcap")
+        if (trouble := disk_trouble(segment)) is not None:  # a replacement would die the same
+            raise LaunchError(f"{os_error_line(trouble)}: the recorder exited with code {code} "
+                              f"at about tick {sw.tick}; what it wrote is kept ("
+                              f"gridswarm recover {segment} makes it readable)")
         if rec.restarts >= MAX_RESTARTS:
             raise LaunchError(f"the recorder exited with code {code} {rec.restarts + 1} "
                               f"times: {rec.last_line() or 'no output'} (log: {rec.log_path})")
@@ -158,7 +164,7 @@ class Failover:
 def write_router_file(folder: Path, run: str, locator: str, pid: int | None) -> None:
     """``router.json``: where a live run's router is, for ``gridswarm link``."""
     info = {"run": run, "locator": locator, "pid": pid, "launcher_pid": os.getpid()}
-    (folder / ROUTER_FILE).write_text(json.dumps(info, indent=2) + "\n")
+    write_atomic(folder / ROUTER_FILE, json.dumps(info, indent=2) + "\n")
 
 
 def join_segments(folder: Path) -> list[str]:
@@ -166,6 +172,9 @@ def join_segments(folder: Path) -> list[str]:
     kept as ``run.0.mcap``), and ``run.rrd`` rebuilt from it. Returns the segment files."""
     path = folder / "run.mcap"
     later = sorted(folder.glob("run.[0-9]*.mcap"), key=lambda p: int(p.name.split(".")[1]))
+    for empty in [p for p in later if p.stat().st_size == 0]:  # a recorder that wrote nothing
+        log.warning("%s is empty (its recorder wrote nothing): left out", empty.name)
+        later.remove(empty)
     if not later or not path.exists():
         return []
     from swarm.recover import join_segments as join
@@ -174,7 +183,11 @@ def join_segments(folder: Path) -> list[str]:
     first = path.with_name("run.0.mcap")
     os.replace(path, first)
     segments = [first, *later]
-    joined = join(segments, path)
+    try:
+        joined = join(segments, path)
+    except BaseException:  # not joined (a full disk): the first segment keeps its name
+        os.replace(first, path)
+        raise
     log.warning("the recording is in %d segments (%s); joined into %s: %d messages",
                 len(segments), ", ".join(p.name for p in segments), path, joined.messages)
     try:

@@ -19,8 +19,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "distinct_output", "os_error_line",
-           "read_input", "write_atomic", "write_failure"]
+__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "disk_trouble", "distinct_output",
+           "os_error_line", "read_input", "write_atomic", "write_failure"]
 
 INPUT_LIMIT = 16 * 1024 * 1024
 """Largest text input read (bytes): scenario, study and graph files are a few kB."""
@@ -136,26 +136,37 @@ def distinct_output(out: str | Path, *inputs: str | Path) -> Path:
     return dst
 
 
+def disk_trouble(path: str | Path) -> OSError | None:
+    """The error a write of ``path`` would meet now from its file system: ``EROFS`` when it is
+    mounted read-only, ``ENOSPC`` when under 1 MiB (or 2% of a small one) is left; None when
+    neither (or unknown).
+    """
+    try:
+        st = os.statvfs(Path(path).parent)
+    except OSError:
+        return None
+    if st.f_flag & os.ST_RDONLY:
+        code = errno.EROFS
+    elif st.f_bavail * st.f_frsize < min(1024 * 1024, st.f_blocks * st.f_frsize // 50):
+        code = errno.ENOSPC
+    else:
+        return None
+    return OSError(code, os.strerror(code), str(path))
+
+
 def write_failure(path: str | Path, detail: str = "") -> OSError:
     """The :class:`OSError` of a write to ``path`` that failed without an error number (a
     library's writer thread that stopped): the number in ``detail`` if it gives one ("os error
-    28"), else read-only or full as the file system of ``path`` says, else ``EIO`` with
-    ``detail``. Call it before removing what was written (the space it holds is the evidence).
+    28"), else :func:`disk_trouble`'s, else ``EIO`` with ``detail``. Call it before removing
+    what was written (the space it holds is the evidence).
 
     >>> write_failure("/x/run.rrd", "Failed to create file: No space left (os error 28)")
     OSError(28, 'No space left on device')
     """
     if match := re.search(r"os error (\d+)", detail):
         code = int(match.group(1))
-    else:
-        code = errno.EIO
-        try:
-            st = os.statvfs(Path(path).parent)
-            if st.f_flag & os.ST_RDONLY:
-                code = errno.EROFS
-            elif st.f_bavail * st.f_frsize < 1024 * 1024:  # under 1 MiB left: full
-                code = errno.ENOSPC
-        except OSError as exc:
-            code = exc.errno or code
-    why = os.strerror(code) + (f" ({detail})" if code == errno.EIO and detail else "")
-    return OSError(code, why, str(path))
+        return OSError(code, os.strerror(code), str(path))
+    if (trouble := disk_trouble(path)) is not None:
+        return trouble
+    return OSError(errno.EIO, f"{os.strerror(errno.EIO)} ({detail})" if detail else
+                   os.strerror(errno.EIO), str(path))

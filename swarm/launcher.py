@@ -58,6 +58,7 @@ from swarm import counts
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
 from swarm.failover import Failover, join_segments, write_router_file
+from swarm.files import write_atomic
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
 from swarm.runview import Progress, maybe, print_report
@@ -584,7 +585,7 @@ class _Swarm:
             report["partial"] = True
         if segments:
             report["recording"]["segments"] = segments
-        (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        write_atomic(self.folder / "report.json", json.dumps(report, indent=2) + "\n")
         return report
 
 
