@@ -8,6 +8,8 @@
     run_processes  the processes of a run (from /proc), and an end to any a failed test left
     locator        a fresh router (bus.router) as a child; yields where to connect
     wait_for_line  wait_for_line(proc, text, timeout): read a child's stderr up to a line
+    small_disk     a 256 KiB tmpfs (a disk that fills); unmounted at the end; root only
+    readonly_disk  a read-only tmpfs; unmounted at the end; root only
 """
 
 import os
@@ -284,3 +286,56 @@ def foxglove_schema(foxglove_check):
         return json.loads(done.stdout)
 
     return get
+
+
+def _mount(point: Path, options: str) -> None:
+    """``mount -t tmpfs -o OPTIONS tmpfs POINT``, or skip the test saying why it cannot."""
+    point.mkdir()
+    try:
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(point)],
+                              capture_output=True, text=True, timeout=30)  # fmt: skip
+    except FileNotFoundError:
+        pytest.skip("no mount command: the full and read-only disk tests need one (and root)")
+    if done.returncode != 0:
+        why = " ".join(done.stderr.split()) or f"exit code {done.returncode}"
+        pytest.skip(f"cannot mount a tmpfs ({why}): the full and read-only disk tests need root")
+
+
+def _umount(point: Path) -> None:
+    subprocess.run(["umount", str(point)], capture_output=True, timeout=30)
+    if os.path.ismount(point):  # still busy (a child a failed test left): detach it
+        subprocess.run(["umount", "-l", str(point)], capture_output=True, timeout=30)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 256 KiB tmpfs mounted at ``tmp_path/small``: a disk that fills (ENOSPC) within a run.
+
+    Needs root (``mount``); skipped with the reason otherwise. Always unmounted at the end.
+    """
+    point = tmp_path / "small"
+    _mount(point, "size=256k")
+    try:
+        yield point
+    finally:
+        _umount(point)
+
+
+@pytest.fixture
+def readonly_disk(tmp_path: Path) -> Iterator[Path]:
+    """A read-only tmpfs at ``tmp_path/ro`` holding an empty folder ``run`` (EROFS on any write).
+
+    Mounted writable, the folder made, then remounted read-only. Needs root; skipped with the
+    reason otherwise. Always unmounted at the end.
+    """
+    point = tmp_path / "ro"
+    _mount(point, "size=64k")
+    try:
+        (point / "run").mkdir()
+        done = subprocess.run(["mount", "-o", "remount,ro", str(point)], capture_output=True,
+                              text=True, timeout=30)  # fmt: skip
+        if done.returncode != 0:
+            pytest.skip(f"cannot remount read-only: {' '.join(done.stderr.split())}")
+        yield point
+    finally:
+        _umount(point)
