@@ -67,7 +67,8 @@ from swarm.files import distinct_output, write_failure
 # Rerun's file writer logs its own failure (a full disk) to stderr, in two or three lines, before
 # it reaches us: we raise it as one line naming the file and the cause, so those stay quiet
 # (read once, when Rerun is first imported; a RUST_LOG of the user's own is kept)
-os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off,"
+                                  "re_sdk::log_sink=off")
 from swarm.rrddata import LogLine, RrdCollector, RrdInput, simulation_input
 from swarm.rrdlayout import OFF_COLOR, RGB, color, event_log, graph_frames, reference_lines
 
