@@ -114,7 +114,7 @@ def os_error_line(exc: OSError) -> str:
     return f"{where}{cause}" + (f" ({name})" if name else "")
 
 
-def distinct_output(out: str | Path, *inputs: str | Path) -> Path:
+def distinct_output(out: str | os.PathLike[str], *inputs: str | os.PathLike[str]) -> Path:
     """``out`` as a :class:`~pathlib.Path` if it is none of ``inputs`` (by resolved path, or the
     same file under another name); else :class:`swarm.exceptions.UsageError`, before anything
     is written (an output over its own input destroys it).

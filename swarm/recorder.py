@@ -222,7 +222,9 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
     meta = metadata_from_scenario(cfg.run, cfg.scenario, cfg.meta)
     attachments = []
     if cfg.scenario is not None:
-        attachments.append((Path(cfg.scenario).name, Path(cfg.scenario).read_bytes()))
+        from swarm.files import read_input
+
+        attachments.append((Path(cfg.scenario).name, read_input(cfg.scenario, what="scenario")))
     _check_free(cfg)
     mode = cfg.mode or DEFAULT_MODE
     if cfg.rrd:
@@ -396,6 +398,12 @@ def _rrd_from_recording(cfg: RecorderConfig) -> Path | None:
         return rrd_from_mcap(cfg.mcap_path, cfg.rrd_path, force=cfg.force)
     except RecordingError as exc:
         log.warning("run.rrd not written: %s", exc)
+        return None
+    except OSError as exc:  # a full disk: the finished MCAP holds the run, run.rrd can follow
+        from swarm.files import os_error_line
+
+        log.warning("run.rrd not written: %s (gridswarm replay %s --to-rrd makes it)",
+                    os_error_line(exc), cfg.mcap_path)
         return None
 
 

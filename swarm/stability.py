@@ -99,10 +99,15 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
     max_ticks = exp.max_age - 1 if max_ticks is None else max_ticks
     size0 = Loop(discrete_plant(point, g0.ts), loop_spec(exp, pins=pins, gains=g0)).size
     n = exp.n_dg
-    delays = {key: _delay_limit(lambda d, kw=kw: stable_at(**{kw: d}), stable, g0.ts,
-                                max_ticks, (MAX_STATES - size0) // per_tick, key, searched, notes)
-              for key, kw, per_tick in (("delay", "delay_ticks", 3 * n),
-                                        ("delay_plant", "meas_ticks", 4 * n))}
+    delays: dict[str, float | None] = {}
+    for key, kw, per_tick in (("delay", "delay_ticks", 3 * n),
+                              ("delay_plant", "meas_ticks", 4 * n)):
+
+        def delay_ok(d: int, kw: str = kw) -> bool:
+            return stable_at(**{kw: d})
+
+        delays[key] = _delay_limit(delay_ok, stable, g0.ts, max_ticks,
+                                   (MAX_STATES - size0) // per_tick, key, searched, notes)
     gain_max: dict[str, float | None] = {}
     for name in ("c_v", "c_w", "c_p"):
         base = getattr(g0, name) or 1.0

@@ -7,8 +7,9 @@
        an unstable loop -------------------------------- no rate, the growing mode named
 
 The rates are the loop's, not the sampling's: the same at 1e-4, 1e-5 and 1e-6 s within 5% (the
-sampled loop itself moves a little with ts: rate_v 20.5 1/s at 1e-4 s, 21.2 at 1e-6 s). The full limit search at 1e-6 s, which took more than
-120 s and 1 GB before, runs as a child under a generous timeout.
+sampled loop itself moves a little with ts: rate_v 20.5 1/s at 1e-4 s, 21.2 at 1e-6 s). The
+full limit search at 1e-6 s, which took more than 120 s and 1 GB before, runs as a child under
+a generous timeout.
 """
 
 from __future__ import annotations
