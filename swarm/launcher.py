@@ -92,7 +92,7 @@ def main(cfg: RunOptions) -> dict:
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
-    folder = run_dir(run_id, cfg.out)
+    folder = run_dir(run_id, cfg.out, force=cfg.force)
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
         report = swarm.run()
@@ -114,7 +114,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-standby", action="store_true",
                    help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
-                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
+                   help="write over a run already in --out; accept a scenario of more than "
+                        "1e8 ticks or a ts below 1 us")  # fmt: skip
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

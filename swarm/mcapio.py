@@ -28,17 +28,18 @@ Examples
 --------
 >>> import tempfile, pathlib
 >>> from bus import keys, messages as m
->>> path = pathlib.Path(tempfile.mkdtemp()) / "run.mcap"
->>> meta = RunMetadata(run="r1", n_dg=1, pins=(1,), mp=(9.4e-5,))
->>> with McapRecording(path, meta) as rec:
-...     for k in range(3):
-...         s = m.State(run="r1", tick=k, t=k * 1e-3, sender="plant/main", dg=1, v_od=380.0,
-...                     v_oq=0.0, omega=314.0, p=1e3, q=0.0, i_od=1.0, i_oq=0.0)
-...         _ = rec.write(keys.state("r1", 1), m.encode(s), log_time=k, publish_time=k)
 >>> from swarm.mcapread import iter_messages, read_metadata
->>> read_metadata(path).pins
+>>> meta = RunMetadata(run="r1", n_dg=1, pins=(1,), mp=(9.4e-5,))
+>>> with tempfile.TemporaryDirectory() as tmp:
+...     path = pathlib.Path(tmp) / "run.mcap"
+...     with McapRecording(path, meta) as rec:
+...         for k in range(3):
+...             s = m.State(run="r1", tick=k, t=k * 1e-3, sender="plant/main", dg=1,
+...                         v_od=380.0, v_oq=0.0, omega=314.0, p=1e3, q=0.0, i_od=1.0, i_oq=0.0)
+...             _ = rec.write(keys.state("r1", 1), m.encode(s), log_time=k, publish_time=k)
+...     read_metadata(path).pins
+...     [r.msg.tick for r in iter_messages(path)]
 (1,)
->>> [r.msg.tick for r in iter_messages(path)]
 [0, 1, 2]
 """
 

@@ -13,15 +13,16 @@ Examples
 >>> import tempfile, pathlib
 >>> from bus import keys, messages as m
 >>> from swarm.mcapio import McapRecording, RunMetadata
->>> path = pathlib.Path(tempfile.mkdtemp()) / "run.mcap"
->>> with McapRecording(path, RunMetadata(run="r1", n_dg=1)) as rec:
-...     s = m.State(run="r1", tick=0, t=0.0, sender="plant/main", dg=1, v_od=380.0,
-...                 v_oq=0.0, omega=314.0, p=1e3, q=0.0, i_od=1.0, i_oq=0.0)
-...     _ = rec.write(keys.state("r1", 1), m.encode(s), log_time=5, publish_time=4)
->>> [(r.key, r.log_time, r.msg.v_od) for r in iter_messages(path)]
-[('gs/r1/plant/dg1/state', 5, 380.0)]
 >>> damage = Damage()
->>> sum(1 for _ in iter_messages(path, damage=damage)), damage.lost
+>>> with tempfile.TemporaryDirectory() as tmp:
+...     path = pathlib.Path(tmp) / "run.mcap"
+...     with McapRecording(path, RunMetadata(run="r1", n_dg=1)) as rec:
+...         s = m.State(run="r1", tick=0, t=0.0, sender="plant/main", dg=1, v_od=380.0,
+...                     v_oq=0.0, omega=314.0, p=1e3, q=0.0, i_od=1.0, i_oq=0.0)
+...         _ = rec.write(keys.state("r1", 1), m.encode(s), log_time=5, publish_time=4)
+...     [(r.key, r.log_time, r.msg.v_od) for r in iter_messages(path)]
+...     sum(1 for _ in iter_messages(path, damage=damage)), damage.lost
+[('gs/r1/plant/dg1/state', 5, 380.0)]
 (1, 0)
 """
 
@@ -40,6 +41,7 @@ from bus import keys
 from bus import messages as bm
 from bus.decoder import Decoder
 from swarm.exceptions import RecordingError
+from swarm.files import check_regular
 from swarm.mcapio import METADATA_NAME, RECORDER_METADATA_NAME, RunMetadata, file_decoder
 
 if TYPE_CHECKING:
@@ -55,6 +57,7 @@ __all__ = [
     "iter_messages",
     "read_metadata",
     "read_summary",
+    "regular_file",
 ]
 
 log = logging.getLogger(__name__)
@@ -104,15 +107,12 @@ class RecordingSummary:
 def check_mcap(path: str | os.PathLike[str], *, need_metadata: bool = True) -> Path:
     """Check that ``path`` is a finished MCAP file of ours; raise RecordingError (one line) if not.
 
-    Checks, in order: it exists, is a non-empty file, starts and ends with the MCAP magic (an
-    unfinished file is named as such, with the command that repairs it), and holds the
-    ``gridswarm`` metadata record.
+    Checks, in order: it exists, is a regular file (not a folder, a device such as
+    ``/dev/zero`` or a fifo: :func:`swarm.files.check_regular`) and not empty, starts and ends
+    with the MCAP magic (an unfinished file is named as such, with the command that repairs
+    it), and holds the ``gridswarm`` metadata record.
     """
-    p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{p}: no such file")
-    if p.is_dir():
-        raise RecordingError(f"{p}: a folder, not an MCAP file")
+    p = regular_file(path)
     size = p.stat().st_size
     if size == 0:
         raise RecordingError(f"{p}: empty file")
@@ -348,6 +348,26 @@ def read_summary(path: str | os.PathLike[str]) -> RecordingSummary:
 
 
 _MAGIC = b"\x89MCAP0\r\n"
+
+
+def regular_file(path: str | os.PathLike[str]) -> Path:
+    """``path`` if it is a regular file, else :class:`RecordingError` in one line (what every
+    command that reads a recording says of a missing file, a folder or a device).
+
+    >>> regular_file("/dev/zero")
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.RecordingError: /dev/zero: not a regular file (a device, a fifo or a socket)
+    """
+    try:
+        return check_regular(path, "MCAP file")
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: no such file") from None
+    except ValueError as exc:
+        text = str(exc)
+        if text.endswith("not a regular file"):
+            text += " (a device, a fifo or a socket)"
+        raise RecordingError(text) from None
 
 
 def _kind(topic: str) -> str:

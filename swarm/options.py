@@ -75,7 +75,8 @@ class RunOptions:
         Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
         DNS name that the devices use); only with a ``tls/`` listen endpoint.
     force : bool
-        Accept a scenario beyond the limits that protect the user
+        Write over a run already in ``out`` (:func:`swarm.paths.run_dir`: never over a folder
+        holding anything else), and accept a scenario beyond the limits that protect the user
         (:data:`swarm.scenario.MAX_TICKS`, :data:`swarm.scenario.MIN_TS`).
     external : tuple of int
         DGs whose agents the launcher does not start: it waits for them to join (on another

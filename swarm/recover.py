@@ -32,6 +32,7 @@ from typing import Any
 
 from swarm.exceptions import RecordingError
 from swarm.mcapio import METADATA_NAME
+from swarm.mcapread import regular_file
 
 __all__ = ["RECOVERED_METADATA_NAME", "SEGMENTS_METADATA_NAME", "Recovery", "join_segments",
            "recover", "recover_mcap", "register"]
@@ -289,10 +290,7 @@ def _read(src: Path) -> _Salvage:
 
 
 def _head(src: Path) -> bytes:
-    if not src.exists():
-        raise RecordingError(f"{src}: no such file")
-    if not src.is_file():
-        raise RecordingError(f"{src}: not a file")
+    regular_file(src)
     if src.stat().st_size == 0:
         raise RecordingError(f"{src}: empty file")
     with open(src, "rb") as f:

@@ -43,8 +43,9 @@ Examples
 >>> data = RrdInput.from_arrays("demo", np.arange(3) * 1e-3, v_od=np.full((3, 2), 380.0),
 ...     omega=np.full((3, 2), 314.16), p=np.zeros((3, 2)), q=np.zeros((3, 2)),
 ...     edges=((1, 2), (2, 1)), pins=(1,))
->>> path = write_rrd(data, pathlib.Path(tempfile.mkdtemp()) / "demo.rrd")
->>> verify_rrd(path)  # opens as a Rerun recording: no error
+>>> with tempfile.TemporaryDirectory() as tmp:
+...     path = write_rrd(data, pathlib.Path(tmp) / "demo.rrd")
+...     verify_rrd(path)  # opens as a Rerun recording: no error
 """
 
 from __future__ import annotations

@@ -294,14 +294,38 @@ def _die_with_parent() -> None:
 
 
 @contextlib.contextmanager
-def _machine_lock() -> Iterator[None]:
-    """One swarm at a time on this machine, whatever the number of Dask workers here."""
-    with open(_LOCK, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+def _machine_lock(path: Path | None = None) -> Iterator[None]:
+    """One swarm at a time on this machine, whatever the number of Dask workers here.
+
+    The lock file is removed by its holder before it lets go, so none is left behind; a waiter
+    that then gets the lock of a file no longer at ``path`` opens ``path`` again.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     with _machine_lock(Path(d) / "x.lock"):
+    ...         held = (Path(d) / "x.lock").exists()
+    ...     held, sorted(Path(d).iterdir())
+    (True, [])
+    """
+    path = _LOCK if path is None else path
+    while True:
+        with open(path, "a") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                mine = os.fstat(fh.fileno())
+                try:
+                    now = os.stat(path)
+                except FileNotFoundError:
+                    continue  # its holder removed it while we waited: take the new one
+                if (now.st_dev, now.st_ino) != (mine.st_dev, mine.st_ino):
+                    continue
+                try:
+                    yield
+                finally:
+                    path.unlink(missing_ok=True)
+                return
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int:

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -121,19 +122,22 @@ def test_replay_to_rrd_never_overwrites(runs, tmp_path: Path, capsys) -> None:
 @pytest.mark.parametrize(
     "command", [["report"], ["info"], ["recover"], ["replay", "--to-rrd", "o.rrd"]]
 )
-@pytest.mark.parametrize("kind", ["junk", "empty", "missing", "foreign"])
+@pytest.mark.parametrize("kind", ["junk", "empty", "missing", "foreign", "device", "fifo"])
 def test_bad_input_is_one_line_and_exit_2(kind: str, command: list[str], tmp_path: Path,
                                           capsys, monkeypatch) -> None:  # fmt: skip
     monkeypatch.chdir(tmp_path)
-    path = tmp_path / "in.mcap"
-    if kind == "junk":
+    path = Path("/dev/zero") if kind == "device" else tmp_path / "in.mcap"
+    if kind == "fifo":
+        os.mkfifo(path)  # opening it to read would wait for a writer forever
+    elif kind == "junk":
         path.write_bytes(b"hello, not an mcap file at all\n")
     elif kind == "empty":
         path.write_bytes(b"")
     elif kind == "foreign":
         _foreign(path)
     needle = {"junk": "not an MCAP file", "empty": "empty file", "missing": "no such file",
-              "foreign": "not a gridswarm recording"}[kind]  # fmt: skip
+              "foreign": "not a gridswarm recording", "device": "not a regular file",
+              "fifo": "not a regular file"}[kind]  # fmt: skip
     argv = [command[0], str(path), *command[1:]]
     _one_error_line(capsys, argv, needle)
     assert not (tmp_path / "o.rrd").exists()
