@@ -82,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so that a reader gone away is the BrokenPipeError below
+        return code
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
@@ -90,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except OSError as exc:  # a full or read-only disk, a device that refuses: one line, exit 2
+        if exc.errno is None:  # not the operating system's: a bug
+            raise
         from swarm.files import os_error_line
 
         sys.stderr.write(f"gridswarm {args.command}: error: {os_error_line(exc)}\n")

@@ -3,12 +3,14 @@
     user error (bad input, missing file) --main--> one line on stderr, exit code 2
     anything else (a bug)                --main--> the exception propagates (a traceback)
     a sub-command                        --main--> only its own module imported
+    output into a pipe closed early      --main--> no traceback, nothing on stderr (``| head``)
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -49,3 +51,28 @@ def test_a_child_role_imports_only_its_own_command():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == ""
+
+
+@pytest.mark.processes  # a fresh interpreter whose stdout is a pipe nobody reads
+@pytest.mark.parametrize("argv", [["info"], ["info", "--json"], ["ls"], ["ls", "--json"],
+                                  ["report"]])  # fmt: skip
+def test_a_reader_that_goes_away_is_no_traceback(tmp_path, argv):
+    """``gridswarm info RUN | head``: the reader closes the pipe before the command writes."""
+    import os
+
+    from swarm.recordings import write_synthetic
+
+    write_synthetic(tmp_path / "r" / "run.mcap", "r", n_dg=2, n_ticks=20)
+    target = tmp_path if argv[0] == "ls" else tmp_path / "r"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    with subprocess.Popen([sys.executable, "-m", "swarm.cli", *argv, str(target)], env=env,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+        assert proc.stdout is not None and proc.stderr is not None
+        proc.stdout.close()  # before the child has written anything: every write fails
+        try:
+            _, err = proc.communicate(timeout=60)
+        finally:
+            proc.kill()
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err.decode()
+    assert err == b"", err.decode()
+    assert proc.returncode in (0, 1)
