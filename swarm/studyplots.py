@@ -143,4 +143,9 @@ def _text(value) -> str:
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "x"
+    """A key path or a metric as a part of a file name: letters and digits joined by ``_``.
+
+    >>> _safe("link.*.loss"), _safe("control.pins"), _safe("rate_v"), _safe("link.1-2.delay")
+    ('link_loss', 'control_pins', 'rate_v', 'link_1_2_delay')
+    """
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_") or "x"

@@ -121,3 +121,17 @@ def test_bad_flags_are_one_line(tmp_path, capsys):
     assert cli.main(["sweep", str(path), "--scheduler", "127.0.0.1:1"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and "--jobs" in err[0] and "--scheduler" in err[1]
+
+
+def test_plot_names_from_key_paths_are_clean(tmp_path):
+    """A key path's dots and wildcards are not in the plot's file name."""
+    from swarm.studyplots import plot_study
+
+    rows = [{"link.*.loss": loss, "control.pins": pins, "seed": seed,
+             "rate_v": 15.0 * (1 - loss) + seed, "rate_f": 11.8 * (1 - loss)}
+            for loss in (0.0, 0.5) for pins in ("[3]", "[1, 3]") for seed in (0, 1)]
+    written = plot_study(rows, ("link.*.loss", "control.pins"), ("rate_v",), tmp_path)
+    names = sorted(p.name for p in written)
+    assert names == ["rate_v_heatmap.png", "rate_v_vs_control_pins.png",
+                     "rate_v_vs_link_loss.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == names
