@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from bus.intake import WINDOW_S
-from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory, run_events
+from swarm.report import RELAY_OMEGA, RELAY_V_PU, Trajectory, event_label, run_events
 
 __all__ = ["PANELS", "figure", "link_counts", "plot_runs"]
 
@@ -160,9 +160,7 @@ def _events(ax, traj: Trajectory) -> None:
     ax.axvline(0.0, color="grey", lw=0.8)
     labels: dict[float, list[str]] = {}
     for ev in run_events(traj.events)[1:]:
-        what = ev["kind"] + (f" {ev['link']}" if "link" in ev else
-                             f" DG{ev['dg']}" if "dg" in ev else "")
-        labels.setdefault(ev["t"], []).append(what)
+        labels.setdefault(ev["t"], []).append(event_label(ev))
     for t, what in sorted(labels.items()):
         ax.axvline(t, color="purple", ls="-.", lw=0.8)
         text = ", ".join(what[:3]) + (f" +{len(what) - 3}" if len(what) > 3 else "")

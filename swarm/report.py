@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ __all__ = [
     "RELAY_V_PU",
     "Trajectory",
     "build_report",
+    "event_label",
     "event_metrics",
     "event_text",
     "final_graph",
@@ -182,6 +184,21 @@ def event_text(ev: bm.Event) -> str:
     if ev.text:
         text += f": {ev.text}"
     return text
+
+
+def event_label(ev: dict) -> str:
+    """What a report's event was, in a few words: its kind and its link or DG; a load event
+    says which (``load_on`` or ``load_off``) and where, from its text.
+
+    >>> event_label({"kind": "load", "text": "load_off at bus 3 (p=12000)"})
+    'load_off bus 3'
+    >>> event_label({"kind": "cut", "link": "2->3"}), event_label({"kind": "trip", "dg": 5})
+    ('cut 2->3', 'trip DG5')
+    """
+    if ev["kind"] == "load" and (m := re.match(r"(load_\w+) at bus (\d+)", ev.get("text", ""))):
+        return f"{m[1]} bus {m[2]}"
+    what = ev.get("link") or (f"DG{ev['dg']}" if ev.get("dg") is not None else "")
+    return " ".join(filter(None, (ev["kind"], what)))
 
 
 def settling_time(t: np.ndarray, err: np.ndarray, scale: float) -> float | None:

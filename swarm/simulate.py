@@ -47,7 +47,7 @@ from plant import events as plant_events
 from plant.events import PlantEvent
 from swarm.options import parse_seed
 from swarm.paths import new_run_id, run_dir
-from swarm.report import Trajectory, build_report
+from swarm.report import Trajectory, build_report, event_label
 from swarm.scenario import Experiment, load_scenario
 
 __all__ = ["SimResult", "main", "register", "sim_report", "simulate"]
@@ -328,9 +328,8 @@ def _summary(report: dict, folder: Path) -> None:
         f"{report['t_end']:.2f} s simulated in {report['wall_s']:.2f} s -> {folder}"
     )
     for ev in report["events"]:
-        what = ev.get("link") or (f"DG{ev['dg']}" if "dg" in ev else "")
         console.print(
-            f"  t = {ev['t']:.3f} s {' '.join(filter(None, (ev['kind'], what)))}: settles v "
+            f"  t = {ev['t']:.3f} s {event_label(ev)}: settles v "
             f"{_fmt(ev['settle_v'])} s, "
             f"f {_fmt(ev['settle_f'])} s"
         )

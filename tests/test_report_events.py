@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from bus import messages as bm
-from swarm.report import Trajectory, build_report, reference_lost
+from swarm.report import Trajectory, build_report, event_label, reference_lost
 from swarm.scenario import load_scenario
 from swarm.simulate import simulate
 
@@ -102,9 +102,19 @@ def _sim_report(name: str) -> dict:
     return build_report(res.traj, run=name, scenario=name, pins=exp.pins, wall_s=res.wall_s)
 
 
-def test_a_load_step_settles_and_the_islanding_is_the_top_level():
+def test_a_load_step_settles_and_the_islanding_is_the_top_level(capsys):
     load, plain = _sim_report("ring5_case2_load.toml"), _sim_report("ring5_pin3.toml")
     assert [e["kind"] for e in load["events"]] == ["islanding", "load", "load"]
+    # the event lines say which load event each is
+    assert [event_label(e) for e in load["events"]] == ["islanding", "load_on bus 3",
+                                                        "load_off bus 3"]
+    from swarm.simulate import _summary
+
+    _summary(load, Path("out"))
+    lines = [ln.strip() for ln in capsys.readouterr().out.splitlines() if "t = " in ln]
+    assert [ln.split(":")[0] for ln in lines] == ["t = 0.000 s islanding",
+                                                  "t = 0.600 s load_on bus 3",
+                                                  "t = 1.200 s load_off bus 3"]
     step = load["events"][1]
     assert step["t"] == pytest.approx(0.6) and 0.0 < step["settle_f"] < 0.6
     assert step["settle_v"] is not None and step["rate_f"] > 5.0
