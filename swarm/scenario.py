@@ -264,7 +264,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     try:
         return msgspec.toml.decode(text.encode(), type=Scenario)
     except msgspec.ValidationError as exc:
-        raise ScenarioError(f"{source}: {_where(str(exc))}") from None
+        raise ScenarioError(f"{source}: {_with_choices(_where(str(exc)))}") from None
     except msgspec.DecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
 
@@ -357,6 +357,35 @@ def _where(message: str) -> str:
     if not sep:
         return message
     return f"{where.rstrip('`').removeprefix('$.')}: {problem}"
+
+
+def _with_choices(message: str) -> str:
+    """``message`` ("a.b[0].c: Invalid enum value 'x'") with the values the field accepts.
+
+    >>> _with_choices("run.mode: Invalid enum value 'fast'")
+    "run.mode: Invalid enum value 'fast'; expected one of lockstep, realtime"
+    """
+    where, sep, problem = message.partition(": ")
+    if not sep or not problem.startswith("Invalid enum value"):
+        return message
+    import re
+
+    from msgspec import inspect as mi
+
+    info: object = mi.type_info(Scenario)
+    for part in re.sub(r"\[\d+\]", "", where).split("."):
+        while isinstance(info, mi.ListType | mi.UnionType):  # list of structs, or optional
+            info = info.item_type if isinstance(info, mi.ListType) else next(
+                (t for t in info.types if not isinstance(t, mi.NoneType)), None)
+        fields = {f.encode_name: f.type for f in getattr(info, "fields", ())}
+        if part not in fields:
+            return message
+        info = fields[part]
+    if isinstance(info, mi.UnionType):
+        info = next((t for t in info.types if isinstance(t, mi.LiteralType)), info)
+    if not isinstance(info, mi.LiteralType):
+        return message
+    return f"{message}; expected one of {', '.join(map(str, info.values))}"
 
 
 def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -> nx.DiGraph:

@@ -134,3 +134,18 @@ def test_missing_file_is_one_line(tmp_path, capsys):
     assert cli(["simulate", str(tmp_path / "nope.toml")]) == 2
     err = capsys.readouterr().err
     assert "no such scenario file" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(("text", "key", "kinds"), [
+    ("[control]\npins=[1]\n[[event]]\nt = 0.1\nkind = 'cut'\nfrom = 1\nto = 2", "event[0].kind",
+     {"load_on", "load_off", "dg_trip", "link_cut", "link_restore"}),
+    ("[run]\nmode = 'fast'\n[control]\npins=[3]", "run.mode", {"lockstep", "realtime"}),
+    ("[run]\ninitial = 'warm'\n[control]\npins=[3]", "run.initial", {"rest", "steady"}),
+])  # fmt: skip
+def test_a_value_not_among_the_choices_lists_them(tmp_path, text, key, kinds):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, text))
+    message = str(info.value)
+    assert key in message and "\n" not in message
+    _, sep, listed = message.partition("expected one of ")
+    assert sep and set(listed.split(", ")) == kinds, message
