@@ -14,15 +14,25 @@ venv: $(STAMP)
 foxglove-check: $(CHECK_STAMP)
 
 $(CHECK_STAMP): $(CHECK)/package.json $(CHECK)/package-lock.json
+	@echo "make: installing beyond the venv: the locked npm packages of $(CHECK) (Foxglove's own MCAP parser and Studio, for the recording and viewer tests)" >&2
 	cd $(CHECK) && npm ci --no-audit --no-fund --loglevel=error
 	touch $(CHECK_STAMP)
 
-# the browser the Foxglove Studio test drives headless (Debian's package; installed when missing
-# and this is root, else that one test is skipped)
+# the browser the Foxglove Studio test drives headless: Debian's chromium package, installed with
+# apt-get when missing and this is root; else that one test is skipped, and this says so
+FOXGLOVE_TEST := tests/test_viewers_cut_trip.py::test_foxglove_studio_plots_every_sample_with_the_layout
+SKIP_NOTE := the Foxglove Studio test ($(FOXGLOVE_TEST)) will be skipped
 chromium:
-	@command -v chromium >/dev/null || [ "$$(id -u)" != 0 ] || \
+	@if command -v chromium >/dev/null; then :; \
+	elif [ "$$(id -u)" != 0 ]; then \
+		echo "make: chromium is not installed and installing it needs root: $(SKIP_NOTE) (apt-get install chromium to run it)" >&2; \
+	elif ! command -v apt-get >/dev/null; then \
+		echo "make: chromium is not installed and there is no apt-get here: $(SKIP_NOTE)" >&2; \
+	else \
+		echo "make: installing beyond the venv, as root with apt-get: Debian's chromium package, the headless browser of the Foxglove Studio test" >&2; \
 		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
-		echo "chromium could not be installed: the Foxglove Studio test will be skipped" >&2
+		echo "make: chromium could not be installed: $(SKIP_NOTE)" >&2; \
+	fi
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -56,3 +66,4 @@ lint: venv
 
 clean:
 	rm -rf $(VENV) build *.egg-info $(CHECK)/node_modules
+	find recordings -mindepth 1 -maxdepth 1 ! -name .gitkeep -exec rm -rf {} +

@@ -330,7 +330,9 @@ def test_foxglove_layout_addresses_what_the_recording_holds(run: Path, foxglove_
                 assert p["color"] == "#{:02x}{:02x}{:02x}".format(*rrdlayout.color(dg)), p
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None, reason="needs the chromium package")
+@pytest.mark.skipif(shutil.which("chromium") is None,
+                    reason="needs a headless browser: Debian's chromium package (make test "
+                           "installs it when run as root)")
 def test_foxglove_studio_plots_every_sample_with_the_layout(run: Path, foxglove_check,
                                                              tmp_path: Path) -> None:
     """Foxglove Studio's own app (the web bundle of ``@foxglove/studio-base``, mounted by
