@@ -10,7 +10,8 @@ draws the PNG plots.
 
 ``gridswarm report A.mcap B.mcap ...`` puts the runs side by side: one table, one column per
 run, and plots with the runs overlaid, which is how pinning choices or a link-failure run and its
-baseline are compared. A run folder (``recordings/<run-id>/``) stands for its ``run.mcap``.
+baseline are compared. A run folder (``recordings/<run-id>/``) stands for its ``run.mcap``; a
+``gridswarm simulate`` run's folder (no recording) for the ``report.json`` it wrote.
 """
 
 from __future__ import annotations
@@ -24,11 +25,13 @@ from typing import Any
 
 from bus import messages as bm
 from swarm.counts import message_table, recorded_stats
+from swarm.exceptions import RecordingError
+from swarm.files import read_input
 from swarm.mcapio import file_decoder
 from swarm.mcapread import Damage, iter_messages, read_metadata
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
-           "run_wall_s"]  # fmt: skip
+           "run_wall_s", "simulate_report"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -203,14 +206,40 @@ def _cell(report: dict, key: str) -> str:
     return str(value)
 
 
+def simulate_report(path: str | Path) -> dict | None:
+    """The ``report.json`` of a ``gridswarm simulate`` run folder (no ``run.mcap``; a report
+    without a ``mode``), or None if ``path`` is not one. :class:`RecordingError` if its report
+    cannot be read."""
+    folder = Path(path)
+    if folder.name == "report.json":
+        folder = folder.parent
+    report_path = folder / "report.json"
+    if not folder.is_dir() or (folder / "run.mcap").exists() or not report_path.exists():
+        return None
+    try:
+        doc = json.loads(read_input(report_path, what="report"))
+    except ValueError as exc:
+        raise RecordingError(f"{report_path}: not a readable report ({exc})") from None
+    if not isinstance(doc, dict) or "run" not in doc or "mode" in doc:
+        raise RecordingError(f"{folder}: holds a report.json but no run.mcap, and it is not a "
+                             "simulate run's report")
+    return doc
+
+
 def _run(args: Any) -> int:
-    paths = [resolve_mcap(p) for p in args.mcap]
     reports, trajs = [], []
-    for p in paths:
-        report, traj = _report(p, None, None)
+    for given in args.mcap:
+        simulated = simulate_report(given)
+        if simulated is not None:  # computed when it ran: there is no recording to read
+            reports.append(simulated)
+            if args.plots is not None:
+                log.warning("%s: a simulate run, without a recording to plot: its plots are in "
+                            "its folder", given)  # fmt: skip
+            continue
+        report, traj = _report(resolve_mcap(given), None, None)
         reports.append(report)
         trajs.append((report["run"], traj))
-    if args.plots is not None:
+    if args.plots is not None and trajs:
         from swarm.plots import plot_runs
 
         written = plot_runs(trajs, args.plots)
