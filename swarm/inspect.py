@@ -162,7 +162,7 @@ def _entry(folder: Path) -> dict[str, Any]:
     if kind == "swarm":
         _mcap_entry(folder / "run.mcap", entry)
     elif isinstance(report, dict) and "mode" not in report:
-        entry.update(mode="simulate", finished=True)
+        entry.update(mode="simulate", finished=True, run=str(report.get("run") or folder.name))
     else:  # a swarm run's report without its recording
         entry["error"] = "run.mcap: no such file"
     if isinstance(report, dict):
@@ -343,8 +343,8 @@ def _run_ls(args: Any) -> int:
     console.print(table)
     for r in runs:
         if r["note"]:
-            console.print(f"{r['path']}: {r['status']}: {r['note']}", highlight=False,
-                          soft_wrap=True)  # fmt: skip
+            console.print(f"{Path(r['path']).name}: {r['status']}: {r['note']}",
+                          highlight=False, soft_wrap=True)  # fmt: skip
     if not runs:
         sys.stdout.write(f"no runs in {args.root}\n")
     return 0
