@@ -7,9 +7,9 @@ started as ``python -m swarm.cli <role>``, and pay for nothing else); ``gridswar
 them all to list them.
 
 Errors that are the user's (bad input, a missing file, an unreachable router) are the packages'
-user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; an
-operating-system error (a full or read-only disk) is one line naming the path and the cause,
-exit code 2 too; anything else is a bug and shows its traceback.
+user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; so does
+an error the operating system raised (a full or read-only disk), as a line naming the path and
+the cause. Anything else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -90,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except OSError as exc:  # a full or read-only disk, a device that refuses: one line, exit 2
+        if exc.errno is None:  # raised by our own code, not by the operating system: a bug
+            raise
         from swarm.files import os_error_line
 
         sys.stderr.write(f"gridswarm {args.command}: error: {os_error_line(exc)}\n")
@@ -131,6 +133,10 @@ def _one_line(exc: BaseException) -> str:
     text = str(exc) or type(exc).__name__
     if isinstance(exc, FileNotFoundError) and exc.filename:
         text = f"no such file: {exc.filename}"
+    elif isinstance(exc, OSError) and exc.errno is not None and exc.strerror:
+        from swarm.files import os_error_line
+
+        text = os_error_line(exc)
     return " ".join(text.split())
 
 

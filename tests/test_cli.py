@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import subprocess
 import sys
 
@@ -23,7 +25,8 @@ def test_a_missing_file_is_one_line_and_exit_2(tmp_path, capsys):
 
 @pytest.mark.parametrize("bug", [KeyError("a bug"), ValueError("a bug"), OSError("a bug")])
 def test_a_programming_error_is_not_swallowed(monkeypatch, bug):
-    """Plain built-in errors are bugs, not the user's: they are not turned into one line."""
+    """Plain built-in errors are bugs, not the user's: they are not turned into one line (an
+    ``OSError`` with no ``errno`` is raised by code, not by the operating system)."""
     from swarm import inspect
 
     def broken(args):
@@ -32,6 +35,22 @@ def test_a_programming_error_is_not_swallowed(monkeypatch, bug):
     monkeypatch.setattr(inspect, "_run_ls", broken)
     with pytest.raises(type(bug), match="a bug"):
         cli.main(["ls"])
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
+def test_an_error_of_the_operating_system_is_one_line_naming_path_and_cause(monkeypatch, capsys,
+                                                                            code):
+    """A full or read-only disk is the machine's state, not a bug: one line, exit code 2."""
+    from swarm import inspect
+
+    def refused(args):
+        raise OSError(code, os.strerror(code), "/mnt/out/report.json")
+
+    monkeypatch.setattr(inspect, "_run_ls", refused)
+    assert cli.main(["ls"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "/mnt/out/report.json" in err
+    assert errno.errorcode[code] in err and os.strerror(code).lower() in err
 
 
 def test_every_root_is_a_builtin_error_the_cli_knows():
