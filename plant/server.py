@@ -60,6 +60,7 @@ from plant import events as plant_events
 from plant.events import PlantEvent
 from plant.exceptions import ModelError
 from plant.params import LoadSpec, PlantConfig
+from plant.systems import System
 
 if TYPE_CHECKING:
     from plant.model import Measurement
@@ -80,7 +81,11 @@ class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
     Attributes
     ----------
     system : str
-        Built-in system name (``plant.systems.SYSTEMS``).
+        The scenario's ``run.system``: a built-in name, a family (``ring:20``) or a system file.
+    resolved : System or None
+        The electrical system the launcher resolved from the scenario, every override applied
+        (a system file need not exist on the plant's host); when None the plant builds it from
+        ``system`` (a built-in or a family), ``plant`` and ``load``.
     plant : PlantConfig
         The scenario's ``[plant]`` table.
     load : list of LoadSpec or None
@@ -102,6 +107,7 @@ class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
     """
 
     system: str
+    resolved: System | None = None
     plant: PlantConfig = msgspec.field(default_factory=PlantConfig)
     load: list[LoadSpec] | None = None
     initial: Literal["rest", "steady"] = "rest"
@@ -249,7 +255,8 @@ class _Server:
         from plant.systems import build_system
 
         cfg, s = self.cfg, self.session
-        system = build_system(cfg.system, cfg.plant, cfg.load)
+        system = (cfg.resolved if cfg.resolved is not None
+                  else build_system(cfg.system, cfg.plant, cfg.load))
         self.n = len(system.dgs)
         self.decoder.n_dg = self.n
         self.sim = Simulator(system, model=cfg.plant.model)

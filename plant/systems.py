@@ -1,9 +1,15 @@
 """Built-in test systems and the scenario overrides applied to them.
 
 A :class:`System` is a frozen tree: per-DG :class:`~plant.params.DGParams` with the bus each DG
-feeds, RL lines, RL loads and the virtual bus resistor ``r_n``. Build one with
-:func:`build_system` (a built-in name plus the scenario's ``[plant]`` overrides and
-``[[load]]`` list), or :func:`chain` / :func:`ring` for N-DG benchmark systems.
+feeds, RL lines, RL loads, the virtual bus resistor ``r_n`` and, where known, the buses'
+coordinates. Build one with :func:`build_system` (a built-in name, a family ``chain:N`` /
+``ring:N`` or a :class:`System` read from a system file, plus the scenario's ``[plant]``
+overrides and ``[[load]]`` list), or :func:`chain` / :func:`ring` for N-DG benchmark systems.
+
+``chain:N`` (N = 2..1000), ``ring:N`` (N = 3..1000)
+    :func:`chain` / :func:`ring`: ``bidram4``'s DG types, lines and loads repeated along a chain
+    or around a ring (see :func:`chain`). Their buses have coordinates: the chain on a line and
+    the ring on a circle, one unit between neighbouring buses.
 
 ``bidram4``
     4 DGs on the chain bus1-bus2-bus3-bus4 (Bidram et al.; Section V, Case 3 of the paper).
@@ -52,7 +58,19 @@ from plant.params import (
     load_from_spec,
 )
 
-__all__ = ["SYSTEMS", "System", "bidram4", "build_system", "chain", "ring", "ring5"]
+__all__ = [
+    "FAMILIES",
+    "MAX_FAMILY_N",
+    "SYSTEMS",
+    "System",
+    "base_system",
+    "bidram4",
+    "build_system",
+    "chain",
+    "family",
+    "ring",
+    "ring5",
+]
 
 
 @dataclass(frozen=True)
@@ -75,6 +93,9 @@ class System:
         Virtual resistor from every bus to neutral (ohm).
     model : str
         The scenario's default model, ``"dq"`` or ``"phasor"``.
+    bus_xy : tuple of (float, float)
+        Coordinates of bus 1..n_bus (any unit; drawings and geometric communication graphs),
+        or empty when the system has none.
 
     Examples
     --------
@@ -91,6 +112,7 @@ class System:
     loads: tuple[LoadParams, ...]
     r_n: float = 1e4
     model: str = "dq"
+    bus_xy: tuple[tuple[float, float], ...] = ()
 
     @property
     def n_dg(self) -> int:
@@ -135,7 +157,8 @@ def chain(n: int, *, name: str | None = None) -> System:
     if n < 1:
         raise ModelError(f"chain: n must be >= 1, got {n}")
     lines = tuple(_line(b, b + 1, b % 2 == 1) for b in range(1, n))
-    return _repeating(name or f"chain{n}", n, lines)
+    xy = tuple((float(b), 0.0) for b in range(n))
+    return _repeating(name or f"chain{n}", n, lines, xy)
 
 
 def ring(n: int, *, name: str | None = None) -> System:
@@ -143,18 +166,85 @@ def ring(n: int, *, name: str | None = None) -> System:
     if n < 3:
         raise ModelError(f"ring: n must be >= 3, got {n}")
     lines = (*tuple(_line(b, b + 1, b % 2 == 1) for b in range(1, n)), _line(n, 1, True))
-    return _repeating(name or f"ring{n}", n, lines)
+    radius = 0.5 / math.sin(math.pi / n)  # one unit between neighbours
+    xy = tuple((radius * math.cos(2 * math.pi * b / n), radius * math.sin(2 * math.pi * b / n))
+               for b in range(n))
+    return _repeating(name or f"ring{n}", n, lines, xy)
+
+
+FAMILIES = {"chain": (chain, 2), "ring": (ring, 3)}
+"""System families ``KIND:N``: the builder and the smallest N (a ring of two buses would be a
+chain with a doubled line)."""
+MAX_FAMILY_N = 1000
+"""Largest N of a family (``ring:1000``)."""
+
+
+def family(name: str) -> System | None:
+    """The system ``chain:N`` or ``ring:N`` names, None if ``name`` is not of that form.
+
+    Raises
+    ------
+    ModelError
+        ``chain:`` or ``ring:`` with an N that is not an integer in range.
+
+    Examples
+    --------
+    >>> family("ring:20").n_dg, family("bidram4")
+    (20, None)
+    >>> family("ring:x")
+    Traceback (most recent call last):
+    ...
+    plant.exceptions.ModelError: run.system: 'ring:x': N must be an integer in 3..1000
+    """
+    kind, sep, count = name.partition(":")
+    if not sep or kind not in FAMILIES:
+        return None
+    build, low = FAMILIES[kind]
+    text = count.strip()
+    n = int(text) if text.isdigit() and len(text) <= 5 else None
+    if n is None or not low <= n <= MAX_FAMILY_N:
+        why = " (a ring needs 3 buses)" if kind == "ring" and n == 2 else ""
+        raise ModelError(
+            f"run.system: {name!r}: N must be an integer in {low}..{MAX_FAMILY_N}{why}"
+        )
+    return build(n, name=name)
+
+
+def base_system(name: str) -> System:
+    """A built-in system (:data:`SYSTEMS`) or a family member (``chain:N``, ``ring:N``).
+
+    Examples
+    --------
+    >>> base_system("chain:3").dg_bus
+    (1, 2, 3)
+    >>> base_system("chain10")
+    Traceback (most recent call last):
+    ...
+    plant.exceptions.ModelError: run.system: unknown system 'chain10'; valid: bidram4, ring5, \
+chain:N (N 2..1000), ring:N (N 3..1000), or a system file (.toml)
+    """
+    if name in SYSTEMS:
+        return SYSTEMS[name]()
+    system = family(name)
+    if system is None:
+        valid = ", ".join([*SYSTEMS, *(f"{k}:N (N {low}..{MAX_FAMILY_N})"
+                                       for k, (_, low) in FAMILIES.items())])
+        raise ModelError(
+            f"run.system: unknown system {name!r}; valid: {valid}, or a system file (.toml)"
+        )
+    return system
 
 
 def build_system(
-    name: str, config: PlantConfig | None = None, loads: list[LoadSpec] | None = None
+    name: str | System, config: PlantConfig | None = None, loads: list[LoadSpec] | None = None
 ) -> System:
-    """Build a built-in system with the scenario's overrides applied.
+    """Build a system with the scenario's overrides applied.
 
     Parameters
     ----------
-    name : str
-        One of :data:`SYSTEMS`.
+    name : str or System
+        One of :data:`SYSTEMS`, a family ``chain:N`` / ``ring:N`` (:func:`base_system`), or a
+        system already built (from a system file).
     config : PlantConfig, optional
         The ``[plant]`` table: model, r_n, ``[[plant.dg]]`` and ``[[plant.line]]`` overrides.
     loads : list of LoadSpec, optional
@@ -171,14 +261,13 @@ def build_system(
     >>> from plant.params import DGOverride
     >>> build_system("ring5", PlantConfig(dg=[DGOverride(index=2, mp=2e-4)])).dgs[1].mp
     0.0002
-    >>> build_system("ring9")
+    >>> build_system("ring9")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    plant.exceptions.ModelError: run.system: unknown system 'ring9'; valid: bidram4, ring5
+    plant.exceptions.ModelError: run.system: unknown system 'ring9'; valid: bidram4, ring5, ...
     """
-    if name not in SYSTEMS:
-        raise ModelError(f"run.system: unknown system {name!r}; valid: {', '.join(SYSTEMS)}")
-    system = SYSTEMS[name]()
+    system = base_system(name) if isinstance(name, str) else name
+    name = system.name
     config = config if config is not None else PlantConfig()
     if not math.isfinite(config.r_n) or config.r_n <= 0.0:
         raise ModelError(f"plant.r_n: must be finite and > 0, got {config.r_n}")
@@ -219,7 +308,9 @@ def _line(a: int, b: int, short: bool) -> LineParams:
     return LineParams(a, b, 0.23, 0.318e-3) if short else LineParams(a, b, 0.35, 1.847e-3)
 
 
-def _repeating(name: str, n: int, lines: tuple[LineParams, ...]) -> System:
+def _repeating(
+    name: str, n: int, lines: tuple[LineParams, ...], xy: tuple[tuple[float, float], ...]
+) -> System:
     dgs = tuple(TYPE_II if (i % 4) in (2, 3) else TYPE_I for i in range(n))
     loads = []
     for k, bus in enumerate(range(1, n + 1, 2)):
@@ -227,7 +318,7 @@ def _repeating(name: str, n: int, lines: tuple[LineParams, ...]) -> System:
         loads.append(load_from_spec(LoadSpec(bus=bus, p=p, q=q), v_n=TYPE_I.v_n))
     return System(
         name=name, n_bus=n, dgs=dgs, dg_bus=tuple(range(1, n + 1)), lines=lines,
-        loads=tuple(loads),
+        loads=tuple(loads), bus_xy=xy,
     )
 
 

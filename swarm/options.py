@@ -132,7 +132,8 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
                 deadline_s=deadline_s, seed=seed, edges=edges, links=list(sc.link), cuts=cuts,
             )
     plant = PlantRunConfig(
-        run=run_id, system=sc.run.system, plant=sc.plant, load=sc.load, initial=sc.run.initial,
+        run=run_id, system=sc.run.system, resolved=exp.system, plant=sc.plant, load=sc.load,
+        initial=sc.run.initial,
         warmup=sc.run.warmup, ts=ts, n_ticks=n_ticks, secondary=secondary,
         agents=[int(k) for k in agents], events=events, mode=mode, deadline_s=deadline_s,
         clock_every=clock_every,

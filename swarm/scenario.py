@@ -24,6 +24,7 @@ from bus.impair import Links, LinkSpec
 from bus.intake import CutStep
 from plant.events import PlantEvent
 from plant.params import LoadSpec, PlantConfig
+from selector.graphs import GraphSpec
 from swarm.exceptions import ScenarioError
 
 if TYPE_CHECKING:
@@ -40,6 +41,7 @@ __all__ = [
     "Scenario",
     "SelectSpec",
     "check_seed",
+    "is_system_file",
     "links",
     "load_scenario",
     "parse_scenario",
@@ -62,8 +64,12 @@ _RunId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 
 _GAINS = ControlGains()  # the control defaults are declared once, in the control law
 
-# communication graph of each built-in system (the paper's; see selector.graphs.BUILTIN)
-_SYSTEM_GRAPHS = {"ring5": "ring5", "bidram4": "bidram4"}
+# communication graph of each built-in system (the paper's; see selector.graphs.BUILTIN) and of
+# each family (chain:N, ring:N): the same topology as the lines, every link both ways
+_SYSTEM_GRAPHS: dict[str, str | GraphSpec] = {
+    "ring5": "ring5", "bidram4": "bidram4",
+    "chain": GraphSpec(kind="path"), "ring": GraphSpec(kind="ring"),
+}
 
 
 class RunSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -99,7 +105,7 @@ class ControlSection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     secondary: bool = True
     pins: list[int] | None = None
     select: SelectSpec | None = None
-    graph: str | None = None
+    graph: str | GraphSpec | None = None
     g: _NonNeg = _GAINS.g
     c_v: _Pos = _GAINS.c_v
     c_w: _Pos = _GAINS.c_w
@@ -282,13 +288,15 @@ def resolve(
     source = str(path) if path else "<scenario>"
     if not force:
         _check_limits(scenario.run, source)
+    base = _system_file(scenario.run.system, path, source)
     try:
-        system = build_system(scenario.run.system, scenario.plant, scenario.load)
+        system = build_system(base or scenario.run.system, scenario.plant, scenario.load)
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     graph = _graph(scenario, system, path, source)
     _check_events(scenario, system, graph, source)
     pins = _pins(scenario, graph, source)
+    _check_generated_reach(scenario, graph, pins, source)
     links(scenario, graph, source)
     c = scenario.control
     gains = ControlGains(
@@ -359,33 +367,87 @@ def _where(message: str) -> str:
     return f"{where.rstrip('`').removeprefix('$.')}: {problem}"
 
 
+def is_system_file(name: str) -> bool:
+    """Whether ``run.system`` names a system file (``.toml``, or a path) rather than a built-in
+    system or a family."""
+    return name.endswith(".toml") or "/" in name
+
+
+def _system_file(name: str, path: Path | None, source: str) -> System | None:
+    """The system of ``run.system`` when it names a system file (relative to the scenario's
+    folder), read through :func:`swarm.files.read_input`; None for a built-in or a family."""
+    if not is_system_file(name):
+        return None
+    from plant.exceptions import ModelError
+    from plant.sysfile import parse_system
+    from swarm.files import read_input
+
+    file = Path(name)
+    if not file.is_absolute() and path is not None:
+        file = path.parent / file
+    try:
+        return parse_system(read_input(file, what="system file"), name=file.stem)
+    except FileNotFoundError:
+        raise ScenarioError(f"{source}: run.system: {file}: no such system file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{source}: run.system: {file}: cannot read: {exc.strerror}") from None
+    except ValueError as exc:  # ModelError, or read_input's refusal (not regular, too large)
+        text = str(exc) if isinstance(exc, ModelError) else str(exc).removeprefix(f"{file}: ")
+        raise ScenarioError(f"{source}: run.system: {file}: {text}") from None
+
+
 def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -> nx.DiGraph:
     from selector import graphs
     from selector.exceptions import SelectorError
 
-    name = scenario.control.graph or _SYSTEM_GRAPHS.get(scenario.run.system)
-    if name is None:
+    name = scenario.run.system
+    key = name.partition(":")[0] if ":" in name and not is_system_file(name) else name
+    spec = scenario.control.graph or _SYSTEM_GRAPHS.get(key)  # chain:N -> chain
+    if spec is None:
         raise ScenarioError(
             f"{source}: control.graph: system {scenario.run.system!r} has no built-in "
-            "communication graph; give a graph name or an edge-list file"
+            "communication graph; give a graph name, an edge-list file or a generated graph "
+            '({kind = "small-world", k = 4, p = 0.2, seed = 1})'
         )
+    n = len(system.dgs)
     try:
-        if name in graphs.BUILTIN:
-            graph = graphs.builtin(name)
+        if isinstance(spec, GraphSpec):
+            pos = [system.bus_xy[b - 1] for b in system.dg_bus] if system.bus_xy else None
+            graph = graphs.generate(spec, n, pos=pos)
+        elif spec in graphs.BUILTIN:
+            graph = graphs.builtin(spec)
         else:
-            file = Path(name)
+            file = Path(spec)
             if not file.is_absolute() and path is not None:
                 file = path.parent / file
             graph = graphs.read_edgelist(file)
     except (SelectorError, OSError) as exc:
         raise ScenarioError(f"{source}: control.graph: {exc}") from None
-    n = len(system.dgs)
     if graph.number_of_nodes() != n:
         raise ScenarioError(
             f"{source}: control.graph: {graph.number_of_nodes()} DGs in the graph but "
             f"{n} in system {scenario.run.system!r}"
         )
     return graph
+
+
+def _check_generated_reach(
+    scenario: Scenario, graph: nx.DiGraph, pins: tuple[int, ...], source: str
+) -> None:
+    """A generated one-way graph must reach every DG from the pins (two-way ones are connected
+    by construction)."""
+    spec = scenario.control.graph
+    if not isinstance(spec, GraphSpec) or not spec.directed or not pins:
+        return
+    from selector.graphs import reachable_from
+
+    missed = sorted(set(graph.nodes) - reachable_from(graph, pins))
+    if missed:
+        shown = ", ".join(map(str, missed[:10])) + (", ..." if len(missed) > 10 else "")
+        raise ScenarioError(
+            f"{source}: control.graph: {spec.label()}: DGs {shown} cannot be reached from the "
+            f"pins {list(pins)}; pin more DGs, pick another seed, or make it two-way"
+        )
 
 
 def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]:
