@@ -54,6 +54,7 @@ _COMMANDS = {
     "ls": "swarm.inspect",
     "info": "swarm.inspect",
     "sweep": "swarm.sweep",
+    "system": "swarm.systemcmd",
 }
 
 

@@ -42,6 +42,7 @@ __all__ = [
     "SelectSpec",
     "check_seed",
     "is_system_file",
+    "read_system",
     "links",
     "load_scenario",
     "parse_scenario",
@@ -288,7 +289,7 @@ def resolve(
     source = str(path) if path else "<scenario>"
     if not force:
         _check_limits(scenario.run, source)
-    base = _system_file(scenario.run.system, path, source)
+    base = read_system(scenario.run.system, path, source)
     try:
         system = build_system(base or scenario.run.system, scenario.plant, scenario.load)
     except ModelError as exc:
@@ -373,7 +374,7 @@ def is_system_file(name: str) -> bool:
     return name.endswith(".toml") or "/" in name
 
 
-def _system_file(name: str, path: Path | None, source: str) -> System | None:
+def read_system(name: str, path: Path | None, source: str) -> System | None:
     """The system of ``run.system`` when it names a system file (relative to the scenario's
     folder), read through :func:`swarm.files.read_input`; None for a built-in or a family."""
     if not is_system_file(name):
