@@ -80,7 +80,8 @@ class BusEntry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 def _dg_struct() -> type[msgspec.Struct]:
     """``[[dg]]``: ``bus``, ``type`` and every :class:`DGParams` field, optional."""
-    fields = [("bus", _Bus), ("type", Literal["I", "II"] | None, None)]
+    fields: list[tuple[str, object, object]] = [("bus", _Bus, msgspec.NODEFAULT),
+                                                 ("type", Literal["I", "II"] | None, None)]
     fields += [(name, float | None, None) for name in DG_FIELDS]
     return msgspec.defstruct("DGEntry", fields, forbid_unknown_fields=True, kw_only=True)
 

@@ -3,9 +3,12 @@
     gridswarm select GRAPH (--m M | --rate LAMBDA) [--g 0.2] [--c 400]
                      [--method paper|greedy|leftvec|degree|exact|swap|best] [--json]
 
-GRAPH is a built-in graph (``ring5``, ``bidram4``) or an edge-list file (one ``FROM TO`` link per
-line, DGs from 1, ``#`` comments). Bad input raises a :class:`selector.exceptions.SelectorError`
-(a ``ValueError``), which the ``gridswarm`` entry point prints as one line with exit code 2.
+GRAPH is a built-in graph (``ring5``, ``bidram4``), a generated graph ``KIND:N[,KEY=VALUE...]``
+(``small-world:20,k=4,p=0.2,seed=1``, ``erdos-renyi:30,p=0.2``, ``ring:10,directed=true``,
+``path:N``, ``star:N``, ``geometric:N,radius=0.3``; :func:`selector.graphs.parse_spec`) or an
+edge-list file (one ``FROM TO`` link per line, DGs from 1, ``#`` comments). Bad input raises a
+:class:`selector.exceptions.SelectorError` (a ``ValueError``), which the ``gridswarm`` entry point
+prints as one line with exit code 2.
 """
 
 from __future__ import annotations
@@ -72,7 +75,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Choose the pinning set of a communication graph (Talebi et al., Sec. IV).",
     )
     p.add_argument(
-        "graph", metavar="GRAPH", help="built-in graph (ring5, bidram4) or edge-list file"
+        "graph", metavar="GRAPH",
+        help="built-in graph (ring5, bidram4), generated graph KIND:N[,KEY=VALUE...] "
+             "(small-world:20,k=4,p=0.2,seed=1) or edge-list file"
     )
     want = p.add_mutually_exclusive_group(required=True)
     want.add_argument("--m", type=int, metavar="M", help="number of pins (Pinning Problem 1)")

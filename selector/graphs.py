@@ -48,16 +48,16 @@ __all__ = [
     "geometric_graph",
     "laplacian",
     "load_graph",
-    "parse_spec",
-    "path_graph",
-    "ring_graph",
-    "small_world_graph",
-    "star_graph",
     "out_degrees",
     "parse_edgelist",
+    "parse_spec",
+    "path_graph",
     "reachable_from",
     "read_edgelist",
+    "ring_graph",
     "root_groups",
+    "small_world_graph",
+    "star_graph",
 ]
 
 log = logging.getLogger(__name__)

@@ -42,10 +42,10 @@ __all__ = [
     "SelectSpec",
     "check_seed",
     "is_system_file",
-    "read_system",
     "links",
     "load_scenario",
     "parse_scenario",
+    "read_system",
     "resolve",
 ]
 

@@ -106,13 +106,13 @@ def test_a_device_or_a_missing_file_is_refused_in_one_line(tmp_path):
     with pytest.raises(ScenarioError, match="no such system file"):
         load_scenario(_scenario(tmp_path, "nope.toml", 'graph = "bidram4"\n'))
     (tmp_path / "zero.toml").symlink_to("/dev/zero")
-    with pytest.raises(ScenarioError, match="zero.toml: not a regular file"):
+    with pytest.raises(ScenarioError, match=r"zero\.toml: not a regular file"):
         load_scenario(_scenario(tmp_path, "zero.toml", 'graph = "bidram4"\n'))
 
 
 def test_a_system_file_needs_a_graph(tmp_path):
     (tmp_path / "f.toml").write_text(GOOD)
-    with pytest.raises(ScenarioError, match="control.graph: .* has no built-in communication"):
+    with pytest.raises(ScenarioError, match=r"control\.graph: .* has no built-in communication"):
         load_scenario(_scenario(tmp_path, "f.toml"))
 
 
