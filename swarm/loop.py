@@ -96,6 +96,10 @@ class LoopSpec:
         period's, which no real network delivers, for the pure-consensus identity).
     meas_lag : int
         Age in ticks of the measurement an agent uses (0: fresh).
+    act_lag : {0, 1}
+        Ticks between computing a set point and the plant applying it: 0 in lockstep (the set
+        point of tick k acts over [t_k, t_{k+1})), 1 in realtime (computed from the state of
+        tick k, it acts over [t_{k+1}, t_{k+2}): one period of actuation delay).
     secondary : bool
         False: primary droop only, the set points stay where they are.
     """
@@ -106,6 +110,7 @@ class LoopSpec:
     lag: np.ndarray
     meas_lag: int = 0
     secondary: bool = True
+    act_lag: int = 0
 
 
 def closed_loop(plant: DiscretePlant, spec: LoopSpec) -> tuple[np.ndarray, list[str]]:
@@ -200,8 +205,9 @@ def discrete_plant(lin: Linearisation, ts: float) -> DiscretePlant:
 
 def loop_spec(exp: Experiment, *, pins: tuple[int, ...] | None = None,
               gains: ControlGains | None = None, delay_ticks: int = 0,
-              meas_ticks: int = 0) -> LoopSpec:
-    """The control side of a scenario's loop; ``delay_ticks`` extra on every consensus link."""
+              meas_ticks: int = 0, act_ticks: int = 0) -> LoopSpec:
+    """The control side of a scenario's loop; ``delay_ticks`` extra on every consensus link,
+    ``act_ticks`` of actuation delay (1: realtime mode, see :class:`LoopSpec`)."""
     from selector.graphs import adjacency
 
     n = exp.n_dg
@@ -210,7 +216,7 @@ def loop_spec(exp: Experiment, *, pins: tuple[int, ...] | None = None,
     pinned = np.array([i + 1 in pins for i in range(n)])
     lag = np.where(a != 0, 1 + int(delay_ticks), 0)
     return LoopSpec(a, pinned, exp.gains if gains is None else gains, lag, int(meas_ticks),
-                    exp.scenario.control.secondary)
+                    exp.scenario.control.secondary, int(act_ticks))
 
 
 class Loop:
@@ -228,7 +234,11 @@ class Loop:
         self.o_w = self.nx + n
         self.o_m = self.nx + 2 * n  # measurement registers, 4 n each
         self.o_s = self.o_m + 4 * n * self.dp  # consensus registers, 3 n each
-        self.size = self.o_s + 3 * n * self.l_max
+        self.da = int(spec.act_lag) if spec.secondary else 0
+        if self.da not in (0, 1):
+            raise ValueError(f"act_lag {spec.act_lag}: 0 (lockstep) or 1 (realtime)")
+        self.o_a = self.o_s + 3 * n * self.l_max  # V_n computed last tick, n (realtime)
+        self.size = self.o_a + n * self.da
 
     def names(self) -> list[str]:
         """The name of each loop state, in the order of :func:`closed_loop`."""
@@ -239,6 +249,7 @@ class Loop:
             out += [f"{d}.{q}[k-{j}]" for q in ("v_od", "omega", "P", "Q") for d in dgs]
         for j in range(1, self.l_max + 1):
             out += [f"{d}.{q}[k-{j}]" for q in ("e_v", "e_w", "mpP") for d in dgs]
+        out += [f"{d}.V_n[k-1]" for d in dgs] * self.da
         return out
 
     def measured(self) -> np.ndarray:
@@ -287,7 +298,15 @@ class Loop:
         eye_w[:, self.o_w : self.o_w + n] = np.eye(n)
         vi_next = eye_vi + g.ts * u_v
         w_next = eye_w + g.ts * u_w
-        u = np.vstack((w_next, self.plant.nq[:, None] * m_use[3 * n :] + vi_next))
+        v_set = self.plant.nq[:, None] * m_use[3 * n :] + vi_next
+        if self.da:  # realtime: the plant applies what was computed a tick ago (omega_n is
+            # the integrator's value before this tick's step, V_n its register)
+            eye_a = np.zeros((n, self.size))
+            eye_a[:, self.o_a : self.o_a + n] = np.eye(n)
+            u = np.vstack((eye_w, eye_a))
+            f[self.o_a : self.o_a + n] = v_set
+        else:
+            u = np.vstack((w_next, v_set))
         f[:nx] = self.plant.gamma @ u
         f[:nx, :nx] += self.plant.phi
         f[self.o_vi : self.o_vi + n] = vi_next
@@ -313,6 +332,8 @@ class Loop:
         s = np.concatenate((m[:n], m[n : 2 * n], self.plant.mp * m[2 * n : 3 * n]))
         for j in range(self.l_max):
             big[self.o_s + 3 * n * j : self.o_s + 3 * n * (j + 1)] = s
+        if self.da:
+            big[self.o_a : self.o_a + n] = self.plant.nq * m[3 * n :] + v_int
         return big
 
 

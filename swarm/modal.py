@@ -106,7 +106,7 @@ def modes(f: np.ndarray, names: list[str], ts: float,
 
 def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | None = None,
             pins: tuple[int, ...] | None = None, delay_ticks: int = 0, meas_ticks: int = 0,
-            point: Linearisation | None = None, shifted: Linearisation | None = None,
+            act_ticks: int = 0, point: Linearisation | None = None, shifted: Linearisation | None = None,
             plant: DiscretePlant | None = None) -> Analysis:
     """The modes of a scenario's sampled loop and the rates they predict.
 
@@ -122,6 +122,8 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
         Pinned DGs (default the scenario's).
     delay_ticks, meas_ticks : int
         Fixed extra ticks of delay on every consensus link and on the measurement path.
+    act_ticks : {0, 1}
+        Ticks of actuation delay (1: realtime mode, :class:`swarm.loop.LoopSpec`).
     point : Linearisation, optional
         The operating point (default :func:`operating_point`), to share it between calls.
     shifted : Linearisation, optional
@@ -134,7 +136,7 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
         gains = dataclasses.replace(gains, ts=ts)
     point = operating_point(exp) if point is None else point
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
-                     meas_ticks=meas_ticks)
+                     meas_ticks=meas_ticks, act_ticks=act_ticks)
     plant = discrete_plant(point, gains.ts) if plant is None else plant
     loop = Loop(plant, spec)
     f, names = loop.matrix()

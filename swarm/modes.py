@@ -18,6 +18,7 @@ import numpy as np
 
 from swarm.loop import operating_point
 from swarm.modal import BAND, Analysis, analyse
+from swarm.exceptions import UsageError
 from swarm.scenario import Experiment, load_scenario
 from swarm.stability import Limits, limits
 
@@ -47,6 +48,10 @@ class ModesConfig:
         List every mode in the table (default: the slowest).
     no_limits : bool
         Skip the limit searches.
+    mode : {"lockstep", "realtime"} or None
+        The time mode whose loop the table shows (default the scenario's ``[run] mode``);
+        realtime adds one period of actuation delay (:class:`swarm.loop.LoopSpec`). The limits
+        (``ts_max``, ``delay_max``) are given for both modes.
     """
 
     scenario: str
@@ -54,22 +59,40 @@ class ModesConfig:
     plot: str | None = None
     all_modes: bool = False
     no_limits: bool = False
+    mode: str | None = None
+
+
+ACT_TICKS = {"lockstep": 0, "realtime": 1}
+"""Ticks of actuation delay of each time mode."""
 
 
 def main(cfg: ModesConfig, out=None) -> dict:
     """Analyse a scenario and print the result; returns the JSON-ready dict."""
     stream = out if out is not None else sys.stdout
     exp = load_scenario(cfg.scenario)
+    mode = cfg.mode or exp.scenario.run.mode
+    if mode not in ACT_TICKS:
+        raise UsageError(f"--mode {mode!r}: expected lockstep or realtime")
     point = operating_point(exp)
-    ana = analyse(exp, point=point)
-    lim = None if cfg.no_limits else limits(exp, point)
+    ana = analyse(exp, point=point, act_ticks=ACT_TICKS[mode])
+    per_mode = {} if cfg.no_limits else {m: limits(exp, point, act_ticks=a)
+                                         for m, a in ACT_TICKS.items()}
+    lim = per_mode.get(mode)
     result = to_dict(exp, ana, lim)
+    result["mode"] = mode
+    if per_mode:
+        result["by_mode"] = {m: {"ts_max": li.ts_max, "delay_max": li.delay_max,
+                                 "delay_max_plant": li.delay_max_plant}
+                             for m, li in per_mode.items()}
     if cfg.plot:
         _plot(ana, Path(cfg.plot))
     if cfg.json:
         stream.write(json.dumps(result, allow_nan=False) + "\n")
     else:
-        _render(exp, ana, lim, stream, cfg.all_modes)
+        _render(exp, ana, lim, stream, cfg.all_modes, mode)
+        for m, li in per_mode.items():
+            if m != mode:
+                stream.write(f"{m}: ts_max {_ms(li.ts_max)}, delay_max {_ms(li.delay_max)}\n")
     return result
 
 
@@ -98,16 +121,20 @@ def register(subparsers) -> None:
     p.add_argument("--plot", metavar="DIR", help="write modes.png into DIR")
     p.add_argument("--all", action="store_true", help="list every mode")
     p.add_argument("--no-limits", action="store_true", help="skip the limit searches")
+    p.add_argument("--mode", choices=tuple(ACT_TICKS),
+                   help="time mode of the loop (default [run] mode); realtime adds one period "
+                        "of actuation delay")  # fmt: skip
     p.set_defaults(func=_run)
 
 
-def _render(exp: Experiment, ana: Analysis, lim: Limits | None, stream, all_modes: bool) -> None:
+def _render(exp: Experiment, ana: Analysis, lim: Limits | None, stream, all_modes: bool,
+            mode: str = "lockstep") -> None:
     from rich.console import Console
     from rich.table import Table
 
     console = Console(file=stream, highlight=False, soft_wrap=False)
     pins = ", ".join(f"DG{p}" for p in exp.pins) or "none"
-    t = Table(title=f"modes of {_src(exp)} (pins {pins}, ts {ana.ts * 1e3:g} ms, "
+    t = Table(title=f"modes of {_src(exp)} (pins {pins}, ts {ana.ts * 1e3:g} ms, {mode}, "
                     f"{ana.n_states} states)")
     for col in ("|z|", "rate 1/s", "f Hz", "damping", "obs v", "obs f", "participation"):
         t.add_column(col, justify="left" if col == "participation" else "right")
@@ -165,7 +192,7 @@ def _plot(ana: Analysis, folder: Path) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    main(ModesConfig(args.scenario, args.json, args.plot, args.all, args.no_limits))
+    main(ModesConfig(args.scenario, args.json, args.plot, args.all, args.no_limits, args.mode))
     return 0
 
 

@@ -43,16 +43,18 @@ class Limits:
 
 def spectral_radius(exp: Experiment, point: Linearisation, *, gains: ControlGains,
                     pins: tuple[int, ...] | None = None, delay_ticks: int = 0,
-                    meas_ticks: int = 0) -> float:
-    """The largest ``|z|`` of the loop (eigenvalues only, no vectors)."""
+                    meas_ticks: int = 0, act_ticks: int = 0) -> float:
+    """The largest ``|z|`` of the loop (eigenvalues only, no vectors); ``act_ticks`` 1 for
+    realtime's period of actuation delay."""
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
-                     meas_ticks=meas_ticks)
+                     meas_ticks=meas_ticks, act_ticks=act_ticks)
     f, _ = closed_loop(discrete_plant(point, gains.ts), spec)
     return _radius(f)
 
 
 def limits(exp: Experiment, point: Linearisation | None = None, *,
-           pins: tuple[int, ...] | None = None, max_ticks: int | None = None) -> Limits:
+           pins: tuple[int, ...] | None = None, max_ticks: int | None = None,
+           act_ticks: int = 0) -> Limits:
     """Largest stable ``ts``, uniform consensus-link delay, measurement delay and gains.
 
     ``ts_max`` is searched from 1/1000 to 1000 times the scenario's period (below it too
@@ -63,13 +65,15 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
     number of ticks, every delay below ``(d + 0.5) ts`` is stable and the next tick is not, so
     that is the limit reported. Delays are searched up to ``control.stale_after`` (beyond it a
     neighbour's value is dropped, not used late); gains up to 1000 times the scenario's.
+    ``act_ticks = 1`` gives the limits of realtime mode (one period of actuation delay).
     """
     point = operating_point(exp) if point is None else point
     g0 = exp.gains
 
     def stable_at(**kw) -> bool:
         gains = kw.pop("gains", g0)
-        return spectral_radius(exp, point, gains=gains, pins=pins, **kw) < 1.0 + MARGINAL
+        return spectral_radius(exp, point, gains=gains, pins=pins, act_ticks=act_ticks,
+                               **kw) < 1.0 + MARGINAL
 
     searched: dict[str, float] = {"ts": g0.ts * 1e3}
 
