@@ -36,7 +36,8 @@ points in force (its integrators start from them, so the hand-over is continuous
 then declares its liveliness token. Before its first message it waits until it has seen the
 tokens of everyone it sends to (plant, recorder, out-neighbours): a session declares its
 subscribers before its token, so none of them misses the first tick. After its last tick it
-stays until the plant has gone, then publishes its Stats. The agent of a DG that trips stops.
+stays until the plant says the run is over (its Clock ``end``) or has gone, then publishes its
+Stats at once. The agent of a DG that trips stops.
 A dropped or delayed own measurement leaves the newest one that is due in use.
 
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
@@ -206,6 +207,7 @@ class _Agent:
         self.tick = 0
         self.rejoin = rejoin
         self.receivers_seen = False
+        self.saw_last = False  # the plant's state of the last tick came: the run is at its end
         self.in_force: tuple[float, float] | None = None
         # declared in run(), in the order a receiver needs (subscribers before the token)
         self.waker: Waker
@@ -231,6 +233,7 @@ class _Agent:
             as self.waker,
             s.declare_subscriber(keys.link(run), guarded(self._on_link, log)),
             s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)),
+            s.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
             s.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True
             ),
@@ -274,6 +277,13 @@ class _Agent:
         if self.inbox.stop_on(sample, self.decoder):
             self._wake()
 
+    def _on_clock(self, sample: zenoh.Sample) -> None:
+        """The plant's Clock ``end``: the run is over, nothing more to compute or wait for."""
+        c = self.decoder.decode(sample.payload.to_bytes(), msg.Clock, key=str(sample.key_expr))
+        if c is not None and c.phase == "end":
+            self.inbox.stop("the plant ended the run")
+            self._wake()
+
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
             who = keys.member(str(sample.key_expr))
@@ -282,7 +292,7 @@ class _Agent:
         gone = sample.kind == zenoh.SampleKind.DELETE
         self.inbox.set_present(str(sample.key_expr), not gone)
         if who.role == "plant" and gone:
-            if self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more to compute
+            if self.saw_last or self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more
                 self.inbox.stop("the plant is gone")
                 self._wake()
             else:  # a lease that ran out on a busy machine looks the same: give it time
@@ -313,6 +323,7 @@ class _Agent:
             arrivals = inbox.take_arrivals(state.tick)
             commands = inbox.take_commands()
             if state.tick >= self.cfg.n_ticks:
+                self.saw_last = True
                 break  # realtime: the plant's last state needs no set point
             self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
             for cmd in commands:

@@ -36,6 +36,7 @@ the deadline.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import threading
@@ -227,6 +228,7 @@ class _Server:
         self.inbox = _Inbox()
         self.sent: Counter[str] = Counter()
         self.missed = 0
+        self.due = 0  # set points waited for or taken (missed ones included)
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
         # tick start lateness [s], one slot per tick, allocated once: a list grew with the run
@@ -437,6 +439,7 @@ class _Server:
         self.sim.set_setpoints(self.omega_n.copy(), self.v_n.copy())
 
     def _hold(self, k: int, got: dict[int, msg.Setpoint], missing: list[int]) -> None:
+        self.due += len(got.keys() | set(missing))
         with self.lock:
             for dg, sp in got.items():
                 self.omega_n[dg - 1], self.v_n[dg - 1] = sp.omega_n, sp.v_n
@@ -462,13 +465,13 @@ class _Server:
             time.sleep(target - now)
             now = time.perf_counter()
         late = now - target
+        if self.n_jitter < len(self.jitter):  # overruns too: they are the late tail
+            self.jitter[self.n_jitter] = late
+            self.n_jitter += 1
         if late > self.cfg.ts:
             self.overruns += 1
             self.slip += late
             return late
-        if self.n_jitter < len(self.jitter):
-            self.jitter[self.n_jitter] = late
-            self.n_jitter += 1
         return 0.0
 
     def _publish_states(self, k: int, m: Measurement, tripped: np.ndarray) -> None:
@@ -510,6 +513,14 @@ class _Server:
         self.pub_ev.put(msg.encode(ev))
         self.sent["event"] += 1
 
+    def _deadlines(self, p50: float, p99: float) -> None:
+        """Realtime: the Event ``deadlines`` (value: % of set points missed; text: the JSON
+        that ``report.json`` carries as ``deadlines``)."""
+        pct = 100.0 * self.missed / self.due if self.due else 0.0
+        doc = {"missed": self.missed, "total": self.due, "missed_pct": round(pct, 4),
+               "late_p50_ms": round(p50 * 1e3, 6), "late_p99_ms": round(p99 * 1e3, 6)}
+        self._event("deadlines", json.dumps(doc), value=pct)
+
     def _clock(self, phase: Literal["start", "tick", "end"]) -> None:
         c = msg.Clock(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
                       sender=self.me, phase=phase)
@@ -520,11 +531,12 @@ class _Server:
         if self.n_jitter or self.overruns:
             j = self.jitter[: self.n_jitter] if self.n_jitter else np.zeros(1)
             p50, p99, worst = np.percentile(j, 50), np.percentile(j, 99), j.max()
-            n = self.n_jitter + self.overruns
+            n = self.n_jitter
             self._event("timing", f"tick start lateness p50 {p50 * 1e6:.0f} us, p99 "
                         f"{p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us; {self.overruns} of {n} "
                         f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "
                         "points missed", value=float(p99))
+            self._deadlines(float(p50), float(p99))
         self.sent["stats"] += 1
         def by_link(counts: dict[int, int]) -> dict[str, int]:
             return {keys.Link(dg, keys.PLANT).name: n for dg, n in sorted(counts.items())}

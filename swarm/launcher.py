@@ -35,6 +35,7 @@ import json
 import logging
 import os
 import queue
+import re
 import shlex
 import shutil
 import signal
@@ -55,6 +56,7 @@ from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from swarm import counts
+from swarm.calibrate import MissWatch
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
 from swarm.failover import Failover, join_segments, write_router_file
@@ -86,6 +88,8 @@ def main(cfg: RunOptions) -> dict:
     cfg = check_options(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
+    if mode == "realtime":
+        _check_realtime(exp, cfg.force)
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
@@ -114,7 +118,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-standby", action="store_true",
                    help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
-                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
+                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us, and a "
+                        "realtime period this machine cannot hold")  # fmt: skip
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -136,6 +141,21 @@ def register(subparsers) -> None:
 
 
 # --------------------------------------------------------------------------------- internals
+
+
+def _check_realtime(exp: Any, force: bool) -> None:
+    """Refuse a realtime period this machine cannot hold (:mod:`swarm.calibrate`)."""
+    from swarm.calibrate import refusal, tick_cost
+
+    cost = tick_cost(exp)
+    line = refusal(exp, cost)
+    if line is None:
+        log.info("realtime: %s", cost.describe())
+    elif not force:
+        raise UsageError(line)
+    else:
+        log.warning("%s; running it anyway (--force)", line.removesuffix(
+            " (--force runs it anyway)"))
 
 
 def _run(args) -> int:
@@ -173,6 +193,8 @@ class _Swarm:
         self.wall_s = 0.0
         self.ended = False
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
+        self.rejects = _Rejects()
+        self.misses = MissWatch(len(doc["agents"]), exp.gains.ts)  # realtime: said at once
         self.failover = Failover(self, standby=cfg.standby)
         self.lost: list[str] = []  # children that ended without a clean stop, not brought back
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
@@ -220,6 +242,8 @@ class _Swarm:
                                        guarded(self._on_recorder_log, log)),
             maybe(self._progress_shown(), lambda: session.declare_subscriber(
                 keys.event_all(run), guarded(self._on_event, log))),
+            maybe(self.doc["plant"]["mode"] == "realtime", lambda: session.declare_subscriber(
+                keys.event(run, "plant", "main"), guarded(self._on_plant_event, log))),
             session.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True),
             publisher(session, keys.start(run)) as self.pub_start,
@@ -442,11 +466,14 @@ class _Swarm:
             if not pending:
                 break
             self._next_event(0.2)
+        log.info("end: %d final counters in", len(self.stats))
         deadline += RECORDED_TIMEOUT_S  # each waits for the recorder to confirm its Stats
         for child in agents:
             if not child.wait(max(0.0, deadline - time.monotonic())):
                 child.stop(2.0)
+        log.info("end: every agent has ended")
         self._stop_recorder("end of run")
+        log.info("end: the recorder has ended")
 
     def _shutdown(self, why: str) -> None:
         """Stop plant and agents (their finally blocks publish Stats), then the recorder."""
@@ -519,13 +546,24 @@ class _Swarm:
         self.events.put(("exited", child.name))
 
     def _on_recorder_log(self, sample: zenoh.Sample) -> None:
-        """The recorder's warnings (it falls behind, it lacks a Stats), said here at once."""
+        """The recorder's warnings (it falls behind, it lacks a Stats), said here at once; its
+        rejected messages once per kind (:class:`_Rejects`), the payloads left to its log."""
         rec = self.decoder.decode(sample.payload.to_bytes(), msg.Log, key=str(sample.key_expr))
-        if rec is not None and rec.level >= 3:
+        if rec is None or rec.level < 3:
+            return
+        if (line := self.rejects.see(rec.message)) is None:
             log.warning("recorder: %s", rec.message[:300])
+        elif line:
+            log.warning("recorder: %s", line)
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         self.events.put(("event", None))
+
+    def _on_plant_event(self, sample: zenoh.Sample) -> None:
+        """Realtime: the plant's missed set points, counted per second (:class:`MissWatch`)."""
+        ev = self.decoder.decode(sample.payload.to_bytes(), msg.Event, key=str(sample.key_expr))
+        if ev is not None and ev.kind == "missed_deadline" and ev.value is not None:
+            self.events.put(("missed", (ev.t, ev.value)))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.events.put(("alive", (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)))
@@ -557,6 +595,8 @@ class _Swarm:
                 self.ended = True
         elif kind == "event":
             self.n_events += 1
+        elif kind == "missed" and (line := self.misses.add(*value)) is not None:
+            log.warning("%s", line)
         elif kind == "alive":
             key, here = value
             (self.alive.add if here else self.alive.discard)(key)
@@ -585,7 +625,69 @@ class _Swarm:
         if segments:
             report["recording"]["segments"] = segments
         (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        for line in self.rejects.summary(_recorder_rejected(path)):
+            log.warning("recorder: %s", line)
         return report
+
+
+class _Rejects:
+    """The recorder's rejected messages as the terminal shows them: one line per kind.
+
+    A kind is the reason and the message type (``tick out of window``, ``setpoint``); the
+    recorder logs the first reject of each key owner (:class:`bus.decoder.Decoder`), with its
+    payload, to its log and the MCAP; here the first of each kind is said in one line, and
+    :meth:`summary` gives each kind's count at the end.
+
+    >>> r = _Rejects()
+    >>> text = ("rejected a message on gs/r/agent/dg1/setpoint (agent/dg1): tick out of window; "
+    ...         "payload b'{...}' (further rejects on agent/dg1's keys are only counted)")
+    >>> r.see(text)
+    "rejected setpoint messages: tick out of window (agent/dg1; a count at the end, the payloads in the recorder's log)"
+    >>> r.see(text.replace("dg1", "dg2")), r.see("the recorder caught up") is None
+    ('', True)
+    >>> r.summary({"agent/dg1": 3, "agent/dg2": 4, "plant/main": 1})
+    ['rejected 7 setpoint messages: tick out of window (agent/dg1 3, agent/dg2 4)']
+    """
+
+    _LINE = re.compile(r"rejected a message on (\S+) \(([^)]*)\): (.+?); payload ")
+
+    def __init__(self) -> None:
+        self.owners: dict[tuple[str, str], list[str]] = {}
+
+    def see(self, text: str) -> str | None:
+        """None if ``text`` is not a reject; else the line to say now ('' when said before)."""
+        m = self._LINE.match(text)
+        if m is None:
+            return None
+        key, owner, reason = m.groups()
+        kind = (reason, key.rsplit("/", 1)[-1])
+        first = kind not in self.owners
+        self.owners.setdefault(kind, []).append(owner)
+        if not first:
+            return ""
+        return (f"rejected {kind[1]} messages: {reason} ({owner}; a count at the end, the "
+                "payloads in the recorder's log)")
+
+    def summary(self, counts: dict[str, int]) -> list[str]:
+        """One line per kind with its count (the recorder's count of each owner's rejects)."""
+        out = []
+        for (reason, what), owners in self.owners.items():
+            per = {o: counts.get(o, 1) for o in dict.fromkeys(owners)}
+            out.append(f"rejected {sum(per.values())} {what} messages: {reason} ("
+                       + ", ".join(f"{o} {n}" for o, n in per.items()) + ")")
+        return out
+
+
+def _recorder_rejected(path: Path) -> dict[str, int]:
+    """The recorder's count of rejected messages per key owner, from its metadata."""
+    from swarm.mcapread import read_summary
+
+    try:
+        found = json.loads(read_summary(path).recorder.get("rejected", "{}"))
+    except (OSError, ValueError) as exc:
+        log.info("no reject counts: %s", exc)
+        return {}
+    return {str(k): int(v) for k, v in found.items()} if isinstance(found, dict) else {}
 
 
 def _recorder_grace_s(n_ticks: int, n_dg: int) -> float:

@@ -14,6 +14,7 @@ magnitude) with the settling time of a 1% band.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections import defaultdict
@@ -40,6 +41,7 @@ __all__ = [
     "final_graph",
     "read_trajectory",
     "reference_lost",
+    "deadlines",
     "run_events",
     "settling_time",
 ]
@@ -50,6 +52,8 @@ RELAY_OMEGA = (295.3, 317.3)
 """Frequency relay limits, rad/s."""
 _BAND = 0.01
 _PLANT = str(Member("plant", "main"))
+
+log = logging.getLogger(__name__)
 _FLOOR = 1e-2  # an event's scale is at least this part of the islanding's (its band 1e-4)
 
 
@@ -300,6 +304,36 @@ def build_report(
     if messages is not None:
         report["messages"] = messages
     return report
+
+
+def deadlines(records: Iterable[bm.Event]) -> dict | None:
+    """A realtime run's deadlines, from the plant's Event ``deadlines``; None if there is none.
+
+    ``{"missed": int, "total": int, "missed_pct": float, "late_p50_ms": float,
+    "late_p99_ms": float}``: the set points that missed their tick of the ones due, and the
+    lateness of the plant's tick starts. A record that does not read as that is left out.
+
+    >>> ev = bm.Event(run="r", tick=9, t=0.9, sender="plant/main", kind="deadlines", value=2.0,
+    ...               text='{"missed": 1, "total": 50, "missed_pct": 2.0, "late_p50_ms": 0.01, '
+    ...                    '"late_p99_ms": 0.2}')
+    >>> deadlines([ev])["missed_pct"], deadlines([]) is None
+    (2.0, True)
+    """
+    import json
+
+    for ev in records:
+        if ev.kind != "deadlines" or ev.sender != _PLANT:
+            continue
+        try:
+            doc = json.loads(ev.text)
+            out = {"missed": int(doc["missed"]), "total": int(doc["total"])}
+            for name in ("missed_pct", "late_p50_ms", "late_p99_ms"):
+                out[name] = float(doc[name])
+        except (ValueError, TypeError, KeyError) as exc:
+            log.warning("a deadlines record that does not read: %s", exc)
+            continue
+        return out
+    return None
 
 
 EVENT_KINDS = ("load", "trip", "cut", "restore", "loss", "delay")

@@ -78,7 +78,7 @@ def report_from_mcap(
 
 
 def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, Any]:
-    from swarm.report import build_report, read_trajectory
+    from swarm.report import build_report, deadlines, read_trajectory
 
     meta = read_metadata(p)
     damage = Damage()
@@ -92,6 +92,8 @@ def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, 
         traj, run=meta.run, scenario=meta.scenario if scenario is None else scenario,
         pins=meta.pins, wall_s=wall_s, messages=messages,
     )  # fmt: skip
+    if (late := deadlines(traj.events)) is not None:
+        report["deadlines"] = late
     report["recording"] = {
         "rejected": dict(sorted(checked.rejected.items())),
         "reject_reasons": dict(sorted(checked.reasons.items())),
