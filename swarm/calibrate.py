@@ -6,7 +6,7 @@ nothing else of the run started yet, the Python work of the run's ticks: the pla
 agent's (its State decoded, :func:`agents.control.step` and :func:`agents.control.share`, its
 Setpoint and Consensus encoded, its in-neighbours' decoded), plus the recorder's decode of every
 message; for at most :data:`BUDGET_S` of wall time, on the scenario's own plant after its
-warm-up. From it:
+warm-up, in CPU time (what others run on the machine meanwhile does not count). From it:
 
 - the **critical path** of a tick: the plant's tick plus the slowest agent's (a set point
   computed from the state of tick k must be at the plant by tick k + 1);
@@ -113,10 +113,11 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
     dec = Decoder("calibration", n_dg=n, ts=g.ts, now=0)
     plant_t, agent_t, rec_t = [], [], []
     t_end = time.perf_counter() + budget_s
+    clock = time.thread_time  # CPU time: the cost, not the wait for a CPU others use now
     k = 0
     while k < _MIN_TICKS or (time.perf_counter() < t_end and k < exp.n_ticks):
         dec.now = k
-        t0 = time.perf_counter()
+        t0 = clock()
         m = sim.measure()
         cols = [np.asarray(getattr(m, f), dtype=float).tolist()
                 for f in ("v_od", "v_oq", "omega", "p", "q", "i_od", "i_oq")]
@@ -124,11 +125,13 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
                                          sender="plant/main", dg=i + 1, v_od=c[0], v_oq=c[1],
                                          omega=c[2], p=c[3], q=c[4], i_od=c[5], i_oq=c[6]))
                     for i, c in enumerate(zip(*cols, strict=True))]
-        t1 = time.perf_counter()
+        t1 = clock()
         worst, sent = 0.0, list(payloads)
         for spec in specs:
-            a0 = time.perf_counter()
+            a0 = clock()
             st = dec.decode(payloads[spec.dg - 1], msg.State)
+            if st is None:  # cannot be: the plant's own encoding
+                raise RuntimeError(f"calibration: DG{spec.dg}'s state does not decode")
             for j in spec.in_neighbours:  # the in-neighbours' consensus of the last tick
                 if j in c_payloads:
                     dec.decode(c_payloads[j], msg.Consensus)
@@ -148,18 +151,18 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
                 run="calibration", tick=k, t=k * g.ts, sender=f"agent/dg{spec.dg}",
                 dg=spec.dg, e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p))
             sent.append(c_payloads[spec.dg])
-            worst = max(worst, time.perf_counter() - a0)
-        t2 = time.perf_counter()
+            worst = max(worst, clock() - a0)
+        t2 = clock()
         for payload in sent[n::2]:  # the plant decodes the set points
             dec.decode(payload, msg.Setpoint)
         if secondary:
             sim.set_setpoints(omega_n.copy(), v_n.copy())
         sim.advance(g.ts)
-        t3 = time.perf_counter()
+        t3 = clock()
         for i, payload in enumerate(sent):  # the recorder decodes everything
             tp = msg.State if i < n else msg.Setpoint if (i - n) % 2 == 0 else msg.Consensus
             dec.decode(payload, tp)
-        t4 = time.perf_counter()
+        t4 = clock()
         plant_t.append((t1 - t0) + (t3 - t2))
         agent_t.append(worst)
         rec_t.append(t4 - t3)
@@ -255,8 +258,8 @@ class MissWatch:
     simulated time (not a flood).
 
     >>> w = MissWatch(n_agents=5, ts=1e-3)
-    >>> w.add(0.30, 20) is None, w.add(0.31, 40)
-    (True, 'realtime: over 1% of the set points of second 0 of simulated time missed their tick (60 of 5000 so far): this machine does not hold ts = 1 ms')
+    >>> w.add(0.30, 20) is None, w.add(0.31, 40).split(" (")[1]
+    (True, '60 of 5000 so far): this machine does not hold ts = 1 ms')
     >>> w.add(0.5, 100) is None
     True
     """

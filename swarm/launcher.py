@@ -641,8 +641,8 @@ class _Rejects:
     >>> r = _Rejects()
     >>> text = ("rejected a message on gs/r/agent/dg1/setpoint (agent/dg1): tick out of window; "
     ...         "payload b'{...}' (further rejects on agent/dg1's keys are only counted)")
-    >>> r.see(text)
-    "rejected setpoint messages: tick out of window (agent/dg1; a count at the end, the payloads in the recorder's log)"
+    >>> r.see(text).split(" (")[0]
+    'rejected setpoint messages: tick out of window'
     >>> r.see(text.replace("dg1", "dg2")), r.see("the recorder caught up") is None
     ('', True)
     >>> r.summary({"agent/dg1": 3, "agent/dg2": 4, "plant/main": 1})

@@ -106,8 +106,8 @@ def modes(f: np.ndarray, names: list[str], ts: float,
 
 def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | None = None,
             pins: tuple[int, ...] | None = None, delay_ticks: int = 0, meas_ticks: int = 0,
-            act_ticks: int = 0, point: Linearisation | None = None, shifted: Linearisation | None = None,
-            plant: DiscretePlant | None = None) -> Analysis:
+            act_ticks: int = 0, point: Linearisation | None = None,
+            shifted: Linearisation | None = None, plant: DiscretePlant | None = None) -> Analysis:
     """The modes of a scenario's sampled loop and the rates they predict.
 
     Parameters

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.exceptions import UsageError
 from swarm.loop import operating_point
 from swarm.modal import BAND, Analysis, analyse
-from swarm.exceptions import UsageError
 from swarm.scenario import Experiment, load_scenario
 from swarm.stability import Limits, limits
 

@@ -36,12 +36,12 @@ __all__ = [
     "RELAY_V_PU",
     "Trajectory",
     "build_report",
+    "deadlines",
     "event_metrics",
     "event_text",
     "final_graph",
     "read_trajectory",
     "reference_lost",
-    "deadlines",
     "run_events",
     "settling_time",
 ]
@@ -326,7 +326,8 @@ def deadlines(records: Iterable[bm.Event]) -> dict | None:
             continue
         try:
             doc = json.loads(ev.text)
-            out = {"missed": int(doc["missed"]), "total": int(doc["total"])}
+            out: dict[str, float | int] = {"missed": int(doc["missed"]),
+                                           "total": int(doc["total"])}
             for name in ("missed_pct", "late_p50_ms", "late_p99_ms"):
                 out[name] = float(doc[name])
         except (ValueError, TypeError, KeyError) as exc:
