@@ -38,10 +38,12 @@ __all__ = ["BUDGET_S", "TickCost", "refusal", "stable_gains", "tick_cost"]
 
 log = logging.getLogger(__name__)
 
-BUDGET_S = 0.6
-"""Wall seconds the timing of ticks may take (the plant's warm-up comes on top)."""
+BUDGET_S = 1.0
+"""Wall seconds the timing of ticks may take once :data:`_MIN_TICKS` are timed (the plant's
+warm-up comes on top)."""
 
-_MIN_TICKS = 20
+_MIN_TICKS = 100
+"""Ticks timed at least: the first ones, in the islanding transient, cost the integrator most."""
 
 
 @dataclass(frozen=True)
