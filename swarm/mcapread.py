@@ -360,7 +360,7 @@ def regular_file(path: str | os.PathLike[str]) -> Path:
     swarm.exceptions.RecordingError: /dev/zero: not a regular file (a device, a fifo or a socket)
     """
     try:
-        return check_regular(path, "MCAP file")
+        return check_regular(Path(path), "MCAP file")
     except FileNotFoundError:
         raise RecordingError(f"{path}: no such file") from None
     except ValueError as exc:

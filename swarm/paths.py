@@ -48,7 +48,8 @@ def run_files(path: Path) -> tuple[list[str], list[str]]:
     ...     run_files(Path(tmp))
     (['report.json.part', 'run.1.mcap', 'run.mcap'], ['notes.txt'])
     """
-    ours, other = [], []
+    ours: list[str] = []
+    other: list[str] = []
     for entry in sorted(path.iterdir()) if path.is_dir() else ():
         name = entry.name.removesuffix(".part")
         mine = name in RUN_FILES or name in PLOT_FILES or _SEGMENT.fullmatch(name) is not None
