@@ -351,6 +351,9 @@ def _run_ls(args: Any) -> int:
 
 
 def _run_info(args: Any) -> int:
+    if args.mcap.is_dir() and _kind_of(args.mcap) == "simulate":
+        raise RecordingError(f"{args.mcap}: a simulate run, which records no run.mcap; its "
+                             f"report: gridswarm report {args.mcap}")  # fmt: skip
     path = args.mcap / "run.mcap" if args.mcap.is_dir() else args.mcap
     summary = read_summary(path)
     lags = receive_lags(path)

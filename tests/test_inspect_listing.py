@@ -156,3 +156,9 @@ def test_report_of_a_simulate_folder_is_its_report(recordings, capsys):
     assert main(["report", str(folder), str(recordings / "interrupted")]) == 0
     out = capsys.readouterr().out
     assert "t_settle v" in out and "0.155" in out
+
+
+def test_info_of_a_simulate_folder_says_what_to_use(recordings, capsys):
+    assert main(["info", str(recordings / "sim0")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "a simulate run" in err and "gridswarm report" in err, err
