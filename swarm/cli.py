@@ -83,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so that a reader gone away is the BrokenPipeError below
+        return code
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
