@@ -213,14 +213,19 @@ def read_edgelist(path: str | os.PathLike[str], *, n: int | None = None) -> nx.D
     ...     sorted(read_edgelist(f).edges)
     [(1, 2), (2, 1)]
     """
+    from swarm.files import read_input
+
     file = Path(path)
     try:
-        text = file.read_text(encoding="utf-8")
+        text = read_input(file, what="graph file").decode("utf-8")
     except FileNotFoundError:
         raise GraphError(f"{file}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = getattr(exc, "strerror", None) or str(exc)
-        raise GraphError(f"{file}: cannot read: {reason}") from None
+    except UnicodeDecodeError:
+        raise GraphError(f"{file}: not a text file") from None
+    except ValueError as exc:  # not a regular file (/dev/zero), or too large
+        raise GraphError(str(exc)) from None
+    except OSError as exc:
+        raise GraphError(f"{file}: cannot read: {exc.strerror or exc}") from None
     return parse_edgelist(text, source=str(file), n=n)
 
 

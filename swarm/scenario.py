@@ -235,13 +235,17 @@ def load_scenario(path: str | Path, *, force: bool = False) -> Experiment:
     ScenarioError
         One line naming the file, the key and the problem.
     """
+    from swarm.files import read_input
+
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, what="scenario file")
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
+    except ValueError as exc:  # not a regular file (/dev/zero, a fifo), or too large
+        raise ScenarioError(str(exc)) from None
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
         text = raw.decode()
     except UnicodeDecodeError:
@@ -266,7 +270,9 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except msgspec.ValidationError as exc:
         raise ScenarioError(f"{source}: {_where(str(exc))}") from None
     except msgspec.DecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+        raise ScenarioError(f"{source}: not valid TOML: {' '.join(str(exc).split())}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: arrays or tables nested too deeply") from None
 
 
 def resolve(

@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import itertools
+import math
 import re
 import tomllib
 from collections.abc import Callable
@@ -50,17 +51,28 @@ import tomli_w
 from bus.exceptions import BusError
 from bus.keys import PLANT, Link
 from swarm.exceptions import ScenarioError, StudyError
+from swarm.files import read_input
 from swarm.scenario import Experiment, parse_scenario, resolve
 
 __all__ = [
-    "LABEL", "Doc", "Run", "Study", "StudyFile", "apply_override", "load_study", "scenario_key",
+    "LABEL", "MAX_KEY_PARTS", "MAX_RUNS", "Doc", "Run", "Study", "StudyFile", "apply_override",
+    "load_study", "scenario_key",
 ]
+
+MAX_RUNS = 10_000
+"""Most runs one study may expand into (grid points and points, times ``repeat``): counted
+before anything is expanded, so a grid of 10^6 points costs one line, not an hour."""
+MAX_KEY_PARTS = 8
+"""Most parts of a key path (the deepest scenario field, ``plant.dg.3.mp``, has 4)."""
+_MAX_NESTING = 8  # most levels of arrays / tables in one value of a study
 
 _Name = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 LABEL = "label"
 """A ``[[point]]``'s own name, a column of the results (not a key path)."""
 # arrays of tables addressed by a field, not a position
 _KEYED: dict[tuple[str, ...], str] = {("plant", "dg"): "index"}
+# arrays of tables addressed by position, created empty where the base has none
+_ARRAYS: dict[tuple[str, ...], str] = {("event",): "[[event]]", ("load",): "[[load]]"}
 Doc = dict[str, object]
 """A scenario document as TOML reads it: tables of values, arrays and tables."""
 
@@ -145,18 +157,10 @@ def load_study(
     spec = _decode(path)
     where = str(path)
     base_path = Path(spec.base) if Path(spec.base).is_absolute() else path.parent / spec.base
-    try:
-        base_text = base_path.read_text()
-        base_doc = tomllib.loads(base_text)
-        base_exp = resolve(parse_scenario(base_text, str(base_path)), base_text, base_path)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise StudyError(f"{where}: base: cannot read {base_path}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{where}: base: {base_path} is not valid TOML: {exc}") from None
-    except ScenarioError as exc:
-        raise StudyError(f"{where}: base: {exc}") from None
+    base_doc, base_exp = _read_base(base_path, path)
     _absolute_graph(base_doc, base_path)
     varied = _varied(spec, where)
+    _check_count(spec, where)
     if spec.repeat > 1 and "run.seed" in varied:
         raise StudyError(f"{where}: repeat: give either repeat > 1 or a varied run.seed, not both")
     if metric_columns is not None:
@@ -171,6 +175,9 @@ def load_study(
         if axis not in varied:
             raise StudyError(f"{where}: axes[{k}]: {axis!r} is not varied by the study "
                              f"(varied: {', '.join(varied) or 'nothing'})")
+    if not spec.grid and not spec.point:
+        raise StudyError(f"{where}: nothing to run: give a [grid] or a [[point]] "
+                         "(a [[point]] with only a label runs the base)")
     _check_each_value(spec, base_doc, where)
     runs = _expand(spec, base_doc, varied, where)
     return Study(
@@ -200,7 +207,10 @@ def apply_override(doc: Doc, key_path: str, value: object) -> None:
     ...
     ValueError: run.ts: is a value, not a table
     """
-    parts = key_path.split(".")
+    parts = key_path.split(".", MAX_KEY_PARTS)
+    if len(parts) > MAX_KEY_PARTS:
+        raise ValueError(f"{key_path[:40]!r}...: a key path of more than {MAX_KEY_PARTS} parts "
+                         "(no scenario field is that deep)")
     if any(not p for p in parts):
         raise ValueError(f"{key_path!r}: an empty part in the key path")
     if parts[0] == "link":
@@ -232,27 +242,108 @@ def scenario_key(text: str) -> str:
 
 def _decode(path: Path) -> StudyFile:
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, what="study file")
     except FileNotFoundError:
         raise StudyError(f"{path}: no such study file") from None
+    except ValueError as exc:  # not a regular file, or too large
+        raise StudyError(str(exc)) from None
     except OSError as exc:
-        raise StudyError(f"{path}: cannot read: {exc.strerror}") from None
+        raise StudyError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        return msgspec.toml.decode(raw, type=StudyFile)
+        spec = msgspec.toml.decode(raw, type=StudyFile)
     except msgspec.ValidationError as exc:
         problem, sep, at = str(exc).rpartition(" - at `")
         where = at.rstrip("`").removeprefix("$.") if sep else ""
         raise StudyError(f"{path}: {where + ': ' if where else ''}{problem or exc}") from None
     except msgspec.DecodeError as exc:
-        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+        raise StudyError(f"{path}: not valid TOML: {_first_line(exc)}") from None
+    except RecursionError:
+        raise StudyError(f"{path}: arrays or tables nested too deeply") from None
+    if spec.name in (".", ".."):
+        raise StudyError(f"{path}: name: {spec.name!r} is not a folder name "
+                         "(letters, digits, '_', '-' and '.', not '.' or '..')")
+    for where, value in [*spec.grid.items(), *((f"point[{k}]", p) for k, p in
+                                                enumerate(spec.point))]:
+        if _nesting(value) > _MAX_NESTING:
+            raise StudyError(f"{path}: {where}: arrays or tables nested more than "
+                             f"{_MAX_NESTING} deep")
+    return spec
+
+
+def _read_base(base_path: Path, study_path: Path) -> tuple[Doc, Experiment]:
+    """The base scenario as a raw document and resolved; a StudyError naming what is wrong."""
+    where = f"{study_path}: base"
+    if base_path.exists() and base_path.resolve() == study_path.resolve():
+        raise StudyError(f"{where}: names the study file itself; give a scenario file")
+    try:
+        base_text = read_input(base_path, what="scenario").decode()
+        base_doc = tomllib.loads(base_text)
+        if "base" in base_doc and isinstance(base_doc["base"], str):
+            raise StudyError(f"{where}: {base_path} is a study file (it has a base), "
+                             "not a scenario")
+        base_exp = resolve(parse_scenario(base_text, str(base_path)), base_text, base_path)
+    except StudyError:
+        raise
+    except FileNotFoundError:
+        raise StudyError(f"{where}: no such scenario file: {base_path}") from None
+    except UnicodeDecodeError:
+        raise StudyError(f"{where}: {base_path} is not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{where}: {base_path} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise StudyError(f"{where}: {base_path}: arrays or tables nested too deeply") from None
+    except ScenarioError as exc:
+        raise StudyError(f"{where}: {exc}") from None
+    except ValueError as exc:  # not a regular file, or too large
+        raise StudyError(f"{where}: {exc}") from None
+    except OSError as exc:
+        raise StudyError(f"{where}: cannot read {base_path}: {exc.strerror or exc}") from None
+    return base_doc, base_exp
+
+
+def _check_count(spec: StudyFile, where: str) -> None:
+    """Refuse a study of more than :data:`MAX_RUNS` runs, counted without expanding it."""
+    sizes = [len(v) for v in _grid(spec).values()]
+    points = (math.prod(sizes) if sizes else 0) + len(spec.point)
+    n = points * spec.repeat
+    if n > MAX_RUNS:
+        shape = " x ".join(map(str, sizes)) or "0"
+        raise StudyError(
+            f"{where}: {n:,} runs (grid {shape} + {len(spec.point)} points, x repeat "
+            f"{spec.repeat}); at most {MAX_RUNS:,} in one study: split it or vary less"
+        )
+
+
+def _nesting(value: object) -> int:
+    """Levels of arrays / tables in ``value`` (iterative: any depth is safe to measure)."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        node, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth > _MAX_NESTING:
+            break
+        if isinstance(node, dict):
+            stack += [(v, depth + 1) for v in node.values()]
+        elif isinstance(node, list):
+            stack += [(v, depth + 1) for v in node]
+    return deepest
+
+
+def _first_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 def _stem(path: Path) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem)[:64] or "study"
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", path.stem)[:64].strip(".")
+    return stem or "study"
 
 
 def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
     names = list(spec.grid)
+    for name in [*names, *(n for p in spec.point for n in p)]:
+        if name.count(".") >= MAX_KEY_PARTS:
+            raise StudyError(f"{where}: {name[:40]!r}...: a key path of {name.count('.') + 1} "
+                             f"parts; at most {MAX_KEY_PARTS} (no scenario field is that deep)")
     for name, values in spec.grid.items():
         if not isinstance(values, list):
             raise StudyError(f'{where}: grid."{name}": expected a list of values, got '
@@ -324,17 +415,18 @@ def _resolved(base_doc: dict, overrides: dict, label: str, seed: int | None = No
         text = tomli_w.dumps(doc)
         resolve(parse_scenario(text, "scenario"), text)
     except (ValueError, TypeError) as exc:  # ScenarioError is a ValueError
-        message = str(exc).removeprefix("scenario: ").removeprefix("<scenario>: ")
+        message = _first_line(exc).removeprefix("scenario: ").removeprefix("<scenario>: ")
         raise StudyError(f"{label}: {message}") from None
     return doc
 
 
 def _child(node: object, part: str, here: str, parents: tuple[str, ...]) -> object:
     if isinstance(node, dict):
-        return node.setdefault(part, [] if (*parents, part) in _KEYED else {})
+        array = (*parents, part) in _KEYED or (*parents, part) in _ARRAYS
+        return node.setdefault(part, [] if array else {})
     if isinstance(node, list):
         field = _KEYED.get(parents)
-        if not part.lstrip("-").isdigit():
+        if not part.lstrip("-").isdigit() or len(part) > 6:
             raise ValueError(f"{here}: an array of tables needs a number here")
         number = int(part)
         if field is not None:
@@ -344,7 +436,9 @@ def _child(node: object, part: str, here: str, parents: tuple[str, ...]) -> obje
             node.append({field: number})
             return node[-1]
         if not 0 <= number < len(node):
-            raise ValueError(f"{here}: the base has {len(node)} entries (from 0)")
+            what = _ARRAYS.get(parents, ".".join(parents))
+            raise ValueError(f"{here}: the base has {len(node)} {what} entries "
+                             f"(numbered from 0{f' to {len(node) - 1}' if node else ''})")
         return node[number]
     raise ValueError(f"{here.rpartition('.')[0]}: is a value, not a table")
 

@@ -20,6 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from swarm.files import atomic_file
+
 __all__ = ["plot_study"]
 
 
@@ -101,10 +103,7 @@ def _lines(rows, key: str, others: tuple[str, ...], metric: str, out: Path) -> P
     if others and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = out / f"{_safe(metric)}_vs_{_safe(key)}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"{_safe(metric)}_vs_{_safe(key)}.png")
 
 
 def _heatmap(rows, varied: tuple[str, ...], metric: str, out: Path) -> Path:
@@ -125,9 +124,16 @@ def _heatmap(rows, varied: tuple[str, ...], metric: str, out: Path) -> Path:
     ax.set_ylabel(ky)
     fig.colorbar(im, ax=ax, label=f"{metric} (median)")
     fig.tight_layout()
-    path = out / f"{_safe(metric)}_heatmap.png"
-    fig.savefig(path)
-    plt.close(fig)
+    return _save(fig, out / f"{_safe(metric)}_heatmap.png")
+
+
+def _save(fig, path: Path) -> Path:
+    """Write ``fig`` as a PNG whole or not at all (a full disk leaves no empty image)."""
+    try:
+        with atomic_file(path) as fh:
+            fig.savefig(fh, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -16,6 +16,14 @@ Output, under ``recordings/<study-id>/`` (or ``--out``)::
 
 ``--resume`` skips runs already in the journal (a run's identity is the content hash of its
 resolved scenario and the engine); Ctrl-C keeps every finished row and writes the tables.
+
+What a sweep will not do: write into a folder that holds anything but a sweep (a ``simulate``
+run, a working directory), resume into a sweep of another study (one whose finished rows are
+not runs of this one: its tables would lose them), read a journal line that is JSON but not a
+row (refused naming the line), start more local workers than cores (unless ``--force``) or
+than runs. Every file but the journal is written whole or not at all
+(:func:`swarm.files.write_atomic`); the journal is appended a line at a time, each append on a
+line of its own, so a torn last line (a kill, a full disk) costs that row alone.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -40,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.exceptions import LaunchError, StudyError, UsageError
+from swarm.files import atomic_file, read_input, write_atomic
 from swarm.paths import RECORDINGS
 from swarm.scenario import Experiment
 from swarm.study import Run, Study, load_study
@@ -64,6 +74,16 @@ JOURNAL = "results.jsonl"
 _LOCK = Path(tempfile.gettempdir()) / "gridswarm-swarm-engine.lock"
 _TABLE_LISTS = {"relay_violations", "events"}  # lists of tables: only their count is a column
 _FIXED = ("point", "seed", "engine", "key", "folder", "error")
+# what a row of the journal must hold, and of which type
+_ROW_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "point": int, "seed": int, "engine": str, "key": str, "folder": str, "error": (str, type(None)),
+}
+# what a sweep's folder holds (anything else: the folder is not a sweep's)
+_OWN = frozenset({"study.toml", "runs", "plots", JOURNAL, "results.parquet", "results.csv"})
+_SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
+_ADDRESS = re.compile(
+    r"^(?P<scheme>[a-z]+)://(?P<host>[^\s:/\[\]]+|\[[0-9a-fA-F:]+\])(?::(?P<port>\d{1,5}))?$"
+)
 
 
 @dataclass(frozen=True)
@@ -88,6 +108,8 @@ class SweepOptions:
         Print the summary as one JSON line.
     progress : bool or None
         Show a progress bar (default: when stderr is a terminal).
+    force : bool
+        Start as many local workers as ``jobs`` asks even beyond the cores.
     """
 
     study: str | Path
@@ -98,6 +120,7 @@ class SweepOptions:
     resume: bool = False
     as_json: bool = False
     progress: bool | None = None
+    force: bool = False
 
 
 def main(cfg: SweepOptions) -> dict:
@@ -116,33 +139,38 @@ def main(cfg: SweepOptions) -> dict:
         raise UsageError(f"--engine {cfg.engine!r}: expected one of {', '.join(ENGINES)}")
     if cfg.jobs is not None and cfg.jobs < 1:
         raise UsageError(f"--jobs {cfg.jobs}: expected at least 1")
-    if cfg.scheduler is not None and "://" not in cfg.scheduler:
-        raise UsageError(f"--scheduler {cfg.scheduler!r}: expected an address like tcp://HOST:PORT")
+    if cfg.scheduler is not None:
+        check_scheduler(cfg.scheduler)
     study = load_study(cfg.study, metric_columns=_base_columns)
     out = Path(cfg.out) if cfg.out is not None else RECORDINGS / study.name
     journal = out / JOURNAL
-    if journal.exists() and not cfg.resume:
-        raise StudyError(f"{out}: already holds a sweep; --resume goes on with it")
+    _check_out(out, study, cfg.resume)
+    old_rows = read_rows(journal)  # refuses a line that is not a row, before anything is written
+    _check_same_study(out, study, old_rows)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(study.path, out / "study.toml")
-    done = {(r["key"], r["engine"]) for r in read_rows(journal) if not r.get("error")}
+    text = read_input(study.path, what="study file")
+    if not (out / "study.toml").exists() or (out / "study.toml").read_bytes() != text:
+        write_atomic(out / "study.toml", text)
+    done = {(r["key"], r["engine"]) for r in old_rows if not r["error"]}
     todo = [r for r in study.runs if (r.key, cfg.engine) not in done]
     t0 = time.perf_counter()
-    failed = 0
     try:
-        failed = _run_all(cfg, study, todo, out)
+        _run_all(cfg, study, todo, out)
     finally:
         rows = _current_rows(study, read_rows(journal))
         _write_tables(rows, out)
         _plot(study, rows, out)
+    skipped = len(study.runs) - len(todo)
+    failed = sum(1 for r in rows if r["error"])
     summary = {
         "study": study.name,
         "engine": cfg.engine,
         "out": str(out),
         "runs": len(study.runs),
-        "ran": len(todo) - failed,
-        "skipped": len(study.runs) - len(todo),
+        "ran": len(rows) - failed - skipped,
+        "skipped": skipped,
         "failed": failed,
+        "rows": len(rows),
         "wall_s": time.perf_counter() - t0,
         "results": str(out / "results.parquet"),
     }
@@ -164,13 +192,61 @@ def run_one(engine: str, text: str, folder: str) -> dict:
 
 
 def read_rows(journal: str | Path) -> list[dict]:
-    """The rows of a sweep's ``results.jsonl`` (a torn last line, from a kill, is skipped)."""
+    """The rows of a sweep's ``results.jsonl``; none if there is no journal.
+
+    A line that is not JSON is a row torn by a kill or a full disk, and is skipped; a line that
+    is JSON but not a row (``null``, ``[1, 2]``, ``{}``, a row without its fields) is refused.
+
+    Raises
+    ------
+    StudyError
+        ``results.jsonl:LINE: ...`` for the first line that is not a row; the journal is not
+        a regular file, or too large.
+    """
+    path = Path(journal)
+    if not path.exists():
+        return []
+    try:
+        data = read_input(path, limit=1 << 30, what="journal")
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
     rows = []
-    with contextlib.suppress(FileNotFoundError), open(journal) as fh:
-        for line in fh:
-            with contextlib.suppress(json.JSONDecodeError):
-                rows.append(json.loads(line))
+    for number, line in enumerate(data.decode(errors="replace").splitlines(), start=1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if line.strip():
+                log.info("%s:%d: a torn row (not JSON), skipped", path, number)
+            continue
+        except RecursionError:
+            row = None
+        problem = _not_a_row(row)
+        if problem:
+            raise StudyError(f"{path}:{number}: not a row of a sweep ({problem}); "
+                             "remove or mend that line, then --resume")
+        rows.append(row)
     return rows
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` if it reads as a Dask scheduler's (``tcp://HOST:PORT``); else a one-line
+    :class:`~swarm.exceptions.UsageError`.
+
+    >>> check_scheduler("tcp://127.0.0.1:8786")
+    'tcp://127.0.0.1:8786'
+    >>> check_scheduler("foo://bar")
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.UsageError: --scheduler 'foo://bar': unknown protocol 'foo' (expected tcp://HOST:PORT)
+    """
+    m = _ADDRESS.match(address)
+    scheme = address.partition("://")[0] if "://" in address else None
+    if scheme is not None and scheme not in _SCHEMES:
+        raise UsageError(f"--scheduler {address!r}: unknown protocol {scheme!r} "
+                         "(expected tcp://HOST:PORT)")
+    if m is None or (m["port"] is not None and not 0 < int(m["port"]) < 65536):
+        raise UsageError(f"--scheduler {address!r}: expected an address like tcp://HOST:PORT")
+    return address
 
 
 def flatten_report(report: dict) -> dict:
@@ -212,6 +288,8 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="skip the runs already finished")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="start --jobs local workers even beyond the cores")
     p.set_defaults(func=_cli)
 
 
@@ -222,7 +300,7 @@ def _cli(args) -> int:
     main(SweepOptions(
         study=args.study, engine=args.engine, jobs=args.jobs, scheduler=args.scheduler,
         out=args.out, resume=args.resume, as_json=args.json,
-        progress=False if args.no_progress else None,
+        progress=False if args.no_progress else None, force=args.force,
     ))
     return 0
 
@@ -270,7 +348,7 @@ def _swarm(text: str, folder: Path) -> dict:
             shutil.rmtree(folder)  # what an unfinished earlier attempt left
         folder.mkdir(parents=True)
         scenario = folder / "scenario.toml"
-        scenario.write_text(text)
+        write_atomic(scenario, text)
         argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(folder),
                 "--json", "--no-progress"]
         with open(folder / "sweep-run.log", "wb") as err:
@@ -317,7 +395,7 @@ def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int
             folder = out / "runs" / _folder_name(run, cfg.engine)
             if cfg.engine == "simulate":
                 folder.mkdir(parents=True, exist_ok=True)
-                (folder / "scenario.toml").write_text(run.text)
+                write_atomic(folder / "scenario.toml", run.text)
             fut = client.submit(run_one, cfg.engine, run.text, str(folder.resolve()),
                                 key=f"gridswarm-{cfg.engine}-{run.key}", pure=False)
             futures[fut] = (run, folder)
@@ -331,7 +409,7 @@ def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int
                     failed += 1
                     log.warning("run %s failed: %s", folder.name, error)
                 if report and not (folder / "report.json").exists():
-                    _write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
+                    write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
                 _journal(out / JOURNAL, _row(run, cfg.engine, folder, report, error))
                 advance()
         finally:
@@ -353,16 +431,47 @@ def _client(cfg: SweepOptions, n_todo: int):
             except (OSError, TimeoutError) as exc:
                 raise LaunchError(f"--scheduler {cfg.scheduler}: cannot connect: {exc}") from None
         else:
-            default = 1 if cfg.engine == "swarm" else os.cpu_count() or 1
-            n = max(1, min(cfg.jobs or default, n_todo))
+            n = n_workers(cfg.jobs, cfg.engine, n_todo, force=cfg.force)
             # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
             stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=":0", silence_logs=quiet,
-            ))
+            with _sigint_ignored():  # the workers inherit it: Ctrl-C is the client's to handle
+                cluster = stack.enter_context(LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=":0", silence_logs=quiet,
+                ))
             client = stack.enter_context(Client(cluster))
         yield client
+
+
+def n_workers(jobs: int | None, engine: str, n_todo: int, *, force: bool = False) -> int:
+    """Local worker processes for ``n_todo`` runs: ``jobs`` (default one per core; 1 for the
+    swarm engine), at most one per core unless ``force`` (said in a warning), and never more
+    than the runs.
+
+    >>> n_workers(None, "simulate", 1), n_workers(3, "simulate", 10, force=True)
+    (1, 3)
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = cores or 1
+    n = jobs or (1 if engine == "swarm" else cores)
+    if n > cores and not force:
+        log.warning("--jobs %d: capped at %d, the cores here (--force starts %d)", n, cores, n)
+        n = cores
+    return max(1, min(n, n_todo))
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this block (in the main thread; elsewhere nothing changes)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager
@@ -421,10 +530,54 @@ def _cell(value):
 
 
 def _journal(path: Path, row: dict) -> None:
-    with open(path, "a") as fh:
-        fh.write(json.dumps(row) + "\n")
+    """Append ``row`` as one line, on a line of its own (after a torn last line too)."""
+    with open(path, "ab+") as fh:
+        torn = fh.tell() > 0 and (fh.seek(-1, os.SEEK_END), fh.read(1))[1] != b"\n"
+        fh.write((b"\n" if torn else b"") + json.dumps(row).encode() + b"\n")
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def _not_a_row(row: object) -> str | None:
+    """What makes ``row`` (a decoded journal line) not a row of a sweep; None if it is one."""
+    if not isinstance(row, dict):
+        return f"{type(row).__name__ if row is not None else 'null'}, not an object"
+    for name, kind in _ROW_FIELDS.items():
+        if name not in row:
+            return f"no {name!r}"
+        value = row[name]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"{name!r} is {json.dumps(value)[:40]}"
+    return None
+
+
+def _check_out(out: Path, study: Study, resume: bool) -> None:
+    """Refuse an output folder that is a file, holds anything but a sweep, or holds a sweep
+    without ``--resume``."""
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out {out}: is a file, not a folder")
+    if (out / JOURNAL).exists() and not resume:
+        raise StudyError(f"{out}: already holds a sweep; --resume goes on with it")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in _OWN
+                         and not p.name.endswith(".part"))
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise StudyError(f"{out}: holds files that are not a sweep's ({shown}); "
+                             "give an empty or a new --out")
+
+
+def _check_same_study(out: Path, study: Study, rows: list[dict]) -> None:
+    """Refuse to go on with a sweep of another study: one with finished rows that are not runs
+    of ``study`` (its tables would lose them)."""
+    keys = {run.key for run in study.runs}
+    foreign = [r for r in rows if r["key"] not in keys]
+    if foreign:
+        raise StudyError(
+            f"--resume: {out} holds a sweep of another study: {len(foreign)} of its "
+            f"{len(rows)} rows are not runs of {study.path} (a changed study or base); "
+            "give another --out"
+        )
 
 
 def _current_rows(study: Study, rows: list[dict]) -> list[dict]:
@@ -451,11 +604,19 @@ def _write_tables(rows: list[dict], out: Path) -> None:
         names.insert(0, fixed)
     columns = {name: [_plain(row.get(name)) for row in rows] for name in names}
     table = pa.table({name: _array(values) for name, values in columns.items()})
-    tmp = out / ".results.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, out / "results.parquet")
-    pacsv.write_csv(table, tmp)
-    os.replace(tmp, out / "results.csv")
+    tables = (out / "results.parquet", out / "results.csv")
+    try:
+        with atomic_file(tables[0]) as fh:
+            pq.write_table(table, fh)
+        with atomic_file(tables[1]) as fh:
+            pacsv.write_csv(table, fh)
+    except OSError:
+        # tables of an earlier state would read as complete: the journal holds every row,
+        # and --resume writes them again
+        for path in tables:
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)
+        raise
 
 
 def _plain(value):
@@ -479,12 +640,6 @@ def _plot(study: Study, rows: list[dict], out: Path) -> None:
     ok = [row for row in rows if not row.get("error")]
     if ok and study.varied:
         plot_study(ok, study.axes, study.metrics, out / "plots")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _print(summary: dict, study: Study, rows: list[dict], as_json: bool) -> None:
