@@ -412,8 +412,15 @@ def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int
                     write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
                 _journal(out / JOURNAL, _row(run, cfg.engine, folder, report, error))
                 advance()
-        finally:
+        except KeyboardInterrupt:
+            # the local workers end with the cluster: what they would say of it is noise
+            logging.getLogger("distributed").setLevel(logging.CRITICAL)
+            if cfg.scheduler is not None:
+                client.cancel(list(futures))
+            raise
+        except BaseException:
             client.cancel(list(futures))
+            raise
     return failed
 
 
@@ -422,8 +429,11 @@ def _client(cfg: SweepOptions, n_todo: int):
     import dask
     from dask.distributed import Client, LocalCluster
 
-    quiet = max(logging.WARNING, logging.getLogger().getEffectiveLevel())
+    level = logging.getLogger().getEffectiveLevel()
+    quiet = max(logging.WARNING, level)
     logging.getLogger("distributed").setLevel(quiet)  # its INFO lines are not the user's
+    # the worker processes' warnings (a task cancelled as the cluster closes) neither, but -vv
+    workers = level if level <= logging.DEBUG else logging.ERROR
     with contextlib.ExitStack() as stack:
         if cfg.scheduler is not None:
             try:
@@ -437,7 +447,7 @@ def _client(cfg: SweepOptions, n_todo: int):
             with _sigint_ignored():  # the workers inherit it: Ctrl-C is the client's to handle
                 cluster = stack.enter_context(LocalCluster(
                     n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=":0", silence_logs=quiet,
+                    dashboard_address=":0", silence_logs=workers,
                 ))
             client = stack.enter_context(Client(cluster))
         yield client
@@ -561,6 +571,9 @@ def _check_out(out: Path, study: Study, resume: bool) -> None:
     if out.is_dir():
         foreign = sorted(p.name for p in out.iterdir() if p.name not in _OWN
                          and not p.name.endswith(".part"))
+        if "report.json" in foreign or "run.mcap" in foreign:
+            raise StudyError(f"{out}: holds a run (report.json), not a sweep; "
+                             "give an empty or a new --out")
         if foreign:
             shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
             raise StudyError(f"{out}: holds files that are not a sweep's ({shown}); "
