@@ -14,11 +14,11 @@ from __future__ import annotations
 import errno
 import os
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "os_error_line", "read_input",
+__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "named", "os_error_line", "read_input",
            "write_atomic"]
 
 INPUT_LIMIT = 16 * 1024 * 1024
@@ -76,9 +76,28 @@ def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, dst)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except OSError as exc:
+        with suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if exc.filename is None:  # a write or a flush: name the file it was for
+            raise named(exc, dst) from exc
         raise
+    except BaseException:
+        with suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
+
+
+def named(exc: OSError, path: str | Path) -> OSError:
+    """``exc`` with ``path`` as its file name (the same errno and cause): an error of a write
+    or a flush names no file, and one line must.
+
+    >>> os_error_line(named(OSError(errno.ENOSPC, "No space left on device"), "a/b.csv"))
+    'a/b.csv: no space left on device (ENOSPC)'
+    """
+    if exc.filename is not None or exc.errno is None:
+        return exc
+    return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> None:

@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import itertools
+import json
 import math
 import re
 import tomllib
@@ -250,7 +251,9 @@ def _decode(path: Path) -> StudyFile:
     except OSError as exc:
         raise StudyError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
-        spec = msgspec.toml.decode(raw, type=StudyFile)
+        spec = msgspec.toml.decode(raw.decode(), type=StudyFile)
+    except UnicodeDecodeError:
+        raise StudyError(f"{path}: not a text file (not UTF-8)") from None
     except msgspec.ValidationError as exc:
         problem, sep, at = str(exc).rpartition(" - at `")
         where = at.rstrip("`").removeprefix("$.") if sep else ""
@@ -341,6 +344,9 @@ def _stem(path: Path) -> str:
 def _varied(spec: StudyFile, where: str) -> tuple[str, ...]:
     names = list(spec.grid)
     for name in [*names, *(n for p in spec.point for n in p)]:
+        if not name.isprintable() or any(c.isspace() for c in name):
+            raise StudyError(f"{where}: {json.dumps(name)[:60]}: a key path has no spaces or "
+                             "control characters (e.g. \"link.*.loss\")")
         if name.count(".") >= MAX_KEY_PARTS:
             raise StudyError(f"{where}: {name[:40]!r}...: a key path of {name.count('.') + 1} "
                              f"parts; at most {MAX_KEY_PARTS} (no scenario field is that deep)")

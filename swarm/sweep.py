@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.exceptions import LaunchError, StudyError, UsageError
-from swarm.files import atomic_file, read_input, write_atomic
+from swarm.files import atomic_file, named, read_input, write_atomic
 from swarm.paths import RECORDINGS
 from swarm.scenario import Experiment
 from swarm.study import Run, Study, load_study
@@ -541,11 +541,14 @@ def _cell(value):
 
 def _journal(path: Path, row: dict) -> None:
     """Append ``row`` as one line, on a line of its own (after a torn last line too)."""
-    with open(path, "ab+") as fh:
-        torn = fh.tell() > 0 and (fh.seek(-1, os.SEEK_END), fh.read(1))[1] != b"\n"
-        fh.write((b"\n" if torn else b"") + json.dumps(row).encode() + b"\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        with open(path, "ab+") as fh:
+            torn = fh.tell() > 0 and (fh.seek(-1, os.SEEK_END), fh.read(1))[1] != b"\n"
+            fh.write((b"\n" if torn else b"") + json.dumps(row).encode() + b"\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:  # a full disk: the line may be torn, the next append mends that
+        raise named(exc, path) from exc
 
 
 def _not_a_row(row: object) -> str | None:

@@ -21,15 +21,19 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import tomllib
 import uuid
+from datetime import timedelta
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from swarm import cli, study, sweep
-from swarm.exceptions import StudyError
+from swarm.exceptions import GridswarmError, StudyError
 from swarm.study import MAX_RUNS, apply_override, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -384,3 +388,97 @@ def test_a_read_only_disk_is_one_line_and_the_tables_stay(swept, tmp_path, tmpfs
     assert len(lines) == 1 and lines[0].startswith(f"gridswarm sweep: error: {out}"), lines
     assert lines[0].endswith(": read-only file system (EROFS)"), lines
     assert (out / "results.parquet").read_bytes() == tables
+
+
+# ------------------------------------------------------------ generated studies (hypothesis)
+
+_PARTS = ["run", "ts", "seed", "duration", "control", "pins", "graph", "select", "m", "c_v",
+          "event", "load", "0", "5", "-1", "99999999", "t", "kind", "plant", "dg", "3", "mp",
+          "r_n", "link", "*", "2-3", "plant-*", "plant-2", "9-9", "loss", "delay", "label", "",
+          "x", "é", " ", "[", "'", '"', "\\"]
+_REAL_KEYS = ["run.ts", "run.seed", "run.duration", "control.pins", "control.graph",
+              "control.select.m", "control.c_v", "event.0.t", "plant.dg.3.mp", "link.*.loss",
+              "link.2-3.delay", "link.plant-*.delay", "load.0.p", "label"]
+_key_paths = (st.sampled_from(_REAL_KEYS)
+              | st.lists(st.sampled_from(_PARTS), min_size=1, max_size=6).map(".".join)
+              | st.text(max_size=30) | st.integers(9, 1200).map(lambda n: ".".join(["a"] * n)))
+_scalars = (st.booleans() | st.integers(-2**70, 2**70) | st.floats()
+            | st.sampled_from([0.0, 0.3, 1e-3, 1e-7, 2, 400.0, 1e300])
+            | st.text(max_size=20) | st.sampled_from(["/dev/zero", "ring5", "", "..", "/"]))
+_values = st.recursive(_scalars, lambda inner: st.lists(inner, max_size=3)
+                       | st.dictionaries(st.text(max_size=8), inner, max_size=3), max_leaves=8)
+
+
+_GRIDS = st.dictionaries(_key_paths, st.lists(_values, max_size=3) | _values, max_size=3)
+_POINTS = st.lists(st.dictionaries(_key_paths, _values, max_size=3), max_size=2)
+
+
+@st.composite
+def _study_docs(draw) -> dict:
+    """Half the time a study whose own fields are right and whose grid and points are not
+    (what reaches the scenario loader); else any of its fields wrong."""
+    if draw(st.booleans()):
+        grid = st.dictionaries(_key_paths, st.lists(_values, min_size=1, max_size=3), max_size=3)
+        doc: dict = {"base": str(BASE), "grid": draw(grid), "point": draw(_POINTS)}
+        if draw(st.booleans()):  # a grid that may well be right
+            near = st.sampled_from([1e-3, 5e-4, 0.2, 0.0, 1, 2, [3], [1, 3], "ring5", 0.05])
+            doc["grid"] = {draw(st.sampled_from(_REAL_KEYS)): draw(st.lists(near, min_size=1,
+                                                                            max_size=3))}
+        if draw(st.booleans()):
+            doc["repeat"] = draw(st.integers(1, 3))
+        if draw(st.booleans()):
+            doc["name"] = draw(st.from_regex(r"[A-Za-z0-9_.-]{1,64}", fullmatch=True))
+        return doc
+    doc = {}
+    if draw(st.integers(0, 5)):
+        doc["base"] = draw(st.sampled_from([str(BASE), "/dev/zero", "", "nope.toml", "SELF",
+                                            "/", str(ROOT / "studies" / "loss.toml")]))
+    for key, strategy in [("name", st.text(max_size=70) | st.sampled_from(["..", ".", "a/b"])),
+                          ("repeat", st.sampled_from([0, 1, 2, 3, -1, 10_001, 2**63])),
+                          ("metrics", st.lists(st.text(max_size=10), max_size=2)),
+                          ("axes", st.lists(_key_paths, max_size=2)),
+                          ("grid", _GRIDS), ("point", _POINTS), ("extra", _values)]:
+        if draw(st.booleans()):
+            doc[key] = draw(strategy)
+    return doc
+
+
+def _toml(doc: dict) -> str | None:
+    import tomli_w
+
+    try:
+        return tomli_w.dumps(doc)
+    except (TypeError, ValueError):  # None, NaN keys: not TOML at all; the raw text case covers
+        return None
+
+
+@settings(max_examples=int(os.environ.get('HUNT', 120)), deadline=timedelta(seconds=30),
+          suppress_health_check=[HealthCheck.too_slow])
+@given(_study_docs(), st.binary(max_size=200))
+def test_a_generated_study_loads_or_is_refused_in_one_line(doc, raw):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "gen.toml"
+        if doc.get("base") == "SELF":
+            doc["base"] = str(path)
+        text = _toml(doc)
+        path.write_bytes(text.encode() if text is not None else raw)
+        try:
+            loaded = load_study(path)
+        except GridswarmError as exc:  # the user's error: one line, naming something
+            message = str(exc)
+            event(f"refused: {message.rpartition(': ')[2][:30]}")
+            assert message and "\n" not in message and "Traceback" not in message, message
+            return
+        event("loaded")
+        assert 1 <= len(loaded.runs) <= MAX_RUNS
+        assert loaded.name not in (".", "..") and "/" not in loaded.name
+
+
+@settings(max_examples=300, deadline=timedelta(seconds=5))
+@given(_key_paths, _values)
+def test_a_generated_key_path_applies_or_is_one_value_error(key_path, value):
+    doc = tomllib.loads(BASE.read_text())
+    try:
+        apply_override(doc, key_path, value)
+    except ValueError as exc:
+        assert str(exc) and "\n" not in str(exc)
