@@ -80,7 +80,7 @@ _ROW_FIELDS: dict[str, type | tuple[type, ...]] = {
 }
 # what a sweep's folder holds (anything else: the folder is not a sweep's)
 _OWN = frozenset({"study.toml", "runs", "plots", JOURNAL, "results.parquet", "results.csv"})
-_SCHEMES = ("tcp", "tls", "ws", "wss", "inproc", "ucx")
+_SCHEMES = ("tcp", "tls", "ws", "wss")
 _ADDRESS = re.compile(
     r"^(?P<scheme>[a-z]+)://(?P<host>[^\s:/\[\]]+|\[[0-9a-fA-F:]+\])(?::(?P<port>\d{1,5}))?$"
 )
@@ -438,8 +438,9 @@ def _client(cfg: SweepOptions, n_todo: int):
         if cfg.scheduler is not None:
             try:
                 client = stack.enter_context(Client(cfg.scheduler, timeout="20s"))
-            except (OSError, TimeoutError) as exc:
-                raise LaunchError(f"--scheduler {cfg.scheduler}: cannot connect: {exc}") from None
+            except (OSError, TimeoutError, ValueError) as exc:
+                why = " ".join(str(exc).split()) or type(exc).__name__
+                raise LaunchError(f"--scheduler {cfg.scheduler}: cannot connect: {why}") from None
         else:
             n = n_workers(cfg.jobs, cfg.engine, n_todo, force=cfg.force)
             # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task

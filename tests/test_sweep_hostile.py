@@ -452,7 +452,7 @@ def _toml(doc: dict) -> str | None:
         return None
 
 
-@settings(max_examples=int(os.environ.get('HUNT', 120)), deadline=timedelta(seconds=30),
+@settings(max_examples=120, deadline=timedelta(seconds=30),
           suppress_health_check=[HealthCheck.too_slow])
 @given(_study_docs(), st.binary(max_size=200))
 def test_a_generated_study_loads_or_is_refused_in_one_line(doc, raw):
