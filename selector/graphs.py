@@ -204,6 +204,10 @@ def parse_edgelist(text: str, *, source: str = "<text>", n: int | None = None) -
     return from_links(links, size, name=source)
 
 
+_EDGELIST_MAX = 16 * 1024 * 1024
+"""Largest edge-list file read, bytes (a 1,000-DG complete graph is about 8 MB)."""
+
+
 def read_edgelist(path: str | os.PathLike[str], *, n: int | None = None) -> nx.DiGraph:
     """Read a communication graph from an edge-list file (see :func:`parse_edgelist`).
 
@@ -232,17 +236,19 @@ def read_edgelist(path: str | os.PathLike[str], *, n: int | None = None) -> nx.D
     ...     sorted(read_edgelist(f).edges)
     [(1, 2), (2, 1)]
     """
-    from swarm.files import read_input
-
     file = Path(path)
     try:
-        text = read_input(file, what="graph file").decode("utf-8")
+        if file.exists() and not file.is_file():  # /dev/zero, a fifo: never read
+            raise GraphError(f"{file}: not a regular file")
+        with file.open("rb") as fh:
+            data = fh.read(_EDGELIST_MAX + 1)
+        if len(data) > _EDGELIST_MAX:
+            raise GraphError(f"{file}: more than {_EDGELIST_MAX} bytes: not an edge list")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise GraphError(f"{file}: no such file") from None
     except UnicodeDecodeError:
         raise GraphError(f"{file}: not a text file") from None
-    except ValueError as exc:  # not a regular file (/dev/zero), or too large
-        raise GraphError(str(exc)) from None
     except OSError as exc:
         raise GraphError(f"{file}: cannot read: {exc.strerror or exc}") from None
     return parse_edgelist(text, source=str(file), n=n)
