@@ -214,6 +214,7 @@ class _Agent:
         self.pub_sp: zenoh.Publisher
         self.pub_c: zenoh.Publisher
         self.pub_ev: zenoh.Publisher
+        self.pub_ack: zenoh.Publisher
 
     # ---- set-up ---------------------------------------------------------------------------
     def run(self) -> msg.Stats:
@@ -223,6 +224,7 @@ class _Agent:
             publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
             publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
             publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
+            publisher(s, keys.ack(run, _ROLE, me)) as self.pub_ack,
             Feed(s, keys.state(run, self.dg), msg.State, self.decoder, self.inbox.put_state,
                  capacity=_FIFO_CAPACITY) as self.feed_state,
             _Feeds(s, run, self.spec.in_neighbours, self.decoder, self.inbox.put_consensus)
@@ -267,7 +269,7 @@ class _Agent:
     def _on_link(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
                                 key=str(sample.key_expr))
-        if m is not None:
+        if m is not None and m.dst in (keys.ANY, self.dg):  # the links into this DG only
             self.inbox.put_command(m)
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
@@ -495,10 +497,17 @@ class _Agent:
         return control.Setpoint(omega_n=omega_n, v_n=v_n)
 
     def _command(self, cmd: msg.LinkCommand) -> None:
+        """Apply a live command from this tick on: an Event per link it changed, then the
+        acknowledgement (:class:`bus.messages.LinkAck`) that ``gridswarm link`` waits for."""
         what = f" {cmd.value:g}" if cmd.value is not None else ""
-        for name in self.intake.apply(cmd):
+        changed = self.intake.apply(cmd)
+        for name in changed:
             self._event(cmd.action, f"{name}: live {cmd.action}{what}", link=name,
                         value=cmd.value)
+        self.pub_ack.put(msg.encode(msg.LinkAck(
+            run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
+            command=cmd.id, action=cmd.action, src=cmd.src, dst=cmd.dst, links=changed)))
+        self.count.sent["ack"] += 1
 
     def _event(self, kind: str, text: str, *, link: str | None = None,
                value: float | None = None, dg: int | None = None) -> None:

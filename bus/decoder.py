@@ -241,7 +241,7 @@ class Decoder:
         dg = getattr(msg, "dg", None)
         if dg is not None and not 1 <= dg <= self.n_dg:
             return "no such DG"
-        if isinstance(msg, bm.LinkCommand):
+        if isinstance(msg, bm.LinkCommand | bm.LinkAck):
             for end in (msg.src, msg.dst):
                 if end != keys.ANY and not 0 <= end <= self.n_dg:
                     return "no such DG"
@@ -371,8 +371,9 @@ def _key_info(key: str) -> _KeyInfo | None:
 
 _PER_TICK = (bm.State, bm.Consensus, bm.Setpoint, bm.Clock)
 """Types whose tick moves :attr:`Decoder.now` (every tick's data, from the plant's clock)."""
-_OWN_CLOCK = (bm.LinkCommand, bm.Control, bm.Stats)
-"""Types whose tick is the sender's own view (an operator's command says tick 0): no window."""
+_OWN_CLOCK = (bm.LinkCommand, bm.LinkAck, bm.Control, bm.Stats)
+"""Types whose tick is the sender's own view (an operator's command, an agent's acknowledgement
+of it): no window."""
 _KEY_CACHE_MAX = 4096
 _KeyInfo = tuple[str, "type[Message] | None", "int | None", "keys.Member | None", str]
 _KEY_CACHE: dict[str, _KeyInfo | None] = {}

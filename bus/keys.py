@@ -10,6 +10,7 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/control/config           queryable served by the launcher (parameters of the run)
     gs/<run>/control/start|stop       Control    launcher -> everyone
     gs/<run>/control/link             LinkCommand  live fault commands
+    gs/<run>/ack/<role>/<id>          LinkAck    a member applied a live command -> link CLI
     gs/<run>/stats/<role>/<id>        Stats      final counters of each process
     gs/<run>/log/<role>/<id>          Log        each process's log records (foxglove.Log)
     gs/<run>/alive/<role>/<id>        liveliness token of each process
@@ -51,6 +52,8 @@ __all__ = [
     "Key",
     "Link",
     "Member",
+    "ack",
+    "ack_all",
     "agent_id",
     "alive",
     "alive_all",
@@ -105,6 +108,7 @@ KINDS = (
     "stats",
     "log",
     "alive",
+    "ack",
 )
 """Every ``kind`` that :func:`parse` returns."""
 
@@ -324,6 +328,22 @@ def link(run: str) -> str:
     return control(run, "link")
 
 
+def ack(run: str, role: str, id: str) -> str:
+    """Key of ``role``/``id``'s acknowledgements of the live link commands it applied.
+
+    Each member writes its own key (the router's access list pins it to its sender).
+
+    >>> ack("r1", "agent", "dg3")
+    'gs/r1/ack/agent/dg3'
+    """
+    return f"{_run(run)}/ack/{check_part(role, 'role')}/{check_part(id, 'id')}"
+
+
+def ack_all(run: str) -> str:
+    """Key expression matching every member's acknowledgements."""
+    return f"{_run(run)}/ack/*/*"
+
+
 def control_all(run: str) -> str:
     """Key expression matching every control key."""
     return f"{_run(run)}/control/**"
@@ -460,7 +480,7 @@ def topic_key(run: str, topic: str) -> str:
 
 
 def member(key: str) -> Member:
-    """The member (role and id) of a ``stats``, ``log``, ``alive`` or per-member ``event`` key.
+    """The member (role and id) of a ``stats``, ``log``, ``alive``, ``ack`` or ``event`` key.
 
     >>> member("gs/r/alive/agent/dg2"), member("gs/r/event/plant/main")
     (Member(role='agent', id='dg2'), Member(role='plant', id='main'))
@@ -476,8 +496,8 @@ def owner(key: str) -> Member | None:
     """The one member whose messages ``key`` carries, or None where any member may write.
 
     States and the clock are the plant's, an agent's consensus and set points its own, a
-    ``stats``, ``log``, ``alive`` or ``event`` key names its member, start, stop and config are
-    the launcher's; ``control/link`` (an operator's) has no single owner. A
+    ``stats``, ``log``, ``alive``, ``ack`` or ``event`` key names its member, start, stop and
+    config are the launcher's; ``control/link`` (an operator's) has no single owner. A
     message whose ``sender`` is not its key's owner is a forgery; a key that is not ours
     raises BusError.
 
@@ -504,7 +524,7 @@ def owner(key: str) -> Member | None:
 _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
 _SIMPLE = {("plant", "clock"): "clock"}
-_MEMBER_KINDS = ("stats", "log", "alive", "event")
+_MEMBER_KINDS = ("stats", "log", "alive", "event", "ack")
 _PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
 
 

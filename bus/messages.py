@@ -43,6 +43,7 @@ __all__ = [
     "Consensus",
     "Control",
     "Event",
+    "LinkAck",
     "LinkCommand",
     "Log",
     "LogTime",
@@ -63,6 +64,7 @@ __all__ = [
 DG = Annotated[int, msgspec.Meta(ge=1, description="DG number, 1-based")]
 Tick = Annotated[int, msgspec.Meta(ge=0, description="tick index k of the plant clock")]
 Seconds = Annotated[float, msgspec.Meta(ge=0.0, description="simulated time [s]")]
+CommandId = Annotated[str, msgspec.Meta(max_length=64, description="a live command's id")]
 LinkEnd = Annotated[
     int, msgspec.Meta(ge=keys.ANY, description="DG number; 0 is the plant, -1 every DG")
 ]
@@ -241,12 +243,42 @@ class LinkCommand(Message, frozen=True, tag=True, kw_only=True, omit_defaults=Tr
         dst); :data:`bus.keys.ANY` (-1) is every DG.
     value : float or None
         Needed by ``loss`` and ``delay``; not written when None.
+    id : str
+        The command's id, chosen by its sender (``gridswarm link``) and echoed by every
+        :class:`LinkAck`; not written when empty.
     """
 
     action: Literal["cut", "restore", "loss", "delay"]
     src: LinkEnd
     dst: LinkEnd
     value: float | None = None
+    id: CommandId = ""
+
+
+class LinkAck(Message, frozen=True, tag=True, kw_only=True, omit_defaults=True):
+    """A member applied a live link command (key :func:`bus.keys.ack`, its own).
+
+    ``tick`` and ``t`` are the member's tick at which the command took effect: the first
+    tick whose messages pass the changed link model. Agent i acknowledges every command on a
+    link into DG i (``dst`` i or every DG), also one that matched none of its links.
+
+    Attributes
+    ----------
+    command : str
+        The :attr:`LinkCommand.id` acknowledged.
+    action : {"cut", "restore", "loss", "delay"}
+        The command's action.
+    src, dst : int
+        The command's link ends, as in :class:`LinkCommand`.
+    links : list of str
+        The links it changed here (``"2->3"`` ...); empty when none of them matched.
+    """
+
+    command: CommandId
+    action: Literal["cut", "restore", "loss", "delay"]
+    src: LinkEnd
+    dst: LinkEnd
+    links: list[str] = []
 
 
 class Control(Message, frozen=True, tag=True, kw_only=True):
@@ -343,7 +375,8 @@ class Log(Message, frozen=True, tag=True, kw_only=True):
 
 TYPES: dict[str, type[Message]] = {
     t.__name__: t
-    for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, Control, Stats, Log)
+    for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, LinkAck, Control, Stats,
+              Log)
 }
 """Every message type by name (the ``type`` tag on the wire)."""
 
@@ -445,6 +478,7 @@ _KIND_TYPES: dict[str, type[Message]] = {
     "clock": Clock,
     "event": Event,
     "control/link": LinkCommand,
+    "ack": LinkAck,
     "control/start": Control,
     "control/stop": Control,
     "stats": Stats,

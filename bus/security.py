@@ -5,7 +5,8 @@ With ``security = true`` in a scenario, every process of the run joins the route
 a password generated for this run only, and the router denies everything the list below does
 not allow. Each process may read the whole run, and may write only its own keys::
 
-    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, its events, its liveliness token
+    agent/dg<i>    gs/<run>/agent/dg<i>/**, its Stats, its events, its acknowledgements of
+                   live commands (gs/<run>/ack/agent/dg<i>), its liveliness token
     plant/main     gs/<run>/plant/** (states, clock), Stats, events; answers queries on
                    its states and on the set points in force (gs/<run>/agent/*/setpoint)
     recorder/main  nothing but its liveliness tokens (its own, and one per Stats it recorded)
@@ -363,7 +364,7 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
         assert dg is not None, ident
         own = f"{keys.setpoint(run, dg).rsplit('/', 1)[0]}/**"
         return [token, (put, [own, keys.event(run, role, ident), keys.stats(run, role, ident),
-                              logs])]  # fmt: skip
+                              keys.ack(run, role, ident), logs])]  # fmt: skip
     if role == "plant":
         own = f"{keys.clock(run).rsplit('/', 1)[0]}/**"
         answers = [own, keys.setpoint_all(run)]  # its queryables: states, set points in force

@@ -24,7 +24,7 @@ import numpy as np
 
 from bus import messages as bm
 from bus.exceptions import BusError
-from bus.keys import Link, Member
+from bus.keys import ANY, PLANT, Link, Member
 from swarm.exceptions import RecordingError
 from swarm.mcapio import RunMetadata
 from swarm.mcapread import Damage, Recorded, iter_messages, read_metadata
@@ -38,6 +38,7 @@ __all__ = [
     "event_metrics",
     "event_text",
     "final_graph",
+    "live_commands",
     "read_trajectory",
     "reference_lost",
     "run_events",
@@ -75,6 +76,10 @@ class Trajectory:
     edges : tuple of (int, int)
         The communication graph's links ``(j, i)`` (DG j sends to DG i), for
         ``reference_lost``.
+    commands : tuple of bus.messages.LinkCommand
+        The live link commands sent to the run (``gridswarm link``), as recorded.
+    acks : tuple of bus.messages.LinkAck
+        The members' acknowledgements of them (which member applied which, at which tick).
     """
 
     t: np.ndarray
@@ -88,6 +93,8 @@ class Trajectory:
     tripped: np.ndarray | None = None
     events: tuple[bm.Event, ...] = field(default=())
     edges: tuple[tuple[int, int], ...] = field(default=())
+    commands: tuple[bm.LinkCommand, ...] = field(default=())
+    acks: tuple[bm.LinkAck, ...] = field(default=())
 
     @property
     def n_dg(self) -> int:
@@ -107,8 +114,9 @@ class Trajectory:
 
         One row per tick at which every DG's state was recorded (ticks in order), columns DG
         1..N; ``mp``, ``v_ref``, ``omega_ref`` and the graph's edges come from the run
-        metadata, events from the Event messages (in time order). Records of other types are
-        ignored.
+        metadata, events from the Event messages (in time order), live commands and their
+        acknowledgements from the LinkCommand and LinkAck messages. Records of other types
+        are ignored.
 
         Raises
         ------
@@ -117,11 +125,17 @@ class Trajectory:
         """
         rows: dict[int, dict[int, bm.State]] = defaultdict(dict)
         events: list[bm.Event] = []
+        commands: list[bm.LinkCommand] = []
+        acks: list[bm.LinkAck] = []
         for rec in records:
             if isinstance(rec.msg, bm.State):  # the first of a tick counts, not a later copy
                 rows[rec.msg.tick].setdefault(rec.msg.dg, rec.msg)
             elif isinstance(rec.msg, bm.Event):
                 events.append(rec.msg)
+            elif isinstance(rec.msg, bm.LinkCommand):
+                commands.append(rec.msg)
+            elif isinstance(rec.msg, bm.LinkAck):
+                acks.append(rec.msg)
         n = meta.n_dg or max((dg for row in rows.values() for dg in row), default=0)
         ticks = sorted(k for k, row in rows.items() if len(row) == n and n > 0)
         if not ticks:
@@ -146,6 +160,7 @@ class Trajectory:
             tripped=tripped if tripped.any() else None,
             events=tuple(sorted(events, key=lambda e: e.t)),
             edges=tuple((int(j), int(i)) for j, i in meta.edges),
+            commands=tuple(commands), acks=tuple(acks),
         )  # fmt: skip
 
 
@@ -161,7 +176,8 @@ def read_trajectory(path: str | os.PathLike[str], *, damage: Damage | None = Non
         Not a finished recording of ours, or no complete tick of states in it.
     """
     meta = read_metadata(path)
-    records = iter_messages(path, kinds=("state", "event"), damage=damage)
+    records = iter_messages(path, kinds=("state", "event", "control/link", "ack"),
+                            damage=damage)
     return Trajectory.from_records(records, meta, str(path))
 
 
@@ -242,7 +258,7 @@ def build_report(
     alive = traj.alive()
     e_v = np.where(alive, traj.v_od - traj.v_ref, 0.0)
     e_w = np.where(alive, traj.omega - traj.omega_ref, 0.0)
-    events = _windows(run_events(traj.events))
+    events = _windows(run_events(traj.events, traj.commands, traj.acks))
     t_next = events[0]["t_next"]  # the islanding transient lasts until the next event
     k_end = len(traj.t) if t_next is None else _index_at(traj.t, t_next) + 1
     island = slice(0, k_end)
@@ -306,38 +322,108 @@ EVENT_KINDS = ("load", "trip", "cut", "restore", "loss", "delay")
 """Event kinds that are events of the run (the rest are summaries, timing and bookkeeping)."""
 
 
-def run_events(records: Iterable[bm.Event]) -> list[dict]:
+def run_events(records: Iterable[bm.Event], commands: Iterable[bm.LinkCommand] = (),
+               acks: Iterable[bm.LinkAck] = ()) -> list[dict]:  # fmt: skip
     """The events of a run, in time order, the islanding at t = 0 first.
 
     The scenario's events as the plant applied them (``load``, ``trip``, ``cut``,
     ``restore``), a receiver's ``[[link]]`` cut windows and live link commands (``cut``,
     ``restore``, ``loss``, ``delay``), each once; per-link summaries of drops and delays and
-    the agents' own notes are not events. Each is ``{"t", "kind", ...}`` with the record's
-    ``dg``, ``link``, ``value`` and ``text`` where it has them.
+    the agents' own notes are not events. Each is ``{"t", "tick", "kind", ...}`` with the
+    record's ``dg``, ``link``, ``value`` and ``text`` where it has them.
+
+    A live command (``gridswarm link``) is one event, sent or applied (:func:`live_commands`):
+    at the first tick a member applied it, else at the tick it was sent; the agents' own
+    Events of the links it changed are not counted again.
 
     >>> ev = bm.Event(run="r", tick=4, t=0.4, sender="plant/main", kind="trip", dg=5,
     ...               text="DG5 tripped")
-    >>> [e["kind"] for e in run_events([ev, ev])]
-    ['islanding', 'trip']
+    >>> [(e["kind"], e["tick"]) for e in run_events([ev, ev])]
+    [('islanding', 0), ('trip', 4)]
     """
-    out = [{"t": 0.0, "kind": "islanding", "text": "islanded; secondary control starts"}]
+    acks = list(acks)
+    out = [{"t": 0.0, "tick": 0, "kind": "islanding",
+            "text": "islanded; secondary control starts"}]  # fmt: skip
+    applied = {(a.sender, a.tick, a.action) for a in acks}  # told by the command's event
     seen = set()
     for ev in sorted(records, key=lambda e: e.t):
         if ev.kind not in EVENT_KINDS or (ev.kind == "trip" and ev.sender != _PLANT):
             continue
         if ev.kind in ("loss", "delay") and "live" not in ev.text:
             continue  # a recording of before the summaries: one event per delayed message
+        if "live" in ev.text and (ev.sender, ev.tick, ev.kind) in applied:
+            continue
         key = (ev.tick, ev.kind, ev.dg, ev.link)
         if key in seen:
             continue
         seen.add(key)
-        entry = {"t": float(ev.t), "kind": ev.kind}
+        entry = {"t": float(ev.t), "tick": int(ev.tick), "kind": ev.kind}
         for name in ("dg", "link", "value"):
             if getattr(ev, name) is not None:
                 entry[name] = getattr(ev, name)
         entry["text"] = ev.text
         out.append(entry)
+    out.extend(live_commands(commands, acks))
+    return sorted(out, key=lambda e: e["t"])  # stable: the islanding stays first
+
+
+def live_commands(commands: Iterable[bm.LinkCommand], acks: Iterable[bm.LinkAck]
+                  ) -> list[dict]:  # fmt: skip
+    """One event per live link command of a run, confirmed or not, in the order sent.
+
+    Each is ``{"t", "tick", "kind", "link", "value", "text"}`` like every event (``tick``:
+    the first tick a member applied it at, else the tick it was sent at), and ``command``
+    (its id), ``sender``, ``sent_tick``, ``confirmed`` (``{member: tick}``: who applied it,
+    at which tick; empty if nobody did) and ``links`` (the links it changed). A command
+    recorded without an id (an older ``gridswarm link``) is left to the agents' Events.
+
+    >>> cmd = bm.LinkCommand(run="r", tick=7, t=0.7, sender="link/cli", action="cut", src=2,
+    ...                      dst=3, id="c1")
+    >>> ack = bm.LinkAck(run="r", tick=9, t=0.9, sender="agent/dg3", command="c1",
+    ...                  action="cut", src=2, dst=3, links=["2->3"])
+    >>> [(e["tick"], e["confirmed"]) for e in live_commands([cmd], [ack])]
+    [(9, {'agent/dg3': 9})]
+    >>> live_commands([cmd], [])[0]["text"]
+    'live cut 2->3 from link/cli at tick 7: confirmed by no member'
+    """
+    by_id: dict[str, list[bm.LinkAck]] = defaultdict(list)
+    for ack in acks:
+        by_id[ack.command].append(ack)
+    out, seen = [], set()
+    for cmd in commands:
+        if not cmd.id or cmd.id in seen:
+            continue
+        seen.add(cmd.id)
+        out.append(_command_event(cmd, by_id.get(cmd.id, [])))
+    for ident, group in by_id.items():  # applied, but the command itself is not recorded
+        if ident and ident not in seen:
+            first = min(group, key=lambda a: a.tick)
+            cmd = bm.LinkCommand(run=first.run, tick=first.tick, t=first.t, sender="?",
+                                 action=first.action, src=first.src, dst=first.dst, id=ident)
+            out.append(_command_event(cmd, group))
     return out
+
+
+def _command_event(cmd: bm.LinkCommand, acks: list[bm.LinkAck]) -> dict:
+    acks = sorted(acks, key=lambda a: (a.tick, a.sender))
+    confirmed = {a.sender: int(a.tick) for a in acks}
+    link = f"{_end(cmd.src)}->{_end(cmd.dst)}"
+    entry: dict = {"t": float(acks[0].t if acks else cmd.t),
+                   "tick": int(acks[0].tick if acks else cmd.tick), "kind": cmd.action,
+                   "link": link}  # fmt: skip
+    if cmd.value is not None:
+        entry["value"] = cmd.value
+    who = ", ".join(f"{m} at tick {k}" for m, k in confirmed.items()) or "no member"
+    entry["text"] = (f"live {cmd.action} {link} from {cmd.sender} at tick {cmd.tick}: "
+                     f"confirmed by {who}")
+    entry.update(command=cmd.id, sender=cmd.sender, sent_tick=int(cmd.tick),
+                 confirmed=confirmed, links=sorted({name for a in acks for name in a.links}))
+    return entry
+
+
+def _end(node: int) -> str:
+    """A command's link end as text: ``*`` for every DG, ``plant`` or the DG number."""
+    return "*" if node == ANY else "plant" if node == PLANT else str(node)
 
 
 def event_metrics(traj: Trajectory, t0: float, t1: float | None, kind: str = "") -> dict:
@@ -434,8 +520,12 @@ def _overshoot(err: np.ndarray, scale: float) -> float:
 
 
 def _windows(events: list[dict]) -> list[dict]:
-    """Each event with ``t_next``: the time of the next event after it (None for the last)."""
-    times = sorted({ev["t"] for ev in events})
+    """Each event with ``t_next``: the time of the next event after it (None for the last).
+
+    A live command that changed nothing (nobody confirmed it, or it matched no link) does not
+    end the window of the event before it.
+    """
+    times = sorted({ev["t"] for ev in events if ev.get("links", True)})
     out = []
     for ev in events:
         later = [t for t in times if t > ev["t"]]

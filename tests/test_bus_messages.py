@@ -27,6 +27,7 @@ from bus.messages import (
     Consensus,
     Control,
     Event,
+    LinkAck,
     LinkCommand,
     Log,
     LogTime,
@@ -95,6 +96,17 @@ STRATEGIES = {
             src=st.just(keys.ANY) | st.integers(0, N_DG),
             dst=st.just(keys.ANY) | dg,
             value=st.floats(0, 1),  # loss and delay need one
+            id=st.text(max_size=64),
+        ),
+    ),
+    LinkAck: st.builds(
+        LinkAck,
+        **header(
+            command=st.text(max_size=64),
+            action=st.sampled_from(["cut", "restore", "loss", "delay"]),
+            src=st.just(keys.ANY) | st.integers(0, N_DG),
+            dst=st.just(keys.ANY) | dg,
+            links=st.lists(st.just("2->3"), max_size=3),
         ),
     ),
     Control: st.builds(
@@ -183,6 +195,7 @@ def test_type_for_key():
     assert type_for_key(keys.event(RUN, "agent", "dg1")) is Event
     assert type_for_key(f"gs/{RUN}/event") is None  # every event is on its member's key
     assert type_for_key(keys.link(RUN)) is LinkCommand
+    assert type_for_key(keys.ack(RUN, "agent", "dg2")) is LinkAck
     assert type_for_key(keys.stop(RUN)) is Control
     assert type_for_key(keys.stats(RUN, "plant", "main")) is Stats
     assert type_for_key(keys.alive(RUN, "plant", "main")) is None
