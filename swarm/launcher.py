@@ -93,6 +93,8 @@ def main(cfg: RunOptions) -> dict:
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
     folder = run_dir(run_id, cfg.out)
+    sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
+    sys.stderr.flush()
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
         report = swarm.run()
@@ -380,7 +382,8 @@ class _Swarm:
         """Until the plant has ended: progress, restarts, failures."""
         plant = self.children["plant"]
         per_tick = self.exp.n_dg + 2 * len(self.doc["agents"])  # states, set points, consensus
-        with Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick) as bar:
+        with Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick,
+                      run=self.run_id) as bar:
             while plant.alive and not self._plant_done():
                 self._next_event(0.25)
                 bar.update(self.tick, self.n_events)

@@ -22,10 +22,13 @@ __all__ = ["Progress", "maybe", "print_report"]
 
 
 class Progress:
-    """A rich progress bar of simulated time and events, only on a terminal."""
+    """A rich progress bar of simulated time and events, only on a terminal; it starts with
+    the run id (what ``gridswarm link`` takes)."""
 
-    def __init__(self, cfg: RunOptions, n_ticks: int, ts: float, per_tick: int = 0) -> None:
+    def __init__(self, cfg: RunOptions, n_ticks: int, ts: float, per_tick: int = 0,
+                 run: str = "swarm") -> None:  # fmt: skip
         self.per_tick = per_tick
+        self.run = run
         show = cfg.progress if cfg.progress is not None else sys.stderr.isatty()
         self.show = bool(show) and not cfg.as_json
         self.n_ticks, self.ts = n_ticks, ts
@@ -33,10 +36,11 @@ class Progress:
 
     def __enter__(self) -> Progress:
         if self.show:
+            from rich.markup import escape
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
             self.bar = Progress(
-                TextColumn("[bold]swarm"), BarColumn(),
+                TextColumn(f"[bold]{escape(self.run)}"), BarColumn(),
                 TextColumn("{task.fields[sim]:.3f} s simulated"),
                 TextColumn("~{task.fields[msgs]} messages"),
                 TextColumn("{task.fields[events]} events"), TimeElapsedColumn(),
@@ -72,27 +76,21 @@ class maybe:
 
 
 def print_report(report: dict, folder: Path, as_json: bool) -> None:
-    """The report as JSON, or a table of the final values and a line of counts."""
+    """The report as JSON, or what ``gridswarm simulate`` prints
+    (:func:`swarm.simulate.print_summary`); a report without a trajectory (a run that ended
+    before its recording could be read) gives its message counts only."""
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    console = Console()
     if "dg" in report:
-        table = Table(title=f"{report['run']}  pins {report['pins']}  ({report.get('mode')})")
-        for col in ("DG", "v_od (V)", "omega (rad/s)", "P (W)", "Q (var)"):
-            table.add_column(col, justify="right")
-        for name, d in report["dg"].items():
-            f = d["final"]
-            table.add_row(name, f"{f['v_od']:.2f}", f"{f['omega']:.3f}", f"{f['P']:.0f}",
-                          f"{f['Q']:.0f}")
-        console.print(table)
+        from swarm.simulate import print_summary
+
+        print_summary(report, folder)
+        return
+    from rich.console import Console
+
     m = report["messages"]
     dropped = sum(row["dropped"] for row in m["links"].values())
-    console.print(
-        f"{m['sent_total']} messages, {dropped} dropped, "
-        f"{sum(m['missed'].values())} deadlines missed; "
-        f"{report.get('t_end', 0):.3f} s simulated in {report.get('wall_s', 0):.2f} s -> {folder}"
-    )
+    Console().print(f"{report['run']}: {m['sent_total']} messages, {dropped} dropped, "
+                    f"{sum(m['missed'].values())} deadlines missed (no recording to report "
+                    f"from) -> {folder}")

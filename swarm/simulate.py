@@ -50,7 +50,7 @@ from swarm.paths import new_run_id, run_dir
 from swarm.report import Trajectory, build_report
 from swarm.scenario import Experiment, load_scenario
 
-__all__ = ["SimResult", "main", "register", "sim_report", "simulate"]
+__all__ = ["SimResult", "main", "print_summary", "register", "sim_report", "simulate"]
 
 log = logging.getLogger(__name__)
 
@@ -274,7 +274,7 @@ def main(
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
-        _summary(report, folder)
+        print_summary(report, folder)
     return report
 
 
@@ -305,11 +305,16 @@ def _with_progress(exp: Experiment, seed: int | None = None) -> SimResult:
     return result
 
 
-def _summary(report: dict, folder: Path) -> None:
+def print_summary(report: dict, folder: Path) -> None:
+    """What ``gridswarm simulate`` and ``gridswarm run`` print at the end: the final values and
+    settling times per DG, the settling times, rates, sharing error and relay violations, the
+    message counts (a swarm run's), one line per event and the DGs cut off from the reference.
+    """
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{report['run']}  pins {report['pins']}")
+    mode = f"  ({report['mode']})" if report.get("mode") else ""
+    table = Table(title=f"{report['run']}  pins {report['pins']}{mode}")
     for col in ("DG", "v_od (V)", "omega (rad/s)", "P (W)", "Q (var)", "t_s,v", "t_s,f"):
         table.add_column(col, justify="right")
     for name, d in report["dg"].items():
@@ -327,11 +332,19 @@ def _summary(report: dict, folder: Path) -> None:
         f"relay violations {len(report['relay_violations'])}; "
         f"{report['t_end']:.2f} s simulated in {report['wall_s']:.2f} s -> {folder}"
     )
+    m = report.get("messages") or {}
+    if "sent_total" in m:
+        dropped = sum(row.get("dropped", 0) for row in m.get("links", {}).values())
+        console.print(f"{m['sent_total']} messages, {dropped} dropped, "
+                      f"{sum(m.get('missed', {}).values())} deadlines missed")
     for ev in report["events"]:
         what = ev.get("link") or (f"DG{ev['dg']}" if "dg" in ev else "")
+        live = "" if "confirmed" not in ev else (
+            f" (live, by {', '.join(ev['confirmed'])})" if ev["confirmed"] else
+            " (live, confirmed by no member)")  # fmt: skip
         console.print(
-            f"  t = {ev['t']:.3f} s {' '.join(filter(None, (ev['kind'], what)))}: settles v "
-            f"{_fmt(ev['settle_v'])} s, "
+            f"  t = {ev['t']:.3f} s {' '.join(filter(None, (ev['kind'], what)))}{live}: "
+            f"settles v {_fmt(ev['settle_v'])} s, "
             f"f {_fmt(ev['settle_f'])} s"
         )
     if report["reference_lost"]:

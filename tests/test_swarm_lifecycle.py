@@ -172,7 +172,8 @@ def test_child_that_cannot_start_gives_one_line_and_leaves_nothing(tmp_path, run
         port = taken.getsockname()[1]
         done = run_swarm(scenario, out, "--listen", f"tcp/127.0.0.1:{port}", timeout=180)
     assert done.returncode == 2, done.stderr
-    lines = done.stderr.strip().splitlines()
+    first, *lines = done.stderr.strip().splitlines()  # the run id comes first, always
+    assert first.startswith("gridswarm run: short-") and str(out) in first, done.stderr
     assert len(lines) == 1 and "router did not start" in lines[0], done.stderr
     assert "Traceback" not in done.stderr
     assert run_processes.of(str(out)) == [] and not (out / "router.json").exists()
