@@ -23,7 +23,7 @@ from agents.process import AgentRunConfig
 from bus import messages as msg
 from plant.server import PlantRunConfig
 from swarm.counts import message_table
-from swarm.linkcmd import Command, parse_command, router_of
+from swarm.linkcmd import Command, parse_command, resolve, router_of
 from swarm.mcapio import RunMetadata
 from swarm.options import build_config
 from swarm.scenario import load_scenario
@@ -122,3 +122,26 @@ def test_router_of_reads_the_run_folder(tmp_path):
         router_of("r1", tmp_path)
     (tmp_path / "router.json").write_text(json.dumps({"run": "r1", "locator": "tcp/x:1"}))
     assert router_of("r1", tmp_path) == "tcp/x:1"
+
+
+def test_link_is_aimed_by_run_id_folder_or_dir_alone(tmp_path, monkeypatch):
+    """``gridswarm link`` finds a run by its folder (router.json names the run) or its id."""
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "router.json").write_text(json.dumps({"run": "r1", "locator": "tcp/x:1"}))
+    assert resolve(str(folder)) == ("r1", "tcp/x:1")
+    assert resolve(None, folder) == ("r1", "tcp/x:1")
+    assert resolve("r1", folder) == ("r1", "tcp/x:1")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "recordings").mkdir()
+    (folder).rename(tmp_path / "recordings" / "r1")
+    assert resolve("r1") == ("r1", "tcp/x:1")  # recordings/<run> by default
+    with pytest.raises(ValueError, match="not the router file of run 'r2'"):
+        resolve("r2", tmp_path / "recordings" / "r1")
+    with pytest.raises(ValueError, match="no such run folder"):
+        resolve("recordings/nothing")
+    with pytest.raises(ValueError, match="give the run's folder once"):
+        resolve("recordings/r1", "recordings/r1")
+    with pytest.raises(ValueError, match="which run"):
+        resolve(None)
+

@@ -49,7 +49,9 @@ def realtime_run(tmp_path, launch, fast_ring5, run_processes, wait_for_line):
     scenario = fast_ring5(tmp_path / "live.toml", duration=120.0, warmup=0.05)
     out = tmp_path / "run"
     try:
-        with launch(scenario, out, "--mode", "realtime", flags=("-v",), text=False) as proc:
+        # --force: the commands are under test here, not whether this machine holds the period
+        with launch(scenario, out, "--mode", "realtime", "--force", flags=("-v",),
+                    text=False) as proc:  # fmt: skip
             wait_for_line(proc, b"every process is alive", timeout=120)
             yield proc, out
     finally:
