@@ -123,3 +123,28 @@ def test_cut_and_trip_scenario():
     assert report["reference_error"]["DG5"] is None
     assert report["reference_lost"] == []
     assert max(e["v"] for e in report["reference_error"].values() if e) < 0.05
+
+
+def test_live_commands_are_events_confirmed_or_not():
+    """A live cut applied at tick 500 is one event there (the agent's own Event of it is not
+    counted again), with who applied it; a restore nobody applied is listed at the tick it was
+    sent and does not cut the cut's window short."""
+    from dataclasses import replace
+
+    cut = bm.LinkCommand(run="r", tick=498, t=0.498, sender="link/cli", action="cut", src=2,
+                         dst=1, id="a-0")
+    ack = bm.LinkAck(run="r", tick=500, t=0.5, sender="agent/dg1", command="a-0",
+                     action="cut", src=2, dst=1, links=["2->1"])
+    applied = bm.Event(run="r", tick=500, t=0.5, sender="agent/dg1", kind="cut", link="2->1",
+                       text="2->1: live cut")
+    late = bm.LinkCommand(run="r", tick=700, t=0.7, sender="link/cli", action="restore", src=2,
+                          dst=1, id="b-0")
+    traj = replace(_synthetic(events=[applied]), commands=(cut, late), acks=(ack,))
+    report = build_report(traj, run="r", scenario="s", pins=[1], wall_s=1)
+    island, live_cut, restore = report["events"]
+    assert island["kind"] == "islanding"
+    assert (live_cut["kind"], live_cut["tick"], live_cut["sent_tick"]) == ("cut", 500, 498)
+    assert live_cut["confirmed"] == {"agent/dg1": 500} and live_cut["links"] == ["2->1"]
+    assert (restore["kind"], restore["tick"], restore["confirmed"]) == ("restore", 700, {})
+    assert live_cut["t_next"] is None  # the restore changed nothing: the cut's window goes on
+    assert live_cut["settle_v"] == pytest.approx(math.log(100) / 20, abs=1e-3)
