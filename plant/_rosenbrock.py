@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from plant.exceptions import IntegrationError
+from plant.exceptions import IntegrationError, StepLimitError
 
 __all__ = ["Ros2"]
 
@@ -30,6 +30,11 @@ log = logging.getLogger(__name__)
 
 _GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 _KMAX = 24
+MAX_SUBSTEPS = 4096
+"""Default budget of substeps (accepted and rejected) of one chunk: 8 times the most a shipped
+scenario takes (512, the first chunk after a load step on ``ring5``; 419 in a warm-up from
+rest), so that a state the step control cannot follow costs a bounded time, not ``2**24``
+steps."""
 _MAX = np.maximum.reduce
 _SUM = np.add.reduce
 
@@ -51,6 +56,11 @@ class Ros2:
     jac_every : int
         Reuse one Jacobian (and its factors) for up to this many chunks; it is re-evaluated
         earlier after a rejected step. The method stays second order with an old Jacobian.
+    max_substeps : int
+        Budget of substeps (accepted and rejected) per chunk: a chunk that would need more
+        raises :class:`~plant.exceptions.StepLimitError` (the step is at its floor), so the cost
+        of a chunk is bounded whatever the state. Reaching the finest level ``H / 2**24`` with
+        the error still too large raises it too.
 
     Examples
     --------
@@ -69,6 +79,7 @@ class Ros2:
         atol: np.ndarray | float,
         chunk: float = 1e-3,
         jac_every: int = 1,
+        max_substeps: int = MAX_SUBSTEPS,
     ):
         self.fun, self.jac = fun, jac
         self.rtol, self.atol = rtol, atol
@@ -78,6 +89,7 @@ class Ros2:
         self.n_rejected = 0
         self.n_jac = 0
         self.jac_every = max(1, int(jac_every))
+        self.max_substeps = max(1, int(max_substeps))
         self._age = self.jac_every
         self._solvers: dict[float, np.ndarray] = {}  # W^-1 per step length
         self._jac = np.zeros((0, 0))  # set at the first chunk (_age starts at jac_every)
@@ -113,7 +125,12 @@ class Ros2:
         total = 1 << _KMAX
         done = 0
         k = self.level
+        budget, h = self.max_substeps, big_h
         while done < total:
+            budget -= 1
+            if budget < 0:
+                raise StepLimitError(f"step at its floor: {self.max_substeps} substeps of a "
+                                     f"{big_h:g} s chunk were not enough (last {h:g} s)", h=h)
             while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
                 k += 1
             h = big_h / (1 << k)
@@ -134,9 +151,10 @@ class Ros2:
             e = (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
             if not math.isfinite(e):
                 e = math.inf
-            if e <= 1.0 or k >= _KMAX:
-                if e > 1.0:
-                    log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
+            if e > 1.0 and k >= _KMAX:
+                raise StepLimitError(f"step at its floor: h = {h:g} s still errs by a ratio "
+                                     f"{e:.3g}", h=h)
+            if e <= 1.0:
                 if not math.isfinite(_SUM(abs_new)):
                     raise IntegrationError(f"non-finite state after a step of {h:g} s")
                 y, abs_y = y_new, abs_new

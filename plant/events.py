@@ -21,7 +21,7 @@ Event(run='r', tick=40, t=0.02, sender='plant/main', kind='cut', dg=None, link='
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import msgspec
 
@@ -29,7 +29,10 @@ from bus.keys import Link
 from bus.messages import Event
 from plant.exceptions import ModelError
 
-__all__ = ["PlantEvent", "apply"]
+if TYPE_CHECKING:
+    from plant.model import Divergence
+
+__all__ = ["PlantEvent", "apply", "diverged", "divergence_record"]
 
 
 class PlantEvent(msgspec.Struct, frozen=True, kw_only=True):
@@ -88,3 +91,30 @@ def apply(sim: _Plant | None, ev: PlantEvent, head: dict) -> Event:
     value = fields.get("p")
     return Event(**head, kind="load", value=value if value is None or math.isfinite(value)
                  else None, text=f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else ""))
+
+
+def diverged(div: Divergence, head: dict) -> Event:
+    """The record of a divergence (:class:`plant.model.Divergence`): an Event ``diverged``.
+
+    Both engines publish or keep it with the head of the tick the integration ended at; the
+    quantity is the first word of its text (an Event has no field of its own for it), and
+    :func:`divergence_record` reads it back.
+
+    >>> from plant.model import Divergence
+    >>> head = {"run": "r", "tick": 7, "t": 0.035, "sender": "plant/main"}
+    >>> ev = diverged(Divergence(0.035, 3, "v_od", 10412.0), head)
+    >>> ev.text
+    'v_od: DG3 v_od 10.4 kV'
+    >>> divergence_record(ev)
+    {'t': 0.035, 'dg': 'DG3', 'quantity': 'v_od', 'value': 10412.0}
+    """
+    return Event(**head, kind="diverged", dg=div.dg, value=div.value,
+                 text=f"{div.quantity}: {div.text}")
+
+
+def divergence_record(ev: Event) -> dict:
+    """``{"t", "dg", "quantity", "value"}`` of an Event ``diverged`` (see :func:`diverged`):
+    what ``report.json`` holds as ``diverged``."""
+    quantity = ev.text.split(":", 1)[0] if ":" in ev.text else ""
+    return {"t": float(ev.t), "dg": f"DG{ev.dg}" if ev.dg is not None else None,
+            "quantity": quantity, "value": ev.value}

@@ -41,16 +41,29 @@ import numpy as np
 from plant import _dq
 from plant._dq import NS, DQModel
 from plant._rosenbrock import Ros2
-from plant.exceptions import IntegrationError, ModelError
+from plant.exceptions import DivergedError, IntegrationError, ModelError, StepLimitError
 from plant.params import LoadParams, LoadSpec, load_from_spec
 from plant.systems import System
 
-__all__ = ["EVENT_KINDS", "Measurement", "Simulator"]
+__all__ = ["ENVELOPE_OMEGA_PU", "ENVELOPE_V_PU", "EVENT_KINDS", "HOLD_S", "Divergence",
+           "Measurement", "Simulator", "describe"]
 
 log = logging.getLogger(__name__)
 
 EVENT_KINDS = ("load_on", "load_off", "dg_trip")
 """Event kinds :meth:`Simulator.apply_event` understands."""
+
+ENVELOPE_V_PU = 3.0
+"""The physical envelope of the output voltage: ``|v_od|`` at most 3 times the DG's nominal
+voltage (2.7 times the upper relay limit, 1.1 p.u.); beyond it the run has diverged."""
+ENVELOPE_OMEGA_PU = (0.5, 1.5)
+"""The envelope of the frequency, per unit of the DG's nominal one (the relays trip at 0.94 and
+1.01)."""
+HOLD_S = 0.01
+"""How long (simulated s) the state stays outside the envelope before the run has diverged:
+outside at two instants this far apart with no stretch of ``HOLD_S`` inside between them (an
+oscillation that swings in and out each period counts). A non-finite state, or the integrator's
+step at its floor, is a divergence at once."""
 
 _ZERO = np.zeros(1)
 _ALL, _FINITE = np.logical_and.reduce, np.isfinite
@@ -92,6 +105,56 @@ class Measurement:
     v_bus: np.ndarray
 
 
+@dataclass(frozen=True, slots=True)
+class Divergence:
+    """Where a run left the physical envelope (:meth:`Simulator.advance` raises it).
+
+    Attributes
+    ----------
+    t : float
+        Simulated time at which it was found (the end of the period integrated), s.
+    dg : int
+        The DG farthest outside (1-based).
+    quantity : {"v_od", "omega", "step", "state"}
+        ``v_od`` or ``omega`` beyond the envelope (:data:`ENVELOPE_V_PU`,
+        :data:`ENVELOPE_OMEGA_PU`), the integrator's ``step`` at its floor, a non-finite
+        ``state``.
+    value : float or None
+        The quantity's value (V, rad/s, or the last step length in s); None if not finite.
+    """
+
+    t: float
+    dg: int
+    quantity: str
+    value: float | None
+
+    @property
+    def text(self) -> str:
+        """``"DG3 v_od 10.4 kV"``: :func:`describe` of it."""
+        return describe(self.dg, self.quantity, self.value)
+
+
+def describe(dg: int, quantity: str, value: float | None) -> str:
+    """A divergence's DG, quantity and value for people, in the quantity's unit.
+
+    >>> describe(3, "v_od", 10412.0), describe(1, "omega", -12.5), describe(2, "step", 1e-9)
+    ('DG3 v_od 10.4 kV', 'DG1 omega -12.5 rad/s', 'DG2 step 1e-09 s (the integrator at its floor)')
+    >>> describe(4, "state", None)
+    'DG4 state not finite'
+    """
+    if value is None or not math.isfinite(value):
+        return f"DG{dg} {quantity} not finite"
+    if quantity == "v_od":
+        text = f"{value / 1e3:.3g} kV" if abs(value) >= 1e3 else f"{value:.4g} V"
+    elif quantity == "omega":
+        text = f"{value:.4g} rad/s"
+    elif quantity == "step":
+        text = f"{value:.3g} s (the integrator at its floor)"
+    else:
+        text = f"{value:.4g}"
+    return f"DG{dg} {quantity} {text}"
+
+
 class Simulator:
     """Advance a microgrid with droop set points held between calls.
 
@@ -126,6 +189,14 @@ class Simulator:
         (Radau, ``rtol = atol = ref_tol``, analytic Jacobian): the reference for validation.
     ref_tol : float
         Tolerance of the Radau reference.
+
+    Every :meth:`advance` checks the physical envelope (:data:`ENVELOPE_V_PU`,
+    :data:`ENVELOPE_OMEGA_PU`, :data:`HOLD_S`) and raises
+    :class:`~plant.exceptions.DivergedError` when the run has left it, or when the integrator
+    cannot follow the state (its step at the floor, a non-finite state): the one place both
+    engines (``gridswarm simulate`` and the plant server) find a divergence, so they find the
+    same one. The cost of a call is bounded whatever the state (the integrator's budget of
+    substeps, :data:`plant._rosenbrock.MAX_SUBSTEPS` per chunk).
     """
 
     _omega_n: np.ndarray  # the set points in force, from the first set_setpoints on
@@ -156,6 +227,12 @@ class Simulator:
             raise ModelError(f"plant.model: unknown model {model!r}; valid: dq, phasor")
         self.n_dg = system.n_dg
         self.t = 0.0
+        self.diverged: Divergence | None = None
+        self._outside: tuple[float, float] | None = None  # (first, last) time outside
+        self._v_max = ENVELOPE_V_PU * np.array([d.v_n for d in system.dgs], dtype=float)
+        w_nom = np.array([d.omega_n for d in system.dgs], dtype=float)
+        self._w_nom = w_nom
+        self._w_lo, self._w_hi = (lim * w_nom for lim in ENVELOPE_OMEGA_PU)
         self._reset_topology()
         self.set_setpoints(*self.nominal_setpoints())
         self._engine.reset_rest()
@@ -191,6 +268,7 @@ class Simulator:
         if warmup > 0.0:
             self._engine.warm_up(warmup)
         self.t = 0.0
+        self.diverged, self._outside = None, None
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
         """Set per-DG droop set points (rad/s, V); a tripped DG keeps its last ones."""
@@ -211,11 +289,26 @@ class Simulator:
         return self._omega_n.copy(), self._v_n.copy()
 
     def advance(self, dt: float) -> None:
-        """Integrate from ``t`` to ``t + dt`` with the set points held."""
+        """Integrate from ``t`` to ``t + dt`` with the set points held.
+
+        Raises
+        ------
+        DivergedError
+            The run has left the physical envelope, or the integrator cannot follow it (see
+            the class); ``diverged`` says where. The state stays the last one reached.
+        """
         if not math.isfinite(dt) or dt < 0.0:
             raise ModelError(f"advance: dt must be finite and >= 0, got {dt}")
-        self._engine.advance(dt)
+        if self.diverged is not None:
+            raise DivergedError(self.diverged)
+        try:
+            self._engine.advance(dt)
+        except StepLimitError as exc:
+            self._diverge(self.t + dt, self._worst_dg(), "step", exc.h)
+        except IntegrationError:
+            self._diverge(self.t + dt, self._worst_dg(), "state", None)
         self.t += dt
+        self._watch()
 
     def run(self, duration: float, dt: float) -> list[Measurement]:
         """Advance ``duration`` seconds with the set points held, measuring every ``dt``.
@@ -277,6 +370,50 @@ class Simulator:
         return tuple(ld for ld, _ in self._loads)
 
     # ------------------------------------------------------------------ private
+
+    def _diverge(self, t: float, dg: int, quantity: str, value: float | None) -> None:
+        ok = value is not None and math.isfinite(value)
+        self.diverged = Divergence(t, dg, quantity, float(value) if ok else None)
+        log.info("diverged at t = %.4f s: %s", t, self.diverged.text)
+        raise DivergedError(self.diverged)
+
+    def _envelope(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per running DG: ``v_od`` and ``omega`` now (tripped DGs: their nominal values)."""
+        m = self._engine.measure()
+        v, w = m["v_od"], self._omega_n - self._mp * m["p"]
+        if self._any_tripped:
+            v, w = np.where(self._active, v, 0.0), np.where(self._active, w, self._w_nom)
+        return v, w
+
+    def _worst_dg(self) -> int:
+        """The DG whose voltage is farthest from the envelope's centre (1-based)."""
+        v, _ = self._envelope()
+        ratio = np.abs(v) / self._v_max
+        return int(np.argmax(np.where(np.isfinite(ratio), ratio, np.inf))) + 1
+
+    def _watch(self) -> None:
+        """After a period: note the state outside the envelope; diverge once it stays out."""
+        v, w = self._envelope()
+        v_out = ~(np.abs(v) <= self._v_max)  # NaN is outside
+        w_out = ~((w >= self._w_lo) & (w <= self._w_hi))
+        if not (v_out.any() or w_out.any()):
+            return
+        t = self.t
+        if not (_ALL(_FINITE(v)) and _ALL(_FINITE(w))):
+            bad = ~(_FINITE(v) & _FINITE(w))
+            self._diverge(t, int(np.argmax(bad)) + 1, "v_od" if not _ALL(_FINITE(v)) else
+                          "omega", None)
+        first, last = self._outside or (t, t)
+        if t - last > HOLD_S:  # back inside long enough: a new excursion
+            first = t
+        self._outside = (first, t)
+        if t - first < HOLD_S - 1e-12:
+            return
+        if v_out.any():
+            i = int(np.argmax(np.abs(v) / self._v_max))
+            self._diverge(t, i + 1, "v_od", float(v[i]))
+        i = int(np.argmax(np.abs(w / self._w_nom - 1.0)))
+        self._diverge(t, i + 1, "omega", float(w[i]))
 
     def _reset_topology(self) -> None:
         self._active = np.ones(self.n_dg, dtype=bool)

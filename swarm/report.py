@@ -35,8 +35,11 @@ __all__ = [
     "RELAY_V_PU",
     "Trajectory",
     "build_report",
+    "diverged_line",
+    "divergence",
     "event_metrics",
     "event_text",
+    "exit_code",
     "final_graph",
     "read_trajectory",
     "reference_lost",
@@ -231,7 +234,8 @@ def build_report(
     ``reference_lost``: the DGs that no running pinned DG reaches in the communication graph
     in force at the end (:func:`final_graph`; the selector's reachability);
     ``reference_error``: each running DG's final ``|v_od - v_ref|`` (V) and
-    ``|omega - omega_ref|`` (rad/s). A DG that has tripped is left out of every figure of merit
+    ``|omega - omega_ref|`` (rad/s). ``diverged``: where the run left the plant's physical
+    envelope (:func:`divergence`), None if it did not. A DG that has tripped is left out of every figure of merit
     from its trip on.
 
     Returns
@@ -297,9 +301,53 @@ def build_report(
             } for i, name in enumerate(names)
         },
     }
+    report["diverged"] = divergence(traj.events)
     if messages is not None:
         report["messages"] = messages
     return report
+
+
+def divergence(records: Iterable[bm.Event]) -> dict | None:
+    """``{"t", "dg", "quantity", "value"}`` of the plant's Event ``diverged``, or None.
+
+    >>> from plant.events import diverged
+    >>> from plant.model import Divergence
+    >>> ev = diverged(Divergence(2.22, 3, "v_od", 10412.0),
+    ...               {"run": "r", "tick": 4440, "t": 2.22, "sender": _PLANT})
+    >>> divergence([ev])
+    {'t': 2.22, 'dg': 'DG3', 'quantity': 'v_od', 'value': 10412.0}
+    >>> divergence([]) is None
+    True
+    """
+    from plant.events import divergence_record
+
+    for ev in records:
+        if ev.kind == "diverged" and ev.sender == _PLANT:
+            return divergence_record(ev)
+    return None
+
+
+def diverged_line(record: dict) -> str:
+    """The one line ``simulate`` and ``run`` print on stderr for a report's ``diverged``.
+
+    >>> diverged_line({"t": 2.22, "dg": "DG3", "quantity": "v_od", "value": 10412.0})
+    'diverged at t = 2.22 s: DG3 v_od 10.4 kV'
+    >>> diverged_line({"t": 0.035, "dg": "DG4", "quantity": "omega", "value": 639.7})
+    'diverged at t = 0.035 s: DG4 omega 639.7 rad/s'
+    """
+    from plant.model import describe
+
+    dg = int(str(record.get("dg") or "DG0")[2:] or 0)
+    t = f"{record['t']:.3f}".rstrip("0").rstrip(".")
+    return (f"diverged at t = {t} s: "
+            f"{describe(dg, str(record.get('quantity')), record.get('value'))}")
+
+
+def exit_code(report: dict) -> int:
+    """A command's exit code for the run it reports: 3 if it diverged, else 0."""
+    from plant.exceptions import DivergedError
+
+    return DivergedError.exit_code if report.get("diverged") else 0
 
 
 EVENT_KINDS = ("load", "trip", "cut", "restore", "loss", "delay")

@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,10 +46,14 @@ from bus.keys import PLANT, Link, Member
 from bus.messages import Event, Stats
 from plant import events as plant_events
 from plant.events import PlantEvent
+from plant.exceptions import DivergedError
 from swarm.options import parse_seed
 from swarm.paths import new_run_id, run_dir
-from swarm.report import Trajectory, build_report
+from swarm.report import Trajectory, build_report, diverged_line, exit_code
 from swarm.scenario import Experiment, load_scenario
+
+if TYPE_CHECKING:
+    from plant.model import Divergence
 
 __all__ = ["SimResult", "main", "register", "sim_report", "simulate"]
 
@@ -59,13 +64,16 @@ log = logging.getLogger(__name__)
 class SimResult:
     """What a simulation produced: the trajectory (tick 0 = islanding), the set points sent
     (shape (K, N), rad/s and V), the wall time spent after the warm-up, and the Stats the
-    swarm's agents and plant would publish (their message counters)."""
+    swarm's agents and plant would publish (their message counters). ``diverged``: where the
+    run left the plant's physical envelope (:class:`plant.model.Divergence`; the trajectory
+    then ends at the last tick measured before it), None if it did not."""
 
     traj: Trajectory
     omega_n: np.ndarray
     v_n: np.ndarray
     wall_s: float
     stats: list[Stats] = field(default_factory=list)
+    diverged: Divergence | None = None
 
 
 def simulate(
@@ -91,6 +99,8 @@ def simulate(
     Returns
     -------
     SimResult
+        A run that diverges ends at the tick it did (:attr:`SimResult.diverged`), with an
+        Event ``diverged`` among its events (:func:`plant.events.diverged`).
     """
     from plant.model import Simulator
 
@@ -110,37 +120,45 @@ def simulate(
     records: list[Event] = []
     secondary = exp.scenario.control.secondary
     w_list, v_list = omega_n.tolist(), v_n.tolist()
-    for k in range(n_ticks + 1):
-        m = sim.measure()
-        for key, row in rows_m:
-            row[k] = getattr(m, key)
-        tripped[k] = m.tripped
-        if k == n_ticks:
+    k_end = n_ticks
+    try:
+        for k in range(n_ticks + 1):
+            m = sim.measure()
+            for key, row in rows_m:
+                row[k] = getattr(m, key)
+            tripped[k] = m.tripped
+            if k == n_ticks:
+                rows["wn"][k], rows["vn"][k] = omega_n, v_n
+                break
+            if secondary:
+                agents.tick(k, m, w_list, v_list, records)
+                omega_n, v_n = np.array(w_list), np.array(v_list)
+                sim.set_setpoints(omega_n, v_n)
             rows["wn"][k], rows["vn"][k] = omega_n, v_n
-            break
-        if secondary:
-            agents.tick(k, m, w_list, v_list, records)
-            omega_n, v_n = np.array(w_list), np.array(v_list)
-            sim.set_setpoints(omega_n, v_n)
-        rows["wn"][k], rows["vn"][k] = omega_n, v_n
-        for ev in due.get(k, ()):
-            records.append(plant_events.apply(sim, ev, _head(k, gains.ts, _PLANT)))
-        sim.advance(gains.ts)
-        if progress is not None and k % 50 == 0:
-            progress(k, n_ticks)
+            for ev in due.get(k, ()):
+                records.append(plant_events.apply(sim, ev, _head(k, gains.ts, _PLANT)))
+            sim.advance(gains.ts)
+            if progress is not None and k % 50 == 0:
+                progress(k, n_ticks)
+    except DivergedError as exc:  # what was measured up to tick k stays, as the swarm records it
+        records.append(plant_events.diverged(exc.divergence, _head(k + 1, gains.ts, _PLANT)))
+        k_end = k
+        rows = {key: row[: k + 1] for key, row in rows.items()}
+        tripped = tripped[: k + 1]
     if secondary:
-        agents.finish(n_ticks, records)
+        agents.finish(k_end, records)
     wall = time.perf_counter() - t0
     traj = Trajectory(
-        t=np.arange(n_ticks + 1) * gains.ts,
+        t=np.arange(k_end + 1) * gains.ts,
         v_od=rows["v_od"], omega=rows["omega"], p=rows["p"], q=rows["q"],
         mp=np.array([s.mp for s in agents.specs]), v_ref=gains.v_ref,
         omega_ref=gains.omega_ref, tripped=tripped if tripped.any() else None,
         events=tuple(sorted(records, key=lambda e: e.tick)),
         edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
     )
-    messages = agents.stats(n_ticks) if secondary else []
-    return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages)
+    messages = agents.stats(k_end) if secondary else []
+    return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages,
+                     diverged=sim.diverged)
 
 
 _PLANT = str(Member("plant", "main"))
@@ -275,6 +293,8 @@ def main(
         sys.stdout.write(json.dumps(report) + "\n")
     else:
         _summary(report, folder)
+    if report.get("diverged"):
+        sys.stderr.write(diverged_line(report["diverged"]) + "\n")
     return report
 
 
@@ -358,5 +378,5 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="seed of the link models (default: the scenario's run.seed)")
     p.set_defaults(
-        func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed), 0)[1])
+        func=lambda a: exit_code(main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed)))
 
