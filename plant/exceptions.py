@@ -50,5 +50,5 @@ class DivergedError(IntegrationError):
     exit_code = 3
 
     def __init__(self, divergence: Divergence) -> None:
-        super().__init__(f"diverged at t = {divergence.t:.2f} s: {divergence.text}")
+        super().__init__(divergence.line)
         self.divergence = divergence

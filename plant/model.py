@@ -133,6 +133,16 @@ class Divergence:
         """``"DG3 v_od 10.4 kV"``: :func:`describe` of it."""
         return describe(self.dg, self.quantity, self.value)
 
+    @property
+    def line(self) -> str:
+        """The one line a command says: ``"diverged at t = 2.22 s: DG3 v_od 10.4 kV"``.
+
+        >>> Divergence(0.035, 4, "omega", 639.7).line
+        'diverged at t = 0.035 s: DG4 omega 639.7 rad/s'
+        """
+        t = f"{self.t:.3f}".rstrip("0").rstrip(".")
+        return f"diverged at t = {t} s: {self.text}"
+
 
 def describe(dg: int, quantity: str, value: float | None) -> str:
     """A divergence's DG, quantity and value for people, in the quantity's unit.
@@ -373,7 +383,8 @@ class Simulator:
 
     def _diverge(self, t: float, dg: int, quantity: str, value: float | None) -> None:
         ok = value is not None and math.isfinite(value)
-        self.diverged = Divergence(t, dg, quantity, float(value) if ok else None)
+        self.diverged = Divergence(t, dg, quantity, float(value) if value is not None and ok
+                                   else None)
         log.info("diverged at t = %.4f s: %s", t, self.diverged.text)
         raise DivergedError(self.diverged)
 

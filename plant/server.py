@@ -23,7 +23,11 @@ The server also answers queries: ``gs/<run>/plant/dg<i>/state`` with the newest 
 ``gs/<run>/agent/dg<i>/setpoint`` with the set point in force (an agent that starts or restarts
 takes its integrators from it, so the hand-over is continuous).
 
-At the end it publishes Clock ``end`` and its Stats, then exits.
+At the end it publishes Clock ``end`` and its Stats, then exits. A run that leaves the plant's
+physical envelope (:meth:`plant.model.Simulator.advance` raises
+:class:`~plant.exceptions.DivergedError`) ends there: the plant publishes an Event ``diverged``
+(:func:`plant.events.diverged`, the record ``simulate`` keeps) before them and exits with
+code 3.
 
 The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself
 (a :class:`bus.inbox.Feed`):
@@ -58,7 +62,7 @@ from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 from plant import events as plant_events
 from plant.events import PlantEvent
-from plant.exceptions import ModelError
+from plant.exceptions import DivergedError, ModelError
 from plant.params import LoadSpec, PlantConfig
 
 if TYPE_CHECKING:
@@ -114,7 +118,8 @@ class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
 
 
 def main(run: str, connect: str, mode: Mode | None = None) -> int:
-    """Serve the plant of run ``run`` via the router at ``connect``; return 0 at the end.
+    """Serve the plant of run ``run`` via the router at ``connect``; return 0 at the end, 3
+    (:attr:`plant.exceptions.DivergedError.exit_code`) if the run diverged.
 
     Parameters
     ----------
@@ -129,8 +134,9 @@ def main(run: str, connect: str, mode: Mode | None = None) -> int:
         if "plant" not in doc:
             raise ModelError(f"{keys.config(run)}: no plant section in the configuration")
         cfg = msgspec.convert(doc["plant"], PlantRunConfig)
-        serve(session, cfg)
-    return 0
+        server = _Server(session, cfg, threading.Event())
+        server.run()
+    return DivergedError.exit_code if server.diverged else 0
 
 
 def serve(session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event | None = None
@@ -229,6 +235,7 @@ class _Server:
         self.missed = 0
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
         self.tick = 0
+        self.diverged = False
         # tick start lateness [s], one slot per tick, allocated once: a list grew with the run
         # (7 MB over a 10-minute realtime soak)
         self.jitter = np.empty(cfg.n_ticks + 1)
@@ -390,13 +397,26 @@ class _Server:
                 self.sim.set_setpoints(self.omega_n.copy(), self.v_n.copy())
             for ev in due.get(k, ()):
                 self._apply(ev)
-            self.sim.advance(cfg.ts)
+            try:
+                self.sim.advance(cfg.ts)
+            except DivergedError as exc:
+                self._diverged(exc)
+                return "diverged"
             if cfg.clock_every and k % cfg.clock_every == 0 and k:
                 self._clock("tick")
             if self.stop_event.is_set() or self.inbox.stopped:
                 return self.inbox.stopped or "stopped"
         self.tick = cfg.n_ticks
         return "last tick"
+
+    def _diverged(self, exc: DivergedError) -> None:
+        """The run left the envelope integrating tick ``self.tick``: say so, as simulate does."""
+        self.diverged = True
+        k = self.tick + 1
+        head = {"run": self.cfg.run, "tick": k, "t": k * self.cfg.ts, "sender": self.me}
+        self.pub_ev.put(msg.encode(plant_events.diverged(exc.divergence, head)))
+        self.sent["event"] += 1
+        log.warning("plant: %s", exc)
 
     def _expect(self, tripped: np.ndarray) -> set[int]:
         return {dg for dg in self.cfg.agents if not tripped[dg - 1]}

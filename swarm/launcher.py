@@ -16,7 +16,9 @@ This module is the orchestration only: the options and the configuration documen
    ``control/start``; show a progress bar of simulated time on a terminal;
 5. at the end (the plant publishes Clock ``end`` and exits; the agents end after their last
    tick), collect every process's Stats, send ``control/stop`` so the recorder finalises
-   ``run.mcap``, wait for every child and stop the router;
+   ``run.mcap``, wait for every child and stop the router; a plant that exits with code 3 has
+   found the run diverged (its Event ``diverged`` is recorded): the agents are stopped at once
+   (their Stats still go out), the report carries ``diverged`` and the command exits 3;
 6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
    ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
    rejected per key owner) from the Stats (:func:`swarm.counts.message_table`).
@@ -54,12 +56,14 @@ from bus.decoder import Decoder
 from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
+from plant.exceptions import DivergedError
 from swarm import counts
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
 from swarm.failover import Failover, join_segments, write_router_file
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
+from swarm.report import diverged_line, exit_code
 from swarm.runview import Progress, maybe, print_report
 
 __all__ = ["main", "register"]
@@ -97,6 +101,8 @@ def main(cfg: RunOptions) -> dict:
     with sigterm_as_interrupt():
         report = swarm.run()
     print_report(report, folder, cfg.as_json)
+    if report.get("diverged"):
+        sys.stderr.write(diverged_line(report["diverged"]) + "\n")
     return report
 
 
@@ -148,8 +154,7 @@ def _run(args) -> int:
         tls_names=tuple(args.tls_name),
         start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
     )
-    main(cfg)
-    return 0
+    return exit_code(main(cfg))
 
 
 class _Swarm:
@@ -172,6 +177,7 @@ class _Swarm:
         self.tick = 0
         self.wall_s = 0.0
         self.ended = False
+        self.diverged = False  # the plant left its envelope and ended the run (exit code 3)
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
         self.failover = Failover(self, standby=cfg.standby)
         self.lost: list[str] = []  # children that ended without a clean stop, not brought back
@@ -238,7 +244,10 @@ class _Swarm:
                 finally:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
-                self._finish()
+                if self.diverged:  # the agents wait for a tick that will not come
+                    self._shutdown("diverged")
+                else:
+                    self._finish()
                 if self.lost:  # the run went on without them: reported, but not a clean run
                     self.failure = LaunchError("; ".join(self.lost) + " (--restart brings an "
                                                "agent back)")
@@ -389,6 +398,9 @@ class _Swarm:
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
+        if code == DivergedError.exit_code:  # its Event diverged is in the recording
+            self.diverged = True
+            return
         if not self._plant_done() and code == 0 and self.failover.router_restarts:
             log.warning("the plant ended cleanly (exit 0), but its final counters did not reach "
                         "the launcher while the router was down; the report is the recording's")

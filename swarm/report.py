@@ -235,8 +235,8 @@ def build_report(
     in force at the end (:func:`final_graph`; the selector's reachability);
     ``reference_error``: each running DG's final ``|v_od - v_ref|`` (V) and
     ``|omega - omega_ref|`` (rad/s). ``diverged``: where the run left the plant's physical
-    envelope (:func:`divergence`), None if it did not. A DG that has tripped is left out of every figure of merit
-    from its trip on.
+    envelope (:func:`divergence`), None if it did not. A DG that has tripped is left out of
+    every figure of merit from its trip on.
 
     Returns
     -------
@@ -335,12 +335,12 @@ def diverged_line(record: dict) -> str:
     >>> diverged_line({"t": 0.035, "dg": "DG4", "quantity": "omega", "value": 639.7})
     'diverged at t = 0.035 s: DG4 omega 639.7 rad/s'
     """
-    from plant.model import describe
+    from plant.model import Divergence
 
-    dg = int(str(record.get("dg") or "DG0")[2:] or 0)
-    t = f"{record['t']:.3f}".rstrip("0").rstrip(".")
-    return (f"diverged at t = {t} s: "
-            f"{describe(dg, str(record.get('quantity')), record.get('value'))}")
+    dg = str(record.get("dg") or "DG0")[2:]
+    value = record.get("value")
+    return Divergence(float(record["t"]), int(dg) if dg.isdigit() else 0,
+                      str(record.get("quantity")), value).line
 
 
 def exit_code(report: dict) -> int:
