@@ -59,8 +59,9 @@ class Ros2:
     max_substeps : int
         Budget of substeps (accepted and rejected) per chunk: a chunk that would need more
         raises :class:`~plant.exceptions.StepLimitError` (the step is at its floor), so the cost
-        of a chunk is bounded whatever the state. Reaching the finest level ``H / 2**24`` with
-        the error still too large raises it too.
+        of a chunk is bounded whatever the state. (A step at the finest level ``H / 2**24`` is
+        taken even if its error is too large: a jump of the state, as when a load is switched
+        off, passes there in a few steps; a state the control cannot follow spends the budget.)
 
     Examples
     --------
@@ -151,10 +152,9 @@ class Ros2:
             e = (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
             if not math.isfinite(e):
                 e = math.inf
-            if e > 1.0 and k >= _KMAX:
-                raise StepLimitError(f"step at its floor: h = {h:g} s still errs by a ratio "
-                                     f"{e:.3g}", h=h)
-            if e <= 1.0:
+            if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
+                if e > 1.0:
+                    log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
                 if not math.isfinite(_SUM(abs_new)):
                     raise IntegrationError(f"non-finite state after a step of {h:g} s")
                 y, abs_y = y_new, abs_new
