@@ -41,9 +41,12 @@ def _errors(exp, ts: float, duration: float) -> tuple[float, float]:
     ``duration`` (inf if the plant blew up)."""
     base, _ = step_experiments(exp, t_step=duration - 0.1, after=0.1, ts=ts)
     try:
-        traj = simulate(base).traj
+        result = simulate(base)
     except IntegrationError:
         return np.nan, np.inf
+    if result.diverged is not None:  # it left the plant's envelope before the end
+        return np.nan, np.inf
+    traj = result.traj
     err = np.abs(traj.v_od - traj.v_ref).max(axis=1)
     late = err[traj.t >= duration - 0.3]
     return float(err[0]), float(late.max()) if np.all(np.isfinite(late)) else np.inf
@@ -92,9 +95,12 @@ def _delayed(tmp_path, delay: float, duration: float):
 def _late_error(exp) -> tuple[float, float]:
     """|v_od - V_ref| (V) at islanding and its largest value over the last 0.2 s."""
     try:
-        traj = simulate(exp).traj
+        result = simulate(exp)
     except IntegrationError:
         return np.nan, np.inf
+    if result.diverged is not None:  # it left the plant's envelope before the end
+        return np.nan, np.inf
+    traj = result.traj
     err = np.abs(traj.v_od - traj.v_ref).max(axis=1)
     late = err[traj.t >= traj.t[-1] - 0.2]
     return float(err[0]), float(late.max()) if np.all(np.isfinite(late)) else np.inf
