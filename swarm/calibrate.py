@@ -100,6 +100,7 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
     from agents import control
     from bus import messages as msg
     from bus.decoder import Decoder
+    from plant.exceptions import DivergedError
     from plant.model import Simulator
 
     run_cfg = exp.scenario.run
@@ -116,8 +117,8 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
     plant_t, agent_t, rec_t = [], [], []
     t_end = time.perf_counter() + budget_s
     clock = time.thread_time  # CPU time: the cost, not the wait for a CPU others use now
-    k = 0
-    while k < _MIN_TICKS or (time.perf_counter() < t_end and k < exp.n_ticks):
+    k, gone = 0, False
+    while not gone and (k < _MIN_TICKS or (time.perf_counter() < t_end and k < exp.n_ticks)):
         dec.now = k
         t0 = clock()
         m = sim.measure()
@@ -159,7 +160,10 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
             dec.decode(payload, msg.Setpoint)
         if secondary:
             sim.set_setpoints(omega_n.copy(), v_n.copy())
-        sim.advance(g.ts)
+        try:
+            sim.advance(g.ts)
+        except DivergedError:  # the run leaves the envelope here: the ticks so far are its cost
+            gone = True
         t3 = clock()
         for i, payload in enumerate(sent):  # the recorder decodes everything
             tp = msg.State if i < n else msg.Setpoint if (i - n) % 2 == 0 else msg.Consensus
