@@ -36,7 +36,8 @@ points in force (its integrators start from them, so the hand-over is continuous
 then declares its liveliness token. Before its first message it waits until it has seen the
 tokens of everyone it sends to (plant, recorder, out-neighbours): a session declares its
 subscribers before its token, so none of them misses the first tick. After its last tick it
-stays until the plant has gone, then publishes its Stats. The agent of a DG that trips stops.
+stays until the plant says the run is over (its Clock ``end``) or has gone, then publishes its
+Stats at once. The agent of a DG that trips stops.
 A dropped or delayed own measurement leaves the newest one that is due in use.
 
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
@@ -206,6 +207,7 @@ class _Agent:
         self.tick = 0
         self.rejoin = rejoin
         self.receivers_seen = False
+        self.saw_last = False  # the plant's state of the last tick came: the run is at its end
         self.in_force: tuple[float, float] | None = None
         # declared in run(), in the order a receiver needs (subscribers before the token)
         self.waker: Waker
@@ -214,6 +216,7 @@ class _Agent:
         self.pub_sp: zenoh.Publisher
         self.pub_c: zenoh.Publisher
         self.pub_ev: zenoh.Publisher
+        self.pub_ack: zenoh.Publisher
 
     # ---- set-up ---------------------------------------------------------------------------
     def run(self) -> msg.Stats:
@@ -223,6 +226,7 @@ class _Agent:
             publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
             publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
             publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
+            publisher(s, keys.ack(run, _ROLE, me)) as self.pub_ack,
             Feed(s, keys.state(run, self.dg), msg.State, self.decoder, self.inbox.put_state,
                  capacity=_FIFO_CAPACITY) as self.feed_state,
             _Feeds(s, run, self.spec.in_neighbours, self.decoder, self.inbox.put_consensus)
@@ -231,6 +235,7 @@ class _Agent:
             as self.waker,
             s.declare_subscriber(keys.link(run), guarded(self._on_link, log)),
             s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)),
+            s.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
             s.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True
             ),
@@ -267,11 +272,18 @@ class _Agent:
     def _on_link(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
                                 key=str(sample.key_expr))
-        if m is not None:
+        if m is not None and m.dst in (keys.ANY, self.dg):  # the links into this DG only
             self.inbox.put_command(m)
 
     def _on_stop(self, sample: zenoh.Sample) -> None:
         if self.inbox.stop_on(sample, self.decoder):
+            self._wake()
+
+    def _on_clock(self, sample: zenoh.Sample) -> None:
+        """The plant's Clock ``end``: the run is over, nothing more to compute or wait for."""
+        c = self.decoder.decode(sample.payload.to_bytes(), msg.Clock, key=str(sample.key_expr))
+        if c is not None and c.phase == "end":
+            self.inbox.stop("the plant ended the run")
             self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -282,7 +294,7 @@ class _Agent:
         gone = sample.kind == zenoh.SampleKind.DELETE
         self.inbox.set_present(str(sample.key_expr), not gone)
         if who.role == "plant" and gone:
-            if self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more to compute
+            if self.saw_last or self.tick >= self.cfg.n_ticks - 1:  # its end: nothing more
                 self.inbox.stop("the plant is gone")
                 self._wake()
             else:  # a lease that ran out on a busy machine looks the same: give it time
@@ -313,6 +325,7 @@ class _Agent:
             arrivals = inbox.take_arrivals(state.tick)
             commands = inbox.take_commands()
             if state.tick >= self.cfg.n_ticks:
+                self.saw_last = True
                 break  # realtime: the plant's last state needs no set point
             self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
             for cmd in commands:
@@ -495,10 +508,17 @@ class _Agent:
         return control.Setpoint(omega_n=omega_n, v_n=v_n)
 
     def _command(self, cmd: msg.LinkCommand) -> None:
+        """Apply a live command from this tick on: an Event per link it changed, then the
+        acknowledgement (:class:`bus.messages.LinkAck`) that ``gridswarm link`` waits for."""
         what = f" {cmd.value:g}" if cmd.value is not None else ""
-        for name in self.intake.apply(cmd):
+        changed = self.intake.apply(cmd)
+        for name in changed:
             self._event(cmd.action, f"{name}: live {cmd.action}{what}", link=name,
                         value=cmd.value)
+        self.pub_ack.put(msg.encode(msg.LinkAck(
+            run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
+            command=cmd.id, action=cmd.action, src=cmd.src, dst=cmd.dst, links=changed)))
+        self.count.sent["ack"] += 1
 
     def _event(self, kind: str, text: str, *, link: str | None = None,
                value: float | None = None, dg: int | None = None) -> None:

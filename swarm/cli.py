@@ -7,9 +7,9 @@ started as ``python -m swarm.cli <role>``, and pay for nothing else); ``gridswar
 them all to list them.
 
 Errors that are the user's (bad input, a missing file, an unreachable router) are the packages'
-user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; an
-operating-system error (a full or read-only disk) is one line naming the path and the cause,
-exit code 2 too; anything else is a bug and shows its traceback.
+user-error roots (:data:`USER_ERRORS`) and end as one line on stderr with exit code 2; so does
+an error the operating system raised (a full or read-only disk), as a line naming the path and
+the cause. Anything else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ _COMMANDS = {
     "ls": "swarm.inspect",
     "info": "swarm.inspect",
     "sweep": "swarm.sweep",
+    "system": "swarm.systemcmd",
 }
 
 
@@ -82,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so that a reader gone away is the BrokenPipeError below
+        return code
     except user_errors() as exc:
         sys.stderr.write(f"gridswarm {args.command}: error: {_one_line(exc)}\n")
         return 2
@@ -90,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except OSError as exc:  # a full or read-only disk, a device that refuses: one line, exit 2
+        if exc.errno is None:  # raised by our own code, not by the operating system: a bug
+            raise
         from swarm.files import os_error_line
 
         sys.stderr.write(f"gridswarm {args.command}: error: {os_error_line(exc)}\n")
@@ -131,6 +136,10 @@ def _one_line(exc: BaseException) -> str:
     text = str(exc) or type(exc).__name__
     if isinstance(exc, FileNotFoundError) and exc.filename:
         text = f"no such file: {exc.filename}"
+    elif isinstance(exc, OSError) and exc.errno is not None and exc.strerror:
+        from swarm.files import os_error_line
+
+        text = os_error_line(exc)
     return " ".join(text.split())
 
 

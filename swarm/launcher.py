@@ -16,7 +16,9 @@ This module is the orchestration only: the options and the configuration documen
    ``control/start``; show a progress bar of simulated time on a terminal;
 5. at the end (the plant publishes Clock ``end`` and exits; the agents end after their last
    tick), collect every process's Stats, send ``control/stop`` so the recorder finalises
-   ``run.mcap``, wait for every child and stop the router;
+   ``run.mcap``, wait for every child and stop the router; a plant that exits with code 3 has
+   found the run diverged (its Event ``diverged`` is recorded): the agents are stopped at once
+   (their Stats still go out), the report carries ``diverged`` and the command exits 3;
 6. write ``report.json``: :func:`swarm.report.build_report` of the trajectory read back from
    ``run.mcap``, plus ``messages`` (per link: sent, received, delivered, dropped, delayed, late;
    rejected per key owner) from the Stats (:func:`swarm.counts.message_table`).
@@ -35,6 +37,7 @@ import json
 import logging
 import os
 import queue
+import re
 import shlex
 import shutil
 import signal
@@ -54,13 +57,16 @@ from bus.decoder import Decoder
 from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
+from plant.exceptions import DivergedError
 from swarm import counts
+from swarm.calibrate import MissWatch
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
 from swarm.failover import Failover, join_segments, write_router_file
 from swarm.files import write_atomic
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
+from swarm.report import diverged_line, exit_code
 from swarm.runview import Progress, maybe, print_report
 
 __all__ = ["main", "register"]
@@ -87,17 +93,23 @@ def main(cfg: RunOptions) -> dict:
     cfg = check_options(cfg, exp.scenario.run.security)
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
+    if mode == "realtime":
+        _check_realtime(exp, cfg.force)
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
-    folder = run_dir(run_id, cfg.out)
+    folder = run_dir(run_id, cfg.out, force=cfg.force)
+    sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
+    sys.stderr.flush()
     swarm = _Swarm(cfg, exp, run_id, folder, doc)
     with sigterm_as_interrupt():
         report = swarm.run()
     print_report(report, folder, cfg.as_json)
+    if report.get("diverged"):
+        sys.stderr.write(diverged_line(report["diverged"]) + "\n")
     return report
 
 
@@ -115,7 +127,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-standby", action="store_true",
                    help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
-                   help="accept a scenario of more than 1e8 ticks or a ts below 1 us")
+                   help="write over a run already in --out; accept a scenario of more than "
+                        "1e8 ticks or a ts below 1 us, and a realtime period this machine "
+                        "cannot hold")  # fmt: skip
     p.add_argument("--bus-mode", choices=("peer", "client"),
                    help="how processes join the router (default: peer)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -139,6 +153,21 @@ def register(subparsers) -> None:
 # --------------------------------------------------------------------------------- internals
 
 
+def _check_realtime(exp: Any, force: bool) -> None:
+    """Refuse a realtime period this machine cannot hold (:mod:`swarm.calibrate`)."""
+    from swarm.calibrate import refusal, tick_cost
+
+    cost = tick_cost(exp)
+    line = refusal(exp, cost)
+    if line is None:
+        log.info("realtime: %s", cost.describe())
+    elif not force:
+        raise UsageError(line)
+    else:
+        log.warning("%s; running it anyway (--force)", line.removesuffix(
+            " (--force runs it anyway)"))
+
+
 def _run(args) -> int:
     cfg = RunOptions(
         scenario=args.scenario, out=args.out, seed=args.seed, mode=args.mode,
@@ -149,8 +178,7 @@ def _run(args) -> int:
         tls_names=tuple(args.tls_name),
         start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
     )
-    main(cfg)
-    return 0
+    return exit_code(main(cfg))
 
 
 class _Swarm:
@@ -173,7 +201,10 @@ class _Swarm:
         self.tick = 0
         self.wall_s = 0.0
         self.ended = False
+        self.diverged = False  # the plant left its envelope and ended the run (exit code 3)
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
+        self.rejects = _Rejects()
+        self.misses = MissWatch(len(doc["agents"]), exp.gains.ts)  # realtime: said at once
         self.failover = Failover(self, standby=cfg.standby)
         self.lost: list[str] = []  # children that ended without a clean stop, not brought back
         self.interrupted: KeyboardInterrupt | None = None  # the Ctrl-C or signal that stopped it
@@ -221,6 +252,8 @@ class _Swarm:
                                        guarded(self._on_recorder_log, log)),
             maybe(self._progress_shown(), lambda: session.declare_subscriber(
                 keys.event_all(run), guarded(self._on_event, log))),
+            maybe(self.doc["plant"]["mode"] == "realtime", lambda: session.declare_subscriber(
+                keys.event(run, "plant", "main"), guarded(self._on_plant_event, log))),
             session.liveliness().declare_subscriber(
                 keys.alive_all(run), guarded(self._on_alive, log), history=True),
             publisher(session, keys.start(run)) as self.pub_start,
@@ -239,7 +272,10 @@ class _Swarm:
                 finally:
                     if not self._plant_done():
                         self.wall_s = time.perf_counter() - self.t_start
-                self._finish()
+                if self.diverged:  # the agents wait for a tick that will not come
+                    self._shutdown("diverged")
+                else:
+                    self._finish()
                 if self.lost:  # the run went on without them: reported, but not a clean run
                     self.failure = LaunchError("; ".join(self.lost) + " (--restart brings an "
                                                "agent back)")
@@ -381,7 +417,8 @@ class _Swarm:
         """Until the plant has ended: progress, restarts, failures."""
         plant = self.children["plant"]
         per_tick = self.exp.n_dg + 2 * len(self.doc["agents"])  # states, set points, consensus
-        with Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick) as bar:
+        with Progress(self.cfg, self.exp.n_ticks, self.exp.gains.ts, per_tick,
+                      run=self.run_id) as bar:
             while plant.alive and not self._plant_done():
                 self._next_event(0.25)
                 bar.update(self.tick, self.n_events)
@@ -390,6 +427,9 @@ class _Swarm:
             plant.wait(30.0)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
+        if code == DivergedError.exit_code:  # its Event diverged is in the recording
+            self.diverged = True
+            return
         if not self._plant_done() and code == 0 and self.failover.router_restarts:
             log.warning("the plant ended cleanly (exit 0), but its final counters did not reach "
                         "the launcher while the router was down; the report is the recording's")
@@ -443,11 +483,14 @@ class _Swarm:
             if not pending:
                 break
             self._next_event(0.2)
+        log.info("end: %d final counters in", len(self.stats))
         deadline += RECORDED_TIMEOUT_S  # each waits for the recorder to confirm its Stats
         for child in agents:
             if not child.wait(max(0.0, deadline - time.monotonic())):
                 child.stop(2.0)
+        log.info("end: every agent has ended")
         self._stop_recorder("end of run")
+        log.info("end: the recorder has ended")
 
     def _shutdown(self, why: str) -> None:
         """Stop plant and agents (their finally blocks publish Stats), then the recorder."""
@@ -520,13 +563,24 @@ class _Swarm:
         self.events.put(("exited", child.name))
 
     def _on_recorder_log(self, sample: zenoh.Sample) -> None:
-        """The recorder's warnings (it falls behind, it lacks a Stats), said here at once."""
+        """The recorder's warnings (it falls behind, it lacks a Stats), said here at once; its
+        rejected messages once per kind (:class:`_Rejects`), the payloads left to its log."""
         rec = self.decoder.decode(sample.payload.to_bytes(), msg.Log, key=str(sample.key_expr))
-        if rec is not None and rec.level >= 3:
+        if rec is None or rec.level < 3:
+            return
+        if (line := self.rejects.see(rec.message)) is None:
             log.warning("recorder: %s", rec.message[:300])
+        elif line:
+            log.warning("recorder: %s", line)
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         self.events.put(("event", None))
+
+    def _on_plant_event(self, sample: zenoh.Sample) -> None:
+        """Realtime: the plant's missed set points, counted per second (:class:`MissWatch`)."""
+        ev = self.decoder.decode(sample.payload.to_bytes(), msg.Event, key=str(sample.key_expr))
+        if ev is not None and ev.kind == "missed_deadline" and ev.value is not None:
+            self.events.put(("missed", (ev.t, ev.value)))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self.events.put(("alive", (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)))
@@ -558,6 +612,8 @@ class _Swarm:
                 self.ended = True
         elif kind == "event":
             self.n_events += 1
+        elif kind == "missed" and (line := self.misses.add(*value)) is not None:
+            log.warning("%s", line)
         elif kind == "alive":
             key, here = value
             (self.alive.add if here else self.alive.discard)(key)
@@ -586,7 +642,69 @@ class _Swarm:
         if segments:
             report["recording"]["segments"] = segments
         write_atomic(self.folder / "report.json", json.dumps(report, indent=2) + "\n")
+        for line in self.rejects.summary(_recorder_rejected(path)):
+            log.warning("recorder: %s", line)
         return report
+
+
+class _Rejects:
+    """The recorder's rejected messages as the terminal shows them: one line per kind.
+
+    A kind is the reason and the message type (``tick out of window``, ``setpoint``); the
+    recorder logs the first reject of each key owner (:class:`bus.decoder.Decoder`), with its
+    payload, to its log and the MCAP; here the first of each kind is said in one line, and
+    :meth:`summary` gives each kind's count at the end.
+
+    >>> r = _Rejects()
+    >>> text = ("rejected a message on gs/r/agent/dg1/setpoint (agent/dg1): tick out of window; "
+    ...         "payload b'{...}' (further rejects on agent/dg1's keys are only counted)")
+    >>> r.see(text).split(" (")[0]
+    'rejected setpoint messages: tick out of window'
+    >>> r.see(text.replace("dg1", "dg2")), r.see("the recorder caught up") is None
+    ('', True)
+    >>> r.summary({"agent/dg1": 3, "agent/dg2": 4, "plant/main": 1})
+    ['rejected 7 setpoint messages: tick out of window (agent/dg1 3, agent/dg2 4)']
+    """
+
+    _LINE = re.compile(r"rejected a message on (\S+) \(([^)]*)\): (.+?); payload ")
+
+    def __init__(self) -> None:
+        self.owners: dict[tuple[str, str], list[str]] = {}
+
+    def see(self, text: str) -> str | None:
+        """None if ``text`` is not a reject; else the line to say now ('' when said before)."""
+        m = self._LINE.match(text)
+        if m is None:
+            return None
+        key, owner, reason = m.groups()
+        kind = (reason, key.rsplit("/", 1)[-1])
+        first = kind not in self.owners
+        self.owners.setdefault(kind, []).append(owner)
+        if not first:
+            return ""
+        return (f"rejected {kind[1]} messages: {reason} ({owner}; a count at the end, the "
+                "payloads in the recorder's log)")
+
+    def summary(self, counts: dict[str, int]) -> list[str]:
+        """One line per kind with its count (the recorder's count of each owner's rejects)."""
+        out = []
+        for (reason, what), owners in self.owners.items():
+            per = {o: counts.get(o, 1) for o in dict.fromkeys(owners)}
+            out.append(f"rejected {sum(per.values())} {what} messages: {reason} ("
+                       + ", ".join(f"{o} {n}" for o, n in per.items()) + ")")
+        return out
+
+
+def _recorder_rejected(path: Path) -> dict[str, int]:
+    """The recorder's count of rejected messages per key owner, from its metadata."""
+    from swarm.mcapread import read_summary
+
+    try:
+        found = json.loads(read_summary(path).recorder.get("rejected", "{}"))
+    except (OSError, ValueError) as exc:
+        log.info("no reject counts: %s", exc)
+        return {}
+    return {str(k): int(v) for k, v in found.items()} if isinstance(found, dict) else {}
 
 
 def _recorder_grace_s(n_ticks: int, n_dg: int) -> float:

@@ -75,7 +75,8 @@ class RunOptions:
         Extra host names or addresses for the router's TLS certificate (e.g. a NAT address or a
         DNS name that the devices use); only with a ``tls/`` listen endpoint.
     force : bool
-        Accept a scenario beyond the limits that protect the user
+        Write over a run already in ``out`` (:func:`swarm.paths.run_dir`: never over a folder
+        holding anything else), and accept a scenario beyond the limits that protect the user
         (:data:`swarm.scenario.MAX_TICKS`, :data:`swarm.scenario.MIN_TS`).
     external : tuple of int
         DGs whose agents the launcher does not start: it waits for them to join (on another
@@ -132,7 +133,8 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
                 deadline_s=deadline_s, seed=seed, edges=edges, links=list(sc.link), cuts=cuts,
             )
     plant = PlantRunConfig(
-        run=run_id, system=sc.run.system, plant=sc.plant, load=sc.load, initial=sc.run.initial,
+        run=run_id, system=sc.run.system, resolved=exp.system, plant=sc.plant, load=sc.load,
+        initial=sc.run.initial,
         warmup=sc.run.warmup, ts=ts, n_ticks=n_ticks, secondary=secondary,
         agents=[int(k) for k in agents], events=events, mode=mode, deadline_s=deadline_s,
         clock_every=clock_every,

@@ -63,16 +63,18 @@ class Limits:
 
 def spectral_radius(exp: Experiment, point: Linearisation, *, gains: ControlGains,
                     pins: tuple[int, ...] | None = None, delay_ticks: int = 0,
-                    meas_ticks: int = 0) -> float:
-    """The largest ``|z|`` of the loop (eigenvalues only, no vectors)."""
+                    meas_ticks: int = 0, act_ticks: int = 0) -> float:
+    """The largest ``|z|`` of the loop (eigenvalues only, no vectors); ``act_ticks`` 1 for
+    realtime's period of actuation delay."""
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
-                     meas_ticks=meas_ticks)
+                     meas_ticks=meas_ticks, act_ticks=act_ticks)
     f, _ = closed_loop(discrete_plant(point, gains.ts), spec)
     return _radius(f)
 
 
 def limits(exp: Experiment, point: Linearisation | None = None, *,
-           pins: tuple[int, ...] | None = None, max_ticks: int | None = None) -> Limits:
+           pins: tuple[int, ...] | None = None, max_ticks: int | None = None,
+           act_ticks: int = 0) -> Limits:
     """Largest stable ``ts``, uniform consensus-link delay, measurement delay and gains.
 
     ``ts_max`` is searched up to :data:`TS_SEARCHED` (or 1000 times the scenario's period if
@@ -84,20 +86,23 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
     that is the limit reported. Delays are searched up to ``control.stale_after`` (beyond it a
     neighbour's value is dropped, not used late) and as far as the loop stays within
     :data:`MAX_STATES` states; gains up to 1000 times the scenario's.
+    ``act_ticks = 1`` gives the limits of realtime mode (one period of actuation delay).
     """
     point = operating_point(exp) if point is None else point
     g0 = exp.gains
 
     def stable_at(**kw) -> bool:
         gains = kw.pop("gains", g0)
-        return spectral_radius(exp, point, gains=gains, pins=pins, **kw) < 1.0 + MARGINAL
+        return spectral_radius(exp, point, gains=gains, pins=pins, act_ticks=act_ticks,
+                               **kw) < 1.0 + MARGINAL
 
     notes: dict[str, str] = {}
     ts_max, searched = _ts_limit(lambda t: stable_at(gains=dataclasses.replace(g0, ts=t)),
                                  g0.ts, notes)
     stable = stable_at()
     max_ticks = exp.max_age - 1 if max_ticks is None else max_ticks
-    size0 = Loop(discrete_plant(point, g0.ts), loop_spec(exp, pins=pins, gains=g0)).size
+    size0 = Loop(discrete_plant(point, g0.ts),
+                 loop_spec(exp, pins=pins, gains=g0, act_ticks=act_ticks)).size
     n = exp.n_dg
     delays: dict[str, float | None] = {}
     for key, kw, per_tick in (("delay", "delay_ticks", 3 * n),

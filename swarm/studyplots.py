@@ -20,6 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from swarm.files import atomic_file
+
 __all__ = ["plot_study"]
 
 
@@ -101,10 +103,7 @@ def _lines(rows, key: str, others: tuple[str, ...], metric: str, out: Path) -> P
     if others and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = out / f"{_safe(metric)}_vs_{_safe(key)}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"{_safe(metric)}_vs_{_safe(key)}.png")
 
 
 def _heatmap(rows, varied: tuple[str, ...], metric: str, out: Path) -> Path:
@@ -125,9 +124,16 @@ def _heatmap(rows, varied: tuple[str, ...], metric: str, out: Path) -> Path:
     ax.set_ylabel(ky)
     fig.colorbar(im, ax=ax, label=f"{metric} (median)")
     fig.tight_layout()
-    path = out / f"{_safe(metric)}_heatmap.png"
-    fig.savefig(path)
-    plt.close(fig)
+    return _save(fig, out / f"{_safe(metric)}_heatmap.png")
+
+
+def _save(fig, path: Path) -> Path:
+    """Write ``fig`` as a PNG whole or not at all (a full disk leaves no empty image)."""
+    try:
+        with atomic_file(path) as fh:
+            fig.savefig(fh, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -143,4 +149,9 @@ def _text(value) -> str:
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "x"
+    """A key path or a metric as a part of a file name: letters and digits joined by ``_``.
+
+    >>> _safe("link.*.loss"), _safe("control.pins"), _safe("rate_v"), _safe("link.1-2.delay")
+    ('link_loss', 'control_pins', 'rate_v', 'link_1_2_delay')
+    """
+    return re.sub(r"[^A-Za-z0-9]+", "_", name).strip("_") or "x"
