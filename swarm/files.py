@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "named", "os_error_line", "read_input",
-           "write_atomic"]
+__all__ = ["INPUT_LIMIT", "atomic_file", "check_regular", "disk_trouble", "distinct_output",
+           "named", "os_error_line", "read_input", "write_atomic", "write_failure"]
 
 INPUT_LIMIT = 16 * 1024 * 1024
 """Largest text input read (bytes): scenario, study and graph files are a few kB."""
@@ -67,7 +68,9 @@ def read_input(path: str | Path, *, limit: int = INPUT_LIMIT, what: str = "file"
 @contextmanager
 def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
     """A binary file open for writing at ``<path>.part``, renamed to ``path`` when the block ends
-    without an error (flushed and synced first); on any error the part file is removed."""
+    without an error (flushed and synced first); on any error the part file is removed, and an
+    operating-system error that names no file (a ``write`` on a full disk) is raised naming
+    ``path``."""
     dst = Path(path)
     tmp = dst.with_name(dst.name + ".part")
     try:
@@ -123,3 +126,61 @@ def os_error_line(exc: OSError) -> str:
     cause = (exc.strerror or str(exc)).rstrip(".").lower()
     where = f"{exc.filename}: " if exc.filename else ""
     return f"{where}{cause}" + (f" ({name})" if name else "")
+
+
+def distinct_output(out: str | os.PathLike[str], *inputs: str | os.PathLike[str]) -> Path:
+    """``out`` as a :class:`~pathlib.Path` if it is none of ``inputs`` (by resolved path, or the
+    same file under another name); else :class:`swarm.exceptions.UsageError`, before anything
+    is written (an output over its own input destroys it).
+
+    >>> distinct_output("a/../run.mcap", "run.mcap")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    swarm.exceptions.UsageError: a/../run.mcap: is the input run.mcap; write the output to an...
+    """
+    from swarm.exceptions import UsageError
+
+    dst = Path(out)
+    for src in map(Path, inputs):
+        same = dst.resolve() == src.resolve()
+        if not same and dst.exists() and src.exists():
+            same = os.path.samefile(dst, src)
+        if same:
+            raise UsageError(f"{dst}: is the input {src}; write the output to another file")
+    return dst
+
+
+def disk_trouble(path: str | Path) -> OSError | None:
+    """The error a write of ``path`` would meet now from its file system: ``EROFS`` when it is
+    mounted read-only, ``ENOSPC`` when under 1 MiB (or 2% of a small one) is left; None when
+    neither (or unknown).
+    """
+    try:
+        st = os.statvfs(Path(path).parent)
+    except OSError:
+        return None
+    if st.f_flag & os.ST_RDONLY:
+        code = errno.EROFS
+    elif st.f_bavail * st.f_frsize < min(1024 * 1024, st.f_blocks * st.f_frsize // 50):
+        code = errno.ENOSPC
+    else:
+        return None
+    return OSError(code, os.strerror(code), str(path))
+
+
+def write_failure(path: str | Path, detail: str = "") -> OSError:
+    """The :class:`OSError` of a write to ``path`` that failed without an error number (a
+    library's writer thread that stopped): the number in ``detail`` if it gives one ("os error
+    28"), else :func:`disk_trouble`'s, else ``EIO`` with ``detail``. Call it before removing
+    what was written (the space it holds is the evidence).
+
+    >>> write_failure("/x/run.rrd", "Failed to create file: No space left (os error 28)")
+    OSError(28, 'No space left on device')
+    """
+    if match := re.search(r"os error (\d+)", detail):
+        code = int(match.group(1))
+        return OSError(code, os.strerror(code), str(path))
+    if (trouble := disk_trouble(path)) is not None:
+        return trouble
+    return OSError(errno.EIO, f"{os.strerror(errno.EIO)} ({detail})" if detail else
+                   os.strerror(errno.EIO), str(path))

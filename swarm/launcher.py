@@ -63,6 +63,7 @@ from swarm.calibrate import MissWatch
 from swarm.children import Child, read_line
 from swarm.exceptions import LaunchError, UsageError
 from swarm.failover import Failover, join_segments, write_router_file
+from swarm.files import write_atomic
 from swarm.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from swarm.paths import ROUTER_FILE
 from swarm.report import diverged_line, exit_code
@@ -640,7 +641,7 @@ class _Swarm:
             report["partial"] = True
         if segments:
             report["recording"]["segments"] = segments
-        (self.folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        write_atomic(self.folder / "report.json", json.dumps(report, indent=2) + "\n")
         for line in self.rejects.summary(_recorder_rejected(path)):
             log.warning("recorder: %s", line)
         return report
