@@ -108,9 +108,9 @@ def test_a_load_step_settles_and_the_islanding_is_the_top_level(capsys):
     # the event lines say which load event each is
     assert [event_label(e) for e in load["events"]] == ["islanding", "load_on bus 3",
                                                         "load_off bus 3"]
-    from swarm.simulate import _summary
+    from swarm.simulate import print_summary
 
-    _summary(load, Path("out"))
+    print_summary(load, Path("out"))
     lines = [ln.strip() for ln in capsys.readouterr().out.splitlines() if "t = " in ln]
     assert [ln.split(":")[0] for ln in lines] == ["t = 0.000 s islanding",
                                                   "t = 0.600 s load_on bus 3",
