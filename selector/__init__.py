@@ -16,7 +16,8 @@ Examples
 ((2,), ((2,), (3,)))
 """
 
-from selector.bounds import corrected_bounds, layers, paper_bounds
+from typing import TYPE_CHECKING
+
 from selector.exceptions import (
     ExactLimitError,
     GraphError,
@@ -24,20 +25,54 @@ from selector.exceptions import (
     ParameterError,
     SelectorError,
 )
-from selector.graphs import (
-    BUILTIN,
-    adjacency,
-    builtin,
-    laplacian,
-    load_graph,
-    parse_edgelist,
-    read_edgelist,
-)
-from selector.methods import METHODS
-from selector.paper import algorithm1, algorithm2, deg, path, path_length
-from selector.sampled import iteration_matrix, sampled_radius, sampled_rate
-from selector.selection import Selection, select
-from selector.spectral import left_null_vector, phi, phi_sym, pinned_matrix
+
+if TYPE_CHECKING:
+    from selector.bounds import corrected_bounds, layers, paper_bounds
+    from selector.graphs import (
+        BUILTIN,
+        adjacency,
+        builtin,
+        laplacian,
+        load_graph,
+        parse_edgelist,
+        read_edgelist,
+    )
+    from selector.methods import METHODS
+    from selector.paper import algorithm1, algorithm2, deg, path, path_length
+    from selector.sampled import iteration_matrix, sampled_radius, sampled_rate
+    from selector.selection import Selection, select
+    from selector.spectral import left_null_vector, phi, phi_sym, pinned_matrix
+
+_WHERE = {
+    "corrected_bounds": "selector.bounds",
+    "layers": "selector.bounds",
+    "paper_bounds": "selector.bounds",
+    "BUILTIN": "selector.graphs",
+    "adjacency": "selector.graphs",
+    "builtin": "selector.graphs",
+    "laplacian": "selector.graphs",
+    "load_graph": "selector.graphs",
+    "parse_edgelist": "selector.graphs",
+    "read_edgelist": "selector.graphs",
+    "METHODS": "selector.methods",
+    "algorithm1": "selector.paper",
+    "algorithm2": "selector.paper",
+    "deg": "selector.paper",
+    "path": "selector.paper",
+    "path_length": "selector.paper",
+    "iteration_matrix": "selector.sampled",
+    "sampled_radius": "selector.sampled",
+    "sampled_rate": "selector.sampled",
+    "Selection": "selector.selection",
+    "select": "selector.selection",
+    "left_null_vector": "selector.spectral",
+    "phi": "selector.spectral",
+    "phi_sym": "selector.spectral",
+    "pinned_matrix": "selector.spectral",
+}
+"""Where each public name lives: imported on first use, so that importing one module of the
+package (e.g. :mod:`selector.graphs`) does not import scipy through all the others."""
+
 
 __all__ = [
     "BUILTIN",
@@ -71,3 +106,15 @@ __all__ = [
     "sampled_rate",
     "select",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name's module on first use (PEP 562)."""
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'selector' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

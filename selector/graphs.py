@@ -25,14 +25,16 @@ import logging
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Annotated, Literal, overload
+from typing import TYPE_CHECKING, Annotated, Literal, overload
 
 import msgspec
 import networkx as nx
 import numpy as np
-import scipy.sparse as sp
 
 from selector.exceptions import GraphError, NoSpanningTreeError
+
+if TYPE_CHECKING:  # scipy only for the sparse forms: a small graph's command pays nothing for it
+    import scipy.sparse as sp
 
 __all__ = [
     "BUILTIN",
@@ -616,8 +618,13 @@ def adjacency(G: nx.DiGraph, *, sparse: bool = False) -> np.ndarray | sp.csr_arr
     """
     n = _size(G)
     rows, cols = _edge_index(G)
-    A = sp.csr_array((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    return A if sparse else A.toarray()
+    if not sparse:  # a DiGraph has each link once: the same 0/1 entries as the sparse form
+        A = np.zeros((n, n))
+        A[rows, cols] = 1.0
+        return A
+    import scipy.sparse as sp
+
+    return sp.csr_array((np.ones(len(rows)), (rows, cols)), shape=(n, n))
 
 
 @overload
@@ -654,10 +661,14 @@ def laplacian(G: nx.DiGraph, *, sparse: bool = False) -> np.ndarray | sp.csr_arr
            [ 0, -1,  1,  0],
            [ 0,  0, -1,  1]])
     """
-    A = adjacency(G, sparse=True)
-    d = np.asarray(A.sum(axis=1)).ravel()
-    L = (sp.diags_array(d) - A).tocsr()
-    return L if sparse else L.toarray()
+    if not sparse:
+        A = adjacency(G)
+        return np.diag(A.sum(axis=1)) - A
+    import scipy.sparse as sp
+
+    As = adjacency(G, sparse=True)
+    d = np.asarray(As.sum(axis=1)).ravel()
+    return (sp.diags_array(d) - As).tocsr()
 
 
 def out_degrees(G: nx.DiGraph) -> np.ndarray:

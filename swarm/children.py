@@ -6,6 +6,12 @@ the children in order) and, unless told otherwise, dies with the launcher. :meth
 calls back as soon as it ends (a thread waiting on its pidfd), so the supervisor need not poll.
 Each child finds the wall time it was started at in ``GRIDSWARM_SPAWNED_NS`` (:data:`SPAWNED_ENV`),
 for its start-up timings.
+
+A child that is a ``gridswarm`` command (``python -m swarm.cli ...``) sets up its own orphan
+guard as it starts (:func:`die_with_launcher`, told the launcher's pid in
+:data:`PARENT_ENV`), so starting it runs no Python between fork and exec and the eight processes
+of a run are spawned in a few milliseconds each; any other child (the router) gets the guard
+before its exec (:func:`bus.router.die_with_parent`).
 """
 
 from __future__ import annotations
@@ -25,10 +31,12 @@ from pathlib import Path
 
 from bus.router import die_with_parent
 
-__all__ = ["SPAWNED_ENV", "Child", "read_line"]
+__all__ = ["PARENT_ENV", "SPAWNED_ENV", "Child", "die_with_launcher", "read_line"]
 
 SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
 """Environment variable holding the wall time (ns since the epoch) a child was started at."""
+PARENT_ENV = "GRIDSWARM_DIE_WITH"
+"""Environment variable holding the pid of the launcher a ``gridswarm`` child dies with."""
 
 log = logging.getLogger(__name__)
 
@@ -56,12 +64,16 @@ class Child:
         logf = open(self.log_path, "ab")  # noqa: SIM115 - kept open for the child's life
         env = {**(os.environ if self.env is None else self.env),
                SPAWNED_ENV: str(time.time_ns())}  # fmt: skip
+        env.pop(PARENT_ENV, None)
+        own_guard = orphan_guard and self.argv[1:3] == ["-m", "swarm.cli"]
+        if own_guard:
+            env[PARENT_ENV] = str(os.getpid())
         try:
             self.proc = subprocess.Popen(
                 self.argv, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
                 start_new_session=True, env=env,
-                preexec_fn=die_with_parent if orphan_guard else None,
+                preexec_fn=die_with_parent if orphan_guard and not own_guard else None,
             )
         finally:
             logf.close()
@@ -146,6 +158,23 @@ class Child:
                 self.proc.wait()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+
+
+def die_with_launcher() -> None:
+    """In a ``gridswarm`` child started with the orphan guard: die with the launcher.
+
+    Reads (and removes, so that no grandchild inherits it) :data:`PARENT_ENV`; asks Linux for
+    SIGTERM when the parent dies, then checks that the parent is still the launcher: if the
+    launcher died before the request, this process ends as the guard would have ended it.
+    Does nothing without the variable.
+    """
+    parent = os.environ.pop(PARENT_ENV, "")
+    if not parent.isdigit():
+        return
+    die_with_parent()
+    if os.getppid() != int(parent):
+        log.warning("the launcher (pid %s) is gone: ending", parent)
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def read_line(proc: subprocess.Popen | None, timeout: float) -> str:

@@ -79,6 +79,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gridswarm`` console script."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    if os.environ.get("GRIDSWARM_DIE_WITH"):  # a child of a run (swarm.children.PARENT_ENV)
+        from swarm.children import die_with_launcher
+
+        die_with_launcher()
     args = build_parser(_command_of(argv)).parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

@@ -225,7 +225,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
         attachments.append((Path(cfg.scenario).name, Path(cfg.scenario).read_bytes()))
     _check_free(cfg)
     mode = cfg.mode or DEFAULT_MODE
-    if cfg.rrd:
+    if cfg.rrd and cfg.viewer:  # streamed from the start; a file alone is written at the end
         from swarm import rrd
 
         rrd.preload()
@@ -251,6 +251,10 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
             startup["opened"] = time.time_ns()
             with _rrd_stream(cfg, rec.metadata) as stream:
                 loop = RecordLoop(session, cfg, rec, stop, stream, startup)
+                if cfg.rrd and not cfg.viewer:  # the SDK's import is not on the run's start
+                    from swarm import rrd
+
+                    rrd.preload_in_background()
                 if cfg.standby:  # all set but the subscriber: wait until told
                     needed = _stand_by(go or threading.Event(), stop)
                     startup["activated"] = time.time_ns()

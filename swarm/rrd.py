@@ -53,6 +53,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -206,6 +207,18 @@ def preload() -> None:
     True
     """
     import rerun  # noqa: F401
+
+
+def preload_in_background() -> threading.Thread:
+    """Start :func:`preload` on a thread of its own and return it, for a process whose start
+    should not wait for the import (the recorder: its ``run.rrd`` is due only at the end).
+
+    An import that fails there fails again, with its message, where the SDK is used. The thread
+    is not a daemon: the interpreter does not exit in the middle of the import.
+    """
+    thread = threading.Thread(target=preload, name="rerun-import")
+    thread.start()
+    return thread
 
 
 def verify_rrd(path: str | os.PathLike[str]) -> None:

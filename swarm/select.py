@@ -18,12 +18,12 @@ import json
 import math
 import sys
 from dataclasses import dataclass
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from swarm.exceptions import ScenarioError, UsageError
-from swarm.loop import discrete_plant, operating_point
-from swarm.modal import analyse, shifted_point
-from swarm.scenario import Experiment, load_scenario
+
+if TYPE_CHECKING:  # the loop model (scipy, the plant's linearisation) only for --model loop
+    from swarm.scenario import Experiment
 
 __all__ = ["LoopChoice", "main_loop", "rank_loop", "register"]
 
@@ -57,6 +57,8 @@ class LoopChoice:
 
 def rank_loop(exp: Experiment, m: int, gains=None, context=None) -> list[LoopChoice]:
     """Every m-set of pins scored by the loop, best first (ties: the smaller DG numbers)."""
+    from swarm.modal import analyse
+
     n = exp.n_dg
     if not 1 <= m <= n:
         raise ScenarioError(f"select: --m must be in 1..{n}, got {m}")
@@ -76,6 +78,8 @@ def rank_loop(exp: Experiment, m: int, gains=None, context=None) -> list[LoopCho
 def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = False,
               out: TextIO | None = None) -> dict:
     """``select --model loop``: rank pin sets of a scenario by the loop's predicted rates."""
+    from swarm.scenario import load_scenario
+
     stream = out if out is not None else sys.stdout
     exp = load_scenario(scenario)
     if not exp.scenario.control.secondary:
@@ -111,12 +115,17 @@ def main_loop(scenario: str, m: int | None, rate: float | None, as_json: bool = 
 
 
 def _context(exp: Experiment, ts: float):
+    from swarm.loop import discrete_plant, operating_point
+    from swarm.modal import shifted_point
+
     point = operating_point(exp)
     return point, shifted_point(exp), discrete_plant(point, ts)
 
 
 def _bottleneck(exp: Experiment, best: LoopChoice, rate: float, ctx) -> dict:
     """Which loop holds the best set back, and single-gain changes that reach ``rate``."""
+    from swarm.modal import analyse
+
     which = "frequency" if (best.rate_f or 0.0) < (best.rate_v or 0.0) else "voltage"
     slow = best.rate_f if which == "frequency" else best.rate_v
     lifts = {}

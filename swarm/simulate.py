@@ -249,8 +249,10 @@ def main(
     viewer: str | None = None,
     force: bool = False,
     seed: int | None = None,
+    plots: bool = False,
 ) -> dict:
-    """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
+    """Simulate a scenario file and write ``report.json``, ``run.rrd`` and, with ``plots``,
+    the four PNGs (:func:`swarm.plots.plot_runs`; matplotlib is imported only then).
 
     ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
     ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
@@ -265,9 +267,10 @@ def main(
     result = _with_progress(exp, seed)
     report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
     (folder / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    from swarm.plots import plot_runs
+    if plots:
+        from swarm.plots import plot_runs
 
-    plot_runs([(run_id, result.traj)], folder)
+        plot_runs([(run_id, result.traj)], folder)
     from swarm import rrd
 
     rrd.write_simulation(exp, result, folder / "run.rrd", run_id, viewer=viewer)
@@ -357,6 +360,9 @@ def register(subparsers) -> None:
                         "below 1 us")  # fmt: skip
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="seed of the link models (default: the scenario's run.seed)")
-    p.set_defaults(
-        func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed), 0)[1])
+    p.add_argument("--plots", action="store_true",
+                   help="also draw voltage.png, frequency.png, active_power.png and "
+                        "reactive_power.png in the run's folder")  # fmt: skip
+    p.set_defaults(func=lambda a: (main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed,
+                                        a.plots), 0)[1])
 

@@ -3,18 +3,25 @@
     user error (bad input, missing file) --main--> one line on stderr, exit code 2
     anything else (a bug)                --main--> the exception propagates (a traceback)
     a sub-command                        --main--> only its own module imported
+    a command that draws nothing         --main--> neither matplotlib nor rerun imported
+        (agent, plant: in a real run; select GRAPHFILE, ls, info, link: each a fresh interpreter)
 """
 
 from __future__ import annotations
 
 import errno
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from swarm import cli
+
+DRAWING = ("matplotlib", "rerun")
+"""What a command that draws nothing (no plot, no .rrd) must not import: a second each."""
 
 
 def test_a_missing_file_is_one_line_and_exit_2(tmp_path, capsys):
@@ -60,11 +67,69 @@ def test_every_root_is_a_builtin_error_the_cli_knows():
         assert root in cli.user_errors() and issubclass(root, Exception)
 
 
+def _fresh(code: str, *argv: str) -> subprocess.CompletedProcess:
+    """``python -c CODE ARGV...`` in a fresh interpreter (nothing imported yet), within 120 s."""
+    return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                          timeout=120, check=False)  # fmt: skip
+
+
 @pytest.mark.processes  # a fresh interpreter, to see what it imports
 def test_a_child_role_imports_only_its_own_command():
     code = ("import sys; from swarm import cli; cli.build_parser('plant'); "
             "print(' '.join(m for m in ('selector', 'swarm.launcher', 'swarm.recorder', "
             "'agents.process', 'scipy', 'networkx') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip()
-    assert out == ""
+    done = _fresh(code)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == ""
+
+
+def _command_imports(*argv: str) -> tuple[subprocess.CompletedProcess, list[str]]:
+    """Run ``gridswarm ARGV`` in a fresh interpreter; return it and which of :data:`DRAWING`
+    were in ``sys.modules`` when it exited."""
+    code = ("import atexit, sys; from swarm import cli; "
+            f"atexit.register(lambda: print('IMPORTED', *[m for m in {DRAWING!r} "
+            "if m in sys.modules])); sys.exit(cli.main(sys.argv[1:]))")
+    done = _fresh(code, *argv)
+    line = [ln for ln in done.stdout.splitlines() if ln.startswith("IMPORTED")]
+    assert line, f"no exit line: {done.stdout[-300:]} {done.stderr[-300:]}"
+    return done, line[-1].split()[1:]
+
+
+def _imported_in_log(path: Path) -> list[str]:
+    """Which of :data:`DRAWING` a process imported, from its ``-X importtime`` lines."""
+    text = path.read_text(errors="replace")
+    assert "import time:" in text, f"{path}: no import times (PYTHONPROFILEIMPORTTIME not seen)"
+    return [m for m in DRAWING if re.search(rf"^import time:.*\| {m}$", text, re.M)]
+
+
+@pytest.mark.processes  # a whole run: its agents and plant, then ls and info of its recording
+def test_commands_that_draw_nothing_import_neither_matplotlib_nor_rerun(
+        run_swarm, fast_ring5, tmp_path, monkeypatch, locator):  # fmt: skip
+    from bus import keys
+    from bus.liveliness import declare_alive
+    from bus.session import open_session
+
+    monkeypatch.setenv("PYTHONPROFILEIMPORTTIME", "1")  # every process of the run says
+    done = run_swarm(fast_ring5(tmp_path / "tiny.toml", duration=0.01), tmp_path / "runs" / "a")
+    report = done.report
+    logs = done.out / "logs"
+    for child in ("plant", *(f"agent-dg{dg}" for dg in range(1, 6))):
+        assert _imported_in_log(logs / f"{child}.log") == [], child
+    assert _imported_in_log(logs / "recorder.log") == ["rerun"]  # the check can see one
+    monkeypatch.delenv("PYTHONPROFILEIMPORTTIME")
+
+    ls, imported = _command_imports("ls", str(tmp_path / "runs"), "--json")
+    assert ls.returncode == 0 and report["run"] in ls.stdout and imported == [], ls.stderr
+    info, imported = _command_imports("info", str(done.out / "run.mcap"), "--json")
+    assert info.returncode == 0 and "plant/main" in info.stdout and imported == [], info.stderr
+
+    graph = tmp_path / "ring.txt"
+    graph.write_text("1 2\n2 3\n3 4\n4 5\n5 1\n")
+    select, imported = _command_imports("select", str(graph), "--m", "1", "--json")
+    assert select.returncode == 0 and '"pins"' in select.stdout and imported == [], select.stderr
+
+    run = "imports-link"  # an agent's token on a real router: link sends to it and ends
+    with open_session(locator, mode="client") as session, \
+            declare_alive(session, keys.alive(run, "agent", keys.agent_id(1))):  # fmt: skip
+        link, imported = _command_imports("link", run, "--connect", locator, "--cut", "1-2")
+    assert link.returncode == 0 and "1 command sent" in link.stderr and imported == [], link.stderr

@@ -94,7 +94,8 @@ def test_trip_leaves_the_rest_running(tmp_path):
 
 def test_cli_writes_report_and_plots(tmp_path, capsys):
     out = tmp_path / "run"
-    assert cli(["simulate", str(SCENARIOS / "bidram4_pin2.toml"), "--out", str(out), "--json"]) == 0
+    assert cli(["simulate", str(SCENARIOS / "bidram4_pin2.toml"), "--out", str(out), "--json",
+                "--plots"]) == 0  # fmt: skip
     printed = json.loads(capsys.readouterr().out)
     stored = json.loads((out / "report.json").read_text())
     assert printed == stored
@@ -110,3 +111,15 @@ def test_cli_writes_report_and_plots(tmp_path, capsys):
     assert cli(["simulate", str(SCENARIOS / "bidram4_pin1.toml"), "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert json.loads((out / "report.json").read_text()) == stored
+
+
+def test_cli_draws_plots_only_when_asked(tmp_path, capsys):
+    """Without ``--plots``: the report and the recording, no PNG (a command in about a second)."""
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('[run]\nsystem = "ring5"\nduration = 0.05\ninitial = "steady"\n'
+                        "[control]\npins = [3]\n")
+    out = tmp_path / "run"
+    assert cli(["simulate", str(scenario), "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == json.loads((out / "report.json").read_text())
+    assert (out / "run.rrd").stat().st_size > 0
+    assert sorted(p.name for p in out.iterdir()) == ["report.json", "run.rrd"]
