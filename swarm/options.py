@@ -20,11 +20,9 @@ from typing import TYPE_CHECKING, Literal
 
 import msgspec
 
-from bus import security
 from swarm.exceptions import LaunchError, UsageError
-from swarm.mcapio import RunMetadata
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # (parse_seed serves simulate too, which needs neither)
     from swarm.scenario import Experiment
 
 __all__ = ["RunOptions", "build_config", "check_options", "parse_dgs", "parse_seed"]
@@ -138,6 +136,8 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
         agents=[int(k) for k in agents], events=events, mode=mode, deadline_s=deadline_s,
         clock_every=clock_every,
     )
+    from swarm.mcapio import RunMetadata
+
     meta = RunMetadata.from_experiment(exp, run_id, seed=seed, mode=mode,
                                        scenario=scenario_name)
     return msgspec.to_builtins({
@@ -202,6 +202,8 @@ def _check_tls(cfg: RunOptions, secured: bool) -> None:
 
 def _warn_if_exposed(listen: tuple[str, ...], secured: bool) -> None:
     """Warn when the router is reachable beyond this machine without the protection it needs."""
+    from bus import security
+
     loopback = ("127.0.0.1", "::1", "localhost")
     beyond = [ep for ep in listen if security.endpoint_host(ep) not in loopback]
     if beyond and not secured:
