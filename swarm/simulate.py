@@ -267,8 +267,10 @@ def main(
     viewer: str | None = None,
     force: bool = False,
     seed: int | None = None,
+    plots: bool = False,
 ) -> dict:
-    """Simulate a scenario file and write ``report.json``, plots and ``run.rrd``.
+    """Simulate a scenario file and write ``report.json``, ``run.rrd`` and, with ``plots``,
+    the four PNGs (:func:`swarm.plots.plot_runs`; matplotlib is imported only then).
 
     ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
     ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
@@ -282,7 +284,7 @@ def main(
     folder = run_dir(run_id, out, force=force)
     result = _with_progress(exp, seed)
     report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
-    _write_run(folder, exp, result, report, viewer)
+    _write_run(folder, exp, result, report, viewer, plots)
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
@@ -293,17 +295,19 @@ def main(
 
 
 def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
-               viewer: str | None) -> None:
-    """Plots, ``run.rrd``, then ``report.json`` (what marks a folder as holding a run), each
+               viewer: str | None, plots: bool = False) -> None:
+    """Plots (when asked), ``run.rrd``, then ``report.json`` (what marks a folder as holding a run), each
     written whole or not at all; on an error (a full or read-only disk) the files this call
     wrote are removed again, so the folder never looks like a finished run."""
     from swarm import rrd
     from swarm.files import write_atomic
-    from swarm.plots import plot_runs
 
     written: list[Path] = []
     try:
-        written += plot_runs([(report["run"], result.traj)], folder)
+        if plots:
+            from swarm.plots import plot_runs
+
+            written += plot_runs([(report["run"], result.traj)], folder)
         written.append(rrd.write_simulation(exp, result, folder / "run.rrd", report["run"],
                                             viewer=viewer))
         write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
@@ -404,6 +408,9 @@ def register(subparsers) -> None:
                         "below 1 us")  # fmt: skip
     p.add_argument("--seed", type=parse_seed, default=None,
                    help="seed of the link models (default: the scenario's run.seed)")
-    p.set_defaults(
-        func=lambda a: exit_code(main(a.scenario, a.out, a.json, a.viewer, a.force, a.seed)))
+    p.add_argument("--plots", action="store_true",
+                   help="also draw voltage.png, frequency.png, active_power.png and "
+                        "reactive_power.png in the run's folder")  # fmt: skip
+    p.set_defaults(func=lambda a: exit_code(main(a.scenario, a.out, a.json, a.viewer, a.force,
+                                                 a.seed, a.plots)))
 
