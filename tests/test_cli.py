@@ -157,7 +157,7 @@ def test_commands_that_draw_nothing_import_neither_matplotlib_nor_rerun(
     run = "imports-link"  # a stand-in agent's token on a real router: link sends to it, waits
     # for a confirmation that this stand-in never gives, and ends (exit 1, naming it)
     with open_session(locator, mode="client") as session, \
-            declare_alive(session, keys.alive(run, "agent", keys.agent_id(1))):  # fmt: skip
+            declare_alive(session, keys.alive(run, "agent", keys.agent_id(2))):  # fmt: skip
         link, imported = _command_imports("link", run, "--connect", locator, "--cut", "1-2")
     assert link.returncode == 1 and "no answer in time" in link.stderr, link.stderr
     assert imported == [], link.stderr
