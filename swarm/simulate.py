@@ -297,8 +297,8 @@ def main(
 def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
                viewer: str | None, plots: bool = False) -> None:
     """Plots (when asked), ``run.rrd``, then ``report.json`` (what marks a folder as holding a
-    run), each written whole or not at all; on an error (a full or read-only disk) the files this call
-    wrote are removed again, so the folder never looks like a finished run."""
+    run), each written whole or not at all; on an error (a full or read-only disk) the files
+    this call wrote are removed again, so the folder never looks like a finished run."""
     from swarm import rrd
     from swarm.files import write_atomic
 
