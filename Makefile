@@ -44,10 +44,10 @@ demo: venv
 	$(BIN)/gridswarm run scenarios/ring5_pin3.toml
 
 test: venv foxglove-check chromium
-	$(BIN)/python -m pytest tests selector agents bus plant swarm
+	$(BIN)/python -m pytest tests selector agents bus plant gridswarm
 
 test-fast: venv
-	$(BIN)/python -m pytest tests selector agents bus plant swarm -m "not processes"
+	$(BIN)/python -m pytest tests selector agents bus plant gridswarm -m "not processes"
 
 bench: venv
 	$(BIN)/python bench/selector.py

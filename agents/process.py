@@ -12,8 +12,8 @@ Lockstep protocol (the default time mode; the plant is the clock). For tick k:
    is alive and running, the consensus message of tick k - 1 (a wall-clock deadline bounds the
    wait; a miss is recorded and the tick goes on with what is held);
 2. take in, in a fixed order, every consensus message that arrived, through the agent's
-   :class:`bus.intake.Intake` (the code ``gridswarm simulate`` takes messages in with): the link
-   model (:mod:`bus.impair`, seeded per run) decides per (link, tick) whether it is dropped,
+   :class:`bus.link_intake.Intake` (the code ``gridswarm simulate`` takes messages in with): the
+   link model (:mod:`bus.impair`, seeded per run) decides per (link, tick) whether it is dropped,
    delayed by d ticks (held back until tick m + 1 + d) or delivered; a scheduled or live cut
    drops it. Drops and delays are counted, and summarised per link every 10 ms as one Event
    (``drops`` / ``delays`` with the count);
@@ -69,8 +69,8 @@ from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.inbox import Feed
-from bus.intake import CutStep, Intake, Summary
 from bus.keys import Link
+from bus.link_intake import CutStep, Intake, Summary
 from bus.liveliness import wait_recorded
 from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt
@@ -105,7 +105,7 @@ class AgentRunConfig(RunConfig, frozen=True, kw_only=True):
         Every link ``(j, i)`` of the communication graph (the link entries are matched on it).
     links : list of bus.impair.LinkSpec
         The scenario's ``[[link]]`` entries.
-    cuts : list of bus.intake.CutStep
+    cuts : list of bus.link_intake.CutStep
         Scheduled cuts and restores (the scenario's ``link_cut`` / ``link_restore`` events).
     """
 

@@ -289,7 +289,7 @@ def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
     argv = [
         sys.executable,
         "-m",
-        "swarm.cli",
+        "gridswarm.cli",
         "run",
         str(scenario),
         "--out",
@@ -303,7 +303,7 @@ def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
         raise RuntimeError(f"gridswarm run {scenario} failed: {done.stderr.strip()[-400:]}")
     report = json.loads(done.stdout.splitlines()[-1])
     report.update(_phases(out / "run.mcap"))
-    from swarm.scenario import load_scenario
+    from gridswarm.experiment.scenario import load_scenario
 
     report["ts"] = load_scenario(scenario).gains.ts
     report["timing"] = _timing_event(out / "run.mcap")
@@ -383,7 +383,7 @@ def _phases(mcap: Path) -> dict[str, list[float]]:
     """Per-tick wall times from the MCAP's publish times (Zenoh timestamps) [s]."""
     import numpy as np
 
-    from swarm.mcapread import iter_messages
+    from gridswarm.recording.mcap.reader import iter_messages
 
     stamps: dict[str, dict[int, dict[int, int]]] = {"state": {}, "setpoint": {}}
     for r in iter_messages(mcap, kinds=["state", "setpoint"]):
@@ -403,7 +403,7 @@ def _phases(mcap: Path) -> dict[str, list[float]]:
 
 
 def _timing_event(mcap: Path) -> str:
-    from swarm.mcapread import iter_messages
+    from gridswarm.recording.mcap.reader import iter_messages
 
     texts = [
         r.msg.text
@@ -415,8 +415,8 @@ def _timing_event(mcap: Path) -> str:
 
 def _simulate(scenario: Path) -> float:
     """Wall seconds of ``gridswarm simulate`` after the warm-up (the plant and the law alone)."""
-    from swarm.scenario import load_scenario
-    from swarm.simulate import simulate
+    from gridswarm.experiment.scenario import load_scenario
+    from gridswarm.run.simulate import simulate
 
     return simulate(load_scenario(scenario)).wall_s
 

@@ -50,9 +50,9 @@ def failover(standby: bool = True, out: Path | None = None) -> dict:
     work = Path(tempfile.mkdtemp(prefix="gs-failover-")) if out is None else out
     work.mkdir(parents=True, exist_ok=True)
     folder = work / "run"
-    argv = [sys.executable, "-m", "swarm.cli", "run", str(SCENARIO), "--out", str(folder),
+    argv = [sys.executable, "-m", "gridswarm.cli", "run", str(SCENARIO), "--out", str(folder),
             "--json", "--no-progress", *([] if standby else ["--no-standby"])]
-    from swarm.recordings import run_pids, wait_for_tick
+    from gridswarm.recording.synthetic import run_pids, wait_for_tick
 
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -104,7 +104,7 @@ def _cell(value: float | None) -> str:
 
 
 def _phases(folder: Path, t_kill: int) -> dict:
-    from swarm.mcapread import iter_messages, read_summary
+    from gridswarm.recording.mcap.reader import iter_messages, read_summary
 
     startup = json.loads(read_summary(folder / "run.1.mcap").recorder.get("startup", "{}"))
     times = sorted(r.log_time for r in iter_messages(folder / "run.mcap", kinds=["state"])

@@ -128,7 +128,7 @@ def probe(folder: Path, out: Path) -> int:
 
 def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) -> dict:
     """One ``gridswarm run`` with a probe beside it; the two lag distributions."""
-    from swarm.mcapread import iter_messages
+    from gridswarm.recording.mcap.reader import iter_messages
 
     work = tmp / name.replace(" ", "_")
     work.mkdir()
@@ -140,7 +140,7 @@ def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) ->
                           cwd=ROOT) as prober:  # fmt: skip
         try:
             done = subprocess.run(
-                [sys.executable, "-m", "swarm.cli", *flags, "run", str(scenario), "--out",
+                [sys.executable, "-m", "gridswarm.cli", *flags, "run", str(scenario), "--out",
                  str(out), "--json", "--no-progress"],
                 capture_output=True, text=True, cwd=ROOT, check=False,
             )  # fmt: skip

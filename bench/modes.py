@@ -31,14 +31,14 @@ from pathlib import Path
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
+from gridswarm.analysis.limits import limits  # noqa: E402
+from gridswarm.analysis.loop_modes import analyse  # noqa: E402
+from gridswarm.analysis.sampled_loop import operating_point  # noqa: E402
+from gridswarm.analysis.select_cmd import main_loop  # noqa: E402
+from gridswarm.experiment.scenario import Experiment, load_scenario  # noqa: E402
+from gridswarm.run.simulate import simulate  # noqa: E402
 from plant.systems import chain  # noqa: E402
 from selector.graphs import read_edgelist  # noqa: E402
-from swarm.loop import operating_point  # noqa: E402
-from swarm.modal import analyse  # noqa: E402
-from swarm.scenario import Experiment, load_scenario  # noqa: E402
-from swarm.select import main_loop  # noqa: E402
-from swarm.simulate import simulate  # noqa: E402
-from swarm.stability import limits  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RING5 = ROOT / "scenarios" / "ring5_pin13.toml"

@@ -35,10 +35,10 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 
+from gridswarm.experiment.scenario import load_scenario, resolve  # noqa: E402
+from gridswarm.run.simulate import simulate  # noqa: E402
 from plant.model import Simulator  # noqa: E402
 from plant.systems import chain  # noqa: E402
-from swarm.scenario import load_scenario, resolve  # noqa: E402
-from swarm.simulate import simulate  # noqa: E402
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 

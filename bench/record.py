@@ -39,10 +39,10 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapio import McapRecording
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import RecorderProcess, synthetic_messages, synthetic_metadata
-from swarm.replay import to_rrd
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.mcap.writer import McapRecording
+from gridswarm.recording.replay import to_rrd
+from gridswarm.recording.synthetic import RecorderProcess, synthetic_messages, synthetic_metadata
 
 SWARM_RATE = 300_000
 PACED_N, PACED_RATE = 4000, 2000.0

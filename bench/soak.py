@@ -71,7 +71,8 @@ def soak(minutes: float, rate: float = 200.0, loss: float = 0.2, kill_every: flo
     scenario = work / "soak.toml"
     scenario.write_text(SCENARIO.format(duration=minutes * 60.0, ts=1.0 / rate, loss=loss))
     folder = work / "run"
-    argv = [sys.executable, "-m", "swarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
+    argv = [sys.executable, "-m", "gridswarm.cli", *(["-v"] if verbose else []), "run",
+            str(scenario),
             "--out", str(folder),
             "--json", "--no-progress", "--restart"]
     rng = random.Random(seed)
@@ -154,7 +155,7 @@ def _started(folder: Path, t0: float) -> float:
 
 def _rss(run_id: str, launcher: int, folder: Path) -> dict[str, int]:
     out = {}
-    from swarm.recordings import run_pids
+    from gridswarm.recording.synthetic import run_pids
 
     for name, pid in {"launcher": launcher, **run_pids(run_id, folder)}.items():
         try:
@@ -167,7 +168,7 @@ def _rss(run_id: str, launcher: int, folder: Path) -> dict[str, int]:
 
 
 def _agent_pid(run_id: str, dg: int) -> int | None:
-    from swarm.recordings import run_pids
+    from gridswarm.recording.synthetic import run_pids
 
     return run_pids(run_id).get(f"agent-dg{dg}")
 
@@ -175,7 +176,7 @@ def _agent_pid(run_id: str, dg: int) -> int | None:
 def _figures(folder: Path, code: int, stdout: str, stderr: str, killed: list[int],
              rss_1: dict[str, int], rss_end: dict[str, int], wall: float, minutes: float,
              rate: float) -> dict:
-    from swarm.mcapread import iter_messages, read_summary
+    from gridswarm.recording.mcap.reader import iter_messages, read_summary
 
     fig: dict = {"minutes": minutes, "rate_hz": rate, "exit_code": code, "wall_s": round(wall, 1),
                  "killed": killed, "last_lines": stderr.strip().splitlines()[-3:]}

@@ -78,7 +78,7 @@ def _timed(argv: Sequence[str], tree: Path) -> tuple[float, subprocess.Completed
 
 def _simulate(tree: Path, out: Path) -> float:
     """Command to prompt of ``gridswarm simulate`` of the paper's case, less its simulation."""
-    argv = [sys.executable, "-m", "swarm.cli", "simulate", "scenarios/ring5_pin3.toml",
+    argv = [sys.executable, "-m", "gridswarm.cli", "simulate", "scenarios/ring5_pin3.toml",
             "--out", str(out), "--json"]  # fmt: skip
     wall, _ = _timed(argv, tree)
     return wall - json.loads((out / "report.json").read_text())["wall_s"]
@@ -86,7 +86,7 @@ def _simulate(tree: Path, out: Path) -> float:
 
 def _run(tree: Path, scenario: Path, out: Path) -> float:
     """Command to prompt of ``gridswarm run`` of :data:`TINY`."""
-    argv = [sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
+    argv = [sys.executable, "-m", "gridswarm.cli", "run", str(scenario), "--out", str(out),
             "--json", "--no-progress"]  # fmt: skip
     wall, done = _timed(argv, tree)
     report = json.loads(done.stdout.splitlines()[-1])
@@ -156,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         label, _, path = spec.rpartition("=")
         tree = Path(path).resolve()
         if not (tree / "swarm" / "cli.py").is_file():
-            parser.error(f"--tree {spec}: no checkout of the project there (no swarm/cli.py)")
+            parser.error(f"--tree {spec}: no checkout of the project there (no gridswarm/cli.py)")
         trees[label or f"tree{k + 1}"] = tree
     load0 = os.getloadavg()
     found = measure(trees, args.rounds)

@@ -11,7 +11,7 @@ and each figure is the median over the rounds of its ratio to the mean of the tw
 just before and after it:
 
 - **baseline**: the 20 runs one after another in this process (the sweep's own task function,
-  :func:`swarm.sweep.run_one`, so the work per run is the same);
+  :func:`gridswarm.sweep.dask_runner.run_one`, so the work per run is the same);
 - **ceiling**: the same number of chunks of pure-Python CPU work (each as long as a median run),
   one after another and then in a warm pool of one process per core: the speed-up this machine
   allows at that moment, with no Dask and no simulation in it;
@@ -99,7 +99,7 @@ def study_text(losses: list[float]) -> str:
 
 def _task(texts: list[str], small: bool) -> tuple[list, float, float]:
     """Run the given scenarios (in a worker); return (reports or metrics, wall s, CPU s)."""
-    from swarm.sweep import run_one
+    from gridswarm.sweep.dask_runner import run_one
 
     t0, c0 = time.perf_counter(), time.thread_time()
     out = []
@@ -126,7 +126,7 @@ def _set_affinity(cores: list[int]) -> None:
 
 def serial(texts: list[str]) -> tuple[float, list[float]]:
     """(wall s, per-run s) of the runs one after another in this process."""
-    from swarm.sweep import run_one
+    from gridswarm.sweep.dask_runner import run_one
 
     per_run = []
     t0 = time.perf_counter()
@@ -202,7 +202,7 @@ def dask_case(client, design: Design, texts: list[str], order: list[int]) -> dic
 
 def cli(study: Path, out: Path, *extra: str) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "swarm.cli", "sweep", str(study), "--out", str(out),
+    subprocess.run([sys.executable, "-m", "gridswarm.cli", "sweep", str(study), "--out", str(out),
                     "--json", "--no-progress", *extra], check=True, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0
@@ -272,7 +272,7 @@ def main() -> int:
         print("--rounds: expected at least 1", file=sys.stderr)
         return 2
 
-    from swarm.study import load_study
+    from gridswarm.sweep.study import load_study
 
     cores = os.cpu_count() or 1
     load0 = os.getloadavg()

@@ -4,7 +4,7 @@ A link ``j -> i`` carries DG j's consensus messages to agent i; the link ``plant
 carries DG i's measured state to agent i. Impairments are applied where the receiver takes a
 message in: for every message it receives on a link, the receiver asks that link's
 :class:`LinkModel` for a :class:`Decision` (drop it, or hold it back ``delay_ticks`` ticks /
-``delay_s`` seconds); :class:`bus.intake.Intake` is what a receiver does around those decisions
+``delay_s`` seconds); :class:`bus.link_intake.Intake` is what a receiver does around those decisions
 (held values, counters, the event log's summaries).
 
 Reproducible: every random draw is a hash of (seed, link, tick, purpose) (splitmix64), not the

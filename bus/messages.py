@@ -209,7 +209,7 @@ class Event(Message, frozen=True, tag=True, kw_only=True, omit_defaults=True):
     ----------
     kind : str
         Short word, by convention one of ``drops``, ``delays`` (a receiver's count per link and
-        10 ms, :class:`bus.intake.Summary`), ``delay``, ``cut``, ``restore``, ``loss``,
+        10 ms, :class:`bus.link_intake.Summary`), ``delay``, ``cut``, ``restore``, ``loss``,
         ``late``, ``missed_deadline``, ``trip``, ``stopped``, ``load``, ``reject``, ``lost``,
         ``start``, ``end``.
     dg : int or None

@@ -6,7 +6,7 @@ tick (after the set points, before the integration) and publish or keep the
 :class:`bus.messages.Event` it returns, so the two event logs hold the same records.
 
 Link events (``link_cut``, ``link_restore``) change nothing in the plant (the receiving agents
-apply them: :class:`bus.intake.CutStep`) but are recorded here like every other event.
+apply them: :class:`bus.link_intake.CutStep`) but are recorded here like every other event.
 
 Examples
 --------

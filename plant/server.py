@@ -11,7 +11,7 @@ waits for ``control/start`` and then runs the ticks. Per tick k (lockstep, the d
 3. apply the set points, then the scenario events due at t_k (first tick with t_k >= t_event);
 4. integrate to t_{k+1}.
 
-That is the order of :func:`swarm.simulate.simulate`, so a lockstep run without impairments
+That is the order of :func:`gridswarm.run.simulate.simulate`, so a lockstep run without impairments
 computes the same numbers. In ``realtime`` mode tick k starts at wall time t_start + k ts and
 never waits: at its start the newest set point of every DG is applied (one computed from the
 state of tick k - 1 acts over [t_k, t_{k+1}), a period of actuation delay as on a real
@@ -56,7 +56,7 @@ from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
 from bus.inbox import Feed, Inbox
-from bus.intake import Summary, Windows
+from bus.link_intake import Summary, Windows
 from bus.liveliness import wait_recorded
 from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
 from bus.signals import sigterm_as_interrupt

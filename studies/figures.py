@@ -2,8 +2,8 @@
 
 Each study in this folder is swept with ``gridswarm sweep`` into ``recordings/studies/<name>``
 (``--resume``: a second call only runs what is missing); the paper's cases are swept with both
-engines. The answers (:mod:`swarm.answers`) go to ``docs/figures/tables.md`` (the tables of
-README's "Studies and sweeps"), and a few plots are copied to ``docs/figures/``.
+engines. The answers (:mod:`gridswarm.sweep.answer_tables`) go to ``docs/figures/tables.md`` (the
+tables of README's "Studies and sweeps"), and a few plots are copied to ``docs/figures/``.
 
 Usage: ``.venv/bin/python studies/figures.py [--only NAME ...] [--jobs J]``.
 """
@@ -43,7 +43,7 @@ PLOTS = {
 
 def sweep(name: str, engine: str = "simulate", jobs: int | None = None) -> Path:
     out = OUT / (name if engine == "simulate" else f"{name}-{engine}")
-    argv = [sys.executable, "-m", "swarm.cli", "sweep", str(STUDIES / f"{name}.toml"),
+    argv = [sys.executable, "-m", "gridswarm.cli", "sweep", str(STUDIES / f"{name}.toml"),
             "--out", str(out), "--engine", engine, "--json"]
     if (out / "results.jsonl").exists():
         argv.append("--resume")
@@ -59,7 +59,7 @@ def sweep(name: str, engine: str = "simulate", jobs: int | None = None) -> Path:
 
 
 def loss_section(out: Path) -> str:
-    from swarm.answers import loss_table, markdown, rows_of
+    from gridswarm.sweep.answer_tables import loss_table, markdown, rows_of
 
     table = loss_table(rows_of(out))
     pins = list(table)
@@ -79,7 +79,7 @@ def loss_section(out: Path) -> str:
 
 
 def delay_section(outs: dict[str, Path]) -> str:
-    from swarm.answers import critical_delay, markdown, median, rows_of
+    from gridswarm.sweep.answer_tables import critical_delay, markdown, median, rows_of
 
     body = []
     for what, (out, key) in outs.items():
@@ -99,10 +99,10 @@ def delay_rows(out: Path, key: str, predict: bool = False) -> str:
     """One row per delay; with ``predict``, what the pure sampled consensus (no inverter, the
     selector's :func:`selector.sampled.sampled_rate` with the neighbour values
     ``1 + round(delay / ts)`` periods old) gives for the same delay."""
+    from gridswarm.experiment.scenario import load_scenario
+    from gridswarm.sweep.answer_tables import diverged, markdown, rows_of
     from selector.graphs import builtin
     from selector.sampled import sampled_radius, sampled_rate
-    from swarm.answers import diverged, markdown, rows_of
-    from swarm.scenario import load_scenario
 
     exp = load_scenario(ROOT / "scenarios" / "ring5_pin3.toml")
     g, ts = exp.gains, exp.gains.ts
@@ -123,7 +123,7 @@ def delay_rows(out: Path, key: str, predict: bool = False) -> str:
 
 
 def cuts_section(outs: dict[str, tuple[Path, object, list[int]]]) -> str:
-    from swarm.answers import cut_table, markdown, rows_of
+    from gridswarm.sweep.answer_tables import cut_table, markdown, rows_of
 
     body = []
     for system, (out, graph, pins) in outs.items():
@@ -146,7 +146,7 @@ def cuts_section(outs: dict[str, tuple[Path, object, list[int]]]) -> str:
 
 
 def cut_list(out: Path, graph, pins: list[int]) -> str:
-    from swarm.answers import cut_table, markdown, rows_of
+    from gridswarm.sweep.answer_tables import cut_table, markdown, rows_of
 
     table = cut_table(rows_of(out), graph.edges, pins, graph.number_of_nodes())
     return markdown(["cut", "reference_lost", "predicted", "final error of lost DGs (V)"],
@@ -155,8 +155,8 @@ def cut_list(out: Path, graph, pins: list[int]) -> str:
 
 
 def pinning_section(out: Path) -> str:
+    from gridswarm.sweep.answer_tables import markdown, pin_ranking, rows_of
     from selector.graphs import builtin
-    from swarm.answers import markdown, pin_ranking, rows_of
 
     rows = rows_of(out)
     ranking = pin_ranking(rows, "rate_v", builtin("ring5"))
@@ -172,7 +172,7 @@ def pinning_section(out: Path) -> str:
 
 
 def paper_section(names: list[str]) -> str:
-    from swarm.answers import markdown, rows_of
+    from gridswarm.sweep.answer_tables import markdown, rows_of
 
     body = []
     for name in names:

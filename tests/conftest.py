@@ -14,7 +14,7 @@
 
 import os
 
-# small matrices: threaded OpenBLAS only costs here (see swarm/cli.py)
+# small matrices: threaded OpenBLAS only costs here (see gridswarm/cli.py)
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import contextlib
@@ -75,7 +75,7 @@ class SwarmRun:
 
     def __init__(self, scenario: Path, out: Path, *extra: str, flags: tuple[str, ...] = (),
                  text: bool = True) -> None:  # fmt: skip
-        self.argv = [sys.executable, "-m", "swarm.cli", *flags, "run", str(scenario), "--out",
+        self.argv = [sys.executable, "-m", "gridswarm.cli", *flags, "run", str(scenario), "--out",
                      str(out), "--json", "--no-progress", *extra]  # fmt: skip
         self.text = text
 

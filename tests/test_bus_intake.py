@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus.impair import Burst, LinkSpec, build_links
-from bus.intake import CutStep, Intake
+from bus.link_intake import CutStep, Intake
 from bus.messages import LinkCommand
 
 TS = 1e-3

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm import cli
+from gridswarm import cli
 
 DRAWING = ("matplotlib", "rerun")
 """What a command that draws nothing (no plot, no .rrd) must not import: a second each."""
@@ -35,7 +35,7 @@ def test_a_missing_file_is_one_line_and_exit_2(tmp_path, capsys):
 def test_a_programming_error_is_not_swallowed(monkeypatch, bug):
     """Plain built-in errors are bugs, not the user's: they are not turned into one line (an
     ``OSError`` with no ``errno`` is raised by code, not by the operating system)."""
-    from swarm import inspect
+    from gridswarm.recording import listing as inspect
 
     def broken(args):
         raise bug
@@ -49,7 +49,7 @@ def test_a_programming_error_is_not_swallowed(monkeypatch, bug):
 def test_an_error_of_the_operating_system_is_one_line_naming_path_and_cause(monkeypatch, capsys,
                                                                             code):
     """A full or read-only disk is the machine's state, not a bug: one line, exit code 2."""
-    from swarm import inspect
+    from gridswarm.recording import listing as inspect
 
     def refused(args):
         raise OSError(code, os.strerror(code), "/mnt/out/report.json")
@@ -76,8 +76,9 @@ def _fresh(code: str, *argv: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.processes  # a fresh interpreter, to see what it imports
 def test_a_child_role_imports_only_its_own_command():
-    code = ("import sys; from swarm import cli; cli.build_parser('plant'); "
-            "print(' '.join(m for m in ('selector', 'swarm.launcher', 'swarm.recorder', "
+    code = ("import sys; from gridswarm import cli; cli.build_parser('plant'); "
+            "print(' '.join(m for m in ('selector', 'gridswarm.run.launcher', "
+            "'gridswarm.recording.recorder', "
             "'agents.process', 'scipy', 'networkx') if m in sys.modules))")
     done = _fresh(code)
     assert done.returncode == 0, done.stderr
@@ -91,12 +92,12 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path, argv):
     """``gridswarm info RUN | head``: the reader closes the pipe before the command writes."""
     import os
 
-    from swarm.recordings import write_synthetic
+    from gridswarm.recording.synthetic import write_synthetic
 
     write_synthetic(tmp_path / "r" / "run.mcap", "r", n_dg=2, n_ticks=20)
     target = tmp_path if argv[0] == "ls" else tmp_path / "r"
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    with subprocess.Popen([sys.executable, "-m", "swarm.cli", *argv, str(target)], env=env,
+    with subprocess.Popen([sys.executable, "-m", "gridswarm.cli", *argv, str(target)], env=env,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
         assert proc.stdout is not None and proc.stderr is not None
         proc.stdout.close()  # before the child has written anything: every write fails
@@ -112,7 +113,7 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path, argv):
 def _command_imports(*argv: str) -> tuple[subprocess.CompletedProcess, list[str]]:
     """Run ``gridswarm ARGV`` in a fresh interpreter; return it and which of :data:`DRAWING`
     were in ``sys.modules`` when it exited."""
-    code = ("import atexit, sys; from swarm import cli; "
+    code = ("import atexit, sys; from gridswarm import cli; "
             f"atexit.register(lambda: print('IMPORTED', *[m for m in {DRAWING!r} "
             "if m in sys.modules])); sys.exit(cli.main(sys.argv[1:]))")
     done = _fresh(code, *argv)

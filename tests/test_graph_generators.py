@@ -20,6 +20,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gridswarm.exceptions import ScenarioError
+from gridswarm.experiment.scenario import parse_scenario, resolve
 from selector.exceptions import GraphError
 from selector.graphs import (
     GraphSpec,
@@ -33,8 +35,6 @@ from selector.graphs import (
     small_world_graph,
     star_graph,
 )
-from swarm.exceptions import ScenarioError
-from swarm.scenario import parse_scenario, resolve
 
 KINDS = st.sampled_from(["small-world", "erdos-renyi", "geometric"])
 

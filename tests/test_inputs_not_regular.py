@@ -5,7 +5,7 @@
 
 ``/dev/zero`` was read to the end of memory (24 GB, or a MemoryError traceback under a limit);
 a fifo would block the command forever. Only regular files of bounded size are read
-(:func:`swarm.files.read_input`); each command runs as a child under a generous timeout.
+(:func:`gridswarm.files.read_input`); each command runs as a child under a generous timeout.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def fifo(tmp_path) -> Path:
 def test_only_regular_files_are_read(command, where, fifo):
     path = str(fifo) if where == "fifo" else where
     argv = [a.replace("{}", path) for a in COMMANDS[command]]
-    proc = subprocess.run([sys.executable, "-m", "swarm.cli", *argv], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "gridswarm.cli", *argv], capture_output=True,
                           text=True, timeout=120, cwd=ROOT,
                           env={**os.environ, "PYTHONPATH": str(ROOT)})  # fmt: skip
     assert proc.returncode == 2, proc.stderr

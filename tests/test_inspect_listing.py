@@ -14,9 +14,10 @@ and ``gridswarm report`` of a ``simulate`` folder.
       sweep/                  study.toml results.*   --ls--> sweep     ok, N rows
 
 The simulate runs are real (``gridswarm simulate`` of a 0.1 s scenario); the swarm runs are
-recordings written by the recorder's own writer (:func:`swarm.recordings.synthetic_messages`)
-with the report ``gridswarm report`` computes from them; the ``diverged`` and ``deadlines``
-keys, which other parts of a run write, are added to a report here.
+recordings written by the recorder's own writer
+(:func:`gridswarm.recording.synthetic.synthetic_messages`) with the report ``gridswarm report``
+computes from them; the ``diverged`` and ``deadlines`` keys, which other parts of a run write, are
+added to a report here.
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main
-from swarm.mcapio import McapRecording
-from swarm.recordings import synthetic_messages, synthetic_metadata
-from swarm.reportcmd import report_from_mcap
+from gridswarm.cli import main
+from gridswarm.recording.mcap.writer import McapRecording
+from gridswarm.recording.report_cmd import report_from_mcap
+from gridswarm.recording.synthetic import synthetic_messages, synthetic_metadata
 
 ROOT = Path(__file__).resolve().parents[1]
 

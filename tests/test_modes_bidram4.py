@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.modal import analyse, step_rates
-from swarm.scenario import load_scenario
+from gridswarm.analysis.loop_modes import analyse, step_rates
+from gridswarm.experiment.scenario import load_scenario
 
 
 @pytest.mark.slow

@@ -13,10 +13,10 @@ import json
 
 import pytest
 
-from swarm.cli import main as gridswarm
-from swarm.modal import step_rates
-from swarm.scenario import load_scenario
-from swarm.select import rank_loop
+from gridswarm.analysis.loop_modes import step_rates
+from gridswarm.analysis.select_cmd import rank_loop
+from gridswarm.cli import main as gridswarm
+from gridswarm.experiment.scenario import load_scenario
 
 
 def _run(argv, capsys):

@@ -19,10 +19,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.control import ControlGains
+from gridswarm.analysis.sampled_loop import LoopSpec, closed_loop, consensus_plant
 from selector.graphs import adjacency, builtin
 from selector.sampled import iteration_matrix, sampled_radius
 from selector.spectral import pinned_matrix
-from swarm.loop import LoopSpec, closed_loop, consensus_plant
 
 
 @st.composite

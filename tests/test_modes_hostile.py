@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import swarm.stability as stability
-from swarm.cli import main as gridswarm
-from swarm.loop import operating_point
-from swarm.modal import analyse, horizon
-from swarm.scenario import load_scenario
+import gridswarm.analysis.limits as stability
+from gridswarm.analysis.loop_modes import analyse, horizon
+from gridswarm.analysis.sampled_loop import operating_point
+from gridswarm.cli import main as gridswarm
+from gridswarm.experiment.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "scenarios" / "bidram4_pin1.toml").read_text()
@@ -127,7 +127,7 @@ def test_bisection_is_bounded_in_evaluations():
 def test_modes_at_the_smallest_period_ends_and_says_why(tmp_path, rates_at_1e4):
     """ts = 1e-6 s (the allowed minimum), limits included: it ran past 120 s and 1 GB."""
     path = _scenario(tmp_path, 1e-6)
-    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "modes", str(path), "--json"],
+    proc = subprocess.run([sys.executable, "-m", "gridswarm.cli", "modes", str(path), "--json"],
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     d = json.loads(proc.stdout)
@@ -137,7 +137,7 @@ def test_modes_at_the_smallest_period_ends_and_says_why(tmp_path, rates_at_1e4):
 
 
 def test_modes_plot_on_a_read_only_disk(tmp_path, readonly_disk):
-    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "modes",
+    proc = subprocess.run([sys.executable, "-m", "gridswarm.cli", "modes",
                            str(ROOT / "scenarios" / "bidram4_pin1.toml"), "--no-limits",
                            "--plot", str(readonly_disk / "run")],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gridswarm.analysis.limits import limits, spectral_radius
+from gridswarm.analysis.loop_modes import step_experiments
+from gridswarm.analysis.sampled_loop import operating_point
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.run.simulate import simulate
 from plant.exceptions import IntegrationError
-from swarm.loop import operating_point
-from swarm.modal import step_experiments
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
-from swarm.stability import limits, spectral_radius
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = "scenarios/ring5_pin13.toml"

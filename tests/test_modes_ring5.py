@@ -15,8 +15,8 @@ import dataclasses
 
 import pytest
 
-from swarm.modal import analyse, step_rates
-from swarm.scenario import load_scenario
+from gridswarm.analysis.loop_modes import analyse, step_rates
+from gridswarm.experiment.scenario import load_scenario
 
 CASES = {
     "pin3": ("scenarios/ring5_pin3.toml", {}),

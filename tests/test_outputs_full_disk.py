@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main as gridswarm
-from swarm.paths import run_dir
-from swarm.recordings import write_synthetic
+from gridswarm.cli import main as gridswarm
+from gridswarm.recording.synthetic import write_synthetic
+from gridswarm.run_folders import run_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = str(ROOT / "scenarios" / "bidram4_pin1.toml")
@@ -33,7 +33,7 @@ SCENARIO = str(ROOT / "scenarios" / "bidram4_pin1.toml")
 
 def _cli(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "swarm.cli", *argv], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gridswarm.cli", *argv], capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT, env=env)
 
 

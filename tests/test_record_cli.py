@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from swarm.cli import main
-from swarm.recordings import write_synthetic
-from swarm.report import build_report, read_trajectory
+from gridswarm.cli import main
+from gridswarm.experiment.metrics import build_report, read_trajectory
+from gridswarm.recording.synthetic import write_synthetic
 
 
 @pytest.fixture(scope="module")
@@ -147,9 +147,9 @@ def test_bad_input_is_one_line_and_exit_2(kind: str, command: list[str], tmp_pat
 def test_wall_time_recorded_by_the_launcher_wins(tmp_path: Path) -> None:
     from bus import keys
     from bus import messages as bm
-    from swarm.mcapio import McapRecording
-    from swarm.recordings import synthetic_messages, synthetic_metadata
-    from swarm.reportcmd import report_from_mcap, run_wall_s
+    from gridswarm.recording.mcap.writer import McapRecording
+    from gridswarm.recording.report_cmd import report_from_mcap, run_wall_s
+    from gridswarm.recording.synthetic import synthetic_messages, synthetic_metadata
 
     path = tmp_path / "run.mcap"
     with McapRecording(path, synthetic_metadata("w", n_dg=2)) as rec:

@@ -27,8 +27,8 @@ from bus import messages as bm
 from bus.liveliness import wait_alive, wait_recorded
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.synthetic import RecorderProcess, publish_all, synthetic_messages
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from bus import keys
 from bus import messages as bm
 from bus.decoder import Decoder
-from swarm.mcapio import McapRecording, RunMetadata
+from gridswarm.recording.mcap.writer import McapRecording, RunMetadata
 
 RUN = "fox-1"
 HEAD = {"run": RUN, "tick": 4, "t": 0.002}

@@ -21,9 +21,9 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
-from swarm.reportcmd import report_from_mcap
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.report_cmd import report_from_mcap
+from gridswarm.recording.synthetic import RecorderProcess, publish_all, synthetic_messages
 
 pytestmark = pytest.mark.processes
 

@@ -24,10 +24,15 @@ from mcap.reader import make_reader
 
 from bus import keys
 from bus import messages as bm
-from swarm.mcapio import METADATA_NAME, RECORDER_METADATA_NAME, McapRecording, RunMetadata
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import synthetic_messages, write_synthetic
-from swarm.report import event_text, read_trajectory
+from gridswarm.experiment.metrics import event_text, read_trajectory
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.mcap.writer import (
+    METADATA_NAME,
+    RECORDER_METADATA_NAME,
+    McapRecording,
+    RunMetadata,
+)
+from gridswarm.recording.synthetic import synthetic_messages, write_synthetic
 
 N_DG, N_TICKS = 3, 200
 
@@ -129,7 +134,7 @@ def test_invalid_payload_is_kept_on_a_schemaless_channel(tmp_path: Path) -> None
 
 def test_flush_hands_chunks_to_the_os_while_open(tmp_path: Path) -> None:
     """With flush_s = 0 every write ends a chunk: a copy taken mid-way recovers everything."""
-    from swarm.recover import recover_mcap
+    from gridswarm.recording.recover import recover_mcap
 
     path = tmp_path / "run.mcap"
     msgs = list(synthetic_messages("r1", n_dg=2, n_ticks=20))
@@ -180,7 +185,7 @@ def test_fast_message_path_writes_what_the_mcap_writer_writes() -> None:
 
     from mcap.writer import Writer
 
-    from swarm.mcapfast import FastMessages
+    from gridswarm.recording.mcap.chunk_writer import FastMessages
 
     def build(fast: bool) -> bytes:
         out = io.BytesIO()

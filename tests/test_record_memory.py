@@ -24,8 +24,8 @@ from bus import keys
 from bus import messages as bm
 from bus.router import RouterProcess
 from bus.session import open_session, publisher
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.synthetic import RecorderProcess, publish_all, synthetic_messages
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -75,11 +75,11 @@ BUILD_GROWTH_BOUND_KB = 12_000
 _STREAM_DRIVER = """
 import json, sys
 from pathlib import Path
-from swarm.mcapio import RunMetadata
-from swarm.recorder import RecorderConfig, _rrd_stream
-from swarm.recordings import synthetic_messages
-from swarm.rrd import preload
-from swarm.rrddata import RrdCollector
+from gridswarm.recording.mcap.writer import RunMetadata
+from gridswarm.recording.recorder import RecorderConfig, _rrd_stream
+from gridswarm.recording.synthetic import synthetic_messages
+from gridswarm.recording.rrd.writer import preload
+from gridswarm.recording.rrd.series import RrdCollector
 
 def rss_kb():
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -110,8 +110,8 @@ print(json.dumps(samples))
 _BUILD_DRIVER = """
 import resource, sys
 from pathlib import Path
-from swarm.recordings import write_synthetic
-from swarm.rrd import preload, rrd_from_mcap, verify_rrd
+from gridswarm.recording.synthetic import write_synthetic
+from gridswarm.recording.rrd.writer import preload, rrd_from_mcap, verify_rrd
 out, n = Path(sys.argv[1]), int(sys.argv[2])
 preload()
 write_synthetic(out / "run.mcap", n_ticks=n, ts=5e-3)
@@ -172,7 +172,7 @@ def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) 
     """
     import zenoh
 
-    from swarm.recorder_loop import FIFO_SAMPLES, Inbox
+    from gridswarm.recording.receiver import FIFO_SAMPLES, Inbox
 
     locator, session = bus
     n, run = 5_000, "inbox-mem"

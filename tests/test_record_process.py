@@ -19,9 +19,9 @@ import pytest
 from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
-from swarm.mcapread import check_mcap, iter_messages, read_summary
-from swarm.recordings import RecorderProcess, publish_all, synthetic_messages
-from swarm.recover import recover_mcap
+from gridswarm.recording.mcap.reader import check_mcap, iter_messages, read_summary
+from gridswarm.recording.recover import recover_mcap
+from gridswarm.recording.synthetic import RecorderProcess, publish_all, synthetic_messages
 
 pytestmark = pytest.mark.processes
 
@@ -127,7 +127,7 @@ def test_existing_recording_is_not_overwritten(bus, tmp_path: Path) -> None:
     locator, _ = bus
     (tmp_path / "run.mcap").write_bytes(b"precious")
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "recorder", "--run", "r5", "--connect", locator,
+        [sys.executable, "-m", "gridswarm.cli", "recorder", "--run", "r5", "--connect", locator,
          "--out", str(tmp_path), "--config-timeout-s", "0"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -207,7 +207,7 @@ def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
     """The recorder's inbox stamps samples as they come while its writer is not taking them."""
     import zenoh
 
-    from swarm.recorder_loop import Inbox as _Inbox
+    from gridswarm.recording.receiver import Inbox as _Inbox
 
     locator, session = bus
     spacing_ns, n = 5_000_000, 20

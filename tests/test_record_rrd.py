@@ -15,11 +15,11 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bus import messages as bm
-from swarm.mcapread import iter_messages
-from swarm.recordings import write_synthetic
-from swarm.replay import to_rrd
-from swarm.rrd import repair_rrd, write_rrd
-from swarm.rrddata import LinkCut, RrdEvent, RrdInput
+from gridswarm.recording.mcap.reader import iter_messages
+from gridswarm.recording.replay import to_rrd
+from gridswarm.recording.rrd.series import LinkCut, RrdEvent, RrdInput
+from gridswarm.recording.rrd.writer import repair_rrd, write_rrd
+from gridswarm.recording.synthetic import write_synthetic
 
 N_DG, N_TICKS = 4, 300
 
@@ -131,7 +131,7 @@ def test_repair_keeps_the_whole_chunks_of_a_cut_file(files, tmp_path: Path) -> N
 
 
 def test_recover_command_repairs_an_rrd(files, tmp_path: Path, capsys) -> None:
-    from swarm.cli import main
+    from gridswarm.cli import main
 
     _, rrd = files
     cut = tmp_path / "run.rrd"

@@ -18,7 +18,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bus import messages as bm
-from swarm.mcapread import iter_messages, read_summary
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
 
 pytestmark = pytest.mark.processes
 
@@ -40,7 +40,8 @@ def swarm_run(tmp_path_factory, run_swarm) -> Path:
 
 def test_report_from_the_mcap_equals_report_json(swarm_run: Path) -> None:
     own = json.loads((swarm_run / "report.json").read_text())
-    done = subprocess.run([sys.executable, "-m", "swarm.cli", "report", str(swarm_run), "--json"],
+    done = subprocess.run([sys.executable, "-m", "gridswarm.cli", "report", str(swarm_run),
+                           "--json"],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0, done.stderr
     mine = json.loads(done.stdout)

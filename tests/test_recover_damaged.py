@@ -22,9 +22,9 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from bus import keys
-from swarm.cli import main
-from swarm.mcapread import check_mcap, iter_messages
-from swarm.recordings import write_synthetic
+from gridswarm.cli import main
+from gridswarm.recording.mcap.reader import check_mcap, iter_messages
+from gridswarm.recording.synthetic import write_synthetic
 
 CHUNK = 8192
 

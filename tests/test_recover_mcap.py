@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from swarm.mcapread import check_mcap, iter_messages, read_metadata
-from swarm.recordings import write_synthetic
-from swarm.recover import RECOVERED_METADATA_NAME, recover_mcap
+from gridswarm.recording.mcap.reader import check_mcap, iter_messages, read_metadata
+from gridswarm.recording.recover import RECOVERED_METADATA_NAME, recover_mcap
+from gridswarm.recording.synthetic import write_synthetic
 
 CHUNK = 8192
 

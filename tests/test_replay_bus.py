@@ -17,9 +17,9 @@ import pytest
 import zenoh
 
 from bus.session import open_session
-from swarm.mcapread import iter_messages
-from swarm.recordings import write_synthetic
-from swarm.replay import ReplayConfig, main
+from gridswarm.recording.mcap.reader import iter_messages
+from gridswarm.recording.replay import ReplayConfig, main
+from gridswarm.recording.synthetic import write_synthetic
 
 pytestmark = pytest.mark.processes
 
@@ -77,7 +77,7 @@ def test_speed_1_takes_about_the_recorded_time(recording: Path, locator: str) ->
 
 def test_cli_starts_its_own_router_and_says_where(recording: Path) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "replay", str(recording), "--speed", "0",
+        [sys.executable, "-m", "gridswarm.cli", "replay", str(recording), "--speed", "0",
          "--wait-s", "0"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -89,7 +89,7 @@ def test_cli_starts_its_own_router_and_says_where(recording: Path) -> None:
 
 
 def test_negative_speed_is_refused(recording: Path, capsys) -> None:
-    from swarm.cli import main as cli
+    from gridswarm.cli import main as cli
 
     assert cli(["replay", str(recording), "--speed", "-1"]) == 2
     assert "--speed" in capsys.readouterr().err

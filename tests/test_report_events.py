@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from bus import messages as bm
-from swarm.report import Trajectory, build_report, event_label, reference_lost
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.experiment.metrics import Trajectory, build_report, event_label, reference_lost
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.run.simulate import simulate
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 RING5 = ((1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3), (1, 5), (4, 5))
@@ -108,7 +108,7 @@ def test_a_load_step_settles_and_the_islanding_is_the_top_level(capsys):
     # the event lines say which load event each is
     assert [event_label(e) for e in load["events"]] == ["islanding", "load_on bus 3",
                                                         "load_off bus 3"]
-    from swarm.simulate import print_summary
+    from gridswarm.run.simulate import print_summary
 
     print_summary(load, Path("out"))
     lines = [ln.strip() for ln in capsys.readouterr().out.splitlines() if "t = " in ln]

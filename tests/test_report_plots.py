@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from bus import messages as bm
-from swarm.plots import PANELS, figure, link_counts, plot_runs
-from swarm.report import Trajectory
+from gridswarm.experiment.metrics import Trajectory
+from gridswarm.experiment.plots import PANELS, figure, link_counts, plot_runs
 
 
 def _run(with_drops: bool = True) -> Trajectory:

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main
-from swarm.paths import run_dir
+from gridswarm.cli import main
+from gridswarm.run_folders import run_dir
 
 SIM_FILES = ["active_power.png", "frequency.png", "reactive_power.png", "report.json", "run.rrd",
              "voltage.png"]  # fmt: skip

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main as cli
-from swarm.exceptions import UsageError
-from swarm.options import RunOptions, check_options, parse_dgs, parse_seed
+from gridswarm.cli import main as cli
+from gridswarm.exceptions import UsageError
+from gridswarm.run.options import RunOptions, check_options, parse_dgs, parse_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,7 +133,7 @@ def test_the_command_line_gives_one_line_and_starts_nothing(scenario, tmp_path, 
 def test_exit_code_contract_of_a_bad_flag(scenario, tmp_path) -> None:
     out = tmp_path / "run"
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "run", str(scenario(True)), "--out", str(out),
+        [sys.executable, "-m", "gridswarm.cli", "run", str(scenario(True)), "--out", str(out),
          "--bus-mode", "peer"],
         capture_output=True, text=True, cwd=ROOT, timeout=120,
     )  # fmt: skip

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.cli import main as cli
-from swarm.exceptions import ScenarioError
-from swarm.scenario import load_scenario
+from gridswarm.cli import main as cli
+from gridswarm.exceptions import ScenarioError
+from gridswarm.experiment.scenario import load_scenario
 
 GOOD = """
 [run]

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
+from gridswarm.analysis.select_cmd import NO_ANSWER
+from gridswarm.cli import main as gridswarm
 from selector.sampled import sampled_rate
-from swarm.cli import main as gridswarm
-from swarm.select import NO_ANSWER
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main as gridswarm
+from gridswarm.cli import main as gridswarm
 
 GRIDSWARM = Path(sys.executable).with_name("gridswarm")
 

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.cli import main as cli
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.cli import main as cli
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.run.simulate import simulate
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
@@ -51,7 +51,7 @@ def test_power_shared_in_proportion_to_droop(pin3):
 
 
 def test_inside_the_relay_limits(pin3):
-    from swarm.report import build_report
+    from gridswarm.experiment.metrics import build_report
 
     report = build_report(pin3.traj, run="r", scenario="s", pins=[3], wall_s=pin3.wall_s)
     assert report["relay_violations"] == []
@@ -60,7 +60,7 @@ def test_inside_the_relay_limits(pin3):
 
 def test_two_pins_settle_voltage_faster(pin3):
     two = simulate(load_scenario(SCENARIOS / "ring5_pin13.toml"))
-    from swarm.report import build_report
+    from gridswarm.experiment.metrics import build_report
 
     one = build_report(pin3.traj, run="a", scenario="s", pins=[3], wall_s=1.0)
     both = build_report(two.traj, run="b", scenario="s", pins=[1, 3], wall_s=1.0)

@@ -73,9 +73,9 @@ golden value and the floor; ``rate_*`` follow ``t_settle_*`` (a rate is
 
 def golden_report(scenario: Path) -> dict:
     """The pinned part of ``gridswarm simulate``'s report of one scenario file."""
-    from swarm.report import build_report
-    from swarm.scenario import load_scenario
-    from swarm.simulate import simulate
+    from gridswarm.experiment.metrics import build_report
+    from gridswarm.experiment.scenario import load_scenario
+    from gridswarm.run.simulate import simulate
 
     exp = load_scenario(scenario)
     result = simulate(exp)
@@ -157,7 +157,7 @@ def differences(got: dict, want: dict, ts: float = 0.0) -> list[str]:
 
 
 def _ts(scenario: Path) -> float:
-    from swarm.scenario import load_scenario
+    from gridswarm.experiment.scenario import load_scenario
 
     return load_scenario(scenario).gains.ts
 

@@ -1,6 +1,7 @@
 """The claims README makes from the shipped studies, checked on shortened versions of them.
 
-    studies/<name>.toml --(fewer values and seeds)--> gridswarm sweep --> swarm.answers --> claim
+    studies/<name>.toml --(fewer values and seeds)--> gridswarm sweep -->
+    gridswarm.sweep.answer_tables --> claim
 
 Each test takes the shipped study file, keeps its base and key paths, cuts the grid down to the
 values a claim is about, sweeps it with the simulate engine and checks the claim with the same
@@ -16,19 +17,25 @@ from pathlib import Path
 import pytest
 import tomli_w
 
+from gridswarm.sweep.answer_tables import (
+    critical_delay,
+    cut_table,
+    loss_table,
+    pin_ranking,
+    rows_of,
+)
 from selector.graphs import builtin
 from selector.sampled import sampled_radius, sampled_rate
-from swarm.answers import critical_delay, cut_table, loss_table, pin_ranking, rows_of
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "studies"
 
-import swarm.report  # noqa: E402
+import gridswarm.experiment.metrics  # noqa: E402
 
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.processes,
-    pytest.mark.skipif(not hasattr(swarm.report, "reference_lost"),
+    pytest.mark.skipif(not hasattr(gridswarm.experiment.metrics, "reference_lost"),
                        reason="needs simulate's link impairments and reference_lost"),
 ]
 
@@ -45,7 +52,7 @@ def _shortened(tmp_path: Path, name: str, **changes) -> Path:
 
 def _sweep(study: Path, out: Path) -> list[dict]:
     proc = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "sweep", str(study), "--out", str(out), "--json",
+        [sys.executable, "-m", "gridswarm.cli", "sweep", str(study), "--out", str(out), "--json",
          "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=900, check=False,
     )
     assert proc.returncode == 0, proc.stderr

@@ -21,12 +21,12 @@ from hypothesis import strategies as st
 
 from agents.process import AgentRunConfig
 from bus import messages as msg
+from gridswarm.experiment.message_counts import message_table
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.mcap.writer import RunMetadata
+from gridswarm.run.link_cmd import Command, parse_command, resolve, router_of
+from gridswarm.run.options import build_config
 from plant.server import PlantRunConfig
-from swarm.counts import message_table
-from swarm.linkcmd import Command, parse_command, resolve, router_of
-from swarm.mcapio import RunMetadata
-from swarm.options import build_config
-from swarm.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 

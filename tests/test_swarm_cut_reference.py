@@ -18,7 +18,7 @@ import json
 
 import pytest
 
-from swarm.simulate import main as simulate_main
+from gridswarm.run.simulate import main as simulate_main
 
 pytestmark = pytest.mark.processes
 

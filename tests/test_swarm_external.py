@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.mcapread import read_summary
-from swarm.report import read_trajectory
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.experiment.metrics import read_trajectory
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.mcap.reader import read_summary
+from gridswarm.run.simulate import simulate
 
 pytestmark = pytest.mark.processes
 
@@ -44,7 +44,7 @@ def test_an_agent_started_elsewhere_joins_and_takes_part(scenario, tmp_path, lau
         line = wait_for_line(proc, "waiting for DG2's agent", timeout=120)
         argv = shlex.split(line.split("join: ", 1)[1].strip())
         assert argv[:2] == ["gridswarm", "agent"] and "--connect" in argv
-        agent = subprocess.Popen([sys.executable, "-m", "swarm.cli", *argv[1:]], cwd=ROOT,
+        agent = subprocess.Popen([sys.executable, "-m", "gridswarm.cli", *argv[1:]], cwd=ROOT,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             stdout, stderr = proc.communicate(timeout=240)

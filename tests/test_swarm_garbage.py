@@ -30,10 +30,10 @@ from msgspec.structs import replace
 from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
-from swarm.mcapread import iter_messages, read_summary
-from swarm.report import read_trajectory
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.experiment.metrics import read_trajectory
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.run.simulate import simulate
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -124,7 +124,7 @@ def test_a_flood_of_garbage_changes_nothing_and_is_counted(tmp_path, wait_for_li
     scenario.write_text(SCENARIO)
     out = tmp_path / "run"
     sent: Counter[str] = Counter()  # per key
-    argv = [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out", str(out),
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
             "--json", "--no-progress", "--deadline", "10"]
     with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"}) as proc:

@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 
 from bus import keys
-from swarm.counts import message_table
-from swarm.mcapread import iter_messages, read_summary
-from swarm.report import read_trajectory
-from swarm.scenario import load_scenario
-from swarm.simulate import main, simulate
+from gridswarm.experiment.message_counts import message_table
+from gridswarm.experiment.metrics import read_trajectory
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.run.simulate import main, simulate
 
 pytestmark = pytest.mark.processes
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.mcapread import iter_messages, read_summary
-from swarm.recordings import run_pids, wait_for_tick
+from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.synthetic import run_pids, wait_for_tick
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -55,7 +55,7 @@ def run(tmp_path, wait_for_line):
     scenario = tmp_path / "killed.toml"
     scenario.write_text(SCENARIO)
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "swarm.cli", "-v", "run", str(scenario), "--out", str(out),
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
             "--json", "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})

@@ -35,7 +35,7 @@ from bus import keys, security
 from bus import messages as bm
 from bus.decoder import Decoder
 from bus.session import open_session
-from swarm.mcapread import check_mcap, iter_messages
+from gridswarm.recording.mcap.reader import check_mcap, iter_messages
 
 pytestmark = pytest.mark.processes
 
@@ -71,7 +71,7 @@ def test_live_cut_then_sigint_stops_everything_and_leaves_a_readable_mcap(
     with _Watch(info["run"], info["locator"]) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
         link = subprocess.run(
-            [sys.executable, "-m", "swarm.cli", "link", info["run"], "--cut", "2-3",
+            [sys.executable, "-m", "gridswarm.cli", "link", info["run"], "--cut", "2-3",
              "--dir", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=60)
         assert link.returncode == 0, link.stderr
         assert watch.live_cut.wait(60), "the agent did not apply the live cut"
@@ -100,7 +100,7 @@ def test_secured_run_takes_live_commands_from_the_operator_only(
     with _Watch(info["run"], info["locator"], who) as watch:
         assert watch.ticking.wait(120), "the run did not start ticking"
         link = subprocess.run(
-            [sys.executable, "-m", "swarm.cli", "link", info["run"], "--cut", "2-3",
+            [sys.executable, "-m", "gridswarm.cli", "link", info["run"], "--cut", "2-3",
              "--dir", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=60,
             env={**os.environ, **operator})  # fmt: skip
         assert link.returncode == 0, link.stderr

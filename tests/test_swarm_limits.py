@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.cli import main as cli
+from gridswarm.cli import main as cli
 
 
 @pytest.mark.parametrize("text, key", [("ts = 1e-3\nduration = 1e9", "run.duration"),

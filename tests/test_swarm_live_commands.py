@@ -29,8 +29,8 @@ import pytest
 from bus import keys
 from bus.liveliness import wait_alive
 from bus.session import open_session
-from swarm.linkcmd import CONFIRM_S
-from swarm.mcapread import iter_messages
+from gridswarm.recording.mcap.reader import iter_messages
+from gridswarm.run.link_cmd import CONFIRM_S
 
 pytestmark = pytest.mark.processes
 
@@ -39,7 +39,7 @@ APPLIED = re.compile(r"^(\w+) 2->3: applied by agent/dg3 at tick (\d+) ")
 
 
 def _link(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "swarm.cli", "link", *args],
+    return subprocess.run([sys.executable, "-m", "gridswarm.cli", "link", *args],
                           capture_output=True, text=True, cwd=ROOT, timeout=timeout)  # fmt: skip
 
 

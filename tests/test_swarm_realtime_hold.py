@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.mcapread import iter_messages
+from gridswarm.recording.mcap.reader import iter_messages
 
 pytestmark = pytest.mark.processes
 

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.report import read_trajectory
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.experiment.metrics import read_trajectory
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.run.simulate import simulate
 
 pytestmark = pytest.mark.processes
 

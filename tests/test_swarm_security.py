@@ -29,8 +29,8 @@ from bus.liveliness import AliveWatcher, declare_alive
 from bus.router import RouterProcess
 from bus.session import open_session
 from bus.wake import Waker
-from swarm.mcapread import read_summary
-from swarm.report import read_trajectory
+from gridswarm.experiment.metrics import read_trajectory
+from gridswarm.recording.mcap.reader import read_summary
 
 pytestmark = pytest.mark.processes
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from swarm.sweep import flatten_report
+from gridswarm.sweep.dask_runner import flatten_report
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "ring5_pin3.toml"
@@ -42,7 +42,7 @@ pytestmark = pytest.mark.processes
 
 def _sweep(*args: str, timeout: float = 300) -> dict:
     proc = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "sweep", *args, "--json", "--no-progress"],
+        [sys.executable, "-m", "gridswarm.cli", "sweep", *args, "--json", "--no-progress"],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout, check=False,
     )
     assert proc.returncode == 0, proc.stderr
@@ -119,7 +119,7 @@ def test_resume_after_ctrl_c_runs_only_the_missing(tmp_path, wait_for_line):
     study = tmp_path / "many.toml"
     study.write_text(f'base = "{BASE}"\nrepeat = 16\n[grid]\n"run.duration" = [0.4]\n')
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "swarm.cli", "-v", "sweep", str(study), "--out", str(out),
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "sweep", str(study), "--out", str(out),
             "--jobs", "1", "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})

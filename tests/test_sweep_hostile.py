@@ -32,9 +32,11 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from swarm import cli, study, sweep
-from swarm.exceptions import GridswarmError, StudyError
-from swarm.study import MAX_RUNS, apply_override, load_study
+from gridswarm import cli
+from gridswarm.exceptions import GridswarmError, StudyError
+from gridswarm.sweep import dask_runner as sweep
+from gridswarm.sweep import study
+from gridswarm.sweep.study import MAX_RUNS, apply_override, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "ring5_pin3.toml"
@@ -70,7 +72,7 @@ def _sweep_proc(*args: str, timeout: float = 300, cwd: Path = ROOT,
             resource.setrlimit(resource.RLIMIT_AS, (mem, mem))
 
     return subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "sweep", *args, "--no-progress"],
+        [sys.executable, "-m", "gridswarm.cli", "sweep", *args, "--no-progress"],
         capture_output=True, text=True, cwd=cwd, timeout=timeout, check=False, preexec_fn=limit,
     )
 
@@ -195,7 +197,7 @@ def test_a_scheduler_address_that_is_not_one_is_one_line(tmp_path, capsys, addre
 
 def test_jobs_beyond_the_cores_are_capped_with_one_line(caplog, monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
-    with caplog.at_level(logging.WARNING, logger="swarm.sweep"):
+    with caplog.at_level(logging.WARNING, logger="gridswarm.sweep.dask_runner"):
         assert sweep.n_workers(1000, "simulate", 20) == 2
     assert [r.getMessage() for r in caplog.records] == [
         "--jobs 1000: capped at 2, the cores here (--force starts 1000)"]
@@ -228,10 +230,10 @@ def test_dev_zero_is_not_read(tmp_path, case):
 
 
 def test_the_loaders_read_only_regular_files(tmp_path):
+    from gridswarm.exceptions import ScenarioError
+    from gridswarm.experiment.scenario import load_scenario
     from selector.exceptions import GraphError
     from selector.graphs import read_edgelist
-    from swarm.exceptions import ScenarioError
-    from swarm.scenario import load_scenario
 
     with pytest.raises(GraphError, match="/dev/zero: not a regular file"):
         read_edgelist("/dev/zero")
@@ -306,7 +308,7 @@ def test_ctrl_c_to_the_process_group_keeps_rows_and_prints_no_traceback(tmp_path
     path = _study(tmp_path, '[grid]\n"run.duration" = [0.4]\n', name="many.toml")
     path.write_text(path.read_text().replace("\n[grid]", "\nrepeat = 16\n[grid]"))
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "swarm.cli", "-v", "sweep", str(path), "--out", str(out),
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "sweep", str(path), "--out", str(out),
             "--jobs", "2", "--force", "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)

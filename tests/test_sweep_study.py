@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from swarm import cli
-from swarm.study import apply_override, load_study
+from gridswarm import cli
+from gridswarm.sweep.study import apply_override, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "ring5_pin3.toml"
@@ -125,7 +125,7 @@ def test_bad_flags_are_one_line(tmp_path, capsys):
 
 def test_plot_names_from_key_paths_are_clean(tmp_path):
     """A key path's dots and wildcards are not in the plot's file name."""
-    from swarm.studyplots import plot_study
+    from gridswarm.sweep.plots import plot_study
 
     rows = [{"link.*.loss": loss, "control.pins": pins, "seed": seed,
              "rate_v": 15.0 * (1 - loss) + seed, "rate_f": 11.8 * (1 - loss)}

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import pytest
 
+from gridswarm.exceptions import ScenarioError
+from gridswarm.experiment.scenario import parse_scenario, resolve
 from plant.systems import chain, ring
-from swarm.exceptions import ScenarioError
-from swarm.scenario import parse_scenario, resolve
 
 
 def _exp(system: str, pins: str = "[1]", extra: str = ""):
@@ -63,6 +63,6 @@ def test_a_ten_dg_edge_list_fits_chain10(tmp_path):
     edges.write_text("".join(f"{i} {i + 1}\n{i + 1} {i}\n" for i in range(1, 10)))
     path = tmp_path / "s.toml"
     path.write_text(f'[run]\nsystem = "chain:10"\n[control]\npins = [1]\ngraph = "{edges}"\n')
-    from swarm.scenario import load_scenario
+    from gridswarm.experiment.scenario import load_scenario
 
     assert load_scenario(path).graph.number_of_edges() == 18

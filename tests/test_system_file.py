@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.exceptions import ScenarioError
-from swarm.scenario import load_scenario
-from swarm.simulate import simulate
+from gridswarm.exceptions import ScenarioError
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 BIDRAM4 = ROOT / "scenarios" / "systems" / "bidram4.toml"
@@ -117,7 +117,7 @@ def test_a_system_file_needs_a_graph(tmp_path):
 
 
 def test_the_cli_says_one_line_and_exits_2(tmp_path, capsys):
-    from swarm.cli import main
+    from gridswarm.cli import main
 
     (tmp_path / "f.toml").write_text(GOOD.replace("r = 0.23", "r = -1.0"))
     scenario = _scenario(tmp_path, "f.toml", 'graph = { kind = "path" }\n')

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.cli import main
+from gridswarm.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 BIDRAM4 = ROOT / "scenarios" / "systems" / "bidram4.toml"

@@ -29,8 +29,9 @@ import pytest
 from mcap.reader import make_reader
 from rerun.chunk import RrdReader
 
-from swarm import rrd, rrdlayout
-from swarm.mcapread import iter_messages, read_metadata
+from gridswarm.recording.mcap.reader import iter_messages, read_metadata
+from gridswarm.recording.rrd import layout as rrdlayout
+from gridswarm.recording.rrd import writer as rrd
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 
@@ -69,7 +70,7 @@ def _swarm(folder: Path, name: str, *extra: str, verbose: bool = True) -> Path:
     scenario = folder / "cut_trip.toml"
     scenario.write_text(SCENARIO)
     done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
+        [sys.executable, "-m", "gridswarm.cli", *(["-v"] if verbose else []), "run", str(scenario),
          "--out",
          str(folder / name), "--json", "--no-progress", *extra],
         capture_output=True, text=True, timeout=300, cwd=folder,

@@ -1,0 +1,712 @@
+"""``gridswarm sweep``: every run of a study on Dask, one row per run, tables and plots.
+
+A study (:mod:`gridswarm.sweep.study`) expands into runs; each run is a task on a Dask cluster (by
+default a ``LocalCluster`` with one worker process per core, or an existing cluster named by
+``--scheduler``). With the ``simulate`` engine a task runs :func:`gridswarm.run.simulate.simulate`
+and builds the report in the worker; with the ``swarm`` engine it runs a whole ``gridswarm run`` as
+a child process (recorded MCAP and ``.rrd`` in the run's folder), one at a time per machine.
+
+Output, under ``recordings/<study-id>/`` (or ``--out``)::
+
+    study.toml                the study file as it was run
+    runs/<run>/               scenario.toml (the resolved scenario), report.json (+ recording)
+    results.jsonl             one line per finished run, appended as each ends (the journal)
+    results.parquet, .csv     the journal as tables: varied values, seed, every scalar metric
+    plots/*.png               each metric against each varied key path (median, min-max band)
+
+``--resume`` skips runs already in the journal (a run's identity is the content hash of its
+resolved scenario and the engine); Ctrl-C keeps every finished row and writes the tables.
+
+What a sweep will not do: write into a folder that holds anything but a sweep (a ``simulate``
+run, a working directory), resume into a sweep of another study (one whose finished rows are
+not runs of this one: its tables would lose them), read a journal line that is JSON but not a
+row (refused naming the line), start more local workers than cores (unless ``--force``) or
+than runs. Every file but the journal is written whole or not at all
+(:func:`gridswarm.files.write_atomic`); the journal is appended a line at a time, each append on a
+line of its own, so a torn last line (a kill, a full disk) costs that row alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import fcntl
+import json
+import logging
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gridswarm.exceptions import LaunchError, StudyError, UsageError
+from gridswarm.experiment.scenario import Experiment
+from gridswarm.files import atomic_file, named, read_input, write_atomic
+from gridswarm.run_folders import RECORDINGS
+from gridswarm.sweep.study import Run, Study, load_study
+
+__all__ = [
+    "ENGINES",
+    "SweepOptions",
+    "flatten_report",
+    "main",
+    "read_rows",
+    "register",
+    "report_columns",
+    "run_one",
+]
+
+log = logging.getLogger(__name__)
+
+ENGINES = ("simulate", "swarm")
+"""``simulate``: one process, no bus (fast); ``swarm``: a full ``gridswarm run`` per point."""
+
+JOURNAL = "results.jsonl"
+_LOCK = Path(tempfile.gettempdir()) / "gridswarm-swarm-engine.lock"
+_TABLE_LISTS = {"relay_violations", "events"}  # lists of tables: only their count is a column
+_FIXED = ("point", "seed", "engine", "key", "folder", "error")
+# what a row of the journal must hold, and of which type
+_ROW_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "point": int, "seed": int, "engine": str, "key": str, "folder": str, "error": (str, type(None)),
+}
+# what a sweep's folder holds (anything else: the folder is not a sweep's)
+_OWN = frozenset({"study.toml", "runs", "plots", JOURNAL, "results.parquet", "results.csv"})
+_SCHEMES = ("tcp", "tls", "ws", "wss")
+_ADDRESS = re.compile(
+    r"^(?P<scheme>[a-z]+)://(?P<host>[^\s:/\[\]]+|\[[0-9a-fA-F:]+\])(?::(?P<port>\d{1,5}))?$"
+)
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """Options of ``gridswarm sweep`` (each also a command-line flag).
+
+    Attributes
+    ----------
+    study : str or Path
+        The study TOML file.
+    engine : {"simulate", "swarm"}
+        How each run is made (default ``simulate``).
+    jobs : int or None
+        Worker processes of the local cluster (default: one per core; 1 for ``swarm``).
+    scheduler : str or None
+        Address of an existing Dask scheduler (``tcp://HOST:PORT``) instead of a local cluster.
+    out : str or Path or None
+        Output folder (default ``recordings/<study-id>``).
+    resume : bool
+        Go on with a sweep already in ``out``: skip the runs it has finished.
+    as_json : bool
+        Print the summary as one JSON line.
+    progress : bool or None
+        Show a progress bar (default: when stderr is a terminal).
+    force : bool
+        Start as many local workers as ``jobs`` asks even beyond the cores.
+    """
+
+    study: str | Path
+    engine: str = "simulate"
+    jobs: int | None = None
+    scheduler: str | None = None
+    out: str | Path | None = None
+    resume: bool = False
+    as_json: bool = False
+    progress: bool | None = None
+    force: bool = False
+
+
+def main(cfg: SweepOptions) -> dict:
+    """Run a study; return the summary (rows are in ``results.parquet`` / ``.csv``).
+
+    Raises
+    ------
+    StudyError
+        The study file or an option is wrong (nothing has run).
+    LaunchError
+        The Dask scheduler cannot be reached.
+    KeyboardInterrupt
+        On Ctrl-C, after every finished row is written to the tables.
+    """
+    if cfg.engine not in ENGINES:
+        raise UsageError(f"--engine {cfg.engine!r}: expected one of {', '.join(ENGINES)}")
+    if cfg.jobs is not None and cfg.jobs < 1:
+        raise UsageError(f"--jobs {cfg.jobs}: expected at least 1")
+    if cfg.scheduler is not None:
+        check_scheduler(cfg.scheduler)
+    study = load_study(cfg.study, metric_columns=_base_columns)
+    out = Path(cfg.out) if cfg.out is not None else RECORDINGS / study.name
+    journal = out / JOURNAL
+    _check_out(out, study, cfg.resume)
+    old_rows = read_rows(journal)  # refuses a line that is not a row, before anything is written
+    _check_same_study(out, study, old_rows)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    text = read_input(study.path, what="study file")
+    if not (out / "study.toml").exists() or (out / "study.toml").read_bytes() != text:
+        write_atomic(out / "study.toml", text)
+    done = {(r["key"], r["engine"]) for r in old_rows if not r["error"]}
+    todo = [r for r in study.runs if (r.key, cfg.engine) not in done]
+    t0 = time.perf_counter()
+    try:
+        _run_all(cfg, study, todo, out)
+    finally:
+        rows = _current_rows(study, read_rows(journal))
+        _write_tables(rows, out)
+        _plot(study, rows, out)
+    skipped = len(study.runs) - len(todo)
+    failed = sum(1 for r in rows if r["error"])
+    summary = {
+        "study": study.name,
+        "engine": cfg.engine,
+        "out": str(out),
+        "runs": len(study.runs),
+        "ran": len(rows) - failed - skipped,
+        "skipped": skipped,
+        "failed": failed,
+        "rows": len(rows),
+        "wall_s": time.perf_counter() - t0,
+        "results": str(out / "results.parquet"),
+    }
+    _print(summary, study, rows, cfg.as_json)
+    return summary
+
+
+def run_one(engine: str, text: str, folder: str) -> dict:
+    """Make one run in this process (a Dask task); return its report.
+
+    ``simulate``: the scenario text through the loader, :func:`gridswarm.run.simulate.simulate` and
+    the report, in memory (nothing written: the client writes the run's folder). ``swarm``: writes
+    ``scenario.toml`` in ``folder`` and runs ``gridswarm run`` on it as a child process, one at
+    a time on this machine (a file lock), which records there.
+    """
+    if engine == "simulate":
+        return _simulate(text, folder)
+    return _swarm(text, Path(folder))
+
+
+def read_rows(journal: str | Path) -> list[dict]:
+    """The rows of a sweep's ``results.jsonl``; none if there is no journal.
+
+    A line that is not JSON is a row torn by a kill or a full disk, and is skipped; a line that
+    is JSON but not a row (``null``, ``[1, 2]``, ``{}``, a row without its fields) is refused.
+
+    Raises
+    ------
+    StudyError
+        ``results.jsonl:LINE: ...`` for the first line that is not a row; the journal is not
+        a regular file, or too large.
+    """
+    path = Path(journal)
+    if not path.exists():
+        return []
+    try:
+        data = read_input(path, limit=1 << 30, what="journal")
+    except ValueError as exc:
+        raise StudyError(str(exc)) from None
+    rows = []
+    for number, line in enumerate(data.decode(errors="replace").splitlines(), start=1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if line.strip():
+                log.info("%s:%d: a torn row (not JSON), skipped", path, number)
+            continue
+        except RecursionError:
+            row = None
+        problem = _not_a_row(row)
+        if problem:
+            raise StudyError(f"{path}:{number}: not a row of a sweep ({problem}); "
+                             "remove or mend that line, then --resume")
+        rows.append(row)
+    return rows
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` if it reads as a Dask scheduler's (``tcp://HOST:PORT``); else a one-line
+    :class:`~gridswarm.exceptions.UsageError`.
+
+    >>> check_scheduler("tcp://127.0.0.1:8786")
+    'tcp://127.0.0.1:8786'
+    >>> check_scheduler("foo://bar")
+    Traceback (most recent call last):
+    ...
+    gridswarm.exceptions.UsageError: --scheduler 'foo://bar': unknown protocol 'foo' (expected tcp://HOST:PORT)
+    """
+    m = _ADDRESS.match(address)
+    scheme = address.partition("://")[0] if "://" in address else None
+    if scheme is not None and scheme not in _SCHEMES:
+        raise UsageError(f"--scheduler {address!r}: unknown protocol {scheme!r} "
+                         "(expected tcp://HOST:PORT)")
+    if m is None or (m["port"] is not None and not 0 < int(m["port"]) < 65536):
+        raise UsageError(f"--scheduler {address!r}: expected an address like tcp://HOST:PORT")
+    return address
+
+
+def flatten_report(report: dict) -> dict:
+    """Every scalar of a report as one flat row: nested keys joined by dots.
+
+    Every list gives its length as ``n_<name>``; lists of values (``pins``, ``reference_lost``)
+    are also a column of JSON text; of lists of tables (``relay_violations``, ``events``) only
+    the count is a column.
+
+    Examples
+    --------
+    >>> flatten_report({"rate_v": 15.2, "pins": [3], "dg": {"DG1": {"t_settle_v": 0.3}},
+    ...                 "relay_violations": [{"dg": "DG1"}], "run": "x"})
+    {'rate_v': 15.2, 'pins': '[3]', 'n_pins': 1, 'dg.DG1.t_settle_v': 0.3, 'n_relay_violations': 1}
+    """
+    row: dict = {}
+    for key, value in report.items():
+        if key in ("run", "scenario"):
+            continue
+        _flatten_into(row, key, value)
+    return row
+
+
+def report_columns(report: dict) -> frozenset[str]:
+    """The column names :func:`flatten_report` makes of a report."""
+    return frozenset(flatten_report(report))
+
+
+def register(subparsers) -> None:
+    """Add ``gridswarm sweep``."""
+    p = subparsers.add_parser("sweep", help="run a study (a grid of scenarios) on Dask")
+    p.add_argument("study", help="study TOML file")
+    p.add_argument("--engine", choices=ENGINES, default="simulate",
+                   help="simulate (one process, no bus; default) or swarm (gridswarm run)")
+    p.add_argument("--jobs", type=int, help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="submit to an existing Dask scheduler instead of a local cluster")
+    p.add_argument("--out", help="output folder (default recordings/<study-id>)")
+    p.add_argument("--resume", action="store_true", help="skip the runs already finished")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="start --jobs local workers even beyond the cores")
+    p.set_defaults(func=_cli)
+
+
+# --------------------------------------------------------------------------------- internals
+
+
+def _cli(args) -> int:
+    main(SweepOptions(
+        study=args.study, engine=args.engine, jobs=args.jobs, scheduler=args.scheduler,
+        out=args.out, resume=args.resume, as_json=args.json,
+        progress=False if args.no_progress else None, force=args.force,
+    ))
+    return 0
+
+
+def _flatten_into(row: dict, key: str, value) -> None:
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _flatten_into(row, f"{key}.{k}", v)
+    elif isinstance(value, list):
+        if key not in _TABLE_LISTS and all(not isinstance(v, dict | list) for v in value):
+            row[key] = json.dumps(value)
+        row[f"n_{key}"] = len(value)
+    elif value is None or isinstance(value, bool | int | float | str):
+        row[key] = value
+
+
+def _base_columns(exp: Experiment) -> frozenset[str]:
+    """The columns of a report of ``exp``: those of its report over two control periods."""
+    import msgspec
+
+    from gridswarm.experiment.scenario import resolve
+
+    run = msgspec.structs.replace(exp.scenario.run, duration=2 * exp.gains.ts, warmup=0.0)
+    short = resolve(msgspec.structs.replace(exp.scenario, run=run, event=[]), exp.text)
+    return report_columns(_report(short, "-", "-"))
+
+
+def _simulate(text: str, folder: str) -> dict:
+    from gridswarm.experiment.scenario import parse_scenario, resolve
+
+    exp = resolve(parse_scenario(text, "scenario.toml"), text)
+    return _report(exp, Path(folder).name, str(Path(folder) / "scenario.toml"))
+
+
+def _report(exp: Experiment, run: str, scenario: str) -> dict:
+    """:func:`gridswarm.run.simulate.simulate` of ``exp`` and the report ``gridswarm simulate``
+    writes."""
+    from gridswarm.run.simulate import sim_report, simulate
+
+    return sim_report(exp, simulate(exp), run=run, scenario=scenario)
+
+
+def _swarm(text: str, folder: Path) -> dict:
+    with _machine_lock():
+        if folder.exists():
+            shutil.rmtree(folder)  # what an unfinished earlier attempt left
+        folder.mkdir(parents=True)
+        scenario = folder / "scenario.toml"
+        write_atomic(scenario, text)
+        argv = [sys.executable, "-m", "gridswarm.cli", "run", str(scenario), "--out", str(folder),
+                "--json", "--no-progress"]
+        with open(folder / "sweep-run.log", "wb") as err:
+            proc = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=err, check=False,
+                                  preexec_fn=_die_with_parent, env=_child_env())
+        if proc.returncode != 0:
+            tail = (folder / "sweep-run.log").read_text(errors="replace").strip().splitlines()
+            raise RuntimeError(f"gridswarm run exited {proc.returncode}: "
+                               f"{tail[-1] if tail else 'no output'}")
+        return json.loads((folder / "report.json").read_text())
+
+
+def _child_env() -> dict[str, str]:
+    return {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+
+
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the worker that started it dies (Linux; else nothing)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+
+
+@contextlib.contextmanager
+def _machine_lock(path: Path | None = None) -> Iterator[None]:
+    """One swarm at a time on this machine, whatever the number of Dask workers here.
+
+    The lock file is removed by its holder before it lets go, so none is left behind; a waiter
+    that then gets the lock of a file no longer at ``path`` opens ``path`` again.
+
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     with _machine_lock(Path(d) / "x.lock"):
+    ...         held = (Path(d) / "x.lock").exists()
+    ...     held, sorted(Path(d).iterdir())
+    (True, [])
+    """
+    path = _LOCK if path is None else path
+    while True:
+        with open(path, "a") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                mine = os.fstat(fh.fileno())
+                try:
+                    now = os.stat(path)
+                except FileNotFoundError:
+                    continue  # its holder removed it while we waited: take the new one
+                if (now.st_dev, now.st_ino) != (mine.st_dev, mine.st_ino):
+                    continue
+                try:
+                    yield
+                finally:
+                    path.unlink(missing_ok=True)
+                return
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int:
+    """Submit every run, journal each as it ends; return how many failed."""
+    if not todo:
+        return 0
+    from dask.distributed import as_completed
+
+    failed = 0
+    with _client(cfg, len(todo)) as client, _progress(cfg, len(todo)) as advance:
+        futures = {}
+        for run in todo:
+            folder = out / "runs" / _folder_name(run, cfg.engine)
+            if cfg.engine == "simulate":
+                folder.mkdir(parents=True, exist_ok=True)
+                write_atomic(folder / "scenario.toml", run.text)
+            fut = client.submit(run_one, cfg.engine, run.text, str(folder.resolve()),
+                                key=f"gridswarm-{cfg.engine}-{run.key}", pure=False)
+            futures[fut] = (run, folder)
+        try:
+            for fut in as_completed(futures):
+                run, folder = futures[fut]
+                try:
+                    report, error = fut.result(), None
+                except Exception as exc:  # a failed run is a row, not the end
+                    report, error = {}, f"{type(exc).__name__}: {exc}"
+                    failed += 1
+                    log.warning("run %s failed: %s", folder.name, error)
+                if report and not (folder / "report.json").exists():
+                    write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
+                _journal(out / JOURNAL, _row(run, cfg.engine, folder, report, error))
+                advance()
+        except KeyboardInterrupt:
+            # the local workers end with the cluster: what they would say of it is noise
+            logging.getLogger("distributed").setLevel(logging.CRITICAL)
+            if cfg.scheduler is not None:
+                client.cancel(list(futures))
+            raise
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+    return failed
+
+
+@contextlib.contextmanager
+def _client(cfg: SweepOptions, n_todo: int):
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    level = logging.getLogger().getEffectiveLevel()
+    quiet = max(logging.WARNING, level)
+    logging.getLogger("distributed").setLevel(quiet)  # its INFO lines are not the user's
+    # the worker processes' warnings (a task cancelled as the cluster closes) neither, but -vv
+    workers = level if level <= logging.DEBUG else logging.ERROR
+    with contextlib.ExitStack() as stack:
+        if cfg.scheduler is not None:
+            try:
+                client = stack.enter_context(Client(cfg.scheduler, timeout="20s"))
+            except (OSError, TimeoutError, ValueError) as exc:
+                why = " ".join(str(exc).split()) or type(exc).__name__
+                raise LaunchError(f"--scheduler {cfg.scheduler}: cannot connect: {why}") from None
+        else:
+            n = n_workers(cfg.jobs, cfg.engine, n_todo, force=cfg.force)
+            # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
+            stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
+            with _sigint_ignored():  # the workers inherit it: Ctrl-C is the client's to handle
+                cluster = stack.enter_context(LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=":0", silence_logs=workers,
+                ))
+            client = stack.enter_context(Client(cluster))
+        yield client
+
+
+def n_workers(jobs: int | None, engine: str, n_todo: int, *, force: bool = False) -> int:
+    """Local worker processes for ``n_todo`` runs: ``jobs`` (default one per core; 1 for the
+    swarm engine), at most one per core unless ``force`` (said in a warning), and never more
+    than the runs.
+
+    >>> n_workers(None, "simulate", 1), n_workers(3, "simulate", 10, force=True)
+    (1, 3)
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = cores or 1
+    n = jobs or (1 if engine == "swarm" else cores)
+    if n > cores and not force:
+        log.warning("--jobs %d: capped at %d, the cores here (--force starts %d)", n, cores, n)
+        n = cores
+    return max(1, min(n, n_todo))
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this block (in the main thread; elsewhere nothing changes)."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _progress(cfg: SweepOptions, total: int):
+    show = sys.stderr.isatty() if cfg.progress is None else cfg.progress
+    if not show:
+        count = [0]
+
+        def advance() -> None:
+            count[0] += 1
+            log.info("%d/%d runs done", count[0], total)
+
+        yield advance
+        return
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(f"sweep ({cfg.engine})", total=total)
+        yield lambda: bar.advance(task)
+
+
+def _folder_name(run: Run, engine: str) -> str:
+    return run.folder_name if engine == "simulate" else f"{run.folder_name}-{engine}"
+
+
+def _row(run: Run, engine: str, folder: Path, report: dict, error: str | None) -> dict:
+    row = {
+        "point": run.index,
+        **{name: _cell(value) for name, value in run.values.items()},
+        "seed": run.seed,
+        "engine": engine,
+        "key": run.key,
+        "folder": str(folder),
+        "error": error,
+    }
+    row.update(flatten_report(report))
+    row.setdefault("reference_lost", None)
+    return row
+
+
+def _cell(value):
+    """A varied value as a table cell: scalars as they are, lists and tables as JSON text."""
+    if isinstance(value, list | dict):
+        return json.dumps(value, sort_keys=True)
+    return value
+
+
+def _journal(path: Path, row: dict) -> None:
+    """Append ``row`` as one line, on a line of its own (after a torn last line too)."""
+    try:
+        with open(path, "ab+") as fh:
+            torn = fh.tell() > 0 and (fh.seek(-1, os.SEEK_END), fh.read(1))[1] != b"\n"
+            fh.write((b"\n" if torn else b"") + json.dumps(row).encode() + b"\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:  # a full disk: the line may be torn, the next append mends that
+        raise named(exc, path) from exc
+
+
+def _not_a_row(row: object) -> str | None:
+    """What makes ``row`` (a decoded journal line) not a row of a sweep; None if it is one."""
+    if not isinstance(row, dict):
+        return f"{type(row).__name__ if row is not None else 'null'}, not an object"
+    for name, kind in _ROW_FIELDS.items():
+        if name not in row:
+            return f"no {name!r}"
+        value = row[name]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"{name!r} is {json.dumps(value)[:40]}"
+    return None
+
+
+def _check_out(out: Path, study: Study, resume: bool) -> None:
+    """Refuse an output folder that is a file, holds anything but a sweep, or holds a sweep
+    without ``--resume``."""
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"--out {out}: is a file, not a folder")
+    if (out / JOURNAL).exists() and not resume:
+        raise StudyError(f"{out}: already holds a sweep; --resume goes on with it")
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in _OWN
+                         and not p.name.endswith(".part"))
+        if "report.json" in foreign or "run.mcap" in foreign:
+            raise StudyError(f"{out}: holds a run (report.json), not a sweep; "
+                             "give an empty or a new --out")
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise StudyError(f"{out}: holds files that are not a sweep's ({shown}); "
+                             "give an empty or a new --out")
+
+
+def _check_same_study(out: Path, study: Study, rows: list[dict]) -> None:
+    """Refuse to go on with a sweep of another study: one with finished rows that are not runs
+    of ``study`` (its tables would lose them)."""
+    keys = {run.key for run in study.runs}
+    foreign = [r for r in rows if r["key"] not in keys]
+    if foreign:
+        raise StudyError(
+            f"--resume: {out} holds a sweep of another study: {len(foreign)} of its "
+            f"{len(rows)} rows are not runs of {study.path} (a changed study or base); "
+            "give another --out"
+        )
+
+
+def _current_rows(study: Study, rows: list[dict]) -> list[dict]:
+    """The journal's rows of this study's runs, in study order (latest attempt of each)."""
+    order = {run.key: k for k, run in enumerate(study.runs)}
+    latest: dict[tuple[str, str], dict] = {}
+    for row in rows:
+        if row.get("key") in order:
+            prev = latest.get((row["key"], row["engine"]))
+            if prev is None or prev.get("error") or not row.get("error"):
+                latest[row["key"], row["engine"]] = row
+    return sorted(latest.values(), key=lambda r: (order[r["key"]], r["engine"]))
+
+
+def _write_tables(rows: list[dict], out: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    names = list(dict.fromkeys(name for row in rows for name in row))
+    for fixed in reversed(_FIXED):
+        if fixed in names:
+            names.remove(fixed)
+        names.insert(0, fixed)
+    columns = {name: [_plain(row.get(name)) for row in rows] for name in names}
+    table = pa.table({name: _array(values) for name, values in columns.items()})
+    tables = (out / "results.parquet", out / "results.csv")
+    try:
+        with atomic_file(tables[0]) as fh:
+            pq.write_table(table, fh)
+        with atomic_file(tables[1]) as fh:
+            pacsv.write_csv(table, fh)
+    except OSError:
+        # tables of an earlier state would read as complete: the journal holds every row,
+        # and --resume writes them again
+        for path in tables:
+            with contextlib.suppress(OSError):
+                path.unlink(missing_ok=True)
+        raise
+
+
+def _plain(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _array(values: list):
+    import pyarrow as pa
+
+    try:
+        return pa.array(values)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):  # mixed kinds in one column: text
+        return pa.array([None if v is None else json.dumps(v) for v in values])
+
+
+def _plot(study: Study, rows: list[dict], out: Path) -> None:
+    from gridswarm.sweep.plots import plot_study
+
+    ok = [row for row in rows if not row.get("error")]
+    if ok and study.varied:
+        plot_study(ok, study.axes, study.metrics, out / "plots")
+
+
+def _print(summary: dict, study: Study, rows: list[dict], as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"study {study.name} ({summary['engine']}): median over seeds")
+    for col in (*study.varied, "runs", *study.metrics):
+        table.add_column(col, justify="right")
+    by_point: dict[int, list[dict]] = {}
+    for row in rows:
+        if not row.get("error"):
+            by_point.setdefault(row["point"], []).append(row)
+    for group in by_point.values():
+        medians = []
+        for metric in study.metrics:
+            vals = [v for r in group if isinstance(v := r.get(metric), int | float)]
+            medians.append(f"{np.median(vals):.4g}" if vals else "-")
+        table.add_row(*(str(group[0].get(v)) for v in study.varied), str(len(group)), *medians)
+    console = Console()
+    console.print(table)
+    console.print(
+        f"{summary['runs']} runs: {summary['ran']} run now, {summary['skipped']} already done, "
+        f"{summary['failed']} failed, in {summary['wall_s']:.1f} s -> {summary['out']}"
+    )

@@ -1,1 +1,0 @@
-"""Running an experiment: scenarios, launcher, recorder, replay, report and the command line."""
