@@ -69,10 +69,11 @@ from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.inbox import Feed
+from bus.joining import RunConfig, add_join_arguments, join_run
 from bus.keys import Link
 from bus.link_intake import CutStep, Intake, Summary
 from bus.liveliness import wait_recorded
-from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
+from bus.session import Mode, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 
@@ -86,7 +87,7 @@ _ROLE = "agent"
 class AgentRunConfig(RunConfig, frozen=True, kw_only=True):
     """Everything one agent needs: its entry in the launcher's ``gs/<run>/control/config``.
 
-    Besides the fields every process has (:class:`bus.session.RunConfig`: ``run``, ``mode``,
+    Besides the fields every process has (:class:`bus.joining.RunConfig`: ``run``, ``mode``,
     ``n_ticks``, ``deadline_s``, the wait for its in-neighbours):
 
     Attributes

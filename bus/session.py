@@ -37,7 +37,6 @@ True
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import logging
@@ -61,13 +60,10 @@ __all__ = [
     "LEASE_MS",
     "LOOPBACK_ANY",
     "Mode",
-    "RunConfig",
-    "add_join_arguments",
     "client_config",
     "fetch_json",
     "free_port",
     "guarded",
-    "join_run",
     "open_session",
     "peer_config",
     "publisher",
@@ -375,66 +371,6 @@ def guarded(
             out.exception("error handling %s", getattr(item, "key_expr", "?"))
 
     return zenoh.handlers.Callback(_guarded, indirect=False)
-
-
-class RunConfig(msgspec.Struct, frozen=True, kw_only=True):
-    """What every process of a run finds in its section of ``gs/<run>/control/config``.
-
-    Each process's own configuration (the plant's, an agent's) extends it.
-
-    Attributes
-    ----------
-    run : str
-        Run id.
-    mode : {"lockstep", "realtime"}
-        Time mode.
-    n_ticks : int
-        Control periods after islanding: set points are computed for ticks 0 .. n_ticks - 1,
-        states published for ticks 0 .. n_ticks.
-    deadline_s : float
-        Lockstep: wall-clock seconds a process waits for a live sender's message of a tick
-        (default 1 s; the plant waits for set points, an agent for its in-neighbours).
-    """
-
-    run: str
-    mode: Literal["lockstep", "realtime"] = "lockstep"
-    n_ticks: int
-    deadline_s: float = 1.0
-
-
-@contextlib.contextmanager
-def join_run(
-    run: str, connect: str, mode: Mode | None, role: str, ident: str, *, timeout: float = 15.0
-) -> Iterator[tuple[zenoh.Session, dict[str, object]]]:
-    """Join run ``run`` as process ``role/ident``: its session and the launcher's config.
-
-    Opens a session to the router at ``connect`` (``mode`` default :data:`DEFAULT_MODE`), sends
-    the process's log records to the bus as well (:func:`bus.buslog.log_to_bus`) and fetches
-    ``gs/<run>/control/config`` (:func:`fetch_json`, for ``timeout`` s); both are closed when
-    the ``with`` block ends.
-    """
-    from bus import keys
-    from bus.buslog import log_to_bus
-
-    keys.check_run(run)
-    with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
-          log_to_bus(session, run, role, ident)):  # fmt: skip
-        yield session, fetch_json(session, keys.config(run), timeout, hint="is the launcher up?")
-
-
-def add_join_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--run``, ``--connect`` and ``--bus-mode``: how a process of a run joins its router.
-
-    >>> p = argparse.ArgumentParser()
-    >>> add_join_arguments(p)
-    >>> vars(p.parse_args(["--run", "r1", "--connect", "tcp/127.0.0.1:7447"]))
-    {'run': 'r1', 'connect': 'tcp/127.0.0.1:7447', 'bus_mode': None}
-    """
-    parser.add_argument("--run", required=True, help="run id")
-    parser.add_argument("--connect", required=True,
-                        help="router endpoint, e.g. tcp/127.0.0.1:7447")  # fmt: skip
-    parser.add_argument("--bus-mode", choices=("peer", "client"), default=None,
-                        help="join the router as a peer (direct links) or a client")  # fmt: skip
 
 
 def free_port(host: str = "127.0.0.1") -> int:

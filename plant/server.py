@@ -56,9 +56,10 @@ from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
 from bus.inbox import Feed, Inbox
+from bus.joining import RunConfig, add_join_arguments, join_run
 from bus.link_intake import Summary, Windows
 from bus.liveliness import wait_recorded
-from bus.session import Mode, RunConfig, add_join_arguments, guarded, join_run, publisher
+from bus.session import Mode, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 from plant import events as plant_events
@@ -80,7 +81,7 @@ _ROLE, _ID = "plant", "main"
 class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
     """The plant server's parameters: its section of the launcher's ``gs/<run>/control/config``.
 
-    Besides the fields every process has (:class:`bus.session.RunConfig`: ``run``, ``mode``,
+    Besides the fields every process has (:class:`bus.joining.RunConfig`: ``run``, ``mode``,
     ``n_ticks``, ``deadline_s``, the wait for the set points of a tick):
 
     Attributes
