@@ -6,7 +6,8 @@ back with :func:`unit`. The scenario file's plant part is decoded into msgspec S
 (:class:`PlantConfig` = the ``[plant]`` table with ``[[plant.dg]]`` and ``[[plant.line]]``
 overrides, :class:`LoadSpec` = one ``[[load]]`` entry), all with unknown keys forbidden.
 Structural checks that need the system (does DG 7 exist?) happen in
-:func:`plant.systems.build_system`; :func:`validate` runs them without keeping the result.
+:func:`plant.systems.build_system`, which this module does not import (the systems
+are built from these parameters, not the other way round).
 
 References
 ----------
@@ -39,7 +40,6 @@ __all__ = [
     "PlantConfig",
     "load_from_spec",
     "unit",
-    "validate",
 ]
 
 
@@ -252,23 +252,6 @@ def load_from_spec(spec: LoadSpec, v_n: float, key: str = "load") -> LoadParams:
         raise ModelError(f"{key}: p = q = 0 is no load")
     omega = DGParams().omega_n
     return LoadParams(bus=spec.bus, r=v_n * v_n * p / s2, l=v_n * v_n * q / s2 / omega)
-
-
-def validate(
-    system: str, config: PlantConfig | None = None, loads: list[LoadSpec] | None = None
-) -> None:
-    """Check overrides and loads against built-in system ``system``; raise ModelError if bad.
-
-    Examples
-    --------
-    >>> validate("ring5", PlantConfig(dg=[DGOverride(index=7)]))
-    Traceback (most recent call last):
-    ...
-    plant.exceptions.ModelError: plant.dg[1].index: DG 7 does not exist in ring5 (5 DGs)
-    """
-    from plant.systems import build_system
-
-    build_system(system, config, loads)
 
 
 def _finite_nonneg(key: str, value: float) -> None:

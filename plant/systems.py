@@ -261,6 +261,10 @@ def build_system(
     >>> from plant.params import DGOverride
     >>> build_system("ring5", PlantConfig(dg=[DGOverride(index=2, mp=2e-4)])).dgs[1].mp
     0.0002
+    >>> build_system("ring5", PlantConfig(dg=[DGOverride(index=7)]))
+    Traceback (most recent call last):
+    ...
+    plant.exceptions.ModelError: plant.dg[1].index: DG 7 does not exist in ring5 (5 DGs)
     >>> build_system("ring9")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...

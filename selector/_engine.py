@@ -27,11 +27,13 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from selector.graphs import _size, laplacian, root_groups
-from selector.spectral import DENSE_MAX, _null_of_block
 
-__all__ = ["MAX_UPDATE", "Spectrum"]
+__all__ = ["DENSE_MAX", "MAX_UPDATE", "Spectrum", "null_of_block"]
 
 log = logging.getLogger(__name__)
+
+#: Graphs (and strongly connected blocks) up to this size are solved densely (LAPACK).
+DENSE_MAX = 96
 
 #: Largest number of changed pins served from an existing factorisation (Woodbury rank).
 MAX_UPDATE = 8
@@ -198,7 +200,7 @@ class Spectrum:
         """
         idx = self.blocks[b]
         if len(idx) <= DENSE_MAX:
-            return _null_of_block(self._block_matrix(b, ()))
+            return null_of_block(self._block_matrix(b, ()))
         factor = self._factor.get(b)
         if factor is None:
             factor = _Factor(self._block_matrix(b, (int(idx[0]),)), frozenset({0}))
@@ -206,7 +208,7 @@ class Spectrum:
         c = min(factor.pins)
         solve = factor.solver(frozenset({c}), self.g, trans=True)
         if solve is None:
-            return _null_of_block(self._block_matrix(b, ()))
+            return null_of_block(self._block_matrix(b, ()))
         e = np.zeros(len(idx))
         e[c] = 1.0
         w = np.clip(solve(e), 0.0, None)
@@ -317,3 +319,17 @@ def _positive(vec: np.ndarray) -> np.ndarray:
     v = np.real(vec)
     v = v if v.sum() >= 0 else -v
     return np.clip(v, 0.0, None)
+
+
+def null_of_block(B: sp.csr_array) -> np.ndarray:
+    """Positive left null vector (sum 1) of the Laplacian block of a strongly connected group."""
+    k = B.shape[0]
+    if k == 1:
+        return np.ones(1)
+    A = B.T.tolil()
+    A[k - 1, :] = np.ones(k)
+    rhs = np.zeros(k)
+    rhs[-1] = 1.0
+    w = sla.spsolve(A.tocsc(), rhs) if k > DENSE_MAX else np.linalg.solve(A.toarray(), rhs)
+    w = np.clip(np.asarray(w, dtype=float), 0.0, None)
+    return w / w.sum()

@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
+from selector._engine import DENSE_MAX, Spectrum, null_of_block
 from selector.exceptions import ParameterError
 from selector.graphs import _size, laplacian, root_groups
 
@@ -49,8 +50,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Graphs (and strongly connected blocks) up to this size are solved densely (LAPACK).
-DENSE_MAX = 96
 #: The symmetric part is solved densely up to this size.
 DENSE_SYM_MAX = 400
 
@@ -132,8 +131,6 @@ def phi(G: nx.DiGraph, pins: Iterable[int], g: float = 0.2) -> float:
     >>> phi(builtin("ring5"), [5])
     0.0
     """
-    from selector._engine import Spectrum
-
     return Spectrum(G, g).phi(_pin_index(pins, _size(G)))
 
 
@@ -206,7 +203,7 @@ def left_null_vector(G: nx.DiGraph) -> np.ndarray:
     w = np.zeros(n)
     for group in root_groups(G):
         idx = np.asarray(group) - 1
-        w[idx] = _null_of_block(L[idx][:, idx])
+        w[idx] = null_of_block(L[idx][:, idx])
     return w
 
 
@@ -228,17 +225,3 @@ def _pin_vector(pins: Iterable[int], n: int, g: float) -> np.ndarray:
     z = np.zeros(n)
     z[list(_pin_index(pins, n))] = g
     return z
-
-
-def _null_of_block(B: sp.csr_array) -> np.ndarray:
-    """Positive left null vector (sum 1) of the Laplacian block of a strongly connected group."""
-    k = B.shape[0]
-    if k == 1:
-        return np.ones(1)
-    A = B.T.tolil()
-    A[k - 1, :] = np.ones(k)
-    rhs = np.zeros(k)
-    rhs[-1] = 1.0
-    w = sla.spsolve(A.tocsc(), rhs) if k > DENSE_MAX else np.linalg.solve(A.toarray(), rhs)
-    w = np.clip(np.asarray(w, dtype=float), 0.0, None)
-    return w / w.sum()
