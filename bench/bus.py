@@ -415,8 +415,8 @@ def _timing_event(mcap: Path) -> str:
 
 def _simulate(scenario: Path) -> float:
     """Wall seconds of ``gridswarm simulate`` after the warm-up (the plant and the law alone)."""
+    from gridswarm.experiment.engine import simulate
     from gridswarm.experiment.scenario import load_scenario
-    from gridswarm.run.simulate import simulate
 
     return simulate(load_scenario(scenario)).wall_s
 

@@ -11,9 +11,9 @@ waits for ``control/start`` and then runs the ticks. Per tick k (lockstep, the d
 3. apply the set points, then the scenario events due at t_k (first tick with t_k >= t_event);
 4. integrate to t_{k+1}.
 
-That is the order of :func:`gridswarm.run.simulate.simulate`, so a lockstep run without impairments
-computes the same numbers. In ``realtime`` mode tick k starts at wall time t_start + k ts and
-never waits: at its start the newest set point of every DG is applied (one computed from the
+That is the order of :func:`gridswarm.experiment.engine.simulate`, so a lockstep run without
+impairments computes the same numbers. In ``realtime`` mode tick k starts at wall time t_start + k
+ts and never waits: at its start the newest set point of every DG is applied (one computed from the
 state of tick k - 1 acts over [t_k, t_{k+1}), a period of actuation delay as on a real
 controller); a DG whose newest set point is older missed its deadline and is held. A tick that
 starts more than a period late is an overrun and the schedule slips. The lateness of tick starts

@@ -21,8 +21,8 @@ import pytest
 from gridswarm.analysis.limits import limits, spectral_radius
 from gridswarm.analysis.loop_modes import step_experiments
 from gridswarm.analysis.sampled_loop import operating_point
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.run.simulate import simulate
 from plant.exceptions import IntegrationError
 
 ROOT = Path(__file__).resolve().parents[1]

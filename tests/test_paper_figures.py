@@ -45,9 +45,9 @@ PAPER = [
 
 @pytest.fixture(scope="module")
 def reports() -> dict[str, dict]:
+    from gridswarm.experiment.engine import simulate
     from gridswarm.experiment.metrics import build_report
     from gridswarm.experiment.scenario import load_scenario
-    from gridswarm.run.simulate import simulate
 
     found = {}
     for name in sorted({row[0] for row in PAPER}):

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from bus import messages as bm
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.metrics import Trajectory, build_report, event_label, reference_lost
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.run.simulate import simulate
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 RING5 = ((1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3), (1, 5), (4, 5))

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from gridswarm.cli import main as cli
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.run.simulate import simulate
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 

@@ -115,9 +115,9 @@ def test_lockstep_run_diverges_like_simulate_and_leaves_nothing_running(
 
 
 def test_a_stable_run_reports_no_divergence(tmp_path):
+    from gridswarm.experiment.engine import sim_report, simulate
     from gridswarm.experiment.metrics import exit_code
     from gridswarm.experiment.scenario import load_scenario
-    from gridswarm.run.simulate import sim_report, simulate
 
     path = tmp_path / "stable.toml"
     path.write_text(UNSTABLE.replace("ts = 5e-3", "ts = 5e-4").replace("1.5", "0.05"))

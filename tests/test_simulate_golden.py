@@ -73,9 +73,9 @@ golden value and the floor; ``rate_*`` follow ``t_settle_*`` (a rate is
 
 def golden_report(scenario: Path) -> dict:
     """The pinned part of ``gridswarm simulate``'s report of one scenario file."""
+    from gridswarm.experiment.engine import simulate
     from gridswarm.experiment.metrics import build_report
     from gridswarm.experiment.scenario import load_scenario
-    from gridswarm.run.simulate import simulate
 
     exp = load_scenario(scenario)
     result = simulate(exp)

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import read_summary
-from gridswarm.run.simulate import simulate
 
 pytestmark = pytest.mark.processes
 

@@ -30,10 +30,10 @@ from msgspec.structs import replace
 from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
-from gridswarm.run.simulate import simulate
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 

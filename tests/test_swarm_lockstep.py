@@ -20,10 +20,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
-from gridswarm.run.simulate import simulate
 
 pytestmark = pytest.mark.processes
 

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.run.simulate import simulate
 
 pytestmark = pytest.mark.processes
 

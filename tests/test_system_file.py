@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from gridswarm.exceptions import ScenarioError
+from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 BIDRAM4 = ROOT / "scenarios" / "systems" / "bidram4.toml"

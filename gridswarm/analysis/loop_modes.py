@@ -206,7 +206,7 @@ def step_rates(exp: Experiment, *, t_step: float = 0.5, after: float = 0.8, rtol
     paper's 1% band. ``rtol`` tightens the plant's integrator, whose error otherwise shows at
     these levels.
     """
-    from gridswarm.run.simulate import simulate
+    from gridswarm.experiment.engine import simulate
 
     base, step = step_experiments(exp, t_step=t_step, after=after, ts=ts)
     a = simulate(step, plant_options={"rtol": rtol}).traj

@@ -1,52 +1,18 @@
-"""``gridswarm simulate``: the plant and every agent's control law in one process, no bus.
-
-It is the fast engine for studies and the reference that a swarm run is compared against: the
-same plant code, the same control law (:mod:`agents.control`), the same events
-(:func:`plant.events.apply`) and the same intake of messages through the link models
-(:class:`bus.link_intake.Intake`: every ``[[link]]`` delay, loss, burst and cut window and every
-scheduled ``link_cut`` / ``link_restore``, from the same seeded random streams), with each agent
-using its own measurement of this period and its neighbours' consensus values of the previous
-period. A lockstep ``gridswarm run`` of the same scenario and seed computes the same numbers and
-counts the same messages. Only what needs a bus is the swarm's alone: live ``gridswarm link``
-commands, deadlines and wall-clock (realtime) delays.
-
-Per control period k (t_k = k ts), the order every implementation keeps:
-
-1. measure every DG at t_k;
-2. each running agent takes in its in-neighbours' consensus values of tick k - 1 and its own
-   measurement through its intake, computes, and shares its consensus value of tick k;
-3. the set points are applied, then the events due at t_k (first tick with t_k >= t_event);
-4. the plant integrates to t_{k+1}.
+"""``gridswarm simulate``: run a scenario in the in-process engine
+(:mod:`gridswarm.experiment.engine`) and write its report, plots and ``.rrd``.
 """
+
 
 from __future__ import annotations
 
 import json
 import logging
 import sys
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
-from agents.control import (
-    Consensus,
-    ControlState,
-    Measurement,
-    fresh,
-    initial_state,
-    share,
-    step,
-)
-from bus.keys import PLANT, Link, Member
-from bus.link_intake import Intake
-from bus.messages import Event, Stats
+from gridswarm.experiment.engine import SimResult, sim_report, simulate
 from gridswarm.experiment.metrics import (
-    Trajectory,
-    build_report,
     diverged_line,
     event_label,
     exit_code,
@@ -54,216 +20,13 @@ from gridswarm.experiment.metrics import (
 from gridswarm.experiment.scenario import Experiment, load_scenario
 from gridswarm.run.options import parse_seed
 from gridswarm.run_folders import new_run_id, run_dir
-from plant import events as plant_events
-from plant.events import PlantEvent
-from plant.exceptions import DivergedError
 
 if TYPE_CHECKING:
-    from plant.model import Divergence
+    pass
 
 __all__ = ["SimResult", "main", "print_summary", "register", "sim_report", "simulate"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class SimResult:
-    """What a simulation produced: the trajectory (tick 0 = islanding), the set points sent
-    (shape (K, N), rad/s and V), the wall time spent after the warm-up, and the Stats the
-    swarm's agents and plant would publish (their message counters). ``diverged``: where the
-    run left the plant's physical envelope (:class:`plant.model.Divergence`; the trajectory
-    then ends at the last tick measured before it), None if it did not."""
-
-    traj: Trajectory
-    omega_n: np.ndarray
-    v_n: np.ndarray
-    wall_s: float
-    stats: list[Stats] = field(default_factory=list)
-    diverged: Divergence | None = None
-
-
-def simulate(
-    exp: Experiment,
-    progress: Callable[[int, int], None] | None = None,
-    plant_options: dict | None = None,
-    seed: int | None = None,
-) -> SimResult:
-    """Run one experiment in this process.
-
-    Parameters
-    ----------
-    exp : Experiment
-        A resolved scenario.
-    progress : callable, optional
-        Called as ``progress(tick, n_ticks)`` every 50 ticks.
-    plant_options : dict, optional
-        Keyword arguments for :class:`plant.model.Simulator` (e.g. ``integrator="radau"`` for
-        the reference integrator).
-    seed : int, optional
-        Seed of the link models (default the scenario's ``run.seed``; ``gridswarm run --seed``).
-
-    Returns
-    -------
-    SimResult
-        A run that diverges ends at the tick it did (:attr:`SimResult.diverged`), with an
-        Event ``diverged`` among its events (:func:`plant.events.diverged`).
-    """
-    from plant.model import Simulator
-
-    run = exp.scenario.run
-    sim = Simulator(exp.system, model=exp.scenario.plant.model, **(plant_options or {}))
-    sim.initialise(initial=run.initial, warmup=run.warmup)
-    t0 = time.perf_counter()
-    n, n_ticks, gains = exp.n_dg, exp.n_ticks, exp.gains
-    agents = _Agents(exp, seed)
-    omega_n, v_n = (np.array(a, dtype=float) for a in sim.nominal_setpoints())
-    due: dict[int, list[PlantEvent]] = {}
-    for ev in exp.plant_events():
-        due.setdefault(ev.tick, []).append(ev)
-    rows = {k: np.empty((n_ticks + 1, n)) for k in ("v_od", "omega", "p", "q", "wn", "vn")}
-    rows_m = [(key, rows[key]) for key in ("v_od", "omega", "p", "q")]
-    tripped = np.zeros((n_ticks + 1, n), dtype=bool)
-    records: list[Event] = []
-    secondary = exp.scenario.control.secondary
-    w_list, v_list = omega_n.tolist(), v_n.tolist()
-    k_end = n_ticks
-    try:
-        for k in range(n_ticks + 1):
-            m = sim.measure()
-            for key, row in rows_m:
-                row[k] = getattr(m, key)
-            tripped[k] = m.tripped
-            if k == n_ticks:
-                rows["wn"][k], rows["vn"][k] = omega_n, v_n
-                break
-            if secondary:
-                agents.tick(k, m, w_list, v_list, records)
-                omega_n, v_n = np.array(w_list), np.array(v_list)
-                sim.set_setpoints(omega_n, v_n)
-            rows["wn"][k], rows["vn"][k] = omega_n, v_n
-            for ev in due.get(k, ()):
-                records.append(plant_events.apply(sim, ev, _head(k, gains.ts, _PLANT)))
-            sim.advance(gains.ts)
-            if progress is not None and k % 50 == 0:
-                progress(k, n_ticks)
-    except DivergedError as exc:  # what was measured up to tick k stays, as the swarm records it
-        records.append(plant_events.diverged(exc.divergence, _head(k + 1, gains.ts, _PLANT)))
-        k_end = k
-        rows = {key: row[: k + 1] for key, row in rows.items()}
-        tripped = tripped[: k + 1]
-    if secondary:
-        agents.finish(k_end, records)
-    wall = time.perf_counter() - t0
-    traj = Trajectory(
-        t=np.arange(k_end + 1) * gains.ts,
-        v_od=rows["v_od"], omega=rows["omega"], p=rows["p"], q=rows["q"],
-        mp=np.array([s.mp for s in agents.specs]), v_ref=gains.v_ref,
-        omega_ref=gains.omega_ref, tripped=tripped if tripped.any() else None,
-        events=tuple(sorted(records, key=lambda e: e.tick)),
-        edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
-    )
-    messages = agents.stats(k_end) if secondary else []
-    return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages,
-                     diverged=sim.diverged)
-
-
-_PLANT = str(Member("plant", "main"))
-
-
-def _head(tick: int, ts: float, sender: str) -> dict:
-    return {"run": "", "tick": tick, "t": tick * ts, "sender": sender}
-
-
-class _Agents:
-    """Every DG's agent as the swarm runs it, minus the bus: an intake and the control law each.
-
-    Per tick each running agent closes its summary window, takes in its in-neighbours'
-    consensus values of the previous tick and its own measurement through its
-    :class:`bus.link_intake.Intake` (the agent process's code), then computes; an agent whose
-    measurement has never come through holds the set points in force and shares nothing, and
-    one whose DG has tripped stops (as the agent process does).
-    """
-
-    def __init__(self, exp: Experiment, seed: int | None) -> None:
-        n, ts = exp.n_dg, exp.gains.ts
-        self.gains, self.max_age = exp.gains, exp.max_age
-        self.specs = [exp.agent_spec(i + 1) for i in range(n)]
-        links, cuts = exp.links(seed), exp.cut_steps()
-        self.intakes: list[Intake[Consensus]] = [Intake(i + 1, links, cuts, ts=ts)
-                                                 for i in range(n)]
-        self.states: list[ControlState | None] = [None] * n
-        self.stopped = [False] * n
-        self.end = [0] * n  # tick at which each agent stopped
-        self.shared: dict[int, Consensus] = {}
-        self.setpoints, self.consensus = [0] * n, [0] * n  # messages each agent sent
-
-    def tick(self, k: int, m, w_list: list[float], v_list: list[float],
-             records: list[Event]) -> None:  # fmt: skip
-        """Tick ``k``: every running agent computes; the set points change in place."""
-        gains, shared, prev = self.gains, {}, self.shared
-        down = m.tripped.tolist()
-        v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
-        for i, spec in enumerate(self.specs):
-            if self.stopped[i]:
-                continue
-            intake = self.intakes[i]
-            if down[i]:  # the agent sees its DG tripped and stops
-                self.stopped[i], self.end[i] = True, k
-                self._summaries(i, intake.flush(k), k, records)
-                continue
-            if summaries := intake.roll(k):
-                self._summaries(i, summaries, k, records)
-            for j in spec.in_neighbours:
-                if j in prev:
-                    intake.consensus(j, k - 1, prev[j], now=k)
-            intake.release(k)
-            meas = intake.measurement(k, Measurement(v_od[i], omega[i], p[i], q[i]), now=k)
-            self.setpoints[i] += 1
-            if meas is None:  # nothing measured yet: the set points in force are held
-                continue
-            state = self.states[i]
-            if state is None:
-                state = initial_state(spec, meas, v_list[i], w_list[i])
-            neighbours = fresh(intake.held, k, self.max_age)
-            self.states[i], sp = step(spec, gains, state, meas, neighbours)
-            w_list[i], v_list[i] = sp.omega_n, sp.v_n
-            shared[spec.dg] = share(spec, gains, meas)
-            self.consensus[i] += 1
-        self.shared = shared
-
-    def finish(self, n_ticks: int, records: list[Event]) -> None:
-        """After the last tick: the agents still running summarise their open window."""
-        for i, intake in enumerate(self.intakes):
-            if not self.stopped[i]:
-                self.end[i] = n_ticks
-                self._summaries(i, intake.flush(n_ticks), n_ticks, records)
-
-    def stats(self, n_ticks: int) -> list[Stats]:
-        """The Stats the swarm's agents and plant would publish (for the ``messages`` table)."""
-        ts, out = self.gains.ts, []
-        set_points = {}
-        for i, intake in enumerate(self.intakes):
-            me = Member.agent(i + 1)
-            out.append(Stats(
-                **_head(self.end[i], ts, str(me)), role=me.role, id=me.id,
-                sent={"consensus": self.consensus[i], "setpoint": self.setpoints[i]},
-                received=dict(intake.received),
-                dropped=dict(intake.dropped), delayed=dict(intake.delayed),
-                late=dict(intake.late),
-            ))
-            set_points[Link(i + 1, PLANT).name] = self.setpoints[i]
-        n = len(self.specs)
-        out.append(Stats(**_head(n_ticks, ts, _PLANT), role="plant", id="main",
-                         sent={"state": n * (n_ticks + 1)}, received=set_points))
-        return out
-
-    def _summaries(self, i: int, summaries: list, k: int, records: list[Event]) -> None:
-        if not summaries:
-            return
-        sender = str(Member.agent(i + 1))
-        for sm in summaries:
-            records.append(Event(**_head(k, self.gains.ts, sender), kind=sm.kind, link=sm.link,
-                                 value=sm.value, text=sm.text))
 
 
 def main(
@@ -321,21 +84,6 @@ def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
         for path in written:
             path.unlink(missing_ok=True)
         raise
-
-
-def sim_report(exp: Experiment, result: SimResult, *, run: str, scenario: str,
-               seed: int | None = None) -> dict:
-    """The report of a simulation: :func:`gridswarm.experiment.metrics.build_report`, the seed, and
-    the per-link ``messages`` counts (``links``) a lockstep swarm run of the same scenario and
-    seed reports.
-    """
-    from gridswarm.experiment.message_counts import message_table
-
-    messages = {"links": message_table(result.stats, n_dg=exp.n_dg)["links"]}
-    report = build_report(result.traj, run=run, scenario=scenario, pins=exp.pins,
-                          wall_s=result.wall_s, messages=messages)
-    report["seed"] = exp.scenario.run.seed if seed is None else seed
-    return report
 
 
 def _with_progress(exp: Experiment, seed: int | None = None) -> SimResult:

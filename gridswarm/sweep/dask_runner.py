@@ -2,9 +2,10 @@
 
 A study (:mod:`gridswarm.sweep.study`) expands into runs; each run is a task on a Dask cluster (by
 default a ``LocalCluster`` with one worker process per core, or an existing cluster named by
-``--scheduler``). With the ``simulate`` engine a task runs :func:`gridswarm.run.simulate.simulate`
-and builds the report in the worker; with the ``swarm`` engine it runs a whole ``gridswarm run`` as
-a child process (recorded MCAP and ``.rrd`` in the run's folder), one at a time per machine.
+``--scheduler``). With the ``simulate`` engine a task runs
+:func:`gridswarm.experiment.engine.simulate` and builds the report in the worker; with the ``swarm``
+engine it runs a whole ``gridswarm run`` as a child process (recorded MCAP and ``.rrd`` in the run's
+folder), one at a time per machine.
 
 Output, under ``recordings/<study-id>/`` (or ``--out``)::
 
@@ -181,10 +182,10 @@ def main(cfg: SweepOptions) -> dict:
 def run_one(engine: str, text: str, folder: str) -> dict:
     """Make one run in this process (a Dask task); return its report.
 
-    ``simulate``: the scenario text through the loader, :func:`gridswarm.run.simulate.simulate` and
-    the report, in memory (nothing written: the client writes the run's folder). ``swarm``: writes
-    ``scenario.toml`` in ``folder`` and runs ``gridswarm run`` on it as a child process, one at
-    a time on this machine (a file lock), which records there.
+    ``simulate``: the scenario text through the loader, :func:`gridswarm.experiment.engine.simulate`
+    and the report, in memory (nothing written: the client writes the run's folder). ``swarm``:
+    writes ``scenario.toml`` in ``folder`` and runs ``gridswarm run`` on it as a child process, one
+    at a time on this machine (a file lock), which records there.
     """
     if engine == "simulate":
         return _simulate(text, folder)
@@ -336,9 +337,9 @@ def _simulate(text: str, folder: str) -> dict:
 
 
 def _report(exp: Experiment, run: str, scenario: str) -> dict:
-    """:func:`gridswarm.run.simulate.simulate` of ``exp`` and the report ``gridswarm simulate``
+    """:func:`gridswarm.experiment.engine.simulate` of ``exp`` and the report ``gridswarm simulate``
     writes."""
-    from gridswarm.run.simulate import sim_report, simulate
+    from gridswarm.experiment.engine import sim_report, simulate
 
     return sim_report(exp, simulate(exp), run=run, scenario=scenario)
 

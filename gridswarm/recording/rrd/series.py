@@ -38,9 +38,9 @@ from bus.keys import PLANT, Link
 from gridswarm.exceptions import RecordingError
 
 if TYPE_CHECKING:
+    from gridswarm.experiment.engine import SimResult
     from gridswarm.experiment.scenario import Experiment
     from gridswarm.recording.mcap.writer import RunMetadata
-    from gridswarm.run.simulate import SimResult
 
 __all__ = [
     "LIMITS",
@@ -310,7 +310,7 @@ def simulation_input(exp: Experiment, result: SimResult, run_id: str) -> RrdInpu
     ----------
     exp : gridswarm.experiment.scenario.Experiment
         The resolved scenario (graph, pins, events).
-    result : gridswarm.run.simulate.SimResult
+    result : gridswarm.experiment.engine.SimResult
         ``traj`` (a ``gridswarm.experiment.metrics.Trajectory``) and the set points ``omega_n``,
         ``v_n``.
     run_id : str

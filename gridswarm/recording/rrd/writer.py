@@ -87,8 +87,8 @@ if TYPE_CHECKING:
     import rerun.blueprint as rrb
     from rerun.sinks import LogSinkLike
 
+    from gridswarm.experiment.engine import SimResult
     from gridswarm.experiment.scenario import Experiment
-    from gridswarm.run.simulate import SimResult
 
 __all__ = [
     "APPLICATION_ID",
