@@ -15,7 +15,8 @@ import pytest
 from mcap.writer import Writer
 
 from gridswarm.cli import main
-from gridswarm.experiment.metrics import build_report, read_trajectory
+from gridswarm.experiment.metrics import build_report
+from gridswarm.recording.readback import read_trajectory
 from gridswarm.recording.synthetic import write_synthetic
 
 

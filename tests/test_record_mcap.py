@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 
 from bus import keys
 from bus import messages as bm
-from gridswarm.experiment.metrics import event_text, read_trajectory
+from gridswarm.experiment.metrics import event_text
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
 from gridswarm.recording.mcap.writer import (
     METADATA_NAME,
@@ -32,6 +32,7 @@ from gridswarm.recording.mcap.writer import (
     McapRecording,
     RunMetadata,
 )
+from gridswarm.recording.readback import read_trajectory
 from gridswarm.recording.synthetic import synthetic_messages, write_synthetic
 
 N_DG, N_TICKS = 3, 200

@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 
 from gridswarm.experiment.engine import simulate
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import read_summary
+from gridswarm.recording.readback import read_trajectory
 
 pytestmark = pytest.mark.processes
 

@@ -31,9 +31,9 @@ from bus import keys
 from bus import messages as bm
 from bus.session import open_session, publisher
 from gridswarm.experiment.engine import simulate
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.readback import read_trajectory
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 

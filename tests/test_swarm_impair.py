@@ -27,9 +27,9 @@ import pytest
 from bus import keys
 from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.message_counts import message_table
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.readback import read_trajectory
 from gridswarm.run.simulate import main
 
 pytestmark = pytest.mark.processes

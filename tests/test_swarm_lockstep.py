@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from gridswarm.experiment.engine import simulate
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
+from gridswarm.recording.readback import read_trajectory
 
 pytestmark = pytest.mark.processes
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from gridswarm.experiment.engine import simulate
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.readback import read_trajectory
 
 pytestmark = pytest.mark.processes
 

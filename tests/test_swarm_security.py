@@ -29,8 +29,8 @@ from bus.liveliness import AliveWatcher, declare_alive
 from bus.router import RouterProcess
 from bus.session import open_session
 from bus.wake import Waker
-from gridswarm.experiment.metrics import read_trajectory
 from gridswarm.recording.mcap.reader import read_summary
+from gridswarm.recording.readback import read_trajectory
 
 pytestmark = pytest.mark.processes
 

@@ -3,21 +3,19 @@
 Each process publishes one :class:`bus.messages.Stats` at its end (what it sent per kind, and
 per link what it received, dropped, delayed, took in late, and rejected). :func:`message_table`
 adds them up per link; the launcher calls it on the Stats it collected, ``gridswarm report`` on
-the Stats in a recording (:func:`recorded_stats`), so both write the same table.
+the Stats in a recording (:func:`gridswarm.recording.readback.recorded_stats`), so both write the
+same table.
 """
 
 from __future__ import annotations
 
-import os
 from collections import Counter, defaultdict
-from collections.abc import Iterable
 
 from bus import keys
 from bus import messages as bm
 from bus.exceptions import BusError
-from gridswarm.recording.mcap.reader import Recorded, iter_messages
 
-__all__ = ["message_table", "recorded_stats"]
+__all__ = ["message_table"]
 
 
 def message_table(stats: list[bm.Stats], launcher_sent: int = 0, n_dg: int | None = None
@@ -84,31 +82,6 @@ def message_table(stats: list[bm.Stats], launcher_sent: int = 0, n_dg: int | Non
         "rejected": dict(sorted(rejected.items())),
         "missed": dict(sorted(missed.items())),
     }
-
-
-def recorded_stats(
-    source: str | os.PathLike[str] | Iterable[Recorded],
-) -> tuple[list[bm.Stats], int]:
-    """The final Stats of every process but the recorders in a recording, and how many messages
-    outside the Stats are in it: the launcher's, and every process's log records (published
-    on ``DROP``, so the file, not a sender's counter, says how many there are). Both go into
-    ``sent_total``.
-
-    ``source`` is a recording (``run.mcap``) or its records. The last Stats of each process
-    counts.
-    """
-    records = iter_messages(source) if isinstance(source, str | os.PathLike) else source
-    stats: dict[str, bm.Stats] = {}
-    outside = 0  # messages that no process's Stats counts
-    for rec in records:
-        msg = rec.msg
-        if msg is None:
-            continue
-        if msg.sender.startswith("launcher/") or isinstance(msg, bm.Log):
-            outside += 1
-        if isinstance(msg, bm.Stats) and msg.role != "recorder":
-            stats[f"{msg.role}/{msg.id}"] = msg
-    return list(stats.values()), outside
 
 
 def _end(who: keys.Member) -> int | None:

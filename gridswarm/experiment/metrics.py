@@ -4,7 +4,8 @@ One pure function, :func:`build_report`, turns a :class:`Trajectory` (what the p
 messages hold, tick by tick, from islanding on) into the report that ``gridswarm simulate``,
 ``gridswarm run`` and ``gridswarm report`` all write, so the three agree by construction.
 :meth:`Trajectory.from_records` builds the trajectory from a recording's messages
-(:func:`read_trajectory` from an MCAP file).
+(:func:`gridswarm.recording.readback.read_trajectory` from an MCAP file, in the
+recording room: this module reads no file).
 
 References
 ----------
@@ -16,11 +17,11 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import re
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -28,8 +29,7 @@ from bus import messages as bm
 from bus.exceptions import BusError
 from bus.keys import ANY, PLANT, Link, Member
 from gridswarm.exceptions import RecordingError
-from gridswarm.recording.mcap.reader import Damage, Recorded, iter_messages, read_metadata
-from gridswarm.recording.mcap.writer import RunMetadata
+from gridswarm.experiment.run_metadata import RunMetadata
 
 __all__ = [
     "EVENT_KINDS",
@@ -46,7 +46,6 @@ __all__ = [
     "exit_code",
     "final_graph",
     "live_commands",
-    "read_trajectory",
     "reference_lost",
     "run_events",
     "settling_time",
@@ -61,6 +60,14 @@ _PLANT = str(Member("plant", "main"))
 
 log = logging.getLogger(__name__)
 _FLOOR = 1e-2  # an event's scale is at least this part of the islanding's (its band 1e-4)
+
+
+class Record(Protocol):
+    """A recorded message as :meth:`Trajectory.from_records` reads it (e.g.
+    :class:`gridswarm.recording.mcap.reader.Recorded`): the decoded message, or None."""
+
+    @property
+    def msg(self) -> bm.Message | None: ...
 
 
 @dataclass(frozen=True)
@@ -117,7 +124,7 @@ class Trajectory:
         return ~self.tripped
 
     @classmethod
-    def from_records(cls, records: Iterable[Recorded], meta: RunMetadata,
+    def from_records(cls, records: Iterable[Record], meta: RunMetadata,
                      source: str = "<recording>") -> Trajectory:
         """The trajectory held by a recording's State and Event messages.
 
@@ -171,23 +178,6 @@ class Trajectory:
             edges=tuple((int(j), int(i)) for j, i in meta.edges),
             commands=tuple(commands), acks=tuple(acks),
         )  # fmt: skip
-
-
-def read_trajectory(path: str | os.PathLike[str], *, damage: Damage | None = None) -> Trajectory:
-    """The :class:`Trajectory` of a recorded run (``run.mcap``), from the file alone.
-
-    Only messages that pass the checks of :func:`gridswarm.recording.mcap.reader.iter_messages`
-    count; damaged chunks go into ``damage``.
-
-    Raises
-    ------
-    RecordingError
-        Not a finished recording of ours, or no complete tick of states in it.
-    """
-    meta = read_metadata(path)
-    records = iter_messages(path, kinds=("state", "event", "control/link", "ack"),
-                            damage=damage)
-    return Trajectory.from_records(records, meta, str(path))
 
 
 def event_text(ev: bm.Event) -> str:

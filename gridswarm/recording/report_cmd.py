@@ -4,7 +4,7 @@
 overshoot, sharing error, relay violations, the analysis of every event, the DGs cut off from
 the reference, message counts per link) from the recording:
 the trajectory from the plant's State messages
-(:func:`gridswarm.experiment.metrics.read_trajectory`), the counters from the Stats messages every
+(:func:`gridswarm.recording.readback.read_trajectory`), the counters from the Stats messages every
 process published at its end (:mod:`gridswarm.experiment.message_counts`), the run's parameters from
 the MCAP metadata. ``--json`` prints it as one JSON line; ``--plots DIR`` draws the PNG plots.
 
@@ -25,10 +25,11 @@ from typing import Any
 
 from bus import messages as bm
 from gridswarm.exceptions import RecordingError
-from gridswarm.experiment.message_counts import message_table, recorded_stats
+from gridswarm.experiment.message_counts import message_table
 from gridswarm.files import read_input
 from gridswarm.recording.mcap.reader import Damage, iter_messages, read_metadata
 from gridswarm.recording.mcap.writer import file_decoder
+from gridswarm.recording.readback import recorded_stats
 
 __all__ = ["COMPARE_ROWS", "compare_table", "register", "report_from_mcap", "resolve_mcap",
            "run_wall_s", "simulate_report"]  # fmt: skip
@@ -81,7 +82,8 @@ def report_from_mcap(
 
 
 def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, Any]:
-    from gridswarm.experiment.metrics import build_report, deadlines, read_trajectory
+    from gridswarm.experiment.metrics import build_report, deadlines
+    from gridswarm.recording.readback import read_trajectory
 
     meta = read_metadata(p)
     damage = Damage()

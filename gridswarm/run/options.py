@@ -111,9 +111,10 @@ def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
 
     Keys: ``run``; ``plant`` (:class:`plant.server.PlantRunConfig`); ``agents`` (DG number as
     a string -> :class:`agents.process.AgentRunConfig`, empty with secondary control off);
-    ``metadata`` (the run's :class:`gridswarm.recording.mcap.writer.RunMetadata` as its MCAP record,
-    which the recorder writes as is); ``scenario`` (name) and ``scenario_text`` (the text that was
-    resolved, which the recorder attaches: the file may change on disk while the run goes on).
+    ``metadata`` (the run's :class:`gridswarm.experiment.run_metadata.RunMetadata` as its MCAP
+    record, which the recorder writes as is); ``scenario`` (name) and ``scenario_text`` (the text
+    that was resolved, which the recorder attaches: the file may change on disk while the run goes
+    on).
     """
     from agents.process import AgentRunConfig
     from plant.server import PlantRunConfig

@@ -39,8 +39,8 @@ from gridswarm.exceptions import RecordingError
 
 if TYPE_CHECKING:
     from gridswarm.experiment.engine import SimResult
+    from gridswarm.experiment.run_metadata import RunMetadata
     from gridswarm.experiment.scenario import Experiment
-    from gridswarm.recording.mcap.writer import RunMetadata
 
 __all__ = [
     "LIMITS",
@@ -343,7 +343,7 @@ class RrdCollector:
 
     Examples
     --------
-    >>> from gridswarm.recording.mcap.writer import RunMetadata
+    >>> from gridswarm.experiment.run_metadata import RunMetadata
     >>> c = RrdCollector()
     >>> c.feed(5, bm.Setpoint(run="r", tick=0, t=0.0, sender="agent/dg1", dg=1, omega_n=314.0,
     ...                       v_n=381.0))
@@ -414,7 +414,7 @@ class RrdCollector:
         """The :class:`RrdInput` of the points and events fed since the previous call, then
         forget them (the link history is kept whole: :meth:`RrdStream.finish` draws it).
 
-        ``meta`` is the run's :class:`gridswarm.recording.mcap.writer.RunMetadata` (graph, pins,
+        ``meta`` is the run's :class:`gridswarm.experiment.run_metadata.RunMetadata` (graph, pins,
         references).
         """
         states = tuple(
