@@ -4,7 +4,8 @@
 sends its log records to the bus as well (:func:`bus.buslog.log_to_bus`) and fetches its
 section of ``gs/<run>/control/config`` (a :class:`RunConfig`, extended by each process);
 :func:`add_join_arguments` adds the flags that say how (``--run``, ``--connect``,
-``--bus-mode``). The transport (:mod:`bus.session`) knows nothing of runs.
+``--bus-mode``); :data:`SPAWNED_ENV` is the child environment the launcher sets. The transport
+(:mod:`bus.session`) knows nothing of runs.
 """
 
 from __future__ import annotations
@@ -21,7 +22,11 @@ from bus import keys
 from bus.buslog import log_to_bus
 from bus.session import DEFAULT_MODE, Mode, fetch_json, open_session
 
-__all__ = ["RunConfig", "add_join_arguments", "join_run"]
+__all__ = ["SPAWNED_ENV", "RunConfig", "add_join_arguments", "join_run"]
+
+SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
+"""The environment variable in which the launcher gives each child the wall time (ns since the
+epoch) it was started at, so the child can log how long its start-up took."""
 
 
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True):

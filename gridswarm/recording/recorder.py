@@ -57,10 +57,10 @@ from pathlib import Path
 from typing import Any
 
 from bus import keys
+from bus.joining import SPAWNED_ENV
 from gridswarm.exceptions import RecordingError
 from gridswarm.recording.mcap.writer import McapRecording, RunMetadata
 from gridswarm.recording.receiver import LAG_WARN_S, RecordLoop
-from gridswarm.run.children import SPAWNED_ENV
 
 __all__ = [
     "NICE",

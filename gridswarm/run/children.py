@@ -4,8 +4,8 @@ A :class:`Child` is one OS process of a run (router, recorder, plant, an agent) 
 under ``logs/``; it runs in its own session (so a Ctrl-C reaches the launcher only, which stops
 the children in order) and, unless told otherwise, dies with the launcher. :meth:`Child.watch`
 calls back as soon as it ends (a thread waiting on its pidfd), so the supervisor need not poll.
-Each child finds the wall time it was started at in ``GRIDSWARM_SPAWNED_NS`` (:data:`SPAWNED_ENV`),
-for its start-up timings.
+Each child finds the wall time it was started at in ``GRIDSWARM_SPAWNED_NS``
+(:data:`bus.joining.SPAWNED_ENV`), for its start-up timings.
 
 A child that is a ``gridswarm`` command (``python -m gridswarm.cli ...``) sets up its own orphan
 guard as it starts (:func:`die_with_launcher`, told the launcher's pid in
@@ -29,12 +29,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from bus.joining import SPAWNED_ENV
 from bus.router import die_with_parent
 
 __all__ = ["PARENT_ENV", "SPAWNED_ENV", "Child", "die_with_launcher", "read_line"]
 
-SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
-"""Environment variable holding the wall time (ns since the epoch) a child was started at."""
 PARENT_ENV = "GRIDSWARM_DIE_WITH"
 """Environment variable holding the pid of the launcher a ``gridswarm`` child dies with."""
 
