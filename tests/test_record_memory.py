@@ -172,7 +172,7 @@ def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) 
     """
     import zenoh
 
-    from gridswarm.recording.receiver import FIFO_SAMPLES, Inbox
+    from gridswarm.recording.receiver import FIFO_SAMPLES, SampleQueue
 
     locator, session = bus
     n, run = 5_000, "inbox-mem"
@@ -180,7 +180,7 @@ def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) 
                                  text="x" * 200))  # fmt: skip
     with (open_session(locator, mode="client") as rx,
           rx.declare_subscriber(keys.all(run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)) as sub,
-          Inbox(sub, n) as inbox,
+          SampleQueue(sub, n) as inbox,
           session.declare_publisher(keys.event(run, "test", "pub"), express=True,
                                     congestion_control=zenoh.CongestionControl.BLOCK) as pub):
         before = _rss_kb()

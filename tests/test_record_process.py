@@ -207,7 +207,7 @@ def test_receive_time_is_read_as_each_sample_arrives(bus) -> None:
     """The recorder's inbox stamps samples as they come while its writer is not taking them."""
     import zenoh
 
-    from gridswarm.recording.receiver import Inbox as _Inbox
+    from gridswarm.recording.receiver import SampleQueue as _Inbox
 
     locator, session = bus
     spacing_ns, n = 5_000_000, 20

@@ -1,7 +1,7 @@
 """The recorder's receive-and-write loop: what happens to a sample between Zenoh and ``run.mcap``.
 
-- :class:`Inbox`: a thread of its own takes each sample from the subscriber's FIFO channel as it
-  comes (Zenoh's ``recv`` lets go of the interpreter while it waits), reads the clock at once
+- :class:`SampleQueue`: a thread of its own takes each sample from the subscriber's FIFO channel as
+  it comes (Zenoh's ``recv`` lets go of the interpreter while it waits), reads the clock at once
   (the sample's ``log_time``, whatever the writer's backlog), copies the key, the payload and
   the Zenoh timestamp out of it and lets the sample go, and queues the copy in a queue of
   :attr:`RecorderConfig.capacity` entries. Copying matters: a Zenoh sample keeps the receive
@@ -42,7 +42,7 @@ from bus import messages as bm
 from bus.decoder import Decoder
 from gridswarm.recording.mcap.writer import McapRecording, file_decoder
 
-__all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Inbox", "Item", "RecordLoop", "TickGaps"]
+__all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "RecordLoop", "SampleQueue", "TickGaps"]
 
 log = logging.getLogger("gridswarm.recording.recorder")
 
@@ -82,7 +82,7 @@ class TickGaps:
             self._last[key] = tick
 
 
-class Inbox:
+class SampleQueue:
     """Samples copied out and stamped with their receive time as they leave the FIFO.
 
     See the module docstring. When the writer falls behind, the queue fills, the thread waits
@@ -107,7 +107,7 @@ class Inbox:
                                         name="recorder-inbox", daemon=True)  # fmt: skip
         self._thread.start()
 
-    def __enter__(self) -> Inbox:
+    def __enter__(self) -> SampleQueue:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -236,7 +236,7 @@ class RecordLoop:
                     keys.all(cfg.run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)
                 ) as subscriber,
                 _stamp(self.startup, "subscribed"),
-                Inbox(subscriber, cfg.capacity) as sub,
+                SampleQueue(subscriber, cfg.capacity) as sub,
                 AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
                 declare_alive(self.session, keys.alive(cfg.run, "recorder", self.ident)),
             ):
@@ -312,7 +312,7 @@ class RecordLoop:
 
         return gone
 
-    def _receive(self, sub: Inbox, *, until: Callable[[], bool]) -> None:
+    def _receive(self, sub: SampleQueue, *, until: Callable[[], bool]) -> None:
         """Write items until ``until()`` is true (checked between batches).
 
         Works in batches: write everything queued, then sleep :data:`_IDLE` while the FIFO
@@ -338,7 +338,7 @@ class RecordLoop:
                 continue
             time.sleep(_IDLE)
 
-    def _gauge(self, sub: Inbox) -> None:
+    def _gauge(self, sub: SampleQueue) -> None:
         """Log (INFO) how much it holds, every :data:`_GAUGE_S`: resident memory, Python's
         allocated blocks, items waiting, messages written."""
         import sys
@@ -352,7 +352,7 @@ class RecordLoop:
         log.info("gauge: rss %d KiB, %d Python blocks, %d waiting, %d written", rss,
                  sys.getallocatedblocks(), sub.pending(), self.rec.count)
 
-    def _watch_backlog(self, sub: Inbox, n: int) -> None:
+    def _watch_backlog(self, sub: SampleQueue, n: int) -> None:
         """Say at once when the queue was full; end a spell of lagging once it is empty."""
         if sub.full > self._full_seen:
             if self._full_seen == 0 or self._spell is None:
@@ -409,7 +409,7 @@ class RecordLoop:
             self.stream.push(self.collector.drain(meta))
             self.stream.finish(self.collector.drain(meta))
 
-    def _drain(self, sub: Inbox) -> None:
+    def _drain(self, sub: SampleQueue) -> None:
         """Write what is still queued, until the queue stays empty for ``quiet_s``.
 
         Bounded by ``linger_s`` in all, so a publisher that never stops cannot keep it open.
