@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 CHECK := viewers/check
 CHECK_STAMP := $(CHECK)/node_modules/.installed
 
-.PHONY: venv foxglove-check chromium demo test test-fast bench figures lint clean
+.PHONY: venv foxglove-check chromium demo test test-fast bench figures lint docs clean
 
 venv: $(STAMP)
 
@@ -65,6 +65,17 @@ lint: venv
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[dev,docs]'
+	touch $(DOCS_STAMP)
+
+# the site: the pages of docs/, the API reference from the docstrings, the CLI reference from the
+# parsers; warnings (a broken link, an unresolved reference) fail the build
+docs: $(DOCS_STAMP)
+	DISABLE_MKDOCS_2_WARNING=true NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) build *.egg-info $(CHECK)/node_modules
+	rm -rf $(VENV) build site *.egg-info $(CHECK)/node_modules
 	find recordings -mindepth 1 -maxdepth 1 ! -name .gitkeep -exec rm -rf {} +
