@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from plant.model import Divergence
+    from plant.envelope import Divergence
 
 __all__ = ["DivergedError", "IntegrationError", "ModelError", "PlantError", "StepLimitError"]
 
@@ -41,7 +41,7 @@ class DivergedError(IntegrationError):
 
     Attributes
     ----------
-    divergence : plant.model.Divergence
+    divergence : plant.envelope.Divergence
         When, which DG, which quantity and its value.
     exit_code : int
         The exit code of a command whose run diverged (3).

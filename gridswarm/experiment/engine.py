@@ -51,7 +51,7 @@ from plant.events import PlantEvent
 from plant.exceptions import DivergedError
 
 if TYPE_CHECKING:
-    from plant.model import Divergence
+    from plant.envelope import Divergence
 
 __all__ = ["SimResult", "sim_report", "simulate"]
 
@@ -63,7 +63,7 @@ class SimResult:
     """What a simulation produced: the trajectory (tick 0 = islanding), the set points sent
     (shape (K, N), rad/s and V), the wall time spent after the warm-up, and the Stats the
     swarm's agents and plant would publish (their message counters). ``diverged``: where the
-    run left the plant's physical envelope (:class:`plant.model.Divergence`; the trajectory
+    run left the plant's physical envelope (:class:`plant.envelope.Divergence`; the trajectory
     then ends at the last tick measured before it), None if it did not."""
 
     traj: Trajectory

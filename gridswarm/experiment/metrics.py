@@ -338,7 +338,7 @@ def divergence(records: Iterable[bm.Event]) -> dict | None:
     """``{"t", "dg", "quantity", "value"}`` of the plant's Event ``diverged``, or None.
 
     >>> from plant.events import diverged
-    >>> from plant.model import Divergence
+    >>> from plant.envelope import Divergence
     >>> ev = diverged(Divergence(2.22, 3, "v_od", 10412.0),
     ...               {"run": "r", "tick": 4440, "t": 2.22, "sender": _PLANT})
     >>> divergence([ev])
@@ -362,7 +362,7 @@ def diverged_line(record: dict) -> str:
     >>> diverged_line({"t": 0.035, "dg": "DG4", "quantity": "omega", "value": 639.7})
     'diverged at t = 0.035 s: DG4 omega 639.7 rad/s'
     """
-    from plant.model import Divergence
+    from plant.envelope import Divergence
 
     dg = str(record.get("dg") or "DG0")[2:]
     value = record.get("value")
