@@ -129,6 +129,8 @@ class Simulator:
     ref_tol : float
         Tolerance of the Radau reference.
 
+    Notes
+    -----
     Every :meth:`advance` checks the physical envelope (:data:`ENVELOPE_V_PU`,
     :data:`ENVELOPE_OMEGA_PU`, :data:`HOLD_S`) and raises
     :class:`~plant.exceptions.DivergedError` when the run has left it, or when the integrator
