@@ -316,7 +316,7 @@ def repair_rrd(
         try:
             rec.save(str(tmp), default_blueprint=blueprint())
             rec.send_chunks(chunks)
-            rec.flush()
+            rec.flush(timeout_sec=FLUSH_S)
         except RuntimeError as exc:  # the file writer could not write: the disk's cause
             raise write_failure(dst, str(exc)) from None
         finally:
@@ -339,6 +339,11 @@ def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
 
+
+FLUSH_S = 120.0
+"""Longest wait for Rerun's file writer to take what was logged. Always a finite bound: when the
+writer's thread has stopped (a full disk), a flush without one never returns, one with a bound
+raises at once ("File-writer thread shut down prematurely")."""
 
 _RRD_MAGIC = b"RRF2"
 _STREAM_HEADER = 12
@@ -626,7 +631,7 @@ class RrdStream:
         if self._rec is None:
             return
         try:
-            self._rec.flush()
+            self._rec.flush(timeout_sec=FLUSH_S)
         except RuntimeError as exc:  # the file writer stopped (a full disk): no file, the cause
             failure = write_failure(self.path or "", str(exc))
             self._abort()
