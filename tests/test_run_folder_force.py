@@ -31,7 +31,7 @@ SIM_FILES = ["active_power.png", "frequency.png", "reactive_power.png", "report.
 def simulated(tmp_path, fast_ring5) -> tuple[Path, Path]:
     scenario = fast_ring5(tmp_path / "fast.toml", duration=0.05)
     out = tmp_path / "out"
-    assert main(["simulate", str(scenario), "--out", str(out), "--json"]) == 0
+    assert main(["simulate", str(scenario), "--out", str(out), "--json", "--plots"]) == 0
     assert sorted(p.name for p in out.iterdir()) == SIM_FILES
     return scenario, out
 
@@ -64,7 +64,8 @@ def test_simulate_force_replaces_the_run(simulated, capsys):
     (out / "run.2.mcap").write_bytes(b"a segment of an earlier swarm run")
     assert main(["simulate", str(scenario), "--out", str(out), "--force", "--seed", "9",
                  "--json"]) == 0  # fmt: skip
-    assert sorted(p.name for p in out.iterdir()) == SIM_FILES  # the old segment is gone
+    # the old run's plots and the segment are gone; this run drew none (no --plots)
+    assert sorted(p.name for p in out.iterdir()) == ["report.json", "run.rrd"]
     new = json.loads((out / "report.json").read_text())
     assert new["seed"] == 9 and new["run"] != old
 
