@@ -26,11 +26,14 @@ Pogaku et al., IEEE TPEL 22(2), 2007, Section III (eqs. 1-27); Talebi et al., eq
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from plant.params import LoadParams
 from plant.systems import System
 
-__all__ = ["NS", "DQModel"]
+__all__ = ["DENSE_MAX", "NS", "DQModel"]
+
+_ZERO1 = np.zeros(1)
 
 NS = 13
 (D, P, Q, PHD, PHQ, GAD, GAQ, ILD, ILQ, VOD, VOQ, IOD, IOQ) = range(NS)
@@ -39,6 +42,57 @@ NS = 13
 _W_ROWS = np.array([ILD, ILQ, VOD, VOQ])
 _W_COLS = np.array([ILQ, ILD, VOQ, VOD])
 _W_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+
+DENSE_MAX = 200
+"""Largest number of integrated states kept as dense matrices (``sparse=None``): below it a
+dense product and a dense ``W^-1`` cost less than scipy's sparse calls (measured with
+``bench/plant.py --sizes``: at ``ring:10``, 150 states, dense is 1.3x faster per step; at
+``ring:20``, 300 states, sparse is 1.6x faster)."""
+
+
+class _Coo:
+    """Triplets of a sparse matrix, added to like ``m[rows, cols] += vals`` (broadcast)."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = shape
+        self._r: list[np.ndarray] = []
+        self._c: list[np.ndarray] = []
+        self._v: list[np.ndarray] = []
+
+    def add(self, rows, cols, vals) -> None:
+        r, c, v = np.broadcast_arrays(np.asarray(rows), np.asarray(cols),
+                                      np.asarray(vals, dtype=float))
+        self._r.append(r.ravel())
+        self._c.append(c.ravel())
+        self._v.append(v.ravel())
+
+    def add_sparse(self, m: sp.spmatrix | sp.sparray, row0: int = 0, col0: int = 0,
+                   rows: np.ndarray | None = None, cols: np.ndarray | None = None,
+                   scale: float = 1.0) -> None:
+        """Add ``scale * m`` with its rows/columns mapped through ``rows``/``cols``."""
+        c = sp.coo_matrix(m)
+        r = c.row if rows is None else np.asarray(rows)[c.row]
+        k = c.col if cols is None else np.asarray(cols)[c.col]
+        self.add(r + row0, k + col0, scale * c.data)
+
+    def csr(self) -> sp.csr_matrix:
+        """The matrix, duplicates summed, explicit zeros dropped."""
+        if self._r:
+            r, c, v = (np.concatenate(x) for x in (self._r, self._c, self._v))
+        else:
+            r = c = np.zeros(0, dtype=int)
+            v = np.zeros(0)
+        m = sp.coo_matrix((v, (r, c)), shape=self.shape).tocsr()
+        m.sum_duplicates()
+        m.eliminate_zeros()
+        return m
+
+
+def _rows_divided(m: sp.csr_matrix, d: np.ndarray, n_cols: int) -> sp.csr_matrix:
+    """``m`` with row ``i`` divided by ``d[i]`` (a division, as the dense ``m / d[:, None]``)."""
+    out = sp.csr_matrix(m, shape=(d.size, n_cols), copy=True)
+    out.data /= np.repeat(d, np.diff(out.indptr))
+    return out
 
 
 class DQModel:
@@ -52,9 +106,14 @@ class DQModel:
         The loads connected now; those with ``l > 0`` carry two current states each.
     active : ndarray of bool
         DGs not tripped. A tripped DG injects nothing and its states are frozen.
+    sparse : bool, optional
+        Keep the right-hand side's matrix, the Jacobian and the output map in ``scipy.sparse``
+        form (every cost then linear in N at a fixed number of lines per bus); default: above
+        :data:`DENSE_MAX` integrated states. Both forms compute the same numbers to round-off.
     """
 
-    def __init__(self, system: System, loads: tuple[LoadParams, ...], active: np.ndarray):
+    def __init__(self, system: System, loads: tuple[LoadParams, ...], active: np.ndarray,
+                 sparse: bool | None = None):
         n = system.n_dg
         self.n = n
         self.active = np.asarray(active, dtype=float)
@@ -77,13 +136,16 @@ class DQModel:
         self.d_r = np.array([ld.r for ld in rl], dtype=float)
         self.d_l = np.array([ld.l for ld in rl], dtype=float)
         gsh = np.full(nb, 1.0 / system.r_n)
-        for ld in loads:
-            if ld.l == 0.0:
-                gsh[ld.bus - 1] += 1.0 / ld.r
+        rz = [ld for ld in loads if ld.l == 0.0]
+        np.add.at(gsh, np.array([ld.bus - 1 for ld in rz], dtype=int),
+                  np.array([1.0 / ld.r for ld in rz], dtype=float))
         self.r_eff = 1.0 / gsh
         self.o_line = NS * n
         self.o_load = NS * n + 2 * self.nl
         self.n_full = self.o_load + 2 * self.nd
+        self.sparse = self.n_full - 1 > DENSE_MAX if sparse is None else bool(sparse)
+        """Matrices in ``scipy.sparse`` form (the right-hand side's, the Jacobian, the outputs);
+        dense ndarrays otherwise (see :data:`DENSE_MAX`)."""
         self._build_network()
         self._build_linear()
         self._build_features()
@@ -96,20 +158,22 @@ class DQModel:
         return state * self.n + np.arange(self.n)
 
     def _build_network(self) -> None:
+        """``m`` (bus voltages from the currents into each bus), its line and load rows."""
         n, nl, nd, nb = self.n, self.nl, self.nd, self.n_bus
         nz = n + nl + nd
-        m = np.zeros((nb, nz))
-        m[self.dg_bus, np.arange(n)] = self.r_eff[self.dg_bus] * self.active
-        m[self.l_from, n + np.arange(nl)] -= self.r_eff[self.l_from]
-        m[self.l_to, n + np.arange(nl)] += self.r_eff[self.l_to]
-        m[self.d_bus, n + nl + np.arange(nd)] -= self.r_eff[self.d_bus]
-        self.m = m
-        inc = np.zeros((nl, nb))
-        inc[np.arange(nl), self.l_from] += 1.0
-        inc[np.arange(nl), self.l_to] -= 1.0
-        self.inc = inc
-        self.m_line = (inc @ m) / self.l_l[:, None]  # line rows: (v_from - v_to) / L
-        self.m_load = m[self.d_bus] / self.d_l[:, None]  # load rows: v_bus / L
+        m = _Coo((nb, nz))
+        m.add(self.dg_bus, np.arange(n), self.r_eff[self.dg_bus] * self.active)
+        m.add(self.l_from, n + np.arange(nl), -self.r_eff[self.l_from])
+        m.add(self.l_to, n + np.arange(nl), self.r_eff[self.l_to])
+        m.add(self.d_bus, n + nl + np.arange(nd), -self.r_eff[self.d_bus])
+        self.m = m.csr()
+        inc = _Coo((nl, nb))
+        inc.add(np.arange(nl), self.l_from, 1.0)
+        inc.add(np.arange(nl), self.l_to, -1.0)
+        self.inc = inc.csr()
+        # line rows: (v_from - v_to) / L; load rows: v_bus / L
+        self.m_line = _rows_divided(self.inc @ self.m, self.l_l, nz)
+        self.m_load = _rows_divided(self.m[self.d_bus], self.d_l, nz)
 
     def _build_linear(self) -> None:
         g, n = self.g, self.n
@@ -155,38 +219,38 @@ class DQModel:
         lin[:, VOQ, IOQ] = -1.0 / g["cf"]
         lin *= self.active[:, None, None]
         nf = self.n_full
-        a = np.zeros((nf, nf))
+        a = _Coo((nf, nf))
         ar = np.arange(n)
         rows = (np.arange(NS)[None, :, None] * n + ar[:, None, None]) * np.ones((1, 1, NS), int)
         cols = (np.arange(NS)[None, None, :] * n + ar[:, None, None]) * np.ones((1, NS, 1), int)
-        a[rows, cols] = lin
+        a.add(rows, cols, lin)
         # delta_i' = omega_i - omega_1 (P-dependent part; the set points are in b)
         act = self.active
-        a[self.idx(D), self.idx(P)] = -g["mp"] * act
-        a[self.idx(D), P * n] += g["mp"][0] * act
-        self.a_loc = a
+        a.add(self.idx(D), self.idx(P), -g["mp"] * act)
+        a.add(self.idx(D), P * n, g["mp"][0] * act)
+        self.a_loc = a.csr()
         # the network in the common frame: output inductors, lines, loads, bus resistors
-        net = np.zeros((nf, nf))
+        net = _Coo((nf, nf))
         ol, od, nl, nd = self.o_line, self.o_load, self.nl, self.nd
         cz_d = np.concatenate((self.idx(IOD), ol + np.arange(nl), od + np.arange(nd)))
         cz_q = np.concatenate((self.idx(IOQ), ol + nl + np.arange(nl), od + nd + np.arange(nd)))
-        kc = (act / g["lc"])[:, None]
-        mb = self.m[self.dg_bus]
-        net[np.ix_(self.idx(IOD), cz_d)] -= kc * mb
-        net[np.ix_(self.idx(IOQ), cz_q)] -= kc * mb
-        net[self.idx(IOD), self.idx(IOD)] -= act * g["rc"] / g["lc"]
-        net[self.idx(IOQ), self.idx(IOQ)] -= act * g["rc"] / g["lc"]
+        kc = act / g["lc"]
+        mb = sp.csr_matrix(sp.diags(kc) @ self.m[self.dg_bus])
+        net.add_sparse(mb, rows=self.idx(IOD), cols=cz_d, scale=-1.0)
+        net.add_sparse(mb, rows=self.idx(IOQ), cols=cz_q, scale=-1.0)
+        net.add(self.idx(IOD), self.idx(IOD), -(act * g["rc"] / g["lc"]))
+        net.add(self.idx(IOQ), self.idx(IOQ), -(act * g["rc"] / g["lc"]))
         il = np.arange(nl)
-        net[np.ix_(ol + il, cz_d)] += self.m_line
-        net[np.ix_(ol + nl + il, cz_q)] += self.m_line
-        net[ol + il, ol + il] -= self.l_r / self.l_l
-        net[ol + nl + il, ol + nl + il] -= self.l_r / self.l_l
+        net.add_sparse(self.m_line, row0=ol, cols=cz_d)
+        net.add_sparse(self.m_line, row0=ol + nl, cols=cz_q)
+        net.add(ol + il, ol + il, -(self.l_r / self.l_l))
+        net.add(ol + nl + il, ol + nl + il, -(self.l_r / self.l_l))
         idd = np.arange(nd)
-        net[np.ix_(od + idd, cz_d)] += self.m_load
-        net[np.ix_(od + nd + idd, cz_q)] += self.m_load
-        net[od + idd, od + idd] -= self.d_r / self.d_l
-        net[od + nd + idd, od + nd + idd] -= self.d_r / self.d_l
-        self.a_net = net
+        net.add_sparse(self.m_load, row0=od, cols=cz_d)
+        net.add_sparse(self.m_load, row0=od + nd, cols=cz_q)
+        net.add(od + idd, od + idd, -(self.d_r / self.d_l))
+        net.add(od + nd + idd, od + nd + idd, -(self.d_r / self.d_l))
+        self.a_net = net.csr()
         # state-dependent local Jacobian entries (row, col), in the order of jac_full's values
         r_list, c_list = [], []
         for rs, cs in zip(_W_ROWS, _W_COLS, strict=True):
@@ -202,6 +266,8 @@ class DQModel:
         self._w1_d = np.concatenate((self.idx(IOD), ol + il, od + idd))
         self._w1_q = np.concatenate((self.idx(IOQ), ol + nl + il, od + nd + idd))
         self._w1_act = np.concatenate((act, np.ones(nl + nd)))
+        if not self.sparse:  # jac_full works on dense copies
+            self._a_loc_d, self._a_net_d = self.a_loc.toarray(), self.a_net.toarray()
 
     def _build_features(self) -> None:
         """The right-hand side as one matrix over a vector of products (see :meth:`rhs`).
@@ -212,7 +278,8 @@ class DQModel:
         delta, omega = omega_n - mP P its own frequency). Each block is one ufunc call into a
         preallocated buffer; ``M`` holds every coefficient (``A_loc``, ``A_net``, the frame
         rotations of ``v_o`` and ``i_o``, the power products, the set-point terms ``b``) and
-        never changes while the topology holds.
+        never changes while the topology holds. It has a few dozen nonzeros per DG, and is
+        kept sparse (CSR) on large systems.
         """
         n, g, act, nf = self.n, self.g, self.active, self.n_full
         ar = np.arange(n)
@@ -228,40 +295,44 @@ class DQModel:
         def pq(a: int, b: int, c: int) -> np.ndarray:  # (cos, sin)[a] (v_od, v_oq)[b] i_o[c]
             return o_pq + (4 * a + 2 * b + c) * n + ar
 
-        mz = np.zeros((nf, nz))
+        mz = _Coo((nf, nz))
         cd, cq = self.idx(IOD), self.idx(IOQ)
-        loc_d, loc_q = self.a_loc[:, cd], self.a_loc[:, cq]
-        mz[:, :nf] = self.a_loc + self.a_net
-        mz[:, cd] -= loc_d  # the inverter sees its current in its own frame:
-        mz[:, cq] -= loc_q  # i_od = c i_oD + s i_oQ, i_oq = c i_oQ - s i_oD
-        mz[:, rot(0, 2)] += loc_d
-        mz[:, rot(1, 3)] += loc_d
-        mz[:, rot(0, 3)] += loc_q
-        mz[:, rot(1, 2)] -= loc_q
+        a_loc = self.a_loc.tocsc()
+        loc_d, loc_q = a_loc[:, cd], a_loc[:, cq]
+        keep = np.ones(nf)
+        keep[cd] = keep[cq] = 0.0  # the inverter sees its current in its own frame:
+        mz.add_sparse(a_loc @ sp.diags(keep))  # i_od = c i_oD + s i_oQ, i_oq = c i_oQ - s i_oD
+        mz.add_sparse(self.a_net)
+        mz.add_sparse(loc_d, cols=rot(0, 2))
+        mz.add_sparse(loc_d, cols=rot(1, 3))
+        mz.add_sparse(loc_q, cols=rot(0, 3))
+        mz.add_sparse(loc_q, cols=rot(1, 2), scale=-1.0)
         k = act / g["lc"]  # v_o in the common frame: v_oD = c v_od - s v_oq, v_oQ = s v_od + c v_oq
-        mz[cd, rot(0, 0)] = k
-        mz[cd, rot(1, 1)] = -k
-        mz[cq, rot(1, 0)] = k
-        mz[cq, rot(0, 1)] = k
+        mz.add(cd, rot(0, 0), k)
+        mz.add(cd, rot(1, 1), -k)
+        mz.add(cq, rot(1, 0), k)
+        mz.add(cq, rot(0, 1), k)
         for rs, cs, sg in zip(_W_ROWS, _W_COLS, _W_SIGN, strict=True):  # x' += sign omega y
-            mz[self.idx(rs), o_w + (cs - ILD) * n + ar] = sg * act
+            mz.add(self.idx(rs), o_w + (cs - ILD) * n + ar, sg * act)
         wc = g["omega_c"] * act  # P = v_od i_od + v_oq i_oq, Q = v_oq i_od - v_od i_oq, eq. (PQ)
-        for a, b, c, sp, sq in ((0, 0, 0, 1, 0), (1, 0, 1, 1, 0), (0, 1, 1, 1, 0),
-                                (1, 1, 0, -1, 0), (0, 1, 0, 0, 1), (1, 1, 1, 0, 1),
-                                (0, 0, 1, 0, -1), (1, 0, 0, 0, 1)):
-            mz[self.idx(P), pq(a, b, c)] += sp * wc
-            mz[self.idx(Q), pq(a, b, c)] += sq * wc
+        for a, b, c, s_p, s_q in ((0, 0, 0, 1, 0), (1, 0, 1, 1, 0), (0, 1, 1, 1, 0),
+                                  (1, 1, 0, -1, 0), (0, 1, 0, 0, 1), (1, 1, 1, 0, 1),
+                                  (0, 0, 1, 0, -1), (1, 0, 0, 0, 1)):
+            mz.add(self.idx(P), pq(a, b, c), s_p * wc)
+            mz.add(self.idx(Q), pq(a, b, c), s_q * wc)
         rd, rq = self._w1_d, self._w1_q
-        mz[rd, o_w1 + rq - o_io] += self._w1_act
-        mz[rq, o_w1 + rd - o_io] -= self._w1_act
+        mz.add(rd, o_w1 + rq - o_io, self._w1_act)
+        mz.add(rq, o_w1 + rd - o_io, -self._w1_act)
         d_rows = self.idx(D)
-        mz[d_rows, o_sp + ar] += act  # delta_i' = omega_n,i - omega_n,1 + ...
-        mz[d_rows, o_sp] -= act
-        mz[self.idx(PHD), o_sp + n + ar] = act
-        mz[self.idx(GAD), o_sp + n + ar] = g["kpv"] * act
-        mz[self.idx(ILD), o_sp + n + ar] = g["kpc"] * g["kpv"] / g["lf"] * act
-        self._mz = mz
-        self._mz_red = np.ascontiguousarray(mz[1:])
+        mz.add(d_rows, o_sp + ar, act)  # delta_i' = omega_n,i - omega_n,1 + ...
+        mz.add(d_rows, o_sp, -act)
+        mz.add(self.idx(PHD), o_sp + n + ar, act)
+        mz.add(self.idx(GAD), o_sp + n + ar, g["kpv"] * act)
+        mz.add(self.idx(ILD), o_sp + n + ar, g["kpc"] * g["kpv"] / g["lf"] * act)
+        self._mz = mz_s = mz.csr()
+        self._o_sp = o_sp
+        red = mz_s[1:]
+        self._mz_red: np.ndarray | sp.csr_matrix = red if self.sparse else red.toarray()
         # buffers and fixed views into them: rhs() fills z without allocating
         self._z = z = np.zeros(nz)
         self._yb = yb = z[:nf]  # the state block of z is the input buffer
@@ -289,16 +360,15 @@ class DQModel:
 
     def _build_outputs(self) -> None:
         """One matrix from the full state to the bus voltages (D rows, then Q rows)."""
-        n, nl, nd, nb = self.n, self.nl, self.nd, self.n_bus
+        nl, nd, nb = self.nl, self.nd, self.n_bus
         ol, od = self.o_line, self.o_load
-        out = np.zeros((2 * nb, self.n_full))
-        out[:nb, IOD * n : (IOD + 1) * n] = self.m[:, :n]
-        out[:nb, ol : ol + nl] = self.m[:, n : n + nl]
-        out[:nb, od : od + nd] = self.m[:, n + nl :]
-        out[nb:, IOQ * n : (IOQ + 1) * n] = self.m[:, :n]
-        out[nb:, ol + nl : od] = self.m[:, n : n + nl]
-        out[nb:, od + nd :] = self.m[:, n + nl :]
-        self._m_bus = out
+        cols_d = np.concatenate((self.idx(IOD), ol + np.arange(nl), od + np.arange(nd)))
+        cols_q = np.concatenate((self.idx(IOQ), ol + nl + np.arange(nl), od + nd + np.arange(nd)))
+        out = _Coo((2 * nb, self.n_full))
+        out.add_sparse(self.m, cols=cols_d)
+        out.add_sparse(self.m, row0=nb, cols=cols_q)
+        m_bus = out.csr()
+        self._m_bus: np.ndarray | sp.csr_matrix = m_bus if self.sparse else m_bus.toarray()
         self._o_meas = np.concatenate([self.idx(k) for k in (VOD, VOQ, P, Q, D, IOD, IOQ)])
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
@@ -383,30 +453,54 @@ class DQModel:
         mul(self._v_tail, self._v_om0, self._z_w1)
 
     def jac_full(self, yf: np.ndarray) -> np.ndarray:
-        """Analytic Jacobian of :meth:`rhs_full`."""
-        n, g = self.n, self.g
+        """Analytic Jacobian of :meth:`rhs_full` (a dense ndarray whatever the model's form)."""
+        if self.sparse:
+            return self.jac_sparse(yf).toarray()
+        return self._jac_dense(yf)
+
+    def jac(self, y: np.ndarray) -> np.ndarray | sp.csc_matrix:
+        """Jacobian of :meth:`rhs` over ``y = full[1:]``, in the model's form (CSC if sparse)."""
+        yf = np.concatenate((_ZERO1, y))
+        if self.sparse:
+            return self.jac_sparse(yf)[1:, 1:].tocsc()
+        return self._jac_dense(yf)[1:, 1:]
+
+    def _local_terms(self, yf: np.ndarray) -> tuple[np.ndarray, ...]:
+        """cos, sin of each DG's angle, its local output current, its frequency, v_od, v_oq."""
+        n = self.n
         x = yf[: NS * n].reshape(NS, n)
         c, s = np.cos(x[D]), np.sin(x[D])
         iod = c * x[IOD] + s * x[IOQ]
         ioq = c * x[IOQ] - s * x[IOD]
-        omega = self.omega_n - g["mp"] * x[P]
-        mp, wc = g["mp"], g["omega_c"]
-        jac = self.a_loc.copy()
+        omega = self.omega_n - self.g["mp"] * x[P]
+        return x, c, s, iod, ioq, omega
+
+    def _local_values(self, x, iod, ioq, omega) -> np.ndarray:
+        """The state-dependent local entries at ``(_jr, _jc)``."""
+        mp, wc = self.g["mp"], self.g["omega_c"]
         vals = []
         for cs, sg in zip(_W_COLS, _W_SIGN, strict=True):
             vals += [sg * omega, -sg * mp * x[cs]]
         vod, voq = x[VOD], x[VOQ]
         vals += [wc * iod, wc * ioq, wc * vod, wc * voq]
         vals += [-wc * ioq, wc * iod, wc * voq, -wc * vod]
+        return np.concatenate(vals) * np.tile(self.active, len(vals))
+
+    def _jac_dense(self, yf: np.ndarray) -> np.ndarray:
+        n, g = self.n, self.g
+        x, c, s, iod, ioq, omega = self._local_terms(yf)
+        mp = g["mp"]
+        jac = self._a_loc_d.copy()
+        jac[self._jr, self._jc] += self._local_values(x, iod, ioq, omega)
+        vod, voq = x[VOD], x[VOQ]
         act = self.active
-        jac[self._jr, self._jc] += np.concatenate(vals) * np.tile(act, len(vals))
         # columns IOD/IOQ so far mean the local current: chain rule to the common-frame states
         cd, cq = self.idx(IOD), self.idx(IOQ)
         jd, jq = jac[:, cd], jac[:, cq]
         jac[:, D * n : (D + 1) * n] += jd * ioq - jq * iod
         jac[:, cd] = jd * c - jq * s
         jac[:, cq] = jd * s + jq * c
-        jac += self.a_net
+        jac += self._a_net_d
         k = act / g["lc"]
         ar = np.arange(n)
         jac[cd, self.idx(VOD)] += k * c
@@ -422,6 +516,45 @@ class DQModel:
         jac[rd, P * n] -= mp[0] * self._w1_act * yf[rq]
         jac[rq, P * n] += mp[0] * self._w1_act * yf[rd]
         return jac
+
+    def jac_sparse(self, yf: np.ndarray) -> sp.csr_matrix:
+        """Analytic Jacobian of :meth:`rhs_full` as a sparse matrix: the terms of the dense
+        one, with the chain rule to the common-frame currents as a product ``J_loc T``."""
+        n, g, nf = self.n, self.g, self.n_full
+        x, c, s, iod, ioq, omega = self._local_terms(yf)
+        mp = g["mp"]
+        loc = _Coo((nf, nf))
+        loc.add_sparse(self.a_loc)
+        loc.add(self._jr, self._jc, self._local_values(x, iod, ioq, omega))
+        cd, cq, dd = self.idx(IOD), self.idx(IOQ), self.idx(D)
+        t = _Coo((nf, nf))
+        ones = np.ones(nf)
+        ones[cd] = ones[cq] = 0.0
+        t.add(np.arange(nf), np.arange(nf), ones)
+        t.add(cd, dd, ioq)
+        t.add(cq, dd, -iod)
+        t.add(cd, cd, c)
+        t.add(cq, cd, -s)
+        t.add(cd, cq, s)
+        t.add(cq, cq, c)
+        out = _Coo((nf, nf))
+        out.add_sparse(loc.csr() @ t.csr())
+        out.add_sparse(self.a_net)
+        vod, voq = x[VOD], x[VOQ]
+        k = self.active / g["lc"]
+        out.add(cd, self.idx(VOD), k * c)
+        out.add(cd, self.idx(VOQ), -k * s)
+        out.add(cd, dd, -k * (s * vod + c * voq))
+        out.add(cq, self.idx(VOD), k * s)
+        out.add(cq, self.idx(VOQ), k * c)
+        out.add(cq, dd, k * (c * vod - s * voq))
+        w1 = omega[0] * self._w1_act
+        rd, rq = self._w1_d, self._w1_q
+        out.add(rd, rq, w1)
+        out.add(rq, rd, -w1)
+        out.add(rd, P * n, -mp[0] * self._w1_act * yf[rq])
+        out.add(rq, P * n, mp[0] * self._w1_act * yf[rd])
+        return out.csr()
 
     def jac_setpoints(self, yf: np.ndarray) -> np.ndarray:
         """Analytic Jacobian of :meth:`rhs_full` over the set points ``[omega_n (N), V_n (N)]``.
@@ -449,8 +582,7 @@ class DQModel:
         True
         """
         n = self.n
-        o_sp = self._mz.shape[1] - 2 * n
-        jb = self._mz[:, o_sp:].copy()
+        jb = self._mz[:, self._o_sp :].toarray()
         x = yf[: NS * n].reshape(NS, n)
         act = self.active
         ar = np.arange(n)

@@ -2,9 +2,11 @@
 
 L-stable, second order for any approximation of the Jacobian (a W-method), so one Jacobian is
 evaluated at the start of a chunk and reused on every substep, and on up to ``jac_every``
-chunks. Substeps are ``H / 2**k`` for a chunk of length ``H``; the inverse of ``I - gamma h J``
-is kept per level ``k`` while the Jacobian is unchanged (on systems of a few hundred states at
-most, a matrix-vector product costs a fraction of a pair of triangular solves). The error
+chunks. Substeps are ``H / 2**k`` for a chunk of length ``H``; a solver of ``I - gamma h J`` is
+kept per level ``k`` while the Jacobian is unchanged: for a dense Jacobian its inverse (on
+systems of a few hundred states at most, a matrix-vector product costs a fraction of a pair of
+triangular solves), for a sparse one (``scipy.sparse``) its sparse LU factors (``splu``), whose
+solve costs grow with their nonzeros, linearly in the size of a network of bounded degree. The error
 estimate against the embedded first-order solution is filtered through ``(I - gamma h J)^-1``
 (Shampine) so that decaying stiff components do not force tiny steps.
 
@@ -21,6 +23,8 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from plant.exceptions import IntegrationError, StepLimitError
 
@@ -45,7 +49,7 @@ class Ros2:
     Parameters
     ----------
     fun, jac : callable
-        Right-hand side and its Jacobian (dense ndarray).
+        Right-hand side and its Jacobian (a dense ndarray, or a ``scipy.sparse`` matrix).
     rtol : float
         Relative tolerance.
     atol : ndarray or float
@@ -92,8 +96,8 @@ class Ros2:
         self.jac_every = max(1, int(jac_every))
         self.max_substeps = max(1, int(max_substeps))
         self._age = self.jac_every
-        self._solvers: dict[float, np.ndarray] = {}  # W^-1 per step length
-        self._jac = np.zeros((0, 0))  # set at the first chunk (_age starts at jac_every)
+        self._solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}  # W^-1 per step
+        self._jac: np.ndarray | sp.spmatrix = np.zeros((0, 0))  # set at the first chunk
         self._tmp = self._y1 = np.zeros(0)
 
     def advance(self, y: np.ndarray, dt: float) -> np.ndarray:
@@ -137,17 +141,17 @@ class Ros2:
             h = big_h / (1 << k)
             w_inv = solvers.get(h)
             if w_inv is None:
-                w_inv = solvers[h] = _inverse(np.eye(len(y)) - (_GAMMA * h) * self._jac)
+                w_inv = solvers[h] = _solver(self._jac, _GAMMA * h)
             # one ROS2 step (Verwer et al. 1999): W k1 = f(y), W k2 = f(y + h k1) - 2 k1,
             # y+ = y + 3/2 h k1 + 1/2 h k2; error W^-1 (h/2)(k1 + k2) (Shampine's filter)
-            k1 = w_inv.dot(fun(y))
+            k1 = w_inv(fun(y))
             add(y, mul(k1, h, out=tmp), out=y1)
             f2 = fun(y1)
-            k12 = w_inv.dot(sub(f2, mul(k1, 2.0, out=tmp), out=f2))
+            k12 = w_inv(sub(f2, mul(k1, 2.0, out=tmp), out=f2))
             add(k12, k1, out=k12)
             y_new = y1 + mul(k12, 0.5 * h, out=tmp)
             abs_new = np.abs(y_new)
-            err = np.abs(w_inv.dot(k12))
+            err = np.abs(w_inv(k12))
             div(err, add(np.maximum(abs_y, abs_new, out=tmp), a_r, out=tmp), out=err)
             e = (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
             if not math.isfinite(e):
@@ -169,6 +173,22 @@ class Ros2:
                 k = min(k, _KMAX)
         self.level = k
         return y
+
+
+def _solver(jac: np.ndarray | sp.spmatrix, gh: float) -> Callable[[np.ndarray], np.ndarray]:
+    """``v -> (I - gh J)^-1 v``: a product with the inverse (dense), or sparse LU solves."""
+    if not sp.issparse(jac):
+        return _inverse(np.eye(jac.shape[0]) - gh * jac).dot
+    w = sp.csc_matrix(sp.identity(jac.shape[0], format="csc") - gh * jac)
+    if not np.all(np.isfinite(w.data)):
+        raise IntegrationError("singular iteration matrix (non-finite Jacobian)")
+    try:
+        lu = spla.splu(w)
+    except RuntimeError as exc:  # "Factor is exactly singular"
+        raise IntegrationError(f"singular iteration matrix ({exc})") from None
+    if not (np.all(np.isfinite(lu.U.data)) and np.all(np.isfinite(lu.L.data))):
+        raise IntegrationError("singular iteration matrix (non-finite factors)")
+    return lu.solve
 
 
 def _inverse(w: np.ndarray) -> np.ndarray:

@@ -199,6 +199,10 @@ class Simulator:
         (Radau, ``rtol = atol = ref_tol``, analytic Jacobian): the reference for validation.
     ref_tol : float
         Tolerance of the Radau reference.
+    sparse : bool, optional
+        The dq model's matrices and the integrator's factors in ``scipy.sparse`` form (every
+        cost linear in N); default by size (:data:`plant._dq.DENSE_MAX` states). The same
+        numbers to round-off either way. The phasor variant chooses by size on its own.
 
     Every :meth:`advance` checks the physical envelope (:data:`ENVELOPE_V_PU`,
     :data:`ENVELOPE_OMEGA_PU`, :data:`HOLD_S`) and raises
@@ -216,7 +220,7 @@ class Simulator:
     def __init__(
         self, system: System, model: str | None = None, *, rtol: float = 1e-4,
         chunk: float | None = None, jac_every: int = 200, integrator: str = "ros2",
-        ref_tol: float = 1e-9, warmup_rtol: float | None = None,
+        ref_tol: float = 1e-9, warmup_rtol: float | None = None, sparse: bool | None = None,
     ):
         model = system.model if model is None else model
         self.system = system
@@ -227,12 +231,13 @@ class Simulator:
             self._engine: _Engine = _DQEngine(
                 system, rtol=rtol, chunk=5e-3 if chunk is None else chunk, jac_every=jac_every,
                 integrator=integrator, ref_tol=ref_tol,
-                warmup_rtol=10.0 * rtol if warmup_rtol is None else warmup_rtol,
+                warmup_rtol=10.0 * rtol if warmup_rtol is None else warmup_rtol, sparse=sparse,
             )
         elif model == "phasor":
             from plant.phasor import PhasorEngine
 
-            self._engine = PhasorEngine(system, h_max=1e-3 if chunk is None else chunk)
+            self._engine = PhasorEngine(system, h_max=1e-3 if chunk is None else chunk,
+                                        sparse=sparse)
         else:
             raise ModelError(f"plant.model: unknown model {model!r}; valid: dq, phasor")
         self.n_dg = system.n_dg
@@ -512,11 +517,15 @@ class _DQEngine(_Engine):
     """The dq model, its state and its integrator."""
 
     def __init__(self, system: System, rtol: float, chunk: float, jac_every: int = 1,
-                 integrator: str = "ros2", ref_tol: float = 1e-9, warmup_rtol: float = 1e-3):
+                 integrator: str = "ros2", ref_tol: float = 1e-9, warmup_rtol: float = 1e-3,
+                 sparse: bool | None = None):
         self.system = system
         self.rtol, self.chunk, self.jac_every = rtol, chunk, jac_every
         self.warmup_rtol = warmup_rtol
         self.integrator, self.ref_tol = integrator, ref_tol
+        self.sparse = sparse
+        self._meas: dict = {}
+        self._meas_of: np.ndarray | None = None  # the state _meas was measured at
         self.model: DQModel  # built by the first rebuild (Simulator's constructor calls it)
         self.yf = np.zeros(0)  # empty until the first rebuild
         self._loads: tuple[LoadParams, ...] = ()
@@ -526,7 +535,7 @@ class _DQEngine(_Engine):
     def rebuild(self, loads, active, keep) -> None:
         old_model = self.model if self.yf.size else None
         old_y = self.yf
-        model = DQModel(self.system, loads, active)
+        model = DQModel(self.system, loads, active, sparse=self.sparse)
         yf = np.zeros(model.n_full)
         if old_model is not None and keep is not None:
             nd0 = NS * model.n + 2 * model.nl
@@ -550,8 +559,7 @@ class _DQEngine(_Engine):
     def _make_integrator(self) -> None:
         m = self.model
         self.ros = Ros2(
-            m.rhs,
-            lambda y: m.jac_full(np.concatenate(([0.0], y)))[1:, 1:],
+            m.rhs, m.jac,
             rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
             jac_every=self.jac_every,
         )
@@ -624,7 +632,10 @@ class _DQEngine(_Engine):
         return [np.concatenate(([0.0], res.y[:, k])) for k in range(n)]
 
     def measure(self) -> dict:
-        return self.model.outputs(self.yf)
+        yf = self.yf  # a new array after every change of the state: the outputs are cached
+        if self._meas_of is not yf:
+            self._meas, self._meas_of = self.model.outputs(yf), yf
+        return self._meas
 
 
 def _rl_positions(loads) -> list[int | None]:

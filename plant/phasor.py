@@ -35,13 +35,22 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from plant import _dq
 from plant.exceptions import IntegrationError, ModelError
 from plant.params import LoadParams
 from plant.systems import System
 
-__all__ = ["PhasorEngine", "dq_steady_state", "network", "phasor_steady_state"]
+__all__ = ["DENSE_MAX_DG", "PhasorEngine", "bus_admittance", "dq_steady_state", "network",
+           "phasor_steady_state"]
+
+DENSE_MAX_DG = 60
+"""Most DGs for which the phasor engine keeps the Kron-reduced network as a dense matrix
+(``sparse=None``); above, it keeps a sparse LU of the bus admittances instead and solves for the
+bus voltages in every evaluation (the reduced network is dense: its cost grows as N^2 a product
+and N^3 a reduction)."""
 
 log = logging.getLogger(__name__)
 
@@ -61,17 +70,13 @@ def network(
     nb, n = system.n_bus, system.n_dg
     ybb = np.zeros((nb, nb), dtype=complex)
     ybb[np.arange(nb), np.arange(nb)] = 1.0 / system.r_n
-    for ln in system.lines:
-        y = 1.0 / (ln.r + 1j * omega * ln.l)
-        a, b = ln.from_bus - 1, ln.to_bus - 1
-        ybb[a, a] += y
-        ybb[b, b] += y
-        ybb[a, b] -= y
-        ybb[b, a] -= y
-    for ld in loads:
-        ybb[ld.bus - 1, ld.bus - 1] += 1.0 / (ld.r + 1j * omega * ld.l)
-    act = np.asarray(active, dtype=bool)
-    yc = np.array([1.0 / (d.rc + 1j * omega * d.lc) for d in system.dgs]) * act
+    a, b, y = _line_admittances(system, omega)
+    rows, cols = np.stack((a, b, a, b), axis=1).ravel(), np.stack((a, b, b, a), axis=1).ravel()
+    np.add.at(ybb, (rows, cols), np.stack((y, y, -y, -y), axis=1).ravel())  # line by line
+    if loads:
+        lb = np.array([ld.bus - 1 for ld in loads])
+        np.add.at(ybb, (lb, lb), _load_admittances(loads, omega))
+    yc = _coupling(system, active, omega)
     bus = np.array(system.dg_bus) - 1
     ybt = np.zeros((nb, n), dtype=complex)
     ybt[bus, np.arange(n)] = -yc
@@ -79,6 +84,42 @@ def network(
     m_bus = -np.linalg.solve(ybb, ybt)
     y_red = np.diag(yc) + ybt.T @ m_bus
     return y_red, m_bus
+
+
+def _line_admittances(system: System, omega: float):
+    a = np.array([ln.from_bus - 1 for ln in system.lines], dtype=int)
+    b = np.array([ln.to_bus - 1 for ln in system.lines], dtype=int)
+    # Python's complex division, as it always was (numpy's rounds differently in the last bit)
+    return a, b, np.array([1.0 / (ln.r + 1j * omega * ln.l) for ln in system.lines])
+
+
+def _load_admittances(loads: tuple[LoadParams, ...], omega: float) -> np.ndarray:
+    return np.array([1.0 / (ld.r + 1j * omega * ld.l) for ld in loads], dtype=complex)
+
+
+def _coupling(system: System, active: np.ndarray, omega: float) -> np.ndarray:
+    return np.array([1.0 / (d.rc + 1j * omega * d.lc) for d in system.dgs]) * np.asarray(
+        active, dtype=bool)
+
+
+def bus_admittance(system: System, loads: tuple[LoadParams, ...], active: np.ndarray,
+                   omega: float) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The bus admittance matrix with the coupling inductors to ground (sparse) and the
+    coupling admittances ``yc`` at ``omega``: ``V_bus = Y^-1 S (yc V_dg)`` with ``S`` the DG's
+    bus, and ``I_dg = yc (V_dg - V_bus[bus])``, the Kron reduction of :func:`network` without
+    forming it (it is dense)."""
+    nb = system.n_bus
+    a, b, y = _line_admittances(system, omega)
+    yc = _coupling(system, active, omega)
+    bus = np.array(system.dg_bus) - 1
+    lb = np.array([ld.bus - 1 for ld in loads], dtype=int)
+    yl = _load_admittances(loads, omega) if loads else np.zeros(0, dtype=complex)
+    rows = np.concatenate((np.arange(nb), a, b, a, b, lb, bus))
+    cols = np.concatenate((np.arange(nb), a, b, b, a, lb, bus))
+    vals = np.concatenate((np.full(nb, 1.0 / system.r_n, dtype=complex), y, y, -y, -y, yl, yc))
+    ybb = sp.coo_matrix((vals, (rows, cols)), shape=(nb, nb)).tocsc()
+    ybb.sum_duplicates()
+    return ybb, yc
 
 
 class PhasorEngine:
@@ -91,10 +132,18 @@ class PhasorEngine:
         Longest RK4 step (s).
     omega_tol : float
         Refresh the network reduction when omega_1 moved by more than this (rad/s).
+    sparse : bool, optional
+        Keep sparse LU factors of the bus admittances at omega_y and omega_y + d omega (one
+        block-diagonal factorisation) and solve for the bus voltages in each evaluation, instead
+        of the dense Kron-reduced matrices: every cost linear in N. Default: above
+        :data:`DENSE_MAX_DG` DGs. The same numbers to round-off.
     """
 
-    def __init__(self, system: System, h_max: float = 1e-3, omega_tol: float = 0.05):
+    def __init__(self, system: System, h_max: float = 1e-3, omega_tol: float = 0.05,
+                 sparse: bool | None = None):
         self.system = system
+        self.sparse = system.n_dg > DENSE_MAX_DG if sparse is None else bool(sparse)
+        self._bus = np.array(system.dg_bus) - 1
         self.h_max, self.omega_tol = h_max, omega_tol
         g = {k: np.array([getattr(d, k) for d in system.dgs], dtype=float)
              for k in ("mp", "nq", "omega_c", "omega_n")}
@@ -155,11 +204,20 @@ class PhasorEngine:
         io = i * rot
         u = v * rot
         return {"v_od": u.real, "v_oq": u.imag, "p": self.x[1].copy(), "q": self.x[2].copy(),
-                "i_od": io.real, "i_oq": io.imag, "v_bus": np.abs(self._m_bus(self.x) @ v)}
+                "i_od": io.real, "i_oq": io.imag, "v_bus": np.abs(self._bus_voltages(self.x, v))}
 
     def _m_bus(self, x: np.ndarray) -> np.ndarray:
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
         return self.m_bus + dw * self.dm_bus
+
+    def _bus_voltages(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bus voltages at the terminal voltages ``v`` (either form)."""
+        if not self.sparse:
+            return self._m_bus(x) @ v
+        dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
+        vb = self._lu.solve(self._inj @ v)
+        nb = self.system.n_bus
+        return vb[:nb] + dw * ((vb[nb:] - vb[:nb]) / self._dw)
 
     # -------------------------------------------------------------- model
 
@@ -180,6 +238,12 @@ class PhasorEngine:
         u = (self.v_n - self.g["nq"] * x[2]) * self.active
         v = u * np.exp(1j * x[0])
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
+        if self.sparse:  # I = yc (v - V_bus[bus]) at omega_y and omega_y + d omega, one solve
+            vb = self._lu.solve(self._inj @ v)
+            nb, bus = self.system.n_bus, self._bus
+            i1 = self._yc1 * (v - vb[bus])
+            i2 = self._yc2 * (v - vb[nb + bus])
+            return v, i1 + dw * ((i2 - i1) / self._dw)
         return v, self.y_red @ v + dw * (self.dy_red @ v)
 
     def _refresh(self, force: bool = False) -> None:
@@ -187,10 +251,31 @@ class PhasorEngine:
         w1 = float(self.omega_n[0] - self.g["mp"][0] * self.x[1, 0])
         if force or not abs(w1 - self._omega_y) <= self.omega_tol:
             dw = 1e-3
+            if self.sparse:
+                self._factor(w1, dw)
+                return
             self.y_red, self.m_bus = network(self.system, self.loads, self.active, w1)
             y2, m2 = network(self.system, self.loads, self.active, w1 + dw)
             self.dy_red, self.dm_bus = (y2 - self.y_red) / dw, (m2 - self.m_bus) / dw
             self._omega_y = w1
+
+
+    def _factor(self, w1: float, dw: float) -> None:
+        """Sparse LU of ``Y(w1) (+) Y(w1 + dw)`` and the map from the terminal voltages to
+        the injections ``S yc V`` of both."""
+        sysm, n = self.system, self.system.n_dg
+        y1, yc1 = bus_admittance(sysm, self.loads, self.active, w1)
+        y2, yc2 = bus_admittance(sysm, self.loads, self.active, w1 + dw)
+        try:
+            self._lu = spla.splu(sp.block_diag((y1, y2), format="csc"))
+        except RuntimeError as exc:
+            raise IntegrationError(f"phasor model: singular network ({exc})") from None
+        nb, ar = sysm.n_bus, np.arange(n)
+        self._inj = sp.csr_matrix(
+            (np.concatenate((yc1, yc2)), (np.concatenate((self._bus, nb + self._bus)),
+                                          np.concatenate((ar, ar)))), shape=(2 * nb, n))
+        self._yc1, self._yc2, self._dw = yc1, yc2, dw
+        self._omega_y = w1
 
 
 def phasor_steady_state(
