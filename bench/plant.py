@@ -1,21 +1,29 @@
-"""Plant benchmark: the Rosenbrock integrator against scipy's Radau, simulate, and the phasor model.
+"""Plant benchmark: the integrator against Radau, simulate now and at an old commit, large systems.
 
-All in one process, so every ratio compares runs made on the same machine at the same moment:
+Every ratio compares runs made on the same machine in the same run:
 
 1. The paper's Case 2 on ``ring5`` (DG3 pinned, load step at 0.6 s, off at 1.2 s) through
    ``gridswarm simulate``'s loop, once with the Rosenbrock integrator and once with
    ``solve_ivp(method="Radau", rtol=atol=1e-9)`` restarted every control period, as a
    co-simulation must. Reports both wall times, the speed-up and the worst relative error of
-   v_od, P and Q.
-2. ``gridswarm simulate`` of the paper's 1.5 s Case 1 (``scenarios/ring5_pin3.toml``): real-time
-   factor (simulated seconds per wall second, target >= 5).
-3. The phasor model on a 100-DG chain from rest: real-time factor (target >= 1).
+   v_od, P and Q. (Radau restarted every 0.5 ms costs about 10 minutes per simulated second, so
+   this compares the first 0.3 s after islanding unless ``--full``.)
+2. ``gridswarm simulate`` of the paper's 1.5 s Case 1 (``scenarios/ring5_pin3.toml``), the ticks
+   after the warm-up (``SimResult.wall_s``), here and at the old commit (default ``9a7a919``,
+   checked out read-only with ``git worktree add`` into a temporary folder), each in its own
+   child process, alternately, best of ``--repeat``: target >= 3x the old commit's speed.
+3. ``simulate`` (dq) of ``ring:100`` from its steady state: real-time factor of the whole loop
+   (plant and agents' law), and of the plant alone (its step per period with the set points
+   held); target >= 1x.
+4. The phasor model on ``ring:1000`` from rest, the plant alone: target >= 1x (and on a 100-DG
+   chain, as before).
+5. The linearisation of ``ring:100`` (what ``gridswarm modes`` asks of the plant), sparse ``A``.
+6. ``--sizes``: the dq plant's step per 0.5 ms period against N on ``ring:N``, dense and sparse,
+   and the Jacobian's nonzeros: the cost must grow no faster than linearly in N.
 
-Radau restarted every 0.5 ms period costs about 10 minutes per simulated second here, so case 1
-compares the first 0.3 s after islanding (the hardest part: the largest transients) unless
-``--full`` asks for the whole 1.5 s with both load steps.
-
-Usage: ``.venv/bin/python bench/plant.py [--full]``.
+Usage: ``.venv/bin/python bench/plant.py [--full] [--sizes] [--json] [--old COMMIT|PATH]
+[--repeat K] [--quick]`` (``--quick``: shorter runs, for a smoke test). ``--json`` prints one
+JSON object of every figure as the last line.
 """
 
 from __future__ import annotations
@@ -24,7 +32,11 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS on tiny matrices only thrashes
 
+import argparse
+import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -36,11 +48,23 @@ import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 
 from plant.model import Simulator  # noqa: E402
-from plant.systems import chain  # noqa: E402
-from swarm.scenario import load_scenario, resolve  # noqa: E402
+from plant.systems import chain, ring  # noqa: E402
+from swarm.scenario import load_scenario, parse_scenario, resolve  # noqa: E402
 from swarm.simulate import simulate  # noqa: E402
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
+OLD_COMMIT = "9a7a919"
+
+_CHILD = """
+import json, sys, time
+from pathlib import Path
+from swarm.scenario import load_scenario
+from swarm.simulate import simulate
+exp = load_scenario(Path(sys.argv[1]))
+res = simulate(exp)
+print(json.dumps({"wall_s": res.wall_s, "v_od": [float(x) for x in res.traj.v_od[-1]]}))
+"""
 
 
 def rel_err(a, b) -> float:
@@ -51,40 +75,174 @@ def rel_err(a, b) -> float:
     return worst
 
 
+def row(label: str, figure: str) -> None:
+    print(f"{label:54s} {figure}")
+
+
 def timed(fn):
     t0 = time.perf_counter()
     out = fn()
     return out, time.perf_counter() - t0
 
 
-def main() -> int:
-    full = "--full" in sys.argv
+def load_average() -> float:
+    try:
+        return os.getloadavg()[0]
+    except OSError:  # pragma: no cover - not on every OS
+        return float("nan")
+
+
+def old_checkout(spec: str, stack: list[Path]) -> Path:
+    """A read-only checkout of ``spec`` (a folder, or a commit put in a temporary worktree)."""
+    if Path(spec).is_dir():
+        return Path(spec)
+    where = Path(tempfile.mkdtemp(prefix="plant-bench-old-"))
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(where), spec],
+                   check=True, capture_output=True, timeout=120)
+    stack.append(where)
+    return where
+
+
+def remove_checkouts(stack: list[Path]) -> None:
+    for where in stack:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(where)],
+                       capture_output=True, timeout=120)
+
+
+def child_sim(code_root: Path, scenario: Path) -> dict:
+    """``simulate`` of ``scenario`` in a child process running the code at ``code_root``."""
+    env = {**os.environ, "PYTHONPATH": str(code_root), "OPENBLAS_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-c", _CHILD, str(scenario)], env=env,
+                          capture_output=True, text=True, timeout=600, cwd=str(code_root))
+    if done.returncode != 0:
+        raise RuntimeError(f"simulate at {code_root} failed: {done.stderr.strip()[-400:]}")
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+def old_vs_new(old: Path, repeat: int) -> dict:
+    """The paper's Case 1 through simulate here and at ``old``, alternately, best of ``repeat``."""
+    scen = SCENARIOS / "ring5_pin3.toml"
+    new_t, old_t = [], []
+    for _ in range(repeat):
+        a = child_sim(ROOT, scen)
+        b = child_sim(old, scen)
+        new_t.append(a["wall_s"])
+        old_t.append(b["wall_s"])
+    dv = float(np.max(np.abs(np.array(a["v_od"]) - np.array(b["v_od"]))))
+    return {"paper_new_s": min(new_t), "paper_old_s": min(old_t),
+            "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv}
+
+
+def plant_step(system, model: str, period: float, n_periods: int, *, sparse: bool | None = None,
+               initial: str = "steady") -> float:
+    """Wall seconds per simulated second of the plant alone (set points held, measured every
+    period, as the loop does)."""
+    sim = Simulator(system, model=model, sparse=sparse)
+    sim.initialise(initial, warmup=0.0)
+    sim.advance(period)  # the first factorisation
+    t0 = time.perf_counter()
+    for _ in range(n_periods):
+        sim.advance(period)
+        sim.measure()
+    return (time.perf_counter() - t0) / (n_periods * period)
+
+
+def ring100_simulate(duration: float) -> dict:
+    text = (f'[run]\nsystem = "ring:100"\nduration = {duration}\nwarmup = 0.0\n'
+            'initial = "steady"\n[control]\npins = [1, 51]\n'
+            'graph = { kind = "small-world", k = 4, p = 0.2, seed = 1 }\n')
+    exp = resolve(parse_scenario(text, source="<ring:100>"), text=text)
+    res, wall = timed(lambda: simulate(exp))
+    ts = exp.gains.ts
+    plant_w = plant_step(exp.system, "dq", ts, round(duration / ts))
+    return {"ring100_dq_simulate_rtf": duration / res.wall_s, "ring100_dq_plant_rtf": 1.0 / plant_w,
+            "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s}
+
+
+def sizes(quick: bool) -> list[dict]:
+    from plant._dq import DQModel
+
+    rows = []
+    for n in (5, 10, 20, 40, 100) if not quick else (5, 20, 40):
+        s = ring(n)
+        m = DQModel(s, s.loads, np.ones(n, dtype=bool), sparse=True)
+        y = np.zeros(m.n_full)
+        row = {"n": n, "states": m.n_full - 1, "jac_nnz": int(m.jac_sparse(y).nnz),
+               "rhs_nnz": int(m._mz.nnz)}
+        for sparse in (False, True):
+            if not sparse and n > 40:
+                continue
+            w = plant_step(s, "dq", 5e-4, 200 if not quick else 40, sparse=sparse)
+            row["sparse_us" if sparse else "dense_us"] = w * 5e-4 * 1e6
+        rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--full", action="store_true", help="Radau over the whole 1.5 s")
+    ap.add_argument("--sizes", action="store_true", help="the plant's step against N")
+    ap.add_argument("--json", action="store_true", help="print every figure as JSON last")
+    ap.add_argument("--old", default=OLD_COMMIT, help="commit or folder to compare with")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each side (best counts)")
+    ap.add_argument("--quick", action="store_true", help="shorter runs (a smoke test)")
+    args = ap.parse_args(argv)
+    out: dict = {"load_average_start": load_average()}
     case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
-    if not full:
-        run = msgspec.structs.replace(case2.scenario.run, duration=0.3)
+    if not args.full:
+        run = msgspec.structs.replace(case2.scenario.run, duration=0.05 if args.quick else 0.3)
         case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
     ros, t_ros = timed(lambda: simulate(case2))
     rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
     dur = case2.scenario.run.duration
-    print(f"{'case':46s} {'Radau s':>9s} {'ROS2 s':>8s} {'speed-up':>9s} {'max rel err':>12s}")
-    print(
-        f"{f'ring5 Case 2, {dur} s, Radau restarted per period':46s} {t_rad:9.2f} "
-        f"{t_ros:8.3f} {t_rad / t_ros:8.1f}x {rel_err(ros.traj, rad.traj):12.1e}"
-    )
-    case1 = load_scenario(SCENARIOS / "ring5_pin3.toml")
-    res, wall = timed(lambda: simulate(case1))
-    print(
-        f"{'simulate ring5_pin3 (1.5 s, Ts 0.5 ms)':46s} wall {wall:.2f} s "
-        f"(after warm-up {res.wall_s:.2f} s): real-time factor {1.5 / wall:.1f}x"
-    )
-    sim = Simulator(chain(100), model="phasor")
-    sim.initialise("rest", warmup=0.0)
-    sim_s = 1.0
-    _, t_ph = timed(lambda: sim.advance(sim_s))
-    print(
-        f"{'phasor chain(100), from rest':46s} wall {t_ph:.3f} s for {sim_s} s: "
-        f"real-time factor {sim_s / t_ph:.1f}x"
-    )
+    out.update(radau_s=t_rad, ros2_s=t_ros, radau_speedup=t_rad / t_ros,
+               radau_rel_err=rel_err(ros.traj, rad.traj))
+    row("case", "figure")
+    row(f"ring5 Case 2, {dur} s: Radau per period / ROS2",
+        f"{t_rad:.2f} / {t_ros:.3f} s = {t_rad / t_ros:.1f}x (max rel err "
+        f"{out['radau_rel_err']:.1e})")
+    stack: list[Path] = []
+    try:
+        out.update(old_vs_new(old_checkout(args.old, stack), 1 if args.quick else args.repeat))
+    finally:
+        remove_checkouts(stack)
+    row(f"simulate ring5_pin3 ticks: {args.old} / now (target 3x)",
+        f"{out['paper_old_s']:.3f} / {out['paper_new_s']:.3f} s = {out['paper_speedup']:.2f}x "
+        f"(final v_od apart by {out['paper_final_v_od_diff_V']:.1e} V)")
+    out.update(ring100_simulate(0.02 if args.quick else 0.1))
+    row("simulate dq ring:100, whole loop (target 1x)",
+        f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x")
+    row("dq ring:100, the plant alone (target 1x)",
+        f"real-time factor {out['ring100_dq_plant_rtf']:.2f}x")
+    for name, system, key, period in (
+        ("phasor chain(100), from rest, alone", chain(100), "phasor_chain100_rtf", 1e-3),
+        ("phasor ring:1000, from rest, alone (target 1x)", ring(1000), "phasor_ring1000_rtf",
+         1e-3),
+    ):
+        w = plant_step(system, "phasor", period, 100 if args.quick else 500, initial="rest")
+        out[key] = 1.0 / w
+        row(name, f"real-time factor {1.0 / w:.2f}x")
+    from plant.linear import linearise
+
+    lin, t_lin = timed(lambda: linearise(ring(100), sparse=True))
+    out.update(ring100_linearise_s=t_lin, ring100_a_nnz=int(lin.a.nnz),
+               ring100_states=int(lin.a.shape[0]))
+    row("linearise ring:100 (sparse A, for modes)",
+        f"{t_lin:.2f} s, {lin.a.shape[0]} states, {lin.a.nnz} nonzeros")
+    if args.sizes:
+        rows = sizes(args.quick)
+        out["sizes"] = rows
+        print(f"\n{'ring:N':>7s} {'states':>7s} {'J nnz':>7s} {'M nnz':>7s} "
+              f"{'dense us':>9s} {'sparse us':>10s}  (plant step per 0.5 ms period)")
+        for r in rows:
+            dense = f"{r['dense_us']:9.0f}" if "dense_us" in r else f"{'-':>9s}"
+            print(f"{r['n']:7d} {r['states']:7d} {r['jac_nnz']:7d} {r['rhs_nnz']:7d} {dense} "
+                  f"{r['sparse_us']:10.0f}")
+    out["load_average_end"] = load_average()
+    print(f"\nload average (1 min): {out['load_average_start']:.2f} at the start, "
+          f"{out['load_average_end']:.2f} at the end, on {os.cpu_count()} cores")
+    if args.json:
+        print(json.dumps(out))
     return 0
 
 

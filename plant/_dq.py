@@ -43,11 +43,12 @@ _W_ROWS = np.array([ILD, ILQ, VOD, VOQ])
 _W_COLS = np.array([ILQ, ILD, VOQ, VOD])
 _W_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
 
-DENSE_MAX = 200
+DENSE_MAX = 400
 """Largest number of integrated states kept as dense matrices (``sparse=None``): below it a
-dense product and a dense ``W^-1`` cost less than scipy's sparse calls (measured with
-``bench/plant.py --sizes``: at ``ring:10``, 150 states, dense is 1.3x faster per step; at
-``ring:20``, 300 states, sparse is 1.6x faster)."""
+dense product and a dense ``W^-1`` cost less than scipy's sparse calls, above it the dense
+inverse and products grow as N^2 (measured with ``bench/plant.py --sizes``, plant step per
+0.5 ms period: ``ring:20``, 319 states, dense 303 us and sparse 362 us; ``ring:30``, 479
+states, dense 597 us and sparse 449 us; ``ring:40`` dense is 5x slower than sparse)."""
 
 
 class _Coo:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 
 from plant import _dq
 from plant._dq import NS, DQModel
@@ -50,8 +51,8 @@ class Linearisation:
 
     Attributes
     ----------
-    a : ndarray, shape (nx, nx)
-        ``df/dx``, 1/s.
+    a : ndarray or scipy.sparse.csc_matrix, shape (nx, nx)
+        ``df/dx``, 1/s (sparse when :func:`linearise` was asked for it).
     b : ndarray, shape (nx, 2 N)
         ``df/du`` over the set points ``u = [omega_n (rad/s), V_n (V)]``.
     c : ndarray, shape (3 N, nx)
@@ -70,7 +71,7 @@ class Linearisation:
         ``f(x0, u0)``: zero at an equilibrium (what a steady-state solver drives to zero).
     """
 
-    a: np.ndarray
+    a: np.ndarray | sp.csc_matrix
     b: np.ndarray
     c: np.ndarray
     x0: np.ndarray
@@ -87,7 +88,7 @@ class Linearisation:
 
 
 def linearise(system: System, omega_n: np.ndarray | None = None, v_n: np.ndarray | None = None,
-              x0: np.ndarray | None = None) -> Linearisation:
+              x0: np.ndarray | None = None, *, sparse: bool = False) -> Linearisation:
     """Linearise the dq plant of ``system`` (its own loads, every DG running).
 
     Parameters
@@ -99,12 +100,16 @@ def linearise(system: System, omega_n: np.ndarray | None = None, v_n: np.ndarray
     x0 : ndarray, optional
         Operating point over the integrated states; default the droop steady state for the set
         points.
+    sparse : bool
+        ``a`` as a ``scipy.sparse`` CSC matrix (a few dozen nonzeros per DG, linear in N), for
+        sparse eigenvalue solvers on large systems; ``b`` and ``c`` stay dense (2 N and 3 N
+        columns and rows). Default: dense ``a``, as :func:`discretise` takes it.
 
     Returns
     -------
     Linearisation
     """
-    model = DQModel(system, system.loads, np.ones(system.n_dg, dtype=bool))
+    model = DQModel(system, system.loads, np.ones(system.n_dg, dtype=bool), sparse=sparse)
     w = np.array([d.omega_n for d in system.dgs]) if omega_n is None else np.asarray(omega_n)
     v = np.array([d.v_n for d in system.dgs]) if v_n is None else np.asarray(v_n)
     w, v = np.array(w, dtype=float), np.array(v, dtype=float)
@@ -120,7 +125,8 @@ def linearise(system: System, omega_n: np.ndarray | None = None, v_n: np.ndarray
     for row, st in enumerate((_dq.VOD, _dq.P, _dq.Q)):
         c[row * n : (row + 1) * n, model.idx(st) - 1] = np.eye(n)
     return Linearisation(
-        a=model.jac_full(yf)[1:, 1:], b=model.jac_setpoints(yf)[1:], c=c, x0=yf[1:].copy(),
+        a=model.jac(yf[1:]) if sparse else model.jac_full(yf)[1:, 1:],
+        b=model.jac_setpoints(yf)[1:], c=c, x0=yf[1:].copy(),
         u0=np.concatenate((w, v)), names=state_names(model), mp=model.g["mp"].copy(),
         nq=model.g["nq"].copy(), f0=model.rhs(yf[1:].copy()),
     )

@@ -395,10 +395,15 @@ def _dq_newton(model, yf: np.ndarray) -> np.ndarray:
     for _ in range(20):
         full = np.concatenate(([0.0], y))
         f = model.rhs_full(full)[1:]
-        jac = model.jac_full(full)[1:, 1:]
-        frozen = np.all(jac == 0.0, axis=1)
-        jac[frozen, frozen] = 1.0
-        dy = np.linalg.solve(jac, -f)
+        if model.sparse:
+            jac_s = model.jac(y).tocsr()
+            frozen = np.diff(jac_s.indptr) == 0  # the rows of a tripped DG's frozen states
+            dy = spla.spsolve((jac_s + sp.diags(frozen.astype(float))).tocsc(), -f)
+        else:
+            jac = model.jac_full(full)[1:, 1:]
+            frozen = np.all(jac == 0.0, axis=1)
+            jac[frozen, frozen] = 1.0
+            dy = np.linalg.solve(jac, -f)
         y = y + dy
         if np.max(np.abs(dy) / scale) < 1e-10:
             break
