@@ -11,6 +11,13 @@ stdout::
 learn where to connect. It runs until SIGTERM or SIGINT, then closes its session and exits 0.
 A listen endpoint that cannot be bound ends it with one line on stderr and exit code 2.
 
+With ``--connect ENDPOINT`` (repeatable) it also joins other routers, and Zenoh routes between
+them: a mesh of routers, e.g. one per switch of a lab (``gridswarm router``,
+:mod:`swarm.routercmd`). On a secured mesh it logs in to the others with the user and password
+of :data:`bus.security.ENV_USER` / :data:`bus.security.ENV_PASSWORD` (``router/mesh``, a relay
+in every router's access list) and, without ``--tls``, serves and opens its ``tls/`` links
+with the files the ``GRIDSWARM_TLS_*`` variables name.
+
 From Python (tests, the launcher), :class:`RouterProcess` starts and stops the child::
 
     with RouterProcess() as router:
@@ -33,10 +40,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bus.exceptions import BusError, BusUnreachable
-from bus.security import TlsFiles
+from bus.security import ENV_ALL, Credentials, TlsFiles, from_env
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
-__all__ = ["READY", "RouterProcess", "die_with_parent", "main", "serve"]
+__all__ = ["READY", "RouterProcess", "add_router_arguments", "die_with_parent", "main", "run",
+           "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -49,15 +57,18 @@ def serve(
     stop: threading.Event,
     out=None,
     *,
+    connect: Sequence[str] = (),
     users: str | None = None,
     acl: str | None = None,
     tls: Sequence[str] | None = None,
+    credentials: Credentials | None = None,
 ) -> None:
     """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``.
 
     ``users`` (a ``user:password`` file) and ``acl`` (a JSON ``access_control`` file) secure
     it (:mod:`bus.security`); ``tls`` (CA, certificate and key files) serves its ``tls/``
-    endpoints with mutual TLS.
+    endpoints with mutual TLS. ``connect`` joins the routers there, logged in with
+    ``credentials`` on a secured mesh (their TLS files are used when ``tls`` is not given).
     """
     out = sys.stdout if out is None else out
     rules = None
@@ -66,13 +77,21 @@ def serve(
         Path(path).read_bytes()  # a missing or unreadable file: an OSError naming it
     if tls:
         files = TlsFiles(*map(Path, tls))
+    elif credentials is not None:
+        files = credentials.tls
+    if users and connect and (files is None or any(not e.startswith("tls/") for e in connect)):
+        raise BusError("--connect on a secured router: a mesh of secured routers needs mutual "
+                       "TLS (tls/ endpoints, and --tls or the GRIDSWARM_TLS_* files), since "
+                       "only its certificate tells the router joined from a stranger")  # fmt: skip
     if acl is not None:
         try:
             rules = json.loads(Path(acl).read_text())
         except json.JSONDecodeError as exc:
             raise BusError(f"{acl}: not JSON: {exc}") from None
-    config = router_config(list(listen), users=users, acl=rules, tls=files)
-    with open_session(mode="router", config=config) as session:
+    config = router_config(list(listen), connect=list(connect), users=users, acl=rules,
+                           tls=files, credentials=credentials)  # fmt: skip
+    with open_session(" ".join(connect) or None, mode="router", config=config,
+                      credentials=credentials) as session:  # fmt: skip
         locators = router_locators(session)
         print(READY, *locators, file=out, flush=True)
         log.info("router %s listening on %s", session.zid(), " ".join(locators))
@@ -80,25 +99,29 @@ def serve(
     log.info("router closed")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit code."""
-    parser = argparse.ArgumentParser(
-        prog="python -m bus.router", description=__doc__.split("\n")[0]
-    )
+def add_router_arguments(parser: argparse.ArgumentParser) -> None:
+    """The router's options: ``--listen``, ``--connect``, ``--users``, ``--acl``, ``--tls``."""
     parser.add_argument(
         "--listen",
         action="append",
         metavar="ENDPOINT",
         help=f"endpoint to listen on, repeatable (default {LOOPBACK_ANY})",
     )
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another router to join (a mesh), repeatable")  # fmt: skip
     parser.add_argument("--users", metavar="FILE", help="secured: the user:password file")
     parser.add_argument("--acl", metavar="FILE", help="secured: the access_control JSON file")
     parser.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
                         help="serve tls/ endpoints with this certificate, mutual TLS")
-    parser.add_argument("--run-file", metavar="FILE",
-                        help="a file that names this router (a run's router.json): removed when "
-                        "the router ends, however it is stopped")  # fmt: skip
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace, name: str = "router") -> int:
+    """Run the router of parsed :func:`add_router_arguments` until SIGTERM or SIGINT.
+
+    Returns the exit code: 0 once stopped, 2 (one line on stderr, prefixed ``name``) when it
+    cannot start: an endpoint that cannot be bound, a router to join that does not answer, a
+    bad file.
+    """
     stop = threading.Event()
     why: list[str] = []
 
@@ -108,17 +131,30 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_signal)
+    run_file = getattr(args, "run_file", None)
     try:
-        serve(args.listen or [LOOPBACK_ANY], stop, users=args.users, acl=args.acl,
-              tls=args.tls)
+        serve(args.listen or [LOOPBACK_ANY], stop, connect=args.connect, users=args.users,
+              acl=args.acl, tls=args.tls, credentials=from_env())  # fmt: skip
     except (OSError, ValueError) as exc:
-        print(f"router: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         return 2
     finally:
-        if args.run_file:  # nobody may find a router that is gone
-            Path(args.run_file).unlink(missing_ok=True)
-    print(f"router stopped ({why[0] if why else 'end'})", file=sys.stderr, flush=True)
+        if run_file:  # nobody may find a router that is gone
+            Path(run_file).unlink(missing_ok=True)
+    print(f"{name} stopped ({why[0] if why else 'end'})", file=sys.stderr, flush=True)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit code."""
+    parser = argparse.ArgumentParser(
+        prog="python -m bus.router", description=__doc__.split("\n")[0]
+    )
+    add_router_arguments(parser)
+    parser.add_argument("--run-file", metavar="FILE",
+                        help="a file that names this router (a run's router.json): removed when "
+                        "the router ends, however it is stopped")  # fmt: skip
+    return run(parser.parse_args(argv))
 
 
 class RouterProcess:
@@ -134,6 +170,10 @@ class RouterProcess:
         Secure the router (see :func:`serve`).
     tls : bus.security.TlsFiles, optional
         Serve ``tls/`` endpoints with these files (see :func:`serve`).
+    connect : sequence of str
+        Other routers to join (a mesh).
+    credentials : bus.security.Credentials, optional
+        Its login to the other routers of a secured mesh (handed over in the environment).
 
     Attributes
     ----------
@@ -148,9 +188,13 @@ class RouterProcess:
     def __init__(
         self, listen: Sequence[str] | None = None, timeout: float = 20.0, *,
         users: str | os.PathLike[str] | None = None, acl: str | os.PathLike[str] | None = None,
-        tls: TlsFiles | None = None,
+        tls: TlsFiles | None = None, connect: Sequence[str] = (),
+        credentials: Credentials | None = None,
     ) -> None:  # fmt: skip
         self.listen = list(listen or [LOOPBACK_ANY])
+        self.connect = list(connect)
+        self.env = {k: v for k, v in os.environ.items() if k not in ENV_ALL}
+        self.env |= credentials.env() if credentials is not None else {}
         self.secured = [arg for flag, path in (("--users", users), ("--acl", acl))
                         if path is not None for arg in (flag, str(path))]  # fmt: skip
         if tls is not None:
@@ -169,9 +213,11 @@ class RouterProcess:
         cmd = [sys.executable, "-m", "bus.router"]
         for ep in self.listen:
             cmd += ["--listen", ep]
+        for ep in self.connect:
+            cmd += ["--connect", ep]
         cmd += self.secured
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     preexec_fn=die_with_parent)  # fmt: skip
+                                     env=self.env, preexec_fn=die_with_parent)  # fmt: skip
         line = _readline(self.proc, self.timeout)
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()

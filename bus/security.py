@@ -12,6 +12,9 @@ not allow. Each process may read the whole run, and may write only its own keys:
     recorder/main  nothing but its liveliness tokens (its own, and one per Stats it recorded)
     launcher/main  gs/<run>/control/** (start, stop, the config queryable), events
     operator       gs/<run>/control/link (``gridswarm link`` on a secured run)
+    router/mesh    every message on gs/<run>/**: the login of the routers of a mesh
+                   (``gridswarm router --connect``); each router checks the members that join
+                   it, and passes on what the others checked
 
 Each member's events go on its own key ``gs/<run>/event/<role>/<id>``, so no member can write
 an event in another's name, and each of the first four its own log records,
@@ -26,7 +29,9 @@ Across machines the router listens on a ``tls/`` endpoint: :func:`make_tls` make
 certificate authority for the run (with the ``openssl`` command), a certificate for the router
 naming the hosts it is reached at, and one client certificate per process, so both ends of
 every link prove who they are (mutual TLS) and the traffic is encrypted. A process finds its
-files through :data:`ENV_TLS_CA`, :data:`ENV_TLS_CERT` and :data:`ENV_TLS_KEY`.
+files through :data:`ENV_TLS_CA`, :data:`ENV_TLS_CERT` and :data:`ENV_TLS_KEY`. The
+certificate of :data:`MESH` names the same hosts and serves as well as joins, so the routers
+of a mesh also talk mutual TLS to one another.
 
 Examples
 --------
@@ -63,6 +68,7 @@ __all__ = [
     "ENV_TLS_CERT",
     "ENV_TLS_KEY",
     "ENV_USER",
+    "MESH",
     "Credentials",
     "TlsFiles",
     "access_control",
@@ -90,6 +96,12 @@ ENV_TLS_CERT = "GRIDSWARM_TLS_CERT"
 
 ENV_TLS_KEY = "GRIDSWARM_TLS_KEY"
 """Environment variable naming a process's private key (PEM) on a run over TLS."""
+
+MESH = "router/mesh"
+"""The member every router of a mesh logs in to the others as (a relay in the access list)."""
+
+ROUTER_NAMES = ("router", "router-mesh")
+"""The common names of the run router's certificate and of :data:`MESH`'s (:func:`make_tls`)."""
 
 ENV_ALL = (ENV_USER, ENV_PASSWORD, ENV_TLS_CA, ENV_TLS_CERT, ENV_TLS_KEY)
 """Every variable :func:`from_env` reads."""
@@ -144,11 +156,12 @@ def generate(n_dg: int) -> dict[str, Credentials]:
     """Fresh credentials for every process of a run with ``n_dg`` agents.
 
     Keys are ``"<role>/<id>"`` (``agent/dg1`` ... ``agent/dg<n>``, ``plant/main``,
-    ``recorder/main``, ``launcher/main``, ``operator/main``); passwords are 32 random bytes.
+    ``recorder/main``, ``launcher/main``, ``operator/main``, ``router/mesh``: the login of
+    every router of a mesh, see the module doc); passwords are 32 random bytes.
     """
     members = [("agent", keys.agent_id(i)) for i in range(1, n_dg + 1)]
     members += [("plant", "main"), ("recorder", "main"), ("launcher", "main"),
-                ("operator", "main")]  # fmt: skip
+                ("operator", "main"), ("router", "mesh")]  # fmt: skip
     return {
         f"{role}/{ident}": Credentials(f"{role}-{ident}", secrets.token_urlsafe(32))
         for role, ident in members
@@ -175,6 +188,11 @@ def access_control(run: str, creds: Mapping[str, Credentials]) -> dict:
             rules.append(_rule(ids[-1], "ingress", messages, key_exprs))
         subjects.append({"id": member, "usernames": [cred.user]})
         policies.append({"rules": ids, "subjects": [member]})
+    # the routers of a mesh, known by their certificates' names: the router a router joined
+    # does not log in to it (the user and password go one way), its TLS certificate does
+    if MESH in creds:
+        subjects.append({"id": "routers", "cert_common_names": sorted(ROUTER_NAMES)})
+        policies.append({"rules": ["read", "deliver", f"{MESH} 0"], "subjects": ["routers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}  # fmt: skip
 
@@ -269,7 +287,9 @@ def make_tls(
               "-addext", "keyUsage=critical,keyCertSign,cRLSign"])  # fmt: skip
     alt = ",".join(f"IP:{h}" if _is_ip(h) else f"DNS:{h}" for h in hosts)
     router = _issue(folder, "router", days, f"subjectAltName={alt}\nextendedKeyUsage=serverAuth")
-    clients = {m: _issue(folder, m.replace("/", "-"), days, "extendedKeyUsage=clientAuth")
+    mesh = f"subjectAltName={alt}\nextendedKeyUsage=serverAuth,clientAuth"  # serves, and joins
+    clients = {m: _issue(folder, m.replace("/", "-"), days,
+                         mesh if m == MESH else "extendedKeyUsage=clientAuth")
                for m in members}  # fmt: skip
     (folder / "ca.key").unlink()  # nothing more is signed: the CA's key has done its work
     (folder / "ca.srl").unlink(missing_ok=True)
@@ -358,6 +378,8 @@ def _writes(run: str, role: str, ident: str) -> list[tuple[list[str], list[str]]
     put = ["put", "delete"]
     if role == "operator":
         return [(put, [keys.link(run)])]
+    if role == "router":  # a relay: each router checks its own members, the mesh passes it on
+        return [(_EVERY_MESSAGE, [keys.all(run)])]
     logs = keys.log(run, role, ident)
     if role == "agent":
         dg = keys.Member(role, ident).dg

@@ -104,9 +104,12 @@ _Item = TypeVar("_Item")
 def router_config(
     listen: str | Sequence[str] = LOOPBACK_ANY,
     *,
+    connect: str | Sequence[str] = (),
     users: str | os.PathLike[str] | None = None,
     acl: Mapping[str, Any] | None = None,
     tls: TlsFiles | None = None,
+    credentials: Credentials | None = None,
+    timeout_ms: int = CONNECT_TIMEOUT_MS,
 ) -> zenoh.Config:
     """Config of the embedded router listening on ``listen`` (port 0: the OS picks one).
 
@@ -115,15 +118,25 @@ def router_config(
     that every session must match to join, and ``acl``, its ``access_control`` config; with
     ``tls`` its ``tls/`` endpoints use that certificate and require one from every client,
     signed by the same CA (mutual TLS).
+
+    ``connect`` joins other routers (Zenoh routes between routers itself: a mesh), tried for
+    ``timeout_ms``. On a secured mesh every router logs in to the others with ``credentials``
+    (a user in their ``users`` file, a relay in their access list; without them a random
+    password that no other router knows) and presents the ``tls`` certificate on the links it
+    opens too, so a router-to-router link is mutual TLS as well.
     """
-    cfg = _base("router", connect=(), listen=_endpoints(listen, "listen"), credentials=None)
+    cfg = _base("router", connect=_endpoints(connect, "connect"),
+                listen=_endpoints(listen, "listen"), timeout_ms=timeout_ms,
+                credentials=None)  # fmt: skip
     cfg.insert_json5("adminspace/enabled", "true")
     if users is not None:
-        auth = {"user": "router", "password": secrets.token_urlsafe(32),
+        login = credentials or Credentials("router", secrets.token_urlsafe(32))
+        auth = {"user": login.user, "password": login.password,
                 "dictionary_file": str(users)}  # fmt: skip
         cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
     if tls is not None:
         for key, value in {"listen_certificate": tls.cert, "listen_private_key": tls.key,
+                           "connect_certificate": tls.cert, "connect_private_key": tls.key,
                            "root_ca_certificate": tls.ca}.items():  # fmt: skip
             cfg.insert_json5(f"transport/link/tls/{key}", json.dumps(str(value)))
         cfg.insert_json5("transport/link/tls/enable_mtls", "true")

@@ -55,6 +55,7 @@ _COMMANDS = {
     "info": "swarm.inspect",
     "sweep": "swarm.sweep",
     "system": "swarm.systemcmd",
+    "router": "swarm.routercmd",
 }
 
 

@@ -411,6 +411,21 @@ class _Swarm:
             also = f" (the router also listens on {' '.join(self.locators[1:])})"
             log.warning("waiting for DG%d's agent to join: %s%s", dg, cmd,
                         also if len(self.locators) > 1 else "")
+        if self.cfg.external:
+            self._invite_routers()
+
+    def _invite_routers(self) -> None:
+        """Say how a router of another host joins this one (the agents there join it instead)."""
+        proto = self.locator.split("/", 1)[0]
+        cmd = f"gridswarm router --listen {proto}/HOST:7447 --connect {self.locator}"
+        if self.creds is not None and self.secrets is not None:
+            path = self.secrets / "router-mesh.env"
+            self.creds[security.MESH].write_env(path)
+            cmd += (f" --users {shlex.quote(str(self.secrets / 'users.txt'))}"
+                    f" --acl {shlex.quote(str(self.secrets / 'acl.json'))}")
+            cmd = f"(set -a; . {shlex.quote(str(path))}; set +a; exec {cmd})"
+        log.warning("a router joins the mesh: %s (then an agent there joins with --connect "
+                    "%s/HOST:7447)", cmd, proto)
 
     def _supervise(self) -> None:
         """Until the plant has ended: progress, restarts, failures."""
