@@ -424,8 +424,10 @@ class _Swarm:
             cmd += (f" --users {shlex.quote(str(self.secrets / 'users.txt'))}"
                     f" --acl {shlex.quote(str(self.secrets / 'acl.json'))}")
             cmd = f"(set -a; . {shlex.quote(str(path))}; set +a; exec {cmd})"
+        named = ("; HOST one that the certificates name: this host's, or a --tls-name"
+                 if proto == "tls" else "")  # fmt: skip
         log.warning("a router joins the mesh: %s (then an agent there joins with --connect "
-                    "%s/HOST:7447)", cmd, proto)
+                    "%s/HOST:7447%s)", cmd, proto, named)
 
     def _supervise(self) -> None:
         """Until the plant has ended: progress, restarts, failures."""
