@@ -55,6 +55,7 @@ _COMMANDS = {
     "info": "gridswarm.recording.listing",
     "sweep": "gridswarm.sweep.dask_runner",
     "system": "gridswarm.experiment.system_cmd",
+    "router": "gridswarm.run.router_cmd",
 }
 
 
