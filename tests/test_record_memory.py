@@ -158,42 +158,59 @@ def test_run_rrd_written_from_the_mcap_streams_in_batches(tmp_path: Path) -> Non
     assert long - short < BUILD_GROWTH_BOUND_KB, (short, long)
 
 
+_HOLD_DRIVER = """
+import json, sys
+from pathlib import Path
+import zenoh
+from bus import keys
+from bus import messages as bm
+from bus.session import open_session
+from gridswarm.recording.receiver import FIFO_SAMPLES, SampleQueue
+
+def rss_kb():
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+
+locator, n, warm = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+run = "inbox-mem"
+payload = bm.encode(bm.Event(run=run, tick=0, t=0.0, sender="test/pub", kind="start",
+                             text="x" * 200))
+with (open_session(locator, mode="client") as tx, open_session(locator, mode="client") as rx,
+      rx.declare_subscriber(keys.all(run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)) as sub,
+      SampleQueue(sub, n + warm) as inbox,
+      tx.declare_publisher(keys.event(run, "test", "pub"), express=True,
+                           congestion_control=zenoh.CongestionControl.BLOCK) as pub):
+    for _ in range(warm):  # every thread and pool of both sessions in use before the first count
+        pub.put(payload)
+    held = [inbox.recv(60.0) for _ in range(warm)]
+    before = rss_kb()
+    for _ in range(n):
+        pub.put(payload)
+    got = [inbox.recv(60.0) for _ in range(n)]  # held here, as they wait in the recorder
+    growth = rss_kb() - before
+    ok = all(item is not None and item[2] == payload for item in held + got)
+print(json.dumps({"growth_kb": growth, "all_received": ok}))
+"""
+
+
 def test_messages_waiting_for_the_writer_do_not_hold_their_receive_buffers(bus) -> None:
     """Messages that arrive one per batch and wait for the recorder's writer cost about their size.
 
     ::
 
-        publisher (express: one message per batch) --> router --> FIFO --> inbox (copies)
-        5 000 messages held as the inbox hands them on; resident memory before and after
+        publisher (express: one message per batch) --> router --> FIFO --> queue (copies)
+        in a fresh process: 500 messages to warm up, then 5 000 held as the queue hands them
+        on; resident memory before and after the 5 000
 
     A Zenoh sample keeps alive the receive buffer it came in; the recorder used to queue the
     samples themselves (65,536 of them), about 8 KiB each when they come one per batch
     (measured: 83 MB for 10 000), which is how its memory followed its backlog in the soak.
+    Measured in a process of its own: in the test runner's, the resident size also moved with
+    what earlier tests had left in its heap (15 MB once in a whole-suite run).
     """
-    import zenoh
-
-    from gridswarm.recording.receiver import FIFO_SAMPLES, SampleQueue
-
-    locator, session = bus
-    n, run = 5_000, "inbox-mem"
-    payload = bm.encode(bm.Event(run=run, tick=0, t=0.0, sender="test/pub", kind="start",
-                                 text="x" * 200))  # fmt: skip
-    with (open_session(locator, mode="client") as rx,
-          rx.declare_subscriber(keys.all(run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)) as sub,
-          SampleQueue(sub, n) as inbox,
-          session.declare_publisher(keys.event(run, "test", "pub"), express=True,
-                                    congestion_control=zenoh.CongestionControl.BLOCK) as pub):
-        before = _rss_kb()
-        for _ in range(n):
-            pub.put(payload)
-        got = [inbox.recv(60.0) for _ in range(n)]  # held here, as they wait in the recorder
-        growth = _rss_kb() - before
-    assert growth < 2 * n, f"{growth} KiB for {n} messages"  # < 2 KiB each (was about 8)
-    assert all(item is not None and item[2] == payload for item in got)
-
-
-def _rss_kb() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    raise AssertionError("no VmRSS in /proc/self/status")
+    locator, _ = bus
+    n = 5_000
+    done = json.loads(_driver(_HOLD_DRIVER, locator, n, 500))
+    assert done["all_received"]
+    assert done["growth_kb"] < 2 * n, f"{done['growth_kb']} KiB for {n} messages"  # < 2 KiB each
