@@ -42,8 +42,9 @@ plugins:
 nav:
   - Home: index.md
   - Installing: install.md
-  - Scenarios and studies: scenarios.md
+  - Scenarios, systems and studies: scenarios.md
   - The swarm: swarm.md
+  - A lab of edge devices: lab.md
   - Recordings and viewers: recordings.md
   - Analysis: analysis.md
   - What the studies answer: answers.md
