@@ -48,13 +48,12 @@ delays are then in seconds of wall time.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
-import math
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import TypeVar
 
 import msgspec
@@ -69,13 +68,11 @@ from bus.decoder import Decoder
 from bus.exceptions import BusTimeout
 from bus.impair import LinkSpec, build_links
 from bus.inbox import Feed
-from bus.joining import RunConfig, add_join_arguments, join_run
+from bus.joining import RunConfig, add_join_arguments
 from bus.keys import Link
 from bus.link_intake import CutStep, Intake, Summary
-from bus.liveliness import wait_recorded
+from bus.process import Counts, RoleProcess, join_section
 from bus.session import Mode, guarded, publisher
-from bus.signals import sigterm_as_interrupt
-from bus.wake import Waker
 
 __all__ = ["AgentRunConfig", "main", "register", "run_agent"]
 
@@ -136,11 +133,9 @@ def main(run: str, dg: int, connect: str, mode: Mode | None = None, rejoin: bool
     rejoin : bool
         Join a run under way (see :func:`run_agent`).
     """
-    with join_run(run, connect, mode, _ROLE, keys.agent_id(dg)) as (session, doc):
-        agents = doc.get("agents")
-        if not isinstance(agents, dict) or str(dg) not in agents:
-            raise AgentError(f"{keys.config(run)}: no agent for DG {dg} in this run")
-        cfg = msgspec.convert(agents[str(dg)], AgentRunConfig)
+    with join_section(run, connect, mode, keys.Member.agent(dg),
+                      ("agents", str(dg)), AgentRunConfig, AgentError,
+                      f"no agent for DG {dg} in this run") as (session, cfg):  # fmt: skip
         run_agent(session, cfg, rejoin=rejoin)
     return 0
 
@@ -171,93 +166,77 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _run(args: argparse.Namespace) -> int:
-    with sigterm_as_interrupt():
-        return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+    return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
 
 
-@dataclass
-class _Counters:
-    """Counters of one process, published as Stats at the end."""
-
-    sent: Counter[str] = field(default_factory=Counter)
-    late: Counter[str] = field(default_factory=Counter)  # neighbours missed by the deadline
-    missed: int = 0
-
-
-class _Agent:
+class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
     """The agent's state and loop (one per process)."""
 
     def __init__(self, session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event,
                  rejoin: bool = False) -> None:
-        self.session = session
-        self.cfg = cfg
+        lockstep = cfg.mode == "lockstep"
+        super().__init__(
+            session, cfg, keys.Member.agent(cfg.spec.dg), cfg.gains.ts, stop,
+            AgentInbox(cfg.spec.in_neighbours, lockstep),
+            Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
+                    now=None if rejoin else 0),  # a rejoin learns it
+            log)
         self.spec = cfg.spec
         self.gains = cfg.gains
         self.dg = cfg.spec.dg
-        self.me = msg.sender(_ROLE, keys.agent_id(self.dg))
-        self.lockstep = cfg.mode == "lockstep"
-        self.inbox = AgentInbox(cfg.spec.in_neighbours, self.lockstep)
-        self.decoder = Decoder(cfg.run, n_dg=cfg.n_dg, ts=cfg.gains.ts, last=cfg.n_ticks,
-                               now=None if rejoin else 0)  # a rejoin learns it
-        self.count = _Counters()
+        self.label = f"agent {self.dg}"
+        self.lockstep = lockstep
+        self.late: Counter[str] = Counter()  # neighbours missed by the deadline
         links = build_links(cfg.links, cfg.edges, n_dg=cfg.n_dg, seed=cfg.seed, ts=cfg.gains.ts)
         self.intake: Intake[control.Consensus] = Intake(
             self.dg, links, cfg.cuts, ts=cfg.gains.ts, lockstep=self.lockstep)
-        self.stop_event = stop
         self.state: control.ControlState | None = None
-        self.tick = 0
         self.rejoin = rejoin
         self.receivers_seen = False
         self.saw_last = False  # the plant's state of the last tick came: the run is at its end
         self.in_force: tuple[float, float] | None = None
         # declared in run(), in the order a receiver needs (subscribers before the token)
-        self.waker: Waker
         self.feed_state: Feed[msg.State]
         self.feed_c: dict[int, Feed[msg.Consensus]]
         self.pub_sp: zenoh.Publisher
         self.pub_c: zenoh.Publisher
-        self.pub_ev: zenoh.Publisher
         self.pub_ack: zenoh.Publisher
 
-    # ---- set-up ---------------------------------------------------------------------------
-    def run(self) -> msg.Stats:
+    # ---- set-up and end (the shell: bus.process.RoleProcess) ------------------------------
+    def _declare(self, stack: contextlib.ExitStack[bool | None]) -> None:
         s, run, me = self.session, self.cfg.run, keys.agent_id(self.dg)
-        with (
-            publisher(s, keys.setpoint(run, self.dg)) as self.pub_sp,
-            publisher(s, keys.consensus(run, self.dg)) as self.pub_c,
-            publisher(s, keys.event(run, _ROLE, me)) as self.pub_ev,
-            publisher(s, keys.stats(run, _ROLE, me)) as pub_stats,
-            publisher(s, keys.ack(run, _ROLE, me)) as self.pub_ack,
+        self.pub_sp = stack.enter_context(publisher(s, keys.setpoint(run, self.dg)))
+        self.pub_c = stack.enter_context(publisher(s, keys.consensus(run, self.dg)))
+        self.pub_ack = stack.enter_context(publisher(s, keys.ack(run, _ROLE, me)))
+        self.feed_state = stack.enter_context(
             Feed(s, keys.state(run, self.dg), msg.State, self.decoder, self.inbox.put_state,
-                 capacity=_FIFO_CAPACITY) as self.feed_state,
-            _Feeds(s, run, self.spec.in_neighbours, self.decoder, self.inbox.put_consensus)
-            as self.feed_c,
-            Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event)
-            as self.waker,
-            s.declare_subscriber(keys.link(run), guarded(self._on_link, log)),
-            s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)),
-            s.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)),
-            s.liveliness().declare_subscriber(
-                keys.alive_all(run), guarded(self._on_alive, log), history=True
-            ),
-            _Later(self._prefetch),
-            s.liveliness().declare_token(keys.alive(run, _ROLE, me)),
-        ):
-            why = "interrupted"
-            try:
-                if self.rejoin:
-                    self._join_now()
-                why = self._loop()
-                if why == "last tick":
-                    self._linger()
-            finally:
-                self._summaries(self.intake.flush(self.tick))
-                stats = self._stats()
-                pub_stats.put(msg.encode(stats))
-                recorded = wait_recorded(s, run, keys.Member(_ROLE, me))
-                log.warning("agent %d done (%s) after %d ticks, %.2f s of CPU; final counters "
-                            "%s", self.dg, why, self.tick, time.process_time(), recorded)
-        return stats
+                 capacity=_FIFO_CAPACITY))
+        self.feed_c = stack.enter_context(
+            _Feeds(s, run, self.spec.in_neighbours, self.decoder, self.inbox.put_consensus))
+
+    def _subscribe(self, stack: contextlib.ExitStack[bool | None]) -> None:
+        s, run = self.session, self.cfg.run
+        stack.enter_context(s.declare_subscriber(keys.link(run), guarded(self._on_link, log)))
+        stack.enter_context(s.declare_subscriber(keys.clock(run), guarded(self._on_clock, log)))
+        stack.enter_context(s.liveliness().declare_subscriber(
+            keys.alive_all(run), guarded(self._on_alive, log), history=True))
+        self._prefetch()
+
+    def _work(self) -> str:
+        if self.rejoin:
+            self._join_now()
+        why = self._loop()
+        if why == "last tick":
+            self._linger()
+        return why
+
+    def _finish(self) -> None:
+        self._summaries(self.intake.flush(self.tick))
+
+    def _counters(self) -> Counts:
+        intake = self.intake
+        return {"received": dict(intake.received), "dropped": dict(intake.dropped),
+                "delayed": dict(intake.delayed), "late": dict(self.late + intake.late)}
 
     # ---- the per-tick messages (controller thread, from the FIFO feeds) --------------------
     def _drain(self) -> None:
@@ -267,18 +246,11 @@ class _Agent:
             feed.drain()
 
     # ---- callbacks (Zenoh thread) ---------------------------------------------------------
-    def _wake(self) -> None:
-        self.waker.wake()
-
     def _on_link(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.LinkCommand,
                                 key=str(sample.key_expr))
         if m is not None and m.dst in (keys.ANY, self.dg):  # the links into this DG only
             self.inbox.put_command(m)
-
-    def _on_stop(self, sample: zenoh.Sample) -> None:
-        if self.inbox.stop_on(sample, self.decoder):
-            self._wake()
 
     def _on_clock(self, sample: zenoh.Sample) -> None:
         """The plant's Clock ``end``: the run is over, nothing more to compute or wait for."""
@@ -381,10 +353,10 @@ class _Agent:
             self._drain()
 
     def _missed(self, late: list[int]) -> None:
-        self.count.missed += 1
+        self.missed += 1
         for j in late:
             link = Link(j, self.dg).name
-            self.count.late[link] += 1
+            self.late[link] += 1
             self._event("late", f"tick {self.tick}: no consensus of tick {self.tick - 1} from "
                         f"DG{j} within {self.cfg.deadline_s:g} s", link=link)
 
@@ -447,14 +419,14 @@ class _Agent:
             neighbours = control.fresh(self.intake.held, k, self.cfg.max_age)
             self.state, sp = control.step(self.spec, self.gains, self.state, meas, neighbours)
             c = control.share(self.spec, self.gains, meas)
-        run, t, me = self.cfg.run, state.t, self.me
-        self.pub_sp.put(msg.encode(msg.Setpoint(run=run, tick=k, t=t, sender=me, dg=self.dg,
-                                                omega_n=sp.omega_n, v_n=sp.v_n)))
-        self.count.sent["setpoint"] += 1
+        head = self.head(k)
+        self.pub_sp.put(msg.encode(msg.Setpoint(**head, dg=self.dg, omega_n=sp.omega_n,
+                                                v_n=sp.v_n)))
+        self.sent["setpoint"] += 1
         if c is not None:
-            self.pub_c.put(msg.encode(msg.Consensus(run=run, tick=k, t=t, sender=me, dg=self.dg,
-                                                    e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p)))
-            self.count.sent["consensus"] += 1
+            self.pub_c.put(msg.encode(msg.Consensus(**head, dg=self.dg, e_v=c.e_v, e_w=c.e_w,
+                                                    mp_p=c.mp_p)))
+            self.sent["consensus"] += 1
 
     def _measurement(self, state: msg.State) -> control.Measurement | None:
         """The own measurement to use at this tick, after the plant -> DG link model.
@@ -517,42 +489,9 @@ class _Agent:
             self._event(cmd.action, f"{name}: live {cmd.action}{what}", link=name,
                         value=cmd.value)
         self.pub_ack.put(msg.encode(msg.LinkAck(
-            run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
-            command=cmd.id, action=cmd.action, src=cmd.src, dst=cmd.dst, links=changed)))
-        self.count.sent["ack"] += 1
-
-    def _event(self, kind: str, text: str, *, link: str | None = None,
-               value: float | None = None, dg: int | None = None) -> None:
-        if value is not None and not math.isfinite(value):
-            value = None
-        ev = msg.Event(run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts,
-                       sender=self.me, kind=kind, dg=dg, link=link, value=value, text=text)
-        self.pub_ev.put(msg.encode(ev))
-        self.count.sent["event"] += 1
-
-    def _stats(self) -> msg.Stats:
-        self.count.sent["stats"] += 1
-        c, intake = self.count, self.intake
-        return msg.Stats(
-            run=self.cfg.run, tick=self.tick, t=self.tick * self.gains.ts, sender=self.me,
-            role=_ROLE, id=keys.agent_id(self.dg), sent=dict(c.sent),
-            received=dict(intake.received), rejected=dict(self.decoder.rejected),
-            dropped=dict(intake.dropped), delayed=dict(intake.delayed),
-            late=dict(c.late + intake.late), missed=c.missed,
-        )
-
-
-class _Later:
-    """A context manager that calls ``fn`` on entry (to order a step inside a ``with``)."""
-
-    def __init__(self, fn: Callable[[], None]) -> None:
-        self.fn = fn
-
-    def __enter__(self) -> None:
-        self.fn()
-
-    def __exit__(self, *exc: object) -> None:
-        return None
+            **self.head(), command=cmd.id, action=cmd.action, src=cmd.src, dst=cmd.dst,
+            links=changed)))
+        self.sent["ack"] += 1
 
 
 class _Feeds:

@@ -25,7 +25,7 @@ True
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypedDict
 
 import msgspec
 
@@ -43,6 +43,7 @@ __all__ = [
     "Consensus",
     "Control",
     "Event",
+    "Header",
     "LinkAck",
     "LinkCommand",
     "Log",
@@ -53,6 +54,7 @@ __all__ = [
     "Stats",
     "check_type",
     "encode",
+    "header",
     "schema",
     "schema_json",
     "schema_name",
@@ -388,6 +390,27 @@ def sender(role: str, id: str) -> str:
     'agent/dg3'
     """
     return f"{keys.check_part(role, 'role')}/{keys.check_part(id, 'id')}"
+
+
+class Header(TypedDict):
+    """The fields every message starts with, as :func:`header` builds them."""
+
+    run: str
+    tick: int
+    t: float
+    sender: str
+
+
+def header(run: str, tick: int, ts: float, sender: str) -> Header:
+    """The header of a message of tick ``tick``: ``run``, ``tick``, ``t = tick * ts``, ``sender``.
+
+    The one place a message's header is made (every process and both engines), so ``t`` is the
+    same double everywhere: ``Event(**header(run, k, ts, me), kind=...)``.
+
+    >>> header("r1", 3, 1e-3, sender("plant", "main"))
+    {'run': 'r1', 'tick': 3, 't': 0.003, 'sender': 'plant/main'}
+    """
+    return {"run": run, "tick": tick, "t": tick * ts, "sender": sender}
 
 
 def encode(msg: Message) -> bytes:

@@ -10,8 +10,8 @@ apply them: :class:`bus.link_intake.CutStep`) but are recorded here like every o
 
 Examples
 --------
->>> from bus.messages import Event
->>> head = {"run": "r", "tick": 40, "t": 0.02, "sender": "plant/main"}
+>>> from bus.messages import header
+>>> head = header("r", 40, 5e-4, "plant/main")
 >>> apply(None, PlantEvent(tick=40, kind="link_cut", src=2, dst=3), head)
 ... # doctest: +NORMALIZE_WHITESPACE
 Event(run='r', tick=40, t=0.02, sender='plant/main', kind='cut', dg=None, link='2->3',
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Protocol
 import msgspec
 
 from bus.keys import Link
-from bus.messages import Event
+from bus.messages import Event, Header
 from plant.exceptions import ModelError
 
 if TYPE_CHECKING:
@@ -57,7 +57,7 @@ class _Plant(Protocol):
     def apply_event(self, kind: str, **fields: float | int | None) -> None: ...
 
 
-def apply(sim: _Plant | None, ev: PlantEvent, head: dict) -> Event:
+def apply(sim: _Plant | None, ev: PlantEvent, head: Header) -> Event:
     """Apply one scheduled event to ``sim``; return the event record to publish.
 
     Parameters
@@ -66,8 +66,8 @@ def apply(sim: _Plant | None, ev: PlantEvent, head: dict) -> Event:
         The plant (not touched by link events).
     ev : PlantEvent
         The event.
-    head : dict
-        ``run``, ``tick``, ``t`` and ``sender`` of the record.
+    head : bus.messages.Header
+        ``run``, ``tick``, ``t`` and ``sender`` of the record (:func:`bus.messages.header`).
 
     Returns
     -------
@@ -93,7 +93,7 @@ def apply(sim: _Plant | None, ev: PlantEvent, head: dict) -> Event:
                  else None, text=f"{ev.kind} at bus {ev.bus}" + (f" ({what})" if what else ""))
 
 
-def diverged(div: Divergence, head: dict) -> Event:
+def diverged(div: Divergence, head: Header) -> Event:
     """The record of a divergence (:class:`plant.model.Divergence`): an Event ``diverged``.
 
     Both engines publish or keep it with the head of the tick the integration ended at; the
@@ -101,7 +101,8 @@ def diverged(div: Divergence, head: dict) -> Event:
     :func:`divergence_record` reads it back.
 
     >>> from plant.model import Divergence
-    >>> head = {"run": "r", "tick": 7, "t": 0.035, "sender": "plant/main"}
+    >>> from bus.messages import header
+    >>> head = header("r", 7, 5e-3, "plant/main")
     >>> ev = diverged(Divergence(0.035, 3, "v_od", 10412.0), head)
     >>> ev.text
     'v_od: DG3 v_od 10.4 kV'

@@ -40,9 +40,9 @@ the deadline.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
-import math
 import threading
 import time
 from collections import Counter
@@ -56,12 +56,10 @@ from bus import keys
 from bus import messages as msg
 from bus.decoder import Decoder
 from bus.inbox import Feed, Inbox
-from bus.joining import RunConfig, add_join_arguments, join_run
+from bus.joining import RunConfig, add_join_arguments
 from bus.link_intake import Summary, Windows
-from bus.liveliness import wait_recorded
+from bus.process import Counts, RoleProcess, join_section
 from bus.session import Mode, guarded, publisher
-from bus.signals import sigterm_as_interrupt
-from bus.wake import Waker
 from plant import events as plant_events
 from plant.events import PlantEvent
 from plant.exceptions import DivergedError, ModelError
@@ -74,8 +72,6 @@ if TYPE_CHECKING:
 __all__ = ["PlantRunConfig", "main", "register", "serve"]
 
 log = logging.getLogger(__name__)
-
-_ROLE, _ID = "plant", "main"
 
 
 class PlantRunConfig(RunConfig, frozen=True, kw_only=True):
@@ -138,10 +134,8 @@ def main(run: str, connect: str, mode: Mode | None = None) -> int:
     mode : {"peer", "client"}, optional
         How to join the router (default :data:`bus.session.DEFAULT_MODE`).
     """
-    with join_run(run, connect, mode, _ROLE, _ID) as (session, doc):
-        if "plant" not in doc:
-            raise ModelError(f"{keys.config(run)}: no plant section in the configuration")
-        cfg = msgspec.convert(doc["plant"], PlantRunConfig)
+    with join_section(run, connect, mode, keys.PLANT_MEMBER, ("plant",), PlantRunConfig,
+                      ModelError, "no plant section in the configuration") as (session, cfg):
         server = _Server(session, cfg, threading.Event())
         server.run()
     return DivergedError.exit_code if server.diverged else 0
@@ -168,8 +162,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _run(args: argparse.Namespace) -> int:
-    with sigterm_as_interrupt():
-        return main(args.run, args.connect, args.bus_mode)
+    return main(args.run, args.connect, args.bus_mode)
 
 
 class _Inbox(Inbox):
@@ -229,21 +222,18 @@ class _Inbox(Inbox):
             self.cond.notify()
 
 
-class _Server:
+class _Server(RoleProcess[PlantRunConfig, _Inbox]):
     """The plant process's state and loop."""
+
+    label = "plant"
 
     def __init__(self, session: zenoh.Session, cfg: PlantRunConfig, stop: threading.Event
                  ) -> None:  # fmt: skip
-        self.session = session
-        self.cfg = cfg
-        self.me = msg.sender(_ROLE, _ID)
-        self.stop_event = stop
-        self.inbox = _Inbox()
-        self.sent: Counter[str] = Counter()
-        self.missed = 0
+        super().__init__(session, cfg, keys.PLANT_MEMBER, cfg.ts, stop, _Inbox(),
+                         Decoder(cfg.run, ts=cfg.ts, now=0, last=cfg.n_ticks),  # n_dg: later
+                         log)
         self.due = 0  # set points waited for or taken (missed ones included)
         self.misses = Windows(cfg.ts)  # missed set points, summarised per DG and 10 ms
-        self.tick = 0
         self.diverged = False
         # tick start lateness [s], one slot per tick, allocated once: a list grew with the run
         # (7 MB over a 10-minute realtime soak)
@@ -253,14 +243,13 @@ class _Server:
         self.slip = 0.0
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
         self.lock = threading.Lock()
-        self.decoder = Decoder(cfg.run, ts=cfg.ts, now=0, last=cfg.n_ticks)  # n_dg: in run()
         # declared in run(), in the order a receiver needs (subscribers before the token)
-        self.waker: Waker
         self.feed_sp: Feed[msg.Setpoint]
         self.pub_clock: zenoh.Publisher
-        self.pub_ev: zenoh.Publisher
+        self.pubs: list[zenoh.Publisher]
 
-    def run(self) -> msg.Stats:
+    # ---- set-up and end (the shell: bus.process.RoleProcess) ------------------------------
+    def _declare(self, stack: contextlib.ExitStack[bool | None]) -> None:
         from plant.model import Simulator
         from plant.systems import build_system
 
@@ -276,52 +265,42 @@ class _Server:
         self.v_n = np.array(v_n, dtype=float)
         self._remember_states(self.sim.measure(), np.asarray(self.sim.tripped, dtype=bool))
         run = cfg.run
-        self.pubs = [publisher(s, keys.state(run, i + 1)) for i in range(self.n)]
-        try:
-            with (
-                publisher(s, keys.clock(run)) as self.pub_clock,
-                publisher(s, keys.event(run, _ROLE, _ID)) as self.pub_ev,
-                publisher(s, keys.stats(run, _ROLE, _ID)) as pub_stats,
-                Feed(s, keys.setpoint_all(run), msg.Setpoint, self.decoder, self.inbox.put,
-                     capacity=_FIFO_CAPACITY, wake_key=keys.setpoint(run, 1)) as self.feed_sp,
-                Waker(s, period=min(0.05, cfg.deadline_s / 5), stop=self.stop_event)
-                as self.waker,
-                s.declare_subscriber(keys.start(run), guarded(self._on_start, log)) as _b,
-                s.declare_subscriber(keys.stop(run), guarded(self._on_stop, log)) as _c,
-                s.declare_queryable(keys.state_all(run), guarded(self._on_state_query, log)) as _d,
-                s.declare_queryable(keys.setpoint_all(run), guarded(self._on_sp_query, log)) as _e,
-                s.liveliness().declare_subscriber(
-                    keys.alive_all(run), guarded(self._on_alive, log), history=True) as _f,
-                s.liveliness().declare_token(keys.alive(run, _ROLE, _ID)),
-            ):
-                why = "interrupted"
-                try:
-                    why = self._wait_start() or self._loop()
-                finally:
-                    self._missed(self.misses.flush(self.tick))
-                    self._clock("end")
-                    stats = self._stats()
-                    pub_stats.put(msg.encode(stats))
-                    recorded = wait_recorded(s, run, keys.Member(_ROLE, _ID))
-                    log.warning("plant done (%s) at tick %d, %.2f s of CPU; final counters %s",
-                                why, self.tick, time.process_time(), recorded)
-        finally:
-            for pub in self.pubs:
-                pub.undeclare()
-        return stats
+        self.pubs = [stack.enter_context(publisher(s, keys.state(run, i + 1)))
+                     for i in range(self.n)]
+        self.pub_clock = stack.enter_context(publisher(s, keys.clock(run)))
+        self.feed_sp = stack.enter_context(
+            Feed(s, keys.setpoint_all(run), msg.Setpoint, self.decoder, self.inbox.put,
+                 capacity=_FIFO_CAPACITY, wake_key=keys.setpoint(run, 1)))
+
+    def _subscribe(self, stack: contextlib.ExitStack[bool | None]) -> None:
+        s, run = self.session, self.cfg.run
+        stack.enter_context(s.declare_subscriber(keys.start(run), guarded(self._on_start, log)))
+        stack.enter_context(
+            s.declare_queryable(keys.state_all(run), guarded(self._on_state_query, log)))
+        stack.enter_context(
+            s.declare_queryable(keys.setpoint_all(run), guarded(self._on_sp_query, log)))
+        stack.enter_context(s.liveliness().declare_subscriber(
+            keys.alive_all(run), guarded(self._on_alive, log), history=True))
+
+    def _work(self) -> str:
+        return self._wait_start() or self._loop()
+
+    def _finish(self) -> None:
+        self._missed(self.misses.flush(self.tick))
+        self._clock("end")
+        self._timing()
+
+    def _counters(self) -> Counts:
+        def by_link(counts: dict[int, int]) -> dict[str, int]:
+            return {keys.Link(dg, keys.PLANT).name: n for dg, n in sorted(counts.items())}
+
+        return {"received": by_link(self.inbox.received), "late": by_link(self.inbox.late)}
 
     # ---- callbacks (Zenoh thread) ---------------------------------------------------------
-    def _wake(self) -> None:
-        self.waker.wake()
-
     def _on_start(self, sample: zenoh.Sample) -> None:
         m = self.decoder.decode(sample.payload.to_bytes(), msg.Control, key=str(sample.key_expr))
         if m is not None and m.action == "start":
             self.inbox.start()
-
-    def _on_stop(self, sample: zenoh.Sample) -> None:
-        if self.inbox.stop_on(sample, self.decoder):
-            self._wake()
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -348,8 +327,7 @@ class _Server:
         for i in range(self.n):
             key = keys.setpoint(self.cfg.run, i + 1)
             if query.key_expr.intersects(key):
-                sp = msg.Setpoint(run=self.cfg.run, tick=tick, t=tick * self.cfg.ts,
-                                  sender=self.me, dg=i + 1, omega_n=float(omega_n[i]),
+                sp = msg.Setpoint(**self.head(tick), dg=i + 1, omega_n=float(omega_n[i]),
                                   v_n=float(v_n[i]))
                 query.reply(key, msg.encode(sp), encoding="application/json")
 
@@ -422,8 +400,7 @@ class _Server:
     def _diverged(self, exc: DivergedError) -> None:
         """The run left the envelope integrating tick ``self.tick``: say so, as simulate does."""
         self.diverged = True
-        k = self.tick + 1
-        head = {"run": self.cfg.run, "tick": k, "t": k * self.cfg.ts, "sender": self.me}
+        head = self.head(self.tick + 1)
         self.pub_ev.put(msg.encode(plant_events.diverged(exc.divergence, head)))
         self.sent["event"] += 1
         log.warning("plant: %s", exc)
@@ -509,16 +486,15 @@ class _Server:
         self.sent["state"] += self.n
 
     def _remember_states(self, m: Measurement, tripped: np.ndarray, k: int = 0) -> list[bytes]:
-        t = k * self.cfg.ts
-        run, me, state, encode = self.cfg.run, self.me, msg.State, msg.encode
+        head, state, encode = self.head(k), msg.State, msg.encode
         columns = zip(  # Python floats and bools, one call per column (not per element)
             _floats(m.v_od), _floats(m.v_oq), _floats(m.omega), _floats(m.p), _floats(m.q),
             _floats(m.i_od), _floats(m.i_oq), np.asarray(tripped, dtype=bool).tolist(),
             strict=True,
         )
         payloads = [
-            encode(state(run=run, tick=k, t=t, sender=me, dg=i, v_od=v_od, v_oq=v_oq,
-                         omega=omega, p=p, q=q, i_od=i_od, i_oq=i_oq, tripped=trip))
+            encode(state(**head, dg=i, v_od=v_od, v_oq=v_oq, omega=omega, p=p, q=q, i_od=i_od,
+                         i_oq=i_oq, tripped=trip))
             for i, (v_od, v_oq, omega, p, q, i_od, i_oq, trip) in enumerate(columns, start=1)
         ]
         with self.lock:
@@ -527,18 +503,7 @@ class _Server:
 
     def _apply(self, ev: PlantEvent) -> None:
         """Apply one scenario event (:func:`plant.events.apply`, as ``simulate``); publish it."""
-        head = {"run": self.cfg.run, "tick": self.tick, "t": self.tick * self.cfg.ts,
-                "sender": self.me}
-        self.pub_ev.put(msg.encode(plant_events.apply(self.sim, ev, head)))
-        self.sent["event"] += 1
-
-    def _event(self, kind: str, text: str, *, dg: int | None = None, link: str | None = None,
-               value: float | None = None) -> None:
-        if value is not None and not math.isfinite(value):
-            value = None
-        ev = msg.Event(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
-                       sender=self.me, kind=kind, dg=dg, link=link, value=value, text=text)
-        self.pub_ev.put(msg.encode(ev))
+        self.pub_ev.put(msg.encode(plant_events.apply(self.sim, ev, self.head())))
         self.sent["event"] += 1
 
     def _deadlines(self, p50: float, p99: float) -> None:
@@ -550,12 +515,12 @@ class _Server:
         self._event("deadlines", json.dumps(doc), value=pct)
 
     def _clock(self, phase: Literal["start", "tick", "end"]) -> None:
-        c = msg.Clock(run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts,
-                      sender=self.me, phase=phase)
+        c = msg.Clock(**self.head(), phase=phase)
         self.pub_clock.put(msg.encode(c))
         self.sent["clock"] += 1
 
-    def _stats(self) -> msg.Stats:
+    def _timing(self) -> None:
+        """Realtime, at the end: the Events ``timing`` and ``deadlines``."""
         if self.n_jitter or self.overruns:
             j = self.jitter[: self.n_jitter] if self.n_jitter else np.zeros(1)
             p50, p99, worst = np.percentile(j, 50), np.percentile(j, 99), j.max()
@@ -565,17 +530,6 @@ class _Server:
                         f"ticks overran (schedule slipped {self.slip:.3f} s); {self.missed} set "
                         "points missed", value=float(p99))
             self._deadlines(float(p50), float(p99))
-        self.sent["stats"] += 1
-        def by_link(counts: dict[int, int]) -> dict[str, int]:
-            return {keys.Link(dg, keys.PLANT).name: n for dg, n in sorted(counts.items())}
-
-        return msg.Stats(
-            run=self.cfg.run, tick=self.tick, t=self.tick * self.cfg.ts, sender=self.me,
-            role=_ROLE, id=_ID, sent=dict(self.sent),
-            received=by_link(self.inbox.received), late=by_link(self.inbox.late),
-            rejected=dict(self.decoder.rejected),
-            missed=self.missed,
-        )
 
 
 def _floats(values: np.ndarray) -> list[float]:

@@ -40,7 +40,7 @@ from agents.control import (
 )
 from bus.keys import PLANT, Link, Member
 from bus.link_intake import Intake
-from bus.messages import Event, Stats
+from bus.messages import Event, Stats, header
 from gridswarm.experiment.metrics import (
     Trajectory,
     build_report,
@@ -134,12 +134,13 @@ def simulate(
                 sim.set_setpoints(omega_n, v_n)
             rows["wn"][k], rows["vn"][k] = omega_n, v_n
             for ev in due.get(k, ()):
-                records.append(plant_events.apply(sim, ev, _head(k, gains.ts, _PLANT)))
+                records.append(plant_events.apply(sim, ev, header("", k, gains.ts, _PLANT)))
             sim.advance(gains.ts)
             if progress is not None and k % 50 == 0:
                 progress(k, n_ticks)
     except DivergedError as exc:  # what was measured up to tick k stays, as the swarm records it
-        records.append(plant_events.diverged(exc.divergence, _head(k + 1, gains.ts, _PLANT)))
+        head = header("", k + 1, gains.ts, _PLANT)
+        records.append(plant_events.diverged(exc.divergence, head))
         k_end = k
         rows = {key: row[: k + 1] for key, row in rows.items()}
         tripped = tripped[: k + 1]
@@ -160,10 +161,6 @@ def simulate(
 
 
 _PLANT = str(Member("plant", "main"))
-
-
-def _head(tick: int, ts: float, sender: str) -> dict:
-    return {"run": "", "tick": tick, "t": tick * ts, "sender": sender}
 
 
 class _Agents:
@@ -237,7 +234,7 @@ class _Agents:
         for i, intake in enumerate(self.intakes):
             me = Member.agent(i + 1)
             out.append(Stats(
-                **_head(self.end[i], ts, str(me)), role=me.role, id=me.id,
+                **header("", self.end[i], ts, str(me)), role=me.role, id=me.id,
                 sent={"consensus": self.consensus[i], "setpoint": self.setpoints[i]},
                 received=dict(intake.received),
                 dropped=dict(intake.dropped), delayed=dict(intake.delayed),
@@ -245,7 +242,7 @@ class _Agents:
             ))
             set_points[Link(i + 1, PLANT).name] = self.setpoints[i]
         n = len(self.specs)
-        out.append(Stats(**_head(n_ticks, ts, _PLANT), role="plant", id="main",
+        out.append(Stats(**header("", n_ticks, ts, _PLANT), role="plant", id="main",
                          sent={"state": n * (n_ticks + 1)}, received=set_points))
         return out
 
@@ -254,8 +251,8 @@ class _Agents:
             return
         sender = str(Member.agent(i + 1))
         for sm in summaries:
-            records.append(Event(**_head(k, self.gains.ts, sender), kind=sm.kind, link=sm.link,
-                                 value=sm.value, text=sm.text))
+            records.append(Event(**header("", k, self.gains.ts, sender), kind=sm.kind,
+                                 link=sm.link, value=sm.value, text=sm.text))
 
 
 def sim_report(exp: Experiment, result: SimResult, *, run: str, scenario: str,

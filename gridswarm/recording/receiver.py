@@ -391,8 +391,9 @@ class RecordLoop:
     def _event(self, now: int, kind: str, value: float, text: str) -> None:
         """An event of the recorder's own, written straight into the file (it publishes nothing)."""
         tick = self.decoder.now or 0
-        ev = bm.Event(run=self.cfg.run, tick=tick, t=tick * (self.rec.metadata.ts or 0.0),
-                      sender=f"recorder/{self.ident}", kind=kind, value=value, text=text)
+        head = bm.header(self.cfg.run, tick, self.rec.metadata.ts or 0.0,
+                         bm.sender("recorder", self.ident))
+        ev = bm.Event(**head, kind=kind, value=value, text=text)
         msg = self.rec.write(self.event_key, bm.encode(ev), log_time=now, publish_time=now)
         if msg is not None and self.collector is not None:
             self.collector.feed(now, msg)

@@ -80,30 +80,31 @@ def synthetic_messages(
     plant = bm.sender("plant", "main")
     cut_at, restore_at = n_ticks // 3, 2 * n_ticks // 3
     for k in range(n_ticks + 1):
-        t = k * ts
-        yield keys.clock(run), bm.Clock(run=run, tick=k, t=t, sender=plant, phase="tick")
+        head = bm.header(run, k, ts, plant)
+        t = head["t"]
+        yield keys.clock(run), bm.Clock(**head, phase="tick")
         decay = math.exp(-t / 0.1)
         for i in range(1, n_dg + 1):
             v = 380.0 - (4.0 + i) * decay
             w = 2 * math.pi * 50 - (0.5 + 0.1 * i) * decay
             yield keys.state(run, i), bm.State(
-                run=run, tick=k, t=t, sender=plant, dg=i, v_od=v, v_oq=0.01 * i, omega=w,
+                **head, dg=i, v_od=v, v_oq=0.01 * i, omega=w,
                 p=1000.0 * i + 10 * decay, q=200.0 * i, i_od=10.0 + i, i_oq=0.1,
             )  # fmt: skip
         for i in range(1, n_dg + 1):
-            who = bm.sender("agent", keys.agent_id(i))
+            who = bm.header(run, k, ts, bm.sender("agent", keys.agent_id(i)))
             yield keys.consensus(run, i), bm.Consensus(
-                run=run, tick=k, t=t, sender=who, dg=i, e_v=-(4.0 + i) * decay,
+                **who, dg=i, e_v=-(4.0 + i) * decay,
                 e_w=-(0.5 + 0.1 * i) * decay, mp_p=9.4e-5 * 1000.0 * i,
             )  # fmt: skip
             yield keys.setpoint(run, i), bm.Setpoint(
-                run=run, tick=k, t=t, sender=who, dg=i, omega_n=314.2 + 0.1 * decay,
+                **who, dg=i, omega_n=314.2 + 0.1 * decay,
                 v_n=381.0 + decay,
             )  # fmt: skip
         if k in (cut_at, restore_at) and n_dg >= 2:
             kind = "cut" if k == cut_at else "restore"
             yield keys.event(run, "launcher", "main"), bm.Event(
-                run=run, tick=k, t=t, sender="launcher/main", kind=kind, link="1->2",
+                **bm.header(run, k, ts, "launcher/main"), kind=kind, link="1->2",
                 text=f"link 1->2 {kind}",
             )  # fmt: skip
 

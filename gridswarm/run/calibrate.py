@@ -124,8 +124,8 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
         m = sim.measure()
         cols = [np.asarray(getattr(m, f), dtype=float).tolist()
                 for f in ("v_od", "v_oq", "omega", "p", "q", "i_od", "i_oq")]
-        payloads = [msg.encode(msg.State(run="calibration", tick=k, t=k * g.ts,
-                                         sender="plant/main", dg=i + 1, v_od=c[0], v_oq=c[1],
+        head = msg.header("calibration", k, g.ts, "plant/main")
+        payloads = [msg.encode(msg.State(**head, dg=i + 1, v_od=c[0], v_oq=c[1],
                                          omega=c[2], p=c[3], q=c[4], i_od=c[5], i_oq=c[6]))
                     for i, c in enumerate(zip(*cols, strict=True))]
         t1 = clock()
@@ -147,12 +147,11 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
             c = control.share(spec, g, meas)
             held[spec.dg] = c
             omega_n[i], v_n[i] = sp.omega_n, sp.v_n
-            sent.append(msg.encode(msg.Setpoint(run="calibration", tick=k, t=k * g.ts,
-                                                sender=f"agent/dg{spec.dg}", dg=spec.dg,
-                                                omega_n=sp.omega_n, v_n=sp.v_n)))
+            own = msg.header("calibration", k, g.ts, f"agent/dg{spec.dg}")
+            sent.append(msg.encode(msg.Setpoint(**own, dg=spec.dg, omega_n=sp.omega_n,
+                                                v_n=sp.v_n)))
             c_payloads[spec.dg] = msg.encode(msg.Consensus(
-                run="calibration", tick=k, t=k * g.ts, sender=f"agent/dg{spec.dg}",
-                dg=spec.dg, e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p))
+                **own, dg=spec.dg, e_v=c.e_v, e_w=c.e_w, mp_p=c.mp_p))
             sent.append(c_payloads[spec.dg])
             worst = max(worst, clock() - a0)
         t2 = clock()

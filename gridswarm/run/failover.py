@@ -124,8 +124,8 @@ class Failover:
         text = (f"the recorder exited with code {code} at about tick {died}; run.{n}.mcap "
                 f"records from about tick {sw.tick} on")
         sw.pub_event.put(msg.encode(msg.Event(
-            run=sw.run_id, tick=sw.tick, t=sw.tick * ts,
-            sender=str(keys.LAUNCHER), kind="lost", value=(sw.tick - died) * ts, text=text)))
+            **msg.header(sw.run_id, sw.tick, ts, str(keys.LAUNCHER)), kind="lost",
+            value=(sw.tick - died) * ts, text=text)))
         sw.sent += 1
         log.warning("%s", text)
 

@@ -530,8 +530,7 @@ class _Swarm:
             return
         if self.started:  # the run's wall time goes into the record, so a report of the file
             self.pub_event.put(msg.encode(msg.Event(  # alone gives the same wall_s and rtf
-                run=self.run_id, tick=self.tick, t=self.tick * self.exp.gains.ts,
-                sender=msg.sender("launcher", "main"), kind="end", value=self.wall_s,
+                **self._head(), kind="end", value=self.wall_s,
                 text=f"run ended ({why}) after {self.wall_s:.3f} s wall",
             )))
             self.sent += 1
@@ -554,11 +553,12 @@ class _Swarm:
 
     def _control(self, pub: zenoh.Publisher, action: Literal["start", "stop"], text: str
                  ) -> None:  # fmt: skip
-        pub.put(msg.encode(msg.Control(run=self.run_id, tick=self.tick,
-                                       t=self.tick * self.exp.gains.ts,
-                                       sender=msg.sender("launcher", "main"),
-                                       action=action, text=text)))
+        pub.put(msg.encode(msg.Control(**self._head(), action=action, text=text)))
         self.sent += 1
+
+    def _head(self) -> msg.Header:
+        """The header of the launcher's message of the current tick."""
+        return msg.header(self.run_id, self.tick, self.exp.gains.ts, str(keys.LAUNCHER))
 
     # ---- bus --------------------------------------------------------------------------------
     def _session(self):
