@@ -40,6 +40,10 @@ stays until the plant says the run is over (its Clock ``end``) or has gone, then
 Stats at once. The agent of a DG that trips stops.
 A dropped or delayed own measurement leaves the newest one that is due in use.
 
+The process shell (joining, the config section, signals and the stop command, Events, the final
+Stats and the wait until they are recorded) is :class:`bus.process.RoleProcess`; this module
+holds what is the agent's own.
+
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
 time for) with the newest neighbour values it holds, and never waits for neighbours; link
 delays are then in seconds of wall time.

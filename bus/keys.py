@@ -293,7 +293,7 @@ def event(run: str, role: str, id: str) -> str:
     >>> event("r1", "agent", "dg3")
     'gs/r1/event/agent/dg3'
     """
-    return f"{_run(run)}/event/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "event", role, id)
 
 
 def event_all(run: str) -> str:
@@ -336,7 +336,7 @@ def ack(run: str, role: str, id: str) -> str:
     >>> ack("r1", "agent", "dg3")
     'gs/r1/ack/agent/dg3'
     """
-    return f"{_run(run)}/ack/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "ack", role, id)
 
 
 def ack_all(run: str) -> str:
@@ -351,7 +351,7 @@ def control_all(run: str) -> str:
 
 def stats(run: str, role: str, id: str) -> str:
     """Key of the final counters that process ``role``/``id`` publishes at its end."""
-    return f"{_run(run)}/stats/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "stats", role, id)
 
 
 def stats_all(run: str) -> str:
@@ -365,7 +365,7 @@ def log(run: str, role: str, id: str) -> str:
     >>> log("r1", "agent", "dg3")
     'gs/r1/log/agent/dg3'
     """
-    return f"{_run(run)}/log/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "log", role, id)
 
 
 def log_all(run: str, role: str | None = None) -> str:
@@ -394,7 +394,7 @@ def logs(run: str, n_dg: int) -> list[str]:
 
 def alive(run: str, role: str, id: str) -> str:
     """Liveliness token key of process ``role``/``id`` (agents: ``id = agent_id(dg)``)."""
-    return f"{_run(run)}/alive/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "alive", role, id)
 
 
 def alive_all(run: str, role: str | None = None) -> str:
@@ -411,12 +411,17 @@ def recorded(run: str, role: str, id: str) -> str:
     >>> recorded("r1", "plant", "main")
     'gs/r1/recorded/plant/main'
     """
-    return f"{_run(run)}/recorded/{check_part(role, 'role')}/{check_part(id, 'id')}"
+    return _member_key(run, "recorded", role, id)
 
 
 def recorded_all(run: str) -> str:
     """Key expression matching every :func:`recorded` token of a run."""
     return f"{_run(run)}/recorded/**"
+
+
+def _member_key(run: str, kind: str, role: str, id: str) -> str:
+    """``gs/<run>/<kind>/<role>/<id>``: a key that belongs to one member of the run."""
+    return f"{_run(run)}/{kind}/{check_part(role, 'role')}/{check_part(id, 'id')}"
 
 
 def all(run: str) -> str:

@@ -29,6 +29,10 @@ physical envelope (:meth:`plant.model.Simulator.advance` raises
 (:func:`plant.events.diverged`, the record ``simulate`` keeps) before them and exits with
 code 3.
 
+The process shell (joining, the config section, signals and the stop command, Events, the final
+Stats and the wait until they are recorded) is :class:`bus.process.RoleProcess`; this module
+holds what is the plant's own.
+
 The set points (the per-tick traffic) go into one FIFO channel that the loop reads itself
 (a :class:`bus.inbox.Feed`):
 no Python runs on Zenoh's threads for them, and the loop is woken by the channel only while it

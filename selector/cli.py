@@ -14,6 +14,7 @@ prints as one line with exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -123,15 +124,7 @@ def render(sel: Selection, console: Console) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    cfg = SelectConfig(
-        graph=args.graph,
-        m=args.m,
-        rate=args.rate,
-        g=args.g,
-        c=args.c,
-        method=args.method,
-        json=args.json,
-    )
+    cfg = SelectConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(SelectConfig)})
     return main(cfg)
 
 
