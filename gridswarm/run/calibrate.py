@@ -32,9 +32,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from bus.session import Mode
     from gridswarm.experiment.scenario import Experiment
 
-__all__ = ["BUDGET_S", "TickCost", "refusal", "stable_gains", "tick_cost"]
+__all__ = ["BUDGET_S", "BUS_BUDGET_S", "HOPS", "BusCost", "TickCost", "bus_cost",
+           "realtime_cost", "refusal", "stable_gains", "tick_cost"]
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +46,18 @@ warm-up comes on top)."""
 
 _MIN_TICKS = 100
 """Ticks timed at least: the first ones, in the islanding transient, cost the integrator most."""
+
+HOPS = 3
+"""One-way bus hops on a tick's critical path: the plant's State out to the agent, its Consensus
+to the neighbours (who need it at their next computation) and its Setpoint back to the plant."""
+
+BUS_BUDGET_S = 1.5
+"""Wall seconds the bus's round trips may take at most (router and sessions included)."""
+
+_ROUNDS = 40
+"""Round trips timed (after :data:`_WARMUP_ROUNDS` untimed ones), unless the budget ends first."""
+
+_WARMUP_ROUNDS = 5
 
 
 @dataclass(frozen=True)
@@ -64,6 +78,10 @@ class TickCost:
         CPUs this process may run on.
     ticks : int
         Ticks timed.
+    bus : BusCost or None
+        The bus's cost, measured through a router (:func:`bus_cost`); None: left out.
+    messages : int
+        Messages one tick sends (states, set points, consensus), each costing the bus's CPU.
     """
 
     plant_s: float
@@ -72,17 +90,63 @@ class TickCost:
     cpu_s: float
     cpus: int
     ticks: int
+    bus: BusCost | None = None
+    messages: int = 0
+
+    @property
+    def path_s(self) -> float:
+        """The critical path of a tick [s]: plant, slowest agent, :data:`HOPS` one-way hops."""
+        hops = HOPS * self.bus.one_way_s if self.bus is not None else 0.0
+        return self.plant_s + self.agent_s + hops
+
+    @property
+    def total_cpu_s(self) -> float:
+        """Every process's CPU of a tick, the bus's share of its messages included [s]."""
+        per_msg = self.bus.cpu_per_msg_s if self.bus is not None else 0.0
+        return self.cpu_s + self.messages * per_msg
 
     @property
     def floor_s(self) -> float:
-        """The shortest period that could be held at all [s]: the critical path or the CPU."""
-        return max(self.plant_s + self.agent_s, self.cpu_s / self.cpus)
+        """The shortest period that could be held at all [s]: the critical path or the CPU.
+
+        >>> c = TickCost(plant_s=1e-4, agent_s=5e-5, recorder_s=0, cpu_s=6e-4, cpus=2, ticks=100)
+        >>> round(c.floor_s * 1e6), round(dataclasses.replace(
+        ...     c, bus=BusCost(one_way_s=2e-4, cpu_per_msg_s=0, rounds=40)).floor_s * 1e6)
+        (300, 750)
+        """
+        return max(self.path_s, self.total_cpu_s / self.cpus)
 
     def describe(self) -> str:
-        """One phrase for people."""
-        return (f"a tick costs at least {_ms(self.floor_s)} here (plant {_ms(self.plant_s)}, "
-                f"slowest agent {_ms(self.agent_s)}, {_ms(self.cpu_s)} of CPU in all on "
-                f"{self.cpus} CPU{'s' if self.cpus > 1 else ''}, {self.ticks} ticks timed)")
+        """One phrase for people: the floor and what it was made of."""
+        bus = ("bus not measured" if self.bus is None else
+               f"{HOPS} bus hops of {_ms(self.bus.one_way_s)} (median of {self.bus.rounds} "
+               f"round trips through a router)")
+        cpu = (f"{_ms(self.total_cpu_s)} of CPU in all" + (
+            f" with the bus's {_ms(self.total_cpu_s - self.cpu_s)} for {self.messages} messages"
+            if self.bus is not None else ""))
+        return (f"a tick costs at least {_ms(self.floor_s)} here (plant {_ms(self.plant_s)} + "
+                f"slowest agent {_ms(self.agent_s)} + {bus} = {_ms(self.path_s)} in a row; "
+                f"{cpu} on {self.cpus} CPU{'s' if self.cpus > 1 else ''}; "
+                f"{self.ticks} ticks timed)")
+
+
+@dataclass(frozen=True)
+class BusCost:
+    """The measured cost of the bus on this machine (:func:`bus_cost`).
+
+    Attributes
+    ----------
+    one_way_s : float
+        Half the median round trip of a small message between two sessions [s].
+    cpu_per_msg_s : float
+        CPU of this process per message sent and received (both ends' Zenoh work) [s].
+    rounds : int
+        Round trips timed.
+    """
+
+    one_way_s: float
+    cpu_per_msg_s: float
+    rounds: int
 
 
 def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
@@ -175,7 +239,78 @@ def tick_cost(exp: Experiment, budget_s: float = BUDGET_S) -> TickCost:
     med = lambda xs: float(np.median(xs))  # noqa: E731
     cpu = med(np.add(plant_t, rec_t)) + med(agent_t) * len(specs)
     return TickCost(plant_s=med(plant_t), agent_s=med(agent_t), recorder_s=med(rec_t),
-                    cpu_s=cpu, cpus=_cpus(), ticks=k)
+                    cpu_s=cpu, cpus=_cpus(), ticks=k, messages=n + 2 * len(specs))
+
+
+def realtime_cost(exp: Experiment, bus_mode: str | None = None) -> TickCost:
+    """:func:`tick_cost` with the bus's cost (:func:`bus_cost` in the run's ``bus_mode``)."""
+    from bus.session import DEFAULT_MODE
+
+    mode: Mode = "client" if bus_mode == "client" else DEFAULT_MODE
+    return dataclasses.replace(tick_cost(exp), bus=bus_cost(mode))
+
+
+def bus_cost(mode: Mode = "peer", budget_s: float = BUS_BUDGET_S) -> BusCost | None:
+    """Time round trips of a small message through a router of this process's own.
+
+    A router (in this process: the run's is not up yet, and no child may start after a Zenoh
+    thread with Python to run before its exec) and two sessions joining it in ``mode``, as the
+    plant and the agents do; one publishes a ping of a State's size, the other's subscriber
+    publishes it back. :data:`_ROUNDS` round trips are timed after :data:`_WARMUP_ROUNDS`
+    (the first ones wait for the subscriptions to meet), all within ``budget_s`` of wall time;
+    this process's CPU over the timed ones (both sessions, and the router's forwarding) is the
+    bus's CPU per message. None when fewer than 3 came back (logged): the bus is left out.
+
+    Parameters
+    ----------
+    mode : {"peer", "client"}
+        How the two sessions join (the run's bus mode).
+    budget_s : float
+        Wall seconds it may take at most.
+    """
+    import statistics
+    import threading
+
+    import zenoh
+
+    from bus.exceptions import BusError
+    from bus.session import open_session, router_locators
+
+    deadline = time.perf_counter() + budget_s
+    back = threading.Event()
+    times: list[float] = []
+    payload = bytes(200)
+    try:
+        with open_session(mode="router") as router:
+            connect = router_locators(router, timeout=budget_s)[0]
+            with (open_session(connect, mode=mode, credentials=None) as a,
+                  open_session(connect, mode=mode, credentials=None) as b,
+                  b.declare_publisher("gs-calibration/pong") as pong,
+                  b.declare_subscriber("gs-calibration/ping", lambda s: pong.put(s.payload)),
+                  a.declare_subscriber("gs-calibration/pong", lambda s: back.set()),
+                  a.declare_publisher("gs-calibration/ping") as ping):  # fmt: skip
+                cpu0, warm = 0.0, 0
+                while len(times) < _ROUNDS and (left := deadline - time.perf_counter()) > 0:
+                    back.clear()
+                    t0 = time.perf_counter()
+                    ping.put(payload)
+                    if not back.wait(min(0.2, left)):
+                        continue  # not matched yet, or lost
+                    if warm < _WARMUP_ROUNDS:
+                        warm += 1
+                        cpu0 = time.process_time()
+                        continue
+                    times.append(time.perf_counter() - t0)
+                cpu = time.process_time() - cpu0
+    except (BusError, OSError, zenoh.ZError) as exc:
+        log.warning("realtime: the bus could not be timed (%s); it is left out", exc)
+        return None
+    if len(times) < 3:
+        log.warning("realtime: %d round trips came back in %g s; the bus is left out",
+                    len(times), budget_s)
+        return None
+    return BusCost(one_way_s=statistics.median(times) / 2,
+                   cpu_per_msg_s=cpu / (2 * len(times)), rounds=len(times))
 
 
 def stable_gains(exp: Experiment, ts: float, act_ticks: int = 1) -> dict[str, float] | None:

@@ -97,7 +97,7 @@ def main(cfg: RunOptions) -> dict:
     seed = exp.scenario.run.seed if cfg.seed is None else cfg.seed
     mode = cfg.mode or exp.scenario.run.mode
     if mode == "realtime":
-        _check_realtime(exp, cfg.force)
+        _check_realtime(exp, cfg.force, cfg.bus_mode)
     run_id = new_run_id(exp.scenario.run.name or Path(cfg.scenario).stem, seed)
     doc = build_config(exp, run_id, seed=seed, mode=mode, deadline_s=cfg.deadline_s,
                        clock_every=cfg.clock_every, scenario_name=str(cfg.scenario))
@@ -156,11 +156,11 @@ def register(subparsers) -> None:
 # --------------------------------------------------------------------------------- internals
 
 
-def _check_realtime(exp: Any, force: bool) -> None:
+def _check_realtime(exp: Any, force: bool, bus_mode: str | None) -> None:
     """Refuse a realtime period this machine cannot hold (:mod:`gridswarm.run.calibrate`)."""
-    from gridswarm.run.calibrate import refusal, tick_cost
+    from gridswarm.run.calibrate import realtime_cost, refusal
 
-    cost = tick_cost(exp)
+    cost = realtime_cost(exp, bus_mode)
     line = refusal(exp, cost)
     if line is None:
         log.info("realtime: %s", cost.describe())
