@@ -6,20 +6,26 @@ with nothing else of the run started yet, the Python work of the run's ticks: th
 agent's (its State decoded, :func:`agents.control.step` and :func:`agents.control.share`, its
 Setpoint and Consensus encoded, its in-neighbours' decoded), plus the recorder's decode of every
 message; for at most :data:`BUDGET_S` of wall time, on the scenario's own plant after its
-warm-up, in CPU time (what others run on the machine meanwhile does not count). From it:
+warm-up, in CPU time (what others run on the machine meanwhile does not count).
 
-- the **critical path** of a tick: the plant's tick plus the slowest agent's (a set point
-  computed from the state of tick k must be at the plant by tick k + 1);
-- the **CPU of a tick** over the CPUs this process may use (every process's work has to fit
-  into the period on them).
+Then the bus (:func:`bus_cost`): a few dozen round trips of a State-sized message between two
+sessions (in the run's bus mode) through a router, in this process, in well under a second (at
+most :data:`BUS_BUDGET_S`); the median's half is the one-way latency of a hop (wall time: the
+machine's load now counts there), this process's CPU over them the bus's CPU per message. From it:
 
-The larger is the cost of a tick, :attr:`TickCost.floor_s`. It is a lower bound: the bus
-(Zenoh's threads, the wake-ups of eight processes) costs about as much again (``bench/bus.py``
-measures it), so a period at the floor misses deadlines, and the launcher also says, during the
-run, when more than 1% are missed over a second. A period below the floor cannot be held at
-all, and ``gridswarm run`` refuses it (``--force`` runs it anyway), with the period it could
-hold and the gains that are stable there with realtime's period of actuation delay
-(:func:`stable_gains`).
+- the **critical path** of a tick: the plant's tick plus the slowest agent's plus :data:`HOPS`
+  one-way hops (State out, Consensus to the neighbours, Setpoint back): a set point computed
+  from the state of tick k must be at the plant by tick k + 1;
+- the **CPU of a tick**, the bus's CPU of its messages included, over the CPUs this process may
+  use (the eight processes of a run share them).
+
+The larger is the cost of a tick, :attr:`TickCost.floor_s`, and the refusal's line says what it
+was made of. It is a lower bound (the wake-ups of eight processes on few CPUs, and whatever
+else the machine runs, come on top), so a period at the floor may still miss deadlines, and the
+launcher also says, during the run, when more than 1% are missed over a second. A period below
+the floor cannot be held at all, and ``gridswarm run`` refuses it (``--force`` runs it anyway),
+with the period it could hold and the gains that are stable there with realtime's period of
+actuation delay (:func:`stable_gains`).
 """
 
 from __future__ import annotations
