@@ -326,8 +326,8 @@ def _swarm_rows(quick: bool) -> dict[str, object]:
         paper = ROOT / "scenarios" / "ring5_pin3.toml"
         found["paper"] = swarm_run(paper, tmp / "paper")
         found["paper_sim"] = _simulate(paper)
-    found["realtime"] = swarm_run(cheap, tmp / "rt", "--mode", "realtime")
-    found["realtime200"] = swarm_run(slow, tmp / "rt200", "--mode", "realtime")
+    found["realtime"] = swarm_run(cheap, tmp / "rt", "--mode", "realtime", "--force")
+    found["realtime200"] = swarm_run(slow, tmp / "rt200", "--mode", "realtime", "--force")
     return found
 
 
