@@ -169,7 +169,9 @@ def test_a_flood_of_garbage_changes_nothing_and_is_counted(tmp_path, wait_for_li
     links = report["messages"]["links"]
     for dg in range(1, N_DG + 1):
         assert 0 < links[f"{dg}->plant"]["rejected"] <= sent[keys.setpoint(run, dg)], dg
-        assert 0 < links[f"plant->{dg}"]["rejected"] <= sent[keys.state(run, dg)], dg
+        # agent i reads the plant's states and its clock (the end of a run): both the plant's
+        assert 0 < links[f"plant->{dg}"]["rejected"] <= (sent[keys.state(run, dg)]
+                                                        + sent[keys.clock(run)]), dg
 
     # the genuine trajectories are the clean run's
     missed = sum(report["messages"]["missed"].values())

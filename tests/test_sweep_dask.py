@@ -95,7 +95,7 @@ def test_grid_gives_one_row_per_run_equal_to_its_report(grid):
     by_pins = {r["control.pins"]: r["dg.DG1.final.v_od"] for r in rows}
     assert by_pins["[3]"] != by_pins["[1, 3]"]
     plots = sorted(p.name for p in (out / "plots").iterdir())
-    assert "rate_v_vs_control.pins.png" in plots and "dg.DG5.final.v_od_vs_control.c_p.png" in plots
+    assert "rate_v_vs_control_pins.png" in plots and "dg_DG5_final_v_od_vs_control_c_p.png" in plots
 
 
 @pytest.mark.slow
