@@ -3,8 +3,9 @@
 Which DGs should receive the voltage and frequency references so that the errors of the
 distributed secondary control decay fastest (Pinning Problem 1, given m pins), or with the fewest
 pins for a desired rate (Problem 2)? Everything here is a pure function of a communication graph
-(:mod:`selector.graphs`): phi(Z) and its spectrum (:mod:`selector.spectral`), the paper's path and
-degree measures and Algorithms 1-2 (:mod:`selector.paper`), the Appendix bounds
+(:mod:`selector.graphs`; generated ones, and a graph argument of any form, in
+:mod:`selector.generators`): phi(Z) and its spectrum (:mod:`selector.spectral`), the paper's path
+and degree measures and Algorithms 1-2 (:mod:`selector.paper`), the Appendix bounds
 (:mod:`selector.bounds`), comparison methods (:mod:`selector.methods`), :func:`select`, and the
 consensus as the agents run it, sampled with late neighbour values (:mod:`selector.sampled`).
 
@@ -28,12 +29,12 @@ from selector.exceptions import (
 
 if TYPE_CHECKING:
     from selector.bounds import corrected_bounds, layers, paper_bounds
+    from selector.generators import GraphSpec, generate, load_graph, parse_spec
     from selector.graphs import (
         BUILTIN,
         adjacency,
         builtin,
         laplacian,
-        load_graph,
         parse_edgelist,
         read_edgelist,
     )
@@ -51,9 +52,12 @@ _WHERE = {
     "adjacency": "selector.graphs",
     "builtin": "selector.graphs",
     "laplacian": "selector.graphs",
-    "load_graph": "selector.graphs",
     "parse_edgelist": "selector.graphs",
     "read_edgelist": "selector.graphs",
+    "GraphSpec": "selector.generators",
+    "generate": "selector.generators",
+    "load_graph": "selector.generators",
+    "parse_spec": "selector.generators",
     "METHODS": "selector.methods",
     "algorithm1": "selector.paper",
     "algorithm2": "selector.paper",
@@ -79,6 +83,7 @@ __all__ = [
     "METHODS",
     "ExactLimitError",
     "GraphError",
+    "GraphSpec",
     "NoSpanningTreeError",
     "ParameterError",
     "Selection",
@@ -89,6 +94,7 @@ __all__ = [
     "builtin",
     "corrected_bounds",
     "deg",
+    "generate",
     "iteration_matrix",
     "laplacian",
     "layers",
@@ -96,6 +102,7 @@ __all__ = [
     "load_graph",
     "paper_bounds",
     "parse_edgelist",
+    "parse_spec",
     "path",
     "path_length",
     "phi",

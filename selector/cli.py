@@ -5,7 +5,7 @@
 
 GRAPH is a built-in graph (``ring5``, ``bidram4``), a generated graph ``KIND:N[,KEY=VALUE...]``
 (``small-world:20,k=4,p=0.2,seed=1``, ``erdos-renyi:30,p=0.2``, ``ring:10,directed=true``,
-``path:N``, ``star:N``, ``geometric:N,radius=0.3``; :func:`selector.graphs.parse_spec`) or an
+``path:N``, ``star:N``, ``geometric:N,radius=0.3``; :func:`selector.generators.parse_spec`) or an
 edge-list file (one ``FROM TO`` link per line, DGs from 1, ``#`` comments). Bad input raises a
 :class:`selector.exceptions.SelectorError` (a ``ValueError``), which the ``gridswarm`` entry point
 prints as one line with exit code 2.

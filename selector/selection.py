@@ -19,7 +19,8 @@ import networkx as nx
 from selector._engine import Spectrum
 from selector.bounds import bounds as _bounds
 from selector.exceptions import ParameterError
-from selector.graphs import _size, check_reachable, load_graph, root_groups
+from selector.generators import load_graph
+from selector.graphs import _size, check_reachable, root_groups
 from selector.methods import Choice
 from selector.methods import method as _method
 from selector.paper import (

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from gridswarm.exceptions import ScenarioError
 from gridswarm.experiment.scenario import parse_scenario, resolve
 from selector.exceptions import GraphError
-from selector.graphs import (
+from selector.generators import (
     GraphSpec,
     erdos_renyi_graph,
     generate,

@@ -25,7 +25,7 @@ from bus.link_intake import CutStep
 from gridswarm.exceptions import ScenarioError
 from plant.events import PlantEvent
 from plant.params import LoadSpec, PlantConfig
-from selector.graphs import GraphSpec
+from selector.generators import GraphSpec
 
 if TYPE_CHECKING:
     from plant.systems import System
@@ -433,7 +433,7 @@ def read_system(name: str, path: Path | None, source: str) -> System | None:
 
 
 def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -> nx.DiGraph:
-    from selector import graphs
+    from selector import generators, graphs
     from selector.exceptions import SelectorError
 
     name = scenario.run.system
@@ -449,7 +449,7 @@ def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -
     try:
         if isinstance(spec, GraphSpec):
             pos = [system.bus_xy[b - 1] for b in system.dg_bus] if system.bus_xy else None
-            graph = graphs.generate(spec, n, pos=pos)
+            graph = generators.generate(spec, n, pos=pos)
         elif spec in graphs.BUILTIN:
             graph = graphs.builtin(spec)
         else:

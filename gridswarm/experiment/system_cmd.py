@@ -10,7 +10,7 @@ the loads; ``--png`` draws the buses, the lines, the DGs and the communication g
 is imported only then; the file is written whole or not at all). ``--graph`` names the
 communication graph to show: a built-in, an edge-list file, or a generated graph
 ``KIND[,KEY=VALUE...]`` (``small-world,k=4,p=0.2,seed=1``; see
-:func:`selector.graphs.parse_spec`); by default the system's own (none for a system file).
+:func:`selector.generators.parse_spec`); by default the system's own (none for a system file).
 """
 
 from __future__ import annotations
@@ -221,7 +221,7 @@ def _is_scenario(target: str) -> bool:
 def _graph_arg(text: str):
     """``--graph``: a generated graph (``KIND[:N][,KEY=VALUE...]``) or a name / file as is."""
     from selector.exceptions import SelectorError
-    from selector.graphs import GENERATED, parse_spec
+    from selector.generators import GENERATED, parse_spec
 
     kind, _, rest = text.partition(",")
     head = kind.partition(":")[0]
