@@ -1,9 +1,11 @@
 """``gridswarm run``: launch a swarm (router, recorder, plant, one agent per DG) and supervise it.
 
 This module is the orchestration only: the options and the configuration document are
-:mod:`gridswarm.run.options`, a child process is a :class:`gridswarm.run.children.Child`, the
-message counters are :mod:`gridswarm.experiment.message_counts` and the report is
-:mod:`gridswarm.experiment.metrics`. What a run does, in order:
+:mod:`gridswarm.run.options`, a child process is a :class:`gridswarm.run.children.Child`, a
+secured run's credentials and the lines that invite external agents are
+:mod:`gridswarm.run.credentials`, and ``report.json`` is written by
+:mod:`gridswarm.run.outcome` (the report's metrics are :mod:`gridswarm.experiment.metrics`).
+What a run does, in order:
 
 1. validate the scenario (:func:`gridswarm.experiment.scenario.load_scenario`) and the options
    (:func:`gridswarm.run.options.check_options`); nothing starts on a bad one;
@@ -36,16 +38,11 @@ new agent rejoins from the plant's current tick.
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import queue
-import re
-import shlex
 import shutil
 import signal
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -61,14 +58,14 @@ from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from gridswarm.exceptions import LaunchError, UsageError
-from gridswarm.experiment import message_counts as counts
 from gridswarm.experiment.metrics import diverged_line, exit_code
-from gridswarm.files import write_atomic
 from gridswarm.run.calibrate import MissWatch
 from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
-from gridswarm.run.failover import Failover, join_segments, write_router_file
+from gridswarm.run.credentials import child_env, invite_external, make_credentials
+from gridswarm.run.failover import Failover, write_router_file
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
+from gridswarm.run.outcome import Rejects, write_report
 from gridswarm.run_folders import ROUTER_FILE
 from plant.exceptions import DivergedError
 
@@ -206,7 +203,7 @@ class _Swarm:
         self.ended = False
         self.diverged = False  # the plant left its envelope and ended the run (exit code 3)
         self.n_events = 0  # drops, delays, misses ... seen (with the progress bar only)
-        self.rejects = _Rejects()
+        self.rejects = Rejects()
         self.misses = MissWatch(len(doc["agents"]), exp.gains.ts)  # realtime: said at once
         self.failover = Failover(self, standby=cfg.standby)
         self.lost: list[str] = []  # children that ended without a clean stop, not brought back
@@ -303,27 +300,12 @@ class _Swarm:
 
     def _secure(self) -> None:
         """A secured run: credentials per process, the router's files in a private folder."""
-        if not self.exp.scenario.run.security:
-            return
-        self.creds = security.generate(self.exp.n_dg)
-        self.secrets = Path(tempfile.mkdtemp(prefix=f"gs-{self.run_id}-"))  # mode 0700
-        security.write_router_files(self.secrets, self.run_id, self.creds)
-        if any(endpoint.startswith("tls/") for endpoint in self.cfg.listen):
-            hosts = list(dict.fromkeys([*security.tls_hosts(self.cfg.listen),
-                                        *self.cfg.tls_names]))  # fmt: skip
-            self.router_tls, files = security.make_tls(self.secrets, self.creds, hosts)
-            self.creds = security.with_tls(self.creds, files)
-            log.info("TLS certificates for %s in %s", ", ".join(hosts), self.secrets)
-        self.creds["operator/main"].write_env(self.secrets / "operator.env")
-        log.warning("secured run: credentials for 'gridswarm link' in %s (deleted at the end)",
-                    self.secrets / "operator.env")
+        if self.exp.scenario.run.security:
+            self.creds, self.secrets, self.router_tls = make_credentials(
+                self.run_id, self.exp.n_dg, self.cfg.listen, self.cfg.tls_names)
 
     def _env(self, member: str | None) -> dict[str, str]:
-        """A child's environment: ours without credentials, plus its own on a secured run."""
-        env = {k: v for k, v in os.environ.items() if k not in security.ENV_ALL}
-        if self.creds is not None and member is not None:
-            env.update(self.creds[member].env())
-        return env
+        return child_env(self.creds, member)
 
     def _start_router(self) -> None:
         from bus.router import READY
@@ -382,7 +364,7 @@ class _Swarm:
     def _wait_ready(self) -> None:
         """Wait until every child's token is present; a child that exits first is an error."""
         want = self._expected_tokens()
-        self._invite_external()
+        invite_external(self.run_id, self.cfg.external, self.locators, self.creds, self.secrets)
         deadline = time.monotonic() + self.cfg.start_timeout_s
         while True:
             recorder_ok = any(k.startswith(keys.alive_all(self.run_id, "recorder")[:-1])
@@ -402,36 +384,6 @@ class _Swarm:
                 raise LaunchError(f"not alive after {self.cfg.start_timeout_s:g} s: "
                                   f"{', '.join(missing)}")
             self._next_event(0.2)
-
-    def _invite_external(self) -> None:
-        """Say how each external agent joins (and where its credentials are, if secured)."""
-        for dg in self.cfg.external:
-            cmd = (f"gridswarm agent --run {self.run_id} --dg {dg} --connect {self.locator} "
-                   "--bus-mode client")  # fmt: skip
-            if self.creds is not None and self.secrets is not None:
-                path = self.secrets / f"agent-dg{dg}.env"
-                self.creds[f"agent/{keys.agent_id(dg)}"].write_env(path)
-                cmd = f"(set -a; . {shlex.quote(str(path))}; set +a; exec {cmd})"
-            also = f" (the router also listens on {' '.join(self.locators[1:])})"
-            log.warning("waiting for DG%d's agent to join: %s%s", dg, cmd,
-                        also if len(self.locators) > 1 else "")
-        if self.cfg.external:
-            self._invite_routers()
-
-    def _invite_routers(self) -> None:
-        """Say how a router of another host joins this one (the agents there join it instead)."""
-        proto = self.locator.split("/", 1)[0]
-        cmd = f"gridswarm router --listen {proto}/HOST:7447 --connect {self.locator}"
-        if self.creds is not None and self.secrets is not None:
-            path = self.secrets / "router-mesh.env"
-            self.creds[security.MESH].write_env(path)
-            cmd += (f" --users {shlex.quote(str(self.secrets / 'users.txt'))}"
-                    f" --acl {shlex.quote(str(self.secrets / 'acl.json'))}")
-            cmd = f"(set -a; . {shlex.quote(str(path))}; set +a; exec {cmd})"
-        named = ("; HOST one that the certificates name: this host's, or a --tls-name"
-                 if proto == "tls" else "")  # fmt: skip
-        log.warning("a router joins the mesh: %s (then an agent there joins with --connect "
-                    "%s/HOST:7447%s)", cmd, proto, named)
 
     def _supervise(self) -> None:
         """Until the plant has ended: progress, restarts, failures."""
@@ -584,7 +536,8 @@ class _Swarm:
 
     def _on_recorder_log(self, sample: zenoh.Sample) -> None:
         """The recorder's warnings (it falls behind, it lacks a Stats), said here at once; its
-        rejected messages once per kind (:class:`_Rejects`), the payloads left to its log."""
+        rejected messages once per kind (:class:`gridswarm.run.outcome.Rejects`), the payloads
+        left to its log."""
         rec = self.decoder.decode(sample.payload.to_bytes(), msg.Log, key=str(sample.key_expr))
         if rec is None or rec.level < 3:
             return
@@ -643,88 +596,12 @@ class _Swarm:
         return (self.folder / "run.mcap").exists()
 
     def _report(self, partial: bool) -> dict:
-        """``report.json``: the same function ``gridswarm report RUN.mcap`` uses, on the file."""
-        from gridswarm.recording.report_cmd import report_from_mcap
-
-        path = self.folder / "run.mcap"
-        segments = join_segments(self.folder)
-        try:
-            report = report_from_mcap(path, scenario=str(self.cfg.scenario), wall_s=self.wall_s)
-        except (OSError, ValueError) as exc:
-            if not partial:
-                raise LaunchError(f"{path}: cannot read the recording back: {exc}") from None
-            log.warning("no report: %s", exc)
-            messages = counts.message_table(list(self.stats.values()), launcher_sent=self.sent,
-                                     n_dg=self.exp.n_dg)
-            return {"run": self.run_id, "messages": messages, "partial": True}
-        if partial:
-            report["partial"] = True
-        if segments:
-            report["recording"]["segments"] = segments
-        write_atomic(self.folder / "report.json", json.dumps(report, indent=2) + "\n")
-        for line in self.rejects.summary(_recorder_rejected(path)):
-            log.warning("recorder: %s", line)
-        return report
-
-
-class _Rejects:
-    """The recorder's rejected messages as the terminal shows them: one line per kind.
-
-    A kind is the reason and the message type (``tick out of window``, ``setpoint``); the
-    recorder logs the first reject of each key owner (:class:`bus.decoder.Decoder`), with its
-    payload, to its log and the MCAP; here the first of each kind is said in one line, and
-    :meth:`summary` gives each kind's count at the end.
-
-    >>> r = _Rejects()
-    >>> text = ("rejected a message on gs/r/agent/dg1/setpoint (agent/dg1): tick out of window; "
-    ...         "payload b'{...}' (further rejects on agent/dg1's keys are only counted)")
-    >>> r.see(text).split(" (")[0]
-    'rejected setpoint messages: tick out of window'
-    >>> r.see(text.replace("dg1", "dg2")), r.see("the recorder caught up") is None
-    ('', True)
-    >>> r.summary({"agent/dg1": 3, "agent/dg2": 4, "plant/main": 1})
-    ['rejected 7 setpoint messages: tick out of window (agent/dg1 3, agent/dg2 4)']
-    """
-
-    _LINE = re.compile(r"rejected a message on (\S+) \(([^)]*)\): (.+?); payload ")
-
-    def __init__(self) -> None:
-        self.owners: dict[tuple[str, str], list[str]] = {}
-
-    def see(self, text: str) -> str | None:
-        """None if ``text`` is not a reject; else the line to say now ('' when said before)."""
-        m = self._LINE.match(text)
-        if m is None:
-            return None
-        key, owner, reason = m.groups()
-        kind = (reason, key.rsplit("/", 1)[-1])
-        first = kind not in self.owners
-        self.owners.setdefault(kind, []).append(owner)
-        if not first:
-            return ""
-        return (f"rejected {kind[1]} messages: {reason} ({owner}; a count at the end, the "
-                "payloads in the recorder's log)")
-
-    def summary(self, counts: dict[str, int]) -> list[str]:
-        """One line per kind with its count (the recorder's count of each owner's rejects)."""
-        out = []
-        for (reason, what), owners in self.owners.items():
-            per = {o: counts.get(o, 1) for o in dict.fromkeys(owners)}
-            out.append(f"rejected {sum(per.values())} {what} messages: {reason} ("
-                       + ", ".join(f"{o} {n}" for o, n in per.items()) + ")")
-        return out
-
-
-def _recorder_rejected(path: Path) -> dict[str, int]:
-    """The recorder's count of rejected messages per key owner, from its metadata."""
-    from gridswarm.recording.mcap.reader import read_summary
-
-    try:
-        found = json.loads(read_summary(path).recorder.get("rejected", "{}"))
-    except (OSError, ValueError) as exc:
-        log.info("no reject counts: %s", exc)
-        return {}
-    return {str(k): int(v) for k, v in found.items()} if isinstance(found, dict) else {}
+        """``report.json`` (:func:`gridswarm.run.outcome.write_report`)."""
+        return write_report(
+            self.folder, run_id=self.run_id, scenario=str(self.cfg.scenario),
+            wall_s=self.wall_s, partial=partial, stats=list(self.stats.values()),
+            launcher_sent=self.sent, n_dg=self.exp.n_dg, rejects=self.rejects,
+        )
 
 
 def _recorder_grace_s(n_ticks: int, n_dg: int) -> float:
