@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 
 from bus import keys
 from bus import messages as bm
-from gridswarm.experiment.metrics import event_text
+from gridswarm.experiment.events import event_text
 from gridswarm.recording.mcap.reader import iter_messages, read_summary
 from gridswarm.recording.mcap.writer import (
     METADATA_NAME,

@@ -24,7 +24,8 @@ import pytest
 
 from bus import messages as bm
 from gridswarm.experiment.engine import simulate
-from gridswarm.experiment.metrics import Trajectory, build_report, event_label, reference_lost
+from gridswarm.experiment.events import event_label
+from gridswarm.experiment.metrics import Trajectory, build_report, reference_lost
 from gridswarm.experiment.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"

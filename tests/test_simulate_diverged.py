@@ -116,7 +116,7 @@ def test_lockstep_run_diverges_like_simulate_and_leaves_nothing_running(
 
 def test_a_stable_run_reports_no_divergence(tmp_path):
     from gridswarm.experiment.engine import sim_report, simulate
-    from gridswarm.experiment.metrics import exit_code
+    from gridswarm.experiment.events import exit_code
     from gridswarm.experiment.scenario import load_scenario
 
     path = tmp_path / "stable.toml"

@@ -1,7 +1,7 @@
 """PNG plots of runs: voltage, frequency, P and Q of every DG against time.
 
 Relay limits are drawn as dashed lines, islanding (t = 0) and every event of the run
-(:func:`gridswarm.experiment.metrics.run_events`) as a labelled vertical line. Messages dropped and
+(:func:`gridswarm.experiment.events.run_events`) as a labelled vertical line. Messages dropped and
 delayed on the links are a thin strip of counts per 10 ms under the axes, read from the receivers'
 per-link summaries (``drops`` / ``delays`` events), never one mark per message. A tripped DG's
 samples from its trip on are not drawn, so they never set the y-range. One run draws a line
@@ -21,13 +21,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from bus.link_intake import WINDOW_S
-from gridswarm.experiment.metrics import (
-    RELAY_OMEGA,
-    RELAY_V_PU,
-    Trajectory,
-    event_label,
-    run_events,
-)
+from gridswarm.experiment.events import event_label, run_events
+from gridswarm.experiment.metrics import RELAY_OMEGA, RELAY_V_PU, Trajectory
 from gridswarm.files import atomic_file
 
 __all__ = ["PANELS", "figure", "link_counts", "plot_runs"]

@@ -82,7 +82,8 @@ def report_from_mcap(
 
 
 def _report(p: Path, scenario: str | None, wall_s: float | None) -> tuple[dict, Any]:
-    from gridswarm.experiment.metrics import build_report, deadlines
+    from gridswarm.experiment.events import deadlines
+    from gridswarm.experiment.metrics import build_report
     from gridswarm.recording.readback import read_trajectory
 
     meta = read_metadata(p)

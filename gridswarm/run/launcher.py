@@ -58,7 +58,7 @@ from bus.liveliness import RECORDED_TIMEOUT_S
 from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from gridswarm.exceptions import LaunchError, UsageError
-from gridswarm.experiment.metrics import diverged_line, exit_code
+from gridswarm.experiment.events import diverged_line, exit_code
 from gridswarm.run.calibrate import MissWatch
 from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report

@@ -18,7 +18,7 @@ tick on, records an Event per link it changed, and acknowledges it with a
 command prints one line per acknowledgement and exits 1, naming them, when a member did not
 confirm within :data:`CONFIRM_S` seconds (it does not exist, it has ended, the run is over).
 The recorder keeps the command and the acknowledgements, and the report lists each command as
-an event (:func:`gridswarm.experiment.metrics.live_commands`).
+an event (:func:`gridswarm.experiment.events.live_commands`).
 
 A link is ``FROM-TO`` with DG numbers, ``plant-TO`` for the measurement path, or ``*-*`` for
 every DG link.

@@ -12,11 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gridswarm.experiment.engine import SimResult, sim_report, simulate
-from gridswarm.experiment.metrics import (
-    diverged_line,
-    event_label,
-    exit_code,
-)
+from gridswarm.experiment.events import diverged_line, event_label, exit_code
 from gridswarm.experiment.scenario import Experiment, load_scenario
 from gridswarm.run.options import parse_seed
 from gridswarm.run_folders import new_run_id, run_dir

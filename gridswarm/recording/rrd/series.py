@@ -322,7 +322,7 @@ def simulation_input(exp: Experiment, result: SimResult, run_id: str) -> RrdInpu
     for ev in traj.events:  # the same records a swarm run logs: scheduled and [[link]] cuts
         if link_change(ev.kind, ev.link, down):
             cuts.append(LinkCut(float(ev.t), frozenset(down)))
-    from gridswarm.experiment.metrics import event_text
+    from gridswarm.experiment.events import event_text
 
     events = tuple(RrdEvent(float(ev.t), event_text(ev), event_level(ev.kind))
                    for ev in traj.events)  # fmt: skip
@@ -383,7 +383,7 @@ class RrdCollector:
                                       _LOG_LEVELS.get(msg.level, "INFO"), log_time,
                                       member=msg.sender))  # fmt: skip
         elif isinstance(msg, bm.Event):
-            from gridswarm.experiment.metrics import event_text
+            from gridswarm.experiment.events import event_text
 
             self._events.append(RrdEvent(msg.t, event_text(msg), event_level(msg.kind),
                                          log_time))  # fmt: skip
