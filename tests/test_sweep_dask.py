@@ -19,7 +19,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from gridswarm.sweep.dask_runner import flatten_report
+from gridswarm.sweep.results import flatten_report
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "scenarios" / "ring5_pin3.toml"

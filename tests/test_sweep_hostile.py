@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 from gridswarm import cli
 from gridswarm.exceptions import GridswarmError, StudyError
 from gridswarm.sweep import dask_runner as sweep
-from gridswarm.sweep import study
+from gridswarm.sweep import results, study
 from gridswarm.sweep.study import MAX_RUNS, apply_override, load_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -352,7 +352,7 @@ def _no_part_files_and_tables_whole(out: Path) -> None:
     for report in out.rglob("report.json"):
         json.loads(report.read_text())
     if (out / "results.parquet").exists():
-        assert _table_rows(out) == len(sweep.read_rows(out / "results.jsonl"))
+        assert _table_rows(out) == len(results.read_rows(out / "results.jsonl"))
     for png in out.rglob("*.png"):
         assert png.read_bytes().startswith(b"\x89PNG") and png.stat().st_size > 1000
 
