@@ -111,7 +111,8 @@ _BUILD_DRIVER = """
 import resource, sys
 from pathlib import Path
 from gridswarm.recording.synthetic import write_synthetic
-from gridswarm.recording.rrd.writer import preload, rrd_from_mcap, verify_rrd
+from gridswarm.recording.rrd.check import verify_rrd
+from gridswarm.recording.rrd.writer import preload, rrd_from_mcap
 out, n = Path(sys.argv[1]), int(sys.argv[2])
 preload()
 write_synthetic(out / "run.mcap", n_ticks=n, ts=5e-3)

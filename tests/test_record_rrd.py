@@ -17,8 +17,9 @@ from rerun.chunk import RrdReader
 from bus import messages as bm
 from gridswarm.recording.mcap.reader import iter_messages
 from gridswarm.recording.replay import to_rrd
+from gridswarm.recording.rrd.check import repair_rrd
 from gridswarm.recording.rrd.series import LinkCut, RrdEvent, RrdInput
-from gridswarm.recording.rrd.writer import repair_rrd, write_rrd
+from gridswarm.recording.rrd.writer import write_rrd
 from gridswarm.recording.synthetic import write_synthetic
 
 N_DG, N_TICKS = 4, 300

@@ -15,7 +15,7 @@ chunk, messages the index lists but that could not be read, bytes cut off at the
 only when the copy is complete.
 
 A ``.rrd`` (recognised by its first bytes) is repaired with
-:func:`gridswarm.recording.rrd.writer.repair_rrd`.
+:func:`gridswarm.recording.rrd.check.repair_rrd`.
 
 The output defaults to ``<stem>.recovered.<ext>`` beside the input; nothing is overwritten
 without ``--force``.
@@ -95,7 +95,7 @@ def recover(
     src = Path(path)
     head = _head(src)
     if head.startswith(b"RRF2"):
-        from gridswarm.recording.rrd.writer import repair_rrd
+        from gridswarm.recording.rrd.check import repair_rrd
 
         dst, chunks = repair_rrd(src, out, force=force)
         return Recovery(dst, chunks, 0, 0, False)

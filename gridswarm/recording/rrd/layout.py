@@ -1,7 +1,8 @@
 """How a run's ``.rrd`` looks: colours, reference lines, the graph's drawing, the event log.
 
-The layout decisions of :mod:`gridswarm.recording.rrd.writer` (the only module that calls the Rerun
-SDK), made on the data of :mod:`gridswarm.recording.rrd.series`, without Rerun:
+The layout decisions of :mod:`gridswarm.recording.rrd.writer` (which, with the file checks of
+:mod:`gridswarm.recording.rrd.check`, alone calls the Rerun SDK), made on the data of
+:mod:`gridswarm.recording.rrd.series`, without Rerun:
 
 - one colour per DG in every view (:func:`color`), red for the relay limits
   (:data:`LIMIT_COLOR`, which no DG uses), grey for what is out of service (:data:`OFF_COLOR`);

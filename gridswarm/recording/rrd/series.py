@@ -1,13 +1,14 @@
 """What a run's ``.rrd`` draws: the data, gathered from arrays or recorded messages, no Rerun.
 
-:mod:`gridswarm.recording.rrd.writer` is the only module that calls the Rerun SDK;
-:mod:`gridswarm.recording.rrd.layout` decides how things look (colours, the graph's drawing, the
-event log's order); this module holds what is drawn: :class:`RrdInput` (per DG a :class:`DgSeries`
-of measured states and a :class:`SetpointSeries`, the :class:`RrdEvent` log, the link history as
-:class:`LinkCut`, the :class:`Trip` of each DG, the processes' :class:`LogLine`, the references and
-:class:`RelayLimits`), built from aligned arrays (:meth:`RrdInput.from_arrays`; for
-``gridswarm simulate`` :func:`simulation_input`) or, batch by batch, from recorded messages
-(:class:`RrdCollector`), with the text-log level of each event (:func:`event_level`).
+:mod:`gridswarm.recording.rrd.writer` (and :mod:`gridswarm.recording.rrd.check`, which reads a
+file back) alone call the Rerun SDK; :mod:`gridswarm.recording.rrd.layout` decides how things
+look (colours, the graph's drawing, the event log's order); this module holds what is drawn:
+:class:`RrdInput` (per DG a :class:`DgSeries` of measured states and a :class:`SetpointSeries`,
+the :class:`RrdEvent` log, the link history as :class:`LinkCut`, the :class:`Trip` of each DG,
+the processes' :class:`LogLine`, the references and :class:`RelayLimits`), built from aligned
+arrays (:meth:`RrdInput.from_arrays`; for ``gridswarm simulate`` :func:`simulation_input`) or,
+batch by batch, from recorded messages (:class:`RrdCollector`), with the text-log level of each
+event (:func:`event_level`).
 
 References
 ----------
