@@ -2,8 +2,9 @@
 
 :func:`verify_rrd` reads every chunk of a file and raises one :class:`RecordingError` naming
 the damage; :func:`repair_rrd` walks a possibly truncated file frame by frame and writes the
-whole chunks anew, with a footer and the blueprint (``gridswarm recover``). Writing a file is
-:mod:`gridswarm.recording.rrd.writer`; those two modules are the only ones that call Rerun.
+whole chunks anew, with a footer and the blueprint (``gridswarm recover``). The reading and
+writing themselves are :mod:`gridswarm.recording.rrd.writer`'s, the one module that calls Rerun:
+this one judges what they find.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ import os
 from pathlib import Path
 
 from gridswarm.exceptions import RecordingError
-from gridswarm.files import distinct_output, write_failure
-from gridswarm.recording.rrd.writer import FLUSH_S, blueprint
+from gridswarm.files import distinct_output
+from gridswarm.recording.rrd.writer import read_chunks, rewrite_chunks
 
 __all__ = ["repair_rrd", "verify_rrd"]
 
@@ -23,16 +24,11 @@ log = logging.getLogger(__name__)
 
 def verify_rrd(path: str | os.PathLike[str]) -> None:
     """Check that ``path`` opens as a Rerun recording; raise RecordingError naming the problem."""
-    from rerun.chunk import RrdReader
-
     p = Path(path)
     _check_input(p)
     try:
-        reader = RrdReader(p)
-        if not reader.recordings():
+        if read_chunks(p) is None:
             raise RecordingError(f"{p}: no recording in this .rrd")
-        for _ in reader.stream():
-            pass
     except RecordingError:
         raise
     except Exception as exc:  # the reader raises its own types for every kind of damage
@@ -62,8 +58,6 @@ def repair_rrd(
     (pathlib.Path, int)
         The file written and the number of chunks it holds.
     """
-    from rerun.chunk import RrdReader
-
     src = Path(path)
     _check_input(src)
     dst = distinct_output(out if out is not None else src.with_name(src.stem + ".recovered.rrd"),
@@ -78,31 +72,11 @@ def repair_rrd(
     tmp = dst.with_name(dst.name + ".part")
     try:
         tmp_in.write_bytes(data[:whole])
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "no footer": expected for a cut file
-            reader = RrdReader(tmp_in)
-            stores = reader.recordings()
-            if not stores:
-                raise RecordingError(f"{src}: no recording in the readable part")
-            store = stores[0]
-            chunks = list(reader.stream(store=store))
-        if not chunks:
+        n = rewrite_chunks(tmp_in, tmp, dst)
+        if n is None:
+            raise RecordingError(f"{src}: no recording in the readable part")
+        if n == 0:
             raise RecordingError(f"{src}: no readable chunk")
-        import rerun as rr
-
-        rec = rr.RecordingStream(
-            store.application_id, recording_id=store.recording_id, send_properties=False
-        )
-        try:
-            rec.save(str(tmp), default_blueprint=blueprint())
-            rec.send_chunks(chunks)
-            rec.flush(timeout_sec=FLUSH_S)
-        except RuntimeError as exc:  # the file writer could not write: the disk's cause
-            raise write_failure(dst, str(exc)) from None
-        finally:
-            rec.disconnect()
         os.replace(tmp, dst)
     except (RecordingError, OSError):  # ours, or the disk's (full, read-only): as they are
         raise
@@ -111,7 +85,7 @@ def repair_rrd(
     finally:
         tmp_in.unlink(missing_ok=True)
         tmp.unlink(missing_ok=True)
-    return dst, len(chunks)
+    return dst, n
 
 
 # --------------------------------------------------------------------------------------------

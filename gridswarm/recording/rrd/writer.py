@@ -1,5 +1,5 @@
-"""Rerun ``.rrd`` files of a run, written: with :mod:`gridswarm.recording.rrd.check`, which reads
-one back, the only module of the project that calls Rerun.
+"""Rerun ``.rrd`` files of a run, written and read back: the only module of the project that
+calls Rerun (what a read-back file's chunks mean is :mod:`gridswarm.recording.rrd.check`'s).
 
 A run's ``.rrd`` is derived data (the MCAP is the record) laid out for a person to look at:
 
@@ -19,9 +19,9 @@ A run's ``.rrd`` is derived data (the MCAP is the record) laid out for a person 
 
 What is drawn is gathered by :mod:`gridswarm.recording.rrd.series` and how it looks (one colour per
 DG, the relay limits in red, grey for out of service, the graph's drawing, the event log's order) is
-decided by :mod:`gridswarm.recording.rrd.layout`; this module sends it (and, besides
-:mod:`gridswarm.recording.rrd.check`, is the only one that calls the Rerun SDK). A DG's series
-end where it trips (the plant's zeros after a trip are not drawn).
+decided by :mod:`gridswarm.recording.rrd.layout`; this module sends it (and is the only one that
+calls the Rerun SDK). A DG's series end where it trips (the plant's zeros after a trip are not
+drawn).
 
 Series are logged in batches with ``send_columns`` on two timelines: ``sim_time`` (simulated
 seconds since islanding) and ``wall_time`` (when it happened, for data that has a real wall
@@ -55,6 +55,7 @@ Examples
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import math
 import os
@@ -68,7 +69,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from gridswarm.exceptions import RecordingError
-from gridswarm.files import distinct_output, write_failure
+from gridswarm.files import disk_trouble, distinct_output, write_failure
 
 # Rerun's file writer logs its own failure (a full disk) to stderr, in two or three lines, before
 # it reaches us: we raise it as one line naming the file and the cause, so those stay quiet
@@ -100,6 +101,8 @@ __all__ = [
     "blueprint",
     "has_display",
     "preload",
+    "read_chunks",
+    "rewrite_chunks",
     "rrd_from_mcap",
     "write_rrd",
     "write_simulation",
@@ -243,10 +246,75 @@ def preload_in_background() -> threading.Thread:
 # --------------------------------------------------------------------------------------------
 
 
+HEADROOM = 1024 * 1024
+"""Free space (bytes) a file sink needs before it is opened: Rerun's writer that meets a full disk
+while it opens (the file's header and the blueprint) never returns, so a disk with less than
+this free is refused first (``ENOSPC``, naming the file)."""
+
 FLUSH_S = 120.0
 """Longest wait for Rerun's file writer to take what was logged. Always a finite bound: when the
 writer's thread has stopped (a full disk), a flush without one never returns, one with a bound
 raises at once ("File-writer thread shut down prematurely")."""
+
+def read_chunks(path: str | os.PathLike[str]) -> int | None:
+    """Read every chunk of the ``.rrd`` at ``path``: their number, or None when it holds no
+    recording. Damage raises the reader's own error types (:func:`gridswarm.recording.rrd.check.
+    verify_rrd` turns them into one line)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(Path(path))
+    if not reader.recordings():
+        return None
+    return sum(1 for _ in reader.stream())
+
+
+def rewrite_chunks(src: str | os.PathLike[str], tmp: str | os.PathLike[str],
+                   dst: str | os.PathLike[str]) -> int | None:
+    """Write the chunks of the first recording of ``src`` (a file whose footer may be missing)
+    anew into ``tmp``, with a footer and the blueprint; return their number (None: no recording
+    in ``src``; 0: none readable, nothing written). A write the disk refuses is the
+    :class:`OSError` of ``dst`` (:func:`gridswarm.files.write_failure`)."""
+    import warnings
+
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": expected for a cut file
+        reader = RrdReader(Path(src))
+        stores = reader.recordings()
+        if not stores:
+            return None
+        store = stores[0]
+        chunks = list(reader.stream(store=store))
+    if not chunks:
+        return 0
+    _check_room(Path(dst))
+    rec = rr.RecordingStream(store.application_id, recording_id=store.recording_id,
+                             send_properties=False)  # fmt: skip
+    try:
+        rec.save(str(tmp), default_blueprint=blueprint())
+        rec.send_chunks(chunks)
+        rec.flush(timeout_sec=FLUSH_S)
+    except RuntimeError as exc:  # the file writer could not write: the disk's cause
+        raise write_failure(Path(dst), str(exc)) from None
+    finally:
+        rec.disconnect()
+    return len(chunks)
+
+
+def _check_room(path: Path) -> None:
+    """Raise the :class:`OSError` a write of ``path`` would meet (a read-only disk, or less than
+    :data:`HEADROOM` free) before a Rerun file sink is opened on it."""
+    if (trouble := disk_trouble(path)) is not None:
+        raise trouble
+    try:
+        st = os.statvfs(path.parent)
+    except OSError:
+        return  # not there yet or not ours to ask: the sink says what is wrong
+    if st.f_bavail * st.f_frsize < HEADROOM:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
 
 def _viewer_sinks(viewer: str | None) -> list[LogSinkLike]:
     import rerun as rr
@@ -436,6 +504,7 @@ class RrdStream:
                 raise RecordingError(f"{self.path}: already exists (use --force to overwrite)")
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._tmp = self.path.with_name(self.path.name + ".part")
+            _check_room(self.path)
             sinks.append(rr.FileSink(str(self._tmp)))
         if viewer:
             sinks += _viewer_sinks(viewer)
