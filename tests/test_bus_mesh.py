@@ -25,7 +25,7 @@ import pytest
 
 from bus import keys, security
 from bus.router import RouterProcess
-from bus.session import open_session
+from bus.session import free_port, open_session
 
 pytestmark = pytest.mark.processes
 
@@ -93,8 +93,9 @@ def test_the_hub_s_messages_reach_a_member_behind_the_other_router(mesh) -> None
 def test_a_secured_router_joins_others_over_mutual_tls_only(tmp_path: Path) -> None:
     creds = security.generate(1)
     users, acl = security.write_router_files(tmp_path, RUN, creds)
+    peer = f"tcp/127.0.0.1:{free_port()}"  # refused before anything connects to it
     done = subprocess.run([sys.executable, "-m", "gridswarm.cli", "router", "--users", str(users),
-                           "--acl", str(acl), "--connect", "tcp/127.0.0.1:7447"],
+                           "--acl", str(acl), "--connect", peer],
                           capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
     assert done.returncode == 2
     [line] = done.stderr.splitlines()
