@@ -51,6 +51,9 @@ log = logging.getLogger(__name__)
 READY = "READY"
 """First word of the line the router prints once it listens."""
 
+CLOSE_S = 10.0
+"""Seconds a stopped router may take to close its session before it exits regardless."""
+
 
 def serve(
     listen: Sequence[str],
@@ -128,6 +131,7 @@ def run(args: argparse.Namespace, name: str = "router") -> int:
     def on_signal(signum: int, _frame: object) -> None:
         why.append(signal.Signals(signum).name)
         stop.set()
+        _exit_unless_closed(CLOSE_S, name)
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_signal)
@@ -265,12 +269,31 @@ class RouterProcess:
 
 
 def die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    """Linux, in a child before exec: get SIGTERM when the parent dies without cleaning up."""
+    """Linux, in a child before exec: get SIGTERM when the parent dies without cleaning up.
+
+    A parent that died between the fork and the request is not signalled: the child is then
+    already an orphan (its parent is no longer the one that forked it), and ends here.
+    """
     if sys.platform.startswith("linux"):
         import ctypes
 
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        if os.getppid() == 1:
+            os._exit(1)
+
+
+def _exit_unless_closed(seconds: float, name: str) -> None:
+    """End this process in ``seconds`` unless it has ended by then (a close that never returns)."""
+
+    def expire() -> None:
+        print(f"{name}: its session did not close within {seconds:g} s of the signal; exiting",
+              file=sys.stderr, flush=True)  # fmt: skip
+        os._exit(1)
+
+    timer = threading.Timer(seconds, expire)
+    timer.daemon = True
+    timer.start()
 
 
 def _readline(proc: subprocess.Popen[str], timeout: float) -> str:

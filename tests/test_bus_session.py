@@ -143,3 +143,13 @@ def test_bad_session_arguments():
         session_config(f"tcp/127.0.0.1:{port}", mode="router")
     with pytest.raises(BusError, match="a client does not listen"):
         session_config(f"tcp/127.0.0.1:{port}", mode="client", listen="tcp/127.0.0.1:0")
+
+
+def test_a_stopped_router_whose_close_never_returns_still_exits():
+    # the close is replaced by a wait that never ends: the router's own bound must end it
+    code = ("import threading, bus.router as r; r._exit_unless_closed(0.2, 'router'); "
+            "threading.Event().wait()")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=WAIT)  # fmt: skip
+    assert proc.returncode == 1
+    assert "did not close within 0.2 s of the signal" in proc.stderr
