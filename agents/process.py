@@ -78,7 +78,7 @@ from bus.link_intake import CutStep, Intake, Summary
 from bus.process import Counts, RoleProcess, join_section
 from bus.session import Mode, guarded, publisher
 
-__all__ = ["AgentRunConfig", "main", "register", "run_agent"]
+__all__ = ["AgentRunConfig", "main", "new_agent", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
 
@@ -152,14 +152,24 @@ def run_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event
     plant's current tick and takes its integrators from the set points in force.
     Returns the Stats it published.
     """
-    agent = _Agent(session, cfg, stop or threading.Event(), rejoin)
-    return agent.run()
+    return new_agent(session, cfg, stop or threading.Event(), rejoin=rejoin).run()
+
+
+def new_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event, *,
+              rejoin: bool = False) -> RoleProcess[AgentRunConfig, AgentInbox]:
+    """One agent on an open session, not yet started: ``.run()`` runs it (see
+    :func:`run_agent`), ``.halt(why)`` from any thread stops it (:mod:`agents.host`)."""
+    return _Agent(session, cfg, stop, rejoin)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``gridswarm agent``."""
+    from agents.host import parse_dgs
+
     p = subparsers.add_parser("agent", help="one DG's secondary controller on the bus")
-    p.add_argument("--dg", type=int, required=True, help="DG number (from 1)")
+    p.add_argument("--dg", type=parse_dgs, required=True, metavar="DGS",
+                   help="DG number (from 1); several (3,4,7 or 1-5) host one agent each in this "
+                        "process, each on its own session and thread")  # fmt: skip
     add_join_arguments(p)
     p.add_argument("--rejoin", action="store_true",
                    help="join a run under way (after a crash), from the plant's current tick")
@@ -170,7 +180,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _run(args: argparse.Namespace) -> int:
-    return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+    if len(args.dg) > 1:
+        from agents.host import host_agents
+
+        return host_agents(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+    return main(args.run, args.dg[0], args.connect, args.bus_mode, args.rejoin)
 
 
 class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
@@ -456,9 +470,13 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
         token is up is ready to compute.
         """
         plant = keys.alive(self.cfg.run, "plant", "main")
-        with self.inbox.cond:
-            if not self.inbox.cond.wait_for(lambda: plant in self.inbox.present, 60.0):
+        inbox = self.inbox
+        with inbox.cond:
+            if not inbox.cond.wait_for(lambda: plant in inbox.present or bool(inbox.stopped),
+                                       60.0):  # fmt: skip
                 raise BusTimeout(f"the plant of run {self.cfg.run} is not alive after 60 s")
+        if inbox.stopped:  # halted while it waited (a hosted agent): its loop ends at once
+            return
         self.in_force = self._in_force_values()
 
     def _in_force_values(self) -> tuple[float, float]:

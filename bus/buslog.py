@@ -32,10 +32,14 @@ import zenoh
 from bus import keys
 from bus import messages as bm
 
-__all__ = ["BusLogHandler", "log_to_bus", "to_message"]
+__all__ = ["BusLogHandler", "LogFilter", "log_to_bus", "to_message"]
 
 Clock = Callable[[], tuple[int, float]]
 """Returns the process's current ``(tick, t)``; processes without a clock give none."""
+
+LogFilter = Callable[[logging.LogRecord], bool]
+"""Whether a log record goes to the bus (a process hosting several members gives each its own
+records: :mod:`agents.host`)."""
 
 
 def to_message(record: logging.LogRecord, *, run: str, sender: str,
@@ -80,8 +84,10 @@ class BusLogHandler(logging.Handler):
 
 @contextlib.contextmanager
 def log_to_bus(session: zenoh.Session, run: str, role: str, ident: str,
-               now: Clock | None = None) -> Iterator[BusLogHandler]:
-    """Publish the process's log records while the ``with`` block runs (see the module)."""
+               now: Clock | None = None, *, log_filter: LogFilter | None = None
+               ) -> Iterator[BusLogHandler]:  # fmt: skip
+    """Publish the process's log records while the ``with`` block runs (see the module); with
+    ``log_filter``, only those it passes."""
     from bus.session import publisher
 
     member = keys.Member(role, ident)
@@ -91,6 +97,8 @@ def log_to_bus(session: zenoh.Session, run: str, role: str, ident: str,
     # its recording (they are in its log file)
     with publisher(session, keys.log(run, role, ident), block=False, remote_only=True) as pub:
         handler = BusLogHandler(pub, run, member, now)
+        if log_filter is not None:
+            handler.addFilter(log_filter)
         root = logging.getLogger()
         root.addHandler(handler)
         try:

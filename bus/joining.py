@@ -19,7 +19,7 @@ import msgspec
 import zenoh
 
 from bus import keys
-from bus.buslog import log_to_bus
+from bus.buslog import LogFilter, log_to_bus
 from bus.session import DEFAULT_MODE, Mode, fetch_json, open_session
 
 __all__ = ["SPAWNED_ENV", "RunConfig", "add_join_arguments", "join_run"]
@@ -56,18 +56,19 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True):
 
 @contextlib.contextmanager
 def join_run(
-    run: str, connect: str, mode: Mode | None, role: str, ident: str, *, timeout: float = 15.0
+    run: str, connect: str, mode: Mode | None, role: str, ident: str, *, timeout: float = 15.0,
+    log_filter: LogFilter | None = None,
 ) -> Iterator[tuple[zenoh.Session, dict[str, object]]]:
     """Join run ``run`` as process ``role/ident``: its session and the launcher's config.
 
     Opens a session to the router at ``connect`` (``mode`` default :data:`DEFAULT_MODE`), sends
     the process's log records to the bus as well (:func:`bus.buslog.log_to_bus`) and fetches
     ``gs/<run>/control/config`` (:func:`fetch_json`, for ``timeout`` s); both are closed when
-    the ``with`` block ends.
+    the ``with`` block ends. ``log_filter`` picks the records that go to the bus (default all).
     """
     keys.check_run(run)
     with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
-          log_to_bus(session, run, role, ident)):  # fmt: skip
+          log_to_bus(session, run, role, ident, log_filter=log_filter)):  # fmt: skip
         yield session, fetch_json(session, keys.config(run), timeout, hint="is the launcher up?")
 
 

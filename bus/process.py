@@ -31,6 +31,7 @@ import zenoh
 
 from bus import keys
 from bus import messages as msg
+from bus.buslog import LogFilter
 from bus.decoder import Decoder
 from bus.inbox import Inbox
 from bus.joining import RunConfig, join_run
@@ -48,7 +49,7 @@ I = TypeVar("I", bound=Inbox)  # noqa: E741
 @contextlib.contextmanager
 def join_section(
     run: str, connect: str, mode: Mode | None, member: keys.Member, path: tuple[str, ...],
-    tp: type[C], error: type[Exception], missing: str,
+    tp: type[C], error: type[Exception], missing: str, *, log_filter: LogFilter | None = None,
 ) -> Iterator[tuple[zenoh.Session, C]]:
     """Join run ``run`` as ``member`` and convert its section ``path`` of the config to ``tp``.
 
@@ -71,9 +72,12 @@ def join_section(
         The role's error for a config without the section.
     missing : str
         What that error says is missing.
+    log_filter : logging.Filter, optional
+        Which of the process's log records go to the bus as this member's
+        (:func:`bus.buslog.log_to_bus`; default all).
     """
-    with sigterm_as_interrupt(), join_run(run, connect, mode, member.role, member.id) as (
-            session, doc):  # fmt: skip
+    with sigterm_as_interrupt(), join_run(run, connect, mode, member.role, member.id,
+                                          log_filter=log_filter) as (session, doc):  # fmt: skip
         node: object = doc
         for part in path:
             if not isinstance(node, dict) or part not in node:
@@ -190,6 +194,15 @@ class RoleProcess(Generic[C, I]):
                 self.log.warning("%s done (%s) at tick %d, %.2f s of CPU; final counters %s",
                                  self.label, why, self.tick, time.process_time(), recorded)
         return stats
+
+    def halt(self, why: str) -> None:
+        """Stop it from any thread: its wait ends at its next look, its Stats still go out.
+
+        What a signal does to a process that runs one role; a process that hosts several
+        (:mod:`agents.host`) halts each this way.
+        """
+        self.stop_event.set()
+        self.inbox.stop(why)
 
     def head(self, tick: int | None = None) -> msg.Header:
         """The header of this process's message of ``tick`` (default: the current one)."""

@@ -52,6 +52,8 @@ class Child:
     proc: subprocess.Popen | None = None
     restarts: int = 0
     env: dict[str, str] | None = None
+    dgs: tuple[int, ...] = ()
+    """The DGs whose agents it hosts (an agent process; :mod:`gridswarm.run.hosting`)."""
 
     def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
         """Start it in its own session, output appended to ``log_path``.

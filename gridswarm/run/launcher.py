@@ -38,6 +38,7 @@ new agent rejoins from the plant's current tick.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import shutil
@@ -64,6 +65,7 @@ from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
 from gridswarm.run.credentials import child_env, invite_external, make_credentials
 from gridswarm.run.failover import Failover, write_router_file
+from gridswarm.run.hosting import agents_per_process, child_name, dg_list, host_groups
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
 from gridswarm.run_folders import ROUTER_FILE
@@ -101,6 +103,9 @@ def main(cfg: RunOptions) -> dict:
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
+    cfg = dataclasses.replace(cfg, agents_per_process=agents_per_process(
+        cfg.agents_per_process, len(doc["agents"]) - len(cfg.external),
+        secured=exp.scenario.run.security))  # fmt: skip
     folder = run_dir(run_id, cfg.out, force=cfg.force)
     sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
     sys.stderr.flush()
@@ -124,6 +129,9 @@ def register(subparsers) -> None:
     p.add_argument("--deadline", type=float, default=1.0,
                    help="lockstep: wall seconds to wait for a tick's messages (default 1)")
     p.add_argument("--restart", action="store_true", help="restart agents that die")
+    p.add_argument("--agents-per-process", type=int, metavar="K",
+                   help="agents hosted in one process, each on its own session and thread "
+                        "(default 1 up to 10 agents, then about two processes per core)")
     p.add_argument("--no-standby", action="store_true",
                    help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
@@ -177,6 +185,7 @@ def _run(args) -> int:
         listen=tuple(args.listen), external=parse_dgs(args.external),
         tls_names=tuple(args.tls_name),
         start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
+        agents_per_process=args.agents_per_process,
     )
     return exit_code(main(cfg))
 
@@ -338,15 +347,20 @@ class _Swarm:
         rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
-        specs: list[tuple[str, str, int | None, list[str]]] = [
+        specs: list[tuple[str, str, tuple[int, ...] | None, list[str]]] = [
             ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
-        for n in sorted(int(k) for k in self.doc["agents"]):
-            if n not in self.cfg.external:
-                specs.append((f"agent-dg{n}", "agent", n, ["--dg", str(n)]))
-        for name, role, dg, extra in specs:
-            member = keys.Member.agent(dg) if dg is not None else keys.Member(role, "main")
+        ours = [n for n in sorted(map(int, self.doc["agents"])) if n not in self.cfg.external]
+        per = self.cfg.agents_per_process or 1
+        for group in host_groups(ours, per):
+            specs.append((child_name(group), "agent", group, ["--dg", dg_list(group)]))
+        if per > 1:
+            log.info("%d agents, %d per process: %d agent processes", len(ours), per,
+                     len(specs) - 2)
+        for name, role, dgs, extra in specs:
+            dg = dgs[0] if dgs and len(dgs) == 1 else None
+            member = keys.Member.agent(dgs[0]) if dgs else keys.Member(role, "main")
             child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
-                          env=self._env(str(member)))  # fmt: skip
+                          env=self._env(str(member)), dgs=dgs or ())  # fmt: skip
             self.children[name] = child
             child.start()
             child.watch(self.on_exit)
@@ -355,8 +369,9 @@ class _Swarm:
         tokens = {f"agent-dg{dg} (external)": keys.alive(self.run_id, "agent", keys.agent_id(dg))
                   for dg in self.cfg.external}  # fmt: skip
         for name, child in self.children.items():
-            if child.role == "agent" and child.dg is not None:
-                tokens[name] = keys.alive(self.run_id, "agent", keys.agent_id(child.dg))
+            if child.role == "agent":  # named by DG, whatever process hosts it
+                tokens |= {f"agent-dg{dg}": keys.alive(self.run_id, "agent", keys.agent_id(dg))
+                           for dg in child.dgs}  # fmt: skip
             elif child.role == "plant":
                 tokens[name] = keys.alive(self.run_id, "plant", "main")
         return tokens
@@ -430,7 +445,7 @@ class _Swarm:
             if self.cfg.restart and child.restarts < 5:
                 log.warning("%s died (code %s); restarting it", child.name, code)
                 child.restarts += 1
-                child.argv = self._argv("agent", "--dg", str(child.dg), "--rejoin")
+                child.argv = self._argv("agent", "--dg", dg_list(child.dgs), "--rejoin")
                 child.start(orphan_guard=False)
             elif child.restarts >= 0:
                 log.warning("%s died (code %s); the plant holds its last set point",
@@ -448,8 +463,8 @@ class _Swarm:
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
                     for dg in self.cfg.external}  # fmt: skip
         while time.monotonic() < deadline:
-            pending = [str(c.dg) for c in agents
-                       if c.alive and f"agent/dg{c.dg}" not in self.stats]  # fmt: skip
+            pending = [str(dg) for c in agents if c.alive for dg in c.dgs
+                       if f"agent/dg{dg}" not in self.stats]  # fmt: skip
             pending += [str(dg) for dg, token in external.items()
                         if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:

@@ -83,6 +83,9 @@ class RunOptions:
         process then joins as a client, since the others' loopback peers are out of reach.
     standby : bool
         Keep a standby recorder ready to take over from one that dies (default True).
+    agents_per_process : int or None
+        Agents hosted in one OS process (:mod:`gridswarm.run.hosting`; default: by the number
+        of agents and cores).
     """
 
     scenario: str | Path
@@ -103,6 +106,7 @@ class RunOptions:
     external: tuple[int, ...] = ()
     force: bool = False
     standby: bool = True
+    agents_per_process: int | None = None
 
 
 def build_config(exp: Experiment, run_id: str, *, seed: int, mode: TimeMode,
