@@ -1,0 +1,120 @@
+"""Twenty agents hosted five to a process compute and record what twenty processes do.
+
+::
+
+    ring:20, small-world control graph (k = 4, p = 0.2, seed 1, both ways), pins 1 and 11
+
+    --agents-per-process 5:   [agents-dg1-5] [agents-dg6-10] [agents-dg11-15] [agents-dg16-20]
+    --agents-per-process 1:   [agent-dg1] [agent-dg2] ... [agent-dg20]
+                                  each agent: own session, token, publishers, subscribers
+    plant --state k--> agent i --setpoint k--> plant;  agent j --consensus k--> agent i
+
+Lockstep: the hosted run's trajectory equals ``gridswarm simulate`` to the last digit, and its
+recording holds the same messages (contents, run id aside) as the run of one agent per process.
+A K that is not 1 to N is refused in one line with exit code 2, before anything starts.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import keys
+from gridswarm.experiment.engine import simulate
+from gridswarm.experiment.scenario import load_scenario
+from gridswarm.recording.mcap.reader import iter_messages
+from gridswarm.recording.readback import read_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENARIO = """\
+[run]
+system = "ring:20"
+duration = 0.008
+warmup = 0.0
+initial = "steady"
+ts = 1e-3
+
+[control]
+pins = [1, 11]
+graph = { kind = "small-world", k = 4, p = 0.2, seed = 1 }
+c_v = 40.0
+c_w = 40.0
+c_p = 40.0
+"""
+
+# a loaded CI machine must not make a neighbour late: a late one changes what is computed
+_DEADLINE = ("--deadline", "30")
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("hosted") / "ring20.toml"
+    path.write_text(SCENARIO)
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs(scenario, tmp_path_factory, run_swarm):
+    """The same scenario with 5 agents per process and with 1; yields {k: finished run}."""
+    root = tmp_path_factory.mktemp("hosted-runs")
+    done = {k: run_swarm(scenario, root / f"k{k}", "--agents-per-process", str(k), *_DEADLINE,
+                         timeout=400.0) for k in (5, 1)}  # fmt: skip
+    yield done
+
+
+@pytest.mark.processes
+def test_five_per_process_equals_simulate_to_the_last_digit(runs, scenario):
+    done = runs[5]
+    assert done.returncode == 0, done.stderr
+    hosts = sorted(p.name for p in (done.out / "logs").glob("agent*.log"))
+    assert hosts == [f"agents-dg{a}-{a + 4}.log" for a in (1, 11, 16, 6)]
+    reference = simulate(load_scenario(scenario)).traj
+    recorded = read_trajectory(done.out / "run.mcap")
+    assert recorded.v_od.shape == reference.v_od.shape and reference.v_od.shape[1] == 20
+    for name in ("t", "v_od", "omega", "p", "q"):
+        assert np.array_equal(getattr(recorded, name), getattr(reference, name)), name
+    assert set(done.report["dg"]) == {f"DG{i}" for i in range(1, 21)}
+    assert done.report["recording"]["messages_lost"] == 0
+
+
+@pytest.mark.processes
+def test_five_per_process_records_what_one_per_process_records(runs):
+    hosted, alone = (_contents(runs[k].out, runs[k].report) for k in (5, 1))
+    per_agent = {k for k, _ in hosted if k.endswith("/consensus") or "/stats/agent/" in k}
+    assert len(per_agent) == 40  # every agent's own consensus key and final counters
+    assert hosted == alone
+
+
+@pytest.mark.parametrize("k", ["0", "-3", "21"])
+def test_a_k_outside_one_to_n_is_one_line_and_exit_2(scenario, tmp_path, k):
+    done = subprocess.run(
+        [sys.executable, "-m", "gridswarm.cli", "run", str(scenario), "--out",
+         str(tmp_path / "run"), "--agents-per-process", k], cwd=ROOT, capture_output=True,
+        text=True, timeout=120, check=False)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"gridswarm run: error: --agents-per-process {k}: expected 1 to 20 (the agents this "
+        "run starts)")
+    assert not (tmp_path / "run").exists()
+
+
+def _contents(folder: Path, report: dict) -> Counter:
+    """Every recorded (key, payload) with the run id blanked out, as a multiset; the
+    launcher's closing event (its wall time) and the log records (wall clock, CPU) left out."""
+    run = re.escape(report["run"])
+    found: Counter = Counter()
+    for rec in iter_messages(folder / "run.mcap", decode=False):
+        if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
+            continue
+        if keys.parse(rec.key).kind == "log":
+            continue
+        key = re.sub(run, "RUN", rec.key)
+        found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
+    return found
