@@ -30,17 +30,20 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import msgspec
+import zenoh
 
 from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
 from bus.buslog import LogFilter
+from bus.joining import SPAWNED_ENV, fetch_config
 from bus.process import RoleProcess, join_section
 from bus.session import Mode
 from bus.signals import sigterm_as_interrupt
@@ -98,6 +101,7 @@ def host_agents(run: str, dgs: Sequence[int], connect: str, mode: Mode | None = 
     """
     host = _Host(run, connect, mode, rejoin, tuple(dgs))
     _prepare_types()
+    log.info("hosting %d agents, %.2f s after the start", len(dgs), _since_spawn())
     with sigterm_as_interrupt():
         host.start()
         try:
@@ -130,6 +134,8 @@ class _Host:
         self.lock = threading.Lock()
         self.halted = ""
         self.error: BaseException | None = None
+        self.config_lock = threading.Lock()
+        self.doc: dict[str, object] | None = None
 
     def start(self) -> None:
         for i, slot in enumerate(self.slots):
@@ -161,6 +167,15 @@ class _Host:
         for agent in agents:
             agent.halt(why)
 
+    def _config(self, session: zenoh.Session, run: str, timeout: float) -> dict[str, object]:
+        """The run's config, asked for once by the first agent that needs it (it holds every
+        agent's section, some 4 kB per agent at N = 100: asked and decoded once per process
+        rather than once per agent)."""
+        with self.config_lock:
+            if self.doc is None:
+                self.doc = fetch_config(session, run, timeout)
+            return self.doc
+
     def _serve(self, slot: _Slot, first: bool) -> None:
         """One agent's thread: join, run, end (what :func:`agents.process.main` does)."""
         from agents.process import AgentRunConfig, new_agent
@@ -170,7 +185,9 @@ class _Host:
             with join_section(self.run, self.connect, self.mode, keys.Member.agent(dg),
                               ("agents", str(dg)), AgentRunConfig, AgentError,
                               f"no agent for DG {dg} in this run",
-                              log_filter=_own_records(dg, first)) as (session, cfg):  # fmt: skip
+                              log_filter=_own_records(dg, first),
+                              fetch=self._config) as (session, cfg):  # fmt: skip
+                log.info("DG%d's agent has joined, %.2f s after the start", dg, _since_spawn())
                 agent = new_agent(session, cfg, threading.Event(), rejoin=self.rejoin)
                 with self.lock:
                     if self.halted:
@@ -183,6 +200,12 @@ class _Host:
             with self.lock:
                 self.error = self.error or exc
             self.halt(f"DG{dg}'s agent in the same process failed")
+
+
+def _since_spawn() -> float:
+    """Wall seconds since the launcher started this process (or since now, if not known)."""
+    spawned = os.environ.get(SPAWNED_ENV, "")
+    return (time.time_ns() - int(spawned)) / 1e9 if spawned.isdigit() else 0.0
 
 
 def _prepare_types() -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Literal
 
 import msgspec
@@ -22,11 +22,16 @@ from bus import keys
 from bus.buslog import LogFilter, log_to_bus
 from bus.session import DEFAULT_MODE, Mode, fetch_json, open_session
 
-__all__ = ["SPAWNED_ENV", "RunConfig", "add_join_arguments", "join_run"]
+__all__ = ["SPAWNED_ENV", "ConfigFetch", "RunConfig", "add_join_arguments", "fetch_config",
+           "join_run"]
 
 SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
 """The environment variable in which the launcher gives each child the wall time (ns since the
 epoch) it was started at, so the child can log how long its start-up took."""
+
+
+ConfigFetch = Callable[[zenoh.Session, str, float], dict[str, object]]
+"""How a joining process gets the run's config: ``fetch(session, run, timeout)``."""
 
 
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -57,19 +62,26 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True):
 @contextlib.contextmanager
 def join_run(
     run: str, connect: str, mode: Mode | None, role: str, ident: str, *, timeout: float = 15.0,
-    log_filter: LogFilter | None = None,
+    log_filter: LogFilter | None = None, fetch: ConfigFetch | None = None,
 ) -> Iterator[tuple[zenoh.Session, dict[str, object]]]:
     """Join run ``run`` as process ``role/ident``: its session and the launcher's config.
 
     Opens a session to the router at ``connect`` (``mode`` default :data:`DEFAULT_MODE`), sends
     the process's log records to the bus as well (:func:`bus.buslog.log_to_bus`) and fetches
     ``gs/<run>/control/config`` (:func:`fetch_json`, for ``timeout`` s); both are closed when
-    the ``with`` block ends. ``log_filter`` picks the records that go to the bus (default all).
+    the ``with`` block ends. ``log_filter`` picks the records that go to the bus (default all);
+    ``fetch(session, timeout)`` gets the config instead (a process hosting several members asks
+    once for all of them).
     """
     keys.check_run(run)
     with (open_session(connect, mode=mode or DEFAULT_MODE) as session,
           log_to_bus(session, run, role, ident, log_filter=log_filter)):  # fmt: skip
-        yield session, fetch_json(session, keys.config(run), timeout, hint="is the launcher up?")
+        yield session, (fetch or fetch_config)(session, run, timeout)
+
+
+def fetch_config(session: zenoh.Session, run: str, timeout: float) -> dict[str, object]:
+    """The launcher's ``gs/<run>/control/config``, asked for ``timeout`` s on ``session``."""
+    return fetch_json(session, keys.config(run), timeout, hint="is the launcher up?")
 
 
 def add_join_arguments(parser: argparse.ArgumentParser) -> None:

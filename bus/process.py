@@ -34,7 +34,7 @@ from bus import messages as msg
 from bus.buslog import LogFilter
 from bus.decoder import Decoder
 from bus.inbox import Inbox
-from bus.joining import RunConfig, join_run
+from bus.joining import ConfigFetch, RunConfig, join_run
 from bus.liveliness import wait_recorded
 from bus.session import Mode, guarded, publisher
 from bus.signals import sigterm_as_interrupt
@@ -50,6 +50,7 @@ I = TypeVar("I", bound=Inbox)  # noqa: E741
 def join_section(
     run: str, connect: str, mode: Mode | None, member: keys.Member, path: tuple[str, ...],
     tp: type[C], error: type[Exception], missing: str, *, log_filter: LogFilter | None = None,
+    fetch: ConfigFetch | None = None,
 ) -> Iterator[tuple[zenoh.Session, C]]:
     """Join run ``run`` as ``member`` and convert its section ``path`` of the config to ``tp``.
 
@@ -75,9 +76,12 @@ def join_section(
     log_filter : logging.Filter, optional
         Which of the process's log records go to the bus as this member's
         (:func:`bus.buslog.log_to_bus`; default all).
+    fetch : callable, optional
+        How the config is got (:func:`bus.joining.join_run`; default: asked on this session).
     """
     with sigterm_as_interrupt(), join_run(run, connect, mode, member.role, member.id,
-                                          log_filter=log_filter) as (session, doc):  # fmt: skip
+                                          log_filter=log_filter, fetch=fetch) as (
+            session, doc):  # fmt: skip
         node: object = doc
         for part in path:
             if not isinstance(node, dict) or part not in node:

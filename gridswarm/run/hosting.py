@@ -24,8 +24,8 @@ from collections.abc import Sequence
 
 from gridswarm.exceptions import UsageError
 
-__all__ = ["ONE_PER_PROCESS_UP_TO", "PROCESSES_PER_CORE", "agents_per_process", "child_name",
-           "dg_list", "host_groups"]  # fmt: skip
+__all__ = ["ONE_PER_PROCESS_UP_TO", "PEERS_UP_TO", "PROCESSES_PER_CORE", "agents_per_process",
+           "bus_mode", "child_name", "dg_list", "host_groups"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +34,26 @@ ONE_PER_PROCESS_UP_TO = 10
 
 PROCESSES_PER_CORE = 2
 """Beyond it, the default spreads the agents over about this many processes per core."""
+
+PEERS_UP_TO = 20
+"""Up to this many agents the processes join as peers by default (direct links: at N = 20 a
+tick took half the time it took through the router); beyond, as clients of the router. A peer
+links to every other peer, and at N = 50 on this loaded 2-core machine the mesh of 52 sessions
+did not come up: leases ran out, the plant did not answer its queries within 10 s."""
+
+
+def bus_mode(requested: str | None, n_agents: int) -> str | None:
+    """The bus mode the run's processes join with: ``requested``, or client beyond
+    :data:`PEERS_UP_TO` agents (None: the default, peer).
+
+    >>> bus_mode(None, 20), bus_mode(None, 21), bus_mode("peer", 100)
+    (None, 'client', 'peer')
+    """
+    if requested is None and n_agents > PEERS_UP_TO:
+        log.info("%d agents: the processes join the router as clients (a mesh of peers "
+                 "grows as N squared); --bus-mode peer to override", n_agents)
+        return "client"
+    return requested
 
 
 def agents_per_process(requested: int | None, n_agents: int, *, secured: bool = False,

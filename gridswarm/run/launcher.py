@@ -65,7 +65,7 @@ from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
 from gridswarm.run.credentials import child_env, invite_external, make_credentials
 from gridswarm.run.failover import Failover, write_router_file
-from gridswarm.run.hosting import agents_per_process, child_name, dg_list, host_groups
+from gridswarm.run.hosting import agents_per_process, bus_mode, child_name, dg_list, host_groups
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
 from gridswarm.run_folders import ROUTER_FILE
@@ -103,9 +103,11 @@ def main(cfg: RunOptions) -> dict:
     if unknown := sorted(set(cfg.external) - {int(k) for k in doc["agents"]}):
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
-    cfg = dataclasses.replace(cfg, agents_per_process=agents_per_process(
-        cfg.agents_per_process, len(doc["agents"]) - len(cfg.external),
-        secured=exp.scenario.run.security))  # fmt: skip
+    n_agents = len(doc["agents"]) - len(cfg.external)
+    cfg = dataclasses.replace(cfg, bus_mode=bus_mode(cfg.bus_mode, n_agents),
+                              agents_per_process=agents_per_process(
+                                  cfg.agents_per_process, n_agents,
+                                  secured=exp.scenario.run.security))  # fmt: skip
     folder = run_dir(run_id, cfg.out, force=cfg.force)
     sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
     sys.stderr.flush()
