@@ -11,12 +11,21 @@
 
 Lockstep: the hosted run's trajectory equals ``gridswarm simulate`` to the last digit, and its
 recording holds the same messages (contents, run id aside) as the run of one agent per process.
-A K that is not 1 to N is refused in one line with exit code 2, before anything starts.
+A K that is not 1 to N is refused in one line with exit code 2, before anything starts. A host
+process that is killed takes its agents with it: the run fails naming the process and its DGs.
+
+::
+
+    ring5, --agents-per-process 2:  [agents-dg1-2] [agents-dg3-4 --SIGKILL at tick 200] [agent-dg5]
+    => exit 2, "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9 ...", report partial
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
+import signal
 import subprocess
 import sys
 from collections import Counter
@@ -30,6 +39,7 @@ from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.scenario import load_scenario
 from gridswarm.recording.mcap.reader import iter_messages
 from gridswarm.recording.readback import read_trajectory
+from gridswarm.recording.synthetic import run_pids, wait_for_tick
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,6 +113,34 @@ def test_a_k_outside_one_to_n_is_one_line_and_exit_2(scenario, tmp_path, k):
         f"gridswarm run: error: --agents-per-process {k}: expected 1 to 20 (the agents this "
         "run starts)")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5,
+                                                            wait_for_line):  # fmt: skip
+    scenario = fast_ring5(tmp_path / "ring5.toml", duration=1.0)
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
+            "--json", "--no-progress", "--agents-per-process", "2"]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+    try:
+        wait_for_line(proc, "router at", timeout=60)
+        info = json.loads((out / "router.json").read_text())
+        wait_for_tick(info["locator"], info["run"], 200)
+        pids = run_pids(info["run"])
+        assert {"agent-dg1,2", "agent-dg3,4", "agent-dg5"} <= set(pids)
+        os.kill(pids["agent-dg3,4"], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=60)
+    assert proc.returncode == 2, stderr[-3000:]
+    last = stderr.strip().splitlines()[-1]
+    assert "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9" in last, last
+    assert json.loads((out / "report.json").read_text())["partial"] is True
 
 
 def _contents(folder: Path, report: dict) -> Counter:

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from gridswarm.exceptions import UsageError
 
 __all__ = ["ONE_PER_PROCESS_UP_TO", "PEERS_UP_TO", "PROCESSES_PER_CORE", "agents_per_process",
-           "bus_mode", "child_name", "dg_list", "host_groups"]  # fmt: skip
+           "bus_mode", "child_name", "dg_list", "host_groups", "who"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +114,17 @@ def child_name(group: Sequence[int]) -> str:
     if list(group) == list(range(group[0], group[-1] + 1)):
         return f"agents-dg{group[0]}-{group[-1]}"
     return "agents-dg" + "_".join(map(str, group))
+
+
+def who(name: str, group: Sequence[int]) -> str:
+    """How the launcher names an agent process in a line: with its DGs when it hosts several.
+
+    >>> who("agent-dg3", [3]), who("agents-dg3-4", [3, 4])
+    ('agent-dg3', 'agents-dg3-4 (the agents of DGs 3, 4)')
+    """
+    if len(group) <= 1:
+        return name
+    return f"{name} (the agents of DGs {', '.join(map(str, group))})"
 
 
 def dg_list(group: Sequence[int]) -> str:

@@ -60,12 +60,12 @@ from bus.session import guarded, open_session, publisher
 from bus.signals import sigterm_as_interrupt
 from gridswarm.exceptions import LaunchError, UsageError
 from gridswarm.experiment.events import diverged_line, exit_code
+from gridswarm.run import hosting
 from gridswarm.run.calibrate import MissWatch
 from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
 from gridswarm.run.credentials import child_env, invite_external, make_credentials
 from gridswarm.run.failover import Failover, write_router_file
-from gridswarm.run.hosting import agents_per_process, bus_mode, child_name, dg_list, host_groups
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
 from gridswarm.run_folders import ROUTER_FILE
@@ -104,8 +104,8 @@ def main(cfg: RunOptions) -> dict:
         raise UsageError(f"--external {','.join(map(str, unknown))}: no agent of that DG in "
                          f"this scenario (agents: {sorted(map(int, doc['agents'])) or 'none'})")
     n_agents = len(doc["agents"]) - len(cfg.external)
-    cfg = dataclasses.replace(cfg, bus_mode=bus_mode(cfg.bus_mode, n_agents),
-                              agents_per_process=agents_per_process(
+    cfg = dataclasses.replace(cfg, bus_mode=hosting.bus_mode(cfg.bus_mode, n_agents),
+                              agents_per_process=hosting.agents_per_process(
                                   cfg.agents_per_process, n_agents,
                                   secured=exp.scenario.run.security))  # fmt: skip
     folder = run_dir(run_id, cfg.out, force=cfg.force)
@@ -353,8 +353,9 @@ class _Swarm:
             ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
         ours = [n for n in sorted(map(int, self.doc["agents"])) if n not in self.cfg.external]
         per = self.cfg.agents_per_process or 1
-        for group in host_groups(ours, per):
-            specs.append((child_name(group), "agent", group, ["--dg", dg_list(group)]))
+        for group in hosting.host_groups(ours, per):
+            name = hosting.child_name(group)
+            specs.append((name, "agent", group, ["--dg", hosting.dg_list(group)]))
         if per > 1:
             log.info("%d agents, %d per process: %d agent processes", len(ours), per,
                      len(specs) - 2)
@@ -443,17 +444,17 @@ class _Swarm:
             code = child.proc.returncode
             if code == 0:
                 continue  # ended by itself (last tick, tripped); a failing one exits non-zero
-
+            name = hosting.who(child.name, child.dgs)  # a host process: with its DGs
             if self.cfg.restart and child.restarts < 5:
-                log.warning("%s died (code %s); restarting it", child.name, code)
+                log.warning("%s died (code %s); restarting it", name, code)
                 child.restarts += 1
-                child.argv = self._argv("agent", "--dg", dg_list(child.dgs), "--rejoin")
+                child.argv = self._argv("agent", "--dg", hosting.dg_list(child.dgs), "--rejoin")
                 child.start(orphan_guard=False)
             elif child.restarts >= 0:
                 log.warning("%s died (code %s); the plant holds its last set point",
-                            child.name, code)
+                            name, code)
                 child.restarts = -1  # reported once
-                self.lost.append(f"{child.name} exited with code {code} at about tick "
+                self.lost.append(f"{name} exited with code {code} at about tick "
                                  f"{self.tick} ({child.last_line() or 'no output'}; log: "
                                  f"{child.log_path})")
 
