@@ -35,6 +35,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
 import msgspec
 import zenoh
@@ -43,12 +44,12 @@ from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
 from bus.buslog import LogFilter
-from bus.joining import SPAWNED_ENV, fetch_config
+from bus.joining import SPAWNED_ENV, RunConfig, fetch_config
 from bus.process import RoleProcess, join_section
 from bus.session import Mode
 from bus.signals import sigterm_as_interrupt
 
-__all__ = ["host_agents", "parse_dgs", "thread_name"]
+__all__ = ["AgentFactory", "Role", "host_agents", "parse_dgs", "thread_name"]
 
 log = logging.getLogger(__name__)
 
@@ -91,16 +92,18 @@ def thread_name(dg: int) -> str:
     return f"{_PREFIX}{dg}"
 
 
-def host_agents(run: str, dgs: Sequence[int], connect: str, mode: Mode | None = None,
-                rejoin: bool = False) -> int:  # fmt: skip
+def host_agents(role: Role[C], run: str, dgs: Sequence[int], connect: str,
+                mode: Mode | None = None, rejoin: bool = False) -> int:  # fmt: skip
     """Run the agents of ``dgs`` in this process, each on its own session and thread; return 0.
 
-    Returns when every one has ended (as :func:`agents.process.main` does for one). Raises the
-    first agent's error after halting the others, and KeyboardInterrupt (a signal) after every
-    agent has published its Stats.
+    ``role`` is what an agent is (:func:`agents.process.main` gives its own: the config type
+    and the factory, so that this module needs nothing of the agent's inside). Returns when
+    every one has ended (as :func:`agents.process.main` does for one). Raises the first agent's
+    error after halting the others, and KeyboardInterrupt (a signal) after every agent has
+    published its Stats.
     """
-    host = _Host(run, connect, mode, rejoin, tuple(dgs))
-    _prepare_types()
+    host: _Host[C] = _Host(role, run, connect, mode, rejoin, tuple(dgs))
+    _prepare_types(role.config)
     log.info("hosting %d agents, %.2f s after the start", len(dgs), _since_spawn())
     with sigterm_as_interrupt():
         host.start()
@@ -115,6 +118,25 @@ def host_agents(run: str, dgs: Sequence[int], connect: str, mode: Mode | None = 
     return 0
 
 
+C = TypeVar("C", bound=RunConfig)
+C_in = TypeVar("C_in", bound=RunConfig, contravariant=True)
+
+
+class AgentFactory(Protocol[C_in]):
+    """Makes one agent on an open session (:func:`agents.process.new_agent`)."""
+
+    def __call__(self, session: zenoh.Session, cfg: C_in, stop: threading.Event, *,
+                 rejoin: bool = False) -> RoleProcess: ...  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Role(Generic[C]):
+    """What a hosted agent is: its config section's type and the factory of one agent."""
+
+    config: type[C]
+    new: AgentFactory[C]
+
+
 @dataclass
 class _Slot:
     """One hosted agent: its DG, its thread, the agent once it has joined."""
@@ -124,11 +146,12 @@ class _Slot:
     agent: RoleProcess | None = None
 
 
-class _Host:
+class _Host(Generic[C]):
     """The agents of one process and what stops them together."""
 
-    def __init__(self, run: str, connect: str, mode: Mode | None, rejoin: bool,
-                 dgs: tuple[int, ...]) -> None:  # fmt: skip
+    def __init__(self, role: Role[C], run: str, connect: str, mode: Mode | None,
+                 rejoin: bool, dgs: tuple[int, ...]) -> None:  # fmt: skip
+        self.role = role
         self.run, self.connect, self.mode, self.rejoin = run, connect, mode, rejoin
         self.slots = [_Slot(dg) for dg in dgs]
         self.lock = threading.Lock()
@@ -178,17 +201,15 @@ class _Host:
 
     def _serve(self, slot: _Slot, first: bool) -> None:
         """One agent's thread: join, run, end (what :func:`agents.process.main` does)."""
-        from agents.process import AgentRunConfig, new_agent
-
         dg = slot.dg
         try:
             with join_section(self.run, self.connect, self.mode, keys.Member.agent(dg),
-                              ("agents", str(dg)), AgentRunConfig, AgentError,
+                              ("agents", str(dg)), self.role.config, AgentError,
                               f"no agent for DG {dg} in this run",
                               log_filter=_own_records(dg, first),
                               fetch=self._config) as (session, cfg):  # fmt: skip
                 log.info("DG%d's agent has joined, %.2f s after the start", dg, _since_spawn())
-                agent = new_agent(session, cfg, threading.Event(), rejoin=self.rejoin)
+                agent = self.role.new(session, cfg, threading.Event(), rejoin=self.rejoin)
                 with self.lock:
                     if self.halted:
                         return
@@ -208,16 +229,14 @@ def _since_spawn() -> float:
     return (time.time_ns() - int(spawned)) / 1e9 if spawned.isdigit() else 0.0
 
 
-def _prepare_types() -> None:
+def _prepare_types(config: type[RunConfig]) -> None:
     """Build msgspec's decoding info of every type the agents decode, once, on this thread.
 
     msgspec builds a type's info on its first use; several threads doing so at once crashed
     the process (a segmentation fault in ``typing`` evaluation, msgspec 0.22 on Python 3.11,
     seen when five agents converted their config sections together).
     """
-    from agents.process import AgentRunConfig
-
-    for tp in (AgentRunConfig, *msg.TYPES.values()):
+    for tp in (config, *msg.TYPES.values()):
         msgspec.json.Decoder(tp)
 
 

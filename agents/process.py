@@ -181,9 +181,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def _run(args: argparse.Namespace) -> int:
     if len(args.dg) > 1:
-        from agents.host import host_agents
+        from agents.host import Role, host_agents
 
-        return host_agents(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+        return host_agents(Role(AgentRunConfig, new_agent), args.run, args.dg, args.connect,
+                           args.bus_mode, args.rejoin)  # fmt: skip
     return main(args.run, args.dg[0], args.connect, args.bus_mode, args.rejoin)
 
 

@@ -232,10 +232,8 @@ def print_table(rows: Sequence[dict], found: dict) -> None:
               f"{r['startup_s']:>7.1f} {r['shutdown_s']:>6.1f}")  # fmt: skip
     print("(* the launcher's default K; wall/sim: wall s per simulated s)")
     for key, limit in TARGETS.items():
-        got = [v for k, v in found.items() if k.startswith(key.split("_1")[0]) and v is not None
-               and not k.endswith("lost")]  # fmt: skip
-        if key == "tick_exponent":
-            got = [v for k, v in found.items() if k.startswith("tick_exponent") and v is not None]
+        got = [v for k, v in found.items() if v is not None
+               and (k.startswith("tick_exponent_") if key == "tick_exponent" else k == key)]
         if not got:
             print(f"target {key} <= {limit:g}: not measured in these rows")
             continue
@@ -255,11 +253,8 @@ def plot(rows: Sequence[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     for model in sorted({r["model"] for r in rows}):
         for auto in (False, True):
-            pts = sorted((r["n"], r["tick_ms"]) for r in rows
-                         if r["model"] == model and r["auto"] == auto)  # fmt: skip
-            if auto is False:
-                pts = [(n, t) for n, t in pts
-                       if any(r["n"] == n and r["k"] == 1 and r["model"] == model for r in rows)]
+            pts = sorted((r["n"], r["tick_ms"]) for r in rows if r["model"] == model
+                         and (r["auto"] if auto else r["k"] == 1))  # fmt: skip
             if pts:
                 label = f"{model}, {'default K' if auto else 'one agent per process'}"
                 ax.plot([n for n, _ in pts], [t for _, t in pts], marker="o" if auto else "s",
@@ -339,6 +334,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{row['startup_s']:.1f} s", file=sys.stderr)  # fmt: skip
     found = verdicts(rows)
     plot(rows, args.plot)
+    found["load_average"] = os.getloadavg()  # the machine is shared: what else ran meanwhile
     if args.json:
         print(json.dumps({"rows": rows, "targets": TARGETS, "found": found,
                           "plot": str(args.plot)}))  # fmt: skip
