@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import threading
 import time
 from collections.abc import Sequence
@@ -44,7 +43,7 @@ from agents.exceptions import AgentError
 from bus import keys
 from bus import messages as msg
 from bus.buslog import LogFilter
-from bus.joining import SPAWNED_ENV, RunConfig, fetch_config
+from bus.joining import RunConfig, fetch_config, since_spawned
 from bus.process import RoleProcess, join_section
 from bus.session import Mode
 from bus.signals import sigterm_as_interrupt
@@ -104,7 +103,7 @@ def host_agents(role: Role[C], run: str, dgs: Sequence[int], connect: str,
     """
     host: _Host[C] = _Host(role, run, connect, mode, rejoin, tuple(dgs))
     _prepare_types(role.config)
-    log.info("hosting %d agents, %.2f s after the start", len(dgs), _since_spawn())
+    log.info("hosting %d agents, %.2f s after the start", len(dgs), since_spawned())
     with sigterm_as_interrupt():
         host.start()
         try:
@@ -208,7 +207,7 @@ class _Host(Generic[C]):
                               f"no agent for DG {dg} in this run",
                               log_filter=_own_records(dg, first),
                               fetch=self._config) as (session, cfg):  # fmt: skip
-                log.info("DG%d's agent has joined, %.2f s after the start", dg, _since_spawn())
+                log.info("DG%d's agent has joined, %.2f s after the start", dg, since_spawned())
                 agent = self.role.new(session, cfg, threading.Event(), rejoin=self.rejoin)
                 with self.lock:
                     if self.halted:
@@ -221,12 +220,6 @@ class _Host(Generic[C]):
             with self.lock:
                 self.error = self.error or exc
             self.halt(f"DG{dg}'s agent in the same process failed")
-
-
-def _since_spawn() -> float:
-    """Wall seconds since the launcher started this process (or since now, if not known)."""
-    spawned = os.environ.get(SPAWNED_ENV, "")
-    return (time.time_ns() - int(spawned)) / 1e9 if spawned.isdigit() else 0.0
 
 
 def _prepare_types(config: type[RunConfig]) -> None:

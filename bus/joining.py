@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
+import time
 from collections.abc import Callable, Iterator
 from typing import Literal
 
@@ -23,7 +25,7 @@ from bus.buslog import LogFilter, log_to_bus
 from bus.session import DEFAULT_MODE, Mode, fetch_json, open_session
 
 __all__ = ["SPAWNED_ENV", "ConfigFetch", "RunConfig", "add_join_arguments", "fetch_config",
-           "join_run"]
+           "join_run", "since_spawned"]
 
 SPAWNED_ENV = "GRIDSWARM_SPAWNED_NS"
 """The environment variable in which the launcher gives each child the wall time (ns since the
@@ -32,6 +34,13 @@ epoch) it was started at, so the child can log how long its start-up took."""
 
 ConfigFetch = Callable[[zenoh.Session, str, float], dict[str, object]]
 """How a joining process gets the run's config: ``fetch(session, run, timeout)``."""
+
+
+def since_spawned() -> float:
+    """Wall seconds since the launcher started this process (:data:`SPAWNED_ENV`; 0 if not
+    started by one)."""
+    spawned = os.environ.get(SPAWNED_ENV, "")
+    return (time.time_ns() - int(spawned)) / 1e9 if spawned.isdigit() else 0.0
 
 
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True):

@@ -34,7 +34,7 @@ from bus import messages as msg
 from bus.buslog import LogFilter
 from bus.decoder import Decoder
 from bus.inbox import Inbox
-from bus.joining import ConfigFetch, RunConfig, join_run
+from bus.joining import ConfigFetch, RunConfig, join_run, since_spawned
 from bus.liveliness import wait_recorded
 from bus.session import Mode, guarded, publisher
 from bus.signals import sigterm_as_interrupt
@@ -187,6 +187,7 @@ class RoleProcess(Generic[C, I]):
                 s.declare_subscriber(keys.stop(run), guarded(self._on_stop, self.log)))
             self._subscribe(stack)
             stack.enter_context(s.liveliness().declare_token(keys.alive(run, m.role, m.id)))
+            self.log.info("%s ready, %.2f s after the start", self.label, since_spawned())
             why = "interrupted"
             try:
                 why = self._work()
