@@ -42,7 +42,9 @@ A dropped or delayed own measurement leaves the newest one that is due in use.
 
 The process shell (joining, the config section, signals and the stop command, Events, the final
 Stats and the wait until they are recorded) is :class:`bus.process.RoleProcess`; this module
-holds what is the agent's own.
+holds what is the agent's own. Several agents in one process (``--dg 1-5``), each on its own
+session and thread, are :mod:`agents.host`'s (the CPU time in an agent's last log line is then
+its process's).
 
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
 time for) with the newest neighbour values it holds, and never waits for neighbours; link
@@ -189,7 +191,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
-    """The agent's state and loop (one per process)."""
+    """The agent's state and loop (one per process, or one per thread of a host process)."""
 
     def __init__(self, session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event,
                  rejoin: bool = False) -> None:
