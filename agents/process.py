@@ -42,7 +42,9 @@ A dropped or delayed own measurement leaves the newest one that is due in use.
 
 The process shell (joining, the config section, signals and the stop command, Events, the final
 Stats and the wait until they are recorded) is :class:`bus.process.RoleProcess`; this module
-holds what is the agent's own.
+holds what is the agent's own. Several agents in one process (``--dg 1-5``), each on its own
+session and thread, are :mod:`agents.host`'s (the CPU time in an agent's last log line is then
+its process's).
 
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
 time for) with the newest neighbour values it holds, and never waits for neighbours; link
@@ -78,7 +80,7 @@ from bus.link_intake import CutStep, Intake, Summary
 from bus.process import Counts, RoleProcess, join_section
 from bus.session import Mode, guarded, publisher
 
-__all__ = ["AgentRunConfig", "main", "register", "run_agent"]
+__all__ = ["AgentRunConfig", "main", "new_agent", "register", "run_agent"]
 
 log = logging.getLogger(__name__)
 
@@ -152,14 +154,24 @@ def run_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event
     plant's current tick and takes its integrators from the set points in force.
     Returns the Stats it published.
     """
-    agent = _Agent(session, cfg, stop or threading.Event(), rejoin)
-    return agent.run()
+    return new_agent(session, cfg, stop or threading.Event(), rejoin=rejoin).run()
+
+
+def new_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event, *,
+              rejoin: bool = False) -> RoleProcess[AgentRunConfig, AgentInbox]:
+    """One agent on an open session, not yet started: ``.run()`` runs it (see
+    :func:`run_agent`), ``.halt(why)`` from any thread stops it (:mod:`agents.host`)."""
+    return _Agent(session, cfg, stop, rejoin)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``gridswarm agent``."""
+    from agents.host import parse_dgs
+
     p = subparsers.add_parser("agent", help="one DG's secondary controller on the bus")
-    p.add_argument("--dg", type=int, required=True, help="DG number (from 1)")
+    p.add_argument("--dg", type=parse_dgs, required=True, metavar="DGS",
+                   help="DG number (from 1); several (3,4,7 or 1-5) host one agent each in this "
+                        "process, each on its own session and thread")  # fmt: skip
     add_join_arguments(p)
     p.add_argument("--rejoin", action="store_true",
                    help="join a run under way (after a crash), from the plant's current tick")
@@ -170,11 +182,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _run(args: argparse.Namespace) -> int:
-    return main(args.run, args.dg, args.connect, args.bus_mode, args.rejoin)
+    if len(args.dg) > 1:
+        from agents.host import Role, host_agents
+
+        return host_agents(Role(AgentRunConfig, new_agent), args.run, args.dg, args.connect,
+                           args.bus_mode, args.rejoin)  # fmt: skip
+    return main(args.run, args.dg[0], args.connect, args.bus_mode, args.rejoin)
 
 
 class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
-    """The agent's state and loop (one per process)."""
+    """The agent's state and loop (one per process, or one per thread of a host process)."""
 
     def __init__(self, session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event,
                  rejoin: bool = False) -> None:
@@ -456,9 +473,13 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
         token is up is ready to compute.
         """
         plant = keys.alive(self.cfg.run, "plant", "main")
-        with self.inbox.cond:
-            if not self.inbox.cond.wait_for(lambda: plant in self.inbox.present, 60.0):
+        inbox = self.inbox
+        with inbox.cond:
+            if not inbox.cond.wait_for(lambda: plant in inbox.present or bool(inbox.stopped),
+                                       60.0):  # fmt: skip
                 raise BusTimeout(f"the plant of run {self.cfg.run} is not alive after 60 s")
+        if inbox.stopped:  # halted while it waited (a hosted agent): its loop ends at once
+            return
         self.in_force = self._in_force_values()
 
     def _in_force_values(self) -> tuple[float, float]:
