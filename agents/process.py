@@ -78,6 +78,7 @@ from bus.joining import RunConfig, add_join_arguments
 from bus.keys import Link
 from bus.link_intake import CutStep, Intake, Summary
 from bus.process import Counts, RoleProcess, join_section
+from bus.realtime import elevate
 from bus.session import Mode, guarded, publisher
 
 __all__ = ["AgentRunConfig", "main", "new_agent", "register", "run_agent"]
@@ -310,6 +311,8 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
     def _loop(self) -> str:
         """Compute ticks until the last one; return why it ended."""
         inbox = self.inbox
+        if not self.lockstep:
+            elevate(self.label)  # SCHED_FIFO where permitted (said in one line when not)
         while self.tick < self.cfg.n_ticks:
             inbox.want = self.tick
             late = self._wait(inbox)

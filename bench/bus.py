@@ -20,10 +20,12 @@
    takes few steps: the tick is mostly the bus) and for the paper's 1.5 s single-pin case
    (``scenarios/ring5_pin3.toml`` at the file's ts), with the real-time factor and the plant and
    law alone (``gridswarm simulate``) for comparison.
-4. Realtime mode at 1 kHz and 200 Hz: missed set points, overrun ticks and the lateness (jitter)
-   of tick starts, p50/p99, and whether the recording is complete.
+4. Realtime mode at 1 kHz, 500 Hz and 200 Hz (the cheap plant's gains, stable there): missed
+   set points, overrun ticks and the lateness (jitter) of tick starts, p50/p99, and whether the
+   recording is complete.
 
-Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm]``.
+Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm] [--tree PATH] [--json]``
+(``--tree /work/main``: that checkout's agents' CPU per tick, measured in the same run).
 
 ::
 
@@ -38,6 +40,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import re
 import statistics
 import subprocess
 import sys
@@ -236,6 +240,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3000, help="timed rounds per ring")
     parser.add_argument("--quick", action="store_true", help="short swarm runs, no paper case")
     parser.add_argument("--no-swarm", action="store_true", help="only the raw rings")
+    parser.add_argument("--tree", action="append", default=[], metavar="[LABEL=]PATH",
+                        help="another checkout (e.g. main's) whose agents' CPU per tick is "
+                        "measured in the same run")
+    parser.add_argument("--json", action="store_true", help="at the end, one JSON object")
     parser.add_argument(
         "--relay", nargs=4, metavar=("CONNECT", "MODE", "IN", "OUT"), help=argparse.SUPPRESS
     )
@@ -247,19 +255,63 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.pattern:
         _pattern_role(*args.pattern)
         return 0
+    load = [round(x, 2) for x in os.getloadavg()]
     rings = {mode: measure(args.rounds, mode=mode) for mode in ("client", "peer")}
     baseline = rings[DEFAULT_MODE]
     print(
         f"three one-way hops A->B->C->A between Python processes, {args.rounds} rounds; "
-        f"baseline: {DEFAULT_MODE} (the default mode)"
+        f"baseline: {DEFAULT_MODE} (the default mode); load average {load}"
     )
     print_table(list(rings.values()), baseline=baseline)
     if args.no_swarm:
         return 0
     print()
     floor = pattern_floor(args.rounds)
-    _print_swarm(_swarm_rows(args.quick), baseline, floor)
+    trees = {}
+    for spec in args.tree:
+        label, _, path = spec.rpartition("=")
+        trees[label or Path(path).name] = Path(path).resolve()
+    found = _swarm_rows(args.quick, trees)
+    _print_swarm(found, baseline, floor)
+    if args.json:
+        print(json.dumps(_figures(found, baseline, floor, load, rings)))
     return 0
+
+
+def _figures(found: dict, baseline: Result, floor: Result, load: list[float],
+             rings: dict[str, Result]) -> dict[str, object]:  # fmt: skip
+    """Every figure of one run, for ``--json``."""
+    out: dict[str, object] = {
+        "load_start": load, "load_end": [round(x, 2) for x in os.getloadavg()],
+        "baseline_us": baseline.mean * 1e6, "baseline_p50_us": baseline.quantile(0.5) * 1e6,
+        "client_ring_us": rings["client"].mean * 1e6, "peer_ring_us": rings["peer"].mean * 1e6,
+        "floor_us": floor.mean * 1e6, "floor_p50_us": floor.quantile(0.5) * 1e6,
+        "agent_cpu_us": found["agent_cpu"] * 1e6,
+        "agent_cpu_trees_us": {k: v * 1e6 for k, v in found["agent_cpu_trees"].items()},
+    }
+    for key in ("cheap", "paper"):
+        if key in found:
+            rep = found[key]
+            out[f"tick_{key}_us"] = statistics.fmean(rep["tick_s"]) * 1e6
+            out[f"tick_{key}_p50_us"] = statistics.median(rep["tick_s"]) * 1e6
+            out[f"tick_{key}_x_floor"] = statistics.median(rep["tick_s"]) / floor.quantile(0.5)
+            out[f"rtf_{key}"] = rep["t_end"] / rep["wall_s"]
+    for key, hz in _REALTIME:
+        rt = found[key]
+        n, expect = _realtime_missed(rt)
+        out[f"realtime_{hz}hz_missed"] = 100 * n / max(1, expect)
+        out[f"realtime_{hz}hz_deadlines"] = rt.get("deadlines")
+    return out
+
+
+_REALTIME = (("realtime", 1000), ("realtime500", 500), ("realtime200", 200))
+"""The realtime rows: key in the found runs, rate [Hz]."""
+
+
+def _realtime_missed(rt: dict) -> tuple[int, int]:
+    """Set points missed in a realtime run and set points due."""
+    expect = round(rt["t_end"] / rt["ts"]) * len(rt["dg"])
+    return rt["messages"]["missed"].get("plant/main", 0), expect
 
 
 CHEAP = """
@@ -279,8 +331,9 @@ c_p = 40.0
 """A scenario whose plant is cheap to integrate (low gains): its tick is mostly the bus."""
 
 
-def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
-    """``gridswarm run`` one scenario; return its report plus per-tick times from the MCAP.
+def swarm_run(scenario: Path, out: Path, *extra: str, tree: Path = ROOT) -> dict:
+    """``gridswarm run`` one scenario (with ``tree``'s code); return its report plus per-tick
+    times from the MCAP.
 
     Adds ``tick_s`` (wall seconds between DG 1's consecutive States), ``agents_s`` (first
     State of a tick -> its last Setpoint), ``plant_s`` (last Setpoint -> the next tick's first
@@ -298,36 +351,65 @@ def swarm_run(scenario: Path, out: Path, *extra: str) -> dict:
         "--no-progress",
         *extra,
     ]
-    done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, check=False)
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=tree, env=env, check=False)
     if done.returncode != 0:
-        raise RuntimeError(f"gridswarm run {scenario} failed: {done.stderr.strip()[-400:]}")
+        raise RuntimeError(f"gridswarm run {scenario} (in {tree}) failed: "
+                           f"{done.stderr.strip()[-400:]}")
     report = json.loads(done.stdout.splitlines()[-1])
     report.update(_phases(out / "run.mcap"))
     from gridswarm.experiment.scenario import load_scenario
 
     report["ts"] = load_scenario(scenario).gains.ts
     report["timing"] = _timing_event(out / "run.mcap")
+    report["agent_cpu_s"] = _agent_cpu(out / "logs")
     return report
 
 
-def _swarm_rows(quick: bool) -> dict[str, object]:
+def _agent_cpu(logs: Path) -> float:
+    """Mean CPU seconds of the run's agents (user + system, every thread), from their logs."""
+    found = [float(m.group(1)) for f in sorted(logs.glob("agent-dg*.log"))
+             if (m := re.search(r"([0-9.]+) s of CPU", f.read_text()))]  # fmt: skip
+    return statistics.fmean(found) if found else float("nan")
+
+
+def agent_cpu_per_tick(tree: Path, tmp: Path, long: dict | None = None) -> float:
+    """An agent's CPU per tick [s] with ``tree``'s code: two runs of the cheap scenario.
+
+    The difference of the agents' CPU between a 1.5 s and a 0.2 s run at 1 ms, over the
+    difference of their ticks, so the start-up (imports, joining) cancels; ``long`` is a 1.5 s
+    run of this tree already made. Works for any tree whose agents log their CPU at the end.
+    """
+    name = tree.name or "tree"
+    for duration in (0.2, 1.5):
+        scenario = tmp / f"cpu-{name}-{duration:g}.toml"
+        scenario.write_text(CHEAP.format(duration=duration, ts=1e-3))
+    if long is None:
+        long = swarm_run(tmp / f"cpu-{name}-1.5.toml", tmp / f"cpu-{name}-long", tree=tree)
+    short = swarm_run(tmp / f"cpu-{name}-0.2.toml", tmp / f"cpu-{name}-short", tree=tree)
+    ticks = round(long["t_end"] / 1e-3) - round(short["t_end"] / 1e-3)
+    return (long["agent_cpu_s"] - short["agent_cpu_s"]) / ticks
+
+
+def _swarm_rows(quick: bool, trees: dict[str, Path]) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="gs-bench-"))  # kept: the runs' logs and recordings
     print(f"swarm runs in {tmp}", file=sys.stderr)
     duration = 0.5 if quick else 1.5
     cheap = tmp / "cheap.toml"
     cheap.write_text(CHEAP.format(duration=duration, ts=1e-3))
-    slow = tmp / "cheap200.toml"
-    slow.write_text(CHEAP.format(duration=duration, ts=5e-3))
-    found: dict[str, object] = {
-        "cheap": swarm_run(cheap, tmp / "cheap"),
-        "cheap_sim": _simulate(cheap),
-    }
+    found: dict = {"cheap": swarm_run(cheap, tmp / "cheap"), "cheap_sim": _simulate(cheap)}
+    # the agents' CPU per tick, this tree and every other, run after run (the same load)
+    found["agent_cpu"] = agent_cpu_per_tick(ROOT, tmp, None if quick else found["cheap"])
+    found["agent_cpu_trees"] = {label: agent_cpu_per_tick(tree, tmp)
+                                for label, tree in trees.items()}  # fmt: skip
     if not quick:
         paper = ROOT / "scenarios" / "ring5_pin3.toml"
         found["paper"] = swarm_run(paper, tmp / "paper")
         found["paper_sim"] = _simulate(paper)
-    found["realtime"] = swarm_run(cheap, tmp / "rt", "--mode", "realtime", "--force")
-    found["realtime200"] = swarm_run(slow, tmp / "rt200", "--mode", "realtime", "--force")
+    for key, hz in _REALTIME:
+        scenario = tmp / f"cheap{hz}.toml"
+        scenario.write_text(CHEAP.format(duration=duration, ts=1.0 / hz))
+        found[key] = swarm_run(scenario, tmp / key, "--mode", "realtime", "--force")
     return found
 
 
@@ -365,18 +447,21 @@ def _print_swarm(found: dict, baseline: Result, floor: Result) -> None:
         "next States)"
     )
     print()
-    for key, hz in (("realtime", 1000), ("realtime200", 200)):
+    for key, hz in _REALTIME:
         rt = found[key]
-        missed = rt["messages"]["missed"]
-        expect = round(rt["t_end"] / rt["ts"]) * len(rt["dg"])
-        complete = "plant/main" in missed  # the plant's final counters are in the file
-        n = missed.get("plant/main", 0)
+        complete = "plant/main" in rt["messages"]["missed"]  # the plant's final counters
+        n, expect = _realtime_missed(rt)
         print(
             f"realtime {hz} Hz, {rt['t_end']:.2f} s recorded"
             f"{'' if complete else ' (INCOMPLETE: no plant counters in the file)'}: "
             f"{n} of {expect} set points missed ({100 * n / max(1, expect):.1f}%); "
             f"{rt['timing'] or 'no timing event'}"
         )
+    print()
+    print(f"agent CPU per tick (every thread; 1.5 s run less 0.2 s run, cheap plant, 1 ms): "
+          f"this tree {found['agent_cpu'] * 1e6:.0f} us"
+          + "".join(f", {label} {v * 1e6:.0f} us ({found['agent_cpu'] / v:.2f}x)"
+                    for label, v in found["agent_cpu_trees"].items()))
 
 
 def _phases(mcap: Path) -> dict[str, list[float]]:

@@ -133,6 +133,7 @@ class Decoder:
         self.rejected: dict[str, int] = {}
         self.reasons: Counter[str] = Counter()
         self._decoders: dict[type[Message], msgspec.json.Decoder[Any]] = {}
+        self._fast: dict[str, _Fast] = {}  # data key -> what its messages must say
 
     def decode(
         self,
@@ -164,6 +165,8 @@ class Decoder:
         except msgspec.DecodeError as exc:
             self._reject(data, key, owner, _classify(exc), str(exc))
             return None
+        if key is not None and owner is None and self._passes(msg, tp, key):
+            return msg  # the per-tick path: a state, consensus or set point on its own key
         return self.check(msg, key=key, owner=owner, data=data)
 
     def decode_key(self, data: bytes | bytearray | memoryview, key: str) -> Message | None:
@@ -200,6 +203,53 @@ class Decoder:
         self._reject(data, key, None, reason, "")
 
     # -- checks ------------------------------------------------------------------------------
+    def _passes(self, msg: Message, tp: type[Message], key: str) -> bool:
+        """The per-tick path: whether ``msg``, a data message on its exact ``key``, passes.
+
+        Everything about the key (its run, type, DG and owner, and that its DG exists) is
+        found once per key (:meth:`_fast_entry`); what is left per message is the payload's
+        run, sender, DG, time and tick window: the checks of :meth:`_check` for these types,
+        in fewer steps. False sends the message down the full path, which then finds and
+        counts the reason (so the reasons are the same on both paths).
+        """
+        fast = self._fast.get(key)
+        if fast is None or fast[3] != self.n_dg:
+            fast = self._fast_entry(key)
+        if fast[0] is not tp or msg.run != self.run or msg.sender != fast[2]:
+            return False
+        if msg.dg != fast[1]:  # type: ignore[attr-defined]  # (fast[0]: State, Consensus, Setpoint)
+            return False
+        tick, ts = msg.tick, self.ts
+        if ts is not None and abs(msg.t - tick * ts) > 1e-9 * max(1.0, msg.t):
+            return False
+        if self.last is not None and tick > self.last:
+            return False
+        now = self.now
+        if now is not None:
+            if not now - self.behind <= tick <= now + self.ahead:
+                return False
+            if tick > now:
+                self.now = tick
+        else:
+            self.now = tick
+        self.received += 1
+        return True
+
+    def _fast_entry(self, key: str) -> _Fast:
+        """``(type, dg, sender, n_dg)`` of a data key of this run (type None: not one)."""
+        info = _key_info(key)
+        entry: _Fast = (None, None, "", self.n_dg)
+        if info is not None and info[1] in _FAST_TYPES and info[0] == self.run:
+            _run, tp, dg, who, _kind = info
+            n = self.n_dg
+            if dg is not None and who is not None and (
+                n is None or (1 <= dg <= n and (who.dg is None or who.dg <= n))
+            ):
+                entry = (tp, dg, str(who), n)
+        if len(self._fast) < _KEY_CACHE_MAX:
+            self._fast[key] = entry
+        return entry
+
     def _decoder(self, tp: type[Message]) -> msgspec.json.Decoder[Any]:
         dec = self._decoders.get(tp)
         if dec is None:
@@ -377,3 +427,6 @@ of it): no window."""
 _KEY_CACHE_MAX = 4096
 _KeyInfo = tuple[str, "type[Message] | None", "int | None", "keys.Member | None", str]
 _KEY_CACHE: dict[str, _KeyInfo | None] = {}
+_FAST_TYPES = (bm.State, bm.Consensus, bm.Setpoint)
+"""The per-tick data types, checked on :meth:`Decoder._passes`'s path (each has a ``dg``)."""
+_Fast = tuple["type[Message] | None", "int | None", str, "int | None"]

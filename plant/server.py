@@ -63,6 +63,7 @@ from bus.inbox import Feed, Inbox
 from bus.joining import RunConfig, add_join_arguments
 from bus.link_intake import Summary, Windows
 from bus.process import Counts, RoleProcess, join_section
+from bus.realtime import elevate, sleep_until
 from bus.session import Mode, guarded, publisher
 from plant import events as plant_events
 from plant.events import PlantEvent
@@ -364,7 +365,7 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
         due: dict[int, list[PlantEvent]] = {}
         for ev in cfg.events:
             due.setdefault(ev.tick, []).append(ev)
-        realtime = cfg.mode == "realtime"
+        realtime = self._realtime()
         t_start = time.perf_counter()
         for k in range(cfg.n_ticks + 1):
             self.tick = self.decoder.now = k  # far-future / far-past ticks: rejected
@@ -400,6 +401,13 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
                 return self.inbox.stopped or "stopped"
         self.tick = cfg.n_ticks
         return "last tick"
+
+    def _realtime(self) -> bool:
+        """Whether the run is realtime; if so, SCHED_FIFO where permitted (a line when not)."""
+        if self.cfg.mode != "realtime":
+            return False
+        elevate(self.label)
+        return True
 
     def _diverged(self, exc: DivergedError) -> None:
         """The run left the envelope integrating tick ``self.tick``: say so, as simulate does."""
@@ -463,17 +471,13 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
             self._event("missed_deadline", sm.text, dg=dg, link=sm.link, value=sm.value)
 
     def _pace(self, target: float) -> float:
-        """Realtime: sleep until ``target`` (perf_counter seconds); record the lateness.
+        """Realtime: wait until ``target`` (perf_counter seconds); record the lateness.
 
         A tick that starts more than a period late is an overrun: the schedule slips by the
         lateness (returned) instead of running the next ticks back to back to catch up, so
         every tick still lasts about ``ts`` of wall time.
         """
-        now = time.perf_counter()
-        if target - now > 0:
-            time.sleep(target - now)
-            now = time.perf_counter()
-        late = now - target
+        late = sleep_until(target)  # a sleep, then a spin for the last few hundred us
         if self.n_jitter < len(self.jitter):  # overruns too: they are the late tail
             self.jitter[self.n_jitter] = late
             self.n_jitter += 1
