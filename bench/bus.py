@@ -107,10 +107,13 @@ def measure(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200) -> R
     return Result(mode, times)
 
 
-def pattern_floor(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200) -> Result:
+def pattern_floor(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200,
+                  merged: bool = False) -> Result:
     """Time ``n`` ticks of the 5-bus swarm's message pattern with no work (see the module doc).
 
     This process is the plant; the five agents and the recorder are processes of their own.
+    ``merged``: each agent sends its set point and consensus value as ONE message (on its
+    consensus key, which the plant then subscribes to), the design measured against two.
     """
     import zenoh
 
@@ -126,13 +129,15 @@ def pattern_floor(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200
         RouterProcess() as router,
         open_session(router.locator, mode=mode) as session,
         AliveWatcher(session, keys.alive_all(run)) as watcher,
-        session.declare_subscriber(keys.setpoint_all(run), zenoh.handlers.FifoChannel(4096)) as sub,
+        session.declare_subscriber((keys.consensus_all if merged else keys.setpoint_all)(run),
+                                   zenoh.handlers.FifoChannel(4096)) as sub,
         contextlib.ExitStack() as stack,
     ):
         pubs = [stack.enter_context(_publisher(session, keys.state(run, i)))
                 for i in range(1, n_dg + 1)]  # fmt: skip
         roles = [*map(str, range(1, n_dg + 1)), "recorder"]
-        argv = [sys.executable, __file__, "--pattern", router.locator, mode]
+        argv = [sys.executable, __file__, "--pattern", router.locator,
+                f"{mode}{'+merged' if merged else ''}"]
         procs = [subprocess.Popen([*argv, role]) for role in roles]
         stack.callback(_reap, procs)
         with declare_alive(session, keys.alive(run, "plant", "main")):
@@ -148,7 +153,8 @@ def pattern_floor(n: int = 2000, *, mode: Mode = DEFAULT_MODE, warmup: int = 200
                 times.append(time.perf_counter() - t0)
             for pub in pubs:
                 pub.put(b"")  # the end
-    return Result(f"swarm's messages, no work ({mode})", times[warmup:])
+    return Result(f"swarm's messages, no work ({mode}{', one message' if merged else ''})",
+                  times[warmup:])
 
 
 def _pattern_role(locator: str, mode: str, role: str) -> None:
@@ -160,6 +166,7 @@ def _pattern_role(locator: str, mode: str, role: str) -> None:
     from selector.graphs import builtin
 
     run = "floor"
+    mode, _, merged = mode.partition("+")
     with open_session(locator, mode=mode) as session:  # type: ignore[arg-type]
         fifo = zenoh.handlers.FifoChannel
         if role == "recorder":
@@ -178,6 +185,8 @@ def _pattern_role(locator: str, mode: str, role: str) -> None:
         head = {"run": run, "tick": 99999, "t": 49.9995, "sender": f"agent/dg{dg}"}
         sp = bm.encode(bm.Setpoint(**head, dg=dg, omega_n=314.26543, v_n=381.234567))
         cons = bm.encode(bm.Consensus(**head, dg=dg, e_v=0.00123456, e_w=1.234e-05, mp_p=0.0314))
+        if merged:  # one message of both sizes' sum, as a merged one would be
+            cons, sp = cons[:-1] + b',"sp":' + sp + b"}", b""
         with (
             session.declare_subscriber(keys.state(run, dg), fifo(4096)) as own,
             contextlib.ExitStack() as stack,
@@ -200,7 +209,8 @@ def _pattern_role(locator: str, mode: str, role: str) -> None:
                         while have[j] < k:  # the neighbour's value of tick k - 1
                             s.recv()
                             have[j] += 1
-                    pub_sp.put(sp)
+                    if sp:
+                        pub_sp.put(sp)
                     pub_c.put(cons)
                     k += 1
 
@@ -267,6 +277,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     print()
     floor = pattern_floor(args.rounds)
+    merged = pattern_floor(args.rounds, merged=True)
+    print_table([baseline, floor, merged], baseline=baseline)
+    print(f"one message per agent and tick instead of two: p50 "
+          f"{merged.quantile(0.5) / floor.quantile(0.5):.2f}x the floor")
+    print()
     trees = {}
     for spec in args.tree:
         label, _, path = spec.rpartition("=")
@@ -274,7 +289,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     found = _swarm_rows(args.quick, trees)
     _print_swarm(found, baseline, floor)
     if args.json:
-        print(json.dumps(_figures(found, baseline, floor, load, rings)))
+        figures = _figures(found, baseline, floor, load, rings)
+        figures["floor_merged_us"] = merged.mean * 1e6
+        figures["floor_merged_p50_us"] = merged.quantile(0.5) * 1e6
+        print(json.dumps(figures))
     return 0
 
 
