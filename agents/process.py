@@ -352,11 +352,11 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
         The state itself is waited for without a deadline (the plant is the clock, and the
         agent stops when the plant goes); once it is here, neighbours that are alive but late
         get ``deadline_s`` of wall time, then the tick goes on without them. Blocks in the FIFO
-        channel of what is missing; at the end takes in whatever else is queued, so what a
-        tick takes in does not depend on the order of the waits.
+        channel of what is missing (one already queued there returns at once); at the end
+        takes in whatever else is queued, so what a tick takes in does not depend on the order
+        of the waits.
         """
         waker = self.waker
-        self._drain()
 
         def has_state() -> bool:
             return bool(inbox.stopped) or inbox.has_state()

@@ -38,6 +38,8 @@ __all__ = ["Feed", "Inbox", "stop_reason"]
 
 M = TypeVar("M", bound=Message)
 
+_DELETE = zenoh.SampleKind.DELETE
+
 
 class Feed(Generic[M]):
     """A FIFO subscriber on ``key`` whose samples the loop thread decodes into ``put`` itself.
@@ -97,7 +99,7 @@ class Feed(Generic[M]):
 
     def take(self, sample: zenoh.Sample) -> None:
         """Decode one sample and hand it to ``put`` (a DELETE or a bad payload: nothing)."""
-        if sample.kind == zenoh.SampleKind.DELETE:
+        if sample.kind == _DELETE:
             return
         key = self.key if self._exact else str(sample.key_expr)
         m = self.decoder.decode(sample.payload.to_bytes(), self.tp, key=key)
