@@ -43,6 +43,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 WITHIN_NS = 1_000_000
 """The issue's bound: within 1 ms of publish_time."""
+TARGET_RATIO = 0.9
+"""The recorder's share within 1 ms against the probe's, in every run (issue 19)."""
 
 CUT_TRIP = """
 [run]
@@ -126,9 +128,10 @@ def probe(folder: Path, out: Path) -> int:
     return 0
 
 
-def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) -> dict:
+def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...],
+            env: dict[str, str] | None = None) -> dict:
     """One ``gridswarm run`` with a probe beside it; the two lag distributions."""
-    from gridswarm.recording.mcap.reader import iter_messages
+    from gridswarm.recording.mcap.reader import iter_messages, read_summary
 
     work = tmp / name.replace(" ", "_")
     work.mkdir()
@@ -143,6 +146,7 @@ def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) ->
                 [sys.executable, "-m", "gridswarm.cli", *flags, "run", str(scenario), "--out",
                  str(out), "--json", "--no-progress"],
                 capture_output=True, text=True, cwd=ROOT, check=False,
+                env={**os.environ, **(env or {})},
             )  # fmt: skip
         finally:
             prober.send_signal(signal.SIGTERM)
@@ -158,8 +162,10 @@ def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...]) ->
             continue
         rec.append(r.log_time - r.publish_time)
         base.append(now - r.publish_time)
+    behind = json.loads(read_summary(out / "run.mcap").recorder.get("behind", "[]"))
     return {"case": name, "load": load, "matched": len(rec), "unmatched": lost,
-            "recorder": np.array(rec, dtype=np.int64), "probe": np.array(base, dtype=np.int64)}
+            "recorder": np.array(rec, dtype=np.int64), "probe": np.array(base, dtype=np.int64),
+            "behind": len(behind)}
 
 
 def figures(lags: np.ndarray) -> dict[str, float]:
@@ -171,51 +177,74 @@ def figures(lags: np.ndarray) -> dict[str, float]:
             "negative": int((lags < 0).sum())}  # fmt: skip
 
 
+def _variant(text: str) -> tuple[str, dict[str, str]]:
+    """``NAME:K=V,K=V`` -> (NAME, {K: V}): environment of the run's processes for one variant."""
+    name, _, pairs = text.partition(":")
+    env = dict(pair.split("=", 1) for pair in pairs.split(",") if "=" in pair)
+    return name, env
+
+
+def one_run(tmp: Path, k: int, case: tuple, variant: tuple[str, dict[str, str]]) -> dict:
+    """Measure one case once and reduce it to its figures."""
+    name, text, flags = case
+    vname, env = variant
+    label = f"{name} {vname} {k + 1}".replace(" ", "_")
+    r = measure(tmp, label, text, flags, env)
+    rec, base = figures(r["recorder"]), figures(r["probe"])
+    beyond = figures(r["recorder"] - r["probe"])
+    return {"case": name, "variant": vname, "run": k + 1, "load": round(r["load"], 1),
+            "matched": r["matched"], "recorder": rec, "probe": base, "behind": r["behind"],
+            "beyond_probe_p90_us": beyond["p90_us"],
+            "ratio_within_1ms": round(rec["within_1ms"] / max(base["within_1ms"], 1e-9), 3)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per case (default 3)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--case", action="append", choices=[c[0] for c in CASES],
+                        help="only this case (repeatable; default all)")
+    parser.add_argument("--variant", action="append", type=_variant, metavar="NAME:K=V,...",
+                        help="also run with these environment variables (repeatable; the "
+                        "runs of all variants interleave)")  # fmt: skip
     parser.add_argument("--probe", nargs=2, type=Path, metavar=("RUN_DIR", "OUT"),
                         help=argparse.SUPPRESS)  # fmt: skip
     args = parser.parse_args()
     if args.probe:
         return probe(*args.probe)
-    results = []
+    cases = [c for c in CASES if not args.case or c[0] in args.case]
+    variants = [("", {}), *(args.variant or [])]
     with tempfile.TemporaryDirectory(prefix="gs-lag-") as tmp:
-        for k in range(args.repeat):
-            for name, text, flags in CASES:
-                r = measure(Path(tmp), f"{name} {k + 1}", text, flags)
-                rec, base = figures(r["recorder"]), figures(r["probe"])
-                beyond = figures(r["recorder"] - r["probe"])
-                results.append({"case": name, "run": k + 1, "load": round(r["load"], 1),
-                                "matched": r["matched"], "recorder": rec, "probe": base,
-                                "beyond_probe_p90_us": beyond["p90_us"],
-                                "ratio_within_1ms": round(rec["within_1ms"]
-                                                          / max(base["within_1ms"], 1e-9), 3)})
+        results = [one_run(Path(tmp), k, case, v) for k in range(args.repeat)
+                   for case in cases for v in variants]  # fmt: skip
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
     print("log_time - publish_time, us: the recorder against an idle probe subscriber in the "
           "same run")  # fmt: skip
-    head = (f"{'case':<16} {'run':>3} {'load':>5} {'msgs':>6} | {'rec p50':>8} {'p90':>7} "
-            f"{'p99':>8} {'<=1ms':>6} | {'probe p50':>9} {'p90':>7} {'p99':>8} {'<=1ms':>6} | "
-            f"{'beyond p90':>10} {'ratio':>6}")  # fmt: skip
+    head = (f"{'case':<16} {'variant':<8} {'run':>3} {'load':>5} {'msgs':>6} | {'rec p50':>8} "
+            f"{'p90':>7} {'p99':>8} {'<=1ms':>6} | {'probe p50':>9} {'p90':>7} {'p99':>8} "
+            f"{'<=1ms':>6} | {'beyond p90':>10} {'ratio':>6} {'behind':>6}")  # fmt: skip
     print(head)
     for r in results:
         a, b = r["recorder"], r["probe"]
-        print(f"{r['case']:<16} {r['run']:>3} {r['load']:>5.1f} {r['matched']:>6} | "
-              f"{a['p50_us']:>8.0f} {a['p90_us']:>7.0f} {a['p99_us']:>8.0f} "
+        print(f"{r['case']:<16} {r['variant']:<8} {r['run']:>3} {r['load']:>5.1f} "
+              f"{r['matched']:>6} | {a['p50_us']:>8.0f} {a['p90_us']:>7.0f} {a['p99_us']:>8.0f} "
               f"{a['within_1ms']:>6.1%} | {b['p50_us']:>9.0f} {b['p90_us']:>7.0f} "
               f"{b['p99_us']:>8.0f} {b['within_1ms']:>6.1%} | "
-              f"{r['beyond_probe_p90_us']:>10.0f} {r['ratio_within_1ms']:>6.2f}")
-    for name, _, _ in CASES:
-        mine = [r for r in results if r["case"] == name]
-        share = np.median([r["recorder"]["within_1ms"] for r in mine])
-        floor = np.median([r["probe"]["within_1ms"] for r in mine])
-        neg = sum(r["recorder"]["negative"] for r in mine)
-        print(f"{name}: median share within 1 ms {share:.1%} (probe {floor:.1%}); target 90% "
-              f"-> {'ok' if share >= 0.9 else 'not reached'}; log_time before publish_time: "
-              f"{neg}")  # fmt: skip
+              f"{r['beyond_probe_p90_us']:>10.0f} {r['ratio_within_1ms']:>6.2f} "
+              f"{r['behind']:>6}")  # fmt: skip
+    for name, _, _ in cases:
+        for vname, _ in variants:
+            mine = [r for r in results if r["case"] == name and r["variant"] == vname]
+            worst = min(r["ratio_within_1ms"] for r in mine)
+            spells = sum(r["behind"] for r in mine)
+            neg = sum(r["recorder"]["negative"] for r in mine)
+            ok = worst >= TARGET_RATIO and not spells
+            print(f"{name}{' ' + vname if vname else ''}: share within 1 ms at worst "
+                  f"{worst:.2f} of the probe's (target {TARGET_RATIO} in every run), "
+                  f"{spells} spells behind -> {'ok' if ok else 'not reached'}; log_time "
+                  f"before publish_time: {neg}")  # fmt: skip
     return 0
 
 

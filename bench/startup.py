@@ -76,12 +76,13 @@ def _timed(argv: Sequence[str], tree: Path) -> tuple[float, subprocess.Completed
     return wall, done
 
 
-def _simulate(tree: Path, out: Path) -> float:
-    """Command to prompt of ``gridswarm simulate`` of the paper's case, less its simulation."""
+def _simulate(tree: Path, out: Path) -> tuple[float, float]:
+    """Command to prompt of ``gridswarm simulate`` of the paper's case, and its simulation's
+    own time (``wall_s`` of its report)."""
     argv = [sys.executable, "-m", "gridswarm.cli", "simulate", "scenarios/ring5_pin3.toml",
             "--out", str(out), "--json"]  # fmt: skip
     wall, _ = _timed(argv, tree)
-    return wall - json.loads((out / "report.json").read_text())["wall_s"]
+    return wall, float(json.loads((out / "report.json").read_text())["wall_s"])
 
 
 def _run(tree: Path, scenario: Path, out: Path) -> float:
@@ -99,10 +100,13 @@ def measure(trees: dict[str, Path], rounds: int) -> dict:
     """Time the baseline and both commands ``rounds`` times for every tree; return the medians.
 
     Returns ``{"python_s", "rounds", "trees": {label: {"simulate_s", "run_s", "simulate_x",
-    "run_x", "samples": {...}}}}`` (``*_x``: the command's median over the baseline's).
+    "run_x", "simulate_min_s", ..., "samples": {...}}}}`` (``*_x``: the command's median over
+    the baseline's; ``simulate`` is command to prompt less the simulation, whose own times are
+    ``samples["simulation"]``, and the whole command's ``samples["simulate_command"]``).
     """
     python: list[float] = []
-    samples: dict[str, dict[str, list[float]]] = {k: {"simulate": [], "run": []} for k in trees}
+    samples: dict[str, dict[str, list[float]]] = {
+        k: {"simulate": [], "run": [], "simulation": [], "simulate_command": []} for k in trees}
     with tempfile.TemporaryDirectory(prefix="gs-startup-") as tmp:
         scenario = Path(tmp) / "tiny.toml"
         scenario.write_text(TINY)
@@ -110,7 +114,10 @@ def measure(trees: dict[str, Path], rounds: int) -> dict:
             python.append(_timed([sys.executable, "-c", "import numpy, zenoh"], ROOT)[0])
             for label, tree in trees.items():
                 out = Path(tmp) / f"{label}-{k}"
-                samples[label]["simulate"].append(_simulate(tree, out / "sim"))
+                wall, sim = _simulate(tree, out / "sim")
+                samples[label]["simulate"].append(wall - sim)
+                samples[label]["simulation"].append(sim)
+                samples[label]["simulate_command"].append(wall)
                 samples[label]["run"].append(_run(tree, scenario, out / "run"))
             print(f"round {k + 1}/{rounds} done", file=sys.stderr)
     base = statistics.median(python)
@@ -119,8 +126,12 @@ def measure(trees: dict[str, Path], rounds: int) -> dict:
         row: dict = {"tree": str(trees[label]), "samples": got}
         for cmd, xs in got.items():
             row[f"{cmd}_s"] = statistics.median(xs)
+            row[f"{cmd}_min_s"], row[f"{cmd}_max_s"] = min(xs), max(xs)
             row[f"{cmd}_x"] = statistics.median(xs) / base
+        for cmd, bound in TARGETS.items():
+            row[f"{cmd}_ok"] = row[f"{cmd}_x"] <= bound
         found["trees"][label] = row
+    found["python_min_s"], found["python_max_s"] = min(python), max(python)
     return found
 
 
@@ -137,6 +148,8 @@ def print_table(found: dict) -> None:
             xs = row["samples"][cmd]
             print(f"{label:<10}{text:<34}{row[cmd + '_s']:>10.3f}{min(xs):>8.3f}{max(xs):>8.3f}"
                   f"{row[cmd + '_x']:>10.2f}{'<= ' + format(TARGETS[cmd], 'g'):>8}")
+        print(f"{label:<10}{'(the simulation itself)':<34}{row['simulation_s']:>10.3f}"
+              f"{row['simulation_min_s']:>8.3f}{row['simulation_max_s']:>8.3f}")
     print("(x python: the command's median over the baseline's median in this run)")
 
 
@@ -155,15 +168,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     for k, spec in enumerate(args.tree):
         label, _, path = spec.rpartition("=")
         tree = Path(path).resolve()
-        if not (tree / "swarm" / "cli.py").is_file():
+        if not (tree / "gridswarm" / "cli.py").is_file():
             parser.error(f"--tree {spec}: no checkout of the project there (no gridswarm/cli.py)")
         trees[label or f"tree{k + 1}"] = tree
     load0 = os.getloadavg()
     found = measure(trees, args.rounds)
     found["load_avg"] = [round(x, 2) for x in (*load0, *os.getloadavg()[:1])]
     this = found["trees"]["this"]
-    found.update(simulate_s=this["simulate_s"], run_s=this["run_s"],
-                 simulate_x=this["simulate_x"], run_x=this["run_x"], targets=TARGETS)  # fmt: skip
+    found.update({k: this[k] for k in ("simulate_s", "run_s", "simulate_x", "run_x",
+                                       "simulation_s", "simulate_command_s", "simulate_ok",
+                                       "run_ok")}, targets=TARGETS)  # fmt: skip
     if args.json:
         print(json.dumps(found))
     else:

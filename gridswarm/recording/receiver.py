@@ -1,8 +1,11 @@
 """The recorder's receive-and-write loop: what happens to a sample between Zenoh and ``run.mcap``.
 
 - :class:`SampleQueue`: a thread of its own takes each sample from the subscriber's FIFO channel as
-  it comes (Zenoh's ``recv`` lets go of the interpreter while it waits), reads the clock at once
-  (the sample's ``log_time``, whatever the writer's backlog), copies the key, the payload and
+  it comes (Zenoh's ``recv`` lets go of the interpreter while it waits), and then every sample
+  the FIFO already holds while it has the interpreter (each hand-over of the interpreter to the
+  writer's thread and back costs up to a switch interval, so one sample per hand-over fell
+  behind a busy writer); for each it reads the clock at once (the sample's ``log_time``,
+  whatever the writer's backlog), copies the key, the payload and
   the Zenoh timestamp out of it and lets the sample go, and queues the copy in a queue of
   :attr:`RecorderConfig.capacity` entries. Copying matters: a Zenoh sample keeps the receive
   buffer it arrived in alive (about 8 KiB a sample when messages come one per batch, measured),
@@ -22,7 +25,10 @@
   :func:`bus.keys.recorded` of its member, which the member waits for before it closes its
   session (:func:`bus.liveliness.wait_recorded`), so a process's last messages cannot be lost
   in its session's buffers while the recorder lags. A member whose Stats never came is named
-  (metadata ``stats_missing``).
+  (metadata ``stats_missing``). A session that has lost its router (a router closes the session
+  of a receiver that holds up a blocking message for 5 s, its ``wait_before_close``) is said at
+  once and, once it has been without one for ``linger_s``, ends the recording (``stopped_by``
+  ``router lost``, metadata ``router_lost``): no stop command can reach it any more.
 """
 
 from __future__ import annotations
@@ -103,9 +109,20 @@ class SampleQueue:
         self.blocked_ns = 0
         """Nanoseconds the thread waited for room in the queue."""
         self._closed = False
+        self._names: dict[str, str] = {}
         self._thread = threading.Thread(target=self._pump, args=(subscriber.handler,),
                                         name="recorder-inbox", daemon=True)  # fmt: skip
         self._thread.start()
+
+    def _wait_for_room(self, item: Item, now: int) -> None:
+        self.full += 1
+        while not self._closed:
+            try:
+                self._queue.put(item, timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        self.blocked_ns += time.time_ns() - now
 
     def __enter__(self) -> SampleQueue:
         return self
@@ -119,32 +136,34 @@ class SampleQueue:
             pass
 
     def _pump(self, fifo: Any) -> None:
-        put, put_nowait, clock = self._queue.put, self._queue.put_nowait, time.time_ns
-        names: dict[str, str] = {}
+        put_nowait, clock, take, more = self._queue.put_nowait, time.time_ns, self._copy, \
+            fifo.try_recv  # fmt: skip
         try:
             while True:
-                sample = fifo.recv()
-                now = clock()
-                key = str(sample.key_expr)
-                key = names.get(key) or (names.setdefault(key, key)
-                                         if len(names) < self._KEYS_MAX else key)  # fmt: skip
-                ts = sample.timestamp
-                item = (now, key, sample.payload.to_bytes(),
-                        ts.get_time_as_ntp64().as_nanos() if ts is not None else now)
-                del sample  # its receive buffer goes back to Zenoh now
-                try:
-                    put_nowait(item)
-                except queue.Full:
-                    self.full += 1
-                    while not self._closed:
-                        try:
-                            put(item, timeout=0.1)
-                            break
-                        except queue.Full:
-                            continue
-                    self.blocked_ns += clock() - now
+                sample = fifo.recv()  # lets go of the interpreter while it waits
+                # then everything the FIFO holds, while this thread has the interpreter: each
+                # hand-over of it to the writer's thread and back costs up to a switch interval
+                while sample is not None:
+                    now = clock()
+                    item = take(sample, now)
+                    del sample  # its receive buffer goes back to Zenoh now
+                    try:
+                        put_nowait(item)
+                    except queue.Full:
+                        self._wait_for_room(item, now)
+                    sample = more()
         except Exception:  # zenoh.ZError: channel closed, the subscriber was undeclared
             return
+
+    def _copy(self, sample: Any, now: int) -> Item:
+        """``(receive ns, key, payload, publish ns)`` of a sample, its key's text shared."""
+        key = str(sample.key_expr)
+        names = self._names
+        key = names.get(key) or (names.setdefault(key, key)
+                                 if len(names) < self._KEYS_MAX else key)  # fmt: skip
+        ts = sample.timestamp
+        return (now, key, sample.payload.to_bytes(),
+                ts.get_time_as_ntp64().as_nanos() if ts is not None else now)
 
     def try_recv(self) -> Item | None:
         """The oldest waiting item, or None."""
@@ -207,6 +226,10 @@ class RecordLoop:
         self._full_seen = 0
         self._acks: dict[keys.Member, Any] = {}  # liveliness tokens: Stats recorded
         self.stats_missing: list[str] = []
+        self.router_lost: list[float] = []
+        """Wall times (s since the epoch) at which the session was found without its router."""
+        self._unlinked_since: float | None = None
+        self._next_router_check = 0.0
         meta = rec.metadata
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
@@ -216,6 +239,8 @@ class RecordLoop:
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
         self.decoder = Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
+        self.on_stop: Callable[[], object] | None = None
+        """Called once the recording is told to stop (the Rerun SDK's import starts there)."""
         self.collector = None
         if stream.active:
             from gridswarm.recording.rrd.series import RrdCollector
@@ -245,6 +270,8 @@ class RecordLoop:
                 _lower_priority(cfg.nice)  # this thread's: the inbox's and Zenoh's keep theirs
                 self.sub = sub
                 self._receive(sub, until=self._stop_requested)
+                if self.on_stop is not None:
+                    self.on_stop()
                 if self.stopped_by == "stop command":
                     self._receive(sub, until=self._others(watcher))
                 self._drain(sub)
@@ -334,9 +361,46 @@ class RecordLoop:
             self.rec.poll()  # also while behind: what is written reaches the OS every flush_s
             if time.monotonic() >= self._next_gauge:
                 self._gauge(sub)
+            if self._router_lost():
+                return
             if n >= _BATCH_MAX:
                 continue
             time.sleep(_IDLE)
+
+    def _router_lost(self) -> bool:
+        """True once the session has had no router for ``linger_s`` (checked every
+        :data:`_ROUTER_CHECK_S`): the recording then ends, and says why.
+
+        A router closes the session of a receiver that holds up a blocking message for longer
+        than its ``congestion_control/block/wait_before_close`` (5 s by default): a recorder
+        starved of CPU for that long lost its router, and with it every message after (the
+        publishers, no longer held up, went on), the stop command included, and waited for
+        that stop for ever."""
+        now = time.monotonic()
+        if now < self._next_router_check:
+            return False
+        self._next_router_check = now + _ROUTER_CHECK_S
+        try:
+            linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
+        except Exception:  # a closed session
+            linked = False
+        if linked:
+            if self._unlinked_since is not None:
+                log.warning("the recorder has its router again after %.1f s: what was sent "
+                            "in between is missing", now - self._unlinked_since)  # fmt: skip
+            self._unlinked_since = None
+            return False
+        if self._unlinked_since is None:
+            self._unlinked_since = now
+            log.error("the recorder lost its router (a router closes the session of a "
+                      "receiver that holds it up for longer than its wait_before_close): "
+                      "messages sent from now on are not recorded")  # fmt: skip
+            self.router_lost.append(round(time.time(), 3))
+        if now - self._unlinked_since < self.cfg.linger_s:
+            return False
+        self.stopped_by = self.stopped_by or "router lost"
+        log.error("no router for %.0f s: the recording ends here", now - self._unlinked_since)
+        return True
 
     def _gauge(self, sub: SampleQueue) -> None:
         """Log (INFO) how much it holds, every :data:`_GAUGE_S`: resident memory, Python's
@@ -470,6 +534,7 @@ class RecordLoop:
             "behind": json.dumps(self.behind),
             "blocked_s": f"{self.sub.blocked_ns / 1e9:.6f}",
             "stats_missing": json.dumps(self.stats_missing),
+            "router_lost": json.dumps(self.router_lost),
             "startup": json.dumps(self.startup),
         }
 
@@ -498,6 +563,8 @@ _STATS_GRACE_S = 2.0
 by one of them [s] (a member waits for its Stats to be confirmed before it goes)."""
 _LINGER_MAX = 3
 """After a stop, how many times ``linger_s`` the recorder waits while it is catching up."""
+_ROUTER_CHECK_S = 1.0
+"""How often the recorder checks that its session still has its router [s]."""
 _BATCH_MAX = 4096
 _GAUGE_S = 30.0
 """How often the recorder logs its gauge (INFO) [s]."""

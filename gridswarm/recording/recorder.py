@@ -19,7 +19,9 @@ recording until every other process of the run (except the launcher) has gone an
 Stats are in, or ``linger_s`` passes; then it drains its queue and finishes the MCAP. Unless
 told not to, it then writes ``<out>/run.rrd`` from the finished MCAP, in batches
 (:func:`gridswarm.recording.rrd.writer.rrd_from_mcap`, as after a failover), so its memory does not
-grow with the run; with a viewer it also streams to it as it records (a
+grow with the run (the Rerun SDK's import starts on a thread of its own once the recording is
+told to stop: imported while it records, it held the interpreter for up to 90 ms at a time,
+and the samples waited to be stamped); with a viewer it also streams to it as it records (a
 :class:`gridswarm.recording.rrd.writer.RrdStream` fed every half second with the points received
 since, which are then forgotten).
 
@@ -257,7 +259,7 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
                 if cfg.rrd and not cfg.viewer:  # the SDK's import is not on the run's start
                     from gridswarm.recording.rrd import writer as rrd
 
-                    rrd.preload_in_background()
+                    loop.on_stop = rrd.preload_in_background  # not while it records
                 if cfg.standby:  # all set but the subscriber: wait until told
                     needed = _stand_by(go or threading.Event(), stop)
                     startup["activated"] = time.time_ns()
