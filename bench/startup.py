@@ -127,7 +127,8 @@ def measure(trees: dict[str, Path], rounds: int) -> dict:
         for cmd, xs in got.items():
             row[f"{cmd}_s"] = statistics.median(xs)
             row[f"{cmd}_min_s"], row[f"{cmd}_max_s"] = min(xs), max(xs)
-            row[f"{cmd}_x"] = statistics.median(xs) / base
+            if cmd in TARGETS:
+                row[f"{cmd}_x"] = statistics.median(xs) / base
         for cmd, bound in TARGETS.items():
             row[f"{cmd}_ok"] = row[f"{cmd}_x"] <= bound
         found["trees"][label] = row
