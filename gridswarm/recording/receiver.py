@@ -230,6 +230,9 @@ class RecordLoop:
         """Wall times (s since the epoch) at which the session was found without its router."""
         self._unlinked_since: float | None = None
         self._next_router_check = 0.0
+        self._closed_links = _ClosedLinks()
+        self._closed_seen = 0
+        self._last_rx = 0.0
         meta = rec.metadata
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
@@ -264,6 +267,7 @@ class RecordLoop:
                 SampleQueue(subscriber, cfg.capacity) as sub,
                 AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
                 declare_alive(self.session, keys.alive(cfg.run, "recorder", self.ident)),
+                self._closed_links.watching(self.session),
             ):
                 self.startup["ready"] = time.time_ns()
                 log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
@@ -355,6 +359,8 @@ class RecordLoop:
                 if n >= _BATCH_MAX:
                     break  # under load, look at the clock and the flags now and then
             self._watch_backlog(sub, n)
+            if n:
+                self._last_rx = time.monotonic()
             if until():
                 return
             self._push_rrd()
@@ -384,22 +390,27 @@ class RecordLoop:
             linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
         except Exception:  # a closed session
             linked = False
-        if linked:
-            if self._unlinked_since is not None:
-                log.warning("the recorder has its router again after %.1f s: what was sent "
-                            "in between is missing", now - self._unlinked_since)  # fmt: skip
-            self._unlinked_since = None
-            return False
-        if self._unlinked_since is None:
+        closed = self._closed_links.count
+        if closed > self._closed_seen or (not linked and self._unlinked_since is None):
+            self._closed_seen = closed
             self._unlinked_since = now
             log.error("the recorder lost its router (a router closes the session of a "
                       "receiver that holds it up for longer than its wait_before_close): "
-                      "messages sent from now on are not recorded")  # fmt: skip
+                      "messages sent until it has it again are not recorded")  # fmt: skip
             self.router_lost.append(round(time.time(), 3))
-        if now - self._unlinked_since < self.cfg.linger_s:
+        since = self._unlinked_since
+        if since is None:
+            return False
+        if linked and self._last_rx > since:  # samples flow again
+            log.warning("the recorder has its router again after %.1f s: what was sent "
+                        "in between is missing", self._last_rx - since)  # fmt: skip
+            self._unlinked_since = None
+            return False
+        if now - max(since, self._last_rx) < self.cfg.linger_s:
             return False
         self.stopped_by = self.stopped_by or "router lost"
-        log.error("no router for %.0f s: the recording ends here", now - self._unlinked_since)
+        log.error("%s for %.0f s after its router was lost: the recording ends here",
+                  "nothing received" if linked else "no router", now - since)  # fmt: skip
         return True
 
     def _gauge(self, sub: SampleQueue) -> None:
@@ -537,6 +548,31 @@ class RecordLoop:
             "router_lost": json.dumps(self.router_lost),
             "startup": json.dumps(self.startup),
         }
+
+
+class _ClosedLinks:
+    """Counts the session's transports that closed (a router that closed the session, even
+    one the session at once reconnects to: what was sent in between is lost)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def _seen(self, event: Any) -> None:
+        if "DELETE" in str(event.kind):
+            self.count += 1
+
+    @contextlib.contextmanager
+    def watching(self, session: Any) -> Iterator[None]:
+        """Count while the ``with`` block runs (nothing, where Zenoh has no such listener)."""
+        declare = getattr(session.info, "declare_transport_events_listener", None)
+        if declare is None:
+            yield
+            return
+        listener = declare(self._seen, history=False)
+        try:
+            yield
+        finally:
+            listener.undeclare()
 
 
 def _lower_priority(nice: int) -> None:
