@@ -551,14 +551,15 @@ class RecordLoop:
 
 
 class _ClosedLinks:
-    """Counts the session's transports that closed (a router that closed the session, even
-    one the session at once reconnects to: what was sent in between is lost)."""
+    """Counts the session's transports to a router that closed (a router that closed the
+    session, even one the session at once reconnects to: what was sent in between is lost)."""
 
     def __init__(self) -> None:
         self.count = 0
 
     def _seen(self, event: Any) -> None:
-        if "DELETE" in str(event.kind):
+        # only a router's: in peer mode a member that ends (or is killed) closes its own link
+        if "DELETE" in str(event.kind) and "ROUTER" in str(event.transport.whatami).upper():
             self.count += 1
 
     @contextlib.contextmanager
