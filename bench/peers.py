@@ -414,12 +414,12 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{r['p99_us']:>10.0f}{r['over_our_tick']:>12.2f}")  # fmt: skip
     for line in said:
         print(line)
-    peers = [r for r in rows if not str(r["row"]).startswith("ours")]
-    if peers:
-        low = min(peers, key=lambda r: float(r["p50_us"]))
-        print(f"our paper-case tick (plant, law and recorder included) is "
-              f"{float(low['p50_us']) / ours:.2f}x below the fastest peer's empty tick "
-              f"({low['row']})")  # fmt: skip
+    for r in rows:
+        if str(r["row"]).startswith("ours"):
+            continue
+        factor = float(r["p50_us"]) / ours
+        print(f"{r['row']}: its empty tick is {factor:.2f}x our paper-case tick (plant, law "
+              f"and recorder included): ours is {'below' if factor > 1 else 'above'} it")
     return 0
 
 
