@@ -38,6 +38,7 @@ from agents.control import (
     share,
     step,
 )
+from agents.control_batch import Batch, Lean, batch
 from bus.keys import PLANT, Link, Member
 from bus.link_intake import Intake
 from bus.messages import Event, Stats, header
@@ -107,8 +108,8 @@ def simulate(
     sim.initialise(initial=run.initial, warmup=run.warmup)
     t0 = time.perf_counter()
     n, n_ticks, gains = exp.n_dg, exp.n_ticks, exp.gains
-    agents = _Agents(exp, seed)
     omega_n, v_n = (np.array(a, dtype=float) for a in sim.nominal_setpoints())
+    agents = _Agents(exp, seed, omega_n, v_n)
     due: dict[int, list[PlantEvent]] = {}
     for ev in exp.plant_events():
         due.setdefault(ev.tick, []).append(ev)
@@ -117,7 +118,6 @@ def simulate(
     tripped = np.zeros((n_ticks + 1, n), dtype=bool)
     records: list[Event] = []
     secondary = exp.scenario.control.secondary
-    w_list, v_list = omega_n.tolist(), v_n.tolist()
     k_end = n_ticks
     try:
         for k in range(n_ticks + 1):
@@ -129,8 +129,7 @@ def simulate(
                 rows["wn"][k], rows["vn"][k] = omega_n, v_n
                 break
             if secondary:
-                agents.tick(k, m, w_list, v_list, records)
-                omega_n, v_n = np.array(w_list), np.array(v_list)
+                omega_n, v_n = agents.tick(k, m, records)
                 sim.set_setpoints(omega_n, v_n)
             rows["wn"][k], rows["vn"][k] = omega_n, v_n
             for ev in due.get(k, ()):
@@ -171,9 +170,19 @@ class _Agents:
     :class:`bus.link_intake.Intake` (the agent process's code), then computes; an agent whose
     measurement has never come through holds the set points in force and shares nothing, and
     one whose DG has tripped stops (as the agent process does).
+
+    With no link impaired and no link event (the usual study point), nothing is ever dropped,
+    delayed or late: every agent then holds its measurement of this tick and its in-neighbours'
+    values of the last tick they shared, and the law runs over every DG at once
+    (:class:`agents.control_batch.Batch`, equal to :func:`agents.control.step` to the last
+    digit); the intakes' counts follow from the ticks each agent ran (:meth:`_batch_counts`).
+    ``batched = False`` runs every scenario agent by agent (the tests compare the two).
     """
 
-    def __init__(self, exp: Experiment, seed: int | None) -> None:
+    batched = True
+
+    def __init__(self, exp: Experiment, seed: int | None, omega_n0: np.ndarray,
+                 v_n0: np.ndarray) -> None:  # fmt: skip
         n, ts = exp.n_dg, exp.gains.ts
         self.gains, self.max_age = exp.gains, exp.max_age
         self.specs = [exp.agent_spec(i + 1) for i in range(n)]
@@ -185,10 +194,39 @@ class _Agents:
         self.end = [0] * n  # tick at which each agent stopped
         self.shared: dict[int, Consensus] = {}
         self.setpoints, self.consensus = [0] * n, [0] * n  # messages each agent sent
+        self.w_list, self.v_list = omega_n0.tolist(), v_n0.tolist()
+        self.batch: Batch | Lean | None = None
+        if self.batched and not cuts and not any(m.impaired for m in links.values()):
+            self.batch = batch(self.specs, exp.gains, exp.max_age)
+            self.batch.start(np.zeros(n), v_n0, omega_n0)
+            self._down = np.zeros(n, dtype=bool)
+            self._ticks = 0  # ticks the batch ran
 
-    def tick(self, k: int, m, w_list: list[float], v_list: list[float],
-             records: list[Event]) -> None:  # fmt: skip
-        """Tick ``k``: every running agent computes; the set points change in place."""
+    def tick(self, k: int, m, records: list[Event]) -> tuple[np.ndarray, np.ndarray]:
+        """Tick ``k``: every running agent computes; returns the set points ``(omega_n, V_n)``."""
+        if self.batch is not None:
+            return self._tick_batch(k, m)
+        self._tick_each(k, m, self.w_list, self.v_list, records)
+        return np.array(self.w_list), np.array(self.v_list)
+
+    def _tick_batch(self, k: int, m) -> tuple[np.ndarray, np.ndarray]:
+        b, down = self.batch, self._down
+        assert b is not None
+        if k == 0:  # agents.control.initial_state at the first measurement
+            b.start(m.q, b.v_n, b.omega_n)
+        running = None
+        if down.any() or m.tripped.any():
+            for i in np.flatnonzero(m.tripped & ~down).tolist():  # stops, summarising nothing
+                self.stopped[i], self.end[i] = True, k
+            np.logical_or(down, m.tripped, out=down)
+            running = ~down
+        b.step(k, m.v_od, m.omega, m.p, m.q, running)
+        self._ticks += 1
+        return b.omega_n, b.v_n
+
+    def _tick_each(self, k: int, m, w_list: list[float], v_list: list[float],
+                   records: list[Event]) -> None:  # fmt: skip
+        """Tick ``k`` agent by agent, through the intakes; the set points change in place."""
         gains, shared, prev = self.gains, {}, self.shared
         down = m.tripped.tolist()
         v_od, omega, p, q = m.v_od.tolist(), m.omega.tolist(), m.p.tolist(), m.q.tolist()
@@ -229,6 +267,8 @@ class _Agents:
 
     def stats(self, n_ticks: int) -> list[Stats]:
         """The Stats the swarm's agents and plant would publish (for the ``messages`` table)."""
+        if self.batch is not None:
+            self._batch_counts()
         ts, out = self.gains.ts, []
         set_points = {}
         for i, intake in enumerate(self.intakes):
@@ -245,6 +285,25 @@ class _Agents:
         out.append(Stats(**header("", n_ticks, ts, _PLANT), role="plant", id="main",
                          sent={"state": n * (n_ticks + 1)}, received=set_points))
         return out
+
+    def _batch_counts(self) -> None:
+        """The counts of a batch run, as the intakes would have made them.
+
+        Agent i ran ticks ``0 .. r_i - 1`` (``r_i`` its stop tick, or every tick run): it sent
+        ``r_i`` set points and consensus values and took in ``r_i`` measurements, and from
+        in-neighbour j the values of ticks ``0 .. r_j - 1`` at ticks ``1 .. r_i - 1``, one tick
+        after each was shared: ``min(r_i - 1, r_j)``. Keys in the order an intake first counts
+        them (the measurement at tick 0, then the neighbours at tick 1, in spec order).
+        """
+        ran = [self.end[i] if self.stopped[i] else self._ticks for i in range(len(self.specs))]
+        for i, (spec, intake) in enumerate(zip(self.specs, self.intakes, strict=True)):
+            self.setpoints[i] = self.consensus[i] = ran[i]
+            intake.received.clear()
+            if ran[i]:
+                intake.received[intake.name(PLANT)] = ran[i]
+            for j in spec.in_neighbours:
+                if (count := min(ran[i] - 1, ran[j - 1])) > 0:
+                    intake.received[intake.name(j)] = count
 
     def _summaries(self, i: int, summaries: list, k: int, records: list[Event]) -> None:
         if not summaries:
