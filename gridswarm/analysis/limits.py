@@ -24,6 +24,7 @@ import scipy.linalg
 from agents.control import ControlGains
 from gridswarm.analysis.sampled_loop import (
     MARGINAL,
+    DiscretePlant,
     Loop,
     closed_loop,
     discrete_plant,
@@ -105,12 +106,18 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
                                **kw) < 1.0 + MARGINAL
 
     notes: dict[str, str] = {}
+    size0 = Loop(_no_plant(point), loop_spec(exp, pins=pins, gains=g0, act_ticks=act_ticks)).size
+    if size0 > MAX_STATES:  # each radius would be a dense eigenvalue problem of that size
+        why = (f"not searched: the loop has {size0} states, more than {MAX_STATES} (each step "
+               f"of a search is the dense eigenvalues of a loop that size)")
+        keys = ("ts", "delay", "delay_plant", "c_v", "c_w", "c_p")
+        return Limits(ts_max=None, delay_max=None, delay_max_plant=None,
+                      gain_max={k: None for k in keys[3:]}, searched={},
+                      notes=dict.fromkeys(keys, why))
     ts_max, searched = _ts_limit(lambda t: stable_at(gains=dataclasses.replace(g0, ts=t)),
                                  g0.ts, notes)
     stable = stable_at()
     max_ticks = exp.max_age - 1 if max_ticks is None else max_ticks
-    size0 = Loop(discrete_plant(point, g0.ts),
-                 loop_spec(exp, pins=pins, gains=g0, act_ticks=act_ticks)).size
     n = exp.n_dg
     delays: dict[str, float | None] = {}
     for key, kw, per_tick in (("delay", "delay_ticks", 3 * n),
@@ -136,6 +143,12 @@ def limits(exp: Experiment, point: Linearisation | None = None, *,
     return Limits(ts_max=ts_max, delay_max=delays["delay"],
                   delay_max_plant=delays["delay_plant"], gain_max=gain_max, searched=searched,
                   notes=notes)
+
+
+def _no_plant(point: Linearisation) -> DiscretePlant:
+    """``point`` as a DiscretePlant without ``Phi``, ``Gamma``: for the loop's bookkeeping."""
+    empty = np.zeros((0, 0))
+    return DiscretePlant(empty, empty, point.c, point.mp, point.nq, point.names)
 
 
 def _delay_limit(ok: Callable[[int], bool], stable: bool, ts: float, max_ticks: int, fits: int,

@@ -42,6 +42,7 @@ from gridswarm.analysis.sampled_loop import (
     loop_spec,
     operating_point,
 )
+from gridswarm.analysis.sparse_loop import SPARSE_ABOVE, loop_operator, slow_modes
 from gridswarm.experiment.scenario import Experiment
 from plant.linear import Linearisation
 
@@ -66,6 +67,8 @@ HORIZON_S = 600.0
 """Longest modal response followed (s): a mode slower than ~0.025 1/s has no rate here."""
 HORIZON_TICKS = 10**8
 """... and in control periods (the response is sampled at ~6000 ticks whatever its length)."""
+N_SLOW = 24
+"""Modes the sparse path (:func:`analyse` with ``sparse``) finds: the slowest."""
 _FALL = 1e-5  # the response is followed until its slowest decaying mode falls to this share
 
 
@@ -132,7 +135,8 @@ def modes(f: np.ndarray, names: list[str], ts: float,
 def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | None = None,
             pins: tuple[int, ...] | None = None, delay_ticks: int = 0, meas_ticks: int = 0,
             act_ticks: int = 0, point: Linearisation | None = None,
-            shifted: Linearisation | None = None, plant: DiscretePlant | None = None) -> Analysis:
+            shifted: Linearisation | None = None, plant: DiscretePlant | None = None,
+            sparse: bool | None = None) -> Analysis:
     """The modes of a scenario's sampled loop and the rates they predict.
 
     Parameters
@@ -156,6 +160,11 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
         The operating point after the small load step (default: solved here).
     plant : DiscretePlant, optional
         ``point`` sampled at this ``ts`` (default: discretised here).
+    sparse : bool, optional
+        Only the :data:`N_SLOW` slowest modes, from the loop as an operator
+        (:mod:`gridswarm.analysis.sparse_loop`; no dense ``Phi``, no dense eigenvalues).
+        Default: when the loop has more than
+        :data:`~gridswarm.analysis.sparse_loop.SPARSE_ABOVE` states and no ``plant`` is given.
     """
     gains = exp.gains if gains is None else gains
     if ts is not None:
@@ -163,26 +172,39 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
     point = operating_point(exp) if point is None else point
     spec = loop_spec(exp, pins=pins, gains=gains, delay_ticks=delay_ticks,
                      meas_ticks=meas_ticks, act_ticks=act_ticks)
-    plant = discrete_plant(point, gains.ts) if plant is None else plant
-    loop = Loop(plant, spec)
-    f, names = loop.matrix()
+    notes: list[str] = []
+    if sparse is None:
+        sparse = plant is None and _loop_size(point, spec) > SPARSE_ABOVE
+    if sparse:
+        op, loop = loop_operator(point, spec)
+        names = loop.names()
+        eig = slow_modes(op, N_SLOW)
+        notes.append(f"sparse: the {eig[0].size} slowest of the loop's {op.size} modes "
+                     f"(ARPACK on the sampled loop as an operator); the response and the rates "
+                     f"from them alone")
+        size = op.size
+    else:
+        plant = discrete_plant(point, gains.ts) if plant is None else plant
+        loop = Loop(plant, spec)
+        f, names = loop.matrix()
+        eig = scipy.linalg.eig(f, left=True, right=True)
+        size = f.shape[0]
     shifted = shifted_point(exp) if shifted is None else shifted
     dist = _disturbance(point, shifted, loop)
     mo = loop.measured()
     n = exp.n_dg
-    ms, resp = _modes(f, names, gains.ts, {"v": mo[:n], "f": mo[n : 2 * n]}, dist)
+    ms, resp = _decomposed(eig, names, gains.ts, {"v": mo[:n], "f": mo[n : 2 * n]}, dist)
     radius = max(abs(m.z) for m in ms)
     stable = bool(radius < 1.0 + MARGINAL)
-    notes = list(dict.fromkeys(r[2] for r in resp.values() if r[2]))
+    notes += list(dict.fromkeys(r[2] for r in resp.values() if r[2]))
     if not stable:  # a growing response has no rate; name the mode that grows
         top = max(ms, key=lambda m: abs(m.z))
         notes.append(f"unstable: the mode at |z| = {abs(top.z):.6g} grows; no rate predicted")
         by = list(top.participation)
-        return Analysis(gains.ts, False, radius, None, None, by, by, ms, f.shape[0], tuple(notes))
+        return Analysis(gains.ts, False, radius, None, None, by, by, ms, size, tuple(notes))
     rate_v, by_v = _predicted(ms, resp["v"][:2], gains.ts, "obs_v")
     rate_f, by_f = _predicted(ms, resp["f"][:2], gains.ts, "obs_f")
-    return Analysis(gains.ts, True, radius, rate_v, rate_f, by_v, by_f, ms, f.shape[0],
-                    tuple(notes))
+    return Analysis(gains.ts, True, radius, rate_v, rate_f, by_v, by_f, ms, size, tuple(notes))
 
 
 def shifted_point(exp: Experiment) -> Linearisation:
@@ -267,7 +289,19 @@ def envelope_rate(t: np.ndarray, dev: np.ndarray, lo: float = 1e-3, hi: float = 
 
 def _modes(f, names, ts, outputs, disturbance):
     """:func:`modes` and the modal response of each output to the disturbance (ticks x DGs)."""
-    w, vl, vr = scipy.linalg.eig(f, left=True, right=True)
+    return _decomposed(scipy.linalg.eig(f, left=True, right=True), names, ts, outputs,
+                       disturbance)
+
+
+def _loop_size(point: Linearisation, spec) -> int:
+    empty = np.zeros((0, 0))
+    return Loop(DiscretePlant(empty, empty, point.c, point.mp, point.nq, point.names),
+                spec).size
+
+
+def _decomposed(eig, names, ts, outputs, disturbance):
+    """:func:`_modes` from the eigenvalues and left and right eigenvectors ``(w, vl, vr)``."""
+    w, vl, vr = eig
     keep = w.imag >= -1e-12 * np.maximum(1.0, np.abs(w))
     denom = np.sum(vl.conj() * vr, axis=0)
     part = np.abs(vl.conj() * vr / denom)

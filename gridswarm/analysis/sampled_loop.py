@@ -225,7 +225,7 @@ class Loop:
     def __init__(self, plant: DiscretePlant, spec: LoopSpec):
         self.plant, self.spec = plant, spec
         n = plant.mp.size
-        self.n, self.nx = n, plant.phi.shape[0]
+        self.n, self.nx = n, plant.c.shape[1]
         lag = np.where(spec.adjacency != 0, np.asarray(spec.lag, dtype=int), 0)
         self.lag = lag
         self.l_max = int(lag.max()) if spec.secondary and lag.size else 0
@@ -265,12 +265,22 @@ class Loop:
 
     def matrix(self) -> tuple[np.ndarray, list[str]]:
         """The loop matrix ``F`` and the names of its states (see :func:`closed_loop`)."""
-        n, nx, sp = self.n, self.nx, self.spec
+        nx = self.nx
+        u, f = self.control()
+        if u is not None:
+            f[:nx] = self.plant.gamma @ u
+        f[:nx, :nx] += self.plant.phi
+        return f, self.names()
+
+    def control(self) -> tuple[np.ndarray | None, np.ndarray]:
+        """The control side of ``F``: the set points ``u = [omega_n; V_n]`` the plant is given
+        over the period, as a map of the loop state (None: held, primary droop only), and ``F``
+        with its plant rows still zero (``F[:nx] = Phi x + Gamma u``)."""
+        n, sp = self.n, self.spec
         f = np.zeros((self.size, self.size))
         m_now = self.measured()
         if not sp.secondary:  # set points held: u = u0; the integrators take no part (z = 0)
-            f[:nx, :nx] = self.plant.phi
-            return f, self.names()
+            return None, f
         if self.dp:
             m_use = np.zeros_like(m_now)
             o = self.o_m + 4 * n * (self.dp - 1)
@@ -307,8 +317,6 @@ class Loop:
             f[self.o_a : self.o_a + n] = v_set
         else:
             u = np.vstack((w_next, v_set))
-        f[:nx] = self.plant.gamma @ u
-        f[:nx, :nx] += self.plant.phi
         f[self.o_vi : self.o_vi + n] = vi_next
         f[self.o_w : self.o_w + n] = w_next
         for j in range(self.dp):
@@ -317,7 +325,7 @@ class Loop:
         for j in range(self.l_max):
             o = self.o_s + 3 * n * j
             f[o : o + 3 * n] = share if j == 0 else _shift(self.size, o - 3 * n, 3 * n)
-        return f, self.names()
+        return u, f
 
     def state_of(self, x: np.ndarray, omega_n: np.ndarray, v_int: np.ndarray) -> np.ndarray:
         """The loop state at rest in an equilibrium (registers hold the steady values)."""
