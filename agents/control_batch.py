@@ -23,7 +23,7 @@ from agents.control import AgentSpec, ControlGains
 
 __all__ = ["LEAN_BELOW", "NEVER", "Batch", "Lean", "batch"]
 
-LEAN_BELOW = 24
+LEAN_BELOW = 16
 """DG count below which :func:`batch` steps DG by DG (:class:`Lean`), measured in
 ``bench/engine.py``."""
 
@@ -138,8 +138,8 @@ class Lean:
     """:class:`Batch`'s interface, stepped DG by DG over Python floats, with no objects.
 
     At a few DGs a numpy call costs more than the arithmetic it does (measured with
-    ``bench/engine.py``: at N = 5 this loop is about 5 times faster than :class:`Batch`, at
-    N = 100 half as fast). The operations and their order are :func:`agents.control.step`'s.
+    ``bench/engine.py``, CPU per tick: at N = 5 7.4 us here and 10.4 us for :class:`Batch`, at
+    N = 100 226 us and 163 us). The operations and their order are :func:`agents.control.step`'s.
     """
 
     def __init__(self, specs: Sequence[AgentSpec], gains: ControlGains, max_age: int) -> None:

@@ -179,9 +179,9 @@ def analyse(exp: Experiment, *, ts: float | None = None, gains: ControlGains | N
         op, loop = loop_operator(point, spec)
         names = loop.names()
         eig = slow_modes(op, N_SLOW)
-        notes.append(f"sparse: the {eig[0].size} slowest of the loop's {op.size} modes "
-                     f"(ARPACK on the sampled loop as an operator); the response and the rates "
-                     f"from them alone")
+        notes.append(f"sparse: the {eig[0].size} of the loop's {op.size} modes nearest z = 1 "
+                     f"(shift-invert ARPACK on the sampled loop as an operator); the response "
+                     f"and the rates from them alone")
         size = op.size
     else:
         plant = discrete_plant(point, gains.ts) if plant is None else plant

@@ -2,16 +2,17 @@
 
 A loop of hundreds of DGs has thousands of states; ``Phi = e^{A ts}`` is dense and the dense
 eigen-decomposition of ``F`` costs its size cubed. Here ``F`` is never formed: one period is
+``x_{k+1} = Phi x_k + Gamma u_k`` with ``u_k = U X_k`` (the set points the control law computes
+from the loop state) and the other rows of ``F`` (integrators, registers) sparse, the plant's
+period applied by extrapolated implicit Euler (:class:`ZOH`; the dq plant is far too stiff for a
+Taylor-based ``expm_multiply``: its fastest mode is near 1e8 1/s, ``|A ts|`` about 1e5).
 
-``x_{k+1} = [e^{[[A, B], [0, 0]] ts} [x_k; u_k]]_x``, ``u_k = U X_k`` (the set points the control
-law computes from the loop state), the other rows of ``F`` (integrators and registers) sparse,
-
-with the matrix exponential applied by extrapolated implicit Euler (:class:`ZOH`; the dq plant
-is far too stiff for a Taylor-based ``expm_multiply``: its fastest mode is near 1e8 1/s, so
-``|A ts|`` is about 1e5), and its transpose likewise. The slowest modes of a stable loop are
-its eigenvalues of largest ``|z|`` (a mode of rate ``r`` sits at ``|z| = e^{-r ts}``, the fast
-ones near 0), which ARPACK finds from products with ``F`` alone (:func:`slow_modes`): right
-eigenvectors from ``F``, left ones from ``F^T``, paired by eigenvalue.
+The slow modes sit near ``z = 1`` (rate ``r``: ``|z| = e^{-r ts}``; the fast ones near 0).
+Shift-invert ARPACK finds those nearest 1 (:func:`slow_modes`) from solves with
+``F - sigma I``: one sparse system over the loop's state and every substep of the plant's
+period (:func:`shift_invert`), one LU for ``F`` and ``F^T`` (right and left eigenvectors, paired
+by eigenvalue). ARPACK on ``F`` itself (largest ``|z|``) took 5000 products at 30 DGs and did
+not finish at 100: the slow modes cluster.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ import scipy.sparse.linalg as spla
 from gridswarm.analysis.sampled_loop import DiscretePlant, Loop, LoopSpec
 from plant.linear import Linearisation
 
-__all__ = ["SPARSE_ABOVE", "LoopOperator", "loop_operator", "slow_modes"]
+__all__ = ["SIGMA", "SPARSE_ABOVE", "ZOH", "LoopOperator", "loop_operator", "shift_invert",
+           "slow_modes"]
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +56,7 @@ class ZOH:
         self.bt = self.b.T.tocsr()
         self.macro = macro
         h = ts / macro
-        a = sp.csc_matrix(a)
+        a = self.a = sp.csc_matrix(a)
         eye = sp.identity(self.nx, format="csc")
         self.steps = [(nj, h / nj, spla.splu((eye - (h / nj) * a).tocsc()))
                       for nj in range(1, order + 1)]
@@ -157,14 +159,20 @@ def loop_operator(point: Linearisation, spec: LoopSpec) -> tuple[LoopOperator, L
     return LoopOperator(loop.size, nx, zoh, None if u is None else sp.csr_matrix(u), rest), loop
 
 
+SIGMA = 1.0 + 1e-4
+"""The shift: just outside z = 1, where the slowest modes and the neutral ones are."""
+
+
 def slow_modes(op: LoopOperator, k: int, *, tol: float = 1e-10
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ``k`` eigenvalues of largest ``|z|`` with left and right eigenvectors.
+    """The ``k`` eigenvalues nearest ``z = 1`` (:data:`SIGMA`) with left and right eigenvectors.
 
-    Returns ``(w, vl, vr)`` as :func:`scipy.linalg.eig` with ``left=True`` would for those
-    modes: ``F vr[:, i] = w[i] vr[:, i]`` and ``vl[:, i]^H F = w[i] vl[:, i]^H``. Each left
-    eigenvector is the one of ``F^T`` whose eigenvalue is nearest (``F^T`` has ``conj(w)`` too,
-    as ``F`` is real).
+    Shift-invert ARPACK on ``F`` and on ``F^T`` (:func:`shift_invert`, one sparse LU for both).
+    Nearest ``z = 1`` are the slow modes that do not oscillate fast: a mode of rate ``r`` and
+    frequency ``f`` sits at about ``|z - 1| = ts |r + 2 pi i f|``. Returns ``(w, vl, vr)`` as
+    :func:`scipy.linalg.eig` with ``left=True`` would for those modes:
+    ``F vr[:, i] = w[i] vr[:, i]`` and ``vl[:, i]^H F = w[i] vl[:, i]^H``; each left
+    eigenvector is the one of ``F^T`` whose eigenvalue is nearest.
 
     Raises
     ------
@@ -172,9 +180,9 @@ def slow_modes(op: LoopOperator, k: int, *, tol: float = 1e-10
         ARPACK did not converge within its restarts.
     """
     k = max(1, min(k, op.size - 2))
-    ncv = min(op.size, max(2 * k + 1, k + 24))
-    w, vr = spla.eigs(op.operator(), k=k, which="LM", ncv=ncv, tol=tol, maxiter=_MAXITER)
-    wl, ul = spla.eigs(op.operator(transpose=True), k=k, which="LM", ncv=ncv, tol=tol,
+    inv, inv_t = shift_invert(op, SIGMA)
+    w, vr = spla.eigs(op.operator(), k=k, sigma=SIGMA, OPinv=inv, tol=tol, maxiter=_MAXITER)
+    wl, ul = spla.eigs(op.operator(transpose=True), k=k, sigma=SIGMA, OPinv=inv_t, tol=tol,
                        maxiter=_MAXITER)
     vl = np.empty_like(vr)
     for i, z in enumerate(w):
@@ -182,3 +190,57 @@ def slow_modes(op: LoopOperator, k: int, *, tol: float = 1e-10
         near = int(np.argmin(np.abs(wl - z)))
         vl[:, i] = ul[:, near].conj()
     return w, vl, vr
+
+
+def shift_invert(op: LoopOperator, sigma: float) -> tuple[spla.LinearOperator,
+                                                          spla.LinearOperator]:
+    """``(F - sigma I)^{-1}`` and its transpose, from one sparse LU.
+
+    ``F`` is never formed: ``(F - sigma I) X = Y`` is one sparse system over ``X`` and every
+    substep state ``z_jm`` of :class:`ZOH` (``(I - h_j A) z_jm = z_j,m-1 + h_j B U X``, with
+    ``z_j0 = x``; ``sum_j w_j z_j,n_j - sigma x = Y_x``; ``R X - sigma X_rest = Y_rest``),
+    with ``macro`` 1. The transpose solves the transposed system with the same factors.
+    """
+    zoh, size, nx = op.zoh, op.size, op.nx
+    if zoh.macro != 1:
+        raise ValueError("shift_invert: one macro step only")
+    blocks = [(nj, h, wgt) for (nj, h, _), wgt in zip(zoh.steps, zoh.weights, strict=True)]
+    n_sub = sum(nj for nj, _, _ in blocks)
+    total = size + n_sub * nx
+    a = zoh.a
+    eye = sp.identity(nx, format="csr")
+    px = sp.csr_matrix((np.ones(nx), (np.arange(nx), np.arange(nx))), shape=(nx, size))
+    bu = (zoh.b @ op.u).tocsr() if op.u is not None else sp.csr_matrix((nx, size))
+    rows = []  # (row offset, col offset, block)
+    rest = op.rest - sigma * sp.csr_matrix(
+        (np.ones(size - nx), (np.arange(size - nx), np.arange(nx, size))), shape=(size - nx, size))
+    rows.append((nx, 0, rest))
+    rows.append((0, 0, -sigma * px))
+    off = size
+    for nj, h, wgt in blocks:
+        for m in range(nj):
+            r = off + m * nx
+            rows.append((r, r, (eye - h * a).tocsr()))
+            rows.append((r, 0, -h * bu))
+            if m == 0:
+                rows.append((r, 0, -px))
+            else:
+                rows.append((r, r - nx, -eye))
+        rows.append((0, off + (nj - 1) * nx, wgt * eye))
+        off += nj * nx
+    coo = [blk.tocoo() for _, _, blk in rows]
+    pairs = list(zip(rows, coo, strict=True))
+    m = sp.csc_matrix((np.concatenate([c.data for c in coo]),
+                       (np.concatenate([c.row + r for (r, _, _), c in pairs]),
+                        np.concatenate([c.col + k for (_, k, _), c in pairs]))),
+                      shape=(total, total))
+    lu = spla.splu(m)
+    pad = np.zeros(total - size)
+
+    def solve(y: np.ndarray, trans: str = "N") -> np.ndarray:
+        y = np.asarray(y).reshape(-1)
+        return lu.solve(np.concatenate((y, pad.astype(y.dtype))), trans=trans)[:size]
+
+    shape = (size, size)
+    return (spla.LinearOperator(shape, matvec=solve, dtype=float),
+            spla.LinearOperator(shape, matvec=lambda y: solve(y, "T"), dtype=float))
