@@ -95,7 +95,8 @@ def test_slowest_modes_agree_with_the_dense_path(ring30):
 def test_analysis_on_the_sparse_path_lists_the_dense_slowest_modes(ring30):
     """The analysis on the sparse path: the same loop, radius and slowest modes, with their
     participations. (Its predicted rates come from the modes near z = 1 alone and are not
-    those of the dense path: ring:30's voltage rate is 2.99 1/s there against 3.85.)"""
+    those of the dense path: ring:30's voltage rate is 2.99 1/s there against 3.85; the pairs at
+    10.3 1/s, oscillating, are not among the modes nearest z = 1.)"""
     exp, point = ring30
     dense = analyse(exp, point=point, sparse=False)
     sparse = analyse(exp, point=point, sparse=True)
@@ -103,6 +104,8 @@ def test_analysis_on_the_sparse_path_lists_the_dense_slowest_modes(ring30):
     assert any(n.startswith("sparse:") for n in sparse.notes)
     assert sparse.stable and dense.stable
     assert sparse.radius == pytest.approx(dense.radius, abs=1e-6)
-    for a, b in zip(sparse.modes[:6], dense.modes[:6], strict=True):
+    slow = [m for m in dense.modes if m.rate < 6.0]  # the five below the first fast oscillation
+    assert len(slow) == 5
+    for a, b in zip(sparse.modes[: len(slow)], slow, strict=True):
         assert a.rate == pytest.approx(b.rate, rel=1e-4, abs=1e-4)
         assert list(a.participation)[:1] == list(b.participation)[:1]
