@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from plant._blocks import BlockPlan
 from plant.params import LoadParams
 from plant.systems import System
 
@@ -157,6 +158,20 @@ class DQModel:
     def idx(self, state: int) -> np.ndarray:
         """Full-vector indices of one DG state for all DGs."""
         return state * self.n + np.arange(self.n)
+
+    def block_plan(self) -> BlockPlan:
+        """The per-DG blocks of the integrated state ``y = full[1:]`` for the block solver
+        (:mod:`plant._blocks`): each DG's states ``delta`` to ``v_oq``, less DG1's ``delta``
+        (not a state) and DG1's ``P`` (every angle and the common frame's turning depend on
+        it, so it stays with the coupled currents), and with them its output current ``i_oD``,
+        ``i_oQ`` when no other DG is at its bus."""
+        n = self.n
+        # a DG's output current joins its block when no other DG shares its bus (the currents
+        # at one bus are coupled through its voltage)
+        last = IOQ if np.unique(self.dg_bus).size == n else VOQ
+        groups = np.arange(last + 1)[None, :] * n + np.arange(n)[:, None] - 1
+        groups[0, D] = groups[0, P] = -1
+        return BlockPlan(groups, self.n_full - 1)
 
     def _build_network(self) -> None:
         """``m`` (bus voltages from the currents into each bus), its line and load rows."""

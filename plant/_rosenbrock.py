@@ -26,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from plant._blocks import BlockPlan, block_solver
 from plant.exceptions import IntegrationError, StepLimitError
 
 __all__ = ["Ros2"]
@@ -60,6 +61,9 @@ class Ros2:
     jac_every : int
         Reuse one Jacobian (and its factors) for up to this many chunks; it is re-evaluated
         earlier after a rejected step. The method stays second order with an old Jacobian.
+    plan : BlockPlan, optional
+        With a sparse Jacobian: the per-DG blocks to eliminate before the sparse LU
+        (:mod:`plant._blocks`); without, one ``splu`` of the whole matrix.
     max_substeps : int
         Budget of substeps (accepted and rejected) per chunk: a chunk that would need more
         raises :class:`~plant.exceptions.StepLimitError` (the step is at its floor), so the cost
@@ -85,6 +89,7 @@ class Ros2:
         chunk: float = 1e-3,
         jac_every: int = 1,
         max_substeps: int = MAX_SUBSTEPS,
+        plan: BlockPlan | None = None,
     ):
         self.fun, self.jac = fun, jac
         self.rtol, self.atol = rtol, atol
@@ -95,6 +100,7 @@ class Ros2:
         self.n_jac = 0
         self.jac_every = max(1, int(jac_every))
         self.max_substeps = max(1, int(max_substeps))
+        self.plan = plan
         self._age = self.jac_every
         self._solvers: dict[float, Callable[[np.ndarray], np.ndarray]] = {}  # W^-1 per step
         self._jac: np.ndarray | sp.spmatrix = np.zeros((0, 0))  # set at the first chunk
@@ -141,7 +147,7 @@ class Ros2:
             h = big_h / (1 << k)
             w_inv = solvers.get(h)
             if w_inv is None:
-                w_inv = solvers[h] = _solver(self._jac, _GAMMA * h)
+                w_inv = solvers[h] = _solver(self._jac, _GAMMA * h, self.plan)
             # one ROS2 step (Verwer et al. 1999): W k1 = f(y), W k2 = f(y + h k1) - 2 k1,
             # y+ = y + 3/2 h k1 + 1/2 h k2; error W^-1 (h/2)(k1 + k2) (Shampine's filter)
             k1 = w_inv(fun(y))
@@ -175,13 +181,19 @@ class Ros2:
         return y
 
 
-def _solver(jac: np.ndarray | sp.spmatrix, gh: float) -> Callable[[np.ndarray], np.ndarray]:
-    """``v -> (I - gh J)^-1 v``: a product with the inverse (dense), or sparse LU solves."""
+def _solver(jac: np.ndarray | sp.spmatrix, gh: float,
+            plan: BlockPlan | None = None) -> Callable[[np.ndarray], np.ndarray]:
+    """``v -> (I - gh J)^-1 v``: a product with the inverse (dense), or sparse LU solves (of
+    the whole matrix, or of its Schur complement after the blocks of ``plan``)."""
     if not sp.issparse(jac):
         return _inverse(np.eye(jac.shape[0]) - gh * jac).dot
     w = sp.csc_matrix(sp.identity(jac.shape[0], format="csc") - gh * jac)
     if not np.all(np.isfinite(w.data)):
         raise IntegrationError("singular iteration matrix (non-finite Jacobian)")
+    if plan is not None:
+        solve = block_solver(plan, w)
+        if solve is not None:
+            return solve
     try:
         lu = spla.splu(w)
     except RuntimeError as exc:  # "Factor is exactly singular"

@@ -492,7 +492,7 @@ class _DQEngine(_Engine):
         self.ros = Ros2(
             m.rhs, m.jac,
             rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
-            jac_every=self.jac_every,
+            jac_every=self.jac_every, plan=m.block_plan() if m.sparse else None,
         )
         self.ros.level = self.level
 
