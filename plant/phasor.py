@@ -155,6 +155,10 @@ class PhasorEngine:
         self.omega_n = g["omega_n"].copy()
         self.v_n = np.array([d.v_n for d in system.dgs], dtype=float)
         self._omega_y = np.nan
+        self._net: object = None  # the network in force (replaced at every refresh)
+        self._meas: dict = {}
+        self._meas_key: tuple | None = None
+        self._inj_at: np.ndarray | None = None  # where each DG injects (one DG per bus)
 
     # -------------------------------------------------------------- engine interface
 
@@ -199,23 +203,32 @@ class PhasorEngine:
         self.advance(dt)
 
     def measure(self) -> dict:
-        v, i = self._terminal(self.x)
-        rot = np.exp(-1j * self.x[0])
+        # cached: the plant measures once for its envelope and once for its reply, and every
+        # input (the state, the set points, the network) is replaced, never changed in place
+        key = (self.x, self.v_n, self.omega_n, self._net)
+        if self._meas_key is not None and all(a is b for a, b in zip(key, self._meas_key,
+                                                                          strict=True)):
+            return self._meas
+        v, i, vb, e = self._terminal(self.x)
+        rot = np.conj(e)  # exp(-j delta)
         io = i * rot
         u = v * rot
-        return {"v_od": u.real, "v_oq": u.imag, "p": self.x[1].copy(), "q": self.x[2].copy(),
-                "i_od": io.real, "i_oq": io.imag, "v_bus": np.abs(self._bus_voltages(self.x, v))}
+        self._meas = {"v_od": u.real, "v_oq": u.imag, "p": self.x[1].copy(),
+                      "q": self.x[2].copy(), "i_od": io.real, "i_oq": io.imag,
+                      "v_bus": np.abs(self._bus_voltages(self.x, v, vb))}
+        self._meas_key = key
+        return self._meas
 
     def _m_bus(self, x: np.ndarray) -> np.ndarray:
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
         return self.m_bus + dw * self.dm_bus
 
-    def _bus_voltages(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Bus voltages at the terminal voltages ``v`` (either form)."""
-        if not self.sparse:
+    def _bus_voltages(self, x: np.ndarray, v: np.ndarray, vb: np.ndarray | None) -> np.ndarray:
+        """Bus voltages at the terminal voltages ``v`` (either form; ``vb``: the sparse
+        form's solve at ``v``, from :meth:`_terminal`)."""
+        if vb is None:
             return self._m_bus(x) @ v
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
-        vb = self._lu.solve(self._inj @ v)
         nb = self.system.n_bus
         return vb[:nb] + dw * ((vb[nb:] - vb[:nb]) / self._dw)
 
@@ -224,7 +237,7 @@ class PhasorEngine:
     def rhs(self, x: np.ndarray) -> np.ndarray:
         """Time derivative of ``x = [delta, P, Q]`` (shape (3, N))."""
         g = self.g
-        v, i = self._terminal(x)
+        v, i, _, _ = self._terminal(x)
         s = v * np.conj(i)
         omega = self.omega_n - g["mp"] * x[1]
         act = self.active
@@ -234,17 +247,26 @@ class PhasorEngine:
         out[2] = g["omega_c"] * (s.imag - x[2]) * act
         return out
 
-    def _terminal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _terminal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None,
+                                                 np.ndarray]:
+        """Terminal voltages and currents (common frame), the sparse form's bus solve, and
+        ``exp(j delta)``."""
         u = (self.v_n - self.g["nq"] * x[2]) * self.active
-        v = u * np.exp(1j * x[0])
+        e = np.exp(1j * x[0])
+        v = u * e
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
         if self.sparse:  # I = yc (v - V_bus[bus]) at omega_y and omega_y + d omega, one solve
-            vb = self._lu.solve(self._inj @ v)
+            if self._inj_at is None:
+                inj = self._inj @ v
+            else:  # one DG per bus: the injections are a scatter
+                inj = self._inj_buf
+                inj[self._inj_at] = self._yc12 * np.tile(v, 2)
+            vb = self._lu.solve(inj)
             nb, bus = self.system.n_bus, self._bus
             i1 = self._yc1 * (v - vb[bus])
             i2 = self._yc2 * (v - vb[nb + bus])
-            return v, i1 + dw * ((i2 - i1) / self._dw)
-        return v, self.y_red @ v + dw * (self.dy_red @ v)
+            return v, i1 + dw * ((i2 - i1) / self._dw), vb, e
+        return v, self.y_red @ v + dw * (self.dy_red @ v), None, e
 
     def _refresh(self, force: bool = False) -> None:
         """Re-reduce the network at omega_1 (with its first derivative in omega)."""
@@ -258,6 +280,7 @@ class PhasorEngine:
             y2, m2 = network(self.system, self.loads, self.active, w1 + dw)
             self.dy_red, self.dm_bus = (y2 - self.y_red) / dw, (m2 - self.m_bus) / dw
             self._omega_y = w1
+            self._net = self.y_red
 
 
     def _factor(self, w1: float, dw: float) -> None:
@@ -275,7 +298,12 @@ class PhasorEngine:
             (np.concatenate((yc1, yc2)), (np.concatenate((self._bus, nb + self._bus)),
                                           np.concatenate((ar, ar)))), shape=(2 * nb, n))
         self._yc1, self._yc2, self._dw = yc1, yc2, dw
+        unique = np.unique(self._bus).size == n
+        self._inj_at = np.concatenate((self._bus, nb + self._bus)) if unique else None
+        self._inj_buf = np.zeros(2 * nb, dtype=complex)
+        self._yc12 = np.concatenate((yc1, yc2))
         self._omega_y = w1
+        self._net = self._lu
 
 
 def phasor_steady_state(
