@@ -11,7 +11,9 @@ Every ratio compares runs made on the same machine in the same run:
 2. ``gridswarm simulate`` of the paper's 1.5 s Case 1 (``scenarios/ring5_pin3.toml``), the ticks
    after the warm-up (``SimResult.wall_s``), here and at the old commit (default ``9a7a919``,
    checked out read-only with ``git worktree add`` into a temporary folder), each in its own
-   child process, alternately, best of ``--repeat``: target >= 3x the old commit's speed.
+   child process, alternately, best of ``--repeat``: target >= 3x the old commit's speed. The
+   same children time the plant alone on that system (set points in, one period, a
+   measurement out, per tick; best of 3 blocks of 1000), its share of the engine.
 3. ``simulate`` (dq) of ``ring:100`` from its steady state: real-time factor of the whole loop
    (plant and agents' law), and of the plant alone (its step per period with the set points
    held); target >= 1x.
@@ -65,9 +67,23 @@ try:  # this tree's layout, or an earlier commit's (before the gridswarm package
 except ImportError:
     from swarm.scenario import load_scenario
     from swarm.simulate import simulate
+from plant.model import Simulator
 exp = load_scenario(Path(sys.argv[1]))
 res = simulate(exp)
-print(json.dumps({"wall_s": res.wall_s, "v_od": [float(x) for x in res.traj.v_od[-1]]}))
+# the plant alone on the same system: set points in, one period, a measurement out, per tick
+sim = Simulator(exp.system)
+sim.initialise("steady", warmup=0.0)
+w, v = sim.nominal_setpoints()
+ts, best = exp.gains.ts, float("inf")
+for _ in range(3):
+    t0 = time.perf_counter()
+    for _ in range(1000):
+        sim.set_setpoints(w, v)
+        sim.advance(ts)
+        sim.measure()
+    best = min(best, (time.perf_counter() - t0) / 1000)
+print(json.dumps({"wall_s": res.wall_s, "v_od": [float(x) for x in res.traj.v_od[-1]],
+                  "plant_tick_s": best}))
 """
 
 
@@ -126,15 +142,20 @@ def child_sim(code_root: Path, scenario: Path) -> dict:
 def old_vs_new(old: Path, repeat: int) -> dict:
     """The paper's Case 1 through simulate here and at ``old``, alternately, best of ``repeat``."""
     scen = SCENARIOS / "ring5_pin3.toml"
-    new_t, old_t = [], []
+    new_t, old_t, new_p, old_p = [], [], [], []
     for _ in range(repeat):
         a = child_sim(ROOT, scen)
         b = child_sim(old, scen)
         new_t.append(a["wall_s"])
         old_t.append(b["wall_s"])
+        new_p.append(a["plant_tick_s"])
+        old_p.append(b["plant_tick_s"])
     dv = float(np.max(np.abs(np.array(a["v_od"]) - np.array(b["v_od"]))))
     return {"paper_new_s": min(new_t), "paper_old_s": min(old_t),
-            "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv}
+            "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv,
+            "paper_plant_tick_new_us": 1e6 * min(new_p),
+            "paper_plant_tick_old_us": 1e6 * min(old_p),
+            "paper_plant_speedup": min(old_p) / min(new_p)}
 
 
 def plant_step(system, model: str, period: float, n_periods: int, *, sparse: bool | None = None,
@@ -213,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     row(f"simulate ring5_pin3 ticks: {args.old} / now (target 3x)",
         f"{out['paper_old_s']:.3f} / {out['paper_new_s']:.3f} s = {out['paper_speedup']:.2f}x "
         f"(final v_od apart by {out['paper_final_v_od_diff_V']:.1e} V)")
+    row(f"the plant alone, ring5 per tick: {args.old} / now",
+        f"{out['paper_plant_tick_old_us']:.0f} / {out['paper_plant_tick_new_us']:.0f} us = "
+        f"{out['paper_plant_speedup']:.2f}x")
     out.update(ring100_simulate(0.02 if args.quick else 0.1))
     row("simulate dq ring:100, whole loop (target 1x)",
         f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x")
