@@ -179,6 +179,7 @@ class Simulator:
         w_nom = np.array([d.omega_n for d in system.dgs], dtype=float)
         self._w_nom = w_nom
         self._w_lo, self._w_hi = (lim * w_nom for lim in ENVELOPE_OMEGA_PU)
+        self._omega_key: tuple[dict, np.ndarray, np.ndarray] | None = None
         self._reset_topology()
         self.set_setpoints(*self.nominal_setpoints())
         self._engine.reset_rest()
@@ -284,7 +285,7 @@ class Simulator:
         """The per-DG measurement at ``t`` (tripped DGs report zeros)."""
         m = self._engine.measure()
         act = self._active
-        omega = self._omega_n - self._mp * m["p"]
+        omega = self._omega(m)
         if self._any_tripped:
             m = {k: np.where(act, m[k], 0.0) if k != "v_bus" else m[k] for k in m}
             omega = np.where(act, omega, 0.0)
@@ -324,10 +325,20 @@ class Simulator:
         log.info("diverged at t = %.4f s: %s", t, self.diverged.text)
         raise DivergedError(self.diverged)
 
+    def _omega(self, m: dict) -> np.ndarray:
+        """Each DG's frequency ``omega_n - mP P`` at the engine's measurement ``m`` (cached:
+        the envelope and the measurement ask for it at the same state and set points)."""
+        key = self._omega_key
+        if key is not None and key[0] is m and key[1] is self._omega_n:
+            return key[2]
+        omega = self._omega_n - self._mp * m["p"]
+        self._omega_key = (m, self._omega_n, omega)
+        return omega
+
     def _envelope(self) -> tuple[np.ndarray, np.ndarray]:
         """Per running DG: ``v_od`` and ``omega`` now (tripped DGs: their nominal values)."""
         m = self._engine.measure()
-        v, w = m["v_od"], self._omega_n - self._mp * m["p"]
+        v, w = m["v_od"], self._omega(m)
         if self._any_tripped:
             v, w = np.where(self._active, v, 0.0), np.where(self._active, w, self._w_nom)
         return v, w
@@ -341,10 +352,9 @@ class Simulator:
     def _watch(self) -> None:
         """After a period: note the state outside the envelope; diverge once it stays out."""
         v, w = self._envelope()
+        if _ALL(np.abs(v) <= self._v_max) and _ALL(w >= self._w_lo) and _ALL(w <= self._w_hi):
+            return  # inside (NaN is not), the case of nearly every period: its fewest calls
         v_out = ~(np.abs(v) <= self._v_max)  # NaN is outside
-        w_out = ~((w >= self._w_lo) & (w <= self._w_hi))
-        if not (v_out.any() or w_out.any()):
-            return
         t = self.t
         if not (_ALL(_FINITE(v)) and _ALL(_FINITE(w))):
             bad = ~(_FINITE(v) & _FINITE(w))
