@@ -159,13 +159,22 @@ class PhasorEngine:
         self._meas: dict = {}
         self._meas_key: tuple | None = None
         self._inj_at: np.ndarray | None = None  # where each DG injects (one DG per bus)
+        self._act_f = self.active.astype(float)  # the running flag as 0.0 / 1.0
+        self._wc_act = g["omega_c"] * self._act_f
+        self._at2 = np.concatenate((self._bus, system.n_bus + self._bus))  # bus voltages, both
 
     # -------------------------------------------------------------- engine interface
 
     def rebuild(self, loads, active, keep) -> None:
         self.loads = tuple(loads)
-        self.active = np.asarray(active, dtype=bool).copy()
+        self.set_active(active)
         self._refresh(force=True)
+
+    def set_active(self, active: np.ndarray) -> None:
+        """Which DGs run (the others inject nothing); the network is refreshed by the caller."""
+        self.active = np.asarray(active, dtype=bool).copy()
+        self._act_f = self.active.astype(float)
+        self._wc_act = self.g["omega_c"] * self._act_f
 
     def reset_rest(self) -> None:
         self.x = np.zeros_like(self.x)
@@ -235,23 +244,26 @@ class PhasorEngine:
     # -------------------------------------------------------------- model
 
     def rhs(self, x: np.ndarray) -> np.ndarray:
-        """Time derivative of ``x = [delta, P, Q]`` (shape (3, N))."""
-        g = self.g
+        """Time derivative of ``x = [delta, P, Q]`` (shape (3, N)).
+
+        A few whole-array calls: ``P`` and ``Q`` rows as one (2, N) operation on the complex
+        power's real and imaginary parts, ``omega_c`` times the running flag kept as one array
+        (0 or 1 times a product is that product, or zero: the same numbers).
+        """
         v, i, _, _ = self._terminal(x)
         s = v * np.conj(i)
-        omega = self.omega_n - g["mp"] * x[1]
-        act = self.active
         out = np.empty_like(x)
-        out[0] = (omega - omega[0]) * act
-        out[1] = g["omega_c"] * (s.real - x[1]) * act
-        out[2] = g["omega_c"] * (s.imag - x[2]) * act
+        omega = self.omega_n - self.g["mp"] * x[1]
+        np.multiply(omega - omega[0], self._act_f, out=out[0])
+        pq = s.view(float).reshape(-1, 2).T  # [Re s; Im s], (2, N)
+        np.multiply(np.subtract(pq, x[1:], out=out[1:]), self._wc_act, out=out[1:])
         return out
 
     def _terminal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None,
                                                  np.ndarray]:
         """Terminal voltages and currents (common frame), the sparse form's bus solve, and
         ``exp(j delta)``."""
-        u = (self.v_n - self.g["nq"] * x[2]) * self.active
+        u = (self.v_n - self.g["nq"] * x[2]) * self._act_f
         e = np.exp(1j * x[0])
         v = u * e
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
@@ -262,9 +274,8 @@ class PhasorEngine:
                 inj = self._inj_buf
                 inj[self._inj_at] = self._yc12 * np.tile(v, 2)
             vb = self._lu.solve(inj)
-            nb, bus = self.system.n_bus, self._bus
-            i1 = self._yc1 * (v - vb[bus])
-            i2 = self._yc2 * (v - vb[nb + bus])
+            i12 = self._yc12.reshape(2, -1) * (v - vb[self._at2].reshape(2, -1))  # both omegas
+            i1, i2 = i12[0], i12[1]
             return v, i1 + dw * ((i2 - i1) / self._dw), vb, e
         return v, self.y_red @ v + dw * (self.dy_red @ v), None, e
 
@@ -320,7 +331,8 @@ def phasor_steady_state(
     powers the network draws at the terminal voltages ``V_n_i - nQ_i Q_i``.
     """
     eng = PhasorEngine(system)
-    eng.loads, eng.active = tuple(loads), np.asarray(active, dtype=bool).copy()
+    eng.loads = tuple(loads)
+    eng.set_active(active)
     eng.set_setpoints(omega_n, v_n)
     n = system.n_dg
     x = np.zeros((3, n))
