@@ -24,7 +24,9 @@ Every ratio compares runs made on the same machine in the same run:
    and the Jacobian's nonzeros: the cost must grow no faster than linearly in N.
 
 Usage: ``.venv/bin/python bench/plant.py [--full] [--sizes] [--json] [--old COMMIT|PATH]
-[--repeat K] [--quick]`` (``--quick``: shorter runs, for a smoke test). ``--json`` prints one
+[--repeat K] [--quick] [--no-radau]`` (``--quick``: shorter runs, for a smoke test;
+``--no-radau``: without row 1, which restarts Radau every period and takes minutes on a busy
+host). ``--json`` prints one
 JSON object of every figure as the last line.
 """
 
@@ -96,7 +98,7 @@ def rel_err(a, b) -> float:
 
 
 def row(label: str, figure: str) -> None:
-    print(f"{label:54s} {figure}")
+    print(f"{label:54s} {figure}", flush=True)
 
 
 def timed(fn):
@@ -184,6 +186,22 @@ def ring100_simulate(duration: float) -> dict:
             "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s}
 
 
+def radau_vs_ros2(full: bool, quick: bool) -> dict:
+    """Row 1: ring5's Case 2 with the Rosenbrock integrator and with Radau per period."""
+    case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
+    if not full:
+        run = msgspec.structs.replace(case2.scenario.run, duration=0.05 if quick else 0.3)
+        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
+    ros, t_ros = timed(lambda: simulate(case2))
+    rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
+    dur = case2.scenario.run.duration
+    err = rel_err(ros.traj, rad.traj)
+    row(f"ring5 Case 2, {dur} s: Radau per period / ROS2",
+        f"{t_rad:.2f} / {t_ros:.3f} s = {t_rad / t_ros:.1f}x (max rel err {err:.1e})")
+    return {"radau_s": t_rad, "ros2_s": t_ros, "radau_speedup": t_rad / t_ros,
+            "radau_rel_err": err}
+
+
 def sizes(quick: bool) -> list[dict]:
     from plant._dq import DQModel
 
@@ -211,21 +229,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--old", default=OLD_COMMIT, help="commit or folder to compare with")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each side (best counts)")
     ap.add_argument("--quick", action="store_true", help="shorter runs (a smoke test)")
+    ap.add_argument("--no-radau", action="store_true",
+                    help="leave out row 1 (Radau restarted every period: minutes on a busy host)")
     args = ap.parse_args(argv)
     out: dict = {"load_average_start": load_average()}
-    case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
-    if not args.full:
-        run = msgspec.structs.replace(case2.scenario.run, duration=0.05 if args.quick else 0.3)
-        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
-    ros, t_ros = timed(lambda: simulate(case2))
-    rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
-    dur = case2.scenario.run.duration
-    out.update(radau_s=t_rad, ros2_s=t_ros, radau_speedup=t_rad / t_ros,
-               radau_rel_err=rel_err(ros.traj, rad.traj))
     row("case", "figure")
-    row(f"ring5 Case 2, {dur} s: Radau per period / ROS2",
-        f"{t_rad:.2f} / {t_ros:.3f} s = {t_rad / t_ros:.1f}x (max rel err "
-        f"{out['radau_rel_err']:.1e})")
+    if not args.no_radau:
+        out.update(radau_vs_ros2(args.full, args.quick))
     stack: list[Path] = []
     try:
         out.update(old_vs_new(old_checkout(args.old, stack), 1 if args.quick else args.repeat))
