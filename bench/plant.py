@@ -1,6 +1,9 @@
 """Plant benchmark: the integrator against Radau, simulate now and at an old commit, large systems.
 
-Every ratio compares runs made on the same machine in the same run:
+Every ratio compares runs made on the same machine in the same run. The plant alone is timed in
+CPU time (``time.process_time``; one thread, ``OPENBLAS_NUM_THREADS=1``): on a shared host wall
+time adds the wait for a core, which moved the same code by 10x between runs while this was
+written; ``simulate`` is given in both.
 
 1. The paper's Case 2 on ``ring5`` (DG3 pinned, load step at 0.6 s, off at 1.2 s) through
    ``gridswarm simulate``'s loop, once with the Rosenbrock integrator and once with
@@ -71,20 +74,22 @@ except ImportError:
     from swarm.simulate import simulate
 from plant.model import Simulator
 exp = load_scenario(Path(sys.argv[1]))
+c0 = time.process_time()
 res = simulate(exp)
+cpu = time.process_time() - c0
 # the plant alone on the same system: set points in, one period, a measurement out, per tick
 sim = Simulator(exp.system)
 sim.initialise("steady", warmup=0.0)
 w, v = sim.nominal_setpoints()
 ts, best = exp.gains.ts, float("inf")
 for _ in range(3):
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(1000):
         sim.set_setpoints(w, v)
         sim.advance(ts)
         sim.measure()
-    best = min(best, (time.perf_counter() - t0) / 1000)
-print(json.dumps({"wall_s": res.wall_s, "v_od": [float(x) for x in res.traj.v_od[-1]],
+    best = min(best, (time.process_time() - t0) / 1000)
+print(json.dumps({"wall_s": res.wall_s, "cpu_s": cpu, "v_od": [float(x) for x in res.traj.v_od[-1]],
                   "plant_tick_s": best}))
 """
 
@@ -101,10 +106,10 @@ def row(label: str, figure: str) -> None:
     print(f"{label:54s} {figure}", flush=True)
 
 
-def timed(fn):
-    t0 = time.perf_counter()
+def timed(fn, clock=time.perf_counter):
+    t0 = clock()
     out = fn()
-    return out, time.perf_counter() - t0
+    return out, clock() - t0
 
 
 def load_average() -> float:
@@ -144,12 +149,14 @@ def child_sim(code_root: Path, scenario: Path) -> dict:
 def old_vs_new(old: Path, repeat: int) -> dict:
     """The paper's Case 1 through simulate here and at ``old``, alternately, best of ``repeat``."""
     scen = SCENARIOS / "ring5_pin3.toml"
-    new_t, old_t, new_p, old_p = [], [], [], []
+    new_t, old_t, new_p, old_p, new_c, old_c = [], [], [], [], [], []
     for _ in range(repeat):
         a = child_sim(ROOT, scen)
         b = child_sim(old, scen)
         new_t.append(a["wall_s"])
         old_t.append(b["wall_s"])
+        new_c.append(a["cpu_s"])
+        old_c.append(b["cpu_s"])
         new_p.append(a["plant_tick_s"])
         old_p.append(b["plant_tick_s"])
     dv = float(np.max(np.abs(np.array(a["v_od"]) - np.array(b["v_od"]))))
@@ -157,21 +164,23 @@ def old_vs_new(old: Path, repeat: int) -> dict:
             "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv,
             "paper_plant_tick_new_us": 1e6 * min(new_p),
             "paper_plant_tick_old_us": 1e6 * min(old_p),
-            "paper_plant_speedup": min(old_p) / min(new_p)}
+            "paper_plant_speedup": min(old_p) / min(new_p),
+            "paper_cpu_new_s": min(new_c), "paper_cpu_old_s": min(old_c),
+            "paper_cpu_speedup": min(old_c) / min(new_c)}
 
 
 def plant_step(system, model: str, period: float, n_periods: int, *, sparse: bool | None = None,
                initial: str = "steady") -> float:
-    """Wall seconds per simulated second of the plant alone (set points held, measured every
+    """CPU seconds per simulated second of the plant alone (set points held, measured every
     period, as the loop does)."""
     sim = Simulator(system, model=model, sparse=sparse)
     sim.initialise(initial, warmup=0.0)
     sim.advance(period)  # the first factorisation
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: on a shared host, wall time adds the wait for a core
     for _ in range(n_periods):
         sim.advance(period)
         sim.measure()
-    return (time.perf_counter() - t0) / (n_periods * period)
+    return (time.process_time() - t0) / (n_periods * period)
 
 
 def ring100_simulate(duration: float) -> dict:
@@ -179,11 +188,14 @@ def ring100_simulate(duration: float) -> dict:
             'initial = "steady"\n[control]\npins = [1, 51]\n'
             'graph = { kind = "small-world", k = 4, p = 0.2, seed = 1 }\n')
     exp = resolve(parse_scenario(text, source="<ring:100>"), text=text)
+    c0 = time.process_time()
     res, wall = timed(lambda: simulate(exp))
+    cpu = time.process_time() - c0
     ts = exp.gains.ts
     plant_w = plant_step(exp.system, "dq", ts, round(duration / ts))
     return {"ring100_dq_simulate_rtf": duration / res.wall_s, "ring100_dq_plant_rtf": 1.0 / plant_w,
-            "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s}
+            "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s,
+            "ring100_dq_simulate_cpu_rtf": duration / cpu}
 
 
 def radau_vs_ros2(full: bool, quick: bool) -> dict:
@@ -244,12 +256,16 @@ def main(argv: list[str] | None = None) -> int:
     row(f"simulate ring5_pin3 ticks: {args.old} / now (target 3x)",
         f"{out['paper_old_s']:.3f} / {out['paper_new_s']:.3f} s = {out['paper_speedup']:.2f}x "
         f"(final v_od apart by {out['paper_final_v_od_diff_V']:.1e} V)")
+    row(f"  the same in CPU time, start-up included: {args.old} / now",
+        f"{out['paper_cpu_old_s']:.3f} / {out['paper_cpu_new_s']:.3f} s = "
+        f"{out['paper_cpu_speedup']:.2f}x")
     row(f"the plant alone, ring5 per tick: {args.old} / now",
         f"{out['paper_plant_tick_old_us']:.0f} / {out['paper_plant_tick_new_us']:.0f} us = "
         f"{out['paper_plant_speedup']:.2f}x")
     out.update(ring100_simulate(0.02 if args.quick else 0.1))
     row("simulate dq ring:100, whole loop (target 1x)",
-        f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x")
+        f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x wall, "
+        f"{out['ring100_dq_simulate_cpu_rtf']:.2f}x CPU with its start")
     row("dq ring:100, the plant alone (target 1x)",
         f"real-time factor {out['ring100_dq_plant_rtf']:.2f}x")
     for name, system, key, period in (

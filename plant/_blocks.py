@@ -89,7 +89,10 @@ def block_solver(plan: BlockPlan, w: sp.spmatrix) -> Callable[[np.ndarray], np.n
     if not np.all(np.isfinite(a_inv)):
         raise IntegrationError("singular iteration matrix (non-finite block inverse)")
     a_inv[plan._pad_idx] = 0.0  # a padded slot maps to nothing
-    ai = sp.block_diag(list(a_inv), format="csr")  # flat block positions, (nl, nl)
+    # block-diagonal A^-1 over the flat block positions, (nl, nl), built as CSR directly
+    cols = (np.arange(nb)[:, None, None] * b + np.arange(b)[None, None, :]).repeat(b, axis=1)
+    ai = sp.csr_matrix((a_inv.ravel(), cols.ravel(), np.arange(0, nl * b + 1, b)),
+                       shape=(nl, nl))
 
     def part(mask: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape) -> sp.csr_matrix:
         return sp.csr_matrix((v[mask], (rows[mask], cols[mask])), shape=shape)
