@@ -41,6 +41,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS on tiny matr
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -244,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-radau", action="store_true",
                     help="leave out row 1 (Radau restarted every period: minutes on a busy host)")
     args = ap.parse_args(argv)
+    # a TERM (a timeout's) unwinds like Ctrl-C, so the old commit's worktree is removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     out: dict = {"load_average_start": load_average()}
     row("case", "figure")
     if not args.no_radau:
