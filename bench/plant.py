@@ -1,6 +1,9 @@
 """Plant benchmark: the integrator against Radau, simulate now and at an old commit, large systems.
 
-Every ratio compares runs made on the same machine in the same run:
+Every ratio compares runs made on the same machine in the same run. The plant alone is timed in
+CPU time (``time.process_time``; one thread, ``OPENBLAS_NUM_THREADS=1``): on a shared host wall
+time adds the wait for a core, which moved the same code by 10x between runs while this was
+written; ``simulate`` is given in both.
 
 1. The paper's Case 2 on ``ring5`` (DG3 pinned, load step at 0.6 s, off at 1.2 s) through
    ``gridswarm simulate``'s loop, once with the Rosenbrock integrator and once with
@@ -11,7 +14,9 @@ Every ratio compares runs made on the same machine in the same run:
 2. ``gridswarm simulate`` of the paper's 1.5 s Case 1 (``scenarios/ring5_pin3.toml``), the ticks
    after the warm-up (``SimResult.wall_s``), here and at the old commit (default ``9a7a919``,
    checked out read-only with ``git worktree add`` into a temporary folder), each in its own
-   child process, alternately, best of ``--repeat``: target >= 3x the old commit's speed.
+   child process, alternately, best of ``--repeat``: target >= 3x the old commit's speed. The
+   same children time the plant alone on that system (set points in, one period, a
+   measurement out, per tick; best of 3 blocks of 1000), its share of the engine.
 3. ``simulate`` (dq) of ``ring:100`` from its steady state: real-time factor of the whole loop
    (plant and agents' law), and of the plant alone (its step per period with the set points
    held); target >= 1x.
@@ -22,7 +27,9 @@ Every ratio compares runs made on the same machine in the same run:
    and the Jacobian's nonzeros: the cost must grow no faster than linearly in N.
 
 Usage: ``.venv/bin/python bench/plant.py [--full] [--sizes] [--json] [--old COMMIT|PATH]
-[--repeat K] [--quick]`` (``--quick``: shorter runs, for a smoke test). ``--json`` prints one
+[--repeat K] [--quick] [--no-radau]`` (``--quick``: shorter runs, for a smoke test;
+``--no-radau``: without row 1, which restarts Radau every period and takes minutes on a busy
+host). ``--json`` prints one
 JSON object of every figure as the last line.
 """
 
@@ -34,6 +41,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # threaded BLAS on tiny matr
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -65,9 +73,25 @@ try:  # this tree's layout, or an earlier commit's (before the gridswarm package
 except ImportError:
     from swarm.scenario import load_scenario
     from swarm.simulate import simulate
+from plant.model import Simulator
 exp = load_scenario(Path(sys.argv[1]))
+c0 = time.process_time()
 res = simulate(exp)
-print(json.dumps({"wall_s": res.wall_s, "v_od": [float(x) for x in res.traj.v_od[-1]]}))
+cpu = time.process_time() - c0
+# the plant alone on the same system: set points in, one period, a measurement out, per tick
+sim = Simulator(exp.system)
+sim.initialise("steady", warmup=0.0)
+w, v = sim.nominal_setpoints()
+ts, best = exp.gains.ts, float("inf")
+for _ in range(3):
+    t0 = time.process_time()
+    for _ in range(1000):
+        sim.set_setpoints(w, v)
+        sim.advance(ts)
+        sim.measure()
+    best = min(best, (time.process_time() - t0) / 1000)
+print(json.dumps({"wall_s": res.wall_s, "cpu_s": cpu, "v_od": [float(x) for x in res.traj.v_od[-1]],
+                  "plant_tick_s": best}))
 """
 
 
@@ -80,13 +104,13 @@ def rel_err(a, b) -> float:
 
 
 def row(label: str, figure: str) -> None:
-    print(f"{label:54s} {figure}")
+    print(f"{label:54s} {figure}", flush=True)
 
 
-def timed(fn):
-    t0 = time.perf_counter()
+def timed(fn, clock=time.perf_counter):
+    t0 = clock()
     out = fn()
-    return out, time.perf_counter() - t0
+    return out, clock() - t0
 
 
 def load_average() -> float:
@@ -126,29 +150,38 @@ def child_sim(code_root: Path, scenario: Path) -> dict:
 def old_vs_new(old: Path, repeat: int) -> dict:
     """The paper's Case 1 through simulate here and at ``old``, alternately, best of ``repeat``."""
     scen = SCENARIOS / "ring5_pin3.toml"
-    new_t, old_t = [], []
+    new_t, old_t, new_p, old_p, new_c, old_c = [], [], [], [], [], []
     for _ in range(repeat):
         a = child_sim(ROOT, scen)
         b = child_sim(old, scen)
         new_t.append(a["wall_s"])
         old_t.append(b["wall_s"])
+        new_c.append(a["cpu_s"])
+        old_c.append(b["cpu_s"])
+        new_p.append(a["plant_tick_s"])
+        old_p.append(b["plant_tick_s"])
     dv = float(np.max(np.abs(np.array(a["v_od"]) - np.array(b["v_od"]))))
     return {"paper_new_s": min(new_t), "paper_old_s": min(old_t),
-            "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv}
+            "paper_speedup": min(old_t) / min(new_t), "paper_final_v_od_diff_V": dv,
+            "paper_plant_tick_new_us": 1e6 * min(new_p),
+            "paper_plant_tick_old_us": 1e6 * min(old_p),
+            "paper_plant_speedup": min(old_p) / min(new_p),
+            "paper_cpu_new_s": min(new_c), "paper_cpu_old_s": min(old_c),
+            "paper_cpu_speedup": min(old_c) / min(new_c)}
 
 
 def plant_step(system, model: str, period: float, n_periods: int, *, sparse: bool | None = None,
                initial: str = "steady") -> float:
-    """Wall seconds per simulated second of the plant alone (set points held, measured every
+    """CPU seconds per simulated second of the plant alone (set points held, measured every
     period, as the loop does)."""
     sim = Simulator(system, model=model, sparse=sparse)
     sim.initialise(initial, warmup=0.0)
     sim.advance(period)  # the first factorisation
-    t0 = time.perf_counter()
+    t0 = time.process_time()  # CPU time: on a shared host, wall time adds the wait for a core
     for _ in range(n_periods):
         sim.advance(period)
         sim.measure()
-    return (time.perf_counter() - t0) / (n_periods * period)
+    return (time.process_time() - t0) / (n_periods * period)
 
 
 def ring100_simulate(duration: float) -> dict:
@@ -156,11 +189,30 @@ def ring100_simulate(duration: float) -> dict:
             'initial = "steady"\n[control]\npins = [1, 51]\n'
             'graph = { kind = "small-world", k = 4, p = 0.2, seed = 1 }\n')
     exp = resolve(parse_scenario(text, source="<ring:100>"), text=text)
+    c0 = time.process_time()
     res, wall = timed(lambda: simulate(exp))
+    cpu = time.process_time() - c0
     ts = exp.gains.ts
     plant_w = plant_step(exp.system, "dq", ts, round(duration / ts))
     return {"ring100_dq_simulate_rtf": duration / res.wall_s, "ring100_dq_plant_rtf": 1.0 / plant_w,
-            "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s}
+            "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s,
+            "ring100_dq_simulate_cpu_rtf": duration / cpu}
+
+
+def radau_vs_ros2(full: bool, quick: bool) -> dict:
+    """Row 1: ring5's Case 2 with the Rosenbrock integrator and with Radau per period."""
+    case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
+    if not full:
+        run = msgspec.structs.replace(case2.scenario.run, duration=0.05 if quick else 0.3)
+        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
+    ros, t_ros = timed(lambda: simulate(case2))
+    rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
+    dur = case2.scenario.run.duration
+    err = rel_err(ros.traj, rad.traj)
+    row(f"ring5 Case 2, {dur} s: Radau per period / ROS2",
+        f"{t_rad:.2f} / {t_ros:.3f} s = {t_rad / t_ros:.1f}x (max rel err {err:.1e})")
+    return {"radau_s": t_rad, "ros2_s": t_ros, "radau_speedup": t_rad / t_ros,
+            "radau_rel_err": err}
 
 
 def sizes(quick: bool) -> list[dict]:
@@ -190,21 +242,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--old", default=OLD_COMMIT, help="commit or folder to compare with")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each side (best counts)")
     ap.add_argument("--quick", action="store_true", help="shorter runs (a smoke test)")
+    ap.add_argument("--no-radau", action="store_true",
+                    help="leave out row 1 (Radau restarted every period: minutes on a busy host)")
     args = ap.parse_args(argv)
+    # a TERM (a timeout's) unwinds like Ctrl-C, so the old commit's worktree is removed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     out: dict = {"load_average_start": load_average()}
-    case2 = load_scenario(SCENARIOS / "ring5_case2_load.toml")
-    if not args.full:
-        run = msgspec.structs.replace(case2.scenario.run, duration=0.05 if args.quick else 0.3)
-        case2 = resolve(msgspec.structs.replace(case2.scenario, run=run, event=[]))
-    ros, t_ros = timed(lambda: simulate(case2))
-    rad, t_rad = timed(lambda: simulate(case2, plant_options={"integrator": "radau"}))
-    dur = case2.scenario.run.duration
-    out.update(radau_s=t_rad, ros2_s=t_ros, radau_speedup=t_rad / t_ros,
-               radau_rel_err=rel_err(ros.traj, rad.traj))
     row("case", "figure")
-    row(f"ring5 Case 2, {dur} s: Radau per period / ROS2",
-        f"{t_rad:.2f} / {t_ros:.3f} s = {t_rad / t_ros:.1f}x (max rel err "
-        f"{out['radau_rel_err']:.1e})")
+    if not args.no_radau:
+        out.update(radau_vs_ros2(args.full, args.quick))
     stack: list[Path] = []
     try:
         out.update(old_vs_new(old_checkout(args.old, stack), 1 if args.quick else args.repeat))
@@ -213,9 +259,16 @@ def main(argv: list[str] | None = None) -> int:
     row(f"simulate ring5_pin3 ticks: {args.old} / now (target 3x)",
         f"{out['paper_old_s']:.3f} / {out['paper_new_s']:.3f} s = {out['paper_speedup']:.2f}x "
         f"(final v_od apart by {out['paper_final_v_od_diff_V']:.1e} V)")
+    row(f"  the same in CPU time, start-up included: {args.old} / now",
+        f"{out['paper_cpu_old_s']:.3f} / {out['paper_cpu_new_s']:.3f} s = "
+        f"{out['paper_cpu_speedup']:.2f}x")
+    row(f"the plant alone, ring5 per tick: {args.old} / now",
+        f"{out['paper_plant_tick_old_us']:.0f} / {out['paper_plant_tick_new_us']:.0f} us = "
+        f"{out['paper_plant_speedup']:.2f}x")
     out.update(ring100_simulate(0.02 if args.quick else 0.1))
     row("simulate dq ring:100, whole loop (target 1x)",
-        f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x")
+        f"real-time factor {out['ring100_dq_simulate_rtf']:.2f}x wall, "
+        f"{out['ring100_dq_simulate_cpu_rtf']:.2f}x CPU with its start")
     row("dq ring:100, the plant alone (target 1x)",
         f"real-time factor {out['ring100_dq_plant_rtf']:.2f}x")
     for name, system, key, period in (
