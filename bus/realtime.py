@@ -11,6 +11,9 @@ else's, and ``time.sleep`` wakes up to a time slice late. So:
   that forbids it, another OS) it says so in one log line and the run goes on as it is. The
   kernel's real-time throttling (``sched_rt_runtime_us``, 95% by default) still bounds what a
   runaway real-time thread could take from the others.
+- :func:`ordinary` puts the calling thread back under ``SCHED_OTHER`` (and lowers it by a nice
+  value): a process elevated for its receiving side (the recorder's) keeps its writing thread
+  at an ordinary priority this way, so that file writing never competes with the loops.
 - :func:`sleep_until` sleeps to :data:`SPIN_S` before the deadline and spins the rest on the
   monotonic performance counter, so a tick starts within microseconds of its time when the
   thread has a core.
@@ -30,10 +33,11 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from collections.abc import Iterable
 
-__all__ = ["PRIORITY", "SPIN_S", "elevate", "sleep_until"]
+__all__ = ["PRIORITY", "SPIN_S", "elevate", "ordinary", "sleep_until"]
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +99,32 @@ def elevate(label: str, cpus: Iterable[int] | None = None, priority: int = PRIOR
     else:
         log.info("%s: realtime with %s", label, text)
     return text
+
+
+def ordinary(label: str, nice: int = 0) -> None:
+    """Put the calling thread (only it) back under ``SCHED_OTHER``, then lower it by ``nice``.
+
+    Threads it starts later inherit that. What is not permitted is logged (INFO) and no error.
+
+    Parameters
+    ----------
+    label : str
+        Who asks (the log line's subject), e.g. ``"recorder's writer"``.
+    nice : int
+        How much to lower the thread's priority (0: keep; on Linux a thread's own).
+    """
+    setsched = getattr(os, "sched_setscheduler", None)
+    other = getattr(os, "SCHED_OTHER", None)
+    if setsched is not None and other is not None:
+        try:
+            setsched(threading.get_native_id(), other, os.sched_param(0))
+        except OSError as exc:
+            log.info("%s: could not return to SCHED_OTHER (%s)", label, exc)
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError as exc:  # not allowed here: go on at the normal priority
+            log.info("%s: could not lower the priority (%s)", label, exc)
 
 
 def sleep_until(target: float, spin: float = SPIN_S) -> float:

@@ -40,11 +40,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bus.exceptions import BusError, BusUnreachable
+from bus.realtime import elevate
 from bus.security import ENV_ALL, Credentials, TlsFiles, from_env
 from bus.session import LOOPBACK_ANY, open_session, router_config, router_locators
 
-__all__ = ["READY", "RouterProcess", "add_router_arguments", "die_with_parent", "main", "run",
-           "serve"]
+__all__ = ["READY", "RouterProcess", "add_router_arguments", "build_parser", "die_with_parent",
+           "main", "run", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,7 @@ def serve(
     acl: str | None = None,
     tls: Sequence[str] | None = None,
     credentials: Credentials | None = None,
+    realtime: bool = False,
 ) -> None:
     """Run a router on ``listen`` until ``stop`` is set; print the READY line to ``out``.
 
@@ -72,6 +74,9 @@ def serve(
     it (:mod:`bus.security`); ``tls`` (CA, certificate and key files) serves its ``tls/``
     endpoints with mutual TLS. ``connect`` joins the routers there, logged in with
     ``credentials`` on a secured mesh (their TLS files are used when ``tls`` is not given).
+    ``realtime`` (a realtime run's router) puts its threads under ``SCHED_FIFO`` where
+    permitted, as the plant's and the agents' are (:func:`bus.realtime.elevate`), so that
+    their loops do not starve the router that carries their messages.
     """
     out = sys.stdout if out is None else out
     rules = None
@@ -96,6 +101,8 @@ def serve(
     with open_session(" ".join(connect) or None, mode="router", config=config,
                       credentials=credentials) as session:  # fmt: skip
         locators = router_locators(session)
+        if realtime:
+            elevate("router")  # Zenoh's threads exist now; said in one line when refused
         print(READY, *locators, file=out, flush=True)
         log.info("router %s listening on %s", session.zid(), " ".join(locators))
         stop.wait()
@@ -138,7 +145,8 @@ def run(args: argparse.Namespace, name: str = "router") -> int:
     run_file = getattr(args, "run_file", None)
     try:
         serve(args.listen or [LOOPBACK_ANY], stop, connect=args.connect, users=args.users,
-              acl=args.acl, tls=args.tls, credentials=from_env())  # fmt: skip
+              acl=args.acl, tls=args.tls, credentials=from_env(),
+              realtime=getattr(args, "realtime", False))  # fmt: skip
     except (OSError, ValueError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
         return 2
@@ -151,6 +159,12 @@ def run(args: argparse.Namespace, name: str = "router") -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit code."""
+    return run(build_parser().parse_args(argv))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``python -m bus.router``: :func:`add_router_arguments`, ``--run-file``
+    and ``--realtime`` (the two a run's launcher passes)."""
     parser = argparse.ArgumentParser(
         prog="python -m bus.router", description=__doc__.split("\n")[0]
     )
@@ -158,7 +172,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--run-file", metavar="FILE",
                         help="a file that names this router (a run's router.json): removed when "
                         "the router ends, however it is stopped")  # fmt: skip
-    return run(parser.parse_args(argv))
+    parser.add_argument("--realtime", action="store_true",
+                        help="a realtime run's router: SCHED_FIFO where permitted")
+    return parser
 
 
 class RouterProcess:

@@ -36,7 +36,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import queue
 import threading
 import time
@@ -46,6 +45,7 @@ from typing import Any
 from bus import keys
 from bus import messages as bm
 from bus.decoder import Decoder
+from bus.realtime import elevate, ordinary
 from gridswarm.recording.mcap.writer import McapRecording, file_decoder
 
 __all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "RecordLoop", "SampleQueue", "TickGaps"]
@@ -236,7 +236,8 @@ class RecordLoop:
         meta = rec.metadata
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
-        self.every_tick = bm.State if meta.mode == "realtime" else (bm.State, bm.Setpoint)
+        self.realtime = meta.mode == "realtime"
+        self.every_tick = bm.State if self.realtime else (bm.State, bm.Setpoint)
         for key in keys.logs(cfg.run, meta.n_dg) if meta.n_dg else ():  # the same in every run
             rec.declare(key)
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
@@ -271,7 +272,7 @@ class RecordLoop:
             ):
                 self.startup["ready"] = time.time_ns()
                 log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
-                _lower_priority(cfg.nice)  # this thread's: the inbox's and Zenoh's keep theirs
+                _prioritise(self.realtime, cfg.nice)
                 self.sub = sub
                 self._receive(sub, until=self._stop_requested)
                 if self.on_stop is not None:
@@ -576,13 +577,13 @@ class _ClosedLinks:
             listener.undeclare()
 
 
-def _lower_priority(nice: int) -> None:
-    """Lower the calling thread's priority by ``nice`` (Linux: that thread's only)."""
-    if nice > 0:
-        try:
-            os.nice(nice)
-        except OSError as exc:  # not allowed here: record at the normal priority
-            log.info("could not lower the priority (%s)", exc)
+def _prioritise(realtime: bool, nice: int) -> None:
+    """Call on the writing thread once the receiving one is up. Realtime: ``SCHED_FIFO`` for the
+    receiving side (Zenoh's threads and the inbox's, as the plant and agents have it), this
+    thread back to ``SCHED_OTHER``; either way this thread lowered by ``nice``."""
+    if realtime:
+        elevate("recorder")  # every thread: a recorder far behind blocks the publishers
+    ordinary("recorder's writer", nice)  # this thread's only
 
 
 @contextlib.contextmanager

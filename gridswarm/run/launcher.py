@@ -330,6 +330,8 @@ class _Swarm:
         if self.router_tls is not None:
             tls = self.router_tls
             argv += ["--tls", str(tls.ca), str(tls.cert), str(tls.key)]
+        if self.doc["plant"]["mode"] == "realtime":  # its threads as the loops': SCHED_FIFO
+            argv.append("--realtime")
         router = Child("router", argv, self.folder / "logs" / "router.log", "router",
                         env=self._env(None))  # fmt: skip
         self.router = router
