@@ -5,10 +5,20 @@ A system file lists the DGs, the lines and the loads of a microgrid, and optiona
     name = "feeder"                 # optional, default: the file's stem
     description = "where it comes from, what was assumed"   # optional
 
+    [source]                        # optional: an imported network (gridswarm system import)
+    kind = "pandapower"
+    network = "synthetic_voltage_control_lv_network"   # or file = "net.json"
+    args = { network_class = "village_2" }
+    f_hz = 50.0
+    vn_kv = 0.4
+    assumptions = ["loads at constant impedance", "..."]
+
     [[bus]]                         # optional: coordinates, or a bus with no DG and no load
     id = 1
     x = 0.0
     y = 0.0
+    name = "busbar"                 # optional, and the source's bus indices (imported)
+    source = [1]
 
     [[dg]]                          # DG1, DG2, ... in the order given
     bus = 1
@@ -60,7 +70,8 @@ from plant.params import (
 )
 from plant.systems import System, _check_dg_value
 
-__all__ = ["DG_TYPES", "BusEntry", "SystemFile", "parse_system", "to_system"]
+__all__ = ["DG_TYPES", "BusEntry", "SourceEntry", "SystemFile", "decode_system", "parse_system",
+           "to_system"]
 
 DG_TYPES = {"I": TYPE_I, "II": TYPE_II}
 """The DG types a ``[[dg]]`` entry may name."""
@@ -71,11 +82,39 @@ _Num = Annotated[float, msgspec.Meta(ge=-_BIG, le=_BIG)]
 
 
 class BusEntry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """One ``[[bus]]`` entry: its number and, optionally, its coordinates (any unit)."""
+    """One ``[[bus]]`` entry: its number and, optionally, its coordinates (any unit), its name
+    and the buses of the network it was imported from (``source``: their indices; several when
+    closed bus-bus switches fused them)."""
 
     id: _Bus
     x: _Num | None = None
     y: _Num | None = None
+    name: str | None = None
+    source: list[Annotated[int, msgspec.Meta(ge=0)]] = msgspec.field(default_factory=list)
+
+
+_Arg = str | int | float | bool
+
+
+class SourceEntry(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """The ``[source]`` table of an imported system: where it came from and what was assumed.
+
+    ``network`` (a function of ``pandapower.networks``, without ``create_``) with its ``args``,
+    or ``file`` (a pandapower JSON file, relative to the system file); ``f_hz`` and ``vn_kv``
+    the network's frequency and nominal voltage (the one voltage base); ``assumptions`` every
+    choice the conversion made. ``gridswarm system check`` rebuilds the network from it.
+    """
+
+    kind: Literal["pandapower"]
+    network: str | None = None
+    args: dict[str, _Arg] = msgspec.field(default_factory=dict)
+    file: str | None = None
+    version: str = ""
+    f_hz: Annotated[float, msgspec.Meta(gt=0, le=1e4)]
+    vn_kv: Annotated[float, msgspec.Meta(gt=0, le=1e3)]
+    dg_type: Literal["I", "II", "mixed"] = "I"
+    dg_bus: list[str] = msgspec.field(default_factory=list)
+    assumptions: list[str] = msgspec.field(default_factory=list)
 
 
 def _dg_struct() -> type[msgspec.Struct]:
@@ -106,6 +145,7 @@ class SystemFile(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     name: Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.:-]{1,64}$")] | None = None
     description: str = ""
+    source: SourceEntry | None = None
     bus: list[BusEntry] = msgspec.field(default_factory=list)
     dg: list[DGEntry] = msgspec.field(default_factory=list)  # type: ignore[valid-type]
     line: list[LineEntry] = msgspec.field(default_factory=list)  # type: ignore[valid-type]
@@ -139,13 +179,23 @@ def parse_system(data: bytes, name: str = "system") -> System:
     ...
     plant.exceptions.ModelError: line[0].r: Expected `float` >= 0.0
     """
+    return to_system(decode_system(data), name)
+
+
+def decode_system(data: bytes) -> SystemFile:
+    """Decode the bytes of a system file (TOML) into a :class:`SystemFile`, unchecked.
+
+    Raises
+    ------
+    ModelError
+        Not TOML, an unknown key, a value of the wrong type or out of range (naming the key).
+    """
     try:
-        spec = msgspec.toml.decode(data, type=SystemFile)
+        return msgspec.toml.decode(data, type=SystemFile)
     except msgspec.ValidationError as exc:
         raise ModelError(_where(str(exc))) from None
     except msgspec.DecodeError as exc:
         raise ModelError(f"not valid TOML: {exc}") from None
-    return to_system(spec, name)
 
 
 def to_system(spec: SystemFile, name: str = "system") -> System:

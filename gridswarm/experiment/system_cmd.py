@@ -47,7 +47,7 @@ class SystemView:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``gridswarm system`` (sub-command ``show``)."""
+    """Add ``gridswarm system`` (sub-commands ``show``, ``import``, ``check``)."""
     p = subparsers.add_parser("system", help="show a microgrid (system file, scenario or name)",
                               description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="action", required=True, parser_class=type(p))
@@ -58,6 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="communication graph: built-in, edge-list file or KIND[,KEY=VALUE...]")
     show.add_argument("--png", type=Path, metavar="PATH", help="draw the system to this PNG")
     show.set_defaults(func=_run)
+    from gridswarm.experiment import grid_cmd
+
+    grid_cmd.register(sub)
 
 
 def load_view(target: str, graph: str | None = None) -> SystemView:
