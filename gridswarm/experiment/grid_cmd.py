@@ -44,7 +44,7 @@ HOLD_STEP = 0.1
 """Simulated seconds between two looks at whether the held plant has settled."""
 HOLD_MAX = 20.0
 """Longest the held plant is simulated for (s) before the check gives up on it settling."""
-SETTLED_REL = 1e-9
+SETTLED_REL = 1e-7
 """Settled: between two looks no bus voltage and no DG power moved by more than this share."""
 
 

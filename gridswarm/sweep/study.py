@@ -491,9 +491,15 @@ def _depth(name: str) -> tuple[int, str]:
 
 
 def _absolute_graph(doc: dict, base_path: Path) -> None:
-    """An edge-list file named by the base is made absolute: runs live in other folders."""
+    """An edge-list file (or a system file) named by the base is made absolute: runs live in
+    other folders."""
+    from gridswarm.experiment.scenario import is_system_file
     from selector import graphs
 
+    run = doc.get("run")
+    system = run.get("system") if isinstance(run, dict) else None
+    if isinstance(system, str) and is_system_file(system) and not Path(system).is_absolute():
+        run["system"] = str((base_path.parent / system).resolve())
     control = doc.get("control")
     if not isinstance(control, dict):
         return
