@@ -38,7 +38,7 @@ from plant.exceptions import ModelError
 from plant.pp_import import require
 from plant.systems import System
 
-__all__ = ["V_TOL_PCT", "PQ_TOL_PCT", "Comparison", "Settled", "bus_side", "compare"]
+__all__ = ["PQ_TOL_PCT", "V_TOL_PCT", "Comparison", "Settled", "bus_side", "compare"]
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +177,7 @@ def compare(net, bus_sources: list[list[int]], system: System, state: Settled,
             warnings.simplefilter("ignore")
             pp.runpp(flow, algorithm="nr", init="flat", tolerance_mva=1e-10,
                      max_iteration=50, calculate_voltage_angles=True, numba=False)
-    except Exception as exc:  # noqa: BLE001 - pandapower's LoadflowNotConverged and kin
+    except Exception as exc:
         raise ModelError(f"pandapower's power flow failed: {type(exc).__name__}: "
                          f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
                          ) from None

@@ -180,7 +180,7 @@ def load_network(source: Source, text: str | None = None) -> pandapowerNet:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return fn(**source.args)
-    except Exception as exc:  # noqa: BLE001 - pandapower's own refusal, as one line
+    except Exception as exc:
         raise ModelError(f"{source.describe()}: {type(exc).__name__}: {_line(exc)}") from None
 
 
@@ -262,11 +262,11 @@ def to_toml(c: Cut, source: Source, *, name: str, dg_type: str = "I",
             f"dg_type = {_q(dg_type)}",
             "dg_bus = [" + ", ".join(_q(b) for b in dg_names or []) + "]",
             "assumptions = [", *(f"    {_q(a)}," for a in c.assumptions), "]"]
-    for k, b in enumerate(c.buses, start=1):
+    for k, entry in enumerate(c.buses, start=1):
         out += ["", "[[bus]]", f"id = {k}"]
-        if b.xy is not None:
-            out += [f"x = {b.xy[0]!r}", f"y = {b.xy[1]!r}"]
-        out += [f"name = {_q(b.name)}", f"source = {list(b.source)}"]
+        if entry.xy is not None:
+            out += [f"x = {entry.xy[0]!r}", f"y = {entry.xy[1]!r}"]
+        out += [f"name = {_q(entry.name)}", f"source = {list(entry.source)}"]
     v_n, w_n = c.vn_kv * 1e3, 2.0 * math.pi * c.f_hz
     for k, bus in enumerate(c.dg_bus):
         kind = dg_type if dg_type != "mixed" else ("I" if k % 4 in (0, 1) else "II")
@@ -303,7 +303,7 @@ def _from_json(pp: ModuleType, where: str, text: str) -> pandapowerNet:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             net = pp.from_json_string(text)
-    except Exception as exc:  # noqa: BLE001 - pandapower's own refusal, as one line
+    except Exception as exc:
         raise ModelError(f"{where}: not a pandapower network: {_line(exc)}") from None
     if not isinstance(net, pp.pandapowerNet) or "bus" not in net:
         raise ModelError(f"{where}: not a pandapower network")
@@ -450,7 +450,8 @@ def _lines(net, group, number, f_hz, notes) -> tuple[tuple[int, int, float, floa
 
 
 def _loads(net, group, number, notes) -> tuple[tuple[int, float, float], ...]:
-    ld, total = net.load, {}
+    ld = net.load
+    total: dict[int, tuple[float, float]] = {}
     for k in ld.index:
         b = int(ld.bus.at[k])
         if not _on(ld, k) or b not in group or group[b] not in number:

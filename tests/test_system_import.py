@@ -27,11 +27,11 @@ from gridswarm.cli import main
 
 pytest.importorskip("pandapower")
 
-from gridswarm.experiment import grid_cmd  # noqa: E402
-from gridswarm.experiment.scenario import load_scenario  # noqa: E402
-from plant import pp_check, pp_import  # noqa: E402
-from plant.exceptions import ModelError  # noqa: E402
-from plant.sysfile import decode_system  # noqa: E402
+from gridswarm.experiment import grid_cmd
+from gridswarm.experiment.scenario import load_scenario
+from plant import pp_check, pp_import
+from plant.exceptions import ModelError
+from plant.sysfile import decode_system
 
 ROOT = Path(__file__).resolve().parents[1]
 FEEDER = ROOT / "scenarios" / "systems" / "village2.toml"

@@ -23,7 +23,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Literal, TextIO
 
 import msgspec
 import numpy as np
@@ -316,13 +316,12 @@ def _experiment(target: str, duration: float | None, model: str | None):
         parse_scenario,
         resolve,
     )
-    from gridswarm.experiment.system_cmd import _is_scenario
     from plant.params import PlantConfig
     from selector.generators import GraphSpec
 
     if duration is not None and not (0.0 < duration <= 600.0):
         raise UsageError(f"--duration: {duration} s; give 0 < S <= 600")
-    if target.endswith(".toml") and _is_scenario(target):
+    if target.endswith(".toml") and _is_scenario(Path(target)):
         path = Path(target)
         scenario = parse_scenario(_read(path, "scenario file"), source=target)
         if not is_system_file(scenario.run.system):
@@ -342,12 +341,22 @@ def _experiment(target: str, duration: float | None, model: str | None):
     if duration is not None:
         scenario.run.duration = duration
     if model is not None:
-        scenario.plant = PlantConfig(model=model, r_n=scenario.plant.r_n, dg=scenario.plant.dg,
+        kind: Literal["dq", "phasor"] = "phasor" if model == "phasor" else "dq"
+        scenario.plant = PlantConfig(model=kind, r_n=scenario.plant.r_n, dg=scenario.plant.dg,
                                      line=scenario.plant.line)
     if scenario.event or scenario.load:
         raise ScenarioError(f"{target}: system check compares the system's own loads: a "
                             "scenario with [[event]] or [[load]] entries changes them")
     return resolve(scenario, path=path), sys_path
+
+
+def _is_scenario(path: Path) -> bool:
+    """Whether the TOML file ``path`` is a scenario (it has a ``[run]`` table)."""
+    try:
+        doc = msgspec.toml.decode(_read(path, "system file").encode())
+    except msgspec.DecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return isinstance(doc, dict) and "run" in doc
 
 
 def _nominal(path: Path) -> tuple[float, float]:

@@ -497,9 +497,10 @@ def _absolute_graph(doc: dict, base_path: Path) -> None:
     from selector import graphs
 
     run = doc.get("run")
-    system = run.get("system") if isinstance(run, dict) else None
-    if isinstance(system, str) and is_system_file(system) and not Path(system).is_absolute():
-        run["system"] = str((base_path.parent / system).resolve())
+    if isinstance(run, dict):
+        system = run.get("system")
+        if isinstance(system, str) and is_system_file(system) and not Path(system).is_absolute():
+            run["system"] = str((base_path.parent / system).resolve())
     control = doc.get("control")
     if not isinstance(control, dict):
         return
