@@ -217,6 +217,7 @@ def cut(net: pandapowerNet, dg_buses: list[str] | None = None) -> Cut:
     buses = tuple(_bus(net, [b for b, g in group.items() if g == r]) for r in reps)
     if not all(b.xy is not None for b in buses):
         buses = tuple(Bus(b.source, b.name, None) for b in buses)
+    _unmodelled(net, group, number, notes)
     lines = _lines(net, group, number, f_hz, notes)
     loads = _loads(net, group, number, notes)
     dg_bus = tuple(sorted({number[group[b]] for b in dgs}))
@@ -426,6 +427,32 @@ def _xy(net, b: int) -> tuple[float, float] | None:
         return float(x), float(y)
     except (ValueError, KeyError, TypeError):
         return None
+
+
+_REFUSED = ("shunt", "ward", "xward", "impedance", "svc", "tcsc", "ssc", "motor")
+_DROPPED = ("gen", "storage", "asymmetric_load", "asymmetric_sgen")
+
+
+def _at(net, table: str, group, number) -> int:
+    """How many in-service elements of ``table`` sit at a bus of the island."""
+    if table not in net or not len(net[table]):
+        return 0
+    t = net[table]
+    cols = [c for c in ("bus", "from_bus", "to_bus") if c in t]
+    return sum(1 for k in t.index if _on(t, k) and any(
+        group.get(int(t[c].at[k])) in number for c in cols))
+
+
+def _unmodelled(net, group, number, notes: list[str]) -> None:
+    for table in _REFUSED:
+        n = _at(net, table, group, number)
+        if n:
+            raise ModelError(f"the island has {n} in-service {table} element(s), which a system "
+                             "file cannot model (RL lines and loads, DGs)")
+    for table in _DROPPED:
+        n = _at(net, table, group, number)
+        if n:
+            notes.append(f"{n} in-service {table} element(s) in the island dropped")
 
 
 def _lines(net, group, number, f_hz, notes) -> tuple[tuple[int, int, float, float], ...]:

@@ -15,6 +15,7 @@ sides do not model the same thing (a load off by 5 %, the node resistor left out
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
@@ -157,7 +158,7 @@ def test_mismatched_models_are_caught(village2):
     net, sources = _net_and_sources(FEEDER)
     no_shunt = pp_check.compare(net, sources, exp.system, state, shunt=False)
     assert not no_shunt.ok
-    wrong = net.deepcopy()
+    wrong = copy.deepcopy(net)
     wrong.load.loc[wrong.load.index[:6], "p_mw"] *= 1.05  # six loads 5 % heavier
     c = pp_check.compare(wrong, sources, exp.system, state)
     assert not c.ok and abs(c.dp_pct) > pp_check.PQ_TOL_PCT
