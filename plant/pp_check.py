@@ -10,9 +10,11 @@ file but from the source network again:
   storage are taken out (the cut), and pandapower's own topology handles switches and the parts
   that are no longer supplied;
 - every load a shunt of its ``p_mw``, ``q_mvar`` (times ``scaling``) at the bus's ``vn_kv``:
-  constant impedance referred to the one voltage base of the system file (pandapower's own
-  voltage-dependent loads, ``const_z_p_percent = 100``, were not used: in ``runpp``'s result
-  their buses' balance did not close, by about a percent of each load); lines without shunt
+  constant impedance referred to the one voltage base of the system file. pandapower's own
+  voltage-dependent loads (``const_z_p_percent = 100``) are not used: pandapower 3.5.6 scales
+  the whole net demand of a bus by ``vm^2``, static generators at that bus included, while
+  ``res_load`` reports ``p_mw vm^2`` (a 2-bus net, 20 kW at 100 % Z and a 10 kW sgen at the
+  same bus, at 0.970 pu: the line carries 9.40 kW, not 8.81); lines without shunt
   capacitance and conductance, their reactance at the settled frequency
   (``x * omega / (2 pi f_hz)``);
 - the virtual node resistor ``r_n`` of every bus as a shunt;

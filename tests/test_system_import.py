@@ -182,3 +182,17 @@ def test_cigre_feeder_passes_the_check_and_a_wrong_file_fails(tmp_path, capsys):
     bad.write_text(wrong)
     assert main(["system", "check", str(bad), "--duration", "2"]) == 1
     assert "FAIL" in capsys.readouterr().out
+
+
+def test_check_of_a_file_that_was_not_imported_is_one_line_exit_2(capsys):
+    assert main(["system", "check", str(ROOT / "scenarios" / "systems" / "bidram4.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no [source] table" in err and len(err.splitlines()) == 1
+
+
+def test_pinning_study_on_the_feeder_resolves_every_run():
+    from gridswarm.sweep.study import load_study
+
+    study = load_study(ROOT / "studies" / "village2_pins.toml")
+    assert len(study.runs) == 10
+    assert study.experiment.n_dg == 15
