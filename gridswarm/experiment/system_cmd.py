@@ -48,7 +48,7 @@ class SystemView:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``gridswarm system`` (sub-commands ``show``, ``import``, ``check``)."""
-    p = subparsers.add_parser("system", help="show a microgrid (system file, scenario or name)",
+    p = subparsers.add_parser("system", help="show, import (pandapower) or check a microgrid",
                               description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="action", required=True, parser_class=type(p))
     show = sub.add_parser("show", help="print a system as tables; --png draws it")
