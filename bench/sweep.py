@@ -22,12 +22,16 @@ just before and after it:
   busy the workers were (the sum of the tasks' times over workers x wall time) and how much
   longer a run took inside a worker than alone (``stretch``); and the CPU time of this process,
   which holds the client and the scheduler, per second of the case;
-- then once, not interleaved: the whole ``gridswarm sweep`` command in a child process (Python
-  and cluster start, tables and plots included), and ``--engine swarm`` on the first few points
-  (``--swarm-points``, default 3): each run a full ``gridswarm run`` over Zenoh, the price of the
-  real bus.
+- **command**: the whole ``gridswarm sweep`` command of the study in a child process (Python,
+  imports, the study read, the cluster or not, the journal, the tables; no plots, which are
+  ``--plots``), what a user waits for; with ``--before TREE`` also the command of another
+  checkout of the project (e.g. ``/work/main``: its ``gridswarm`` on its own ``PYTHONPATH``), in
+  the same rounds, so that before and after are measured at the same moments;
+- then once, not interleaved: ``--engine swarm`` on the first few points (``--swarm-points``,
+  default 3): each run a full ``gridswarm run`` over Zenoh, the price of the real bus.
 
-Usage: ``.venv/bin/python bench/sweep.py [--json] [--rounds R] [--designs a,b] [--swarm-points N]``.
+Usage: ``.venv/bin/python bench/sweep.py [--json] [--rounds R] [--designs a,b] [--swarm-points N]
+[--before TREE]``.
 """
 
 from __future__ import annotations
@@ -200,11 +204,13 @@ def dask_case(client, design: Design, texts: list[str], order: list[int]) -> dic
             "task_cpu": sum(r[2] for r in results), "client_cpu": here_cpu, "slots": slots}
 
 
-def cli(study: Path, out: Path, *extra: str) -> float:
+def cli(study: Path, out: Path, *extra: str, tree: Path = ROOT) -> float:
+    """Wall s of the whole ``gridswarm sweep`` command of ``tree``'s checkout, in a child."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "gridswarm.cli", "sweep", str(study), "--out", str(out),
-                    "--json", "--no-progress", *extra], check=True, cwd=ROOT,
-                   stdout=subprocess.DEVNULL)
+                    "--json", "--no-progress", *extra], check=True, cwd=tree,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     return time.perf_counter() - t0
 
 
@@ -212,7 +218,7 @@ def cli(study: Path, out: Path, *extra: str) -> float:
 
 
 def rounds(texts: list[str], designs: list[Design], n_rounds: int,
-           note: Callable[[str], None]) -> dict:
+           note: Callable[[str], None], commands: dict[str, Callable[[str], float]]) -> dict:
     """Every case, each between two baselines; per case and round its figures and its ratio.
 
     The order is ``B ceiling B design1 B design2 B ... B`` (a baseline between any two cases),
@@ -227,12 +233,15 @@ def rounds(texts: list[str], designs: list[Design], n_rounds: int,
     per_run = first[1]
     spin_n = calibrate(statistics.median(per_run))
     order = sorted(range(len(texts)), key=lambda k: -per_run[k])
-    cases: dict[str, list[dict]] = {"ceiling": [], **{d.name: [] for d in designs}}
+    cases: dict[str, list[dict]] = {"ceiling": [], **{name: [] for name in commands},
+                                    **{d.name: [] for d in designs}}
     for r in range(n_rounds):
         for name in cases:
             if name == "ceiling":
                 cs, cp = ceiling(len(texts), spin_n, cores)
                 m = {"serial": cs, "wall": cp, "ratio": cs / cp}
+            elif name in commands:
+                m = {"wall": commands[name](f"{name}-{r}")}
             else:
                 d = DESIGNS[name]
                 with cluster(d, cores, texts[0]) as client:
@@ -242,6 +251,7 @@ def rounds(texts: list[str], designs: list[Design], n_rounds: int,
             m["baseline"] = (base[-2] + base[-1]) / 2
             if name != "ceiling":
                 m["ratio"] = m["baseline"] / m["wall"]
+            if name not in ("ceiling", *commands):
                 m["busy"] = m["task_wall"] / (m["slots"] * m["wall"])
                 m["stretch"] = m["task_wall"] / m["baseline"]
             cases[name].append(m)
@@ -258,9 +268,11 @@ def main() -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median over them)")
     ap.add_argument("--designs", default=",".join(DEFAULT_DESIGNS),
-                    help=f"Dask designs to measure, of: {', '.join(DESIGNS)}")
+                    help=f"Dask designs to measure (or none: ''), of: {', '.join(DESIGNS)}")
     ap.add_argument("--swarm-points", type=int, default=3,
-                    help="points for the swarm engine (0: skip the whole-command cases)")
+                    help="points for the swarm engine (0: skip it)")
+    ap.add_argument("--before", type=Path, metavar="TREE",
+                    help="also the command of another checkout (e.g. /work/main), same rounds")
     args = ap.parse_args()
     try:
         designs = [DESIGNS[name] for name in args.designs.split(",") if name]
@@ -270,6 +282,10 @@ def main() -> int:
         return 2
     if args.rounds < 1:
         print("--rounds: expected at least 1", file=sys.stderr)
+        return 2
+    if args.before is not None and not (args.before / "gridswarm" / "cli.py").is_file():
+        print(f"--before {args.before}: not a checkout of the project (no gridswarm/cli.py)",
+              file=sys.stderr)
         return 2
 
     from gridswarm.sweep.study import load_study
@@ -282,11 +298,15 @@ def main() -> int:
         study = tmp_path / "loss.toml"
         study.write_text(study_text(LOSSES))
         texts = [run.text for run in load_study(study).runs]
+        commands: dict[str, Callable[[str], float]] = {
+            "command": lambda tag: cli(study, tmp_path / tag)}
+        if args.before is not None:
+            before = args.before.resolve()
+            commands["command_before"] = lambda tag: cli(study, tmp_path / tag, tree=before)
         figures = rounds(texts, designs, args.rounds,
-                         lambda s: print(s, file=sys.stderr, flush=True))
-        t_cli = t_swarm = None
+                         lambda s: print(s, file=sys.stderr, flush=True), commands)
+        t_swarm = None
         if args.swarm_points > 0:
-            t_cli = cli(study, tmp_path / "cli")
             swarm_study = tmp_path / "swarm.toml"
             swarm_study.write_text(study_text(LOSSES[: args.swarm_points]))
             t_swarm = cli(swarm_study, tmp_path / "swarm", "--engine", "swarm")
@@ -298,26 +318,41 @@ def main() -> int:
         s = {"ratio": _median([m["ratio"] for m in ms]),
              "ratio_min": min(m["ratio"] for m in ms), "ratio_max": max(m["ratio"] for m in ms),
              "wall_s": _median([m["wall"] for m in ms])}
-        if name != "ceiling":
+        if "busy" in ms[0]:
             s.update(busy=_median([m["busy"] for m in ms]),
                      stretch=_median([m["stretch"] for m in ms]),
                      client_cpu=_median([m["client_cpu"] / m["wall"] for m in ms]))
         summary[name] = s
     ceil = summary["ceiling"]["ratio"]
+    for name in commands:  # of the ceiling: per round, against that round's ceiling
+        ratios = [c["ratio"] / k["ratio"]
+                  for c, k in zip(figures["cases"][name], figures["cases"]["ceiling"], strict=True)]
+        summary[name]["of_ceiling"] = _median(ratios)
     result = {
         "cores": cores, "runs": n, "rounds": args.rounds, "load_before": load0,
         "load_after": load1, "bench_s": time.perf_counter() - t_all,
         "baseline_s": figures["baseline_s"], "per_run_s": figures["per_run_s"],
+        "ceiling": ceil, "command_ratio": summary["command"]["ratio"],
+        "command_of_ceiling": summary["command"]["of_ceiling"],
+        "command_before_ratio": summary.get("command_before", {}).get("ratio"),
         "summary": summary, "rounds_detail": figures["cases"],
-        "cli_s": t_cli, "swarm_s": t_swarm, "swarm_points": args.swarm_points,
+        "swarm_s": t_swarm, "swarm_points": args.swarm_points,
     }
     if args.json:
         print(json.dumps(result))
         return 0
+    _table(result, designs, summary, t_base, n, commands)
+    return 0
+
+
+def _table(result: dict, designs: list[Design], summary: dict, t_base: float, n: int,
+           commands: dict) -> None:
+    load0, load1, cores = result["load_before"], result["load_after"], result["cores"]
+    ceil = result["ceiling"]
     print(f"{n}-point loss study (ring5, 1.5 s + 1 s warm-up per run), {cores} cores, "
-          f"{args.rounds} interleaved rounds; load average {load0[0]:.1f} before, "
+          f"{result['rounds']} interleaved rounds; load average {load0[0]:.1f} before, "
           f"{load1[0]:.1f} after; baselines "
-          + " / ".join(f"{t:.1f}" for t in figures["baseline_s"]) + " s")
+          + " / ".join(f"{t:.1f}" for t in result["baseline_s"]) + " s")
     print()
     print("| case | wall (s) | runs/min | ratio to one process (median; min-max) | "
           "of the ceiling | workers busy | stretch | client+scheduler CPU |")
@@ -327,24 +362,28 @@ def main() -> int:
     c = summary["ceiling"]
     print(f"| ceiling: pure-Python CPU work, {cores} processes against one | {c['wall_s']:.1f} "
           f"| | {c['ratio']:.2f} ({c['ratio_min']:.2f}-{c['ratio_max']:.2f}) | 1.00 | | | |")
+    texts = {"command": "the whole `gridswarm sweep` command (this tree)",
+             "command_before": "the whole `gridswarm sweep` command (--before tree)"}
+    for name in commands:
+        s = summary[name]
+        print(f"| {texts[name]} | {s['wall_s']:.1f} | {n / s['wall_s'] * 60:.0f} | "
+              f"{s['ratio']:.2f} ({s['ratio_min']:.2f}-{s['ratio_max']:.2f}) | "
+              f"{s['of_ceiling']:.2f} | | | |")
     for d in designs:
         s = summary[d.name]
         print(f"| Dask: {d.text} | {s['wall_s']:.1f} | {n / s['wall_s'] * 60:.0f} | "
               f"{s['ratio']:.2f} ({s['ratio_min']:.2f}-{s['ratio_max']:.2f}) | "
               f"{s['ratio'] / ceil:.2f} | {s['busy']:.0%} | {s['stretch']:.2f} | "
               f"{s['client_cpu']:.0%} |")
-    if t_cli is not None and t_swarm is not None:
+    if result["swarm_s"] is not None:
+        k, t = result["swarm_points"], result["swarm_s"]
         print()
-        print("| whole command | runs | wall (s) | runs/min | ratio to one process |")
-        print("|---|---|---|---|---|")
-        for what, k, t in (("`gridswarm sweep` (simulate)", n, t_cli),
-                           ("`gridswarm sweep --engine swarm`", args.swarm_points, t_swarm)):
-            print(f"| {what} | {k} | {t:.1f} | {k / t * 60:.1f} | "
-                  f"{(k / t) / (n / t_base):.2f} |")
+        print(f"`gridswarm sweep --engine swarm`, {k} runs, the whole command: {t:.1f} s, "
+              f"{k / t * 60:.1f} runs/min, {(k / t) / (n / t_base):.2f} of one process")
     print()
-    print(f"one run alone: {min(figures['per_run_s']):.2f}-{max(figures['per_run_s']):.2f} s "
+    per_run = result["per_run_s"]
+    print(f"one run alone: {min(per_run):.2f}-{max(per_run):.2f} s "
           f"(first baseline); bench took {result['bench_s']:.0f} s")
-    return 0
 
 
 if __name__ == "__main__":

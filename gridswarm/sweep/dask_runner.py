@@ -43,16 +43,24 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from gridswarm.exceptions import LaunchError, UsageError
+from gridswarm.exceptions import UsageError
 from gridswarm.experiment.scenario import Experiment
 from gridswarm.files import read_input, write_atomic
 from gridswarm.run_folders import RECORDINGS
+from gridswarm.sweep.cluster import (
+    START_TIMEOUT_S,
+    BackgroundCluster,
+    client_for,
+    cores,
+    n_workers,
+    worth_a_cluster,
+)
 from gridswarm.sweep.results import (
     JOURNAL,
     append_row,
@@ -70,6 +78,7 @@ __all__ = [
     "ENGINES",
     "SweepOptions",
     "main",
+    "n_workers",
     "register",
     "run_one",
 ]
@@ -110,6 +119,8 @@ class SweepOptions:
         Show a progress bar (default: when stderr is a terminal).
     force : bool
         Start as many local workers as ``jobs`` asks even beyond the cores.
+    plots : bool
+        Also draw ``plots/*.png`` (each metric against each varied key path), once at the end.
     """
 
     study: str | Path
@@ -121,6 +132,7 @@ class SweepOptions:
     as_json: bool = False
     progress: bool | None = None
     force: bool = False
+    plots: bool = False
 
 
 def main(cfg: SweepOptions) -> dict:
@@ -155,11 +167,12 @@ def main(cfg: SweepOptions) -> dict:
     todo = [r for r in study.runs if (r.key, cfg.engine) not in done]
     t0 = time.perf_counter()
     try:
-        _run_all(cfg, study, todo, out)
+        _run_all(cfg, todo, out)
     finally:
         rows = current_rows(study, read_rows(journal))
         write_tables(rows, out)
-        _plot(study, rows, out)
+        if cfg.plots:
+            _plot(study, rows, out)
     skipped = len(study.runs) - len(todo)
     failed = sum(1 for r in rows if r["error"])
     summary = {
@@ -227,6 +240,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true",
                    help="start --jobs local workers even beyond the cores")
+    p.add_argument("--plots", action="store_true",
+                   help="also draw plots/*.png: each metric against each varied key path")
     p.set_defaults(func=_cli)
 
 
@@ -237,7 +252,7 @@ def _cli(args) -> int:
     main(SweepOptions(
         study=args.study, engine=args.engine, jobs=args.jobs, scheduler=args.scheduler,
         out=args.out, resume=args.resume, as_json=args.json,
-        progress=False if args.no_progress else None, force=args.force,
+        progress=False if args.no_progress else None, force=args.force, plots=args.plots,
     ))
     return 0
 
@@ -332,107 +347,110 @@ def _machine_lock(path: Path | None = None) -> Iterator[None]:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _run_all(cfg: SweepOptions, study: Study, todo: list[Run], out: Path) -> int:
-    """Submit every run, journal each as it ends; return how many failed."""
+def _run_all(cfg: SweepOptions, todo: list[Run], out: Path) -> None:
+    """Make every run of ``todo`` (here or on Dask, :mod:`gridswarm.sweep.cluster`) and journal
+    each as it ends."""
     if not todo:
-        return 0
+        return
+    with _progress(cfg, len(todo)) as advance:
+        finish = _Finisher(cfg.engine, out, advance)
+        told = cfg.scheduler is not None or cfg.jobs is not None or cfg.engine != "simulate"
+        if told:
+            workers = n_workers(cfg.jobs, cfg.engine, len(todo), force=cfg.force)
+            with client_for(cfg.scheduler, workers) as client:
+                _on_dask(client, cfg, todo, finish)
+            return
+        _auto(cfg, todo, finish)
+
+
+def _auto(cfg: SweepOptions, todo: list[Run], finish: _Finisher) -> None:
+    """The first run here, timed; the rest here too if a local cluster would cost more than it
+    saves, else on one started in a thread (runs go on here until it is up). Said in one line."""
+    rest = list(todo)
+    t0 = time.perf_counter()
+    finish.here(rest.pop(0))
+    each = time.perf_counter() - t0
+    workers = n_workers(None, cfg.engine, len(rest))
+    if not rest:
+        return
+    if not worth_a_cluster(each * len(rest), workers):
+        why = "one core here" if cores() < 2 else "a cluster would cost more than it saves"
+        _say(f"{len(todo)} runs: in process ({each:.2g} s a run; {why})")
+        while rest:
+            finish.here(rest.pop(0))
+        return
+    _say(f"{len(todo)} runs: on {workers} local Dask workers ({each:.2g} s a run)")
+    with BackgroundCluster(workers) as starting:
+        while rest and not starting.ready():
+            finish.here(rest.pop(0))
+        if rest:
+            _on_dask(starting.client(START_TIMEOUT_S), cfg, rest, finish)
+
+
+def _say(line: str) -> None:
+    sys.stderr.write(f"gridswarm sweep: {line}\n")
+    sys.stderr.flush()
+
+
+class _Finisher:
+    """Writes a finished run's report and journal row, and counts it."""
+
+    def __init__(self, engine: str, out: Path, advance: Callable[[], None]) -> None:
+        self.engine, self.out, self.advance = engine, out, advance
+
+    def folder(self, run: Run) -> Path:
+        """The run's folder (with its ``scenario.toml`` for the simulate engine)."""
+        folder = self.out / "runs" / _folder_name(run, self.engine)
+        if self.engine == "simulate":
+            folder.mkdir(parents=True, exist_ok=True)
+            write_atomic(folder / "scenario.toml", run.text)
+        return folder
+
+    def here(self, run: Run) -> None:
+        """Make ``run`` in this process."""
+        folder = self.folder(run)
+        try:
+            report, error = run_one(self.engine, run.text, str(folder.resolve())), None
+        except Exception as exc:  # a failed run is a row, not the end
+            report, error = {}, f"{type(exc).__name__}: {exc}"
+        self.done(run, folder, report, error)
+
+    def done(self, run: Run, folder: Path, report: dict, error: str | None) -> None:
+        if error is not None:
+            log.warning("run %s failed: %s", folder.name, error)
+        if report and not (folder / "report.json").exists():
+            write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
+        append_row(self.out / JOURNAL, make_row(run, self.engine, folder, report, error))
+        self.advance()
+
+
+def _on_dask(client, cfg: SweepOptions, todo: list[Run], finish: _Finisher) -> None:
+    """Submit every run of ``todo`` to ``client``; journal each as it ends."""
     from dask.distributed import as_completed
 
-    failed = 0
-    with _client(cfg, len(todo)) as client, _progress(cfg, len(todo)) as advance:
-        futures = {}
-        for run in todo:
-            folder = out / "runs" / _folder_name(run, cfg.engine)
-            if cfg.engine == "simulate":
-                folder.mkdir(parents=True, exist_ok=True)
-                write_atomic(folder / "scenario.toml", run.text)
-            fut = client.submit(run_one, cfg.engine, run.text, str(folder.resolve()),
-                                key=f"gridswarm-{cfg.engine}-{run.key}", pure=False)
-            futures[fut] = (run, folder)
-        try:
-            for fut in as_completed(futures):
-                run, folder = futures[fut]
-                try:
-                    report, error = fut.result(), None
-                except Exception as exc:  # a failed run is a row, not the end
-                    report, error = {}, f"{type(exc).__name__}: {exc}"
-                    failed += 1
-                    log.warning("run %s failed: %s", folder.name, error)
-                if report and not (folder / "report.json").exists():
-                    write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
-                append_row(out / JOURNAL, make_row(run, cfg.engine, folder, report, error))
-                advance()
-        except KeyboardInterrupt:
-            # the local workers end with the cluster: what they would say of it is noise
-            logging.getLogger("distributed").setLevel(logging.CRITICAL)
-            if cfg.scheduler is not None:
-                client.cancel(list(futures))
-            raise
-        except BaseException:
-            client.cancel(list(futures))
-            raise
-    return failed
-
-
-@contextlib.contextmanager
-def _client(cfg: SweepOptions, n_todo: int):
-    import dask
-    from dask.distributed import Client, LocalCluster
-
-    level = logging.getLogger().getEffectiveLevel()
-    quiet = max(logging.WARNING, level)
-    logging.getLogger("distributed").setLevel(quiet)  # its INFO lines are not the user's
-    # the worker processes' warnings (a task cancelled as the cluster closes) neither, but -vv
-    workers = level if level <= logging.DEBUG else logging.ERROR
-    with contextlib.ExitStack() as stack:
-        if cfg.scheduler is not None:
+    futures = {}
+    for run in todo:
+        folder = finish.folder(run)
+        fut = client.submit(run_one, cfg.engine, run.text, str(folder.resolve()),
+                            key=f"gridswarm-{cfg.engine}-{run.key}", pure=False)
+        futures[fut] = (run, folder)
+    try:
+        for fut in as_completed(futures):
+            run, folder = futures[fut]
             try:
-                client = stack.enter_context(Client(cfg.scheduler, timeout="20s"))
-            except (OSError, TimeoutError, ValueError) as exc:
-                why = " ".join(str(exc).split()) or type(exc).__name__
-                raise LaunchError(f"--scheduler {cfg.scheduler}: cannot connect: {why}") from None
-        else:
-            n = n_workers(cfg.jobs, cfg.engine, n_todo, force=cfg.force)
-            # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
-            stack.enter_context(dask.config.set({"distributed.worker.profile.enabled": False}))
-            with _sigint_ignored():  # the workers inherit it: Ctrl-C is the client's to handle
-                cluster = stack.enter_context(LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=":0", silence_logs=workers,
-                ))
-            client = stack.enter_context(Client(cluster))
-        yield client
-
-
-def n_workers(jobs: int | None, engine: str, n_todo: int, *, force: bool = False) -> int:
-    """Local worker processes for ``n_todo`` runs: ``jobs`` (default one per core; 1 for the
-    swarm engine), at most one per core unless ``force`` (said in a warning), and never more
-    than the runs.
-
-    >>> n_workers(None, "simulate", 1), n_workers(3, "simulate", 10, force=True)
-    (1, 3)
-    """
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    cores = cores or 1
-    n = jobs or (1 if engine == "swarm" else cores)
-    if n > cores and not force:
-        log.warning("--jobs %d: capped at %d, the cores here (--force starts %d)", n, cores, n)
-        n = cores
-    return max(1, min(n, n_todo))
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored in this block (in the main thread; elsewhere nothing changes)."""
-    try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+                report, error = fut.result(), None
+            except Exception as exc:  # a failed run is a row, not the end
+                report, error = {}, f"{type(exc).__name__}: {exc}"
+            finish.done(run, folder, report, error)
+    except KeyboardInterrupt:
+        # the local workers end with the cluster: what they would say of it is noise
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        if cfg.scheduler is not None:
+            client.cancel(list(futures))
+        raise
+    except BaseException:
+        client.cancel(list(futures))
+        raise
 
 
 @contextlib.contextmanager
