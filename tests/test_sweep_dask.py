@@ -1,9 +1,10 @@
-"""``gridswarm sweep`` on real Dask clusters: rows equal their runs' reports, resume, a scheduler.
+"""``gridswarm sweep`` here and on real Dask clusters: rows equal their runs' reports whichever
+ran them, resume, a scheduler.
 
     study (2 pin sets x 2 gains x 2 seeds = 8 runs)
-        |                       LocalCluster (worker processes)     \\
-        +--> gridswarm sweep -> or `dask scheduler` + `dask worker` -> runs/<run>/report.json
-                                                                     /   results.jsonl, .parquet,
+        |                       this process (small study, --jobs 1)  \\
+        +--> gridswarm sweep -> LocalCluster (forked warm workers)    -> runs/<run>/report.json
+                                or `dask scheduler` + `dask worker`   /  results.jsonl, .parquet,
                                                                          .csv, plots/*.png
     Ctrl-C (SIGINT) mid-sweep -> finished rows kept -> --resume runs only the missing ones
 """
@@ -11,6 +12,7 @@
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,6 +21,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from gridswarm.sweep import dask_runner
 from gridswarm.sweep.results import flatten_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,12 +44,21 @@ pytestmark = pytest.mark.processes
 
 
 def _sweep(*args: str, timeout: float = 300) -> dict:
+    return _sweep_said(*args, timeout=timeout)[0]
+
+
+def _sweep_said(*args: str, timeout: float = 300) -> tuple[dict, str]:
+    """(the summary, stderr) of a sweep that must succeed."""
     proc = subprocess.run(
         [sys.executable, "-m", "gridswarm.cli", "sweep", *args, "--json", "--no-progress"],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout, check=False,
     )
     assert proc.returncode == 0, proc.stderr
-    return json.loads(proc.stdout)
+    return json.loads(proc.stdout), proc.stderr
+
+
+def _without_wall(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in _WALL} for r in rows]
 
 
 def _rows(out: Path) -> list[dict]:
@@ -76,13 +88,16 @@ def _check_rows_are_their_reports(out: Path, n: int) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
-    """The 8-run study, swept once on the default local cluster: (study file, out folder)."""
+    """The 8-run study, swept once as by default, with plots: (study file, out folder)."""
     tmp = tmp_path_factory.mktemp("grid")
     study = tmp / "grid.toml"
     study.write_text(GRID)
     out = tmp / "local"
-    summary = _sweep(str(study), "--out", str(out))
+    summary, said = _sweep_said(str(study), "--out", str(out), "--plots")
     assert summary["runs"] == summary["ran"] == 8
+    # where the runs went, in one line (here, unless this machine is slow enough for a cluster)
+    assert re.search(r"^gridswarm sweep: 8 runs: (in process|on \d+ local Dask workers) \(",
+                     said, re.MULTILINE), said
     return study, out
 
 
@@ -96,6 +111,49 @@ def test_grid_gives_one_row_per_run_equal_to_its_report(grid):
     assert by_pins["[3]"] != by_pins["[1, 3]"]
     plots = sorted(p.name for p in (out / "plots").iterdir())
     assert "rate_v_vs_control_pins.png" in plots and "dg_DG5_final_v_od_vs_control_c_p.png" in plots
+
+
+def test_without_plots_asked_none_is_drawn(grid, tmp_path):
+    study, _ = grid
+    out = tmp_path / "no-plots"
+    summary, said = _sweep_said(str(study), "--out", str(out), "--jobs", "1")
+    assert summary["ran"] == 8 and not (out / "plots").exists()
+    assert "runs:" not in said  # where they went is said only when the sweep chose it
+    _check_rows_are_their_reports(out, 8)
+
+
+def test_forked_local_workers_give_the_rows_of_this_process(grid, tmp_path):
+    study, local = grid
+    out = tmp_path / "cluster"
+    summary = _sweep(str(study), "--out", str(out), "--jobs", "2", "--force")
+    assert summary["ran"] == 8 and summary["failed"] == 0
+    rows = _check_rows_are_their_reports(out, 8)
+    assert _without_wall(rows) == _without_wall(_rows(local))
+
+
+def test_a_study_worth_a_cluster_goes_on_one_started_while_it_runs_here(grid, tmp_path,
+                                                                        monkeypatch, capfd):
+    """The default's other branch: the first run here, timed; the rest on a local cluster."""
+    study, local = grid
+    on_dask: list[int] = []
+    real_on_dask = dask_runner._on_dask
+
+    def counted(client, cfg, todo, finish):
+        on_dask.append(len(todo))
+        real_on_dask(client, cfg, todo, finish)
+
+    monkeypatch.setattr(dask_runner, "worth_a_cluster", lambda rest_s, workers: True)
+    monkeypatch.setattr(dask_runner, "_on_dask", counted)
+    # wait for the cluster instead of running here meanwhile: every run but the first on it
+    monkeypatch.setattr(dask_runner.BackgroundCluster, "ready",
+                        lambda self: self._done.wait(120) or True)
+    out = tmp_path / "auto"
+    summary = dask_runner.main(dask_runner.SweepOptions(study=study, out=out, as_json=True,
+                                                        progress=False))
+    assert summary["ran"] == 8 and summary["failed"] == 0
+    assert on_dask == [7]
+    assert re.search(r"8 runs: on \d+ local Dask workers", capfd.readouterr().err)
+    assert _without_wall(_check_rows_are_their_reports(out, 8)) == _without_wall(_rows(local))
 
 
 @pytest.mark.slow
@@ -115,12 +173,14 @@ def test_swarm_engine_rows_equal_reports_and_simulate(grid, tmp_path):
             assert row[name] == twin[name], name
 
 
-def test_resume_after_ctrl_c_runs_only_the_missing(tmp_path, wait_for_line):
+@pytest.mark.parametrize("jobs", [["--jobs", "1"], ["--jobs", "2", "--force"]],
+                         ids=["in-process", "local-cluster"])
+def test_resume_after_ctrl_c_runs_only_the_missing(tmp_path, wait_for_line, jobs):
     study = tmp_path / "many.toml"
     study.write_text(f'base = "{BASE}"\nrepeat = 16\n[grid]\n"run.duration" = [0.4]\n')
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "gridswarm.cli", "-v", "sweep", str(study), "--out", str(out),
-            "--jobs", "1", "--no-progress"]
+            *jobs, "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
@@ -185,5 +245,4 @@ def test_an_existing_scheduler_gives_the_same_rows(grid, dask_cluster, tmp_path)
     assert summary["ran"] == 8
     remote = _check_rows_are_their_reports(out, 8)
     mine = _rows(local)
-    strip = [{k: v for k, v in r.items() if k not in _WALL} for r in remote]
-    assert strip == [{k: v for k, v in r.items() if k not in _WALL} for r in mine]
+    assert _without_wall(remote) == _without_wall(mine)

@@ -304,12 +304,15 @@ def test_a_torn_last_line_then_resume_appends_on_a_new_line(copy_of):
 
 
 @pytest.mark.processes
-def test_ctrl_c_to_the_process_group_keeps_rows_and_prints_no_traceback(tmp_path, wait_for_line):
+@pytest.mark.parametrize("jobs", [["--jobs", "1"], ["--jobs", "2", "--force"]],
+                         ids=["in-process", "local-cluster"])
+def test_ctrl_c_to_the_process_group_keeps_rows_and_prints_no_traceback(tmp_path, wait_for_line,
+                                                                         jobs):
     path = _study(tmp_path, '[grid]\n"run.duration" = [0.4]\n', name="many.toml")
     path.write_text(path.read_text().replace("\n[grid]", "\nrepeat = 16\n[grid]"))
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "gridswarm.cli", "-v", "sweep", str(path), "--out", str(out),
-            "--jobs", "2", "--force", "--no-progress"]
+            *jobs, "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
     try:
@@ -363,7 +366,7 @@ def test_a_full_disk_is_one_line_and_leaves_nothing_that_reads_as_complete(tmp_p
     filler = tmpfs / "filler"
     filler.write_bytes(b"\0" * (256 - 48) * 1024)  # 48 kB left: the runs fit, not the plots
     out = tmpfs / "out"
-    proc = _sweep_proc(str(tmp_path / "small.toml"), "--out", str(out), "--jobs", "1")
+    proc = _sweep_proc(str(tmp_path / "small.toml"), "--out", str(out), "--jobs", "1", "--plots")
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"gridswarm sweep: error: {out}"), lines

@@ -179,7 +179,8 @@ def _start_local(workers: int):
     logging.getLogger("distributed").setLevel(max(logging.WARNING, level))  # INFO: not the user's
     # the worker processes' warnings (a task cancelled as the cluster closes) neither, but -vv
     quiet = level if level <= logging.DEBUG else logging.ERROR
-    config: dict[str, object] = {"distributed.worker.profile.enabled": False}  # its sampler takes the GIL each 10 ms
+    # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
+    config: dict[str, object] = {"distributed.worker.profile.enabled": False}
     if hasattr(os, "fork"):
         config["distributed.worker.multiprocessing-method"] = "fork"
     with dask.config.set(config):

@@ -1,11 +1,14 @@
-"""``gridswarm sweep``: every run of a study on Dask, one row per run, tables and plots.
+"""``gridswarm sweep``: every run of a study, here or on Dask, one row per run, tables, plots.
 
-A study (:mod:`gridswarm.sweep.study`) expands into runs; each run is a task on a Dask cluster (by
-default a ``LocalCluster`` with one worker process per core, or an existing cluster named by
-``--scheduler``). With the ``simulate`` engine a task runs
-:func:`gridswarm.experiment.engine.simulate` and builds the report in the worker; with the ``swarm``
-engine it runs a whole ``gridswarm run`` as a child process (recorded MCAP and ``.rrd`` in the run's
-folder), one at a time per machine.
+A study (:mod:`gridswarm.sweep.study`) expands into runs. Where they go is
+:mod:`gridswarm.sweep.cluster`: by default the first runs here, timed, and the rest here too when
+a local cluster would cost more than it saves (said in one line), else on a ``LocalCluster`` of
+one forked, warm worker per core started in a thread while runs go on here; ``--jobs 1`` this
+process alone, ``--jobs J`` a local cluster of J workers, ``--scheduler`` an existing cluster.
+With the ``simulate`` engine a run is :func:`gridswarm.experiment.engine.simulate` and its report,
+made where the run goes; with the ``swarm`` engine (always on Dask, one worker by default) a
+whole ``gridswarm run`` as a child process (recorded MCAP and ``.rrd`` in the run's folder), one
+at a time per machine.
 
 Output, under ``recordings/<study-id>/`` (or ``--out``)::
 
@@ -13,7 +16,7 @@ Output, under ``recordings/<study-id>/`` (or ``--out``)::
     runs/<run>/               scenario.toml (the resolved scenario), report.json (+ recording)
     results.jsonl             one line per finished run, appended as each ends (the journal)
     results.parquet, .csv     the journal as tables: varied values, seed, every scalar metric
-    plots/*.png               each metric against each varied key path (median, min-max band)
+    plots/*.png               with --plots: each metric against each varied key path
 
 ``--resume`` skips runs already in the journal (a run's identity is the content hash of its
 resolved scenario and the engine); Ctrl-C keeps every finished row and writes the tables. The
@@ -231,7 +234,9 @@ def register(subparsers) -> None:
     p.add_argument("study", help="study TOML file")
     p.add_argument("--engine", choices=ENGINES, default="simulate",
                    help="simulate (one process, no bus; default) or swarm (gridswarm run)")
-    p.add_argument("--jobs", type=int, help="local worker processes (default: one per core)")
+    p.add_argument("--jobs", type=int,
+                   help="local worker processes (1: this process; default: one per core, or "
+                        "this process alone when a cluster would cost more than it saves)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="submit to an existing Dask scheduler instead of a local cluster")
     p.add_argument("--out", help="output folder (default recordings/<study-id>)")
@@ -354,8 +359,11 @@ def _run_all(cfg: SweepOptions, todo: list[Run], out: Path) -> None:
         return
     with _progress(cfg, len(todo)) as advance:
         finish = _Finisher(cfg.engine, out, advance)
-        told = cfg.scheduler is not None or cfg.jobs is not None or cfg.engine != "simulate"
-        if told:
+        if cfg.engine == "simulate" and cfg.scheduler is None and cfg.jobs == 1:
+            for run in todo:
+                finish.here(run)
+            return
+        if cfg.scheduler is not None or cfg.jobs is not None or cfg.engine != "simulate":
             workers = n_workers(cfg.jobs, cfg.engine, len(todo), force=cfg.force)
             with client_for(cfg.scheduler, workers) as client:
                 _on_dask(client, cfg, todo, finish)
