@@ -44,7 +44,7 @@ PLOTS = {
 def sweep(name: str, engine: str = "simulate", jobs: int | None = None) -> Path:
     out = OUT / (name if engine == "simulate" else f"{name}-{engine}")
     argv = [sys.executable, "-m", "gridswarm.cli", "sweep", str(STUDIES / f"{name}.toml"),
-            "--out", str(out), "--engine", engine, "--json"]
+            "--out", str(out), "--engine", engine, "--json", "--plots"]
     if (out / "results.jsonl").exists():
         argv.append("--resume")
     if jobs:
