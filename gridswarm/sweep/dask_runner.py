@@ -45,6 +45,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -432,6 +433,12 @@ class _Finisher:
         self.advance()
 
 
+def _import_tables() -> None:
+    with contextlib.suppress(ImportError):
+        import pyarrow.csv
+        import pyarrow.parquet  # noqa: F401
+
+
 def _on_dask(client, cfg: SweepOptions, todo: list[Run], finish: _Finisher) -> None:
     """Submit every run of ``todo`` to ``client``; journal each as it ends."""
     from dask.distributed import as_completed
@@ -442,6 +449,8 @@ def _on_dask(client, cfg: SweepOptions, todo: list[Run], finish: _Finisher) -> N
         fut = client.submit(run_one, cfg.engine, run.text, str(folder.resolve()),
                             key=f"gridswarm-{cfg.engine}-{run.key}", pure=False)
         futures[fut] = (run, folder)
+    # this process waits on the workers: the tables' import now, not after the last run
+    threading.Thread(target=_import_tables, name="sweep-import-tables", daemon=True).start()
     try:
         for fut in as_completed(futures):
             run, folder = futures[fut]
