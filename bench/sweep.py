@@ -173,7 +173,11 @@ def cluster(design: Design, cores: int, warm_text: str) -> Iterator:
     import dask
     from dask.distributed import Client, LocalCluster
 
-    config = {"distributed.worker.profile.enabled": False, **design.config}
+    from gridswarm.sweep.cluster import WORKER_CONFIG
+
+    # as `gridswarm sweep` starts its local cluster: quiet event loops, workers forked warm
+    config = {**WORKER_CONFIG, "distributed.worker.multiprocessing-method": "fork",
+              **design.config}
     workers = design.workers or cores
     with dask.config.set(config), LocalCluster(
         n_workers=workers, threads_per_worker=design.threads, processes=True,

@@ -246,3 +246,25 @@ def test_an_existing_scheduler_gives_the_same_rows(grid, dask_cluster, tmp_path)
     remote = _check_rows_are_their_reports(out, 8)
     mine = _rows(local)
     assert _without_wall(remote) == _without_wall(mine)
+
+
+def test_a_local_cluster_that_cannot_start_leaves_the_runs_here(grid, tmp_path, monkeypatch,
+                                                                capfd):
+    from gridswarm.sweep import cluster
+
+    def refused(workers):
+        raise OSError("no room for a worker")
+
+    study, local = grid
+    monkeypatch.setattr(dask_runner, "worth_a_cluster", lambda rest_s, workers: True)
+    monkeypatch.setattr(cluster, "_start_local", refused)
+    monkeypatch.setattr(dask_runner.BackgroundCluster, "ready",
+                        lambda self: self._done.wait(120) or True)
+    out = tmp_path / "fallback"
+    summary = dask_runner.main(dask_runner.SweepOptions(study=study, out=out, as_json=True,
+                                                        progress=False))
+    assert summary["ran"] == 8 and summary["failed"] == 0
+    err = capfd.readouterr().err
+    assert ("the local Dask cluster did not start: no room for a worker; the other 7 runs in "
+            "process") in err, err
+    assert _without_wall(_check_rows_are_their_reports(out, 8)) == _without_wall(_rows(local))

@@ -27,6 +27,7 @@ from gridswarm.exceptions import LaunchError
 
 __all__ = [
     "CLUSTER_COST_S",
+    "WORKER_CONFIG",
     "BackgroundCluster",
     "client_for",
     "n_workers",
@@ -45,6 +46,20 @@ START_TIMEOUT_S = 60.0
 """Longest wait for a local cluster to start (or to finish starting, to be closed)."""
 CLOSE_TIMEOUT_S = 10.0
 """Longest wait for the client and the local cluster to close."""
+
+WORKER_CONFIG: dict[str, object] = {
+    # a worker's event loop thread takes the GIL from the run's thread each time it wakes (and,
+    # on a loaded machine, may be descheduled holding it): its profiler (every 10 ms), its
+    # health tick (20 ms), its memory monitor (100 ms) and its system monitor (500 ms) wake it
+    # far more often than a sweep needs
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.tick.limit": "30s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+}
+"""Dask configuration of the local cluster's workers (and of its scheduler, in this process)."""
 
 _quiet_children = threading.Event()  # set: a child forked now ignores SIGINT
 
@@ -179,8 +194,7 @@ def _start_local(workers: int):
     logging.getLogger("distributed").setLevel(max(logging.WARNING, level))  # INFO: not the user's
     # the worker processes' warnings (a task cancelled as the cluster closes) neither, but -vv
     quiet = level if level <= logging.DEBUG else logging.ERROR
-    # the workers' sampling profiler takes the GIL every 10 ms from a pure-Python task
-    config: dict[str, object] = {"distributed.worker.profile.enabled": False}
+    config: dict[str, object] = dict(WORKER_CONFIG)
     if hasattr(os, "fork"):
         config["distributed.worker.multiprocessing-method"] = "fork"
     with dask.config.set(config):

@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gridswarm.exceptions import UsageError
+from gridswarm.exceptions import LaunchError, UsageError
 from gridswarm.experiment.scenario import Experiment
 from gridswarm.files import read_input, write_atomic
 from gridswarm.run_folders import RECORDINGS
@@ -392,8 +392,16 @@ def _auto(cfg: SweepOptions, todo: list[Run], finish: _Finisher) -> None:
     with BackgroundCluster(workers) as starting:
         while rest and not starting.ready():
             finish.here(rest.pop(0))
-        if rest:
-            _on_dask(starting.client(START_TIMEOUT_S), cfg, rest, finish)
+        if not rest:
+            return
+        try:
+            client = starting.client(START_TIMEOUT_S)
+        except LaunchError as exc:  # the runs can still be made here
+            _say(f"{exc}; the other {len(rest)} runs in process")
+            while rest:
+                finish.here(rest.pop(0))
+            return
+        _on_dask(client, cfg, rest, finish)
 
 
 def _say(line: str) -> None:
