@@ -9,9 +9,10 @@ otherwise it starts the cluster in a thread and goes on running here until the w
 
 The local workers are forked from this process (``multiprocessing-method = fork`` where the
 platform has it), which has imported the engine to read the study: they start warm, with nothing
-to import, in about a tenth of the time of spawned ones (0.2-0.6 s against 2-26 s measured on a
-loaded 2-core machine, the close 0.1-0.5 s against 4-5 s). They ignore SIGINT (set as they are
-forked): Ctrl-C is the client's to handle, which cancels and closes them.
+to import (measured on 2 cores at load averages 12-15: a 2-worker cluster up in 0.6-3.8 s
+against 19-26 s spawned and 16-17 s from a forkserver, closed in 0.1-0.5 s against 4.4-5.3 s
+spawned). They ignore SIGINT (set as they are forked): Ctrl-C is the client's to handle, which
+cancels and closes them.
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ log = logging.getLogger(__name__)
 
 CLUSTER_COST_S = 1.0
 """What a local cluster costs this process (import of ``distributed``, start of the scheduler
-and of forked workers, close): 0.6-1.0 s measured on an idle 2-core machine."""
+and of forked workers, close): an estimate from issue 19's figures on an idle 2-core machine
+(import 0.6 s; start 0.76 s and close 0.44 s with spawned workers, which forked ones cut)."""
 EFFICIENCY = 0.8
-"""Share of one core per worker a run gets in a local cluster (the machine's own parallel
-speed-up, measured by ``bench/sweep.py``'s ceiling row, is 1.6-1.9 on 2 cores)."""
+"""Share of one core per worker a run gets in a local cluster (an estimate: two Dask workers
+gave 1.4-1.6x one process on 2 cores in issue 19; ``bench/sweep.py``'s ceiling row measures
+what the machine allows at the moment)."""
 START_TIMEOUT_S = 60.0
 """Longest wait for a local cluster to start (or to finish starting, to be closed)."""
 CLOSE_TIMEOUT_S = 10.0
