@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -140,3 +141,23 @@ def test_recover_command_repairs_an_rrd(files, tmp_path: Path, capsys) -> None:
     assert main(["recover", str(cut), "-o", str(tmp_path / "fixed.rrd")]) == 0
     assert "chunks" in capsys.readouterr().out
     assert RrdReader(tmp_path / "fixed.rrd").recordings()
+
+
+def test_writing_a_file_does_not_import_pandas(tmp_path: Path) -> None:
+    """pyarrow, under the SDK, imports pandas where it is installed; the writer keeps it out
+    (seconds of start-up), and pandas stays importable for whoever needs it afterwards."""
+    pytest.importorskip("pandas")  # without it there is nothing to keep out
+    code = (
+        "import sys; import numpy as np; "
+        "from gridswarm.recording.rrd.series import RrdInput; "
+        "from gridswarm.recording.rrd.writer import write_rrd; "
+        "t = np.arange(11) * 1e-3; z = np.zeros((11, 2)); "
+        "write_rrd(RrdInput.from_arrays('p', t, v_od=z + 380.0, omega=z + 314.0, p=z, q=z, "
+        "edges=[(1, 2)], pins=(1,)), sys.argv[1]); "
+        "print('pandas' in sys.modules); import pandas; print('pandas' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "p.rrd")],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-500:]
+    assert done.stdout.split() == ["False", "True"]
+    assert RrdReader(tmp_path / "p.rrd").recordings()

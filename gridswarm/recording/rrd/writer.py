@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import importlib.abc
 import logging
 import math
 import os
@@ -178,6 +179,7 @@ def blueprint() -> rrb.Blueprint:
     Left: voltage | frequency, P | Q, V_n | omega_n (one quantity and unit per view); right:
     the communication graph above the event log and the processes' log records.
     """
+    preload()
     import rerun.blueprint as rrb
 
     def series(origin: str, name: str) -> rrb.TimeSeriesView:
@@ -222,13 +224,33 @@ def has_display() -> bool:
 def preload() -> None:
     """Import the Rerun SDK now (about half a second), not when a run ends and its file is due.
 
+    The SDK hands its columns to pyarrow, and pyarrow imports pandas on its first conversion
+    when pandas is installed (0.5-2.5 s; the ``grids`` extra brings it), though nothing here
+    uses it. Unless pandas is imported already, pyarrow is made to decide once, in this call,
+    that there is none; pandas stays importable for everyone else. Every function of this
+    module that uses the SDK calls this first; a second call costs nothing.
+
     Examples
     --------
     >>> preload()
     >>> "rerun" in sys.modules
     True
     """
-    import rerun  # noqa: F401
+    if "rerun" in sys.modules:
+        return
+    if "pandas" in sys.modules:
+        import rerun
+
+        return
+    hide = _NoPandas()
+    sys.meta_path.insert(0, hide)
+    try:
+        import pyarrow as pa
+
+        pa.array([0.0])  # pyarrow's one look for pandas, answered "none"
+        import rerun  # noqa: F401
+    finally:
+        sys.meta_path.remove(hide)
 
 
 def preload_in_background() -> threading.Thread:
@@ -260,6 +282,7 @@ def read_chunks(path: str | os.PathLike[str]) -> int | None:
     """Read every chunk of the ``.rrd`` at ``path``: their number, or None when it holds no
     recording. Damage raises the reader's own error types (:func:`gridswarm.recording.rrd.check.
     verify_rrd` turns them into one line)."""
+    preload()
     from rerun.chunk import RrdReader
 
     reader = RrdReader(Path(path))
@@ -276,6 +299,7 @@ def rewrite_chunks(src: str | os.PathLike[str], tmp: str | os.PathLike[str],
     :class:`OSError` of ``dst`` (:func:`gridswarm.files.write_failure`)."""
     import warnings
 
+    preload()
     import rerun as rr
     from rerun.chunk import RrdReader
 
@@ -496,6 +520,7 @@ class RrdStream:
         self._tmp: Path | None = None
         if self.path is None and not viewer:
             return  # nothing to feed: not even the import (seconds on a busy machine)
+        preload()
         import rerun as rr
 
         sinks: list[LogSinkLike] = []
@@ -597,3 +622,12 @@ def write_simulation(
     """
     data = simulation_input(exp, result, run_id)
     return write_rrd(data, path, force=True, viewer=viewer)
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    """An import finder under which ``import pandas`` fails (see :func:`preload`)."""
+
+    def find_spec(self, name: str, path: object = None, target: object = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"{name} is not used by the .rrd writer", name=name)
+        return None
