@@ -37,13 +37,16 @@ import threading
 import time
 from collections.abc import Iterable
 
-__all__ = ["PRIORITY", "SPIN_S", "elevate", "ordinary", "sleep_until"]
+__all__ = ["NO_FIFO_ENV", "PRIORITY", "SPIN_S", "elevate", "ordinary", "sleep_until"]
 
 log = logging.getLogger(__name__)
 
 PRIORITY = 10
 """``SCHED_FIFO`` priority of a realtime run's processes (1-99; low: above every ordinary
 process, below the kernel's own real-time threads)."""
+
+NO_FIFO_ENV = "GRIDSWARM_NO_FIFO"
+"""Set (to anything) in a realtime run's environment: no ``SCHED_FIFO`` (ordinary scheduling)."""
 
 SPIN_S = 300e-6
 """The last part of a wait spent spinning instead of sleeping [s] (a sleep's wake-up is late by
@@ -68,6 +71,9 @@ def elevate(label: str, cpus: Iterable[int] | None = None, priority: int = PRIOR
     """
     done: list[str] = []
     missing: list[str] = []
+    if os.environ.get(NO_FIFO_ENV):
+        log.info("%s: realtime without SCHED_FIFO (%s is set)", label, NO_FIFO_ENV)
+        return "no real-time scheduling"
     setsched = getattr(os, "sched_setscheduler", None)
     fifo = getattr(os, "SCHED_FIFO", None)
     if setsched is None or fifo is None:

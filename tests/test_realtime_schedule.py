@@ -119,3 +119,14 @@ def test_external_router_has_no_realtime_flag() -> None:
     router.add_router_arguments(parser)  # what `gridswarm router` offers
     with pytest.raises(SystemExit):
         parser.parse_args(["--realtime"])
+
+
+def test_no_fifo_in_the_environment_asks_for_nothing(monkeypatch: pytest.MonkeyPatch,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
+    calls: list[int] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda tid, policy, param: calls.append(tid))
+    monkeypatch.setenv(realtime.NO_FIFO_ENV, "1")
+    with caplog.at_level(logging.INFO, logger="bus.realtime"):
+        text = realtime.elevate("plant")
+    assert calls == [] and text == "no real-time scheduling"
+    assert any(realtime.NO_FIFO_ENV in r.getMessage() for r in caplog.records)
