@@ -25,7 +25,7 @@ import scipy.sparse.linalg as spla
 
 from plant.exceptions import IntegrationError
 
-__all__ = ["DENSE_SCHUR_MAX", "BlockPlan", "block_solver"]
+__all__ = ["DENSE_SCHUR_MAX", "BlockPlan", "block_solver", "splu_solver"]
 
 DENSE_SCHUR_MAX = 600
 """Largest Schur complement kept as a dense inverse rather than sparse LU factors: SuperLU's
@@ -138,8 +138,14 @@ def _schur_solver(s: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
         if not np.all(np.isfinite(s_inv)):
             raise IntegrationError("singular iteration matrix (non-finite inverse)")
         return s_inv.dot
+    return splu_solver(s)
+
+
+def splu_solver(w: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray]:
+    """``r -> W^-1 r`` by one sparse LU of ``w``; a singular or non-finite factorisation is an
+    :class:`~plant.exceptions.IntegrationError`."""
     try:
-        lu = spla.splu(s)
+        lu = spla.splu(w)
     except RuntimeError as exc:  # "Factor is exactly singular"
         raise IntegrationError(f"singular iteration matrix ({exc})") from None
     if not (np.all(np.isfinite(lu.U.data)) and np.all(np.isfinite(lu.L.data))):

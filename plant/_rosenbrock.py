@@ -24,9 +24,8 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
-from plant._blocks import BlockPlan, block_solver
+from plant._blocks import BlockPlan, block_solver, splu_solver
 from plant.exceptions import IntegrationError, StepLimitError
 
 __all__ = ["Ros2"]
@@ -194,13 +193,7 @@ def _solver(jac: np.ndarray | sp.spmatrix, gh: float,
         solve = block_solver(plan, w)
         if solve is not None:
             return solve
-    try:
-        lu = spla.splu(w)
-    except RuntimeError as exc:  # "Factor is exactly singular"
-        raise IntegrationError(f"singular iteration matrix ({exc})") from None
-    if not (np.all(np.isfinite(lu.U.data)) and np.all(np.isfinite(lu.L.data))):
-        raise IntegrationError("singular iteration matrix (non-finite factors)")
-    return lu.solve
+    return splu_solver(w)
 
 
 def _inverse(w: np.ndarray) -> np.ndarray:

@@ -19,12 +19,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import contextlib
 import json
+import re
 import select
 import selectors
 import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -215,6 +217,33 @@ def locator() -> Iterator[str]:
 
     with RouterProcess() as router:
         yield router.locator
+
+
+def _recorded_contents(folder: Path, report: dict) -> Counter:
+    """Every recorded (key, payload) of a run with its run id blanked out, as a multiset.
+
+    The launcher's closing event carries the run's wall time, and the processes' log records
+    their wall-clock times and CPU figures: what a rerun cannot repeat is left out.
+    """
+    from bus import keys
+    from gridswarm.recording.mcap.reader import iter_messages
+
+    run = re.escape(report["run"])
+    found: Counter = Counter()
+    for rec in iter_messages(folder / "run.mcap", decode=False):
+        if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
+            continue
+        if keys.parse(rec.key).kind == "log":
+            continue
+        key = re.sub(run, "RUN", rec.key)
+        found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
+    return found
+
+
+@pytest.fixture(scope="session")
+def recorded_contents():
+    """:func:`_recorded_contents`: what two runs must share to count as the same recording."""
+    return _recorded_contents
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str | bytes, timeout: float) -> str | bytes:

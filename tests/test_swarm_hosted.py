@@ -24,20 +24,16 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bus import keys
 from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.scenario import load_scenario
-from gridswarm.recording.mcap.reader import iter_messages
 from gridswarm.recording.readback import read_trajectory
 from gridswarm.recording.synthetic import run_pids, wait_for_tick
 
@@ -95,8 +91,8 @@ def test_five_per_process_equals_simulate_to_the_last_digit(runs, scenario):
 
 
 @pytest.mark.processes
-def test_five_per_process_records_what_one_per_process_records(runs):
-    hosted, alone = (_contents(runs[k].out, runs[k].report) for k in (5, 1))
+def test_five_per_process_records_what_one_per_process_records(runs, recorded_contents):
+    hosted, alone = (recorded_contents(runs[k].out, runs[k].report) for k in (5, 1))
     per_agent = {k for k, _ in hosted if k.endswith("/consensus") or "/stats/agent/" in k}
     assert len(per_agent) == 40  # every agent's own consensus key and final counters
     assert hosted == alone
@@ -141,18 +137,3 @@ def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5
     last = stderr.strip().splitlines()[-1]
     assert "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9" in last, last
     assert json.loads((out / "report.json").read_text())["partial"] is True
-
-
-def _contents(folder: Path, report: dict) -> Counter:
-    """Every recorded (key, payload) with the run id blanked out, as a multiset; the
-    launcher's closing event (its wall time) and the log records (wall clock, CPU) left out."""
-    run = re.escape(report["run"])
-    found: Counter = Counter()
-    for rec in iter_messages(folder / "run.mcap", decode=False):
-        if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
-            continue
-        if keys.parse(rec.key).kind == "log":
-            continue
-        key = re.sub(run, "RUN", rec.key)
-        found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
-    return found

@@ -17,14 +17,11 @@ trajectory to the last digit, the same per-link counts and the same event record
 from __future__ import annotations
 
 import json
-import re
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bus import keys
 from gridswarm.experiment.engine import simulate
 from gridswarm.experiment.message_counts import message_table
 from gridswarm.experiment.scenario import load_scenario
@@ -69,8 +66,8 @@ def runs(tmp_path_factory, run_swarm, fast_ring5):
     yield out
 
 
-def test_same_seed_same_messages_other_seed_differs(runs):
-    a, b, c = (_contents(*runs[k]) for k in "abc")
+def test_same_seed_same_messages_other_seed_differs(runs, recorded_contents):
+    a, b, c = (recorded_contents(*runs[k]) for k in "abc")
     assert a == b
     assert a != c
     assert sum(a.values()) == sum(b.values())
@@ -140,21 +137,3 @@ def _records(events) -> list:
     """Event records as comparable tuples (the launcher's own notes left out)."""
     return sorted((e.tick, e.sender, e.kind, e.dg, e.link, e.value, e.text) for e in events
                   if not e.sender.startswith("launcher/"))
-
-
-def _contents(folder: Path, report: dict) -> Counter:
-    """Every recorded (key, payload) with the run id blanked out, as a multiset.
-
-    The launcher's closing event carries the run's wall time, and the processes' log records
-    their wall-clock times and CPU figures: what a rerun cannot repeat is left out.
-    """
-    run = re.escape(report["run"])
-    found: Counter = Counter()
-    for rec in iter_messages(folder / "run.mcap", decode=False):
-        if b'"sender":"launcher/main"' in rec.data and b'"kind":"end"' in rec.data:
-            continue
-        if keys.parse(rec.key).kind == "log":
-            continue
-        key = re.sub(run, "RUN", rec.key)
-        found[key, re.sub(run.encode(), b"RUN", rec.data)] += 1
-    return found
