@@ -25,7 +25,13 @@ import scipy.sparse.linalg as spla
 
 from plant.exceptions import IntegrationError
 
-__all__ = ["DENSE_SCHUR_MAX", "BlockPlan", "block_solver", "splu_solver"]
+try:  # scipy's own CSR kernel, called without its per-call checks and dispatch
+    from scipy.sparse._sparsetools import csr_matvec as _csr_matvec
+except ImportError:  # pragma: no cover - a scipy that moved it: the public product
+    _csr_matvec = None
+
+__all__ = ["DENSE_SCHUR_MAX", "BlockPlan", "block_solver", "csr_dot", "join_blocks",
+           "splu_solver"]
 
 DENSE_SCHUR_MAX = 600
 """Largest Schur complement kept as a dense inverse rather than sparse LU factors: SuperLU's
@@ -59,6 +65,33 @@ class BlockPlan:
         self.flat = flat
         pb, ps = np.divmod(np.flatnonzero(self.pad), self.b)
         self._pad_idx = (pb, ps, ps)
+        # the permutations y -> (flat block positions | rest) and back, fixed with the plan
+        nl, nr, keep = self.n_blocks * self.b, self.rest.size, ~self.pad
+        self.to_flat = sp.csr_matrix((np.ones(int(keep.sum())), (np.flatnonzero(keep),
+                                      flat[keep])), shape=(nl, n))
+        self.to_rest = sp.csr_matrix((np.ones(nr), (np.arange(nr), self.rest)), shape=(nr, n))
+        self.back_loc = self.to_flat.T.tocsr()  # (n, nl)
+        self.back_rest = self.to_rest.T.tocsr()  # (n, nr)
+
+
+def join_blocks(groups: np.ndarray, owner: np.ndarray, members: np.ndarray) -> np.ndarray:
+    """``groups`` (as :class:`BlockPlan` takes them) with each row of ``members`` added to the
+    block ``owner`` names (``-1``: to none, the states stay coupled), padded with ``-1``.
+
+    Examples
+    --------
+    >>> join_blocks(np.array([[0, 1], [2, 3]]), np.array([1, -1, 1]),
+    ...             np.array([[4, 5], [6, 7], [8, 9]])).tolist()
+    [[0, 1, -1, -1, -1, -1], [2, 3, 4, 5, 8, 9]]
+    """
+    per: list[list[int]] = [[] for _ in range(groups.shape[0])]
+    for blk, row in zip(owner.tolist(), members.tolist(), strict=True):
+        if blk >= 0:
+            per[blk] += row
+    extra = np.full((groups.shape[0], max(len(x) for x in per)), -1, dtype=np.int64)
+    for i, ks in enumerate(per):
+        extra[i, : len(ks)] = ks
+    return np.hstack((groups, extra))
 
 
 def block_solver(plan: BlockPlan, w: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -80,7 +113,11 @@ def block_solver(plan: BlockPlan, w: sp.spmatrix) -> Callable[[np.ndarray], np.n
     if np.any(lr[ll] // b != lc[ll] // b):
         return None
     a = np.zeros((nb, b, b))
-    np.add.at(a, (lr[ll] // b, lr[ll] % b, lc[ll] % b), v[ll])
+    at = (lr[ll] // b, lr[ll] % b, lc[ll] % b)
+    if sp.csc_matrix(w).has_canonical_format:  # each entry once: a plain scatter
+        a[at] = v[ll]
+    else:
+        np.add.at(a, at, v[ll])
     a[plan._pad_idx] = 1.0
     try:
         a_inv = np.linalg.inv(a)
@@ -105,18 +142,13 @@ def block_solver(plan: BlockPlan, w: sp.spmatrix) -> Callable[[np.ndarray], np.n
     cai = cm @ ai
     solve_s = _schur_solver(sp.csc_matrix(dm - cm @ aib))
     # fold the permutations in: y -> (flat block positions | rest), and back
-    keep = ~plan.pad
-    to_flat = sp.csr_matrix((np.ones(int(keep.sum())), (np.flatnonzero(keep),
-                             plan.flat[keep])), shape=(nl, n))
-    to_rest = sp.csr_matrix((np.ones(nr), (np.arange(nr), plan.rest)), shape=(nr, n))
-    back_loc = to_flat.T.tocsr()  # (n, nl)
-    back_rest = to_rest.T.tocsr()  # (n, nr)
+    to_flat, to_rest, back_loc = plan.to_flat, plan.to_rest, plan.back_loc
     into = sp.csr_matrix(to_rest - cai @ to_flat)  # v -> v_rest - C A^-1 v_loc
     out_v = sp.csr_matrix(back_loc @ ai @ to_flat)  # v -> A^-1 v_loc, in y order
-    out_x = sp.csr_matrix(back_rest - back_loc @ aib)  # x_rest -> its part of x
+    out_x = sp.csr_matrix(plan.back_rest - back_loc @ aib)  # x_rest -> its part of x
     out = sp.hstack((out_v, out_x), format="csr")
     buf = np.empty(n + nr)
-    dot_into, dot_out = into.dot, out.dot
+    dot_into, dot_out = csr_dot(into), csr_dot(out)
 
     def solve(rhs: np.ndarray) -> np.ndarray:
         buf[:n] = rhs
@@ -124,6 +156,33 @@ def block_solver(plan: BlockPlan, w: sp.spmatrix) -> Callable[[np.ndarray], np.n
         return dot_out(buf)
 
     return solve
+
+
+def csr_dot(m: sp.csr_matrix) -> Callable[[np.ndarray], np.ndarray]:
+    """``x -> m @ x`` for a float CSR matrix and a float vector: the kernel ``m.dot`` calls
+    (``csr_matvec``, the same numbers to the last digit), without scipy's checks and dispatch
+    around it, which cost as much as the product itself on a matrix of a few thousand
+    nonzeros (about 9 of 16 us on ``ring:100``'s block solve). ``m`` must not change after.
+
+    Examples
+    --------
+    >>> m = sp.random(50, 40, density=0.1, format="csr", random_state=1)
+    >>> x = np.random.default_rng(1).normal(size=40)
+    >>> bool(np.array_equal(csr_dot(m)(x), m.dot(x)))
+    True
+    """
+    m = sp.csr_matrix(m)
+    if _csr_matvec is None or m.dtype != np.float64:  # pragma: no cover - fallback
+        return m.dot
+    n_row, n_col = m.shape
+    ip, ix, data = m.indptr, m.indices, m.data
+
+    def dot(x: np.ndarray) -> np.ndarray:
+        out = np.zeros(n_row)
+        _csr_matvec(n_row, n_col, ip, ix, data, x, out)
+        return out
+
+    return dot
 
 
 def _schur_solver(s: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from plant._blocks import BlockPlan
+from plant._blocks import BlockPlan, csr_dot, join_blocks
 from plant.params import LoadParams
 from plant.systems import System
 
@@ -164,13 +164,22 @@ class DQModel:
         (:mod:`plant._blocks`): each DG's states ``delta`` to ``v_oq``, less DG1's ``delta``
         (not a state) and DG1's ``P`` (every angle and the common frame's turning depend on
         it, so it stays with the coupled currents), and with them its output current ``i_oD``,
-        ``i_oQ`` when no other DG is at its bus."""
+        ``i_oQ`` when no other DG is at its bus, and then the currents of the RL loads at its
+        bus too (they meet only that DG's output current, the lines at the bus and DG1's
+        ``P``): on ``ring:100`` that leaves 201 coupled states instead of 301, a third the
+        cost of their Schur complement's inverse."""
         n = self.n
         # a DG's output current joins its block when no other DG shares its bus (the currents
         # at one bus are coupled through its voltage)
-        last = IOQ if np.unique(self.dg_bus).size == n else VOQ
+        alone = np.unique(self.dg_bus).size == n
+        last = IOQ if alone else VOQ
         groups = np.arange(last + 1)[None, :] * n + np.arange(n)[:, None] - 1
         groups[0, D] = groups[0, P] = -1
+        if alone and self.nd:
+            owner = np.full(self.n_bus, -1)
+            owner[self.dg_bus] = np.arange(n)
+            k = self.o_load - 1 + np.arange(self.nd)  # y indices of the loads' i_D; i_Q nd on
+            groups = join_blocks(groups, owner[self.d_bus], np.stack((k, k + self.nd), axis=1))
         return BlockPlan(groups, self.n_full - 1)
 
     def _build_network(self) -> None:
@@ -349,6 +358,7 @@ class DQModel:
         self._o_sp = o_sp
         red = mz_s[1:]
         self._mz_red: np.ndarray | sp.csr_matrix = red if self.sparse else red.toarray()
+        self._mz_dot = csr_dot(red) if self.sparse else self._mz_red.dot
         # buffers and fixed views into them: rhs() fills z without allocating
         self._z = z = np.zeros(nz)
         self._yb = yb = z[:nf]  # the state block of z is the input buffer
@@ -385,6 +395,7 @@ class DQModel:
         out.add_sparse(self.m, row0=nb, cols=cols_q)
         m_bus = out.csr()
         self._m_bus: np.ndarray | sp.csr_matrix = m_bus if self.sparse else m_bus.toarray()
+        self._m_bus_dot = csr_dot(m_bus) if self.sparse else self._m_bus.dot
         self._o_meas = np.concatenate([self.idx(k) for k in (VOD, VOQ, P, Q, D, IOD, IOQ)])
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
@@ -415,7 +426,7 @@ class DQModel:
         """What the plant measures: v_od, v_oq, P, Q, i_od, i_oq per DG and bus |v| (fresh)."""
         x = yf[self._o_meas].reshape(7, self.n)  # v_od v_oq P Q delta i_oD i_oQ
         c, s, i_d, i_q = np.cos(x[4]), np.sin(x[4]), x[5], x[6]
-        vb = self._m_bus.dot(yf)
+        vb = self._m_bus_dot(yf)
         nb = self.n_bus
         return {"v_od": x[0], "v_oq": x[1], "p": x[2], "q": x[3],
                 "i_od": c * i_d + s * i_q, "i_oq": c * i_q - s * i_d,
@@ -454,7 +465,7 @@ class DQModel:
         """Time derivative of the integrated states ``y = full[1:]`` (DG1's delta is zero)."""
         self._v_y[:] = y
         self._features_of_buffer()
-        return self._mz_red.dot(self._z)
+        return self._mz_dot(self._z)
 
     def _features_of_buffer(self) -> None:
         """Fill ``z`` from the state in its first block, one ufunc call per block."""

@@ -159,6 +159,8 @@ class PhasorEngine:
         self._meas: dict = {}
         self._meas_key: tuple | None = None
         self._inj_at: np.ndarray | None = None  # where each DG injects (one DG per bus)
+        self._inj_same = False  # DG i at bus i, one each: the injections need no scatter
+        self._term: tuple = ()  # the last _terminal's inputs and result (see _terminal)
         self._act_f = self.active.astype(float)  # the running flag as 0.0 / 1.0
         self._wc_act = g["omega_c"] * self._act_f
         self._at2 = np.concatenate((self._bus, system.n_bus + self._bus))  # bus voltages, both
@@ -175,6 +177,7 @@ class PhasorEngine:
         self.active = np.asarray(active, dtype=bool).copy()
         self._act_f = self.active.astype(float)
         self._wc_act = self.g["omega_c"] * self._act_f
+        self._term = ()
 
     def reset_rest(self) -> None:
         self.x = np.zeros_like(self.x)
@@ -218,7 +221,7 @@ class PhasorEngine:
         if self._meas_key is not None and all(a is b for a, b in zip(key, self._meas_key,
                                                                           strict=True)):
             return self._meas
-        v, i, vb, e = self._terminal(self.x)
+        v, i, vb, e = self._terminal(self.x)  # the next step's first stage reuses it
         rot = np.conj(e)  # exp(-j delta)
         io = i * rot
         u = v * rot
@@ -262,22 +265,43 @@ class PhasorEngine:
     def _terminal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None,
                                                  np.ndarray]:
         """Terminal voltages and currents (common frame), the sparse form's bus solve, and
-        ``exp(j delta)``."""
+        ``exp(j delta)``.
+
+        The last result is kept with its inputs (the state, the set points and the network,
+        each replaced, never changed in place): the measurement after a step and the next
+        step's first stage ask for the same state, and with the set points held (the plant
+        alone, a silent swarm) the second bus solve is saved.
+        """
+        term = self._term
+        if term and term[0] is x and term[1] is self.v_n and term[2] is self.omega_n \
+                and term[3] is self._net:
+            return term[4]
         u = (self.v_n - self.g["nq"] * x[2]) * self._act_f
-        e = np.exp(1j * x[0])
+        e = np.empty(x.shape[1], dtype=complex)  # exp(j delta), the same numbers, 2/3 the time
+        np.cos(x[0], out=e.real)
+        np.sin(x[0], out=e.imag)
         v = u * e
         dw = self.omega_n[0] - self.g["mp"][0] * x[1, 0] - self._omega_y
         if self.sparse:  # I = yc (v - V_bus[bus]) at omega_y and omega_y + d omega, one solve
-            if self._inj_at is None:
-                inj = self._inj @ v
-            else:  # one DG per bus: the injections are a scatter
-                inj = self._inj_buf
-                inj[self._inj_at] = self._yc12 * np.tile(v, 2)
-            vb = self._lu.solve(inj)
-            i12 = self._yc12.reshape(2, -1) * (v - vb[self._at2].reshape(2, -1))  # both omegas
+            yc12 = self._yc12
+            if self._inj_same:  # DG i at bus i: the injections of both frequencies, in order
+                vb = self._lu.solve(np.multiply(yc12, v).reshape(-1))
+                vb2 = vb.reshape(2, -1)
+            else:
+                if self._inj_at is None:
+                    inj = self._inj @ v
+                else:  # one DG per bus: the injections are a scatter
+                    inj = self._inj_buf
+                    inj[self._inj_at] = np.multiply(yc12, v).reshape(-1)
+                vb = self._lu.solve(inj)
+                vb2 = vb[self._at2].reshape(2, -1)
+            i12 = np.multiply(yc12, np.subtract(v, vb2))  # both omegas
             i1, i2 = i12[0], i12[1]
-            return v, i1 + dw * ((i2 - i1) / self._dw), vb, e
-        return v, self.y_red @ v + dw * (self.dy_red @ v), None, e
+            out = v, i1 + dw * ((i2 - i1) / self._dw), vb, e
+        else:
+            out = v, self.y_red @ v + dw * (self.dy_red @ v), None, e
+        self._term = (x, self.v_n, self.omega_n, self._net, out)
+        return out
 
     def _refresh(self, force: bool = False) -> None:
         """Re-reduce the network at omega_1 (with its first derivative in omega)."""
@@ -311,8 +335,9 @@ class PhasorEngine:
         self._yc1, self._yc2, self._dw = yc1, yc2, dw
         unique = np.unique(self._bus).size == n
         self._inj_at = np.concatenate((self._bus, nb + self._bus)) if unique else None
+        self._inj_same = unique and nb == n and bool(np.all(self._bus == ar))
         self._inj_buf = np.zeros(2 * nb, dtype=complex)
-        self._yc12 = np.concatenate((yc1, yc2))
+        self._yc12 = np.stack((yc1, yc2))  # (2, N): both frequencies' coupling admittances
         self._omega_y = w1
         self._net = self._lu
 

@@ -3,7 +3,8 @@
 ::
 
     W = I - gamma h J      ordered [ per-DG blocks | coupled currents, DG1's P ]
-      = [[A, B],           A block-diagonal (13 states a DG, or 11 where DGs share a bus)
+      = [[A, B],           A block-diagonal (13 states a DG and 2 an RL load at its bus,
+                             or 11 where DGs share a bus)
          [C, D]]           x_rest = S^-1 (v_rest - C A^-1 v_loc), S = D - C A^-1 B
                            x_loc  = A^-1 (v_loc - B x_rest)
 
@@ -73,7 +74,10 @@ def _check(w: sp.csc_matrix, plan) -> None:
 def test_block_solve_equals_whole_lu(case):
     system = _shared_bus() if case == "shared_bus" else ring(12)
     w, plan = _w_at_steady(system, trip=5 if case == "tripped" else None)
-    assert plan.b == (11 if case == "shared_bus" else 13)  # i_o joins the block alone on a bus
+    # i_o joins the block alone on a bus, and then the RL load currents at the bus too
+    loads = max(sum(ld.bus == b and ld.l > 0 for ld in system.loads) for b in system.dg_bus)
+    assert plan.b == (11 if case == "shared_bus" else 13 + 2 * loads)
+    assert case == "shared_bus" or plan.rest.size == 2 * len(system.lines) + 1
     _check(w, plan)
 
 
