@@ -19,7 +19,12 @@ written; ``simulate`` is given in both.
    measurement out, per tick; best of 3 blocks of 1000), its share of the engine.
 3. ``simulate`` (dq) of ``ring:100`` from its steady state: real-time factor of the whole loop
    (plant and agents' law), and of the plant alone (its step per period with the set points
-   held); target >= 1x.
+   held); target >= 1x. Then the plant alone replaying the set points the loop sent, with the
+   integrator's substeps per period: the loop's first 0.1 s after the secondary control
+   starts is a transient in which every period's set-point step takes the integrator several
+   substeps (measured: about 12 a period over the first 10 ms, 4 up to 70 ms, 2 up to 140 ms,
+   then 1), so the plant under the loop costs several times the plant with the set points
+   held, and the law little.
 4. The phasor model on ``ring:1000`` from rest, the plant alone: target >= 1x (and on a 100-DG
    chain, as before).
 5. The linearisation of ``ring:100`` (what ``gridswarm modes`` asks of the plant), sparse ``A``.
@@ -194,9 +199,32 @@ def ring100_simulate(duration: float) -> dict:
     cpu = time.process_time() - c0
     ts = exp.gains.ts
     plant_w = plant_step(exp.system, "dq", ts, round(duration / ts))
+    replay_cpu, substeps = plant_replay(exp, res)
     return {"ring100_dq_simulate_rtf": duration / res.wall_s, "ring100_dq_plant_rtf": 1.0 / plant_w,
             "ring100_dq_simulate_wall_s": res.wall_s, "ring100_dq_start_s": wall - res.wall_s,
-            "ring100_dq_simulate_cpu_rtf": duration / cpu}
+            "ring100_dq_simulate_cpu_rtf": duration / cpu,
+            "ring100_dq_replay_rtf": duration / replay_cpu,
+            "ring100_dq_substeps_per_period": substeps}
+
+
+def plant_replay(exp, res) -> tuple[float, float]:
+    """The plant alone under the set points the loop sent (``res``), tick by tick as the loop
+    runs it (measure, set points, one period): its CPU seconds and the integrator's substeps
+    (accepted and rejected) per period. What the whole loop costs beyond it is the law and
+    the bookkeeping; what it costs beyond :func:`plant_step` (set points held) is the plant
+    following the set points' steps."""
+    sim = Simulator(exp.system)
+    sim.initialise(exp.scenario.run.initial, warmup=exp.scenario.run.warmup)
+    ts, n_ticks = exp.gains.ts, exp.n_ticks
+    ros = sim._engine.ros  # the dq engine's integrator (no topology change here)
+    s0 = ros.n_steps + ros.n_rejected
+    t0 = time.process_time()
+    for k in range(n_ticks):
+        sim.measure()
+        sim.set_setpoints(res.omega_n[k], res.v_n[k])
+        sim.advance(ts)
+    cpu = time.process_time() - t0
+    return cpu, (ros.n_steps + ros.n_rejected - s0) / n_ticks
 
 
 def radau_vs_ros2(full: bool, quick: bool) -> dict:
@@ -271,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{out['ring100_dq_simulate_cpu_rtf']:.2f}x CPU with its start")
     row("dq ring:100, the plant alone (target 1x)",
         f"real-time factor {out['ring100_dq_plant_rtf']:.2f}x")
+    row("  the plant alone under the loop's set points",
+        f"real-time factor {out['ring100_dq_replay_rtf']:.2f}x CPU, "
+        f"{out['ring100_dq_substeps_per_period']:.1f} substeps a period")
     for name, system, key, period in (
         ("phasor chain(100), from rest, alone", chain(100), "phasor_chain100_rtf", 1e-3),
         ("phasor ring:1000, from rest, alone (target 1x)", ring(1000), "phasor_ring1000_rtf",
