@@ -27,7 +27,7 @@ from __future__ import annotations
 import time
 
 from bus.inbox import Inbox
-from bus.messages import Consensus, LinkCommand, State
+from bus.messages import Consensus, LinkCommand, Output, State
 
 __all__ = ["AgentInbox"]
 
@@ -101,8 +101,12 @@ class AgentInbox(Inbox):
             return  # realtime: older than what was computed already
         self.states[state.tick] = state
 
-    def put_consensus(self, c: Consensus) -> None:
-        """Take in a neighbour's consensus message (the loop's thread)."""
+    def put_consensus(self, m: Consensus | Output) -> None:
+        """Take in a neighbour's consensus value (the loop's thread): a Consensus, or the
+        consensus part of its Output (one without a consensus value is nothing to take in)."""
+        c = m.consensus() if isinstance(m, Output) else m
+        if c is None:
+            return
         self.arrivals.append((time.monotonic(), c))
         if c.tick > self.newest.get(c.dg, -1):
             self.newest[c.dg] = c.tick

@@ -19,7 +19,9 @@ Lockstep protocol (the default time mode; the plant is the clock). For tick k:
    (``drops`` / ``delays`` with the count);
 3. the newest value held from each in-neighbour, if at most ``max_age`` ticks old, enters
    :func:`agents.control.step` with the own measurement of tick k;
-4. publish the Setpoint of tick k (what the plant waits for), then the Consensus of tick k.
+4. publish the Output of tick k: its set points (what the plant waits for) and its consensus
+   value (what the out-neighbours wait for) in one message (:class:`bus.messages.Output`),
+   which the recorder writes as the tick's Setpoint and Consensus.
 
 Only the messages the agent needs wake it: its own state, its in-neighbours' consensus, link
 commands, the stop command and liveliness changes. The state and the consensus messages (the
@@ -219,16 +221,14 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
         self.in_force: tuple[float, float] | None = None
         # declared in run(), in the order a receiver needs (subscribers before the token)
         self.feed_state: Feed[msg.State]
-        self.feed_c: dict[int, Feed[msg.Consensus]]
-        self.pub_sp: zenoh.Publisher
-        self.pub_c: zenoh.Publisher
+        self.feed_c: dict[int, Feed[msg.Output]]
+        self.pub_out: zenoh.Publisher
         self.pub_ack: zenoh.Publisher
 
     # ---- set-up and end (the shell: bus.process.RoleProcess) ------------------------------
     def _declare(self, stack: contextlib.ExitStack[bool | None]) -> None:
         s, run, me = self.session, self.cfg.run, keys.agent_id(self.dg)
-        self.pub_sp = stack.enter_context(publisher(s, keys.setpoint(run, self.dg)))
-        self.pub_c = stack.enter_context(publisher(s, keys.consensus(run, self.dg)))
+        self.pub_out = stack.enter_context(publisher(s, keys.output(run, self.dg)))
         self.pub_ack = stack.enter_context(publisher(s, keys.ack(run, _ROLE, me)))
         self.feed_state = stack.enter_context(
             Feed(s, keys.state(run, self.dg), msg.State, self.decoder, self.inbox.put_state,
@@ -444,12 +444,15 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
             self.state, sp = control.step(self.spec, self.gains, self.state, meas, neighbours)
             c = control.share(self.spec, self.gains, meas)
         head = self.head(k)
-        self.pub_sp.put(msg.encode(msg.Setpoint(**head, dg=self.dg, omega_n=sp.omega_n,
-                                                v_n=sp.v_n)))
+        if c is None:
+            out = msg.Output(**head, dg=self.dg, omega_n=sp.omega_n, v_n=sp.v_n)
+        else:
+            out = msg.Output(**head, dg=self.dg, omega_n=sp.omega_n, v_n=sp.v_n, e_v=c.e_v,
+                             e_w=c.e_w, mp_p=c.mp_p)
+        self.pub_out.put(msg.encode(out))
+        # counted as what the recorder writes of it: a Setpoint, and a Consensus if any
         self.sent["setpoint"] += 1
         if c is not None:
-            self.pub_c.put(msg.encode(msg.Consensus(**head, dg=self.dg, e_v=c.e_v, e_w=c.e_w,
-                                                    mp_p=c.mp_p)))
             self.sent["consensus"] += 1
 
     def _measurement(self, state: msg.State) -> control.Measurement | None:
@@ -523,14 +526,15 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
 
 
 class _Feeds:
-    """The in-neighbours' consensus feeds by DG number, declared and undeclared together."""
+    """The in-neighbours' Output feeds (for their consensus values) by DG number, declared and
+    undeclared together."""
 
     def __init__(self, session: zenoh.Session, run: str, dgs: tuple[int, ...], decoder: Decoder,
-                 put: Callable[[msg.Consensus], None]) -> None:  # fmt: skip
-        self._feeds = {j: Feed(session, keys.consensus(run, j), msg.Consensus, decoder, put,
+                 put: Callable[[msg.Output], None]) -> None:  # fmt: skip
+        self._feeds = {j: Feed(session, keys.output(run, j), msg.Output, decoder, put,
                                capacity=_FIFO_CAPACITY) for j in dgs}  # fmt: skip
 
-    def __enter__(self) -> dict[int, Feed[msg.Consensus]]:
+    def __enter__(self) -> dict[int, Feed[msg.Output]]:
         return self._feeds
 
     def __exit__(self, *exc: object) -> None:

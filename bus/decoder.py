@@ -217,7 +217,9 @@ class Decoder:
             fast = self._fast_entry(key)
         if fast[0] is not tp or msg.run != self.run or msg.sender != fast[2]:
             return False
-        if msg.dg != fast[1]:  # type: ignore[attr-defined]  # (fast[0]: State, Consensus, Setpoint)
+        if msg.dg != fast[1]:  # type: ignore[attr-defined]  # (fast[0]: a _FAST_TYPES type)
+            return False
+        if tp is bm.Output and msg.partial:  # type: ignore[attr-defined]
             return False
         tick, ts = msg.tick, self.ts
         if ts is not None and abs(msg.t - tick * ts) > 1e-9 * max(1.0, msg.t):
@@ -283,6 +285,8 @@ class Decoder:
                     problem = "no such DG"  # the Stats or events of an agent of DG 9
         if problem is None and isinstance(msg, bm.LinkCommand):
             problem = _check_command(msg)
+        if problem is None and isinstance(msg, bm.Output) and msg.partial:
+            problem = "invalid field"  # a consensus value is all three numbers or none
         return problem
 
     def _check_dgs(self, msg: Message) -> str | None:
@@ -419,7 +423,7 @@ def _key_info(key: str) -> _KeyInfo | None:
     return info
 
 
-_PER_TICK = (bm.State, bm.Consensus, bm.Setpoint, bm.Clock)
+_PER_TICK = (bm.State, bm.Consensus, bm.Setpoint, bm.Output, bm.Clock)
 """Types whose tick moves :attr:`Decoder.now` (every tick's data, from the plant's clock)."""
 _OWN_CLOCK = (bm.LinkCommand, bm.LinkAck, bm.Control, bm.Stats)
 """Types whose tick is the sender's own view (an operator's command, an agent's acknowledgement
@@ -427,6 +431,6 @@ of it): no window."""
 _KEY_CACHE_MAX = 4096
 _KeyInfo = tuple[str, "type[Message] | None", "int | None", "keys.Member | None", str]
 _KEY_CACHE: dict[str, _KeyInfo | None] = {}
-_FAST_TYPES = (bm.State, bm.Consensus, bm.Setpoint)
+_FAST_TYPES = (bm.State, bm.Consensus, bm.Setpoint, bm.Output)
 """The per-tick data types, checked on :meth:`Decoder._passes`'s path (each has a ``dg``)."""
 _Fast = tuple["type[Message] | None", "int | None", str, "int | None"]

@@ -5,7 +5,8 @@ Layout (``<run>`` is a run id, ``<i>`` a 1-based DG number)::
     gs/<run>/plant/dg<i>/state        State      plant  -> agent i, recorder
     gs/<run>/plant/clock              Clock      plant  -> everyone (tick / end)
     gs/<run>/agent/dg<i>/consensus    Consensus  agent i -> its out-neighbours
-    gs/<run>/agent/dg<i>/setpoint     Setpoint   agent i -> plant
+    gs/<run>/agent/dg<i>/setpoint     Setpoint   agent i -> plant (recorded from its Output)
+    gs/<run>/agent/dg<i>/output       Output     agent i -> plant, its out-neighbours, recorder
     gs/<run>/event/<role>/<id>        Event      each member's own -> recorder, launcher
     gs/<run>/control/config           queryable served by the launcher (parameters of the run)
     gs/<run>/control/start|stop       Control    launcher -> everyone
@@ -73,6 +74,8 @@ __all__ = [
     "log_all",
     "logs",
     "member",
+    "output",
+    "output_all",
     "owner",
     "parse",
     "recorded",
@@ -100,6 +103,7 @@ KINDS = (
     "clock",
     "consensus",
     "setpoint",
+    "output",
     "event",
     "control/config",
     "control/start",
@@ -277,6 +281,20 @@ def consensus_all(run: str) -> str:
 def setpoint(run: str, dg: int) -> str:
     """Key of agent ``dg``'s setpoint for the plant (omega_n, V_n)."""
     return f"{_run(run)}/agent/dg{_check_dg(dg)}/setpoint"
+
+
+def output(run: str, dg: int) -> str:
+    """Key of agent ``dg``'s :class:`~bus.messages.Output` (set points and consensus value).
+
+    >>> output("r1", 2)
+    'gs/r1/agent/dg2/output'
+    """
+    return f"{_run(run)}/agent/dg{_check_dg(dg)}/output"
+
+
+def output_all(run: str) -> str:
+    """Key expression matching every agent's Output."""
+    return f"{_run(run)}/agent/*/output"
 
 
 def setpoint_all(run: str) -> str:
@@ -517,7 +535,7 @@ def owner(key: str) -> Member | None:
     kind = parsed.kind
     if kind in ("state", "clock"):
         return PLANT_MEMBER
-    if kind in ("consensus", "setpoint"):
+    if kind in ("consensus", "setpoint", "output"):
         return Member.agent(parsed.dg)  # type: ignore[arg-type]
     if kind in _MEMBER_KINDS:
         return member(key)
@@ -530,7 +548,7 @@ _SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
 _DG = re.compile(r"dg([1-9][0-9]{0,5})")
 _SIMPLE = {("plant", "clock"): "clock"}
 _MEMBER_KINDS = ("stats", "log", "alive", "event", "ack")
-_PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint")}
+_PER_DG = {"plant": ("state",), "agent": ("consensus", "setpoint", "output")}
 
 
 def _run(run: str) -> str:

@@ -49,6 +49,7 @@ __all__ = [
     "Log",
     "LogTime",
     "Message",
+    "Output",
     "Setpoint",
     "State",
     "Stats",
@@ -187,6 +188,64 @@ class Setpoint(Message, frozen=True, tag=True, kw_only=True):
     dg: DG
     omega_n: RadPerS
     v_n: Volts
+
+
+class Output(Message, frozen=True, tag=True, kw_only=True, omit_defaults=True):
+    """Agent ``dg``'s output of one tick: its set points and its consensus value, one message
+    (key :func:`bus.keys.output`; the plant reads the set points, the out-neighbours the
+    consensus value, the recorder writes the two as a :class:`Setpoint` and a
+    :class:`Consensus` on their own channels: :meth:`setpoint`, :meth:`consensus`).
+
+    One message instead of two per agent and tick: one send and one wake-up fewer for the
+    sender, the recorder and the bus (``bench/bus.py``). The consensus value is absent while
+    the agent has no measurement yet (its set points are then those in force); it is all
+    three of ``e_v``, ``e_w``, ``mp_p`` or none of them (the decoder rejects a part).
+
+    Attributes
+    ----------
+    dg : int
+        DG number of the sender.
+    omega_n, v_n : float
+        Set points, as in :class:`Setpoint`.
+    e_v, e_w, mp_p : float or None
+        Consensus value, as in :class:`Consensus`; None (absent) when there is none.
+
+    Examples
+    --------
+    >>> o = Output(run="r", tick=2, t=0.002, sender="agent/dg1", dg=1, omega_n=314.0,
+    ...            v_n=380.0, e_v=0.1, e_w=0.0, mp_p=0.3)
+    >>> o.setpoint().v_n, o.consensus().mp_p, o.partial
+    (380.0, 0.3, False)
+    >>> Output(run="r", tick=2, t=0.002, sender="agent/dg1", dg=1, omega_n=314.0,
+    ...        v_n=380.0).consensus() is None
+    True
+    """
+
+    dg: DG
+    omega_n: RadPerS
+    v_n: Volts
+    e_v: Volts | None = None
+    e_w: RadPerS | None = None
+    mp_p: RadPerS | None = None
+
+    @property
+    def partial(self) -> bool:
+        """Whether the consensus value is only partly there (a malformed message)."""
+        n = (self.e_v is None) + (self.e_w is None) + (self.mp_p is None)
+        return 0 < n < 3
+
+    def setpoint(self) -> Setpoint:
+        """The set points, as the :class:`Setpoint` of the same tick and sender."""
+        return Setpoint(run=self.run, tick=self.tick, t=self.t, sender=self.sender, dg=self.dg,
+                        omega_n=self.omega_n, v_n=self.v_n)  # fmt: skip
+
+    def consensus(self) -> Consensus | None:
+        """The consensus value as the :class:`Consensus` of the same tick and sender (None:
+        none sent, or only part of one)."""
+        if self.e_v is None or self.e_w is None or self.mp_p is None:
+            return None
+        return Consensus(run=self.run, tick=self.tick, t=self.t, sender=self.sender,
+                         dg=self.dg, e_v=self.e_v, e_w=self.e_w, mp_p=self.mp_p)  # fmt: skip
 
 
 class Clock(Message, frozen=True, tag=True, kw_only=True):
@@ -377,8 +436,8 @@ class Log(Message, frozen=True, tag=True, kw_only=True):
 
 TYPES: dict[str, type[Message]] = {
     t.__name__: t
-    for t in (State, Consensus, Setpoint, Clock, Event, LinkCommand, LinkAck, Control, Stats,
-              Log)
+    for t in (State, Consensus, Setpoint, Output, Clock, Event, LinkCommand, LinkAck, Control,
+              Stats, Log)
 }
 """Every message type by name (the ``type`` tag on the wire)."""
 
@@ -498,6 +557,7 @@ _KIND_TYPES: dict[str, type[Message]] = {
     "state": State,
     "consensus": Consensus,
     "setpoint": Setpoint,
+    "output": Output,
     "clock": Clock,
     "event": Event,
     "control/link": LinkCommand,

@@ -182,10 +182,10 @@ class _Inbox(Inbox):
         super().__init__()
         self.want = -1
         self.expected: set[int] = set()
-        self.got: dict[int, msg.Setpoint] = {}
+        self.got: dict[int, msg.Output] = {}
         self.late: Counter[int] = Counter()
         self.received: Counter[int] = Counter()
-        self.newest: dict[int, msg.Setpoint] = {}
+        self.newest: dict[int, msg.Output] = {}
         self.started = False
         self.alive: set[int] = set()
         self.recorders: set[str] = set()
@@ -195,8 +195,8 @@ class _Inbox(Inbox):
         return bool(self.stopped) or self.expected <= (self.got.keys() | (self.expected
                                                                          - self.alive))
 
-    def put(self, sp: msg.Setpoint) -> None:
-        """Take in one set point (the loop's thread)."""
+    def put(self, sp: msg.Output) -> None:
+        """Take in one agent's output, its set points (the loop's thread)."""
         self.received[sp.dg] += 1
         old = self.newest.get(sp.dg)
         if old is None or sp.tick > old.tick:
@@ -249,7 +249,7 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
         self.latest: dict[int, bytes] = {}  # dg -> encoded newest State
         self.lock = threading.Lock()
         # declared in run(), in the order a receiver needs (subscribers before the token)
-        self.feed_sp: Feed[msg.Setpoint]
+        self.feed_sp: Feed[msg.Output]
         self.pub_clock: zenoh.Publisher
         self.pubs: list[zenoh.Publisher]
 
@@ -274,8 +274,8 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
                      for i in range(self.n)]
         self.pub_clock = stack.enter_context(publisher(s, keys.clock(run)))
         self.feed_sp = stack.enter_context(
-            Feed(s, keys.setpoint_all(run), msg.Setpoint, self.decoder, self.inbox.put,
-                 capacity=_FIFO_CAPACITY, wake_key=keys.setpoint(run, 1)))
+            Feed(s, keys.output_all(run), msg.Output, self.decoder, self.inbox.put,
+                 capacity=_FIFO_CAPACITY, wake_key=keys.output(run, 1)))
 
     def _subscribe(self, stack: contextlib.ExitStack[bool | None]) -> None:
         s, run = self.session, self.cfg.run
@@ -455,7 +455,7 @@ class _Server(RoleProcess[PlantRunConfig, _Inbox]):
         self._hold(k - 1, got, missing)
         self.sim.set_setpoints(self.omega_n.copy(), self.v_n.copy())
 
-    def _hold(self, k: int, got: dict[int, msg.Setpoint], missing: list[int]) -> None:
+    def _hold(self, k: int, got: dict[int, msg.Output], missing: list[int]) -> None:
         self.due += len(got.keys() | set(missing))
         with self.lock:
             for dg, sp in got.items():

@@ -47,6 +47,7 @@ from bus import messages as bm
 from bus.decoder import Decoder
 from bus.realtime import elevate, ordinary
 from gridswarm.recording.mcap.writer import McapRecording, file_decoder
+from gridswarm.recording.outputs import OUTPUT_SUFFIX, Item, split_output
 
 __all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "RecordLoop", "SampleQueue", "TickGaps"]
 
@@ -59,8 +60,6 @@ FIFO_SAMPLES = 256
 """Capacity of the subscriber's FIFO channel, samples: Zenoh samples wait there only until the
 inbox thread has copied them out (each one holds its receive buffer)."""
 
-Item = tuple[int, str, bytes, int]
-"""A received sample as the inbox hands it on: ``(receive ns, key, payload, publish ns)``."""
 
 
 class TickGaps:
@@ -501,6 +500,13 @@ class RecordLoop:
             quiet_until = time.monotonic() + self.cfg.quiet_s
 
     def _write(self, item: Item) -> None:
+        if item[1].endswith(OUTPUT_SUFFIX):  # an agent's Output: its Setpoint and Consensus
+            for part in split_output(item):
+                self._write_one(part)
+            return
+        self._write_one(item)
+
+    def _write_one(self, item: Item) -> None:
         now, key, data, pub = item
         lag = self._last_lag = now - pub
         if lag > self.max_lag_ns:
