@@ -8,11 +8,13 @@
    :data:`bus.session.DEFAULT_MODE` rests on a number; the default mode's ring is the baseline.
 2. The floor of a swarm tick: the same eight processes (5 agents, plant, router, recorder) and
    the same messages per tick as the 5-bus swarm (the plant's 5 States; each agent, once it
-   has its State and its in-neighbours' Consensus of the tick before, sends a Setpoint and a
-   Consensus; the recorder takes in everything), with real encoded payloads but no work at
-   all: no decoding, no control law, no integration. No implementation with one Python
-   process per DG on this bus can have a faster tick on this machine, so it says how much of
-   a tick is ours and how much is the message pattern.
+   has its State and its in-neighbours' consensus values of the tick before, sends its
+   Output, set points and consensus value in one message, to the plant and its
+   out-neighbours; the recorder takes in everything), with real encoded payloads but no work
+   at all: no decoding, no control law, no integration. The same with two messages per agent
+   (a Setpoint and a Consensus, the pattern before the Output message) is a row of its own.
+   No implementation with one Python process per DG on this bus can have a faster tick on
+   this machine, so it says how much of a tick is ours and how much is the message pattern.
 3. The lockstep tick of the whole swarm (5 agents, plant, router, recorder: ``gridswarm run``),
    per tick from the plant's State timestamps in the MCAP, with its ratio to the baseline and
    where the tick goes (states out -> last set point in: the agents; last set point -> next
@@ -25,7 +27,8 @@
    recording is complete.
 
 Run ``.venv/bin/python bench/bus.py [--rounds N] [--quick] [--no-swarm] [--tree PATH] [--json]``
-(``--tree /work/main``: that checkout's agents' CPU per tick, measured in the same run).
+(``--tree /work/main``: that checkout's agents' CPU per tick, measured in the same run,
+interleaved with this tree's: see :func:`agent_cpu_rows`).
 
 ::
 
@@ -276,11 +279,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.no_swarm:
         return 0
     print()
-    floor = pattern_floor(args.rounds)
-    merged = pattern_floor(args.rounds, merged=True)
-    print_table([baseline, floor, merged], baseline=baseline)
-    print(f"one message per agent and tick instead of two: p50 "
-          f"{merged.quantile(0.5) / floor.quantile(0.5):.2f}x the floor")
+    floor = pattern_floor(args.rounds, merged=True)  # the swarm's pattern: one Output each
+    two = pattern_floor(args.rounds)
+    print_table([baseline, floor, two], baseline=baseline)
+    print(f"two messages per agent and tick instead of one: p50 "
+          f"{two.quantile(0.5) / floor.quantile(0.5):.2f}x the floor")
     print()
     trees = {}
     for spec in args.tree:
@@ -290,8 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     _print_swarm(found, baseline, floor)
     if args.json:
         figures = _figures(found, baseline, floor, load, rings)
-        figures["floor_merged_us"] = merged.mean * 1e6
-        figures["floor_merged_p50_us"] = merged.quantile(0.5) * 1e6
+        figures["floor_two_messages_us"] = two.mean * 1e6
+        figures["floor_two_messages_p50_us"] = two.quantile(0.5) * 1e6
         print(json.dumps(figures))
     return 0
 
@@ -403,10 +406,27 @@ def agent_cpu_per_tick(tree: Path, tmp: Path, long: dict | None = None) -> float
         scenario = tmp / f"cpu-{name}-{duration:g}.toml"
         scenario.write_text(CHEAP.format(duration=duration, ts=1e-3))
     if long is None:
-        long = swarm_run(tmp / f"cpu-{name}-1.5.toml", tmp / f"cpu-{name}-long", tree=tree)
-    short = swarm_run(tmp / f"cpu-{name}-0.2.toml", tmp / f"cpu-{name}-short", tree=tree)
+        long = swarm_run(tmp / f"cpu-{name}-1.5.toml", tmp / f"cpu-{name}-long", "--force",
+                         tree=tree)
+    short = swarm_run(tmp / f"cpu-{name}-0.2.toml", tmp / f"cpu-{name}-short", "--force",
+                      tree=tree)
     ticks = round(long["t_end"] / 1e-3) - round(short["t_end"] / 1e-3)
     return (long["agent_cpu_s"] - short["agent_cpu_s"]) / ticks
+
+
+def agent_cpu_rows(trees: dict[str, Path], tmp: Path, reps: int = 3) -> tuple[float, dict]:
+    """An agent's CPU per tick [s], this tree's and every other's, measured interleaved.
+
+    ``reps`` rounds, each :func:`agent_cpu_per_tick` of this tree and then of every other
+    (run after run, so a round sees one load); each figure is the median over the rounds.
+    """
+    mine: list[float] = []
+    other: dict[str, list[float]] = {label: [] for label in trees}
+    for _ in range(reps):
+        mine.append(agent_cpu_per_tick(ROOT, tmp))
+        for label, tree in trees.items():
+            other[label].append(agent_cpu_per_tick(tree, tmp))
+    return statistics.median(mine), {k: statistics.median(v) for k, v in other.items()}
 
 
 def _swarm_rows(quick: bool, trees: dict[str, Path]) -> dict:
@@ -416,10 +436,7 @@ def _swarm_rows(quick: bool, trees: dict[str, Path]) -> dict:
     cheap = tmp / "cheap.toml"
     cheap.write_text(CHEAP.format(duration=duration, ts=1e-3))
     found: dict = {"cheap": swarm_run(cheap, tmp / "cheap"), "cheap_sim": _simulate(cheap)}
-    # the agents' CPU per tick, this tree and every other, run after run (the same load)
-    found["agent_cpu"] = agent_cpu_per_tick(ROOT, tmp, None if quick else found["cheap"])
-    found["agent_cpu_trees"] = {label: agent_cpu_per_tick(tree, tmp)
-                                for label, tree in trees.items()}  # fmt: skip
+    found["agent_cpu"], found["agent_cpu_trees"] = agent_cpu_rows(trees, tmp)
     if not quick:
         paper = ROOT / "scenarios" / "ring5_pin3.toml"
         found["paper"] = swarm_run(paper, tmp / "paper")

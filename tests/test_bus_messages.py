@@ -31,6 +31,7 @@ from bus.messages import (
     LinkCommand,
     Log,
     LogTime,
+    Output,
     Setpoint,
     State,
     Stats,
@@ -78,6 +79,11 @@ STRATEGIES = {
     ),
     Consensus: st.builds(Consensus, **header(dg=dg, e_v=volts, e_w=rad_s, mp_p=rad_s)),
     Setpoint: st.builds(Setpoint, **header(dg=dg, omega_n=rad_s, v_n=volts)),
+    Output: st.one_of(  # a consensus value is all three numbers or none
+        st.builds(Output, **header(dg=dg, omega_n=rad_s, v_n=volts)),
+        st.builds(Output, **header(dg=dg, omega_n=rad_s, v_n=volts, e_v=volts, e_w=rad_s,
+                                   mp_p=rad_s)),
+    ),
     Clock: st.builds(Clock, **header(phase=st.sampled_from(["start", "tick", "end"]))),
     Event: st.builds(
         Event,
@@ -191,6 +197,7 @@ def test_type_for_key():
     assert type_for_key(keys.state(RUN, 1)) is State
     assert type_for_key(keys.consensus(RUN, 1)) is Consensus
     assert type_for_key(keys.setpoint(RUN, 1)) is Setpoint
+    assert type_for_key(keys.output(RUN, 1)) is Output
     assert type_for_key(keys.clock(RUN)) is Clock
     assert type_for_key(keys.event(RUN, "agent", "dg1")) is Event
     assert type_for_key(f"gs/{RUN}/event") is None  # every event is on its member's key
@@ -334,6 +341,31 @@ def test_sender_must_be_the_keys_owner():
     assert dec.decode(encode(ev), Event, key=keys.event(RUN, "agent", "dg3")) == ev
     assert dec.decode(encode(ev), Event, key=keys.event(RUN, "agent", "dg2")) is None
     assert dec.rejected["agent/dg2"] == 3
+
+
+def test_an_output_is_checked_as_its_two_parts_would_be():
+    """The combined message of an agent: its own key, sender and DG, and a consensus value
+    that is all three numbers or none (a part of one is rejected, never half used)."""
+    dec = Decoder(RUN, n_dg=N_DG, ts=1e-3, now=1)
+    out = Output(run=RUN, tick=1, t=1e-3, sender="agent/dg2", dg=2, omega_n=314.0, v_n=380.0,
+                 e_v=0.5, e_w=-0.25, mp_p=0.125)
+    key = keys.output(RUN, 2)
+    assert dec.decode(encode(out), Output, key=key) == out
+    assert out.setpoint() == Setpoint(run=RUN, tick=1, t=1e-3, sender="agent/dg2", dg=2,
+                                      omega_n=314.0, v_n=380.0)
+    assert out.consensus() == Consensus(run=RUN, tick=1, t=1e-3, sender="agent/dg2", dg=2,
+                                        e_v=0.5, e_w=-0.25, mp_p=0.125)
+    bare = msgspec.structs.replace(out, e_v=None, e_w=None, mp_p=None)
+    assert dec.decode(encode(bare), Output, key=key) == bare and bare.consensus() is None
+    part = msgspec.structs.replace(out, e_w=None)
+    assert dec.decode(encode(part), Output, key=key) is None
+    assert dec.decode(encode(msgspec.structs.replace(out, sender="agent/dg3")), Output,
+                      key=key) is None
+    assert dec.decode(encode(out), Output, key=keys.output(RUN, 3)) is None
+    assert dec.decode(encode(out).replace(b'"e_v":0.5', b'"e_v":1e300'), Output, key=key) is None
+    assert dec.reasons == {"invalid field": 1, "wrong sender": 1, "wrong DG": 1,
+                           "out of range": 1}
+    assert dec.rejected == {"agent/dg2": 3, "agent/dg3": 1}
 
 
 def test_rejects_are_counted_per_owner_and_logged_once(caplog):

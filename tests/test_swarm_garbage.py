@@ -90,6 +90,9 @@ def hostile(run: str, rnd: int) -> list[tuple[str, bytes]]:
         both(keys.consensus(run, dg), c, me(dg), {"dg": 9, "e_v": 1e300})
         sp = bm.Setpoint(**head, sender=me(dg), dg=dg, omega_n=314.0, v_n=380.0)
         both(keys.setpoint(run, dg), sp, me(dg), {"dg": 9, "v_n": -1e300})
+        o = bm.Output(**head, sender=me(dg), dg=dg, omega_n=314.0, v_n=380.0, e_v=0.1, e_w=0.01,
+                      mp_p=0.1)  # fmt: skip
+        both(keys.output(run, dg), o, me(dg), {"dg": 9, "e_v": 1e300, "e_w": None})  # a part
         ev = bm.Event(**head, sender=me(dg), kind="drop", dg=dg)
         both(keys.event(run, "agent", keys.agent_id(dg)), ev, me(dg), {"dg": 9})
         stats = bm.Stats(**head, sender=me(dg), role="agent", id=keys.agent_id(dg))
@@ -164,11 +167,12 @@ def test_a_flood_of_garbage_changes_nothing_and_is_counted(tmp_path, wait_for_li
     assert report["recording"]["rejected"] == dict(by_owner)
     print(f"\n{sum(sent.values())} hostile messages; counted {dict(by_owner)}; reasons "
           f"{report['recording']['reject_reasons']}")
-    # and each process counted what it read of it under the same owner, e.g. the plant the set
-    # points, agent i its state (what was still queued when a process ended is not read)
+    # and each process counted what it read of it under the same owner, e.g. the plant the
+    # agents' Outputs (their set points), agent i its state (what was still queued when a
+    # process ended is not read)
     links = report["messages"]["links"]
     for dg in range(1, N_DG + 1):
-        assert 0 < links[f"{dg}->plant"]["rejected"] <= sent[keys.setpoint(run, dg)], dg
+        assert 0 < links[f"{dg}->plant"]["rejected"] <= sent[keys.output(run, dg)], dg
         # agent i reads the plant's states and its clock (the end of a run): both the plant's
         assert 0 < links[f"plant->{dg}"]["rejected"] <= (sent[keys.state(run, dg)]
                                                         + sent[keys.clock(run)]), dg

@@ -107,13 +107,14 @@ def test_no_join_without_the_right_password(secured, password) -> None:
 def test_an_agent_publishes_its_own_keys_only(secured, reader) -> None:
     forged = [
         (keys.setpoint(RUN, 2), _setpoint(2, "agent/dg2")),  # another agent's set point
+        (keys.output(RUN, 2), b"{}"),  # another agent's Output
         (keys.state(RUN, 1), b"{}"),  # the plant's key
         (keys.stop(RUN), b"{}"),  # the launcher's
     ]
     got = _forge(secured, reader, "agent/dg1", forged, keys.setpoint(RUN, 1))
     assert got == [keys.setpoint(RUN, 1)]
-    own = keys.consensus(RUN, 1)
-    assert _forge(secured, reader, "agent/dg1", [], own) == [own]
+    for own in (keys.consensus(RUN, 1), keys.output(RUN, 1)):
+        assert _forge(secured, reader, "agent/dg1", [], own) == [own]
 
 
 def test_the_operator_commands_links_and_nothing_else(secured, reader) -> None:

@@ -47,7 +47,7 @@ from bus import messages as bm
 from bus.decoder import Decoder
 from bus.realtime import elevate, ordinary
 from gridswarm.recording.mcap.writer import McapRecording, file_decoder
-from gridswarm.recording.outputs import OUTPUT_SUFFIX, Item, split_output
+from gridswarm.recording.outputs import OUTPUT_SUFFIX, Item, output_parts
 
 __all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "RecordLoop", "SampleQueue", "TickGaps"]
 
@@ -500,27 +500,38 @@ class RecordLoop:
             quiet_until = time.monotonic() + self.cfg.quiet_s
 
     def _write(self, item: Item) -> None:
-        if item[1].endswith(OUTPUT_SUFFIX):  # an agent's Output: its Setpoint and Consensus
-            for part in split_output(item):
-                self._write_one(part)
-            return
-        self._write_one(item)
-
-    def _write_one(self, item: Item) -> None:
         now, key, data, pub = item
         lag = self._last_lag = now - pub
         if lag > self.max_lag_ns:
             self.max_lag_ns = lag
         if lag > _LAG_WARN_NS:
             self._begin_spell(now, lag, "late messages")
+        if key.endswith(OUTPUT_SUFFIX):  # an agent's Output: written as its two parts
+            self._write_output(item)
+            return
         msg = self.rec.write(key, data, log_time=now, publish_time=pub)  # evidence, all of it
         if msg is not None:  # only what passes every process's checks counts for the run
             msg = self.decoder.check(msg, key=key, data=data)
         else:
             self.decoder.decode_key(data, key)  # not its key's type, or no key of ours: counted
             return
-        if msg is None:
+        if msg is not None:
+            self._account(now, key, msg)
+
+    def _write_output(self, item: Item) -> None:
+        """An agent's Output: checked once as a whole (a hostile one is counted once), then
+        written as the Setpoint and Consensus it stands for; a bad one as it came."""
+        now, key, data, pub = item
+        out = self.decoder.decode(data, bm.Output, key=key)
+        if out is None:
+            self.rec.write(key, data, log_time=now, publish_time=pub)  # the evidence
             return
+        for part_key, part in output_parts(out, key):
+            self.rec.write(part_key, bm.encode(part), log_time=now, publish_time=pub)
+            self._account(now, part_key, part)
+
+    def _account(self, now: int, key: str, msg: bm.Message) -> None:
+        """What a message that passed every check means for the recording's end and gaps."""
         if isinstance(msg, bm.Control):
             stop = msg.action == "stop" and key == self.stop_key
             if stop and not self.stopped_by:
