@@ -12,7 +12,7 @@ import math
 import jsonschema
 import msgspec
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus import keys
@@ -174,6 +174,7 @@ def test_floats_round_trip_bit_for_bit(x):
     assert back.omega_n.hex() == x.hex()
 
 
+@settings(deadline=None)  # a type's first example builds its schema: no timing in tests
 @given(msg=any_message)
 def test_schema_validates_encoded_messages(msg):
     _validate(json.loads(encode(msg)), schema(type(msg)))
