@@ -284,18 +284,23 @@ class RouterProcess:
         return err or ""
 
 
-def die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+def die_with_parent(parent: int | None = None) -> None:  # pragma: no cover - in the child
     """Linux, in a child before exec: get SIGTERM when the parent dies without cleaning up.
 
     A parent that died between the fork and the request is not signalled: the child is then
-    already an orphan (its parent is no longer the one that forked it), and ends here.
+    already an orphan (its parent is no longer ``parent``, the pid of the process that forked
+    it, or, not given, it was adopted by pid 1), and ends here. An orphan is not always adopted
+    by pid 1 (a subreaper may take it), so callers pass ``parent``.
+
+    Linux sends the signal when the *thread* that forked the child ends, not the process: fork
+    from a thread that lives as long as the process (the main thread).
     """
     if sys.platform.startswith("linux"):
         import ctypes
 
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:
+        if os.getppid() == 1 or (parent is not None and os.getppid() != parent):
             os._exit(1)
 
 

@@ -12,6 +12,11 @@ guard as it starts (:func:`die_with_launcher`, told the launcher's pid in
 :data:`PARENT_ENV`), so starting it runs no Python between fork and exec and the eight processes
 of a run are spawned in a few milliseconds each; any other child (the router) gets the guard
 before its exec (:func:`bus.router.die_with_parent`).
+
+Given a fork server (``spawner``, :mod:`gridswarm.run.forkserver`), a child is forked from it
+instead, with everything above kept (its handle is then a
+:class:`gridswarm.run.forkserver.Forked`); where the server cannot start it, it is started
+as above.
 """
 
 from __future__ import annotations
@@ -27,10 +32,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from bus.joining import SPAWNED_ENV
 from bus.router import die_with_parent
+from gridswarm.run.forkserver import ForkServer, ForkServerError, Forked
 
 __all__ = ["PARENT_ENV", "SPAWNED_ENV", "Child", "die_with_launcher", "read_line"]
 
@@ -49,11 +56,13 @@ class Child:
     log_path: Path
     role: str
     dg: int | None = None
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | Forked | None = None
     restarts: int = 0
     env: dict[str, str] | None = None
     dgs: tuple[int, ...] = ()
     """The DGs whose agents it hosts (an agent process; :mod:`gridswarm.run.hosting`)."""
+    spawner: ForkServer | None = None
+    """The fork server it is started from, if any (:mod:`gridswarm.run.forkserver`)."""
 
     def start(self, *, stdout_pipe: bool = False, orphan_guard: bool = True) -> None:
         """Start it in its own session, output appended to ``log_path``.
@@ -66,6 +75,12 @@ class Child:
         env = {**(os.environ if self.env is None else self.env),
                SPAWNED_ENV: str(time.time_ns())}  # fmt: skip
         env.pop(PARENT_ENV, None)
+        try:
+            if self._fork(env, logf, stdout_pipe=stdout_pipe, guard=orphan_guard):
+                return
+        except BaseException:
+            logf.close()
+            raise
         own_guard = orphan_guard and self.argv[1:3] == ["-m", "gridswarm.cli"]
         if own_guard:
             env[PARENT_ENV] = str(os.getpid())
@@ -74,10 +89,25 @@ class Child:
                 self.argv, stdin=subprocess.DEVNULL,
                 stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
                 start_new_session=True, env=env,
-                preexec_fn=die_with_parent if orphan_guard and not own_guard else None,
-            )
+                preexec_fn=partial(die_with_parent, os.getpid())
+                if orphan_guard and not own_guard else None,
+            )  # fmt: skip
         finally:
             logf.close()
+
+    def _fork(self, env: dict[str, str], logf, *, stdout_pipe: bool, guard: bool) -> bool:
+        """Start it from the fork server; False (nothing started) where that cannot be."""
+        if self.spawner is None or self.spawner.gone:
+            return False
+        try:
+            self.proc = self.spawner.spawn(self.argv, env=env, stdout=logf.fileno(),
+                                           stderr=logf.fileno(), stdout_pipe=stdout_pipe,
+                                           guard=guard)  # fmt: skip
+        except ForkServerError as exc:
+            log.info("%s: started without the fork server (%s)", self.name, exc)
+            return False
+        logf.close()
+        return True
 
     def watch(self, on_exit: Callable[[Child], None]) -> None:
         """Call ``on_exit(self)`` from a daemon thread as soon as the process ends.
@@ -90,7 +120,7 @@ class Child:
         if proc is None or not hasattr(os, "pidfd_open"):
             return
         try:
-            fd = os.pidfd_open(proc.pid)
+            fd = proc.dup_pidfd() if isinstance(proc, Forked) else os.pidfd_open(proc.pid)
         except OSError:  # already reaped, or not allowed
             on_exit(self)
             return
@@ -100,6 +130,9 @@ class Child:
                 select.select([fd], [], [])
             finally:
                 os.close(fd)
+            if isinstance(proc, Forked):  # ended: its code comes from the server just after
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(5.0)
             if self.proc is proc:  # not started again meanwhile
                 on_exit(self)
 
@@ -178,7 +211,7 @@ def die_with_launcher() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def read_line(proc: subprocess.Popen | None, timeout: float) -> str:
+def read_line(proc: subprocess.Popen | Forked | None, timeout: float) -> str:
     """One line of a child's stdout within ``timeout`` s ('' if none, or no stdout pipe)."""
     if proc is None or proc.stdout is None:
         return ""

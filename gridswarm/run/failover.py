@@ -58,7 +58,7 @@ class Failover:
             return
         n = rec.restarts + 1
         child = Child("recorder", self._argv(n, "--standby"), rec.log_path, "recorder",
-                      env=rec.env)  # fmt: skip
+                      env=rec.env, spawner=rec.spawner)  # fmt: skip
         child.start()
         self.standby = child
 

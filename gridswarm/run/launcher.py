@@ -66,6 +66,7 @@ from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
 from gridswarm.run.credentials import child_env, invite_external, make_credentials
 from gridswarm.run.failover import Failover, write_router_file
+from gridswarm.run.forkserver import ForkServer, fork_server
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
 from gridswarm.run_folders import ROUTER_FILE
@@ -88,6 +89,11 @@ def main(cfg: RunOptions) -> dict:
     KeyboardInterrupt
         On Ctrl-C / SIGTERM, after every child is stopped and the files are finalised.
     """
+    with fork_server() as spawner:  # first: it imports the children's modules meanwhile
+        return _main(cfg, spawner)
+
+
+def _main(cfg: RunOptions, spawner: ForkServer | None) -> dict:
     from gridswarm.experiment.scenario import load_scenario
     from gridswarm.run_folders import new_run_id, run_dir
 
@@ -111,7 +117,7 @@ def main(cfg: RunOptions) -> dict:
     folder = run_dir(run_id, cfg.out, force=cfg.force)
     sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
     sys.stderr.flush()
-    swarm = _Swarm(cfg, exp, run_id, folder, doc)
+    swarm = _Swarm(cfg, exp, run_id, folder, doc, spawner)
     with sigterm_as_interrupt():
         report = swarm.run()
     print_report(report, folder, cfg.as_json)
@@ -195,8 +201,10 @@ def _run(args) -> int:
 class _Swarm:
     """The processes of one run and the launcher's side of the protocol."""
 
-    def __init__(self, cfg: RunOptions, exp: Any, run_id: str, folder: Path, doc: dict):
+    def __init__(self, cfg: RunOptions, exp: Any, run_id: str, folder: Path, doc: dict,
+                 spawner: ForkServer | None = None) -> None:  # fmt: skip
         self.cfg, self.exp, self.run_id, self.folder = cfg, exp, run_id, folder
+        self.spawner = spawner  # children are forked from it (gridswarm.run.forkserver)
         self.doc = doc
         self.config_bytes = msgspec.json.encode(doc)
         self.children: dict[str, Child] = {}
@@ -333,7 +341,7 @@ class _Swarm:
         if self.doc["plant"]["mode"] == "realtime":  # its threads as the loops': SCHED_FIFO
             argv.append("--realtime")
         router = Child("router", argv, self.folder / "logs" / "router.log", "router",
-                        env=self._env(None))  # fmt: skip
+                        env=self._env(None), spawner=self.spawner)  # fmt: skip
         self.router = router
         router.start(stdout_pipe=True)
         line = read_line(router.proc, 20.0)
@@ -365,7 +373,8 @@ class _Swarm:
             dg = dgs[0] if dgs and len(dgs) == 1 else None
             member = keys.Member.agent(dgs[0]) if dgs else keys.Member(role, "main")
             child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
-                          env=self._env(str(member)), dgs=dgs or ())  # fmt: skip
+                          env=self._env(str(member)), dgs=dgs or (),
+                          spawner=self.spawner)  # fmt: skip
             self.children[name] = child
             child.start()
             child.watch(self.on_exit)
