@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -305,7 +306,14 @@ def die_with_parent(parent: int | None = None) -> None:  # pragma: no cover - in
 
 
 def _exit_unless_closed(seconds: float, name: str) -> None:
-    """End this process in ``seconds`` unless it has ended by then (a close that never returns)."""
+    """End this process in ``seconds`` unless it has ended by then (a close that never returns).
+
+    A timer thread says so and exits; it needs the GIL, which a close blocked inside Zenoh may
+    hold, so the kernel ends the process too (SIGALRM, its default action) a little later.
+    """
+    with contextlib.suppress(ValueError, OSError):  # ValueError: not the main thread
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(math.ceil(seconds) + 5)
 
     def expire() -> None:
         print(f"{name}: its session did not close within {seconds:g} s of the signal; exiting",

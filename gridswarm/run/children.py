@@ -37,7 +37,7 @@ from pathlib import Path
 
 from bus.joining import SPAWNED_ENV
 from bus.router import die_with_parent
-from gridswarm.run.forkserver import ForkServer, ForkServerError, Forked
+from gridswarm.run.forkserver import Forked, ForkServer, ForkServerError
 
 __all__ = ["PARENT_ENV", "SPAWNED_ENV", "Child", "die_with_launcher", "read_line"]
 
@@ -97,7 +97,7 @@ class Child:
 
     def _fork(self, env: dict[str, str], logf, *, stdout_pipe: bool, guard: bool) -> bool:
         """Start it from the fork server; False (nothing started) where that cannot be."""
-        if self.spawner is None or self.spawner.gone:
+        if self.spawner is None or self.spawner.gone or self.spawner.broken:
             return False
         try:
             self.proc = self.spawner.spawn(self.argv, env=env, stdout=logf.fileno(),

@@ -31,6 +31,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from typing import IO
 
@@ -45,7 +46,8 @@ UNKNOWN_CODE = 255
 """The exit code of a forked child whose server ended before it could say the real one."""
 
 _PAD = 4096  # bytes of command line a forked child can show (its argv, NUL-separated)
-_REPLY_S = 30.0  # a request not answered in this long: the server is taken for gone
+_REPLY_S = 60.0  # a request not served in this long is refused (the launcher's start timeout)
+_LATE_S = 60.0  # ... and a refusal not come this long after: the server is not asked again
 
 
 class ForkServerError(RuntimeError):
@@ -125,7 +127,8 @@ class ForkServer:
         self._replies: queue.SimpleQueue = queue.SimpleQueue()
         self._codes: dict[int, int] = {}
         self._ended = threading.Condition()
-        self.gone = False
+        self.gone = False  # its socket has closed: it has ended
+        self.broken = ""  # why it is not asked again
         self._reader = threading.Thread(target=self._read, name="fork-server", daemon=True)
         self._reader.start()
 
@@ -164,8 +167,8 @@ class ForkServer:
 
         if argv[:2] != [sys.executable, "-m"] or argv[2] not in MODULES:
             raise ForkServerError(f"not a command it runs: {' '.join(argv[:3])}")
-        if self.gone:
-            raise ForkServerError("it has ended")
+        if self.broken or self.gone:
+            raise ForkServerError(self.broken or "it has ended")
         read_end: IO[bytes] | None = None
         pipe_w = -1
         if stdout_pipe:
@@ -176,14 +179,15 @@ class ForkServer:
             with open(os.devnull, "rb") as null, self._lock:
                 self._next += 1
                 ident = self._next
-                req = {"id": ident, "argv": argv, "env": env, "cwd": os.getcwd(), "guard": guard}
+                req = {"id": ident, "argv": argv, "env": env, "cwd": os.getcwd(), "guard": guard,
+                       "deadline": time.time() + _REPLY_S}  # fmt: skip
                 try:
                     socket.send_fds(self.sock, [json.dumps(req).encode()],
                                     [null.fileno(), stdout, stderr])  # fmt: skip
-                    reply, fds = self._replies.get(timeout=_REPLY_S)
-                except (OSError, queue.Empty) as exc:
-                    self.gone = True
-                    raise ForkServerError(f"it does not answer: {exc or 'no reply'}") from None
+                except OSError as exc:
+                    self.broken = f"cannot reach it: {exc}"
+                    raise ForkServerError(self.broken) from None
+                reply, fds = self._reply(ident)
         except BaseException:
             if read_end is not None:
                 read_end.close()
@@ -197,14 +201,30 @@ class ForkServer:
             raise ForkServerError(reply.get("refused") or "no child")
         return Forked(self, ident, int(reply["pid"]), fds[0], argv, read_end)
 
+    def _reply(self, ident: int) -> tuple[dict, list[int]]:
+        """The answer to request ``ident``: within :data:`_REPLY_S` s, or (a server busy
+        importing on a loaded machine) its refusal, which comes once it reads the request past
+        its deadline; a server that has ended or says nothing for :data:`_LATE_S` s more is
+        not asked again."""
+        give_up = time.monotonic() + _REPLY_S + _LATE_S
+        while time.monotonic() < give_up and not self.gone:
+            with contextlib.suppress(queue.Empty):
+                reply, fds = self._replies.get(timeout=0.5)
+                if reply.get("id") == ident:
+                    return reply, fds
+                for fd in fds:  # an answer to an earlier request given up on: refused
+                    os.close(fd)
+        self.broken = "it has ended" if self.gone else f"no answer in {_REPLY_S + _LATE_S:g} s"
+        raise ForkServerError(self.broken)
+
     def code_of(self, ident: int, pidfd: int, timeout: float | None) -> int | None:
         """Child ``ident``'s exit code, waiting up to ``timeout`` s (None: for ever) for it."""
         with self._ended:
             self._ended.wait_for(lambda: ident in self._codes or self.gone, timeout)
             if ident in self._codes:
                 return self._codes[ident]
-        if self.gone and pidfd >= 0 and _ended(pidfd):
-            log.warning("a child's exit code was lost: its fork server ended first")
+        if self.gone and pidfd >= 0 and _ended(pidfd, timeout):
+            log.warning("a child's exit code is lost (its fork server ended first)")
             return UNKNOWN_CODE
         return None
 
@@ -240,10 +260,11 @@ class ForkServer:
             self._ended.notify_all()
 
 
-def _ended(pidfd: int) -> bool:
+def _ended(pidfd: int, timeout: float | None) -> bool:
+    """Whether the process of ``pidfd`` ends within ``timeout`` s (None: wait for it)."""
     import select
 
-    return bool(select.select([pidfd], [], [], 0)[0])
+    return bool(select.select([pidfd], [], [], timeout)[0])
 
 
 @contextlib.contextmanager

@@ -360,7 +360,7 @@ class _Swarm:
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
         specs: list[tuple[str, str, tuple[int, ...] | None, list[str]]] = [
-            ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
+            ("recorder", "recorder", None, rec_args)]
         ours = [n for n in sorted(map(int, self.doc["agents"])) if n not in self.cfg.external]
         per = self.cfg.agents_per_process or 1
         for group in hosting.host_groups(ours, per):
@@ -368,7 +368,8 @@ class _Swarm:
             specs.append((name, "agent", group, ["--dg", hosting.dg_list(group)]))
         if per > 1:
             log.info("%d agents, %d per process: %d agent processes", len(ours), per,
-                     len(specs) - 2)
+                     len(specs) - 1)
+        specs.append(("plant", "plant", None, []))  # last: its imports are the longest
         for name, role, dgs, extra in specs:
             dg = dgs[0] if dgs and len(dgs) == 1 else None
             member = keys.Member.agent(dgs[0]) if dgs else keys.Member(role, "main")

@@ -27,8 +27,9 @@ Guarantees, and how:
 
 The protocol (one datagram each way on a ``SOCK_SEQPACKET`` pair, JSON):
 
-- launcher -> server: ``{"id", "argv", "env", "cwd", "guard"}`` with three file descriptors
-  (the child's stdin, stdout, stderr);
+- launcher -> server: ``{"id", "argv", "env", "cwd", "guard", "deadline"}`` with three file
+  descriptors (the child's stdin, stdout, stderr); a request is refused once past its deadline
+  (wall time), after which the launcher no longer waits for it;
 - server -> launcher: ``{"id", "pid"}`` with the child's pidfd, or ``{"id", "refused": why}``,
   and later ``{"id", "code"}`` when the child has ended.
 """
@@ -44,6 +45,7 @@ import select
 import signal
 import socket
 import sys
+import time
 import traceback
 from collections import deque
 from dataclasses import dataclass, field
@@ -56,12 +58,13 @@ MODULES = ("gridswarm.cli", "bus.router")
 """The ``python -m`` modules the server runs (each has ``main(argv) -> int``)."""
 
 PRELOAD = (
-    "bus.router", "gridswarm.cli", "bus.joining", "agents.process", "agents.host",
-    "plant.server", "gridswarm.recording.recorder", "gridswarm.recording.mcap.writer",
-    "gridswarm.recording.mcap.reader", "gridswarm.experiment.events", "plant.model",
-    "plant.envelope",
-)
-"""What the server imports, in this order (the router's first, the plant's scipy late)."""
+    "bus.router", "gridswarm.cli", "bus.joining", "gridswarm.recording.recorder",
+    "gridswarm.recording.mcap.writer", "agents.process", "agents.host", "plant.server",
+    "plant.model", "plant.envelope", "gridswarm.recording.mcap.reader",
+    "gridswarm.experiment.events",
+)  # fmt: skip
+"""What the server imports when idle, in this order (the router's first, the plant's scipy
+last: the launcher starts the plant last)."""
 
 _NEEDS = {
     "router": ("bus.router",),
@@ -69,8 +72,8 @@ _NEEDS = {
     "plant": ("plant.server", "plant.model", "plant.envelope"),
     "recorder": ("gridswarm.recording.recorder", "gridswarm.recording.mcap.writer"),
 }
-"""The preloaded modules each kind of child waits for (forked earlier, it would import them
-itself beside the server importing them too, on the same cores)."""
+"""The modules each kind of child is forked with (forked without, it would import them itself
+while the server imports them too, on the same cores)."""
 
 _PR_SET_PDEATHSIG = 1
 
@@ -102,8 +105,9 @@ def set_title(words: list[str]) -> bool:
     server with a long padding argument. Returns False (nothing written) where it is not.
     """
     try:
-        stat = open("/proc/self/stat", "rb").read()  # noqa: SIM115 - read at once
-        fields = stat[stat.rindex(b")") + 2:].split()
+        with open("/proc/self/stat", "rb") as f:
+            stat = f.read()
+        fields = stat[stat.rindex(b")") + 2 :].split()
         start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end (fields 48, 49)
     except (OSError, ValueError, IndexError):
         return False
@@ -136,7 +140,7 @@ class Job:
             return _code(stop.code)
         except KeyboardInterrupt:
             return 128 + signal.SIGINT
-        except BaseException:  # noqa: BLE001 - what an interpreter does with an uncaught error
+        except BaseException:  # what an interpreter does with an uncaught error
             traceback.print_exc()
             return 1
 
@@ -165,35 +169,37 @@ def serve(sock: socket.socket) -> Job | None:
     st = _State(sock)
     while True:
         timeout = 0.0 if st.to_load else None
-        ready, _, _ = select.select([sock, *st.children], [], [], timeout)
+        fds: list[int] = [sock.fileno(), *st.children]
+        ready, _, _ = select.select(fds, [], [], timeout)
         for fd in [fd for fd in ready if fd in st.children]:
             _reap(st, fd)
-        if sock in ready:
+        if sock.fileno() in ready:
             data, fds, _, _ = socket.recv_fds(sock, 1 << 20, 3)
             if not data:
                 return None  # the launcher's end is closed: it has ended
             st.pending.append((json.loads(data), fds))
-        while st.pending and _can_serve(st, st.pending[0][0]):
+        while st.pending:
             req, fds = st.pending.popleft()
+            for name in needs(req["argv"]):  # first what this child needs (it waits for it)
+                _load(st, name)
             job = _fork(st, req, fds)
             if job is not None:
                 return job
         if not ready and st.to_load:
-            _load_next(st)
+            _load(st, st.to_load[0])
 
 
-def _can_serve(st: _State, req: dict) -> bool:
-    return not st.to_load or all(m in st.tried for m in needs(req["argv"]))
-
-
-def _load_next(st: _State) -> None:
-    name = st.to_load.popleft()
+def _load(st: _State, name: str) -> None:
+    if name in st.tried:
+        return
     st.tried.add(name)
+    with contextlib.suppress(ValueError):
+        st.to_load.remove(name)
     try:
         importlib.import_module(name)
-    except Exception as exc:  # noqa: BLE001 - the child imports it again and says why
+    except Exception as exc:  # the child imports it again and says why
         print(f"fork server: {name} not preloaded: {exc}", file=sys.stderr, flush=True)
-    if thread_count() > 1:  # no fork from here on: said once, with each refusal
+    if thread_count() > 1:  # no fork from here on (each request is refused, saying why)
         st.to_load.clear()
 
 
@@ -211,9 +217,14 @@ def _send(sock: socket.socket, msg: dict, fds: list[int] | None = None) -> None:
 
 def _fork(st: _State, req: dict, fds: list[int]) -> Job | None:
     ident = req["id"]
+    refused = ""
     if (threads := thread_count()) > 1:
+        refused = f"the fork server has {threads} threads"
+    elif time.time() > req["deadline"]:  # the launcher has stopped waiting for this reply
+        refused = "its request came too late"
+    if refused:
         _close(fds)
-        _send(st.sock, {"id": ident, "refused": f"the fork server has {threads} threads"})
+        _send(st.sock, {"id": ident, "refused": refused})
         return None
     me = os.getpid()
     pid = os.fork()
