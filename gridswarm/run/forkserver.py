@@ -228,8 +228,9 @@ class ForkServer:
             return UNKNOWN_CODE
         return None
 
-    def close(self, timeout: float = 5.0) -> None:
-        """End the server (its children, if any are left, get SIGTERM as it ends)."""
+    def close(self, timeout: float = 2.0) -> None:
+        """End the server (its children, if any are left, get SIGTERM as it ends); it holds
+        nothing to finish, so it is killed if it has not ended within ``timeout`` s."""
         with contextlib.suppress(OSError):
             self.sock.shutdown(socket.SHUT_RDWR)
         try:
@@ -248,6 +249,7 @@ class ForkServer:
                     break
                 msg = json.loads(data)
                 if "code" in msg:
+                    log.debug("forked child %d ended with code %d", msg["id"], msg["code"])
                     with self._ended:
                         self._codes[msg["id"]] = int(msg["code"])
                         self._ended.notify_all()

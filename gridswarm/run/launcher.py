@@ -239,7 +239,6 @@ class _Swarm:
         try:
             self._secure()
             self._start_router()
-            self._spawn_all()
             with (self._session() as session,
                   log_to_bus(session, self.run_id, "launcher", "main")):  # fmt: skip
                 self._serve_and_run(session)
@@ -280,6 +279,7 @@ class _Swarm:
             publisher(session, keys.event(run, "launcher", "main")) as self.pub_event,
         ):
             try:
+                self._spawn_all()  # the config is served by now: no child waits for it
                 self._wait_ready()
                 self.t_start = time.perf_counter()
                 self._control(self.pub_start, "start", "all processes alive")
@@ -354,7 +354,8 @@ class _Swarm:
         log.info("router at %s", self.locator)
 
     def _spawn_all(self) -> None:
-        """Start the recorder, the plant and the agents (before any Zenoh thread exists here)."""
+        """Start the recorder, the agents and the plant (none with Python between its fork and
+        exec: a Zenoh session is open here, and so are its threads)."""
         logs = self.folder / "logs"
         rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
@@ -426,7 +427,9 @@ class _Swarm:
                 bar.update(self.tick, self.n_events)
                 self._check_agents()
                 self.failover.check()
+            log.debug("the plant has sent its final counters")
             plant.wait(30.0)
+            log.debug("the plant has ended (code %s)", plant.returncode)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
         if code == DivergedError.exit_code:  # its Event diverged is in the recording

@@ -7,7 +7,8 @@ time while it answers requests, and on each request forks: the child takes the r
 file and environment, its own session, a command line in ``ps`` as if it had been started with
 ``argv`` (written over this process's padded argument area, :func:`set_title`), and then runs
 ``argv``'s module's ``main`` as ``python -m`` would, exiting the way an interpreter does (its
-``atexit`` handlers and its threads joined). Each child opens its own Zenoh session after the
+threads joined, its ``atexit`` handlers run) but without freeing every module one by one
+(:func:`_exit`). Each child opens its own Zenoh session after the
 fork, so no Zenoh runtime crosses a fork.
 
 Guarantees, and how:
@@ -36,8 +37,10 @@ The protocol (one datagram each way on a ``SOCK_SEQPACKET`` pair, JSON):
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
+import gc
 import importlib
 import json
 import os
@@ -45,10 +48,12 @@ import select
 import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NoReturn
 
 __all__ = ["MODULES", "PRELOAD", "Job", "main", "needs", "serve", "set_title", "thread_count"]
 
@@ -227,6 +232,7 @@ def _fork(st: _State, req: dict, fds: list[int]) -> Job | None:
         _send(st.sock, {"id": ident, "refused": refused})
         return None
     me = os.getpid()
+    gc.freeze()  # what the server holds stays out of the children's collections (no copies)
     pid = os.fork()
     if pid == 0:
         _become(st, req, fds, me)
@@ -279,9 +285,27 @@ def main(argv: list[str]) -> int:
     set_title([sys.executable, "-m", "gridswarm.run.zygote", f"(launcher {launcher})"])
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the launcher's to handle
     job = serve(socket.socket(fileno=fd))
-    if job is None:
-        return 0
-    return job.run()
+    if job is None:  # the launcher has gone: nothing here to finish
+        os._exit(0)
+    _exit(job.run())
+
+
+def _exit(code: int) -> NoReturn:
+    """End a forked child as an interpreter ends, less the teardown of its modules.
+
+    Its non-daemon threads are joined and its ``atexit`` handlers run (so its log is flushed),
+    as at any interpreter's exit; what is skipped is freeing every object the server imported,
+    which in a forked child writes to (and so copies) every page it shares with the server:
+    seconds on a loaded machine, at the end of the run, where people wait.
+    """
+    with contextlib.suppress(Exception):
+        threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize does first
+    with contextlib.suppress(Exception):
+        atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
