@@ -13,7 +13,8 @@
 Each round times every command once, in turn, for every tree (``--tree PATH`` adds another
 checkout of the project, timed with its own code: e.g. the commit a change started from), so a
 loaded machine slows them alike; the figures are medians over the rounds and the ratios are
-medians divided by the baseline's median of the same run.
+medians divided by the baseline's median of the same run. Every tree's bytecode is cached
+first (``compileall``), so that none is timed compiling its sources.
 
 Run ``.venv/bin/python bench/startup.py [--rounds N] [--tree PATH] [--json]``.
 
@@ -74,6 +75,14 @@ def _timed(argv: Sequence[str], tree: Path) -> tuple[float, subprocess.Completed
         raise RuntimeError(f"{' '.join(argv)} (in {tree}) failed with code {done.returncode}: "
                            f"{done.stderr.strip()[-400:]}")
     return wall, done
+
+
+def _compile(tree: Path) -> None:
+    """Cache the bytecode of ``tree``'s packages (``compileall``), so that no tree is timed
+    compiling its sources (``PYTHONDONTWRITEBYTECODE`` would make every process do it)."""
+    packages = [str(tree / p) for p in ("bus", "selector", "plant", "agents", "gridswarm")]
+    subprocess.run([sys.executable, "-m", "compileall", "-q", *packages], cwd=tree,
+                   capture_output=True, timeout=_TIMEOUT_S, check=False)  # fmt: skip
 
 
 def _simulate(tree: Path, out: Path) -> tuple[float, float]:
@@ -172,6 +181,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not (tree / "gridswarm" / "cli.py").is_file():
             parser.error(f"--tree {spec}: no checkout of the project there (no gridswarm/cli.py)")
         trees[label or f"tree{k + 1}"] = tree
+    for tree in trees.values():  # a tree without cached bytecode would compile in every process
+        _compile(tree)
     load0 = os.getloadavg()
     found = measure(trees, args.rounds)
     found["load_avg"] = [round(x, 2) for x in (*load0, *os.getloadavg()[:1])]
