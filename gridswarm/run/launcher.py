@@ -69,6 +69,7 @@ from gridswarm.run.failover import Failover, write_router_file
 from gridswarm.run.forkserver import ForkServer, fork_server
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
+from gridswarm.run.outcome import preload as preload_report
 from gridswarm.run_folders import ROUTER_FILE
 from plant.exceptions import DivergedError
 
@@ -464,7 +465,7 @@ class _Swarm:
                 log.warning("%s died (code %s); restarting it", name, code)
                 child.restarts += 1
                 child.argv = self._argv("agent", "--dg", hosting.dg_list(child.dgs), "--rejoin")
-                child.start(orphan_guard=False)
+                child.start()  # it dies with the launcher, as the one it replaces
             elif child.restarts >= 0:
                 log.warning("%s died (code %s); the plant holds its last set point",
                             name, code)
@@ -494,6 +495,7 @@ class _Swarm:
             if not child.wait(max(0.0, deadline - time.monotonic())):
                 child.stop(2.0)
         log.info("end: every agent has ended")
+        preload_report()  # while the recorder writes its files
         self._stop_recorder("end of run")
         log.info("end: the recorder has ended")
 

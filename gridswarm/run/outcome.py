@@ -21,9 +21,29 @@ from gridswarm.experiment import message_counts as counts
 from gridswarm.files import write_atomic
 from gridswarm.run.failover import join_segments
 
-__all__ = ["Rejects", "write_report"]
+__all__ = ["Rejects", "preload", "write_report"]
 
 log = logging.getLogger("gridswarm.run.launcher")  # said as the launcher's own lines
+
+
+_REPORT_MODULES = ("gridswarm.recording.report_cmd", "gridswarm.experiment.metrics",
+                   "gridswarm.experiment.events", "gridswarm.recording.readback")  # fmt: skip
+
+
+def preload() -> None:
+    """Import what :func:`write_report` imports, in a daemon thread: called while the launcher
+    waits for the recorder to finish its files (the report is read from them afterwards)."""
+    import importlib
+    import threading
+
+    def load() -> None:
+        for name in _REPORT_MODULES:
+            try:
+                importlib.import_module(name)
+            except Exception as exc:  # imported again by write_report, which says why
+                log.debug("%s not preloaded: %s", name, exc)
+
+    threading.Thread(target=load, name="report-imports", daemon=True).start()
 
 
 def write_report(
