@@ -196,7 +196,13 @@ def _run(args) -> int:
         start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
         agents_per_process=args.agents_per_process,
     )
-    return exit_code(main(cfg))
+    code = exit_code(main(cfg))
+    if Path(sys.argv[0]).name in ("gridswarm", "cli.py"):  # the command, not a caller in Python
+        from gridswarm.run.zygote import exit_now
+
+        sys.stdout.flush()  # a reader gone away raises here, for the command line to say
+        exit_now(code)  # every child reaped, every session and file closed: no teardown
+    return code
 
 
 class _Swarm:

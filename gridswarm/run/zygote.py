@@ -8,7 +8,7 @@ file and environment, its own session, a command line in ``ps`` as if it had bee
 ``argv`` (written over this process's padded argument area, :func:`set_title`), and then runs
 ``argv``'s module's ``main`` as ``python -m`` would, exiting the way an interpreter does (its
 threads joined, its ``atexit`` handlers run) but without freeing every module one by one
-(:func:`_exit`). Each child opens its own Zenoh session after the
+(:func:`exit_now`). Each child opens its own Zenoh session after the
 fork, so no Zenoh runtime crosses a fork.
 
 Guarantees, and how:
@@ -55,7 +55,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import NoReturn
 
-__all__ = ["MODULES", "PRELOAD", "Job", "main", "needs", "serve", "set_title", "thread_count"]
+__all__ = ["MODULES", "PRELOAD", "Job", "exit_now", "main", "needs", "serve", "set_title",
+           "thread_count"]
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: one BLAS thread (see cli)
 
@@ -287,16 +288,17 @@ def main(argv: list[str]) -> int:
     job = serve(socket.socket(fileno=fd))
     if job is None:  # the launcher has gone: nothing here to finish
         os._exit(0)
-    _exit(job.run())
+    exit_now(job.run())
 
 
-def _exit(code: int) -> NoReturn:
-    """End a forked child as an interpreter ends, less the teardown of its modules.
+def exit_now(code: int) -> NoReturn:
+    """End this process as an interpreter ends, less the teardown of its modules.
 
     Its non-daemon threads are joined and its ``atexit`` handlers run (so its log is flushed),
-    as at any interpreter's exit; what is skipped is freeing every object the server imported,
+    as at any interpreter's exit; what is skipped is freeing every object one module at a time,
     which in a forked child writes to (and so copies) every page it shares with the server:
-    seconds on a loaded machine, at the end of the run, where people wait.
+    seconds on a loaded machine, at the end of the run, where people wait. For a process whose
+    files and sessions are all closed.
     """
     with contextlib.suppress(Exception):
         threading._shutdown()  # type: ignore[attr-defined]  # what Py_Finalize does first
