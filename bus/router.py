@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import logging
 import math
@@ -237,8 +238,9 @@ class RouterProcess:
         for ep in self.connect:
             cmd += ["--connect", ep]
         cmd += self.secured
+        guard = functools.partial(die_with_parent, os.getpid())
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env=self.env, preexec_fn=die_with_parent)  # fmt: skip
+                                     env=self.env, preexec_fn=guard)  # fmt: skip
         line = _readline(self.proc, self.timeout)
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()
