@@ -434,9 +434,9 @@ class _Swarm:
                 bar.update(self.tick, self.n_events)
                 self._check_agents()
                 self.failover.check()
-            log.debug("the plant has sent its final counters")
             plant.wait(30.0)
             log.debug("the plant has ended (code %s)", plant.returncode)
+            self._plant_stats(plant)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
         if code == DivergedError.exit_code:  # its Event diverged is in the recording
@@ -449,6 +449,16 @@ class _Swarm:
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
+
+    def _plant_stats(self, plant: Child, wait_s: float = 5.0) -> None:
+        """A plant that ended cleanly sent its final counters first (the recorder confirmed
+        them): those still queued here, or still on their way (a forked plant ends within
+        milliseconds of sending them), are taken in, for up to ``wait_s`` s."""
+        self._drain()
+        deadline = time.monotonic() + wait_s
+        while (not self._plant_done() and plant.returncode == 0
+               and time.monotonic() < deadline):  # fmt: skip
+            self._next_event(0.05)
 
     def _progress_shown(self) -> bool:
         return Progress(self.cfg, 0, 0.0).show
@@ -487,9 +497,11 @@ class _Swarm:
         agents = [c for c in self.children.values() if c.role == "agent"]
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
                     for dg in self.cfg.external}  # fmt: skip
+        grace = time.monotonic() + 2.0  # an agent that ended cleanly: its counters in flight
         while time.monotonic() < deadline:
-            pending = [str(dg) for c in agents if c.alive for dg in c.dgs
-                       if f"agent/dg{dg}" not in self.stats]  # fmt: skip
+            pending = [str(dg) for c in agents
+                       if c.alive or (c.returncode == 0 and time.monotonic() < grace)
+                       for dg in c.dgs if f"agent/dg{dg}" not in self.stats]  # fmt: skip
             pending += [str(dg) for dg, token in external.items()
                         if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:
