@@ -175,8 +175,8 @@ def serve(sock: socket.socket) -> Job | None:
     st = _State(sock)
     while True:
         timeout = 0.0 if st.to_load else None
-        fds: list[int] = [sock.fileno(), *st.children]
-        ready, _, _ = select.select(fds, [], [], timeout)
+        watched: list[int] = [sock.fileno(), *st.children]
+        ready, _, _ = select.select(watched, [], [], timeout)
         for fd in [fd for fd in ready if fd in st.children]:
             _reap(st, fd)
         if sock.fileno() in ready:
