@@ -29,8 +29,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -236,8 +238,9 @@ class RouterProcess:
         for ep in self.connect:
             cmd += ["--connect", ep]
         cmd += self.secured
+        guard = functools.partial(die_with_parent, os.getpid())
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env=self.env, preexec_fn=die_with_parent)  # fmt: skip
+                                     env=self.env, preexec_fn=guard)  # fmt: skip
         line = _readline(self.proc, self.timeout)
         if not line.startswith(READY + " "):
             err = self._stop_and_collect()
@@ -284,23 +287,35 @@ class RouterProcess:
         return err or ""
 
 
-def die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+def die_with_parent(parent: int | None = None) -> None:  # pragma: no cover - in the child
     """Linux, in a child before exec: get SIGTERM when the parent dies without cleaning up.
 
     A parent that died between the fork and the request is not signalled: the child is then
-    already an orphan (its parent is no longer the one that forked it), and ends here.
+    already an orphan (its parent is no longer ``parent``, the pid of the process that forked
+    it, or, not given, it was adopted by pid 1), and ends here. An orphan is not always adopted
+    by pid 1 (a subreaper may take it), so callers pass ``parent``.
+
+    Linux sends the signal when the *thread* that forked the child ends, not the process: fork
+    from a thread that lives as long as the process (the main thread).
     """
     if sys.platform.startswith("linux"):
         import ctypes
 
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:
+        if os.getppid() == 1 or (parent is not None and os.getppid() != parent):
             os._exit(1)
 
 
 def _exit_unless_closed(seconds: float, name: str) -> None:
-    """End this process in ``seconds`` unless it has ended by then (a close that never returns)."""
+    """End this process in ``seconds`` unless it has ended by then (a close that never returns).
+
+    A timer thread says so and exits; it needs the GIL, which a close blocked inside Zenoh may
+    hold, so the kernel ends the process too (SIGALRM, its default action) a little later.
+    """
+    with contextlib.suppress(ValueError, OSError):  # ValueError: not the main thread
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(math.ceil(seconds) + 5)
 
     def expire() -> None:
         print(f"{name}: its session did not close within {seconds:g} s of the signal; exiting",

@@ -66,8 +66,10 @@ from gridswarm.run.children import Child, read_line
 from gridswarm.run.console import Progress, maybe, print_report
 from gridswarm.run.credentials import child_env, invite_external, make_credentials
 from gridswarm.run.failover import Failover, write_router_file
+from gridswarm.run.forkserver import ForkServer, fork_server
 from gridswarm.run.options import RunOptions, build_config, check_options, parse_dgs, parse_seed
 from gridswarm.run.outcome import Rejects, write_report
+from gridswarm.run.outcome import preload as preload_report
 from gridswarm.run_folders import ROUTER_FILE
 from plant.exceptions import DivergedError
 
@@ -88,6 +90,11 @@ def main(cfg: RunOptions) -> dict:
     KeyboardInterrupt
         On Ctrl-C / SIGTERM, after every child is stopped and the files are finalised.
     """
+    with fork_server() as spawner:  # first: it imports the children's modules meanwhile
+        return _main(cfg, spawner)
+
+
+def _main(cfg: RunOptions, spawner: ForkServer | None) -> dict:
     from gridswarm.experiment.scenario import load_scenario
     from gridswarm.run_folders import new_run_id, run_dir
 
@@ -111,7 +118,7 @@ def main(cfg: RunOptions) -> dict:
     folder = run_dir(run_id, cfg.out, force=cfg.force)
     sys.stderr.write(f"gridswarm run: {run_id} in {folder}\n")  # first: what link takes
     sys.stderr.flush()
-    swarm = _Swarm(cfg, exp, run_id, folder, doc)
+    swarm = _Swarm(cfg, exp, run_id, folder, doc, spawner)
     with sigterm_as_interrupt():
         report = swarm.run()
     print_report(report, folder, cfg.as_json)
@@ -189,14 +196,22 @@ def _run(args) -> int:
         start_timeout_s=args.start_timeout, force=args.force, standby=not args.no_standby,
         agents_per_process=args.agents_per_process,
     )
-    return exit_code(main(cfg))
+    code = exit_code(main(cfg))
+    if Path(sys.argv[0]).name in ("gridswarm", "cli.py"):  # the command, not a caller in Python
+        from gridswarm.run.zygote import exit_now
+
+        sys.stdout.flush()  # a reader gone away raises here, for the command line to say
+        exit_now(code)  # every child reaped, every session and file closed: no teardown
+    return code
 
 
 class _Swarm:
     """The processes of one run and the launcher's side of the protocol."""
 
-    def __init__(self, cfg: RunOptions, exp: Any, run_id: str, folder: Path, doc: dict):
+    def __init__(self, cfg: RunOptions, exp: Any, run_id: str, folder: Path, doc: dict,
+                 spawner: ForkServer | None = None) -> None:  # fmt: skip
         self.cfg, self.exp, self.run_id, self.folder = cfg, exp, run_id, folder
+        self.spawner = spawner  # children are forked from it (gridswarm.run.forkserver)
         self.doc = doc
         self.config_bytes = msgspec.json.encode(doc)
         self.children: dict[str, Child] = {}
@@ -231,7 +246,6 @@ class _Swarm:
         try:
             self._secure()
             self._start_router()
-            self._spawn_all()
             with (self._session() as session,
                   log_to_bus(session, self.run_id, "launcher", "main")):  # fmt: skip
                 self._serve_and_run(session)
@@ -272,6 +286,7 @@ class _Swarm:
             publisher(session, keys.event(run, "launcher", "main")) as self.pub_event,
         ):
             try:
+                self._spawn_all()  # the config is served by now: no child waits for it
                 self._wait_ready()
                 self.t_start = time.perf_counter()
                 self._control(self.pub_start, "start", "all processes alive")
@@ -333,7 +348,7 @@ class _Swarm:
         if self.doc["plant"]["mode"] == "realtime":  # its threads as the loops': SCHED_FIFO
             argv.append("--realtime")
         router = Child("router", argv, self.folder / "logs" / "router.log", "router",
-                        env=self._env(None))  # fmt: skip
+                        env=self._env(None), spawner=self.spawner)  # fmt: skip
         self.router = router
         router.start(stdout_pipe=True)
         line = read_line(router.proc, 20.0)
@@ -346,13 +361,14 @@ class _Swarm:
         log.info("router at %s", self.locator)
 
     def _spawn_all(self) -> None:
-        """Start the recorder, the plant and the agents (before any Zenoh thread exists here)."""
+        """Start the recorder, the agents and the plant (none with Python between its fork and
+        exec: a Zenoh session is open here, and so are its threads)."""
         logs = self.folder / "logs"
         rec_args = ["--out", str(self.folder)]  # it takes the metadata from the config
         if self.cfg.viewer:
             rec_args += ["--viewer", self.cfg.viewer]
         specs: list[tuple[str, str, tuple[int, ...] | None, list[str]]] = [
-            ("recorder", "recorder", None, rec_args), ("plant", "plant", None, [])]
+            ("recorder", "recorder", None, rec_args)]
         ours = [n for n in sorted(map(int, self.doc["agents"])) if n not in self.cfg.external]
         per = self.cfg.agents_per_process or 1
         for group in hosting.host_groups(ours, per):
@@ -360,12 +376,14 @@ class _Swarm:
             specs.append((name, "agent", group, ["--dg", hosting.dg_list(group)]))
         if per > 1:
             log.info("%d agents, %d per process: %d agent processes", len(ours), per,
-                     len(specs) - 2)
+                     len(specs) - 1)
+        specs.append(("plant", "plant", None, []))  # last: its imports are the longest
         for name, role, dgs, extra in specs:
             dg = dgs[0] if dgs and len(dgs) == 1 else None
             member = keys.Member.agent(dgs[0]) if dgs else keys.Member(role, "main")
             child = Child(name, self._argv(role, *extra), logs / f"{name}.log", role, dg,
-                          env=self._env(str(member)), dgs=dgs or ())  # fmt: skip
+                          env=self._env(str(member)), dgs=dgs or (),
+                          spawner=self.spawner)  # fmt: skip
             self.children[name] = child
             child.start()
             child.watch(self.on_exit)
@@ -417,6 +435,8 @@ class _Swarm:
                 self._check_agents()
                 self.failover.check()
             plant.wait(30.0)
+            log.debug("the plant has ended (code %s)", plant.returncode)
+            self._plant_stats(plant)
             bar.update(self.exp.n_ticks if self._plant_done() else self.tick, self.n_events)
         code = plant.returncode
         if code == DivergedError.exit_code:  # its Event diverged is in the recording
@@ -429,6 +449,16 @@ class _Swarm:
         if not self._plant_done() or code not in (0, None):
             raise LaunchError(f"the plant exited with code {code} before the end: "
                               f"{plant.last_line() or 'no output'} (log: {plant.log_path})")
+
+    def _plant_stats(self, plant: Child, wait_s: float = 5.0) -> None:
+        """A plant that ended cleanly sent its final counters first (the recorder confirmed
+        them): those still queued here, or still on their way (a forked plant ends within
+        milliseconds of sending them), are taken in, for up to ``wait_s`` s."""
+        self._drain()
+        deadline = time.monotonic() + wait_s
+        while (not self._plant_done() and plant.returncode == 0
+               and time.monotonic() < deadline):  # fmt: skip
+            self._next_event(0.05)
 
     def _progress_shown(self) -> bool:
         return Progress(self.cfg, 0, 0.0).show
@@ -451,7 +481,7 @@ class _Swarm:
                 log.warning("%s died (code %s); restarting it", name, code)
                 child.restarts += 1
                 child.argv = self._argv("agent", "--dg", hosting.dg_list(child.dgs), "--rejoin")
-                child.start(orphan_guard=False)
+                child.start()  # it dies with the launcher, as the one it replaces
             elif child.restarts >= 0:
                 log.warning("%s died (code %s); the plant holds its last set point",
                             name, code)
@@ -467,9 +497,11 @@ class _Swarm:
         agents = [c for c in self.children.values() if c.role == "agent"]
         external = {dg: keys.alive(self.run_id, "agent", keys.agent_id(dg))
                     for dg in self.cfg.external}  # fmt: skip
+        grace = time.monotonic() + 2.0  # an agent that ended cleanly: its counters in flight
         while time.monotonic() < deadline:
-            pending = [str(dg) for c in agents if c.alive for dg in c.dgs
-                       if f"agent/dg{dg}" not in self.stats]  # fmt: skip
+            pending = [str(dg) for c in agents
+                       if c.alive or (c.returncode == 0 and time.monotonic() < grace)
+                       for dg in c.dgs if f"agent/dg{dg}" not in self.stats]  # fmt: skip
             pending += [str(dg) for dg, token in external.items()
                         if token in self.alive and f"agent/dg{dg}" not in self.stats]  # fmt: skip
             if not pending:
@@ -481,6 +513,7 @@ class _Swarm:
             if not child.wait(max(0.0, deadline - time.monotonic())):
                 child.stop(2.0)
         log.info("end: every agent has ended")
+        preload_report()  # while the recorder writes its files
         self._stop_recorder("end of run")
         log.info("end: the recorder has ended")
 
