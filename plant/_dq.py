@@ -356,6 +356,7 @@ class DQModel:
         mz.add(self.idx(ILD), o_sp + n + ar, g["kpc"] * g["kpv"] / g["lf"] * act)
         self._mz = mz_s = mz.csr()
         self._o_sp = o_sp
+        self.feature_layout = (o_rot, o_w, o_pq, o_w1, o_sp)  # z's blocks, for plant._dqdense
         red = mz_s[1:]
         self._mz_red: np.ndarray | sp.csr_matrix = red if self.sparse else red.toarray()
         self._mz_dot = csr_dot(red) if self.sparse else self._mz_red.dot

@@ -40,6 +40,7 @@ import numpy as np
 
 from plant import _dq
 from plant._dq import NS, DQModel
+from plant._dqdense import DenseRos2
 from plant._rosenbrock import Ros2
 from plant.envelope import ENVELOPE_OMEGA_PU, ENVELOPE_V_PU, HOLD_S, Divergence, describe
 from plant.exceptions import DivergedError, IntegrationError, ModelError, StepLimitError
@@ -55,7 +56,7 @@ EVENT_KINDS = ("load_on", "load_off", "dg_trip")
 """Event kinds :meth:`Simulator.apply_event` understands."""
 
 _ZERO = np.zeros(1)
-_ALL, _FINITE = np.logical_and.reduce, np.isfinite
+_ALL, _FINITE, _SUM = np.logical_and.reduce, np.isfinite, np.add.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +173,7 @@ class Simulator:
         else:
             raise ModelError(f"plant.model: unknown model {model!r}; valid: dq, phasor")
         self.n_dg = system.n_dg
+        self._shape = (self.n_dg,)
         self.t = 0.0
         self.diverged: Divergence | None = None
         self._outside: tuple[float, float] | None = None  # (first, last) time outside
@@ -179,6 +181,9 @@ class Simulator:
         w_nom = np.array([d.omega_n for d in system.dgs], dtype=float)
         self._w_nom = w_nom
         self._w_lo, self._w_hi = (lim * w_nom for lim in ENVELOPE_OMEGA_PU)
+        # v_od and omega side by side (the dq engine's "vw"): inside iff lo <= vw <= hi
+        self._vw_lo = np.concatenate((-self._v_max, self._w_lo))
+        self._vw_hi = np.concatenate((self._v_max, self._w_hi))
         self._omega_key: tuple[dict, np.ndarray, np.ndarray] | None = None
         self._reset_topology()
         self.set_setpoints(*self.nominal_setpoints())
@@ -219,11 +224,13 @@ class Simulator:
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
         """Set per-DG droop set points (rad/s, V); a tripped DG keeps its last ones."""
-        w = np.array(omega_n, dtype=float).reshape(-1)
-        v = np.array(v_n, dtype=float).reshape(-1)
-        if w.shape != (self.n_dg,) or v.shape != (self.n_dg,):
-            raise ModelError(f"set points: need {self.n_dg} values each, got {w.size}, {v.size}")
-        if not _ALL(_FINITE(w)) or not _ALL(_FINITE(v)):
+        w, v = np.array(omega_n, dtype=float), np.array(v_n, dtype=float)
+        if w.shape != self._shape or v.shape != self._shape:
+            w, v = w.reshape(-1), v.reshape(-1)
+            if w.shape != self._shape or v.shape != self._shape:
+                raise ModelError(f"set points: need {self.n_dg} values each, got {w.size}, "
+                                 f"{v.size}")
+        if not math.isfinite(_SUM(w) + _SUM(v)) and not (_ALL(_FINITE(w)) and _ALL(_FINITE(v))):
             raise ModelError("set points: must be finite")
         if self._any_tripped:
             w = np.where(self._active, w, self._omega_n)
@@ -287,7 +294,7 @@ class Simulator:
         act = self._active
         omega = self._omega(m)
         if self._any_tripped:
-            m = {k: np.where(act, m[k], 0.0) if k != "v_bus" else m[k] for k in m}
+            m = {k: x if k in ("v_bus", "vw") else np.where(act, x, 0.0) for k, x in m.items()}
             omega = np.where(act, omega, 0.0)
         return Measurement(self.t, m["v_od"], m["v_oq"], omega, m["p"], m["q"], m["i_od"],
                            m["i_oq"], ~act, m["v_bus"])
@@ -328,6 +335,8 @@ class Simulator:
     def _omega(self, m: dict) -> np.ndarray:
         """Each DG's frequency ``omega_n - mP P`` at the engine's measurement ``m`` (cached:
         the envelope and the measurement ask for it at the same state and set points)."""
+        if "omega" in m:  # the dq engine measures it (its set points are the ones in force)
+            return m["omega"]
         key = self._omega_key
         if key is not None and key[0] is m and key[1] is self._omega_n:
             return key[2]
@@ -351,6 +360,10 @@ class Simulator:
 
     def _watch(self) -> None:
         """After a period: note the state outside the envelope; diverge once it stays out."""
+        if not self._any_tripped:
+            vw = self._engine.measure().get("vw")
+            if vw is not None and _ALL(self._vw_lo <= vw) and _ALL(vw <= self._vw_hi):
+                return  # inside (NaN is not), the case of nearly every period
         v, w = self._envelope()
         if _ALL(np.abs(v) <= self._v_max) and _ALL(w >= self._w_lo) and _ALL(w <= self._w_hi):
             return  # inside (NaN is not), the case of nearly every period: its fewest calls
@@ -465,17 +478,34 @@ class _DQEngine(_Engine):
         self.warmup_rtol = warmup_rtol
         self.integrator, self.ref_tol = integrator, ref_tol
         self.sparse = sparse
-        self._meas: dict = {}
+        self._meas: dict | None = None
         self._meas_of: np.ndarray | None = None  # the state _meas was measured at
         self.model: DQModel  # built by the first rebuild (Simulator's constructor calls it)
-        self.yf = np.zeros(0)  # empty until the first rebuild
+        self.ros: Ros2 | DenseRos2
+        self._dense: DenseRos2 | None = None  # the small dense path, holding the state
+        self._yf = np.zeros(0)  # empty until the first rebuild
         self._loads: tuple[LoadParams, ...] = ()
         self._sp: tuple[np.ndarray, np.ndarray] | None = None
         self.level = 0
 
+    @property
+    def yf(self) -> np.ndarray:
+        """The full state (DG1's delta first; a new array after every change)."""
+        if self._dense is not None:
+            return self._dense.yf
+        return self._yf
+
+    @yf.setter
+    def yf(self, yf: np.ndarray) -> None:
+        self._yf = yf
+        if self._dense is not None:
+            self._dense.yf = yf
+        self._meas = None
+
     def rebuild(self, loads, active, keep) -> None:
-        old_model = self.model if self.yf.size else None
+        old_model = self.model if self._yf.size else None
         old_y = self.yf
+        self._dense = None  # the new model gets a stepper of its own
         model = DQModel(self.system, loads, active, sparse=self.sparse)
         yf = np.zeros(model.n_full)
         if old_model is not None and keep is not None:
@@ -499,6 +529,16 @@ class _DQEngine(_Engine):
 
     def _make_integrator(self) -> None:
         m = self.model
+        self._meas = None
+        if not m.sparse and self.integrator == "ros2":
+            yf = self.yf
+            self._dense = self.ros = DenseRos2(
+                m, rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
+                jac_every=self.jac_every)
+            self._dense.yf = yf
+            self.ros.level = self.level
+            return
+        self._dense = None
         self.ros = Ros2(
             m.rhs, m.jac,
             rtol=self.rtol, atol=self.rtol * m.scales()[1:], chunk=self.chunk,
@@ -522,13 +562,22 @@ class _DQEngine(_Engine):
 
     def set_setpoints(self, omega_n, v_n) -> None:
         self._sp = (omega_n, v_n)  # Simulator hands over arrays of its own
-        self.model.set_setpoints(omega_n, v_n)
+        self._meas = None  # omega = omega_n - mP P
+        if self._dense is not None:
+            self._dense.set_setpoints(omega_n, v_n)
+        else:
+            self.model.set_setpoints(omega_n, v_n)
 
     def advance(self, dt: float) -> None:
         if self.integrator == "radau":
             y = self._radau(dt)
             if not np.all(np.isfinite(y)):
                 raise IntegrationError("dq model: non-finite state")
+        elif self._dense is not None:
+            self._meas = None
+            self._dense.advance(dt)  # checks every step's state
+            self.level = self._dense.level
+            return
         else:
             y = self.ros.advance(self.yf[1:], dt)  # checks every step's state
         self.yf = np.concatenate((_ZERO, y))
@@ -573,8 +622,12 @@ class _DQEngine(_Engine):
         return [np.concatenate(([0.0], res.y[:, k])) for k in range(n)]
 
     def measure(self) -> dict:
-        yf = self.yf  # a new array after every change of the state: the outputs are cached
-        if self._meas_of is not yf:
+        if self._dense is not None:  # cached until the state or the set points change
+            if self._meas is None:
+                self._meas = self._dense.outputs()
+            return self._meas
+        yf = self._yf  # a new array after every change of the state: the outputs are cached
+        if self._meas is None or self._meas_of is not yf:
             self._meas, self._meas_of = self.model.outputs(yf), yf
         return self._meas
 
