@@ -32,13 +32,18 @@ from plant._dq import ILD, IOD, IOQ, VOD, VOQ, DQModel, P, Q
 from plant._rosenbrock import _GAMMA, _KMAX, MAX_SUBSTEPS, _inverse
 from plant.exceptions import IntegrationError, StepLimitError
 
-__all__ = ["DenseRos2"]
+__all__ = ["FUSE_AFTER", "DenseRos2"]
 
 log = logging.getLogger(__name__)
 
+_ZERO = np.zeros(1)
+FUSE_AFTER = 2
+"""Steps of one length with one Jacobian taken as Ros2 writes them (with ``W^-1`` alone) before
+``P1`` and ``P2`` are built: they cost about three inverses, which a step length visited a few
+times (the deep levels of a chunk that reaches the step floor) would not pay back."""
 _MAX = np.maximum.reduce
 _SUM = np.add.reduce
-_MUL, _ADD = np.multiply, np.add
+_MUL, _ADD, _SUB = np.multiply, np.add, np.subtract
 _COS, _SIN, _ABS = np.cos, np.sin, np.abs
 
 
@@ -109,7 +114,8 @@ class _Layout:
 class _Row:
     """One vector ``z`` (a state and its products) and fixed views into it."""
 
-    __slots__ = ("a", "b", "cs0", "cs1", "cv4", "delta", "io4", "pq", "y", "z", "zf")
+    __slots__ = ("a", "b", "cs0", "cs1", "cv4", "delta", "err", "io4", "pq", "y", "y_err",
+                 "z", "zf")
 
     def __init__(self, zf: np.ndarray, n: int, nf: int, lay: _Layout):
         self.zf, self.z, self.y = zf, zf[: lay.nz], zf[1:nf]
@@ -119,6 +125,8 @@ class _Row:
         self.cv4 = zf[lay.o_rot : lay.o_rot + 8 * n].reshape(2, 4, n)[:, :2, None, :]
         self.io4 = zf[IOD * n : (IOQ + 1) * n].reshape(1, 1, 2, n)
         self.pq = zf[lay.o_pq : lay.o_sp].reshape(2, 2, 2, n)
+        # scratch after the state: a step's error estimate, next to its new state (one abs)
+        self.err, self.y_err = zf[nf : 2 * nf - 1], zf[1 : 2 * nf - 1]
 
 
 class DenseRos2:
@@ -152,7 +160,7 @@ class DenseRos2:
         self.max_substeps = max(1, int(max_substeps))
         self._age = self.jac_every
         self._jac = np.zeros((0, 0))  # set at the first chunk
-        self._mats: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # per step
+        self._mats: dict[float, list] = {}  # per step: W^-1, (P1, P2) or None, uses
         n, nf = model.n, model.n_full
         self._n, self._nf, self._r = n, nf, nf - 1
         self._lay = lay = _Layout(model)
@@ -162,8 +170,11 @@ class DenseRos2:
         zz[:, lay.o_sp : lay.nz] = model._z[model.feature_layout[-1] :]  # the set points
         self._cur, self._mid, self._new = (_Row(zz[i], n, nf, lay) for i in range(3))
         self._a_ok = self._b_ok = False  # products of the state in _cur (not / with set points)
-        self._abs_y, self._abs_new = np.zeros(self._r), np.zeros(self._r)
-        self._tmp = np.zeros(self._r)
+        self._abs = np.zeros(2 * self._r)  # |y| (and scratch), |y_new| and |err|
+        self._abs_next = np.zeros(2 * self._r)
+        self._abs_ok = False  # _abs holds |y| of the state in _cur
+        self._tmp, self._y0 = np.zeros(self._r), np.zeros(self._r)
+        self._a_r: tuple[float, object, np.ndarray] | None = None  # (rtol, atol, atol / rtol)
         self._out = _output_matrix(model, lay)
 
     # ------------------------------------------------------------------ state, set points
@@ -177,7 +188,7 @@ class DenseRos2:
     def yf(self, yf: np.ndarray) -> None:
         self._cur.zf[: self._nf] = yf
         self._cur.zf[0] = 0.0
-        self._a_ok = self._b_ok = False
+        self._a_ok = self._b_ok = self._abs_ok = False
 
     def set_setpoints(self, omega_n: np.ndarray, v_n: np.ndarray) -> None:
         """Per-DG droop set points (rad/s, V) into every buffer (the model gets them with the
@@ -237,23 +248,35 @@ class DenseRos2:
         self._mats = {}
         self._age = 0
 
-    def _matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``P1 = [h G; h/2 B]``, ``P2 = h/2 G`` and ``W^-1`` for a step of ``h``."""
+    def _fused(self, h: float, w_inv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``P1 = [h G; h/2 B]`` and ``P2 = h/2 G`` for a step of ``h``."""
         r = self._r
-        w_inv = _inverse(np.eye(r) - (_GAMMA * h) * self._jac)
         gm = np.concatenate((w_inv, w_inv @ w_inv)) @ self._m  # G, W^-1 G
         g = gm[:r]
-        p1 = np.concatenate((h * g, (0.5 * h) * (g - 2.0 * gm[r:])))
-        return p1, (0.5 * h) * g, w_inv
+        return np.concatenate((h * g, (0.5 * h) * (g - 2.0 * gm[r:]))), (0.5 * h) * g
 
     def _chunk(self, big_h: float) -> None:
+        """One chunk; on an error the state is the one at its start (as Ros2's caller keeps)."""
+        np.copyto(self._y0, self._cur.y)
+        try:
+            self._steps(big_h)
+        except (IntegrationError, StepLimitError):
+            self.yf = np.concatenate((_ZERO, self._y0))
+            raise
+
+    def _steps(self, big_h: float) -> None:
         if self._age >= self.jac_every:
             self._fresh_jacobian()
         self._age += 1
         rtol, r = self.rtol, self._r
-        a_r = self.atol / rtol
-        abs_y, abs_new, tmp = self._abs_y, self._abs_new, self._tmp
-        _ABS(self._cur.y, abs_y)
+        key = self._a_r
+        if key is None or key[0] != rtol or key[1] is not self.atol:
+            key = self._a_r = (rtol, self.atol, self.atol / rtol)
+        a_r, tmp = key[2], self._tmp
+        abs_y, abs_next = self._abs, self._abs_next
+        if not self._abs_ok:
+            _ABS(self._cur.y, abs_y[:r])
+            self._abs_ok = True
         mats, feat_a, feat_b = self._mats, self._feat_a, self._feat_b
         total = 1 << _KMAX
         done = 0
@@ -268,36 +291,50 @@ class DenseRos2:
                 k += 1
             h = big_h / (1 << k)
             pm = mats.get(h)
-            if pm is None:
-                pm = mats[h] = self._matrices(h)
+            if pm is None:  # W^-1 now; P1, P2 once the step length recurs (FUSE_AFTER)
+                pm = mats[h] = [_inverse(np.eye(r) - (_GAMMA * h) * self._jac), None, 0]
+            if pm[1] is None:
+                pm[2] += 1
+                if pm[2] > FUSE_AFTER:
+                    pm[1] = self._fused(h, pm[0])
             cur, mid, new = self._cur, self._mid, self._new
             if not self._a_ok:
                 feat_a(cur)
             if not self._b_ok:
                 feat_b(cur)
             self._a_ok = self._b_ok = True
-            u = pm[0].dot(cur.z)  # h k1 | h/2 B z(y)
-            _ADD(cur.y, u[:r], mid.y)  # y1 = y + h k1
-            feat_a(mid)
-            feat_b(mid)
-            g = pm[1].dot(mid.z)  # h/2 G z(y1)
-            _ADD(g, u[r:], g)  # h/2 (k1 + k2)
+            if pm[1] is not None:
+                p1, p2 = pm[1]
+                u = p1.dot(cur.z)  # h k1 | h/2 B z(y)
+                _ADD(cur.y, u[:r], mid.y)  # y1 = y + h k1
+                feat_a(mid)
+                feat_b(mid)
+                g = p2.dot(mid.z)  # h/2 G z(y1)
+                _ADD(g, u[r:], g)  # h/2 (k1 + k2)
+            else:  # Ros2's step as written (W k1 = f(y), W k2 = f(y1) - 2 k1)
+                k1 = pm[0].dot(self._m.dot(cur.z))
+                _ADD(cur.y, _MUL(k1, h, tmp), mid.y)
+                feat_a(mid)
+                feat_b(mid)
+                f2 = self._m.dot(mid.z)
+                g = pm[0].dot(_SUB(f2, _MUL(k1, 2.0, tmp), f2))
+                _MUL(_ADD(g, k1, g), 0.5 * h, g)
             _ADD(mid.y, g, new.y)  # y_new = y1 + h/2 (k1 + k2)
-            err = pm[2].dot(g)
-            _ABS(new.y, abs_new)
-            _ABS(err, err)
-            _ADD(np.maximum(abs_y, abs_new, out=tmp), a_r, tmp)
-            np.divide(err, tmp, err)
-            e = float(_MAX(err)) / rtol if r else 0.0
+            np.dot(pm[0], g, out=new.err)  # W^-1 h/2 (k1 + k2)
+            _ABS(new.y_err, abs_next)  # |y_new| | |err|
+            abs_err = abs_next[r:]
+            _ADD(np.maximum(abs_y[:r], abs_next[:r], out=tmp), a_r, tmp)
+            np.divide(abs_err, tmp, abs_err)
+            e = float(_MAX(abs_err)) / rtol if r else 0.0
             if not math.isfinite(e):
                 e = math.inf
             if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
                 if e > 1.0:
                     log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
-                if not math.isfinite(_SUM(abs_new)):
+                if not math.isfinite(_SUM(tmp)):  # max(|y|, |y_new|) + atol / rtol
                     raise IntegrationError(f"non-finite state after a step of {h:g} s")
                 self._cur, self._new = new, cur
-                abs_y, abs_new = abs_new, abs_y
+                abs_y, abs_next = abs_next, abs_y
                 self._a_ok = self._b_ok = False
                 done += 1 << (_KMAX - k)
                 self.n_steps += 1
@@ -308,7 +345,7 @@ class DenseRos2:
                 self._age = self.jac_every  # fresh Jacobian for the next chunk
                 k += 1 if e < 8.0 else 2
                 k = min(k, _KMAX)
-        self._abs_y, self._abs_new = abs_y, abs_new
+        self._abs, self._abs_next = abs_y, abs_next
         self.level = k
 
 
