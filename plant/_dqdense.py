@@ -102,7 +102,9 @@ class _Layout:
         move(mo_w, o_pw, 4 * n, np.tile(-mp, 4))
         move(mo_w1, o_w1, nt)
         move(mo_w1, o_p1, nt, -mp[0])
-        self.src, self.dst, self.wt = (np.concatenate(x) for x in (src, dst, wt))
+        self.src = np.concatenate(src).astype(np.intp)
+        self.dst = np.concatenate(dst).astype(np.intp)
+        self.wt = np.concatenate(wt)
 
     def matrix(self, m: np.ndarray) -> np.ndarray:
         """``m`` (over the model's ``z``) over this layout's ``z``."""
@@ -174,7 +176,8 @@ class DenseRos2:
         self._abs_next = np.zeros(2 * self._r)
         self._abs_ok = False  # _abs holds |y| of the state in _cur
         self._tmp, self._y0 = np.zeros(self._r), np.zeros(self._r)
-        self._a_r: tuple[float, object, np.ndarray] | None = None  # (rtol, atol, atol / rtol)
+        # rtol, atol and atol / rtol of the last chunk
+        self._a_r: tuple[float, object, np.ndarray | float] = (math.nan, None, 1.0)
         self._out = _output_matrix(model, lay)
 
     # ------------------------------------------------------------------ state, set points
@@ -265,19 +268,15 @@ class DenseRos2:
             raise
 
     def _steps(self, big_h: float) -> None:
+        """Ros2's step control over one chunk (the same levels, the same decisions)."""
         if self._age >= self.jac_every:
             self._fresh_jacobian()
         self._age += 1
-        rtol, r = self.rtol, self._r
-        key = self._a_r
-        if key is None or key[0] != rtol or key[1] is not self.atol:
-            key = self._a_r = (rtol, self.atol, self.atol / rtol)
-        a_r, tmp = key[2], self._tmp
-        abs_y, abs_next = self._abs, self._abs_next
+        if self._a_r[0] != self.rtol or self._a_r[1] is not self.atol:
+            self._a_r = (self.rtol, self.atol, self.atol / self.rtol)
         if not self._abs_ok:
-            _ABS(self._cur.y, abs_y[:r])
+            _ABS(self._cur.y, self._abs[: self._r])
             self._abs_ok = True
-        mats, feat_a, feat_b = self._mats, self._feat_a, self._feat_b
         total = 1 << _KMAX
         done = 0
         k = self.level
@@ -290,51 +289,16 @@ class DenseRos2:
             while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
                 k += 1
             h = big_h / (1 << k)
-            pm = mats.get(h)
-            if pm is None:  # W^-1 now; P1, P2 once the step length recurs (FUSE_AFTER)
-                pm = mats[h] = [_inverse(np.eye(r) - (_GAMMA * h) * self._jac), None, 0]
-            if pm[1] is None:
-                pm[2] += 1
-                if pm[2] > FUSE_AFTER:
-                    pm[1] = self._fused(h, pm[0])
-            cur, mid, new = self._cur, self._mid, self._new
-            if not self._a_ok:
-                feat_a(cur)
-            if not self._b_ok:
-                feat_b(cur)
-            self._a_ok = self._b_ok = True
-            if pm[1] is not None:
-                p1, p2 = pm[1]
-                u = p1.dot(cur.z)  # h k1 | h/2 B z(y)
-                _ADD(cur.y, u[:r], mid.y)  # y1 = y + h k1
-                feat_a(mid)
-                feat_b(mid)
-                g = p2.dot(mid.z)  # h/2 G z(y1)
-                _ADD(g, u[r:], g)  # h/2 (k1 + k2)
-            else:  # Ros2's step as written (W k1 = f(y), W k2 = f(y1) - 2 k1)
-                k1 = pm[0].dot(self._m.dot(cur.z))
-                _ADD(cur.y, _MUL(k1, h, tmp), mid.y)
-                feat_a(mid)
-                feat_b(mid)
-                f2 = self._m.dot(mid.z)
-                g = pm[0].dot(_SUB(f2, _MUL(k1, 2.0, tmp), f2))
-                _MUL(_ADD(g, k1, g), 0.5 * h, g)
-            _ADD(mid.y, g, new.y)  # y_new = y1 + h/2 (k1 + k2)
-            np.dot(pm[0], g, out=new.err)  # W^-1 h/2 (k1 + k2)
-            _ABS(new.y_err, abs_next)  # |y_new| | |err|
-            abs_err = abs_next[r:]
-            _ADD(np.maximum(abs_y[:r], abs_next[:r], out=tmp), a_r, tmp)
-            np.divide(abs_err, tmp, abs_err)
-            e = float(_MAX(abs_err)) / rtol if r else 0.0
+            e = self._step(h)
             if not math.isfinite(e):
                 e = math.inf
             if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
                 if e > 1.0:
                     log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
-                if not math.isfinite(_SUM(tmp)):  # max(|y|, |y_new|) + atol / rtol
+                if not math.isfinite(_SUM(self._tmp)):  # max(|y|, |y_new|) + atol / rtol
                     raise IntegrationError(f"non-finite state after a step of {h:g} s")
-                self._cur, self._new = new, cur
-                abs_y, abs_next = abs_next, abs_y
+                self._cur, self._new = self._new, self._cur
+                self._abs, self._abs_next = self._abs_next, self._abs
                 self._a_ok = self._b_ok = False
                 done += 1 << (_KMAX - k)
                 self.n_steps += 1
@@ -345,8 +309,54 @@ class DenseRos2:
                 self._age = self.jac_every  # fresh Jacobian for the next chunk
                 k += 1 if e < 8.0 else 2
                 k = min(k, _KMAX)
-        self._abs, self._abs_next = abs_y, abs_next
         self.level = k
+
+    def _solver(self, h: float) -> list:
+        """``[W^-1, (P1, P2) or None, uses]`` for a step of ``h`` with this Jacobian."""
+        pm = self._mats.get(h)
+        if pm is None:  # W^-1 now; P1, P2 once the step length recurs (FUSE_AFTER)
+            pm = self._mats[h] = [_inverse(np.eye(self._r) - (_GAMMA * h) * self._jac), None, 0]
+        if pm[1] is None:
+            pm[2] += 1
+            if pm[2] > FUSE_AFTER:
+                pm[1] = self._fused(h, pm[0])
+        return pm
+
+    def _step(self, h: float) -> float:
+        """One ROS2 step of ``h`` from ``_cur`` into ``_new``: its error ratio (``_tmp`` then
+        holds ``max(|y|, |y_new|) + atol / rtol``)."""
+        r, tmp = self._r, self._tmp
+        pm = self._solver(h)
+        cur, mid, new = self._cur, self._mid, self._new
+        if not self._a_ok:
+            self._feat_a(cur)
+        if not self._b_ok:
+            self._feat_b(cur)
+        self._a_ok = self._b_ok = True
+        if pm[1] is not None:
+            p1, p2 = pm[1]
+            u = p1.dot(cur.z)  # h k1 | h/2 B z(y)
+            _ADD(cur.y, u[:r], mid.y)  # y1 = y + h k1
+            self._feat_a(mid)
+            self._feat_b(mid)
+            g = p2.dot(mid.z)  # h/2 G z(y1)
+            _ADD(g, u[r:], g)  # h/2 (k1 + k2)
+        else:  # Ros2's step as written (W k1 = f(y), W k2 = f(y1) - 2 k1)
+            k1 = pm[0].dot(self._m.dot(cur.z))
+            _ADD(cur.y, _MUL(k1, h, tmp), mid.y)
+            self._feat_a(mid)
+            self._feat_b(mid)
+            f2 = self._m.dot(mid.z)
+            g = pm[0].dot(_SUB(f2, _MUL(k1, 2.0, tmp), f2))
+            _MUL(_ADD(g, k1, g), 0.5 * h, g)
+        _ADD(mid.y, g, new.y)  # y_new = y1 + h/2 (k1 + k2)
+        np.dot(pm[0], g, out=new.err)  # W^-1 h/2 (k1 + k2)
+        abs_next = self._abs_next
+        _ABS(new.y_err, abs_next)  # |y_new| | |err|
+        abs_err = abs_next[r:]
+        _ADD(np.maximum(self._abs[:r], abs_next[:r], out=tmp), self._a_r[2], tmp)
+        np.divide(abs_err, tmp, abs_err)
+        return float(_MAX(abs_err)) / self.rtol if r else 0.0
 
 
 def _output_matrix(model: DQModel, lay: _Layout) -> np.ndarray:

@@ -579,7 +579,9 @@ class _DQEngine(_Engine):
             self.level = self._dense.level
             return
         else:
-            y = self.ros.advance(self.yf[1:], dt)  # checks every step's state
+            ros = self.ros
+            assert isinstance(ros, Ros2)
+            y = ros.advance(self.yf[1:], dt)  # checks every step's state
         self.yf = np.concatenate((_ZERO, y))
         self.level = self.ros.level
 
