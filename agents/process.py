@@ -161,7 +161,7 @@ def run_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event
 
 
 def new_agent(session: zenoh.Session, cfg: AgentRunConfig, stop: threading.Event, *,
-              rejoin: bool = False) -> RoleProcess[AgentRunConfig, AgentInbox]:
+              rejoin: bool = False) -> _Agent:
     """One agent on an open session, not yet started: ``.run()`` runs it (see
     :func:`run_agent`), ``.halt(why)`` from any thread stops it (:mod:`agents.host`)."""
     return _Agent(session, cfg, stop, rejoin)
@@ -174,7 +174,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p = subparsers.add_parser("agent", help="one DG's secondary controller on the bus")
     p.add_argument("--dg", type=parse_dgs, required=True, metavar="DGS",
                    help="DG number (from 1); several (3,4,7 or 1-5) host one agent each in this "
-                        "process, each on its own session and thread")  # fmt: skip
+                        "process, on one session")  # fmt: skip
     add_join_arguments(p)
     p.add_argument("--rejoin", action="store_true",
                    help="join a run under way (after a crash), from the plant's current tick")
@@ -245,11 +245,10 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
         self._prefetch()
 
     def _work(self) -> str:
-        if self.rejoin:
-            self._join_now()
-        why = self._loop()
-        if why == "last tick":
-            self._linger()
+        self.begin()
+        while not (why := self.step()):
+            pass
+        self.after(why)
         return why
 
     def _finish(self) -> None:
@@ -308,34 +307,47 @@ class _Agent(RoleProcess[AgentRunConfig, AgentInbox]):
             self._wake()
 
     # ---- the loop (controller thread) -----------------------------------------------------
-    def _loop(self) -> str:
-        """Compute ticks until the last one; return why it ended."""
-        inbox = self.inbox
+    # begin(), step() until it says why it ended, after(why): the agent's work, which a process
+    # hosting several agents interleaves on one thread in lockstep (agents.host)
+    def begin(self) -> None:
+        """Before the first tick: rejoin a run under way, realtime scheduling."""
+        if self.rejoin:
+            self._join_now()
         if not self.lockstep:
             elevate(self.label)  # SCHED_FIFO where permitted (said in one line when not)
-        while self.tick < self.cfg.n_ticks:
-            inbox.want = self.tick
-            late = self._wait(inbox)
-            if inbox.stopped:
-                return inbox.stopped
-            state = inbox.pop_state()
-            arrivals = inbox.take_arrivals(state.tick)
-            commands = inbox.take_commands()
-            if state.tick >= self.cfg.n_ticks:
-                self.saw_last = True
-                break  # realtime: the plant's last state needs no set point
-            self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
-            for cmd in commands:
-                self._command(cmd)
-            if late:
-                self._missed(late)
-            if state.tripped:
-                self._event("stopped", f"DG{self.dg} tripped: its agent stops", dg=self.dg)
-                return "tripped"
-            self._take_in(arrivals, state.tick)
-            self._compute(state)
-            self.tick = state.tick + 1
-        return "last tick"
+
+    def step(self) -> str:
+        """Wait for and compute one tick; return why the work ended ('' to go on)."""
+        inbox = self.inbox
+        if self.tick >= self.cfg.n_ticks:
+            return "last tick"
+        inbox.want = self.tick
+        late = self._wait(inbox)
+        if inbox.stopped:
+            return inbox.stopped
+        state = inbox.pop_state()
+        arrivals = inbox.take_arrivals(state.tick)
+        commands = inbox.take_commands()
+        if state.tick >= self.cfg.n_ticks:
+            self.saw_last = True
+            return "last tick"  # realtime: the plant's last state needs no set point
+        self.tick = state.tick  # (the decoder follows the ticks it takes in by itself)
+        for cmd in commands:
+            self._command(cmd)
+        if late:
+            self._missed(late)
+        if state.tripped:
+            self._event("stopped", f"DG{self.dg} tripped: its agent stops", dg=self.dg)
+            return "tripped"
+        self._take_in(arrivals, state.tick)
+        self._compute(state)
+        self.tick = state.tick + 1
+        return ""
+
+    def after(self, why: str) -> None:
+        """After the work: stay until the plant ends the run if it was the last tick."""
+        if why == "last tick":
+            self._linger()
 
     def _linger(self, timeout: float = 30.0) -> None:
         """After the last tick, stay until the plant is gone (or a stop).

@@ -40,7 +40,7 @@ from bus.session import Mode, guarded, publisher
 from bus.signals import sigterm_as_interrupt
 from bus.wake import Waker
 
-__all__ = ["Counts", "RoleProcess", "join_section"]
+__all__ = ["Counts", "RoleProcess", "join_section", "section"]
 
 C = TypeVar("C", bound=RunConfig)
 I = TypeVar("I", bound=Inbox)  # noqa: E741
@@ -82,12 +82,18 @@ def join_section(
     with sigterm_as_interrupt(), join_run(run, connect, mode, member.role, member.id,
                                           log_filter=log_filter, fetch=fetch) as (
             session, doc):  # fmt: skip
-        node: object = doc
-        for part in path:
-            if not isinstance(node, dict) or part not in node:
-                raise error(f"{keys.config(run)}: {missing}")
-            node = node[part]
-        yield session, msgspec.convert(node, tp)
+        yield session, section(doc, run, path, tp, error, missing)
+
+
+def section(doc: dict[str, object], run: str, path: tuple[str, ...], tp: type[C],
+            error: type[Exception], missing: str) -> C:  # fmt: skip
+    """The section ``path`` of the run's config ``doc`` as ``tp`` (see :func:`join_section`)."""
+    node: object = doc
+    for part in path:
+        if not isinstance(node, dict) or part not in node:
+            raise error(f"{keys.config(run)}: {missing}")
+        node = node[part]
+    return msgspec.convert(node, tp)
 
 
 class Counts(TypedDict, total=False):
@@ -154,6 +160,7 @@ class RoleProcess(Generic[C, I]):
         # declared in run()
         self.waker: Waker
         self.pub_ev: zenoh.Publisher
+        self.pub_stats: zenoh.Publisher
 
     # ---- what a role adds -----------------------------------------------------------------
     def _declare(self, stack: contextlib.ExitStack[bool | None]) -> None:
@@ -176,29 +183,42 @@ class RoleProcess(Generic[C, I]):
     # ---- the shell ------------------------------------------------------------------------
     def run(self) -> msg.Stats:
         """Declare everything, do the work, publish the final Stats; return them."""
-        s, run, m = self.session, self.cfg.run, self.member
         with contextlib.ExitStack() as stack:
-            self.pub_ev = stack.enter_context(publisher(s, keys.event(run, m.role, m.id)))
-            pub_stats = stack.enter_context(publisher(s, keys.stats(run, m.role, m.id)))
-            self._declare(stack)
-            self.waker = stack.enter_context(
-                Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event))
-            stack.enter_context(
-                s.declare_subscriber(keys.stop(run), guarded(self._on_stop, self.log)))
-            self._subscribe(stack)
-            stack.enter_context(s.liveliness().declare_token(keys.alive(run, m.role, m.id)))
-            self.log.info("%s ready, %.2f s after the start", self.label, since_spawned())
+            self.open(stack)
             why = "interrupted"
             try:
                 why = self._work()
             finally:
-                self._finish()
-                stats = self._stats()
-                pub_stats.put(msg.encode(stats))
-                recorded = wait_recorded(s, run, m)
-                self.log.warning("%s done (%s) at tick %d, %.2f s of CPU; final counters %s",
-                                 self.label, why, self.tick, time.process_time(), recorded)
+                stats = self.publish_final()
+                self.confirm(why)
         return stats
+
+    def open(self, stack: contextlib.ExitStack[bool | None]) -> None:
+        """Declare everything into ``stack``, the liveliness token last (:meth:`run`'s first
+        part; a process hosting several drives them itself, :mod:`agents.host`)."""
+        s, run, m = self.session, self.cfg.run, self.member
+        self.pub_ev = stack.enter_context(publisher(s, keys.event(run, m.role, m.id)))
+        self.pub_stats = stack.enter_context(publisher(s, keys.stats(run, m.role, m.id)))
+        self._declare(stack)
+        self.waker = stack.enter_context(
+            Waker(s, period=min(0.05, self.cfg.deadline_s / 5), stop=self.stop_event))
+        stack.enter_context(s.declare_subscriber(keys.stop(run), guarded(self._on_stop, self.log)))
+        self._subscribe(stack)
+        stack.enter_context(s.liveliness().declare_token(keys.alive(run, m.role, m.id)))
+        self.log.info("%s ready, %.2f s after the start", self.label, since_spawned())
+
+    def publish_final(self) -> msg.Stats:
+        """The role's last messages, then its final Stats (whatever ended the work)."""
+        self._finish()
+        stats = self._stats()
+        self.pub_stats.put(msg.encode(stats))
+        return stats
+
+    def confirm(self, why: str) -> None:
+        """Wait until the recorder has written the Stats; log the last line."""
+        recorded = wait_recorded(self.session, self.cfg.run, self.member)
+        self.log.warning("%s done (%s) at tick %d, %.2f s of CPU; final counters %s",
+                         self.label, why, self.tick, time.process_time(), recorded)
 
     def halt(self, why: str) -> None:
         """Stop it from any thread: its wait ends at its next look, its Stats still go out.
