@@ -287,10 +287,21 @@ class _Host(Generic[C]):
         for slot in slots:
             with _working_for(slot.dg):
                 self._guard(slot, _publish)
+        # each waits for the recorder to confirm its Stats (a liveliness query and token,
+        # some 0.2 s on a loaded machine): together, not one after the other
+        confirming = [threading.Thread(target=self._confirm, args=(slot,), daemon=True,
+                                       name=f"confirm-dg{slot.dg}") for slot in slots]  # fmt: skip
+        for thread in confirming:
+            thread.start()
+        for thread in confirming:
+            thread.join()
         for slot in slots:
             with _working_for(slot.dg):
-                self._guard(slot, _confirm)
                 slot.stack.close()
+
+    def _confirm(self, slot: _Slot) -> None:
+        with _working_for(slot.dg):
+            self._guard(slot, _confirm)
 
     def _failed(self, dg: int, exc: BaseException) -> None:
         log.error("DG%d's agent failed: %s; halting the other agents of this process", dg, exc)

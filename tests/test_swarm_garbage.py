@@ -6,6 +6,9 @@
         malformed, out of range (e_v = 1e300), wrong run, wrong sender, future tick, 1 MB,
         forged DG, on every key of the run, one random payload on control/stop among them
 
+The same with the five agents hosted in one process (``--agents-per-process 5``: one session,
+one thread stepping them): a bad message on one hosted agent's key stalls none of the others.
+
 No process dies or stops, the recording holds every tick of the run, report.json exists, the
 recorder counts every hostile message under the owner of the key it came on (the report, from
 the file alone, counts the same), and the genuine trajectories equal ``gridswarm simulate`` of
@@ -121,14 +124,16 @@ def hostile(run: str, rnd: int) -> list[tuple[str, bytes]]:
     return out
 
 
-def test_a_flood_of_garbage_changes_nothing_and_is_counted(tmp_path, wait_for_line):
+@pytest.mark.parametrize("hosting", [(), ("--agents-per-process", "5")],
+                         ids=["one-per-process", "five-in-one"])
+def test_a_flood_of_garbage_changes_nothing_and_is_counted(tmp_path, wait_for_line, hosting):
     """11,000+ hostile messages during a run (about 220 a round, over every key)."""
     scenario = tmp_path / "garbage.toml"
     scenario.write_text(SCENARIO)
     out = tmp_path / "run"
     sent: Counter[str] = Counter()  # per key
     argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
-            "--json", "--no-progress", "--deadline", "10"]
+            "--json", "--no-progress", "--deadline", "10", *hosting]
     with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"}) as proc:
         wait_for_line(proc, "router at", timeout=60)
