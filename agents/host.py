@@ -231,7 +231,9 @@ class _Host(Generic[C]):
     # ---- one driving thread ---------------------------------------------------------------
     def _drive(self, group: list[_Slot]) -> None:
         """Open the group's agents, step them round by round until each has ended, end them."""
-        live = [slot for slot in group if self._open(slot)]
+        # each waits for the plant and asks it for the set points in force: together
+        opened = _together(self._open, group, "open")
+        live = [slot for slot, ok in zip(group, opened, strict=True) if ok]
         done: list[_Slot] = []
         while live:
             for slot in list(live):
@@ -289,25 +291,40 @@ class _Host(Generic[C]):
                 self._guard(slot, _publish)
         # each waits for the recorder to confirm its Stats (a liveliness query and token,
         # some 0.2 s on a loaded machine): together, not one after the other
-        confirming = [threading.Thread(target=self._confirm, args=(slot,), daemon=True,
-                                       name=f"confirm-dg{slot.dg}") for slot in slots]  # fmt: skip
-        for thread in confirming:
-            thread.start()
-        for thread in confirming:
-            thread.join()
+        _together(self._confirm, slots, "confirm")
         for slot in slots:
             with _working_for(slot.dg):
                 slot.stack.close()
 
-    def _confirm(self, slot: _Slot) -> None:
+    def _confirm(self, slot: _Slot) -> bool:
         with _working_for(slot.dg):
             self._guard(slot, _confirm)
+        return True
 
     def _failed(self, dg: int, exc: BaseException) -> None:
         log.error("DG%d's agent failed: %s; halting the other agents of this process", dg, exc)
         with self.lock:
             self.error = self.error or exc
         self.halt(f"DG{dg}'s agent in the same process failed")
+
+
+def _together(call: Callable[[_Slot], bool], slots: list[_Slot], what: str) -> list[bool]:
+    """``call(slot)`` for every slot, each on a thread of its own (on this one if only one);
+    their results in order. ``call`` handles its errors (:meth:`_Host._guard`)."""
+    if len(slots) == 1:
+        return [call(slots[0])]
+    done = [False] * len(slots)
+
+    def one(i: int) -> None:
+        done[i] = call(slots[i])
+
+    threads = [threading.Thread(target=one, args=(i,), name=f"{what}-dg{slot.dg}", daemon=True)
+               for i, slot in enumerate(slots)]  # fmt: skip
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return done
 
 
 def _step(agent: Hosted, why: str) -> str:
