@@ -44,9 +44,9 @@ A dropped or delayed own measurement leaves the newest one that is due in use.
 
 The process shell (joining, the config section, signals and the stop command, Events, the final
 Stats and the wait until they are recorded) is :class:`bus.process.RoleProcess`; this module
-holds what is the agent's own. Several agents in one process (``--dg 1-5``), each on its own
-session and thread, are :mod:`agents.host`'s (the CPU time in an agent's last log line is then
-its process's).
+holds what is the agent's own. Several agents in one process (``--dg 1-5``), on one session and
+in lockstep stepped by one thread (:meth:`_Agent.step`), are :mod:`agents.host`'s (the CPU time
+in an agent's last log line is then its process's).
 
 In ``realtime`` mode the agent computes on every new state (skipping older ones it had no
 time for) with the newest neighbour values it holds, and never waits for neighbours; link

@@ -18,6 +18,7 @@ process that is killed takes its agents with it: the run fails naming the proces
 
     ring5, --agents-per-process 2:  [agents-dg1-2] [agents-dg3-4 --SIGKILL at tick 200] [agent-dg5]
     => exit 2, "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9 ...", report partial
+    the same with --restart: agents-dg3-4 started again with --rejoin, DGs 3 and 4 rejoin, exit 0
 """
 
 from __future__ import annotations
@@ -137,3 +138,34 @@ def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5
     last = stderr.strip().splitlines()[-1]
     assert "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9" in last, last
     assert json.loads((out / "report.json").read_text())["partial"] is True
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+def test_a_killed_host_process_is_restarted_and_its_agents_rejoin(tmp_path, fast_ring5,
+                                                                  wait_for_line):  # fmt: skip
+    """ring5, --agents-per-process 2 --restart: agents-dg3-4 SIGKILLed at tick 200 is started
+    again with --rejoin; both its agents rejoin from the plant's tick and the run completes."""
+    scenario = fast_ring5(tmp_path / "ring5.toml", duration=6.0)
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
+            "--json", "--no-progress", "--agents-per-process", "2", "--restart"]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+    try:
+        wait_for_line(proc, "router at", timeout=60)
+        info = json.loads((out / "router.json").read_text())
+        wait_for_tick(info["locator"], info["run"], 200)
+        os.kill(run_pids(info["run"])["agent-dg3,4"], signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "restarting it" in stderr
+    report = json.loads(stdout.splitlines()[-1])
+    assert report["t_end"] == pytest.approx(6.0) and "partial" not in report
+    assert report["messages"]["missed"]["plant/main"] > 0  # held while DGs 3 and 4 were away
+    log = (out / "logs" / "agents-dg3-4.log").read_text()
+    assert "agent 3 rejoins at tick" in log and "agent 4 rejoins at tick" in log

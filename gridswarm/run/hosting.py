@@ -3,8 +3,9 @@
 A process of one agent pays for an interpreter, the imports (numpy, Zenoh) and a Zenoh runtime
 before it computes anything: about 40 MB and 0.5 s of CPU each (``bench/scale.py``), which at
 100 DGs on two cores is most of the start-up and of the memory. So a large run hosts several
-agents per process (:mod:`agents.host`: each still on its own session, token, publishers,
-subscribers, link models and thread), and the processes are :func:`host_groups`: the agents in
+agents per process (:mod:`agents.host`: one Zenoh session per process, each agent still with its
+own token, publishers, subscribers, decoder and link models; in lockstep one thread steps them
+all), and the processes are :func:`host_groups`: the agents in
 DG order, split evenly into ``ceil(N / K)`` processes of at most K each. A host process is one
 child of the launcher (:class:`gridswarm.run.children.Child` with its ``dgs``), started, watched,
 restarted (``--restart``: all its agents rejoin) and stopped as one.

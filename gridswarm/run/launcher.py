@@ -132,8 +132,8 @@ def register(subparsers) -> None:
                    help="lockstep: wall seconds to wait for a tick's messages (default 1)")
     p.add_argument("--restart", action="store_true", help="restart agents that die")
     p.add_argument("--agents-per-process", type=int, metavar="K",
-                   help="agents hosted in one process, each on its own session and thread "
-                        "(default 1 up to 10 agents, then about two processes per core)")
+                   help="agents hosted in one process, on one session, each with its own token "
+                        "and keys (default 1 up to 10 agents, then about two processes per core)")
     p.add_argument("--no-standby", action="store_true",
                    help="no standby recorder: start a replacement only when the recorder dies")
     p.add_argument("--force", action="store_true",
