@@ -31,8 +31,9 @@ class Waker:
     The waiting thread announces what it waits on with :meth:`block` (a key and a deadline in
     :func:`time.monotonic` seconds, or None for no deadline) and clears it with :meth:`unblock`;
     any thread may call :meth:`wake` (e.g. a liveliness callback after a change that matters).
-    A helper thread looks every ``period`` seconds whether the deadline has passed or ``stop``
-    is set, and then wakes the waiter (see :func:`wake`). No per-message or per-tick work: the
+    A helper thread (one per process for every open waker) looks every ``period`` seconds
+    whether the deadline has passed or ``stop`` is set, and then wakes the waiter (see
+    :func:`wake`). No per-message or per-tick work: the
     helper sleeps unless a wait runs long. A spurious wake is harmless by design (the waiter
     re-checks its condition). Use in a ``with`` block.
 
@@ -68,21 +69,17 @@ class Waker:
         self.stop = stop
         self.key: str | None = None
         self.due: float | None = None
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._watch, name="waker", daemon=True)
 
     def __enter__(self) -> Waker:
-        self._thread.start()
+        _HELPER.add(self)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
-        """Stop the helper thread (idempotent)."""
-        self._done.set()
-        if self._thread.is_alive():
-            self._thread.join()
+        """No more looks (idempotent): once it returns, the helper wakes nobody through it."""
+        _HELPER.remove(self)
 
     @property
     def stopped(self) -> bool:
@@ -113,10 +110,52 @@ class Waker:
         if key is not None:
             wake(self.session, key)
 
+    def _look(self) -> None:
+        if self.stopped or self.overdue():
+            self.wake()
+
+
+class _Helper:
+    """The one thread of a process that looks at every open :class:`Waker` (every shortest
+    ``period`` of them); it ends when none is open and starts again with the next.
+
+    One thread, not one per waker: a process hosting 25 agents (:mod:`agents.host`) had 25
+    helpers waking 20 times a second each, every wake-up a hand-over of the interpreter to and
+    from the thread that computes the ticks (``bench/scale.py``: about 0.3 ms of CPU per agent
+    and tick at N = 100 went away with them).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()  # held while looking: close() waits for a look under way
+        self._wakers: list[Waker] = []
+        self._thread: threading.Thread | None = None
+
+    def add(self, waker: Waker) -> None:
+        with self._lock:
+            self._wakers.append(waker)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._watch, name="waker", daemon=True)
+                self._thread.start()
+
+    def remove(self, waker: Waker) -> None:
+        with self._lock:
+            if waker in self._wakers:
+                self._wakers.remove(waker)
+
     def _watch(self) -> None:
-        while not self._done.wait(self.period):
-            try:
-                if self.stopped or self.overdue():
-                    self.wake()
-            except zenoh.ZError:  # the session is closing
-                return
+        while True:
+            with self._lock:
+                if not self._wakers:
+                    self._thread = None
+                    return
+                period = min(w.period for w in self._wakers)
+            time.sleep(period)
+            with self._lock:
+                for waker in self._wakers:
+                    try:
+                        waker._look()
+                    except zenoh.ZError:  # its session is closing
+                        continue
+
+
+_HELPER = _Helper()
