@@ -19,7 +19,9 @@ Cases:
 - ``realtime 200 Hz``: a cheap plant (gains 40) at ts = 5 ms for 1 s in realtime mode, so the
   machine idles between ticks.
 
-The load average at the start of each run is printed: on a machine shared with other work the
+``--tree NAME=PATH`` adds runs with another checkout's code (e.g. ``main=/work/main``: before
+and after a change, interleaved in one run); ``--variant NAME:K=V,...`` runs with those
+environment variables. The load average at the start of each run is printed: on a machine shared with other work the
 absolute figures move a lot from run to run, the ratio to the probe much less.
 """
 
@@ -138,6 +140,8 @@ def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...],
     scenario = work / "scenario.toml"
     scenario.write_text(scenario_text)
     out, rows_path = work / "run", work / "probe.json"
+    env = dict(env or {})
+    cwd = env.pop(TREE_KEY, str(ROOT))  # --tree: that checkout's code for the run's processes
     load = os.getloadavg()[0]
     with subprocess.Popen([sys.executable, __file__, "--probe", str(out), str(rows_path)],
                           cwd=ROOT) as prober:  # fmt: skip
@@ -145,8 +149,8 @@ def measure(tmp: Path, name: str, scenario_text: str, flags: tuple[str, ...],
             done = subprocess.run(
                 [sys.executable, "-m", "gridswarm.cli", *flags, "run", str(scenario), "--out",
                  str(out), "--json", "--no-progress"],
-                capture_output=True, text=True, cwd=ROOT, check=False,
-                env={**os.environ, **(env or {})},
+                capture_output=True, text=True, cwd=cwd, check=False,
+                env={**os.environ, **env},
             )  # fmt: skip
         finally:
             prober.send_signal(signal.SIGTERM)
@@ -184,6 +188,19 @@ def _variant(text: str) -> tuple[str, dict[str, str]]:
     return name, env
 
 
+def _tree(text: str) -> tuple[str, dict[str, str]]:
+    """``NAME=PATH`` -> a variant whose run uses the checkout at PATH (its code, its cwd)."""
+    name, _, path = text.partition("=")
+    folder = Path(path).resolve()
+    if not name or not (folder / "gridswarm" / "cli.py").is_file():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=PATH of a gridswarm checkout")
+    return name, {TREE_KEY: str(folder), "PYTHONPATH": str(folder)}
+
+
+TREE_KEY = "_LAG_TREE"
+"""A variant's key (not an environment variable) for the checkout its run uses."""
+
+
 def one_run(tmp: Path, k: int, case: tuple, variant: tuple[str, dict[str, str]]) -> dict:
     """Measure one case once and reduce it to its figures."""
     name, text, flags = case
@@ -207,13 +224,16 @@ def main() -> int:
     parser.add_argument("--variant", action="append", type=_variant, metavar="NAME:K=V,...",
                         help="also run with these environment variables (repeatable; the "
                         "runs of all variants interleave)")  # fmt: skip
+    parser.add_argument("--tree", action="append", type=_tree, metavar="NAME=PATH",
+                        help="also run with the code of the checkout at PATH, e.g. "
+                        "main=/work/main (repeatable; interleaved like --variant)")
     parser.add_argument("--probe", nargs=2, type=Path, metavar=("RUN_DIR", "OUT"),
                         help=argparse.SUPPRESS)  # fmt: skip
     args = parser.parse_args()
     if args.probe:
         return probe(*args.probe)
     cases = [c for c in CASES if not args.case or c[0] in args.case]
-    variants = [("", {}), *(args.variant or [])]
+    variants = [("", {}), *(args.variant or []), *(args.tree or [])]
     with tempfile.TemporaryDirectory(prefix="gs-lag-") as tmp:
         results = [one_run(Path(tmp), k, case, v) for k in range(args.repeat)
                    for case in cases for v in variants]  # fmt: skip

@@ -366,16 +366,23 @@ class Inlet:
         return gone
 
     def _drain(self) -> None:
-        """Go on receiving until no sample came for ``quiet_s``, ``linger_s`` at most in all
-        (what the writer still holds then is written all the same, after the subscriber goes)."""
-        hard_end = time.monotonic() + max(self.cfg.linger_s, self.cfg.quiet_s)
-        seen = self.inbox.taken if self.inbox is not None else 0
-        quiet_until = time.monotonic() + self.cfg.quiet_s
-        while (now := time.monotonic()) < min(quiet_until, hard_end) and self.writer.alive():
-            self._poll(min(_POLL_S, min(quiet_until, hard_end) - now))
-            sent = self.inbox.taken if self.inbox is not None else 0
-            if sent != seen:
-                seen, quiet_until = sent, time.monotonic() + self.cfg.quiet_s
+        """Go on receiving until no sample came and the writer took nothing for ``quiet_s``,
+        ``linger_s`` at most in all (extended while the writer is catching up, up to
+        :data:`_LINGER_MAX` times): a receiving side held up by a writer that is behind is not
+        quiet, and what it has not taken in when the subscriber goes is lost."""
+        t0 = time.monotonic()
+        seen = (-1, -1)
+        quiet_until = t0
+
+        def hard_end() -> float:
+            linger = self.cfg.linger_s * (_LINGER_MAX if self._catching_up() else 1)
+            return t0 + max(linger, self.cfg.quiet_s)
+
+        while (now := time.monotonic()) < min(quiet_until, hard_end()) and self.writer.alive():
+            self._poll(min(_POLL_S, max(quiet_until - now, 0.0)))
+            state = (self.inbox.taken if self.inbox is not None else 0, self.writer.done)
+            if state != seen or (self.inbox is not None and self.inbox.waiting):
+                seen, quiet_until = state, time.monotonic() + self.cfg.quiet_s
 
     def _router_lost(self) -> bool:
         """True once the session has had no router for ``linger_s`` (checked every

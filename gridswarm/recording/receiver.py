@@ -35,11 +35,13 @@
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import logging
 import os
 import queue
+import select
 import struct
 import threading
 import time
@@ -119,8 +121,7 @@ class SampleQueue:
         """Nanoseconds the thread waited for room in the queue."""
         self._closed = False
         self._names: dict[str, str] = {}
-        source = getattr(subscriber, "handler", subscriber)  # a Zenoh subscriber, or a pipe
-        self._thread = threading.Thread(target=self._pump, args=(source,),
+        self._thread = threading.Thread(target=self._pump, args=(subscriber.handler,),
                                         name="recorder-inbox", daemon=True)  # fmt: skip
         self._thread.start()
 
@@ -194,53 +195,98 @@ class SampleQueue:
         return self._queue.qsize()
 
 
-class PipeQueue(SampleQueue):
-    """In the writer process: the frames of the data pipe as items, in a queue of ``capacity``.
+class PipeQueue:
+    """In the writer process: the frames of the data pipe, read as the writer asks for them.
 
-    A thread of its own reads the pipe (``os.read`` lets go of the interpreter while it waits)
-    and queues every frame's item; when the queue is full it waits (counted in :attr:`full`),
-    the pipe fills and the receiving process waits in turn (and the publishers, on ``BLOCK``).
-    At the pipe's end :attr:`eof` is set; :attr:`end` is the receiving side's last control
-    record (how the recording ended), None if it ended without one (it died).
+    No thread: the writer's loop reads the pipe itself (without waiting) whenever what it has
+    read is written, so the writer process has one thread and its interpreter is never handed
+    over (a reader thread woken for every write of the receiving side waited for the
+    interpreter each time, and fell far behind). What the writer has not taken yet waits in
+    the pipe and, beyond it, in the receiving process (up to ``capacity`` messages); beyond
+    that the receiving process says so in a control record (counted in :attr:`full`: a spell
+    behind) and the publishers wait. At the pipe's end :attr:`eof` is set; :attr:`end` is the
+    receiving side's last control record (how the recording ended), None if it ended without
+    one (it died).
     """
 
+    _KEYS_MAX = 4096
+    _READ = 1 << 20
+
     def __init__(self, fd: int, capacity: int) -> None:
+        os.set_blocking(fd, False)
+        self.fd = fd
+        self.capacity = capacity
+        self.full = 0
+        self.blocked_ns = 0
         self.eof = False
         self.end: dict[str, Any] | None = None
-        super().__init__(fd, capacity)
+        self._buf = bytearray()
+        self._items: collections.deque[Item] = collections.deque()
+        self._names: dict[str, str] = {}
 
-    def _pump(self, fifo: Any) -> None:
-        fd, size, unpack, put_nowait = fifo, HEAD.size, HEAD.unpack_from, self._queue.put_nowait
-        buf, names = bytearray(), self._names
+    def __enter__(self) -> PipeQueue:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def _fill(self) -> None:
+        """Read what the pipe holds (never waits) and parse every whole frame of it."""
+        if self.eof:
+            return
         try:
-            while chunk := os.read(fd, 1 << 20):
-                buf += chunk
-                pos, n = 0, len(buf)
-                while n - pos >= size:
-                    now, pub, kl, pl = unpack(buf, pos)
-                    k0 = pos + size
-                    if k0 + kl + pl > n:
-                        break
-                    pos = k0 + kl + pl
-                    if not kl:  # the receiving side's word: how it ended, or a full backlog
-                        doc = json.loads(bytes(buf[k0:pos]))
-                        if "full" in doc:
-                            self.full += 1
-                        else:
-                            self.end = doc
-                        continue
-                    key = bytes(buf[k0:k0 + kl]).decode(errors="replace")
-                    key = names.setdefault(key, key) if len(names) < self._KEYS_MAX else key
-                    item = (now, key, bytes(buf[k0 + kl:pos]), pub)
-                    try:
-                        put_nowait(item)
-                    except queue.Full:
-                        self._wait_for_room(item, now)
-                del buf[:pos]
+            chunk = os.read(self.fd, self._READ)
+        except BlockingIOError:
+            return
         except OSError as exc:
             log.error("the recorder's writer could not read its pipe: %s", exc)
-        finally:
+            chunk = b""
+        if not chunk:
             self.eof = True
+            return
+        buf = self._buf
+        buf += chunk
+        size, unpack, append, names = HEAD.size, HEAD.unpack_from, self._items.append, \
+            self._names  # fmt: skip
+        pos, n = 0, len(buf)
+        while n - pos >= size:
+            now, pub, kl, pl = unpack(buf, pos)
+            k0 = pos + size
+            if k0 + kl + pl > n:
+                break
+            pos = k0 + kl + pl
+            if not kl:  # the receiving side's word: how it ended, or a full backlog
+                doc = json.loads(bytes(buf[k0:pos]))
+                if "full" in doc:
+                    self.full += 1
+                else:
+                    self.end = doc
+                continue
+            key = buf[k0:k0 + kl].decode(errors="replace")
+            key = names.setdefault(key, key) if len(names) < self._KEYS_MAX else key
+            append((now, key, bytes(buf[k0 + kl:pos]), pub))
+        del buf[:pos]
+
+    def try_recv(self) -> Item | None:
+        """The oldest item read, reading the pipe first if none is left; None if none."""
+        items = self._items
+        if not items:
+            self._fill()
+        return items.popleft() if items else None
+
+    def recv(self, timeout: float) -> Item | None:
+        """The oldest item, waiting up to ``timeout`` s for the pipe; None if none came."""
+        deadline = time.monotonic() + timeout
+        while (item := self.try_recv()) is None and not self.eof:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            select.select([self.fd], [], [], left)
+        return item
+
+    def pending(self) -> int:
+        """Items read and not yet taken."""
+        return len(self._items)
 
 
 class RecordLoop:
@@ -305,9 +351,7 @@ class RecordLoop:
         ended)."""
         sub = self.sub = PipeQueue(fd, self.cfg.capacity)
         with sub:
-            # this thread only, once the pipe's reader is up: the swarm gets the CPU first, and
-            # the reader (at the normal priority) keeps the pipe from filling behind a busy one
-            ordinary("recorder's writer", self.cfg.nice)
+            ordinary("recorder's writer", self.cfg.nice)  # the swarm gets the CPU first
             self._receive(sub, until=self._ended)
             self._end_spell(time.time_ns())
             self._report(force=True)
@@ -328,11 +372,11 @@ class RecordLoop:
         eof = self.sub.eof  # read first: every item is queued before it is set
         return self.stop.is_set() or (eof and self.sub.pending() == 0)
 
-    def _receive(self, sub: SampleQueue, *, until: Callable[[], bool]) -> None:
+    def _receive(self, sub: PipeQueue, *, until: Callable[[], bool]) -> None:
         """Write items until ``until()`` is true (checked between batches).
 
-        Works in batches: write everything queued, then sleep :data:`_IDLE` while the pipe
-        collects the next batch (waking per sample costs far more than the sample: about a
+        Works in batches: write everything queued, then (unless the batch was large: it is
+        behind) sleep :data:`_IDLE` while the pipe collects the next batch (waking per sample costs far more than the sample: about a
         tick of a lockstep run's CPU for every few messages).
         """
         write, try_recv = self._write, sub.try_recv
@@ -352,7 +396,7 @@ class RecordLoop:
             self.rec.poll()  # also while behind: what is written reaches the OS every flush_s
             if time.monotonic() >= self._next_gauge:
                 self._gauge(sub)
-            if n >= _BATCH_MAX:
+            if n >= _BUSY:  # behind: what waits in the pipe is read at once
                 continue
             time.sleep(_IDLE)
 
@@ -365,7 +409,7 @@ class RecordLoop:
             self.feedback.send({"done": state[0], "behind": state[1]})
             self._reported, self._next_report = state, now + _REPORT_S
 
-    def _gauge(self, sub: SampleQueue) -> None:
+    def _gauge(self, sub: PipeQueue) -> None:
         """Log (INFO) how much it holds, every :data:`_GAUGE_S`: resident memory, Python's
         allocated blocks, items waiting, messages written."""
         import sys
@@ -379,7 +423,7 @@ class RecordLoop:
         log.info("gauge: rss %d KiB, %d Python blocks, %d waiting, %d written", rss,
                  sys.getallocatedblocks(), sub.pending(), self.rec.count)
 
-    def _watch_backlog(self, sub: SampleQueue, n: int) -> None:
+    def _watch_backlog(self, sub: PipeQueue, n: int) -> None:
         """Say at once when the queue was full; end a spell of lagging once it is empty."""
         if sub.full > self._full_seen:
             if self._full_seen == 0 or self._spell is None:
@@ -483,7 +527,7 @@ class RecordLoop:
             "max_lag_s": f"{self.max_lag_ns / 1e9:.6f}",
             "stopped_by": stopped_by,
             "behind": json.dumps(self.behind),
-            "blocked_s": f"{float(end.get('blocked_s', 0.0)) + self.sub.blocked_ns / 1e9:.6f}",
+            "blocked_s": f"{float(end.get('blocked_s', 0.0)):.6f}",
             "stats_missing": json.dumps(end.get("stats_missing", [])),
             "router_lost": json.dumps(end.get("router_lost", [])),
             "startup": json.dumps(end.get("startup", {})),
@@ -505,5 +549,7 @@ _IDLE = 0.01
 _REPORT_S = 0.02
 """Longest the writer waits to tell the receiving side how far it is [s] (when that changed)."""
 _BATCH_MAX = 4096
+_BUSY = 256
+"""A batch at least this large means the writer is behind: no sleep before the next one."""
 _GAUGE_S = 30.0
 """How often the recorder logs its gauge (INFO) [s]."""

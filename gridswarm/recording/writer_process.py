@@ -61,6 +61,8 @@ _OPEN_S = 120.0
 _FINISH_S = 120.0
 """Longest wait, once the data pipe is closed, for the writer to write what it holds and finish
 the MCAP [s]; then it is ended (the file is recoverable)."""
+_SWITCH_S = 2e-4
+"""The writer process's thread switch interval [s] (the receiving process has the same)."""
 _EXIT_S = 10.0
 """Longest wait for the writer process to exit after its result [s]."""
 
@@ -294,6 +296,9 @@ def child(data_fd: int, fb_fd: int) -> int:
     """The writer process: read the configuration, open the MCAP, write until the pipe ends."""
     from gridswarm.recording.mcap.writer import McapRecording
 
+    # the pipe's reader wakes for every write of the receiving side and waits for the
+    # interpreter each time: with Python's 5 ms switch interval it fell behind a busy writer
+    sys.setswitchinterval(_SWITCH_S)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the receiving process ends this one
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
