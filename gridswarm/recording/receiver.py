@@ -376,8 +376,9 @@ class RecordLoop:
         """Write items until ``until()`` is true (checked between batches).
 
         Works in batches: write everything queued, then (unless the batch was large: it is
-        behind) sleep :data:`_IDLE` while the pipe collects the next batch (waking per sample costs far more than the sample: about a
-        tick of a lockstep run's CPU for every few messages).
+        behind) sleep :data:`_IDLE` while the pipe collects the next batch (waking per sample
+        costs far more than the sample: about a tick of a lockstep run's CPU for every few
+        messages).
         """
         write, try_recv = self._write, sub.try_recv
         while True:
