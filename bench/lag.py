@@ -21,8 +21,9 @@ Cases:
 
 ``--tree NAME=PATH`` adds runs with another checkout's code (e.g. ``main=/work/main``: before
 and after a change, interleaved in one run); ``--variant NAME:K=V,...`` runs with those
-environment variables. The load average at the start of each run is printed: on a machine shared with other work the
-absolute figures move a lot from run to run, the ratio to the probe much less.
+environment variables. The load average at the start of each run is printed: on a machine
+shared with other work the absolute figures move a lot from run to run, the ratio to the probe
+much less.
 """
 
 from __future__ import annotations
