@@ -76,8 +76,7 @@ _STREAM_DRIVER = """
 import json, sys
 from pathlib import Path
 from gridswarm.recording.mcap.writer import RunMetadata
-from gridswarm.recording.recorder import RecorderConfig
-from gridswarm.recording.writer_process import _rrd_stream
+from gridswarm.recording.recorder import RecorderConfig, _rrd_stream
 from gridswarm.recording.synthetic import synthetic_messages
 from gridswarm.recording.rrd.writer import preload
 from gridswarm.recording.rrd.series import RrdCollector

@@ -11,41 +11,35 @@
   buffer it arrived in alive (about 8 KiB a sample when messages come one per batch, measured),
   so a FIFO of 65,536 waiting samples held about half a gigabyte. The FIFO itself is kept small
   (:data:`FIFO_SAMPLES`), so the memory of what waits is bounded whatever the run's length.
-  It is what the receiving process's inbox was until the writer moved to a process of its own
-  (:mod:`gridswarm.recording.inlet` has that one, :class:`PipeQueue` the writer's side of the
-  pipe); it is kept for readers that record within one process.
-- :class:`PipeQueue`: in the writer process (:mod:`gridswarm.recording.writer_process`), the
-  frames of the pipe from the receiving process, each a stamped sample, in a queue of
-  :attr:`RecorderConfig.capacity` entries (when it is full the pipe fills, and then the
-  receiving process and the publishers wait: nothing is lost).
-- :class:`RecordLoop`: the writer process's loop. It writes the queue to the MCAP in batches
+- :class:`RecordLoop`: the main thread's loop. It writes the queue to the MCAP in batches
   (everything queued, then a short sleep: a wake-up per sample would cost more than the
-  sample), checks each message as every process does (:class:`bus.decoder.Decoder`), feeds a
-  live viewer, counts tick gaps (:class:`TickGaps`), and says at once when it falls behind: when
-  a sample arrives more than :data:`LAG_WARN_S` after it was sent, or its queue is full (the
+  sample), checks each message as every process does (:class:`bus.decoder.Decoder`), feeds the
+  ``.rrd``, counts tick gaps (:class:`TickGaps`), and says at once when it falls behind: when a
+  sample arrives more than :data:`LAG_WARN_S` after it was sent, or its queue is full (the
   publishers, on ``BLOCK``, then wait for it: nothing is lost, the run is slowed), it logs a
   warning and writes a ``behind`` event into the recording, and a ``caught_up`` event when it
   has; every such spell goes into the file's ``gridswarm.recorder`` metadata (``behind``).
-  It tells the receiving process how far it is, when it wrote a stop command and each final
-  Stats (which that process then confirms with the token :func:`bus.keys.recorded` the member
-  waits for before it closes its session), and it ends when the pipe does, with the receiving
-  side's word on how the recording ended (``stopped_by``, ``stats_missing``, ``router_lost``).
-- The end, the watch on the members and on the router: :mod:`gridswarm.recording.inlet`.
+- The end: after a stop command it goes on until every other member of the run has gone and
+  the final Stats of every member it saw are written, or ``linger_s`` passes (extended while it
+  is still catching up); for each Stats it writes it declares the token
+  :func:`bus.keys.recorded` of its member, which the member waits for before it closes its
+  session (:func:`bus.liveliness.wait_recorded`), so a process's last messages cannot be lost
+  in its session's buffers while the recorder lags. A member whose Stats never came is named
+  (metadata ``stats_missing``). A session that has lost its router (a router closes the session
+  of a receiver that holds up a blocking message for 5 s, its ``wait_before_close``) is said at
+  once and, once it has been without one for ``linger_s``, ends the recording (``stopped_by``
+  ``router lost``, metadata ``router_lost``): no stop command can reach it any more.
 """
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import json
 import logging
-import os
 import queue
-import select
-import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from bus import keys
@@ -54,8 +48,7 @@ from bus.decoder import Decoder
 from bus.realtime import elevate, ordinary
 from gridswarm.recording.mcap.writer import McapRecording, file_decoder
 
-__all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "PipeQueue", "RecordLoop", "SampleQueue",
-           "TickGaps"]
+__all__ = ["FIFO_SAMPLES", "LAG_WARN_S", "Item", "RecordLoop", "SampleQueue", "TickGaps"]
 
 log = logging.getLogger("gridswarm.recording.recorder")
 
@@ -65,10 +58,6 @@ LAG_WARN_S = 1.0
 FIFO_SAMPLES = 256
 """Capacity of the subscriber's FIFO channel, samples: Zenoh samples wait there only until the
 inbox thread has copied them out (each one holds its receive buffer)."""
-
-HEAD = struct.Struct("<qqHI")
-"""A frame's head on the pipe from the receiving process to the writer: receive ns, publish ns,
-key length (0: a control record, JSON), payload length; then the key and the payload."""
 
 Item = tuple[int, str, bytes, int]
 """A received sample as the inbox hands it on: ``(receive ns, key, payload, publish ns)``."""
@@ -195,123 +184,33 @@ class SampleQueue:
         return self._queue.qsize()
 
 
-class PipeQueue:
-    """In the writer process: the frames of the data pipe, read as the writer asks for them.
-
-    No thread: the writer's loop reads the pipe itself (without waiting) whenever what it has
-    read is written, so the writer process has one thread and its interpreter is never handed
-    over (a reader thread woken for every write of the receiving side waited for the
-    interpreter each time, and fell far behind). What the writer has not taken yet waits in
-    the pipe and, beyond it, in the receiving process (up to ``capacity`` messages); beyond
-    that the receiving process says so in a control record (counted in :attr:`full`: a spell
-    behind) and the publishers wait. At the pipe's end :attr:`eof` is set; :attr:`end` is the
-    receiving side's last control record (how the recording ended), None if it ended without
-    one (it died).
-    """
-
-    _KEYS_MAX = 4096
-    _READ = 1 << 20
-
-    def __init__(self, fd: int, capacity: int) -> None:
-        os.set_blocking(fd, False)
-        self.fd = fd
-        self.capacity = capacity
-        self.full = 0
-        self.blocked_ns = 0
-        self.eof = False
-        self.end: dict[str, Any] | None = None
-        self._buf = bytearray()
-        self._items: collections.deque[Item] = collections.deque()
-        self._names: dict[str, str] = {}
-
-    def __enter__(self) -> PipeQueue:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-    def _fill(self) -> None:
-        """Read what the pipe holds (never waits) and parse every whole frame of it."""
-        if self.eof:
-            return
-        try:
-            chunk = os.read(self.fd, self._READ)
-        except BlockingIOError:
-            return
-        except OSError as exc:
-            log.error("the recorder's writer could not read its pipe: %s", exc)
-            chunk = b""
-        if not chunk:
-            self.eof = True
-            return
-        buf = self._buf
-        buf += chunk
-        size, unpack, append, names = HEAD.size, HEAD.unpack_from, self._items.append, \
-            self._names  # fmt: skip
-        pos, n = 0, len(buf)
-        while n - pos >= size:
-            now, pub, kl, pl = unpack(buf, pos)
-            k0 = pos + size
-            if k0 + kl + pl > n:
-                break
-            pos = k0 + kl + pl
-            if not kl:  # the receiving side's word: how it ended, or a full backlog
-                doc = json.loads(bytes(buf[k0:pos]))
-                if "full" in doc:
-                    self.full += 1
-                else:
-                    self.end = doc
-                continue
-            key = buf[k0:k0 + kl].decode(errors="replace")
-            key = names.setdefault(key, key) if len(names) < self._KEYS_MAX else key
-            append((now, key, bytes(buf[k0 + kl:pos]), pub))
-        del buf[:pos]
-
-    def try_recv(self) -> Item | None:
-        """The oldest item read, reading the pipe first if none is left; None if none."""
-        items = self._items
-        if not items:
-            self._fill()
-        return items.popleft() if items else None
-
-    def recv(self, timeout: float) -> Item | None:
-        """The oldest item, waiting up to ``timeout`` s for the pipe; None if none came."""
-        deadline = time.monotonic() + timeout
-        while (item := self.try_recv()) is None and not self.eof:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return None
-            select.select([self.fd], [], [], left)
-        return item
-
-    def pending(self) -> int:
-        """Items read and not yet taken."""
-        return len(self._items)
-
-
 class RecordLoop:
-    """The writer process's loop, on its main thread; see the module.
+    """The receive-and-write loop, on the main thread (so signals are seen); see the module.
 
     Parameters
     ----------
+    session : zenoh.Session
+        The recorder's session.
     cfg : gridswarm.recording.recorder.RecorderConfig
         What to record.
     rec : McapRecording
         The open MCAP.
     stop : threading.Event
-        Set by a signal (SIGTERM: the recording ends at once, the file finished).
+        Set by a signal.
     stream : gridswarm.recording.rrd.writer.RrdStream
         What is fed while recording: a live viewer, if any (``run.rrd`` is written at the end).
-    feedback : gridswarm.recording.writer_process.Feedback
-        Where the receiving process hears what was written (items, a stop command, Stats).
+    startup : dict, optional
+        Wall times (ns) of the process's start-up steps; ``ready`` is added once it records,
+        and the whole goes into the file (metadata ``startup``).
     """
 
-    def __init__(self, cfg: Any, rec: McapRecording, stop: threading.Event, stream: Any,
-                 feedback: Any) -> None:  # fmt: skip
+    def __init__(self, session: Any, cfg: Any, rec: McapRecording, stop: threading.Event,
+                 stream: Any, startup: dict[str, int] | None = None) -> None:  # fmt: skip
+        self.startup = startup if startup is not None else {}
+        self.session = session
         self.cfg = cfg
         self.rec = rec
         self.stop = stop
-        self.feedback = feedback
         self.gaps = TickGaps()
         self.max_lag_ns = 0
         self.stop_key = keys.stop(cfg.run)
@@ -325,10 +224,15 @@ class RecordLoop:
         self._last_lag = 0
         self._next_gauge = 0.0
         self._full_seen = 0
-        self.taken = 0
-        """Items taken from the pipe and written."""
-        self._reported: tuple[int, bool] = (0, False)
-        self._next_report = 0.0
+        self._acks: dict[keys.Member, Any] = {}  # liveliness tokens: Stats recorded
+        self.stats_missing: list[str] = []
+        self.router_lost: list[float] = []
+        """Wall times (s since the epoch) at which the session was found without its router."""
+        self._unlinked_since: float | None = None
+        self._next_router_check = 0.0
+        self._closed_links = _ClosedLinks()
+        self._closed_seen = 0
+        self._last_rx = 0.0
         meta = rec.metadata
         # realtime agents compute on the newest state only, so their set points skip ticks
         # when they fall behind: only the plant's states come every tick there
@@ -339,46 +243,113 @@ class RecordLoop:
         last = file_decoder(meta).last  # a file's checks, and live a tick window from the start
         self.decoder = Decoder(cfg.run, n_dg=meta.n_dg, ts=meta.ts, last=last,
                                   now=None if cfg.segment else 0)
+        self.on_stop: Callable[[], object] | None = None
+        """Called once the recording is told to stop (the Rerun SDK's import starts there)."""
         self.collector = None
         if stream.active:
             from gridswarm.recording.rrd.series import RrdCollector
 
             self.collector = RrdCollector()
 
-    def run(self, fd: int) -> dict[str, Any]:
-        """Write what comes through the pipe ``fd`` until it ends; the counters (fields of
-        ``gridswarm.recording.recorder.RecorderResult``; the receiving side adds how it
-        ended)."""
-        sub = self.sub = PipeQueue(fd, self.cfg.capacity)
-        with sub:
-            ordinary("recorder's writer", self.cfg.nice)  # the swarm gets the CPU first
-            self._receive(sub, until=self._ended)
-            self._end_spell(time.time_ns())
-            self._report(force=True)
-        end = sub.end
-        if end is None and not self.stop.is_set():
-            log.error("the recorder's receiving process ended without finishing the "
-                      "recording: what it had passed on is written")  # fmt: skip
-        self.rec.extra_final.update(self._final_extra(end or {}))
+    def run(self) -> dict[str, Any]:
+        """Record until stopped; the counters (the fields of
+        ``gridswarm.recording.recorder.RecorderResult``)."""
+        import zenoh
+
+        from bus.liveliness import AliveWatcher, declare_alive
+
+        cfg = self.cfg
+        try:
+            with (
+                self.session.declare_subscriber(
+                    keys.all(cfg.run), zenoh.handlers.FifoChannel(FIFO_SAMPLES)
+                ) as subscriber,
+                _stamp(self.startup, "subscribed"),
+                SampleQueue(subscriber, cfg.capacity) as sub,
+                AliveWatcher(self.session, keys.alive_all(cfg.run)) as watcher,
+                declare_alive(self.session, keys.alive(cfg.run, "recorder", self.ident)),
+                self._closed_links.watching(self.session),
+            ):
+                self.startup["ready"] = time.time_ns()
+                log.info("recording %s to %s", keys.all(cfg.run), cfg.mcap_path)
+                _prioritise(self.realtime, cfg.nice)
+                self.sub = sub
+                self._receive(sub, until=self._stop_requested)
+                if self.on_stop is not None:
+                    self.on_stop()
+                if self.stopped_by == "stop command":
+                    self._receive(sub, until=self._others(watcher))
+                self._drain(sub)
+                self._end_spell(time.time_ns())
+        finally:
+            for token in self._acks.values():
+                token.undeclare()
+        self.rec.extra_final.update(self._final_extra())
         return {
             "messages": self.rec.count, "invalid": self.rec.invalid,
             "per_kind": dict(self.rec.per_kind), "gaps": dict(self.gaps.missing),
             "rejected": dict(self.decoder.rejected), "max_lag_s": self.max_lag_ns / 1e9,
-            "behind": list(self.behind),
+            "stopped_by": self.stopped_by, "behind": list(self.behind),
+            "stats_missing": list(self.stats_missing),
         }  # fmt: skip
 
-    def _ended(self) -> bool:
-        """True once the pipe has ended and every item is written, or on SIGTERM."""
-        eof = self.sub.eof  # read first: every item is queued before it is set
-        return self.stop.is_set() or (eof and self.sub.pending() == 0)
+    def _stop_requested(self) -> bool:
+        if self.stop.is_set() and not self.stopped_by:
+            self.stopped_by = "signal"
+        return bool(self.stopped_by)
 
-    def _receive(self, sub: PipeQueue, *, until: Callable[[], bool]) -> None:
+    def _others(self, watcher: Any) -> Callable[[], bool]:
+        """A predicate for after the stop command: True once no process but the launcher and
+        recorders is alive and the final Stats of every member seen are written; or, for Stats
+        still owed then, :data:`_STATS_GRACE_S` after the queue was first seen empty (a process
+        that was killed publishes none); or ``linger_s`` after the stop, extended while the
+        recorder is still catching up or a member is still there (up to :data:`_LINGER_MAX`
+        times ``linger_s``).
+
+        No wall-clock judgment decides that a member's Stats will not come while that member
+        is alive: it holds its token until the Stats is confirmed (:func:`keys.recorded`). A
+        quiet spell of the queue was such a judgment, and a recorder starved of CPU (niced, on
+        a loaded machine) could see one while the Stats still waited in its subscriber."""
+        mine = tuple(f"/alive/{role}/" for role in ("recorder", "launcher"))
+        t_stop = time.monotonic()
+        linger = self.cfg.linger_s
+        idle_since: list[float] = []
+
+        def others(tokens: set[str]) -> set[keys.Member]:
+            return {keys.member(k) for k in tokens if not any(part in k for part in mine)}
+
+        def gone() -> bool:
+            if self.stop.is_set():
+                return True
+            now = time.monotonic()
+            present = others(set(watcher.present))
+            owed = (present | others(set(watcher.lost))) - self.stats_from
+            if not present and not owed:
+                return True
+            catching_up = self._spell is not None or self.sub.pending() > 0
+            if not catching_up:
+                idle_since.append(now)
+            # a member still there waits for its Stats to be confirmed: give it time
+            longer = catching_up or bool(present)
+            over = now - t_stop > (linger * _LINGER_MAX if longer else linger)
+            waited = not present and bool(idle_since) and now - idle_since[0] > _STATS_GRACE_S
+            if over or waited:
+                self.stats_missing = sorted(map(str, owed))
+                if owed:
+                    log.warning("finishing without the final counters of %s (%s)",
+                                ", ".join(self.stats_missing),
+                                "still running" if present else "gone without them")
+                return True
+            return False
+
+        return gone
+
+    def _receive(self, sub: SampleQueue, *, until: Callable[[], bool]) -> None:
         """Write items until ``until()`` is true (checked between batches).
 
-        Works in batches: write everything queued, then (unless the batch was large: it is
-        behind) sleep :data:`_IDLE` while the pipe collects the next batch (waking per sample
-        costs far more than the sample: about a tick of a lockstep run's CPU for every few
-        messages).
+        Works in batches: write everything queued, then sleep :data:`_IDLE` while the FIFO
+        channel collects the next batch (waking per sample costs far more than the sample:
+        about a tick of a lockstep run's CPU for every few messages).
         """
         write, try_recv = self._write, sub.try_recv
         while True:
@@ -388,29 +359,62 @@ class RecordLoop:
                 n += 1
                 if n >= _BATCH_MAX:
                     break  # under load, look at the clock and the flags now and then
-            self.taken += n
             self._watch_backlog(sub, n)
-            self._report()
+            if n:
+                self._last_rx = time.monotonic()
             if until():
                 return
             self._push_rrd()
             self.rec.poll()  # also while behind: what is written reaches the OS every flush_s
             if time.monotonic() >= self._next_gauge:
                 self._gauge(sub)
-            if n >= _BUSY:  # behind: what waits in the pipe is read at once
+            if self._router_lost():
+                return
+            if n >= _BATCH_MAX:
                 continue
             time.sleep(_IDLE)
 
-    def _report(self, force: bool = False) -> None:
-        """Tell the receiving side how far it is (items written, behind or not), when that
-        changed, at most every :data:`_REPORT_S` unless ``force``."""
-        state = (self.taken, self._spell is not None)
-        now = time.monotonic()
-        if state != self._reported and (force or now >= self._next_report):
-            self.feedback.send({"done": state[0], "behind": state[1]})
-            self._reported, self._next_report = state, now + _REPORT_S
+    def _router_lost(self) -> bool:
+        """True once the session has had no router for ``linger_s`` (checked every
+        :data:`_ROUTER_CHECK_S`): the recording then ends, and says why.
 
-    def _gauge(self, sub: PipeQueue) -> None:
+        A router closes the session of a receiver that holds up a blocking message for longer
+        than its ``congestion_control/block/wait_before_close`` (5 s by default): a recorder
+        starved of CPU for that long lost its router, and with it every message after (the
+        publishers, no longer held up, went on), the stop command included, and waited for
+        that stop for ever."""
+        now = time.monotonic()
+        if now < self._next_router_check:
+            return False
+        self._next_router_check = now + _ROUTER_CHECK_S
+        try:
+            linked = bool(self.session.info.routers_zid()) or bool(self.session.info.peers_zid())
+        except Exception:  # a closed session
+            linked = False
+        closed = self._closed_links.count
+        if closed > self._closed_seen or (not linked and self._unlinked_since is None):
+            self._closed_seen = closed
+            self._unlinked_since = now
+            log.error("the recorder lost its router (a router closes the session of a "
+                      "receiver that holds it up for longer than its wait_before_close): "
+                      "messages sent until it has it again are not recorded")  # fmt: skip
+            self.router_lost.append(round(time.time(), 3))
+        since = self._unlinked_since
+        if since is None:
+            return False
+        if linked and self._last_rx > since:  # samples flow again
+            log.warning("the recorder has its router again after %.1f s: what was sent "
+                        "in between is missing", self._last_rx - since)  # fmt: skip
+            self._unlinked_since = None
+            return False
+        if now - max(since, self._last_rx) < self.cfg.linger_s:
+            return False
+        self.stopped_by = self.stopped_by or "router lost"
+        log.error("%s for %.0f s after its router was lost: the recording ends here",
+                  "nothing received" if linked else "no router", now - since)  # fmt: skip
+        return True
+
+    def _gauge(self, sub: SampleQueue) -> None:
         """Log (INFO) how much it holds, every :data:`_GAUGE_S`: resident memory, Python's
         allocated blocks, items waiting, messages written."""
         import sys
@@ -424,7 +428,7 @@ class RecordLoop:
         log.info("gauge: rss %d KiB, %d Python blocks, %d waiting, %d written", rss,
                  sys.getallocatedblocks(), sub.pending(), self.rec.count)
 
-    def _watch_backlog(self, sub: PipeQueue, n: int) -> None:
+    def _watch_backlog(self, sub: SampleQueue, n: int) -> None:
         """Say at once when the queue was full; end a spell of lagging once it is empty."""
         if sub.full > self._full_seen:
             if self._full_seen == 0 or self._spell is None:
@@ -482,6 +486,20 @@ class RecordLoop:
             self.stream.push(self.collector.drain(meta))
             self.stream.finish(self.collector.drain(meta))
 
+    def _drain(self, sub: SampleQueue) -> None:
+        """Write what is still queued, until the queue stays empty for ``quiet_s``.
+
+        Bounded by ``linger_s`` in all, so a publisher that never stops cannot keep it open.
+        """
+        quiet_until = time.monotonic() + self.cfg.quiet_s
+        hard_end = time.monotonic() + max(self.cfg.linger_s, self.cfg.quiet_s)
+        while (now := time.monotonic()) < min(quiet_until, hard_end):
+            item = sub.recv(min(quiet_until, hard_end) - now)
+            if item is None:
+                continue
+            self._write(item)
+            quiet_until = time.monotonic() + self.cfg.quiet_s
+
     def _write(self, item: Item) -> None:
         now, key, data, pub = item
         lag = self._last_lag = now - pub
@@ -501,7 +519,6 @@ class RecordLoop:
             stop = msg.action == "stop" and key == self.stop_key
             if stop and not self.stopped_by:
                 self.stopped_by = "stop command"
-                self.feedback.send({"stop": self.stopped_by})
         elif isinstance(msg, bm.Stats):
             self._recorded(keys.Member(msg.role, msg.id))
         if isinstance(msg, self.every_tick):
@@ -510,29 +527,54 @@ class RecordLoop:
             self.collector.feed(now, msg)
 
     def _recorded(self, member: keys.Member) -> None:
-        """A member's final Stats is written: the receiving side confirms it with a token."""
-        if member not in self.stats_from:
-            self.stats_from.add(member)
-            self._report(force=True)  # the Stats and all before it: written
-            self.feedback.send({"stats": [member.role, member.id]})
+        """A member's final Stats is written: say so with a token it waits for."""
+        self.stats_from.add(member)
+        if member not in self._acks:
+            try:
+                self._acks[member] = self.session.liveliness().declare_token(
+                    keys.recorded(self.cfg.run, member.role, member.id))
+            except Exception as exc:  # a closed session, a refusal: the member times out
+                log.info("could not confirm %s's final counters: %s", member, exc)
 
-    def _final_extra(self, end: dict[str, Any]) -> dict[str, str]:
-        """The counters of the file's ``gridswarm.recorder`` metadata; ``end`` is how the
-        receiving side ended it (empty if it died: ``stopped_by`` ``receiver lost``)."""
-        stopped_by = str(end.get("stopped_by") or ("signal" if self.stop.is_set()
-                                                   else "receiver lost"))  # fmt: skip
+    def _final_extra(self) -> dict[str, str]:
         return {
             "rejected": json.dumps(dict(sorted(self.decoder.rejected.items()))),
             "reject_reasons": json.dumps(dict(sorted(self.decoder.reasons.items()))),
             "gaps": json.dumps(self.gaps.missing),
             "max_lag_s": f"{self.max_lag_ns / 1e9:.6f}",
-            "stopped_by": stopped_by,
+            "stopped_by": self.stopped_by or "end",
             "behind": json.dumps(self.behind),
-            "blocked_s": f"{float(end.get('blocked_s', 0.0)):.6f}",
-            "stats_missing": json.dumps(end.get("stats_missing", [])),
-            "router_lost": json.dumps(end.get("router_lost", [])),
-            "startup": json.dumps(end.get("startup", {})),
+            "blocked_s": f"{self.sub.blocked_ns / 1e9:.6f}",
+            "stats_missing": json.dumps(self.stats_missing),
+            "router_lost": json.dumps(self.router_lost),
+            "startup": json.dumps(self.startup),
         }
+
+
+class _ClosedLinks:
+    """Counts the session's transports to a router that closed (a router that closed the
+    session, even one the session at once reconnects to: what was sent in between is lost)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def _seen(self, event: Any) -> None:
+        # only a router's: in peer mode a member that ends (or is killed) closes its own link
+        if "DELETE" in str(event.kind) and "ROUTER" in str(event.transport.whatami).upper():
+            self.count += 1
+
+    @contextlib.contextmanager
+    def watching(self, session: Any) -> Iterator[None]:
+        """Count while the ``with`` block runs (nothing, where Zenoh has no such listener)."""
+        declare = getattr(session.info, "declare_transport_events_listener", None)
+        if declare is None:
+            yield
+            return
+        listener = declare(self._seen, history=False)
+        try:
+            yield
+        finally:
+            listener.undeclare()
 
 
 def _prioritise(realtime: bool, nice: int) -> None:
@@ -544,13 +586,23 @@ def _prioritise(realtime: bool, nice: int) -> None:
     ordinary("recorder's writer", nice)  # this thread's only
 
 
+@contextlib.contextmanager
+def _stamp(times: dict[str, int], name: str) -> Iterator[None]:
+    """Note the wall time (ns) as ``times[name]``, inside a ``with`` list."""
+    times[name] = time.time_ns()
+    yield
+
+
 _LAG_WARN_NS = int(LAG_WARN_S * 1e9)
 _IDLE = 0.01
 """Sleep between batches [s]; a batch of a lockstep run is some ten ticks' messages."""
-_REPORT_S = 0.02
-"""Longest the writer waits to tell the receiving side how far it is [s] (when that changed)."""
+_STATS_GRACE_S = 2.0
+"""After the others have gone and the queue is empty, how long to wait for Stats still owed
+by one of them [s] (a member waits for its Stats to be confirmed before it goes)."""
+_LINGER_MAX = 3
+"""After a stop, how many times ``linger_s`` the recorder waits while it is catching up."""
+_ROUTER_CHECK_S = 1.0
+"""How often the recorder checks that its session still has its router [s]."""
 _BATCH_MAX = 4096
-_BUSY = 256
-"""A batch at least this large means the writer is behind: no sleep before the next one."""
 _GAUGE_S = 30.0
 """How often the recorder logs its gauge (INFO) [s]."""

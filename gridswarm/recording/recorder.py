@@ -2,15 +2,11 @@
 
 This module is the process: its parameters (:class:`RecorderConfig`), what it did
 (:class:`RecorderResult`), the run's metadata and the launcher's config it records, its command
-line. It is two processes: this one takes the samples in, stamps them and passes their bytes
-through a pipe to a writer process of its own (:mod:`gridswarm.recording.inlet`,
-:mod:`gridswarm.recording.writer_process`), whose loop writes them
-(:mod:`gridswarm.recording.receiver`); so the interpreter that stamps never waits for the one
-that writes.
+line. The loop that takes the samples in and writes them is :mod:`gridswarm.recording.receiver`.
 
 It joins the run's router, subscribes to ``gs/<run>/**`` and writes every sample to
 ``<out>/run.mcap`` at a lowered CPU priority (:data:`NICE`: the plant and the agents are a
-tick's critical path; only the writer process's, so the receive stamps are not late by it), and
+tick's critical path; only the writing thread's, so the receive stamps are not late by it), and
 only then declares its liveliness token ``gs/<run>/alive/recorder/main``: that token is its
 readiness. The log channel of every process of the run is declared at the start, so two runs
 of a scenario have the same channels whether a process logged anything or not. What waits for
@@ -65,8 +61,8 @@ from typing import Any
 from bus import keys
 from bus.joining import SPAWNED_ENV
 from gridswarm.exceptions import RecordingError
-from gridswarm.recording.mcap.writer import RunMetadata
-from gridswarm.recording.receiver import LAG_WARN_S
+from gridswarm.recording.mcap.writer import McapRecording, RunMetadata
+from gridswarm.recording.receiver import LAG_WARN_S, RecordLoop
 
 __all__ = [
     "NICE",
@@ -85,7 +81,7 @@ NICE = 10
 The recorder only has to keep up on average (a queue, publishers on ``BLOCK``), while the
 plant and the agents are a lockstep tick's critical path: on a machine with fewer cores than
 processes they should get the CPU first (measured on 2 cores: see ``bench/bus.py``). Only the
-writer process: with the receiving one lowered, the thread that stamps each sample's receive
+writing thread: with the whole process lowered, the thread that stamps each sample's receive
 time waited for the CPU too (``bench/lag.py``).
 """
 
@@ -234,14 +230,14 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
         attachments.append((Path(cfg.scenario).name, read_input(cfg.scenario, what="scenario")))
     _check_free(cfg)
     mode = cfg.mode or DEFAULT_MODE
+    if cfg.rrd and cfg.viewer:  # streamed from the start; a file alone is written at the end
+        from gridswarm.recording.rrd import writer as rrd
+
+        rrd.preload()
     t0 = time.monotonic()
     from bus.buslog import log_to_bus
-    from gridswarm.recording.inlet import Inlet
-    from gridswarm.recording.writer_process import WriterProcess
 
-    # the writer first: its start-up overlaps the session's and the config's
-    with (WriterProcess(on_message=lambda msg: None) as writer,
-          open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
+    with (open_session(list(cfg.connect), mode=mode) as session,  # type: ignore[arg-type]
           contextlib.ExitStack() as stack):  # fmt: skip
 
         def to_bus() -> None:
@@ -253,39 +249,35 @@ def main(cfg: RecorderConfig, stop: threading.Event | None = None,
         meta, extra = _with_config(session, cfg, meta)
         attachments += extra
         startup["config"] = time.time_ns()
-        init: dict[str, Any] = {"cfg": cfg, "meta": meta, "attachments": attachments,
-                                "level": logging.getLogger().getEffectiveLevel()}  # fmt: skip
-        writer.open(init)
-        startup["opened"] = init["opened"]
         needed = True
-        loop = Inlet(session, cfg, writer, stop, startup, realtime=meta.mode == "realtime")
-        if cfg.rrd and not cfg.viewer:  # the SDK's import is not on the run's start
-            from gridswarm.recording.rrd import writer as rrd
+        with McapRecording(
+            cfg.mcap_path, meta, attachments=attachments, flush_s=cfg.flush_s, force=cfg.force
+        ) as rec:
+            startup["opened"] = time.time_ns()
+            with _rrd_stream(cfg, rec.metadata) as stream:
+                loop = RecordLoop(session, cfg, rec, stop, stream, startup)
+                if cfg.rrd and not cfg.viewer:  # the SDK's import is not on the run's start
+                    from gridswarm.recording.rrd import writer as rrd
 
-            loop.on_stop = rrd.preload_in_background  # not while it records
-        if cfg.standby:  # all set but the subscriber: wait until told
-            needed = _stand_by(go or threading.Event(), stop)
-            startup["activated"] = time.time_ns()
-            if needed:
-                to_bus()
-        if not needed:
-            writer.send_end({"stopped_by": "standby, not needed"}, 10.0)
-            writer.wait_result()
-            result = RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
-        else:
-            result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
-        code = writer.stop(10.0)
-        if code and result.stopped_by != "writer lost":
-            log.error("the recorder's writer process exited with code %s", code)
-    if not needed:  # a standby that was not needed leaves no segment behind
-        cfg.mcap_path.unlink(missing_ok=True)
-    elif cfg.rrd and result.stopped_by != "writer lost":
-        t_rrd = time.monotonic()
-        result.rrd = _rrd_from_recording(cfg)
-        result.rrd_s = time.monotonic() - t_rrd
-    result.wall_s = time.monotonic() - t0
-    result.max_rss_kb = max(resource.getrusage(who).ru_maxrss  # the larger of the two halves
-                            for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+                    loop.on_stop = rrd.preload_in_background  # not while it records
+                if cfg.standby:  # all set but the subscriber: wait until told
+                    needed = _stand_by(go or threading.Event(), stop)
+                    startup["activated"] = time.time_ns()
+                    if needed:
+                        to_bus()
+                if not needed:
+                    result = RecorderResult(mcap=cfg.mcap_path, stopped_by="standby, not needed")
+                else:
+                    result = RecorderResult(mcap=cfg.mcap_path, **loop.run())
+                loop.finish_rrd()
+        if not needed:  # a standby that was not needed leaves no segment behind
+            cfg.mcap_path.unlink(missing_ok=True)
+        elif cfg.rrd:
+            t_rrd = time.monotonic()
+            result.rrd = _rrd_from_recording(cfg)
+            result.rrd_s = time.monotonic() - t_rrd
+        result.wall_s = time.monotonic() - t0
+    result.max_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     _say(result)
     return result
 
@@ -391,6 +383,20 @@ def _fetch_config(session: Any, run: str, timeout: float) -> dict | None:
     return doc
 
 
+def _rrd_stream(cfg: RecorderConfig, meta: RunMetadata) -> Any:
+    """What is streamed while recording: to the viewer, if one was asked for (else nothing).
+
+    ``run.rrd`` is not written here: the Rerun SDK keeps an index entry of every chunk a file
+    sink writes until the file closes (for the file's footer), about 1.6 KB a chunk, two chunks
+    a second per series when fed every half second, which grew the recorder with the run
+    (57 MB over ten minutes at 200 Hz). :func:`_rrd_from_recording` writes it at the end.
+    """
+    from gridswarm.recording.rrd.writer import RrdStream
+
+    return RrdStream(cfg.run, None, viewer=cfg.viewer, edges=meta.edges, pins=meta.pins,
+                     every_s=_RRD_EVERY_S)  # fmt: skip
+
+
 def _rrd_from_recording(cfg: RecorderConfig) -> Path | None:
     """Write ``run.rrd`` from the finished MCAP, in batches (the failover's rebuild, too)."""
     from gridswarm.recording.rrd.writer import rrd_from_mcap
@@ -406,6 +412,10 @@ def _rrd_from_recording(cfg: RecorderConfig) -> Path | None:
         log.warning("run.rrd not written: %s (gridswarm replay %s --to-rrd makes it)",
                     os_error_line(exc), cfg.mcap_path)
         return None
+
+
+_RRD_EVERY_S = 0.5
+"""How often the recorder hands its points to a live viewer [s] (bounds its memory)."""
 
 
 def _say(result: RecorderResult) -> None:
@@ -488,4 +498,4 @@ def _run(args: Any) -> int:
         }),
         flush=True,
     )  # fmt: skip
-    return 1 if result.stopped_by == "writer lost" else 0
+    return 0
