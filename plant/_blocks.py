@@ -21,7 +21,6 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from plant.exceptions import IntegrationError
 
@@ -203,6 +202,8 @@ def _schur_solver(s: sp.csc_matrix) -> Callable[[np.ndarray], np.ndarray]:
 def splu_solver(w: sp.spmatrix) -> Callable[[np.ndarray], np.ndarray]:
     """``r -> W^-1 r`` by one sparse LU of ``w``; a singular or non-finite factorisation is an
     :class:`~plant.exceptions.IntegrationError`."""
+    import scipy.sparse.linalg as spla  # here: the small dense systems never need it
+
     try:
         lu = spla.splu(w)
     except RuntimeError as exc:  # "Factor is exactly singular"

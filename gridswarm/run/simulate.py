@@ -5,24 +5,38 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gridswarm.experiment.engine import SimResult, sim_report, simulate
 from gridswarm.experiment.events import diverged_line, event_label, exit_code
-from gridswarm.experiment.scenario import Experiment, load_scenario
 from gridswarm.run.options import parse_seed
 from gridswarm.run_folders import new_run_id, run_dir
 
 if TYPE_CHECKING:
-    pass
+    from gridswarm.experiment.engine import SimResult, sim_report, simulate
+    from gridswarm.experiment.scenario import Experiment
+    from gridswarm.recording.rrd.aside import RrdAside
 
 __all__ = ["SimResult", "main", "print_summary", "register", "sim_report", "simulate"]
 
 log = logging.getLogger(__name__)
+
+_ENGINE = ("SimResult", "sim_report", "simulate")
+"""Names of :mod:`gridswarm.experiment.engine` also found here, imported when first asked for
+(the engine, its plant and scipy are imported by :func:`main` after the ``.rrd`` writer's child
+has started)."""
+
+
+def __getattr__(name: str) -> object:
+    if name in _ENGINE:
+        from gridswarm.experiment import engine
+
+        return getattr(engine, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main(
@@ -39,17 +53,35 @@ def main(
 
     ``seed`` overrides the scenario's ``run.seed`` (the link models' random streams), as
     ``gridswarm run --seed`` does. Returns the report (:func:`sim_report`).
+
+    Unless this process has imported the Rerun SDK already, ``run.rrd`` is written by a child
+    started first (:class:`gridswarm.recording.rrd.aside.RrdAside`): its import of the SDK runs
+    while this process loads the scenario and simulates, and its write while the report (and
+    the plots) are made; the command waits for it and fails with its error.
     """
-    exp = load_scenario(scenario, force=force)
-    if exp.scenario.run.mode == "realtime":
-        log.warning("%s: simulate runs in lockstep; the realtime mode (wall-clock delays, "
-                    "deadlines) needs gridswarm run", scenario)
-    seed = exp.scenario.run.seed if seed is None else seed
-    run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
-    folder = run_dir(run_id, out, force=force)
-    result = _with_progress(exp, seed)
-    report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
-    _write_run(folder, exp, result, report, viewer, plots)
+    with contextlib.ExitStack() as stack:
+        aside = None
+        if "rerun" not in sys.modules:
+            from gridswarm.recording.rrd.aside import RrdAside
+
+            aside = stack.enter_context(RrdAside(logging.getLogger().getEffectiveLevel()))
+        from gridswarm.experiment.engine import sim_report
+        from gridswarm.experiment.scenario import load_scenario
+
+        exp = load_scenario(scenario, force=force)
+        if exp.scenario.run.mode == "realtime":
+            log.warning("%s: simulate runs in lockstep; the realtime mode (wall-clock delays, "
+                        "deadlines) needs gridswarm run", scenario)
+        seed = exp.scenario.run.seed if seed is None else seed
+        run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
+        folder = run_dir(run_id, out, force=force)
+        result = _with_progress(exp, seed)
+        if aside is not None:
+            from gridswarm.recording.rrd.series import simulation_input
+
+            aside.send(simulation_input(exp, result, run_id), folder / "run.rrd", viewer)
+        report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
+        _write_run(folder, exp, result, report, viewer, plots, aside)
     if as_json:
         sys.stdout.write(json.dumps(report) + "\n")
     else:
@@ -60,12 +92,12 @@ def main(
 
 
 def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
-               viewer: str | None, plots: bool = False) -> None:
-    """Plots (when asked), ``run.rrd``, then ``report.json`` (what marks a folder as holding a
-    run), each written whole or not at all; on an error (a full or read-only disk) the files
-    this call wrote are removed again, so the folder never looks like a finished run."""
+               viewer: str | None, plots: bool = False, aside: RrdAside | None = None) -> None:
+    """Plots (when asked), ``run.rrd`` (from ``aside``, sent its data already, when given),
+    then ``report.json`` (what marks a folder as holding a run), each written whole or not at
+    all; on an error (a full or read-only disk) the files this call wrote are removed again,
+    so the folder never looks like a finished run."""
     from gridswarm.files import write_atomic
-    from gridswarm.recording.rrd import writer as rrd
 
     written: list[Path] = []
     try:
@@ -73,8 +105,13 @@ def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
             from gridswarm.experiment.plots import plot_runs
 
             written += plot_runs([(report["run"], result.traj)], folder)
-        written.append(rrd.write_simulation(exp, result, folder / "run.rrd", report["run"],
-                                            viewer=viewer))
+        if aside is not None:
+            written.append(aside.result())
+        else:
+            from gridswarm.recording.rrd import writer as rrd
+
+            written.append(rrd.write_simulation(exp, result, folder / "run.rrd", report["run"],
+                                                viewer=viewer))
         write_atomic(folder / "report.json", json.dumps(report, indent=2) + "\n")
     except BaseException:
         for path in written:
@@ -83,6 +120,8 @@ def _write_run(folder: Path, exp: Experiment, result: SimResult, report: dict,
 
 
 def _with_progress(exp: Experiment, seed: int | None = None) -> SimResult:
+    from gridswarm.experiment.engine import simulate
+
     if not sys.stderr.isatty():
         return simulate(exp, seed=seed)
     from rich.progress import Progress
