@@ -75,11 +75,14 @@ def main(
         seed = exp.scenario.run.seed if seed is None else seed
         run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
         folder = run_dir(run_id, out, force=force)
+        if aside is not None:
+            aside.open(run_id, folder / "run.rrd", viewer=viewer, edges=exp.graph.edges,
+                       pins=exp.pins)
         result = _with_progress(exp, seed)
         if aside is not None:
             from gridswarm.recording.rrd.series import simulation_input
 
-            aside.send(simulation_input(exp, result, run_id), folder / "run.rrd", viewer)
+            aside.send(simulation_input(exp, result, run_id))
         report = sim_report(exp, result, run=run_id, scenario=str(scenario), seed=seed)
         _write_run(folder, exp, result, report, viewer, plots, aside)
     if as_json:

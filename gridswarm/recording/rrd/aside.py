@@ -2,23 +2,25 @@
 largest part of a short command's fixed cost) runs beside the command's own work.
 
 ``gridswarm simulate`` starts a :class:`RrdAside` as its first act. The child imports the SDK and
-the writer (:func:`gridswarm.recording.rrd.writer.preload`) while the parent loads the scenario and
-simulates, then waits for one :class:`gridswarm.recording.rrd.series.RrdInput` on its stdin (a
-pickle, from a thread of the parent, so the parent never waits on the pipe), writes it with
-:func:`gridswarm.recording.rrd.writer.write_rrd` (as ``<path>.part``, renamed when whole) and
-answers with one JSON line on its stdout::
+the writer (:func:`gridswarm.recording.rrd.writer.preload`) while the parent loads the scenario;
+told the file, the run and its graph (:meth:`RrdAside.open`) it opens the file's stream (the
+layout, the graph's first drawing) while the parent simulates; then it takes one
+:class:`gridswarm.recording.rrd.series.RrdInput` (:meth:`RrdAside.send`: a pickle on its stdin,
+from a thread of the parent, so the parent never waits on the pipe), writes it as
+:func:`gridswarm.recording.rrd.writer.write_rrd` would (to ``<path>.part``, renamed when whole)
+and answers with one JSON line on its stdout::
 
-    parent:  start ---- load scenario, simulate ---- send(data) -- report, plots -- result()
-    child:   start ---- import rerun, the writer ---- read -- write run.rrd.part, rename -- answer
+    parent:  start - load scenario - open(path, run) - simulate - send(data) - report - result()
+    child:   start - import rerun, the writer --- open the stream --- write, rename - answer
 
-A failure of the child is the parent's, of the same kind: an :class:`OSError` (a full or
-read-only disk: its number, text and file), a :class:`gridswarm.exceptions.RecordingError`, or
-for anything else (a bug) a :class:`RuntimeError` carrying the child's traceback. A child that
-gets no data (the parent failed, or was interrupted, before it had any) ends at the end of its
-stdin without writing anything; :meth:`RrdAside.close` ends it by its handle and removes what a
-write it never answered left (the ``.part``, or the file). The child runs in a session of its own (a Ctrl-C at the terminal reaches the
-parent alone, which ends it) and stops when its parent's pipe closes, so it never outlives the
-command by more than the write it was given.
+A failure of the child is the parent's, of the same kind: an :class:`OSError` (a full or read-
+only disk: its number, text and file), a :class:`gridswarm.exceptions.RecordingError`, or for
+anything else (a bug) a :class:`RuntimeError` carrying the child's traceback. A child that gets
+no data (the parent failed, or was interrupted, before it had any) ends at the end of its stdin
+without writing anything; :meth:`RrdAside.close` ends it by its handle and removes what a write
+it never answered left (the ``.part``, or the file). The child runs in a session of its own (a
+Ctrl-C at the terminal reaches the parent alone, which ends it) and stops when its parent's pipe
+closes, so it never outlives the command by more than the write it was given.
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, BinaryIO, NamedTuple
 
 from gridswarm.exceptions import RecordingError
 
@@ -78,15 +81,29 @@ class RrdAside:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def send(self, data: RrdInput, path: str | os.PathLike[str], viewer: str | None = None) -> None:
-        """Hand the child what to write at ``path`` (overwritten: a fresh run's folder) and,
-        with ``viewer``, stream (as :func:`gridswarm.recording.rrd.writer.write_rrd`); returns
-        at once."""
+    def open(self, run: str, path: str | os.PathLike[str], *, viewer: str | None = None,
+             edges: Iterable[tuple[int, int]] = (), pins: Iterable[int] = ()) -> None:
+        """Have the child open the recording of ``run`` at ``path`` (overwritten: a fresh run's
+        folder) and, with ``viewer``, a viewer's stream (as
+        :func:`gridswarm.recording.rrd.writer.write_rrd`), with the graph ``edges`` (``(j, i)``:
+        DG j sends to DG i) and the pinned DGs; returns at once."""
         proc = self._proc
-        if proc is None or proc.stdin is None or self._feeder is not None:
-            raise RuntimeError("RrdAside.send: the child is gone or was sent its data already")
+        if proc is None or proc.stdin is None or self._path is not None:
+            raise RuntimeError("RrdAside.open: the child is gone or was opened already")
         self._path = Path(path)
-        blob = pickle.dumps((data, str(self._path), viewer), protocol=pickle.HIGHEST_PROTOCOL)
+        head = _Head(run, str(self._path), viewer, tuple((int(j), int(i)) for j, i in edges),
+                     tuple(int(x) for x in pins))  # fmt: skip
+        with contextlib.suppress(BrokenPipeError):  # a few hundred bytes: the pipe takes them
+            proc.stdin.write(pickle.dumps(head, protocol=pickle.HIGHEST_PROTOCOL))
+            proc.stdin.flush()
+
+    def send(self, data: RrdInput) -> None:
+        """Hand the child what to write (its ``edges`` and ``pins`` those given to
+        :meth:`open`); returns at once."""
+        proc = self._proc
+        if proc is None or proc.stdin is None or self._path is None or self._feeder is not None:
+            raise RuntimeError("RrdAside.send: not opened, the child gone, or sent already")
+        blob = pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL)
         stdin = proc.stdin
 
         def feed() -> None:
@@ -158,13 +175,42 @@ def _answer(out: bytes, code: int, path: Path) -> Path:
     raise RuntimeError(f"{path}: the .rrd writer failed:\n{reply.get('bug', reply)}")
 
 
-def _serve(raw: bytes) -> dict:
-    """Write what ``raw`` (the parent's pickle) asks for; the answer to send back."""
-    from gridswarm.recording.rrd.writer import write_rrd
+class _Head(NamedTuple):
+    """What the child opens the stream with (:meth:`RrdAside.open`)."""
 
-    data, path, viewer = pickle.loads(raw)  # noqa: S301 - our own parent, over our own pipe
+    run: str
+    path: str
+    viewer: str | None
+    edges: tuple[tuple[int, int], ...]
+    pins: tuple[int, ...]
+
+
+class _NoData(Exception):
+    """The parent's pipe ended before the data came: nothing is written."""
+
+
+def _serve(head: _Head, stdin: BinaryIO) -> dict | None:
+    """Open the stream ``head`` names, write the data read from ``stdin`` into it; the answer
+    to send back (None: the parent sent no data, and the ``.part`` is gone again)."""
+    from gridswarm.recording.rrd.series import RrdInput
+    from gridswarm.recording.rrd.writer import RrdStream
+
     try:
-        return {"written": str(write_rrd(data, path, force=True, viewer=viewer))}
+        with RrdStream(head.run, head.path, viewer=head.viewer, edges=head.edges, pins=head.pins,
+                       force=True) as stream:  # fmt: skip
+            data = _read(stdin)
+            if data is None:
+                raise _NoData
+            if not isinstance(data, RrdInput):
+                raise TypeError(f"expected the run's RrdInput, got {type(data).__name__}")
+            if (data.run, data.edges, data.pins) != (head.run, head.edges, head.pins):
+                raise RuntimeError(f"the data of {data.run!r} is not what was opened: "
+                                   f"{(head.run, head.edges, head.pins)}")  # fmt: skip
+            stream.push(data)
+            stream.finish(data)
+        return {"written": str(stream.path)}
+    except _NoData:
+        return None
     except OSError as exc:
         return {"errno": exc.errno, "strerror": exc.strerror, "filename": exc.filename}
     except RecordingError as exc:
@@ -189,14 +235,28 @@ def main() -> int:
         preload()
     except Exception:
         failed = {"bug": traceback.format_exc()}
-    raw = sys.stdin.buffer.read()
-    if not raw:
+    stdin = sys.stdin.buffer
+    head = _read(stdin)
+    if head is None:
         return 0  # the parent had nothing to write
-    reply = failed if failed is not None else _serve(raw)
-    sys.stdout.write(json.dumps(reply) + "\n")
-    sys.stdout.flush()
+    if not isinstance(head, _Head):
+        raise TypeError(f"expected what to open, got {type(head).__name__}")
+    reply = failed if failed is not None else _serve(head, stdin)
+    if reply is not None:
+        sys.stdout.write(json.dumps(reply) + "\n")
+        sys.stdout.flush()
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def _read(stdin: BinaryIO) -> object:
+    """The next object the parent pickled onto ``stdin``; None at its end."""
+    try:
+        return pickle.load(stdin)  # our own parent's, over our own pipe
+    except EOFError:
+        return None
+
+
+if __name__ == "__main__":  # the module under its own name, whose classes the parent pickles
+    from gridswarm.recording.rrd.aside import main as _main
+
+    raise SystemExit(_main())
