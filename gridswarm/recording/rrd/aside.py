@@ -13,9 +13,9 @@ and answers with one JSON line on its stdout::
     parent:  start - load scenario - open(path, run) - simulate - send(data) - report - result()
     child:   start - import rerun, the writer --- open the stream --- write, rename - answer
 
-A failure of the child is the parent's, of the same kind: an :class:`OSError` (a full or read-
-only disk: its number, text and file), a :class:`gridswarm.exceptions.RecordingError`, or for
-anything else (a bug) a :class:`RuntimeError` carrying the child's traceback. A child that gets
+A failure of the child is the parent's, of the same kind: an :class:`OSError` (a full
+or read-only disk: its number, text and file), a :class:`gridswarm.exceptions.RecordingError`, or
+for anything else (a bug) a :class:`RuntimeError` carrying the child's traceback. A child that gets
 no data (the parent failed, or was interrupted, before it had any) ends at the end of its stdin
 without writing anything; :meth:`RrdAside.close` ends it by its handle and removes what a write
 it never answered left (the ``.part``, or the file). The child runs in a session of its own (a
