@@ -6,6 +6,8 @@
     output into a pipe closed early      --main--> no traceback, nothing on stderr (``| head``)
     a command that draws nothing         --main--> neither matplotlib nor rerun imported
         (agent, plant: in a real run; select GRAPHFILE, ls, info, link: each a fresh interpreter)
+    simulate of the paper's case (5 DGs) --main--> no matplotlib, rerun, pyarrow (its .rrd is
+        its child's), no sparse solvers (scipy.sparse.linalg, scipy.linalg: dense plant)
 """
 
 from __future__ import annotations
@@ -110,11 +112,12 @@ def test_a_reader_that_goes_away_is_no_traceback(tmp_path, argv):
     assert proc.returncode in (0, 1)
 
 
-def _command_imports(*argv: str) -> tuple[subprocess.CompletedProcess, list[str]]:
-    """Run ``gridswarm ARGV`` in a fresh interpreter; return it and which of :data:`DRAWING`
-    were in ``sys.modules`` when it exited."""
+def _command_imports(*argv: str, watch: tuple[str, ...] = DRAWING
+                     ) -> tuple[subprocess.CompletedProcess, list[str]]:  # fmt: skip
+    """Run ``gridswarm ARGV`` in a fresh interpreter; return it and which of ``watch`` (default
+    :data:`DRAWING`) were in ``sys.modules`` when it exited."""
     code = ("import atexit, sys; from gridswarm import cli; "
-            f"atexit.register(lambda: print('IMPORTED', *[m for m in {DRAWING!r} "
+            f"atexit.register(lambda: print('IMPORTED', *[m for m in {watch!r} "
             "if m in sys.modules])); sys.exit(cli.main(sys.argv[1:]))")
     done = _fresh(code, *argv)
     line = [ln for ln in done.stdout.splitlines() if ln.startswith("IMPORTED")]
@@ -162,3 +165,19 @@ def test_commands_that_draw_nothing_import_neither_matplotlib_nor_rerun(
         link, imported = _command_imports("link", run, "--connect", locator, "--cut", "1-2")
     assert link.returncode == 1 and "no answer in time" in link.stderr, link.stderr
     assert imported == [], link.stderr
+
+
+SIMULATE_SPARES = ("matplotlib", "rerun", "pyarrow", "scipy.sparse.linalg", "scipy.linalg")
+"""What ``gridswarm simulate`` of a small (dense) case leaves to others: the plots (asked for
+with ``--plots``), the ``.rrd`` (written by its child, :mod:`gridswarm.recording.rrd.aside`) and
+the sparse solvers (only above :data:`plant._dq.DENSE_MAX` states)."""
+
+
+@pytest.mark.processes  # a fresh interpreter, and the child that writes its .rrd
+def test_simulate_of_the_paper_case_imports_no_drawing_and_no_sparse_solver(tmp_path):
+    scenario = Path(__file__).resolve().parents[1] / "scenarios" / "ring5_pin3.toml"
+    done, imported = _command_imports("simulate", str(scenario), "--out", str(tmp_path / "s"),
+                                      "--json", watch=SIMULATE_SPARES)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert imported == [], done.stderr
+    assert (tmp_path / "s" / "run.rrd").stat().st_size > 0  # written all the same, by the child
