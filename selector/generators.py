@@ -19,14 +19,16 @@ import logging
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import msgspec
-import networkx as nx
 import numpy as np
 
 from selector.exceptions import GraphError
 from selector.graphs import BUILTIN, MAX_DGS, builtin, from_links, read_edgelist
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 __all__ = [
     "GENERATED",
@@ -154,6 +156,7 @@ def small_world_graph(
 
     Examples
     --------
+    >>> import networkx as nx
     >>> G = small_world_graph(20, 4, 0.2, seed=1)
     >>> G.number_of_edges(), nx.is_strongly_connected(G)
     (80, True)
@@ -163,6 +166,8 @@ def small_world_graph(
     _check_n(n, 3, "small-world")
     if k % 2 or not 2 <= k < n:
         raise GraphError(f"small-world: k = {k} must be even and in 2..{n - 1} for {n} DGs")
+    import networkx as nx
+
     try:
         und = nx.connected_watts_strogatz_graph(n, k, p, tries=tries, seed=seed)
     except nx.NetworkXError:
@@ -194,6 +199,8 @@ def erdos_renyi_graph(
     selector.exceptions.GraphError: erdos-renyi: the graph with n=10, p=0.05, seed=3 is not \
 connected (... parts); raise p or pick another seed
     """
+    import networkx as nx
+
     _check_n(n, 2, "erdos-renyi")
     und = nx.gnp_random_graph(n, p, seed=seed)
     _connected(und, f"erdos-renyi: the graph with n={n}, p={p}, seed={seed}", "raise p")
@@ -234,6 +241,8 @@ def geometric_graph(
     if pos is not None and len(pos) != n:
         raise GraphError(f"geometric: {len(pos)} positions for {n} DGs")
     where = None if pos is None else {i: tuple(map(float, xy)) for i, xy in enumerate(pos)}
+    import networkx as nx
+
     und = nx.random_geometric_graph(n, radius, pos=where, seed=seed)
     _connected(und, f"geometric: the graph with n={n}, radius={radius}, seed={seed}",
                "raise the radius")
@@ -335,6 +344,8 @@ def _check_n(n: int, low: int, kind: str) -> None:
 
 
 def _connected(und: nx.Graph, what: str, hint: str) -> None:
+    import networkx as nx
+
     parts = nx.number_connected_components(und)
     if parts > 1:
         raise GraphError(f"{what} is not connected ({parts} parts); {hint} or pick another seed")
@@ -367,6 +378,8 @@ def load_graph(spec: str | os.PathLike[str] | nx.DiGraph) -> nx.DiGraph:
     >>> load_graph("star:5").graph["name"]
     'star(center=1)'
     """
+    import networkx as nx
+
     if isinstance(spec, nx.DiGraph):
         return spec
     if isinstance(spec, str) and spec in BUILTIN:

@@ -23,12 +23,12 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal, overload
 
-import networkx as nx
 import numpy as np
 
 from selector.exceptions import GraphError, NoSpanningTreeError
 
 if TYPE_CHECKING:  # scipy only for the sparse forms: a small graph's command pays nothing for it
+    import networkx as nx  # imported where a graph is built or analysed, not for its links
     import scipy.sparse as sp
 
 __all__ = [
@@ -36,13 +36,18 @@ __all__ = [
     "MAX_DGS",
     "adjacency",
     "builtin",
+    "builtin_links",
     "check_reachable",
     "from_links",
     "laplacian",
+    "link_list",
     "out_degrees",
     "parse_edgelist",
+    "parse_links",
     "reachable_from",
+    "reached_by",
     "read_edgelist",
+    "read_links",
     "root_groups",
 ]
 
@@ -92,13 +97,23 @@ def builtin(name: str) -> nx.DiGraph:
     >>> builtin("bidram4").number_of_edges()
     4
     """
+    return from_links(*builtin_links(name), name=name)
+
+
+def builtin_links(name: str) -> tuple[tuple[tuple[int, int], ...], int]:
+    """The links of :func:`builtin`'s graph ``name`` (in :func:`link_list`'s order) and its
+    number of DGs, without building the graph (nor importing networkx).
+
+    >>> builtin_links("bidram4")
+    (((1, 2), (2, 1), (2, 3), (3, 4)), 4)
+    """
     try:
         links = BUILTIN[name]
     except KeyError:
         known = ", ".join(sorted(BUILTIN))
         raise GraphError(f"unknown built-in graph {name!r} (known: {known})") from None
     n = max(max(link) for link in links)
-    return from_links(links, n, name=name)
+    return link_list(links, n), n
 
 
 def from_links(links: Iterable[tuple[int, int]], n: int, *, name: str = "") -> nx.DiGraph:
@@ -128,16 +143,31 @@ def from_links(links: Iterable[tuple[int, int]], n: int, *, name: str = "") -> n
     >>> sorted(G.nodes), G.number_of_edges()
     ([1, 2, 3, 4], 2)
     """
+    import networkx as nx
+
     G = nx.DiGraph(name=name)
     G.add_nodes_from(range(1, n + 1))
+    G.add_edges_from(link_list(links, n))
+    return G
+
+
+def link_list(links: Iterable[tuple[int, int]], n: int) -> tuple[tuple[int, int], ...]:
+    """The links of :func:`from_links`'s graph, checked as it checks them, in the order its
+    ``edges`` lists them (by sending DG, each DG's in the order given; repeats once), without
+    building the graph.
+
+    >>> link_list([(2, 1), (1, 3), (2, 1), (1, 2)], 3)
+    ((1, 3), (1, 2), (2, 1))
+    """
+    seen: dict[tuple[int, int], None] = {}
     for j, i in links:
         for dg in (j, i):
             if not 1 <= dg <= n:
                 raise GraphError(f"link {j} -> {i}: DG {dg} out of range 1..{n}")
         if i == j:
             raise GraphError(f"link {j} -> {i}: a DG cannot send to itself")
-        G.add_edge(j, i)
-    return G
+        seen[(int(j), int(i))] = None
+    return tuple(sorted(seen, key=lambda link: link[0]))
 
 
 def parse_edgelist(text: str, *, source: str = "<text>", n: int | None = None) -> nx.DiGraph:
@@ -177,6 +207,17 @@ def parse_edgelist(text: str, *, source: str = "<text>", n: int | None = None) -
     ...
     selector.exceptions.GraphError: g.txt:1: malformed link '1 x': expected two DG numbers FROM TO
     """
+    return from_links(*parse_links(text, source=source, n=n), name=source)
+
+
+def parse_links(text: str, *, source: str = "<text>", n: int | None = None
+                ) -> tuple[tuple[tuple[int, int], ...], int]:  # fmt: skip
+    """The links of :func:`parse_edgelist`'s graph (in :func:`link_list`'s order) and its
+    number of DGs, checked as it checks them, without building the graph.
+
+    >>> parse_links("1 2\\n2 1\\n")
+    (((1, 2), (2, 1)), 2)
+    """
     limit = MAX_DGS if n is None else n
     links: list[tuple[int, int]] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
@@ -187,7 +228,7 @@ def parse_edgelist(text: str, *, source: str = "<text>", n: int | None = None) -
     if not links:
         raise GraphError(f"{source}: no links (expected lines 'FROM TO', DGs numbered from 1)")
     size = n if n is not None else max(max(link) for link in links)
-    return from_links(links, size, name=source)
+    return link_list(links, size), size
 
 
 _EDGELIST_MAX = 16 * 1024 * 1024
@@ -222,6 +263,13 @@ def read_edgelist(path: str | os.PathLike[str], *, n: int | None = None) -> nx.D
     ...     sorted(read_edgelist(f).edges)
     [(1, 2), (2, 1)]
     """
+    return from_links(*read_links(path, n=n), name=str(Path(path)))
+
+
+def read_links(path: str | os.PathLike[str], *, n: int | None = None
+               ) -> tuple[tuple[tuple[int, int], ...], int]:  # fmt: skip
+    """The links of :func:`read_edgelist`'s graph and its number of DGs, read and checked as
+    it reads and checks them (:func:`parse_links`), without building the graph."""
     file = Path(path)
     try:
         if file.exists() and not file.is_file():  # /dev/zero, a fifo: never read
@@ -237,7 +285,7 @@ def read_edgelist(path: str | os.PathLike[str], *, n: int | None = None) -> nx.D
         raise GraphError(f"{file}: not a text file") from None
     except OSError as exc:
         raise GraphError(f"{file}: cannot read: {exc.strerror or exc}") from None
-    return parse_edgelist(text, source=str(file), n=n)
+    return parse_links(text, source=str(file), n=n)
 
 
 @overload
@@ -349,11 +397,33 @@ def reachable_from(G: nx.DiGraph, pins: Iterable[int]) -> set[int]:
     >>> sorted(reachable_from(builtin("bidram4"), [3]))
     [3, 4]
     """
+    import networkx as nx
+
     seen: set[int] = set()
     for p in pins:
         if p not in seen:
             seen.add(p)
             seen.update(nx.descendants(G, p))
+    return seen
+
+
+def reached_by(links: Iterable[tuple[int, int]], pins: Iterable[int]) -> set[int]:
+    """DGs reached from *pins* along ``links`` (``(j, i)``: DG j sends to DG i; the pins
+    included): :func:`reachable_from` of their graph, without building it.
+
+    >>> sorted(reached_by(BUILTIN["bidram4"], [3]))
+    [3, 4]
+    """
+    out: dict[int, list[int]] = {}
+    for j, i in links:
+        out.setdefault(j, []).append(i)
+    seen = set(pins)
+    todo = list(seen)
+    while todo:
+        for i in out.get(todo.pop(), ()):
+            if i not in seen:
+                seen.add(i)
+                todo.append(i)
     return seen
 
 
@@ -375,6 +445,8 @@ def root_groups(G: nx.DiGraph) -> list[tuple[int, ...]]:
     >>> root_groups(builtin("bidram4"))
     [(1, 2)]
     """
+    import networkx as nx
+
     cond = nx.condensation(G)
     groups = [tuple(sorted(cond.nodes[c]["members"])) for c in cond.nodes if cond.in_degree(c) == 0]
     return sorted(groups)

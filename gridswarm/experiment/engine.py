@@ -152,7 +152,7 @@ def simulate(
         mp=np.array([s.mp for s in agents.specs]), v_ref=gains.v_ref,
         omega_ref=gains.omega_ref, tripped=tripped if tripped.any() else None,
         events=tuple(sorted(records, key=lambda e: e.tick)),
-        edges=tuple(sorted((int(j), int(i)) for j, i in exp.graph.edges)),
+        edges=tuple(sorted((int(j), int(i)) for j, i in exp.edges)),
     )
     messages = agents.stats(k_end) if secondary else []
     return SimResult(traj=traj, omega_n=rows["wn"], v_n=rows["vn"], wall_s=wall, stats=messages,

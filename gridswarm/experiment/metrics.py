@@ -368,12 +368,10 @@ def reference_lost(traj: Trajectory, pins: Iterable[int]) -> list[int]:
     >>> reference_lost(replace(traj, events=(cut,)), [1])
     [3]
     """
-    from selector.graphs import from_links, reachable_from
+    from selector.graphs import reached_by
 
     links, running = final_graph(traj)
-    graph = from_links(sorted(links), traj.n_dg)
-    reached = reachable_from(graph, [p for p in pins if p in running])
-    return sorted(running - reached)
+    return sorted(running - reached_by(links, [p for p in pins if p in running]))
 
 
 def _overshoot(err: np.ndarray, scale: float) -> float:

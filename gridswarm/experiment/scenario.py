@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal
 
 import msgspec
-import networkx as nx
 
 from agents.control import AgentSpec, ControlGains
 from bus.impair import Links, LinkSpec
@@ -28,6 +29,8 @@ from plant.params import LoadSpec, PlantConfig
 from selector.generators import GraphSpec
 
 if TYPE_CHECKING:
+    import networkx as nx
+
     from plant.systems import System
 
 __all__ = [
@@ -156,8 +159,9 @@ class Experiment:
         The file's text, as recorded with the run.
     system : plant.systems.System
         The electrical system with every override applied.
-    graph : networkx.DiGraph
-        The communication graph, nodes 1..N, edge (j, i) when DG j sends to DG i.
+    edges : tuple of (int, int)
+        The communication graph's links, (j, i) when DG j sends to DG i, in the order of
+        :attr:`graph`'s ``edges``.
     pins : tuple of int
         The pinned DGs (empty with secondary control off).
     gains : ControlGains
@@ -168,14 +172,28 @@ class Experiment:
     path: Path | None
     text: str
     system: System
-    graph: nx.DiGraph
+    edges: tuple[tuple[int, int], ...]
     pins: tuple[int, ...]
     gains: ControlGains
+    graph_name: str = ""
+    built: nx.DiGraph | None = field(default=None, repr=False, compare=False)
+    """The graph, when resolving built it (a generated one): :attr:`graph` then is it."""
+
+    @cached_property
+    def graph(self) -> nx.DiGraph:
+        """The communication graph: nodes 1..N, edge (j, i) when DG j sends to DG i,
+        ``graph["name"]`` its name (built when first asked for, so that a run of a built-in or
+        edge-list graph never imports networkx)."""
+        if self.built is not None:
+            return self.built
+        from selector.graphs import from_links
+
+        return from_links(self.edges, self.n_dg, name=self.graph_name)
 
     @property
     def n_dg(self) -> int:
         """Number of DGs."""
-        return self.graph.number_of_nodes()
+        return len(self.system.dgs)
 
     @property
     def max_age(self) -> int:
@@ -209,14 +227,15 @@ class Experiment:
 
     def links(self, seed: int | None = None) -> Links:
         """Every link's impairment model (``[[link]]``) with ``seed`` (default: the run's)."""
-        return links(self.scenario, self.graph, str(self.path or "<scenario>"), seed=seed)
+        return links(self.scenario, self.edges, self.n_dg, str(self.path or "<scenario>"),
+                     seed=seed)
 
     def agent_spec(self, dg: int) -> AgentSpec:
         """The control law's view of DG ``dg`` (from 1)."""
         params = self.system.dgs[dg - 1]
         return AgentSpec(
             dg=dg,
-            in_neighbours=tuple(sorted(self.graph.predecessors(dg))),
+            in_neighbours=tuple(sorted(j for j, i in self.edges if i == dg)),
             pinned=dg in self.pins,
             mp=params.mp,
             nq=params.nq,
@@ -300,21 +319,21 @@ def resolve(
         system = build_system(base or scenario.run.system, scenario.plant, scenario.load)
     except ModelError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    graph = _graph(scenario, system, path, source)
-    _check_events(scenario, system, graph, source)
-    pins = _pins(scenario, graph, source)
-    _check_generated_reach(scenario, graph, pins, source)
-    links(scenario, graph, source)
+    edges, name, built = _graph(scenario, system, path, source)
+    _check_events(scenario, system, set(edges), source)
+    pins = _pins(scenario, built, edges, name, len(system.dgs), source)
+    _check_generated_reach(scenario, built, pins, source)
+    links(scenario, edges, len(system.dgs), source)
     c = scenario.control
     gains = ControlGains(
         c_v=c.c_v, c_w=c.c_w, c_p=c.c_p, g=c.g, v_ref=c.v_ref, omega_ref=c.omega_ref,
         ts=scenario.run.ts,
     )
-    return Experiment(scenario, path, text, system, graph, pins, gains)
+    return Experiment(scenario, path, text, system, edges, pins, gains, name, built)
 
 
-def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>",
-          seed: int | None = None) -> Links:
+def links(scenario: Scenario, edges: Iterable[tuple[int, int]], n_dg: int,
+          source: str = "<scenario>", seed: int | None = None) -> Links:
     """The per-link impairment models of a scenario's ``[[link]]`` entries (checked), seeded
     with ``seed`` (default ``run.seed``).
 
@@ -328,7 +347,7 @@ def links(scenario: Scenario, graph: nx.DiGraph, source: str = "<scenario>",
 
     try:
         return build_links(
-            scenario.link, graph.edges, n_dg=graph.number_of_nodes(),
+            scenario.link, edges, n_dg=n_dg,
             seed=scenario.run.seed if seed is None else seed, ts=scenario.run.ts,
         )
     except BusError as exc:
@@ -432,7 +451,10 @@ def read_system(name: str, path: Path | None, source: str) -> System | None:
         raise ScenarioError(f"{source}: run.system: {file}: {text}") from None
 
 
-def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -> nx.DiGraph:
+def _graph(scenario: Scenario, system: System, path: Path | None, source: str
+           ) -> tuple[tuple[tuple[int, int], ...], str, nx.DiGraph | None]:  # fmt: skip
+    """The graph's links, its name and, when generated, the graph itself (a built-in or an
+    edge-list graph is not built: networkx is imported where a graph is analysed)."""
     from selector import generators, graphs
     from selector.exceptions import SelectorError
 
@@ -446,34 +468,37 @@ def _graph(scenario: Scenario, system: System, path: Path | None, source: str) -
             '({kind = "small-world", k = 4, p = 0.2, seed = 1})'
         )
     n = len(system.dgs)
+    built = None
     try:
         if isinstance(spec, GraphSpec):
             pos = [system.bus_xy[b - 1] for b in system.dg_bus] if system.bus_xy else None
-            graph = generators.generate(spec, n, pos=pos)
+            built = generators.generate(spec, n, pos=pos)
+            edges = tuple((int(j), int(i)) for j, i in built.edges)
+            size, name = built.number_of_nodes(), str(built.graph.get("name") or "")
         elif spec in graphs.BUILTIN:
-            graph = graphs.builtin(spec)
+            (edges, size), name = graphs.builtin_links(spec), spec
         else:
             file = Path(spec)
             if not file.is_absolute() and path is not None:
                 file = path.parent / file
-            graph = graphs.read_edgelist(file)
+            (edges, size), name = graphs.read_links(file), str(file)
     except (SelectorError, OSError) as exc:
         raise ScenarioError(f"{source}: control.graph: {exc}") from None
-    if graph.number_of_nodes() != n:
+    if size != n:
         raise ScenarioError(
-            f"{source}: control.graph: {graph.number_of_nodes()} DGs in the graph but "
+            f"{source}: control.graph: {size} DGs in the graph but "
             f"{n} in system {scenario.run.system!r}"
         )
-    return graph
+    return edges, name, built
 
 
 def _check_generated_reach(
-    scenario: Scenario, graph: nx.DiGraph, pins: tuple[int, ...], source: str
+    scenario: Scenario, graph: nx.DiGraph | None, pins: tuple[int, ...], source: str
 ) -> None:
     """A generated one-way graph must reach every DG from the pins (two-way ones are connected
     by construction)."""
     spec = scenario.control.graph
-    if not isinstance(spec, GraphSpec) or not spec.directed or not pins:
+    if not isinstance(spec, GraphSpec) or not spec.directed or not pins or graph is None:
         return
     from selector.graphs import reachable_from
 
@@ -486,9 +511,9 @@ def _check_generated_reach(
         )
 
 
-def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]:
+def _pins(scenario: Scenario, graph: nx.DiGraph | None, edges: tuple[tuple[int, int], ...],
+          name: str, n: int, source: str) -> tuple[int, ...]:  # fmt: skip
     c = scenario.control
-    n = graph.number_of_nodes()
     if c.pins is not None and c.select is not None:
         raise ScenarioError(f"{source}: control: give either pins or select, not both")
     if not c.secondary:
@@ -508,17 +533,20 @@ def _pins(scenario: Scenario, graph: nx.DiGraph, source: str) -> tuple[int, ...]
         raise ScenarioError(f"{source}: control.select: give exactly one of m and rate")
     from selector import select
     from selector.exceptions import SelectorError
+    from selector.graphs import from_links
 
     try:
         chosen = select(
-            graph, m=c.select.m, rate=c.select.rate, g=c.g, c=c.c_v, method=c.select.method
+            graph if graph is not None else from_links(edges, n, name=name), m=c.select.m,
+            rate=c.select.rate, g=c.g, c=c.c_v, method=c.select.method,
         )
     except SelectorError as exc:
         raise ScenarioError(f"{source}: control.select: {exc}") from None
     return tuple(chosen.pins)
 
 
-def _check_events(scenario: Scenario, system: System, graph: nx.DiGraph, source: str) -> None:
+def _check_events(scenario: Scenario, system: System, links: set[tuple[int, int]],
+                  source: str) -> None:  # fmt: skip
     duration, n, n_bus = scenario.run.duration, len(system.dgs), system.n_bus
     if scenario.run.ts > duration:
         raise ScenarioError(
@@ -541,7 +569,7 @@ def _check_events(scenario: Scenario, system: System, graph: nx.DiGraph, source:
         elif ev.kind == "dg_trip":
             if ev.dg is None or not 1 <= ev.dg <= n:
                 raise ScenarioError(f"{key}.dg: dg_trip needs a DG in 1..{n}")
-        elif ev.src is None or ev.dst is None or not graph.has_edge(ev.src, ev.dst):
+        elif ev.src is None or ev.dst is None or (ev.src, ev.dst) not in links:
             raise ScenarioError(f"{key}: {ev.kind} needs from/to naming a link of the graph")
 
 

@@ -76,7 +76,7 @@ def main(
         run_id = new_run_id(exp.scenario.run.name or Path(scenario).stem, seed)
         folder = run_dir(run_id, out, force=force)
         if aside is not None:
-            aside.open(run_id, folder / "run.rrd", viewer=viewer, edges=exp.graph.edges,
+            aside.open(run_id, folder / "run.rrd", viewer=viewer, edges=exp.edges,
                        pins=exp.pins)
         result = _with_progress(exp, seed)
         if aside is not None:

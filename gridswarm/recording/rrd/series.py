@@ -329,7 +329,7 @@ def simulation_input(exp: Experiment, result: SimResult, run_id: str) -> RrdInpu
                    for ev in traj.events)  # fmt: skip
     return RrdInput.from_arrays(
         run_id, traj.t, v_od=traj.v_od, omega=traj.omega, p=traj.p, q=traj.q,
-        v_n=result.v_n, omega_n=result.omega_n, edges=exp.graph.edges, pins=exp.pins,
+        v_n=result.v_n, omega_n=result.omega_n, edges=exp.edges, pins=exp.pins,
         events=events, cuts=cuts, tripped=traj.tripped, v_ref=traj.v_ref,
         omega_ref=traj.omega_ref,
     )  # fmt: skip
