@@ -7,7 +7,8 @@
     a command that draws nothing         --main--> neither matplotlib nor rerun imported
         (agent, plant: in a real run; select GRAPHFILE, ls, info, link: each a fresh interpreter)
     simulate of the paper's case (5 DGs) --main--> no matplotlib, rerun, pyarrow (its .rrd is
-        its child's), no sparse solvers (scipy.sparse.linalg, scipy.linalg: dense plant)
+        its child's), no sparse solvers (scipy.sparse.linalg, scipy.linalg: dense plant), no
+        networkx (a built-in graph is its links)
 """
 
 from __future__ import annotations
@@ -167,14 +168,16 @@ def test_commands_that_draw_nothing_import_neither_matplotlib_nor_rerun(
     assert imported == [], link.stderr
 
 
-SIMULATE_SPARES = ("matplotlib", "rerun", "pyarrow", "scipy.sparse.linalg", "scipy.linalg")
-"""What ``gridswarm simulate`` of a small (dense) case leaves to others: the plots (asked for
-with ``--plots``), the ``.rrd`` (written by its child, :mod:`gridswarm.recording.rrd.aside`) and
-the sparse solvers (only above :data:`plant._dq.DENSE_MAX` states)."""
+SIMULATE_SPARES = ("matplotlib", "rerun", "pyarrow", "scipy.sparse.linalg", "scipy.linalg",
+                   "networkx")  # fmt: skip
+"""What ``gridswarm simulate`` of a small (dense) case on a built-in graph leaves to others: the
+plots (asked for with ``--plots``), the ``.rrd`` (written by its child,
+:mod:`gridswarm.recording.rrd.aside`), the sparse solvers (only above
+:data:`plant._dq.DENSE_MAX` states) and networkx (for graphs generated or analysed)."""
 
 
 @pytest.mark.processes  # a fresh interpreter, and the child that writes its .rrd
-def test_simulate_of_the_paper_case_imports_no_drawing_and_no_sparse_solver(tmp_path):
+def test_simulate_of_the_paper_case_imports_no_drawing_no_sparse_solver_no_networkx(tmp_path):
     scenario = Path(__file__).resolve().parents[1] / "scenarios" / "ring5_pin3.toml"
     done, imported = _command_imports("simulate", str(scenario), "--out", str(tmp_path / "s"),
                                       "--json", watch=SIMULATE_SPARES)  # fmt: skip
