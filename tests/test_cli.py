@@ -141,6 +141,9 @@ def test_commands_that_draw_nothing_import_neither_matplotlib_nor_rerun(
     from bus.session import open_session
 
     monkeypatch.setenv("PYTHONPROFILEIMPORTTIME", "1")  # every process of the run says
+    # a forked child inherits its modules and says nothing: fresh interpreters here, and what
+    # the fork server preloads is checked by the test below
+    monkeypatch.setenv("GRIDSWARM_FORK_SERVER", "0")
     done = run_swarm(fast_ring5(tmp_path / "tiny.toml", duration=0.01), tmp_path / "runs" / "a")
     report = done.report
     logs = done.out / "logs"
@@ -184,3 +187,22 @@ def test_simulate_of_the_paper_case_imports_no_drawing_no_sparse_solver_no_netwo
     assert done.returncode == 0, done.stderr
     assert imported == [], done.stderr
     assert (tmp_path / "s" / "run.rrd").stat().st_size > 0  # written all the same, by the child
+
+
+@pytest.mark.processes  # a fresh interpreter, to see what the fork server's modules import
+def test_what_the_fork_server_preloads_imports_neither_matplotlib_nor_rerun():
+    from gridswarm.run import zygote
+
+    watch = [*DRAWING, "pyarrow"]
+    code = ("import importlib, sys; from gridswarm.run import zygote; "
+            "[importlib.import_module(m) for m in zygote.PRELOAD]; "
+            f"print('IMPORTED', *[m for m in {watch!r} if m in sys.modules])")
+    done = _fresh(code)
+    line = [ln for ln in done.stdout.splitlines() if ln.startswith("IMPORTED")]
+    assert line, f"no line: {done.stdout[-300:]} {done.stderr[-300:]}"
+    assert line[-1].split()[1:] == []
+    # every module a child is forked with is one the server preloads
+    for argv in (["python", "-m", "bus.router"], ["python", "-m", "gridswarm.cli", "agent"],
+                 ["python", "-m", "gridswarm.cli", "plant"],
+                 ["python", "-m", "gridswarm.cli", "recorder"]):  # fmt: skip
+        assert set(zygote.needs(argv)) <= set(zygote.PRELOAD), argv
