@@ -23,18 +23,16 @@ measurement, which is one more product (:meth:`DenseRos2.outputs`). The numbers 
 
 from __future__ import annotations
 
-import logging
 import math
 
 import numpy as np
 
 from plant._dq import ILD, IOD, IOQ, VOD, VOQ, DQModel, P, Q
-from plant._rosenbrock import _GAMMA, _KMAX, MAX_SUBSTEPS, _inverse
+from plant._rosenbrock import _GAMMA, MAX_SUBSTEPS, _inverse, level_steps
 from plant.exceptions import IntegrationError, StepLimitError
 
 __all__ = ["FUSE_AFTER", "DenseRos2"]
 
-log = logging.getLogger(__name__)
 
 _ZERO = np.zeros(1)
 FUSE_AFTER = 2
@@ -277,39 +275,15 @@ class DenseRos2:
         if not self._abs_ok:
             _ABS(self._cur.y, self._abs[: self._r])
             self._abs_ok = True
-        total = 1 << _KMAX
-        done = 0
-        k = self.level
-        budget, h = self.max_substeps, big_h
-        while done < total:
-            budget -= 1
-            if budget < 0:
-                raise StepLimitError(f"step at its floor: {self.max_substeps} substeps of a "
-                                     f"{big_h:g} s chunk were not enough (last {h:g} s)", h=h)
-            while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
-                k += 1
-            h = big_h / (1 << k)
-            e = self._step(h)
-            if not math.isfinite(e):
-                e = math.inf
-            if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
-                if e > 1.0:
-                    log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
-                if not math.isfinite(_SUM(self._tmp)):  # max(|y|, |y_new|) + atol / rtol
-                    raise IntegrationError(f"non-finite state after a step of {h:g} s")
-                self._cur, self._new = self._new, self._cur
-                self._abs, self._abs_next = self._abs_next, self._abs
-                self._a_ok = self._b_ok = False
-                done += 1 << (_KMAX - k)
-                self.n_steps += 1
-                if e < 0.1 and k > 0 and done % (1 << (_KMAX - k + 1)) == 0:
-                    k -= 1
-            else:
-                self.n_rejected += 1
-                self._age = self.jac_every  # fresh Jacobian for the next chunk
-                k += 1 if e < 8.0 else 2
-                k = min(k, _KMAX)
-        self.level = k
+        level_steps(self, big_h, self._step, self._accept)
+
+    def _accept(self, h: float) -> None:
+        """Keep the step just taken: ``_new`` becomes ``_cur``."""
+        if not math.isfinite(_SUM(self._tmp)):  # max(|y|, |y_new|) + atol / rtol
+            raise IntegrationError(f"non-finite state after a step of {h:g} s")
+        self._cur, self._new = self._new, self._cur
+        self._abs, self._abs_next = self._abs_next, self._abs
+        self._a_ok = self._b_ok = False
 
     def _solver(self, h: float) -> list:
         """``[W^-1, (P1, P2) or None, uses]`` for a step of ``h`` with this Jacobian."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -132,21 +133,15 @@ class Ros2:
             self._tmp, self._y1 = np.empty_like(y), np.empty_like(y)
         tmp, y1 = self._tmp, self._y1  # scratch: nothing returned lives in them
         add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
-        total = 1 << _KMAX
-        done = 0
-        k = self.level
-        budget, h = self.max_substeps, big_h
-        while done < total:
-            budget -= 1
-            if budget < 0:
-                raise StepLimitError(f"step at its floor: {self.max_substeps} substeps of a "
-                                     f"{big_h:g} s chunk were not enough (last {h:g} s)", h=h)
-            while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
-                k += 1
-            h = big_h / (1 << k)
+        state = [y, abs_y]
+
+        def step(h: float) -> float:
+            """One ROS2 step of ``h`` from ``state[0]``: its error ratio (``state[2:]`` the
+            step's end and its magnitudes)."""
             w_inv = solvers.get(h)
             if w_inv is None:
                 w_inv = solvers[h] = _solver(self._jac, _GAMMA * h, self.plan)
+            y, abs_y = state[0], state[1]
             # one ROS2 step (Verwer et al. 1999): W k1 = f(y), W k2 = f(y + h k1) - 2 k1,
             # y+ = y + 3/2 h k1 + 1/2 h k2; error W^-1 (h/2)(k1 + k2) (Shampine's filter)
             k1 = w_inv(fun(y))
@@ -158,26 +153,69 @@ class Ros2:
             abs_new = np.abs(y_new)
             err = np.abs(w_inv(k12))
             div(err, add(np.maximum(abs_y, abs_new, out=tmp), a_r, out=tmp), out=err)
-            e = (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
-            if not math.isfinite(e):
-                e = math.inf
-            if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
-                if e > 1.0:
-                    log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
-                if not math.isfinite(_SUM(abs_new)):
-                    raise IntegrationError(f"non-finite state after a step of {h:g} s")
-                y, abs_y = y_new, abs_new
-                done += 1 << (_KMAX - k)
-                self.n_steps += 1
-                if e < 0.1 and k > 0 and done % (1 << (_KMAX - k + 1)) == 0:
-                    k -= 1
-            else:
-                self.n_rejected += 1
-                self._age = self.jac_every  # fresh Jacobian for the next chunk
-                k += 1 if e < 8.0 else 2
-                k = min(k, _KMAX)
-        self.level = k
-        return y
+            state[2:] = [y_new, abs_new]
+            return (0.5 * h / rtol) * float(_MAX(err)) if len(y) else 0.0
+
+        def accept(h: float) -> None:
+            if not math.isfinite(_SUM(state[3])):
+                raise IntegrationError(f"non-finite state after a step of {h:g} s")
+            state[:] = state[2:]
+
+        level_steps(self, big_h, step, accept)
+        return state[0]
+
+
+class Levelled(Protocol):
+    """What :func:`level_steps` reads and counts on its integrator."""
+
+    level: int
+    max_substeps: int
+    jac_every: int
+    n_steps: int
+    n_rejected: int
+    _age: int
+
+
+def level_steps(owner: Levelled, big_h: float, step: Callable[[float], float],
+                accept: Callable[[float], None]) -> None:
+    """ROS2's step control over one chunk of ``big_h`` s, on the level grid.
+
+    A step of level ``k`` is ``big_h / 2**k``; steps stay aligned to their level's grid; a step
+    whose error ratio ``step(h)`` is at most 1 (or any step at the finest level, where a jump
+    passes) is kept by ``accept(h)``, and the level coarsens after an error under 0.1 on an
+    aligned boundary; a rejected one refines by one level (two above an error of 8) and asks
+    for a fresh Jacobian at the next chunk. Stops with :class:`StepLimitError` after
+    ``owner.max_substeps`` steps; leaves the last level in ``owner.level``.
+    """
+    total = 1 << _KMAX
+    done = 0
+    k = owner.level
+    budget, h = owner.max_substeps, big_h
+    while done < total:
+        budget -= 1
+        if budget < 0:
+            raise StepLimitError(f"step at its floor: {owner.max_substeps} substeps of a "
+                                 f"{big_h:g} s chunk were not enough (last {h:g} s)", h=h)
+        while done % (1 << (_KMAX - k)):  # keep steps aligned to the level grid
+            k += 1
+        h = big_h / (1 << k)
+        e = step(h)
+        if not math.isfinite(e):
+            e = math.inf
+        if e <= 1.0 or k >= _KMAX:  # a jump (a load switched off) passes at the finest level
+            if e > 1.0:
+                log.warning("step floor reached at h=%g s (error ratio %.3g)", h, e)
+            accept(h)
+            done += 1 << (_KMAX - k)
+            owner.n_steps += 1
+            if e < 0.1 and k > 0 and done % (1 << (_KMAX - k + 1)) == 0:
+                k -= 1
+        else:
+            owner.n_rejected += 1
+            owner._age = owner.jac_every  # fresh Jacobian for the next chunk
+            k += 1 if e < 8.0 else 2
+            k = min(k, _KMAX)
+    owner.level = k
 
 
 def _solver(jac: np.ndarray | sp.spmatrix, gh: float,

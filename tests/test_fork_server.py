@@ -106,7 +106,7 @@ def test_exit_codes_come_back_through_the_handle(tmp_path, spawner, children):
 
 
 _LAUNCHER = """
-import sys, time
+import sys
 from pathlib import Path
 from gridswarm.run.children import Child, read_line
 from gridswarm.run.forkserver import fork_server
@@ -117,7 +117,7 @@ with fork_server() as server:
     child.start(stdout_pipe=True)
     read_line(child.proc, 60.0)
     print(type(child.proc).__name__, server.proc.pid, child.pid, flush=True)
-    time.sleep(600)
+    sys.stdin.read()  # until the test kills this process (or closes its stdin)
 """
 
 
@@ -129,7 +129,8 @@ def test_a_child_forked_by_the_server_ends_when_its_launcher_is_killed(tmp_path)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop(DISABLE_ENV, None)
     launcher = subprocess.Popen([sys.executable, str(script), str(tmp_path / "router.log")],
-                                stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                env=env)  # fmt: skip
     try:
         ready, _, _ = select.select([launcher.stdout], [], [], 120)
         assert ready, "the launcher did not start its child"
@@ -143,6 +144,7 @@ def test_a_child_forked_by_the_server_ends_when_its_launcher_is_killed(tmp_path)
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
+        launcher.stdin.close()
         launcher.stdout.close()
 
 

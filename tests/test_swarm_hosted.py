@@ -112,14 +112,12 @@ def test_a_k_outside_one_to_n_is_one_line_and_exit_2(scenario, tmp_path, k):
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.processes
-@pytest.mark.slow
-def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5,
-                                                            wait_for_line):  # fmt: skip
-    scenario = fast_ring5(tmp_path / "ring5.toml", duration=1.0)
-    out = tmp_path / "run"
+def _kill_hosts_of_dg3_and_4(scenario: Path, out: Path, wait_for_line, *extra: str
+                             ) -> tuple[str, str, int, set[str]]:  # fmt: skip
+    """Run ``scenario`` with two agents a process, SIGKILL the host of DGs 3 and 4 at tick 200,
+    and let the run end: its stdout, stderr, exit code and the names its agent processes had."""
     argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
-            "--json", "--no-progress", "--agents-per-process", "2"]  # fmt: skip
+            "--json", "--no-progress", "--agents-per-process", "2", *extra]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
     try:
@@ -127,14 +125,24 @@ def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5
         info = json.loads((out / "router.json").read_text())
         wait_for_tick(info["locator"], info["run"], 200)
         pids = run_pids(info["run"])
-        assert {"agent-dg1,2", "agent-dg3,4", "agent-dg5"} <= set(pids)
         os.kill(pids["agent-dg3,4"], signal.SIGKILL)
-        _, stderr = proc.communicate(timeout=600)
+        stdout, stderr = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate(timeout=60)
-    assert proc.returncode == 2, stderr[-3000:]
+    return stdout, stderr, proc.returncode, set(pids)
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+def test_a_killed_host_process_fails_the_run_naming_its_dgs(tmp_path, fast_ring5,
+                                                            wait_for_line):  # fmt: skip
+    scenario = fast_ring5(tmp_path / "ring5.toml", duration=1.0)
+    out = tmp_path / "run"
+    _, stderr, code, names = _kill_hosts_of_dg3_and_4(scenario, out, wait_for_line)
+    assert {"agent-dg1,2", "agent-dg3,4", "agent-dg5"} <= names
+    assert code == 2, stderr[-3000:]
     last = stderr.strip().splitlines()[-1]
     assert "agents-dg3-4 (the agents of DGs 3, 4) exited with code -9" in last, last
     assert json.loads((out / "report.json").read_text())["partial"] is True
@@ -148,21 +156,8 @@ def test_a_killed_host_process_is_restarted_and_its_agents_rejoin(tmp_path, fast
     again with --rejoin; both its agents rejoin from the plant's tick and the run completes."""
     scenario = fast_ring5(tmp_path / "ring5.toml", duration=6.0)
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "gridswarm.cli", "-v", "run", str(scenario), "--out", str(out),
-            "--json", "--no-progress", "--agents-per-process", "2", "--restart"]  # fmt: skip
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
-    try:
-        wait_for_line(proc, "router at", timeout=60)
-        info = json.loads((out / "router.json").read_text())
-        wait_for_tick(info["locator"], info["run"], 200)
-        os.kill(run_pids(info["run"])["agent-dg3,4"], signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=600)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr[-3000:]
+    stdout, stderr, code, _ = _kill_hosts_of_dg3_and_4(scenario, out, wait_for_line, "--restart")
+    assert code == 0, stderr[-3000:]
     assert "restarting it" in stderr
     report = json.loads(stdout.splitlines()[-1])
     assert report["t_end"] == pytest.approx(6.0) and "partial" not in report
